@@ -1,0 +1,6 @@
+//! The `etmapg` command line: the user's entry point to the environments, and later to training
+//! and the experiment service. The binary (`src/main.rs`) only parses flags and calls these
+//! functions.
+
+pub mod bench;
+pub mod params;

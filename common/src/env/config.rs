@@ -1,0 +1,199 @@
+//! Environment configuration: which environment and its parameters, by the names of
+//! `specs/envs.md`. In a TOML experiment config it is the `[env]` table (`name = "simple_spread"`
+//! plus parameters); in a replay document the `env` and `params` fields. Omitted parameters take
+//! their defaults; an unknown environment or parameter, or an invalid value, is an error naming it.
+
+use serde::{Deserialize, Serialize};
+use serde_json::{Map, Value};
+
+use super::matrix_game::MatrixGameConfig;
+use super::simple_reference::SimpleReferenceConfig;
+use super::simple_spread::SimpleSpreadConfig;
+use super::single_integrator::SingleIntegratorConfig;
+use super::{Env, EnvSpec};
+use crate::error::{FieldError, from_json_value};
+
+/// The names of the environments, as configs spell them.
+pub const ENV_NAMES: [&str; 4] = [
+    "single_integrator",
+    "matrix_game",
+    "simple_spread",
+    "simple_reference",
+];
+
+/// An environment and its parameters.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(tag = "name", rename_all = "snake_case")]
+pub enum EnvConfig {
+    SingleIntegrator(SingleIntegratorConfig),
+    MatrixGame(MatrixGameConfig),
+    SimpleSpread(SimpleSpreadConfig),
+    SimpleReference(SimpleReferenceConfig),
+}
+
+impl Default for EnvConfig {
+    fn default() -> Self {
+        EnvConfig::SimpleSpread(SimpleSpreadConfig::default())
+    }
+}
+
+impl EnvConfig {
+    /// Builds and validates the configuration of environment `name` from its parameters. Errors
+    /// name the field: `name` for the environment, the parameter's own name otherwise.
+    pub fn from_parts(name: &str, params: Map<String, Value>) -> Result<Self, FieldError> {
+        if params.contains_key("name") {
+            return Err(FieldError::new(
+                "name",
+                "the environment's name is not a parameter",
+            ));
+        }
+        let params = Value::Object(params);
+        let config = match name {
+            "single_integrator" => EnvConfig::SingleIntegrator(from_json_value(params)?),
+            "matrix_game" => EnvConfig::MatrixGame(from_json_value(params)?),
+            "simple_spread" => EnvConfig::SimpleSpread(from_json_value(params)?),
+            "simple_reference" => EnvConfig::SimpleReference(from_json_value(params)?),
+            other => {
+                return Err(FieldError::new(
+                    "name",
+                    format!(
+                        "unknown environment `{other}` (expected one of {})",
+                        ENV_NAMES.join(", ")
+                    ),
+                ));
+            }
+        };
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// The environment's name as configs spell it.
+    pub fn name(&self) -> &'static str {
+        match self {
+            EnvConfig::SingleIntegrator(_) => "single_integrator",
+            EnvConfig::MatrixGame(_) => "matrix_game",
+            EnvConfig::SimpleSpread(_) => "simple_spread",
+            EnvConfig::SimpleReference(_) => "simple_reference",
+        }
+    }
+
+    /// Checks every parameter's range; the error names the parameter.
+    pub fn validate(&self) -> Result<(), FieldError> {
+        match self {
+            EnvConfig::SingleIntegrator(c) => c.validate(),
+            EnvConfig::MatrixGame(c) => c.validate(),
+            EnvConfig::SimpleSpread(c) => c.validate(),
+            EnvConfig::SimpleReference(c) => c.validate(),
+        }
+    }
+
+    /// The shapes of the configured environment.
+    pub fn spec(&self) -> EnvSpec {
+        self.build().spec().clone()
+    }
+
+    /// A new instance of the configured environment (its initial state is set by `reset`).
+    pub fn build(&self) -> Box<dyn Env> {
+        match self {
+            EnvConfig::SingleIntegrator(c) => Box::new(c.build()),
+            EnvConfig::MatrixGame(c) => Box::new(c.build()),
+            EnvConfig::SimpleSpread(c) => Box::new(c.build()),
+            EnvConfig::SimpleReference(c) => Box::new(c.build()),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for EnvConfig {
+    fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        let mut table = Map::<String, Value>::deserialize(deserializer)?;
+        let name = match table.remove("name") {
+            Some(Value::String(name)) => name,
+            Some(_) => return Err(serde::de::Error::custom("name: must be a string")),
+            None => {
+                return Err(serde::de::Error::custom(
+                    "name: missing the environment's name",
+                ));
+            }
+        };
+        EnvConfig::from_parts(&name, table).map_err(serde::de::Error::custom)
+    }
+}
+
+/// Checks that `value` is finite and within `[low, high]`.
+pub(crate) fn check_range(field: &str, value: f64, low: f64, high: f64) -> Result<(), FieldError> {
+    if !value.is_finite() || value < low || value > high {
+        return Err(FieldError::new(
+            field,
+            format!("must be in [{low}, {high}], got {value}"),
+        ));
+    }
+    Ok(())
+}
+
+/// Checks that `value` is at least `low`.
+pub(crate) fn check_at_least(field: &str, value: usize, low: usize) -> Result<(), FieldError> {
+    if value < low {
+        return Err(FieldError::new(
+            field,
+            format!("must be at least {low}, got {value}"),
+        ));
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde_json::json;
+
+    fn params(value: Value) -> Map<String, Value> {
+        value.as_object().cloned().unwrap_or_default()
+    }
+
+    #[test]
+    fn omitted_parameters_take_the_spec_defaults() {
+        let config =
+            EnvConfig::from_parts("simple_spread", Map::new()).expect("defaults are valid");
+        assert_eq!(
+            config,
+            EnvConfig::SimpleSpread(SimpleSpreadConfig {
+                n_agents: 3,
+                local_ratio: 0.5,
+                max_cycles: 25
+            })
+        );
+        let spec = config.spec();
+        assert_eq!((spec.obs_dim, spec.state_dim, spec.n_actions), (18, 54, 5));
+    }
+
+    #[test]
+    fn errors_name_the_field() {
+        let err = EnvConfig::from_parts("nope", Map::new()).unwrap_err();
+        assert_eq!(err.field, "name");
+        let err =
+            EnvConfig::from_parts("simple_spread", params(json!({"n_agent": 3}))).unwrap_err();
+        assert!(err.message.contains("unknown field `n_agent`"), "{err}");
+        let err = EnvConfig::from_parts("simple_spread", params(json!({"local_ratio": 1.5})))
+            .unwrap_err();
+        assert_eq!(err.field, "local_ratio");
+        let err =
+            EnvConfig::from_parts("matrix_game", params(json!({"penalty": 3.0}))).unwrap_err();
+        assert_eq!(err.field, "penalty");
+        let err = EnvConfig::from_parts("single_integrator", params(json!({"n_agents": "two"})))
+            .unwrap_err();
+        assert_eq!(err.field, "n_agents");
+    }
+
+    #[test]
+    fn round_trips_through_serde_with_the_name_as_tag() {
+        let config = EnvConfig::from_parts(
+            "single_integrator",
+            params(json!({"n_agents": 4, "c": 0.5, "w": 0.0})),
+        )
+        .expect("valid");
+        let text = serde_json::to_string(&config).expect("serialises");
+        assert!(text.starts_with(r#"{"name":"single_integrator""#), "{text}");
+        let back: EnvConfig = serde_json::from_str(&text).expect("parses back");
+        assert_eq!(back, config);
+    }
+}

@@ -1,0 +1,90 @@
+//! Cooperative multi-agent environments with discrete actions, stepped by the actors.
+//!
+//! An [`Env`] is one instance: N agents, a per-agent observation, a global state for centralised
+//! critics, one discrete action per agent, a per-agent reward and truncation at a fixed episode
+//! length (never termination). [`VecEnv`] steps many instances through flat, preallocated buffers,
+//! resetting finished episodes automatically while keeping their final observation; the training
+//! code sees it through the object-safe [`VecEnvironment`], built from an [`EnvConfig`] by
+//! [`make_vec_env`].
+//!
+//! The environments are those of `specs/envs.md`: [`single_integrator`], [`matrix_game`],
+//! [`simple_spread`] and [`simple_reference`]; the last two share the particle physics of [`mpe`]
+//! and reproduce Farama `mpe2` 1.1.1 bit for bit.
+
+pub mod config;
+pub mod matrix_game;
+pub mod mpe;
+pub mod simple_reference;
+pub mod simple_spread;
+pub mod single_integrator;
+pub mod vec;
+
+pub use config::EnvConfig;
+pub use vec::{VecEnv, VecEnvironment, make_vec_env};
+
+use crate::rng::Rng;
+
+/// The shapes of an environment, fixed for its lifetime.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct EnvSpec {
+    /// The environment's name as configs spell it (`simple_spread`, ...).
+    pub name: &'static str,
+    pub n_agents: usize,
+    /// Length of one agent's observation.
+    pub obs_dim: usize,
+    /// Length of the global state.
+    pub state_dim: usize,
+    /// Number of discrete actions of every agent.
+    pub n_actions: usize,
+    /// Episode length: the step that reaches it is truncated.
+    pub max_steps: usize,
+}
+
+/// What the physical state of an instance looks like, for replays and inspection.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Snapshot {
+    /// Particle environments: every agent's position and velocity.
+    Particles {
+        agent_pos: Vec<[f64; 2]>,
+        agent_vel: Vec<[f64; 2]>,
+    },
+    /// Integrator chains: every agent's scalar state.
+    Integrator { x: Vec<f64> },
+    /// Stateless games.
+    Stateless,
+}
+
+/// One environment instance.
+///
+/// Buffers are passed in by the caller and have exactly the spec's sizes: `obs` holds
+/// `n_agents * obs_dim` values (agent-major), `rewards` `n_agents`, `actions` `n_agents`.
+pub trait Env: Send {
+    fn spec(&self) -> &EnvSpec;
+
+    /// Starts a new episode from a random initial state and writes every agent's observation.
+    fn reset(&mut self, rng: &mut Rng, obs: &mut [f32]);
+
+    /// Applies one joint action (every action in `0..n_actions`), writes the observations and
+    /// rewards of the resulting state and returns whether the episode is truncated.
+    fn step(
+        &mut self,
+        actions: &[u32],
+        rng: &mut Rng,
+        obs: &mut [f32],
+        rewards: &mut [f64],
+    ) -> bool;
+
+    /// Writes every agent's observation of the current state.
+    fn write_obs(&self, obs: &mut [f32]);
+
+    /// The global state belonging to a joint observation. In every environment here the global
+    /// state is a function of the joint observation, so a final observation kept after an
+    /// automatic reset still yields its state.
+    fn write_state(&self, joint_obs: &[f32], state: &mut [f32]);
+
+    /// Steps taken in the current episode.
+    fn steps(&self) -> usize;
+
+    /// The physical state, for replays.
+    fn snapshot(&self) -> Snapshot;
+}

@@ -1,0 +1,185 @@
+//! `simple_reference`: two agents, three coloured landmarks (`specs/mpe.md`, Farama `mpe2`
+//! `simple_reference_v3`). Each agent sees the colour of the landmark the *other* agent must
+//! reach, and can only tell it by speaking: an action `a = 5 * k + m` moves by `m` and says symbol
+//! `k` of 10, which the other agent observes after the step.
+
+use serde::{Deserialize, Serialize};
+
+use super::config::{check_at_least, check_range};
+use super::mpe::{Particles, distance};
+use super::{Env, EnvSpec, Snapshot};
+use crate::error::FieldError;
+use crate::rng::Rng;
+
+/// Number of agents; the environment is defined for two.
+pub const N_AGENTS: usize = 2;
+/// Number of landmarks.
+pub const N_LANDMARKS: usize = 3;
+/// Size of the spoken vocabulary (`dim_c`).
+pub const VOCABULARY: usize = 10;
+/// Discrete actions: 5 movements x 10 symbols.
+pub const N_ACTIONS: usize = 5 * VOCABULARY;
+/// Observation: own velocity (2), landmarks relative (6), goal colour (3), the other's symbol (10).
+pub const OBS_DIM: usize = 2 + 2 * N_LANDMARKS + 3 + VOCABULARY;
+/// The landmarks' colours, which agents see for their goal landmark.
+pub const LANDMARK_COLORS: [[f64; 3]; N_LANDMARKS] =
+    [[0.75, 0.25, 0.25], [0.25, 0.75, 0.25], [0.25, 0.25, 0.75]];
+/// Agent size (the reference's default; agents do not collide here).
+const AGENT_SIZE: f64 = 0.05;
+
+/// Parameters of `simple_reference`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SimpleReferenceConfig {
+    /// Weight of the agent's own term against the team's mean, in [0, 1].
+    pub local_ratio: f64,
+    /// Episode length in steps.
+    pub max_cycles: usize,
+}
+
+impl Default for SimpleReferenceConfig {
+    fn default() -> Self {
+        Self {
+            local_ratio: 0.5,
+            max_cycles: 25,
+        }
+    }
+}
+
+impl SimpleReferenceConfig {
+    pub fn validate(&self) -> Result<(), FieldError> {
+        check_range("local_ratio", self.local_ratio, 0.0, 1.0)?;
+        check_at_least("max_cycles", self.max_cycles, 1)
+    }
+
+    pub fn build(&self) -> SimpleReference {
+        SimpleReference {
+            spec: EnvSpec {
+                name: "simple_reference",
+                n_agents: N_AGENTS,
+                obs_dim: OBS_DIM,
+                state_dim: N_AGENTS * OBS_DIM,
+                n_actions: N_ACTIONS,
+                max_steps: self.max_cycles,
+            },
+            local_ratio: self.local_ratio,
+            world: Particles::new(N_AGENTS, N_LANDMARKS, AGENT_SIZE, false),
+            goals: [0; N_AGENTS],
+            symbols: [None; N_AGENTS],
+            steps: 0,
+        }
+    }
+}
+
+/// One `simple_reference` instance.
+#[derive(Debug, Clone)]
+pub struct SimpleReference {
+    spec: EnvSpec,
+    local_ratio: f64,
+    world: Particles,
+    /// `goals[i]`: the landmark agent i sees, which the other agent must reach.
+    goals: [usize; N_AGENTS],
+    /// The symbol each agent said at the last step (none at reset).
+    symbols: [Option<usize>; N_AGENTS],
+    steps: usize,
+}
+
+impl SimpleReference {
+    /// Places the instance in a given state at step 0, with silent agents.
+    pub fn set_state(
+        &mut self,
+        agent_pos: &[[f64; 2]],
+        agent_vel: &[[f64; 2]],
+        landmark_pos: &[[f64; 2]],
+        goals: [usize; N_AGENTS],
+    ) {
+        self.world.set(agent_pos, agent_vel, landmark_pos);
+        self.goals = goals;
+        self.symbols = [None; N_AGENTS];
+        self.steps = 0;
+    }
+
+    fn write_rewards(&self, rewards: &mut [f64]) {
+        let world = &self.world;
+        // local_i: the other agent's distance to the landmark agent i sees, negated.
+        let local: [f64; N_AGENTS] = std::array::from_fn(|i| {
+            -distance(world.agent_pos[1 - i], world.landmark_pos[self.goals[i]])
+        });
+        // The reference sums from an integer 0, which turns a -0.0 into 0.0.
+        let team = (0.0 + local[0] + local[1]) / N_AGENTS as f64;
+        for (reward, local) in rewards.iter_mut().zip(local) {
+            *reward = team * (1.0 - self.local_ratio) + local * self.local_ratio;
+        }
+    }
+}
+
+impl Env for SimpleReference {
+    fn spec(&self) -> &EnvSpec {
+        &self.spec
+    }
+
+    /// The reference's draw order: both goals first, then positions.
+    fn reset(&mut self, rng: &mut Rng, obs: &mut [f32]) {
+        for goal in &mut self.goals {
+            *goal = rng.below(N_LANDMARKS as u32) as usize;
+        }
+        self.world.randomize(rng);
+        self.symbols = [None; N_AGENTS];
+        self.steps = 0;
+        self.write_obs(obs);
+    }
+
+    fn step(
+        &mut self,
+        actions: &[u32],
+        _rng: &mut Rng,
+        obs: &mut [f32],
+        rewards: &mut [f64],
+    ) -> bool {
+        self.world.step(actions);
+        for (symbol, &action) in self.symbols.iter_mut().zip(actions) {
+            *symbol = Some(action as usize / 5);
+        }
+        self.steps += 1;
+        self.write_obs(obs);
+        self.write_rewards(rewards);
+        self.steps >= self.spec.max_steps
+    }
+
+    fn write_obs(&self, obs: &mut [f32]) {
+        let world = &self.world;
+        for (i, out) in obs.chunks_exact_mut(OBS_DIM).enumerate() {
+            let [px, py] = world.agent_pos[i];
+            let [vx, vy] = world.agent_vel[i];
+            out[0] = vx as f32;
+            out[1] = vy as f32;
+            for (l, &[lx, ly]) in world.landmark_pos.iter().enumerate() {
+                out[2 + 2 * l] = (lx - px) as f32;
+                out[3 + 2 * l] = (ly - py) as f32;
+            }
+            for (k, &c) in LANDMARK_COLORS[self.goals[i]].iter().enumerate() {
+                out[8 + k] = c as f32;
+            }
+            let heard = &mut out[11..];
+            heard.fill(0.0);
+            if let Some(symbol) = self.symbols[1 - i] {
+                heard[symbol] = 1.0;
+            }
+        }
+    }
+
+    fn write_state(&self, joint_obs: &[f32], state: &mut [f32]) {
+        state.copy_from_slice(joint_obs);
+    }
+
+    fn steps(&self) -> usize {
+        self.steps
+    }
+
+    fn snapshot(&self) -> Snapshot {
+        Snapshot::Particles {
+            agent_pos: self.world.agent_pos.clone(),
+            agent_vel: self.world.agent_vel.clone(),
+        }
+    }
+}

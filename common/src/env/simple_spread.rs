@@ -1,0 +1,177 @@
+//! `simple_spread`: N agents cover N landmarks while avoiding each other (`specs/mpe.md`, Farama
+//! `mpe2` `simple_spread_v3`). The team is rewarded by the negative sum over landmarks of the
+//! nearest agent's distance; each agent is penalised by 1 for every other agent it overlaps.
+
+use serde::{Deserialize, Serialize};
+
+use super::config::{check_at_least, check_range};
+use super::mpe::{Particles, distance};
+use super::{Env, EnvSpec, Snapshot};
+use crate::error::FieldError;
+use crate::rng::Rng;
+
+/// Agent radius: two agents collide closer than 0.3.
+pub const AGENT_SIZE: f64 = 0.15;
+/// Discrete actions: no-op, left, right, down, up.
+pub const N_ACTIONS: usize = 5;
+
+/// Parameters of `simple_spread`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SimpleSpreadConfig {
+    /// Number of agents, and of landmarks (the reference's `N`).
+    pub n_agents: usize,
+    /// Weight of the agent's own collision term against the team's coverage term, in [0, 1].
+    pub local_ratio: f64,
+    /// Episode length in steps.
+    pub max_cycles: usize,
+}
+
+impl Default for SimpleSpreadConfig {
+    fn default() -> Self {
+        Self {
+            n_agents: 3,
+            local_ratio: 0.5,
+            max_cycles: 25,
+        }
+    }
+}
+
+impl SimpleSpreadConfig {
+    pub fn validate(&self) -> Result<(), FieldError> {
+        check_at_least("n_agents", self.n_agents, 1)?;
+        check_range("local_ratio", self.local_ratio, 0.0, 1.0)?;
+        check_at_least("max_cycles", self.max_cycles, 1)
+    }
+
+    pub fn build(&self) -> SimpleSpread {
+        let n = self.n_agents;
+        SimpleSpread {
+            spec: EnvSpec {
+                name: "simple_spread",
+                n_agents: n,
+                obs_dim: 6 * n,
+                state_dim: 6 * n * n,
+                n_actions: N_ACTIONS,
+                max_steps: self.max_cycles,
+            },
+            local_ratio: self.local_ratio,
+            world: Particles::new(n, n, AGENT_SIZE, true),
+            steps: 0,
+        }
+    }
+}
+
+/// One `simple_spread` instance.
+#[derive(Debug, Clone)]
+pub struct SimpleSpread {
+    spec: EnvSpec,
+    local_ratio: f64,
+    world: Particles,
+    steps: usize,
+}
+
+impl SimpleSpread {
+    /// Places the instance in a given state at step 0 (slices of `n_agents` entries).
+    pub fn set_state(
+        &mut self,
+        agent_pos: &[[f64; 2]],
+        agent_vel: &[[f64; 2]],
+        landmark_pos: &[[f64; 2]],
+    ) {
+        self.world.set(agent_pos, agent_vel, landmark_pos);
+        self.steps = 0;
+    }
+
+    fn write_rewards(&self, rewards: &mut [f64]) {
+        let world = &self.world;
+        let mut team = 0.0;
+        for &landmark in &world.landmark_pos {
+            let nearest = world
+                .agent_pos
+                .iter()
+                .map(|&agent| distance(agent, landmark))
+                .fold(f64::INFINITY, f64::min);
+            team -= nearest;
+        }
+        let n = world.n_agents();
+        for (i, reward) in rewards.iter_mut().enumerate() {
+            let overlaps = (0..n)
+                .filter(|&j| j != i && world.agents_collide(i, j))
+                .count();
+            // `0.0 - n` as the reference's `0 - 1.0 * ...`: never -0.0.
+            let local = 0.0 - overlaps as f64;
+            *reward = team * (1.0 - self.local_ratio) + local * self.local_ratio;
+        }
+    }
+}
+
+impl Env for SimpleSpread {
+    fn spec(&self) -> &EnvSpec {
+        &self.spec
+    }
+
+    fn reset(&mut self, rng: &mut Rng, obs: &mut [f32]) {
+        self.world.randomize(rng);
+        self.steps = 0;
+        self.write_obs(obs);
+    }
+
+    fn step(
+        &mut self,
+        actions: &[u32],
+        _rng: &mut Rng,
+        obs: &mut [f32],
+        rewards: &mut [f64],
+    ) -> bool {
+        self.world.step(actions);
+        self.steps += 1;
+        self.write_obs(obs);
+        self.write_rewards(rewards);
+        self.steps >= self.spec.max_steps
+    }
+
+    /// Agent i sees `[vel_i, pos_i, landmarks - pos_i, other agents - pos_i, other agents' comm]`;
+    /// agents are silent, so the comm part is zeros.
+    fn write_obs(&self, obs: &mut [f32]) {
+        let world = &self.world;
+        let n = world.n_agents();
+        for (i, out) in obs.chunks_exact_mut(self.spec.obs_dim).enumerate() {
+            let [px, py] = world.agent_pos[i];
+            let [vx, vy] = world.agent_vel[i];
+            out[0] = vx as f32;
+            out[1] = vy as f32;
+            out[2] = px as f32;
+            out[3] = py as f32;
+            let mut k = 4;
+            for &[lx, ly] in &world.landmark_pos {
+                out[k] = (lx - px) as f32;
+                out[k + 1] = (ly - py) as f32;
+                k += 2;
+            }
+            for (j, &[ox, oy]) in world.agent_pos.iter().enumerate() {
+                if j != i {
+                    out[k] = (ox - px) as f32;
+                    out[k + 1] = (oy - py) as f32;
+                    k += 2;
+                }
+            }
+            out[k..k + 2 * (n - 1)].fill(0.0);
+        }
+    }
+
+    fn write_state(&self, joint_obs: &[f32], state: &mut [f32]) {
+        state.copy_from_slice(joint_obs);
+    }
+
+    fn steps(&self) -> usize {
+        self.steps
+    }
+
+    fn snapshot(&self) -> Snapshot {
+        Snapshot::Particles {
+            agent_pos: self.world.agent_pos.clone(),
+            agent_vel: self.world.agent_vel.clone(),
+        }
+    }
+}

@@ -1,0 +1,13 @@
+//! Shared foundation of etmapg: the multi-agent environments that actors step, the seeded random
+//! number generator every component draws from, and the episode replay used to check the
+//! environments against their references.
+//!
+//! Both the actor (which steps the environments) and the learner (which needs their shapes) depend
+//! on this crate; it depends on neither.
+
+pub mod env;
+pub mod error;
+pub mod replay;
+pub mod rng;
+
+pub use error::FieldError;

@@ -1,0 +1,312 @@
+//! Episode replay: runs one episode of an environment from a given state and a given list of
+//! joint actions, recording every observation, reward and physical state. It is what
+//! `etmapg replay` prints and how the environments are checked against their references.
+//!
+//! The input document (JSON) is `{"env", "params", "state", "actions", "seed"}`: `params` takes the
+//! environment's parameters by their config names (omitted ones default), `state` is
+//! environment-specific (`agent_pos`, `agent_vel`, `landmark_pos` and for `simple_reference`
+//! `goals` for the particle environments, `x` for `single_integrator`, `{}` for `matrix_game`),
+//! `actions` holds one list of per-agent actions per step, and the optional `seed` (default 0)
+//! seeds the only random part, the integrators' perturbation. Every invalid input is a
+//! [`FieldError`] naming the offending field.
+
+use serde::{Deserialize, Serialize};
+use serde_json::{Map, Value};
+
+use crate::env::simple_reference::{
+    N_AGENTS as REFERENCE_AGENTS, N_LANDMARKS as REFERENCE_LANDMARKS,
+};
+use crate::env::{Env, EnvConfig, Snapshot};
+use crate::error::{FieldError, from_json_value};
+use crate::rng::Rng;
+
+/// The replay document.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ReplayInput {
+    /// The environment's name.
+    pub env: String,
+    /// The environment's parameters.
+    #[serde(default)]
+    pub params: Map<String, Value>,
+    /// The initial state.
+    pub state: Value,
+    /// `actions[k][i]`: agent i's action at step k.
+    pub actions: Vec<Vec<i64>>,
+    /// Seed of the environment's own randomness.
+    #[serde(default)]
+    pub seed: u64,
+}
+
+/// What a replay prints.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ReplayOutput {
+    /// Every agent's observation of the initial state.
+    pub initial_obs: Vec<Vec<f32>>,
+    /// One record per step.
+    pub steps: Vec<ReplayStep>,
+}
+
+/// The outcome of one step.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ReplayStep {
+    pub obs: Vec<Vec<f32>>,
+    pub rewards: Vec<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub agent_pos: Option<Vec<[f64; 2]>>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub agent_vel: Option<Vec<[f64; 2]>>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub x: Option<Vec<f64>>,
+    pub truncated: bool,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SpreadState {
+    agent_pos: Vec<[f64; 2]>,
+    agent_vel: Option<Vec<[f64; 2]>>,
+    landmark_pos: Vec<[f64; 2]>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ReferenceState {
+    agent_pos: Vec<[f64; 2]>,
+    agent_vel: Option<Vec<[f64; 2]>>,
+    landmark_pos: Vec<[f64; 2]>,
+    goals: Vec<i64>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct IntegratorState {
+    x: Vec<f64>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct NoState {}
+
+/// Parses a replay document and runs it.
+pub fn replay_json(text: &str) -> Result<ReplayOutput, FieldError> {
+    let mut deserializer = serde_json::Deserializer::from_str(text);
+    let input: ReplayInput =
+        serde_path_to_error::deserialize(&mut deserializer).map_err(|err| {
+            let path = err.path().to_string();
+            let inner = err.into_inner();
+            if inner.is_syntax() || inner.is_eof() || path == "." {
+                FieldError::new("", format!("malformed replay document: {inner}"))
+            } else {
+                FieldError::new(path, inner.to_string())
+            }
+        })?;
+    deserializer
+        .end()
+        .map_err(|err| FieldError::new("", format!("malformed replay document: {err}")))?;
+    replay(input)
+}
+
+/// Runs a parsed replay document.
+pub fn replay(input: ReplayInput) -> Result<ReplayOutput, FieldError> {
+    let config = EnvConfig::from_parts(&input.env, input.params).map_err(|err| {
+        if err.field == "name" {
+            FieldError::new("env", err.message)
+        } else {
+            err.under("params")
+        }
+    })?;
+    let mut env = initial_env(&config, input.state).map_err(|err| err.under("state"))?;
+    let spec = env.spec().clone();
+
+    if input.actions.len() > spec.max_steps {
+        return Err(FieldError::new(
+            "actions",
+            format!(
+                "{} steps exceed the episode length ({} steps, params.max_cycles)",
+                input.actions.len(),
+                spec.max_steps
+            ),
+        ));
+    }
+    let mut joint_actions = Vec::with_capacity(input.actions.len());
+    for (k, step_actions) in input.actions.iter().enumerate() {
+        if step_actions.len() != spec.n_agents {
+            return Err(FieldError::new(
+                format!("actions[{k}]"),
+                format!(
+                    "expected {} actions (one per agent), got {}",
+                    spec.n_agents,
+                    step_actions.len()
+                ),
+            ));
+        }
+        for (i, &action) in step_actions.iter().enumerate() {
+            if action < 0 || action >= spec.n_actions as i64 {
+                return Err(FieldError::new(
+                    format!("actions[{k}][{i}]"),
+                    format!("action {action} is out of range 0..{}", spec.n_actions),
+                ));
+            }
+        }
+        joint_actions.push(step_actions.iter().map(|&a| a as u32).collect::<Vec<u32>>());
+    }
+
+    let per_agent = |flat: &[f32]| {
+        flat.chunks_exact(spec.obs_dim)
+            .map(<[f32]>::to_vec)
+            .collect()
+    };
+    let mut obs = vec![0f32; spec.n_agents * spec.obs_dim];
+    let mut rewards = vec![0f64; spec.n_agents];
+    env.write_obs(&mut obs);
+    let initial_obs = per_agent(&obs);
+    let mut rng = Rng::new(input.seed);
+    let mut steps = Vec::with_capacity(joint_actions.len());
+    for (k, actions) in joint_actions.iter().enumerate() {
+        let truncated = env.step(actions, &mut rng, &mut obs, &mut rewards);
+        let (agent_pos, agent_vel, x) = match env.snapshot() {
+            Snapshot::Particles {
+                agent_pos,
+                agent_vel,
+            } => (Some(agent_pos), Some(agent_vel), None),
+            Snapshot::Integrator { x } => (None, None, Some(x)),
+            Snapshot::Stateless => (None, None, None),
+        };
+        let finite = obs.iter().all(|v| v.is_finite())
+            && rewards.iter().all(|v| v.is_finite())
+            && agent_pos
+                .iter()
+                .chain(&agent_vel)
+                .flatten()
+                .flatten()
+                .all(|v| v.is_finite())
+            && x.iter().flatten().all(|v| v.is_finite());
+        if !finite {
+            return Err(FieldError::new(
+                "state",
+                format!(
+                    "the episode becomes non-finite at step {} (agents at the same position?)",
+                    k + 1
+                ),
+            ));
+        }
+        steps.push(ReplayStep {
+            obs: per_agent(&obs),
+            rewards: rewards.clone(),
+            agent_pos,
+            agent_vel,
+            x,
+            truncated,
+        });
+    }
+    Ok(ReplayOutput { initial_obs, steps })
+}
+
+/// An instance of the configured environment placed in the given initial state.
+fn initial_env(config: &EnvConfig, state: Value) -> Result<Box<dyn Env>, FieldError> {
+    match config {
+        EnvConfig::SimpleSpread(c) => {
+            let n_agents = c.n_agents;
+            let s: SpreadState = from_json_value(state)?;
+            let agent_vel = s.agent_vel.unwrap_or_else(|| vec![[0.0; 2]; n_agents]);
+            check_points("agent_pos", &s.agent_pos, n_agents, "agents")?;
+            check_points("agent_vel", &agent_vel, n_agents, "agents")?;
+            check_points("landmark_pos", &s.landmark_pos, n_agents, "landmarks")?;
+            let mut spread = c.build();
+            spread.set_state(&s.agent_pos, &agent_vel, &s.landmark_pos);
+            Ok(Box::new(spread))
+        }
+        EnvConfig::SimpleReference(c) => {
+            let s: ReferenceState = from_json_value(state)?;
+            let agent_vel = s
+                .agent_vel
+                .unwrap_or_else(|| vec![[0.0; 2]; REFERENCE_AGENTS]);
+            check_points("agent_pos", &s.agent_pos, REFERENCE_AGENTS, "agents")?;
+            check_points("agent_vel", &agent_vel, REFERENCE_AGENTS, "agents")?;
+            check_points(
+                "landmark_pos",
+                &s.landmark_pos,
+                REFERENCE_LANDMARKS,
+                "landmarks",
+            )?;
+            if s.goals.len() != REFERENCE_AGENTS {
+                return Err(FieldError::new(
+                    "goals",
+                    format!(
+                        "expected {REFERENCE_AGENTS} goals (one per agent), got {}",
+                        s.goals.len()
+                    ),
+                ));
+            }
+            let mut goals = [0usize; REFERENCE_AGENTS];
+            for (i, &goal) in s.goals.iter().enumerate() {
+                if goal < 0 || goal >= REFERENCE_LANDMARKS as i64 {
+                    return Err(FieldError::new(
+                        format!("goals[{i}]"),
+                        format!("landmark {goal} is out of range 0..{REFERENCE_LANDMARKS}"),
+                    ));
+                }
+                goals[i] = goal as usize;
+            }
+            let mut reference = c.build();
+            reference.set_state(&s.agent_pos, &agent_vel, &s.landmark_pos, goals);
+            Ok(Box::new(reference))
+        }
+        EnvConfig::SingleIntegrator(c) => {
+            let n_agents = c.n_agents;
+            let s: IntegratorState = from_json_value(state)?;
+            if s.x.len() != n_agents {
+                return Err(FieldError::new(
+                    "x",
+                    format!(
+                        "expected {n_agents} values (one per agent), got {}",
+                        s.x.len()
+                    ),
+                ));
+            }
+            if let Some(i) = s.x.iter().position(|v| !v.is_finite()) {
+                return Err(FieldError::new(
+                    format!("x[{i}]"),
+                    "must be a finite number",
+                ));
+            }
+            let mut chain = c.build();
+            chain.set_state(&s.x);
+            Ok(Box::new(chain))
+        }
+        EnvConfig::MatrixGame(c) => {
+            let NoState {} = from_json_value(state)?;
+            let mut game = c.build();
+            game.set_state();
+            Ok(Box::new(game))
+        }
+    }
+}
+
+fn check_points(
+    field: &str,
+    points: &[[f64; 2]],
+    expected: usize,
+    what: &str,
+) -> Result<(), FieldError> {
+    if points.len() != expected {
+        return Err(FieldError::new(
+            field,
+            format!(
+                "expected {expected} points (one per {}), got {}",
+                what.trim_end_matches('s'),
+                points.len()
+            ),
+        ));
+    }
+    for (i, point) in points.iter().enumerate() {
+        if let Some(d) = point.iter().position(|v| !v.is_finite()) {
+            return Err(FieldError::new(
+                format!("{field}[{i}][{d}]"),
+                "must be a finite number",
+            ));
+        }
+    }
+    Ok(())
+}

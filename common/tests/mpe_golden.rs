@@ -1,0 +1,92 @@
+//! The golden values of `specs/mpe.md` §8, produced by Farama `mpe2` 1.1.1, reproduced bit for
+//! bit through the replay path.
+
+use etmapg_common::replay::{ReplayOutput, replay_json};
+use serde_json::json;
+
+fn replay(doc: serde_json::Value) -> ReplayOutput {
+    replay_json(&doc.to_string()).expect("a valid replay document")
+}
+
+#[test]
+fn simple_spread_golden_values() {
+    let out = replay(json!({
+        "env": "simple_spread",
+        "params": {"n_agents": 3, "local_ratio": 0.5, "max_cycles": 25},
+        "state": {"agent_pos": [[0, 0], [0.2, 0.1], [-0.5, 0.5]],
+                  "agent_vel": [[0, 0], [0, 0], [0, 0]],
+                  "landmark_pos": [[0.5, 0.5], [-0.5, -0.5], [0.9, -0.1]]},
+        "actions": [[2, 4, 0], [1, 3, 3]]
+    }));
+    let step1 = &out.steps[0];
+    assert_eq!(
+        step1.agent_pos.as_deref(),
+        Some(&[[0.0, 0.0], [0.2, 0.1], [-0.5, 0.5]][..]),
+        "positions move with the old (zero) velocity"
+    );
+    let vel = step1.agent_vel.as_ref().expect("particle velocities");
+    assert_eq!(vel[0], [-0.18328157299974723, -0.3416407864998736]);
+    assert_eq!(vel[1], [0.6832815729997472, 0.8416407864998736]);
+    assert_eq!(vel[2], [-1.1098298142995028e-179, 1.1098298142995028e-179]);
+    assert_eq!(
+        step1.rewards,
+        [
+            -1.4675588850572996,
+            -1.4675588850572996,
+            -0.9675588850572996
+        ]
+    );
+    assert!(!step1.truncated);
+
+    let step2 = &out.steps[1];
+    assert_eq!(
+        step2.agent_pos.as_ref().expect("positions")[0],
+        [-0.018328157299974723, -0.03416407864998736]
+    );
+    assert_eq!(
+        step2.agent_vel.as_ref().expect("velocities")[0],
+        [-1.3207427527495577, -0.5978713763747788]
+    );
+    assert_eq!(step2.rewards, [-0.8772113767607012; 3]);
+}
+
+#[test]
+fn simple_reference_golden_values() {
+    let out = replay(json!({
+        "env": "simple_reference",
+        "params": {"local_ratio": 0.5, "max_cycles": 25},
+        "state": {"agent_pos": [[0, 0], [0.3, -0.4]],
+                  "agent_vel": [[0, 0], [0, 0]],
+                  "landmark_pos": [[0.5, 0.5], [-0.5, -0.5], [0.9, -0.1]],
+                  "goals": [2, 0]},
+        "actions": [[7, 49], [2, 3]]
+    }));
+    let step1 = &out.steps[0];
+    assert_eq!(
+        step1.agent_vel.as_deref(),
+        Some(&[[0.5, 0.0], [0.0, 0.5]][..])
+    );
+    assert_eq!(step1.rewards, [-0.6798919902340896, -0.6980351842023949]);
+    // Agent 0 sees its velocity, the landmarks relative to it (it has not moved yet), the colour of
+    // L2 and agent 1's symbol 9; agent 1 hears agent 0's symbol 1.
+    let mut heard_9 = [0f32; 10];
+    heard_9[9] = 1.0;
+    let mut expected_obs0 = vec![
+        0.5f32, 0.0, 0.5, 0.5, -0.5, -0.5, 0.9, -0.1, 0.25, 0.25, 0.75,
+    ];
+    expected_obs0.extend_from_slice(&heard_9);
+    assert_eq!(step1.obs[0], expected_obs0);
+    let mut heard_1 = [0f32; 10];
+    heard_1[1] = 1.0;
+    assert_eq!(step1.obs[1][11..], heard_1);
+    assert_eq!(step1.obs[1][8..11], [0.75, 0.25, 0.25]);
+
+    let step2 = &out.steps[1];
+    let pos = step2.agent_pos.as_ref().expect("positions");
+    let vel = step2.agent_vel.as_ref().expect("velocities");
+    assert_eq!(pos[0], [0.05, 0.0]);
+    assert_eq!(vel[0], [0.875, 0.0]);
+    assert_eq!(pos[1], [0.3, -0.35000000000000003]);
+    assert_eq!(vel[1], [0.0, -0.125]);
+    assert_eq!(step2.rewards, [-0.6556703005884215, -0.6670109017652641]);
+}

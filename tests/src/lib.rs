@@ -1,0 +1,1 @@
+//! Integration tests of etmapg live in `tests/`; this crate has no library code of its own.
