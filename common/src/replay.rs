@@ -90,20 +90,27 @@ struct NoState {}
 
 /// Parses a replay document and runs it.
 pub fn replay_json(text: &str) -> Result<ReplayOutput, FieldError> {
+    if !text.trim_start().starts_with('{') {
+        return Err(FieldError::new(
+            "",
+            "the replay document must be a JSON object",
+        ));
+    }
     let mut deserializer = serde_json::Deserializer::from_str(text);
     let input: ReplayInput =
         serde_path_to_error::deserialize(&mut deserializer).map_err(|err| {
             let path = err.path().to_string();
+            let field = if path == "." { String::new() } else { path };
             let inner = err.into_inner();
-            if inner.is_syntax() || inner.is_eof() || path == "." {
-                FieldError::new("", format!("malformed replay document: {inner}"))
+            if inner.is_syntax() || inner.is_eof() {
+                FieldError::new(field, format!("malformed JSON: {inner}"))
             } else {
-                FieldError::new(path, inner.to_string())
+                FieldError::new(field, inner.to_string())
             }
         })?;
     deserializer
         .end()
-        .map_err(|err| FieldError::new("", format!("malformed replay document: {err}")))?;
+        .map_err(|err| FieldError::new("", format!("malformed JSON: {err}")))?;
     replay(input)
 }
 

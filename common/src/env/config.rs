@@ -130,6 +130,17 @@ pub(crate) fn check_range(field: &str, value: f64, low: f64, high: f64) -> Resul
     Ok(())
 }
 
+/// Checks that `value` is a finite number above 0 and at most `high`.
+pub(crate) fn check_positive(field: &str, value: f64, high: f64) -> Result<(), FieldError> {
+    if !value.is_finite() || value <= 0.0 || value > high {
+        return Err(FieldError::new(
+            field,
+            format!("must be in (0, {high}], got {value}"),
+        ));
+    }
+    Ok(())
+}
+
 /// Checks that `value` is at least `low`.
 pub(crate) fn check_at_least(field: &str, value: usize, low: usize) -> Result<(), FieldError> {
     if value < low {

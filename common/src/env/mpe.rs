@@ -44,9 +44,15 @@ pub fn logaddexp0(y: f64) -> f64 {
 /// Euclidean distance as the reference computes it: `sqrt(sum(square(a - b)))`.
 #[inline]
 pub fn distance(a: [f64; 2], b: [f64; 2]) -> f64 {
+    squared_distance(a, b).sqrt()
+}
+
+/// `sum(square(a - b))` in the reference's order.
+#[inline]
+pub fn squared_distance(a: [f64; 2], b: [f64; 2]) -> f64 {
     let dx = a[0] - b[0];
     let dy = a[1] - b[1];
-    (dx * dx + dy * dy).sqrt()
+    dx * dx + dy * dy
 }
 
 /// The force of a discrete movement index: 0 no-op, 1 left, 2 right, 3 down, 4 up, times the
@@ -141,10 +147,21 @@ impl Particles {
         self.pair_dist[a * (2 * n - a - 1) / 2 + (b - a - 1)]
     }
 
-    /// Whether agents `a != b` overlap (strictly closer than the sum of their sizes).
-    #[inline]
-    pub fn agents_collide(&self, a: usize, b: usize) -> bool {
-        self.pair_distance(a, b) < self.agent_size + self.agent_size
+    /// Adds to `overlaps[i]` the number of other agents agent i overlaps (strictly closer than
+    /// the sum of their sizes), visiting every pair once.
+    pub fn count_overlaps(&self, overlaps: &mut [u32]) {
+        let dist_min = self.agent_size + self.agent_size;
+        let n = self.n_agents();
+        let mut pair = 0;
+        for a in 0..n {
+            for b in a + 1..n {
+                if self.pair_dist[pair] < dist_min {
+                    overlaps[a] += 1;
+                    overlaps[b] += 1;
+                }
+                pair += 1;
+            }
+        }
     }
 
     /// One world step: action forces from each action's movement index (`action % 5`), contact

@@ -5,7 +5,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::config::{check_at_least, check_range};
-use super::mpe::{Particles, distance};
+use super::mpe::{Particles, squared_distance};
 use super::{Env, EnvSpec, Snapshot};
 use crate::error::FieldError;
 use crate::rng::Rng;
@@ -57,6 +57,7 @@ impl SimpleSpreadConfig {
             },
             local_ratio: self.local_ratio,
             world: Particles::new(n, n, AGENT_SIZE, true),
+            overlaps: vec![0; n],
             steps: 0,
         }
     }
@@ -68,6 +69,8 @@ pub struct SimpleSpread {
     spec: EnvSpec,
     local_ratio: f64,
     world: Particles,
+    /// Scratch: how many other agents each agent overlaps.
+    overlaps: Vec<u32>,
     steps: usize,
 }
 
@@ -83,24 +86,24 @@ impl SimpleSpread {
         self.steps = 0;
     }
 
-    fn write_rewards(&self, rewards: &mut [f64]) {
+    fn write_rewards(&mut self, rewards: &mut [f64]) {
         let world = &self.world;
         let mut team = 0.0;
         for &landmark in &world.landmark_pos {
-            let nearest = world
+            // sqrt is correctly rounded and monotonic, so the square root of the smallest squared
+            // distance is bit for bit the reference's smallest distance, at one root per landmark.
+            let nearest_sq = world
                 .agent_pos
                 .iter()
-                .map(|&agent| distance(agent, landmark))
+                .map(|&agent| squared_distance(agent, landmark))
                 .fold(f64::INFINITY, f64::min);
-            team -= nearest;
+            team -= nearest_sq.sqrt();
         }
-        let n = world.n_agents();
-        for (i, reward) in rewards.iter_mut().enumerate() {
-            let overlaps = (0..n)
-                .filter(|&j| j != i && world.agents_collide(i, j))
-                .count();
+        self.overlaps.fill(0);
+        world.count_overlaps(&mut self.overlaps);
+        for (reward, &overlaps) in rewards.iter_mut().zip(&self.overlaps) {
             // `0.0 - n` as the reference's `0 - 1.0 * ...`: never -0.0.
-            let local = 0.0 - overlaps as f64;
+            let local = 0.0 - f64::from(overlaps);
             *reward = team * (1.0 - self.local_ratio) + local * self.local_ratio;
         }
     }

@@ -4,7 +4,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::config::{check_at_least, check_range};
+use super::config::{check_at_least, check_positive, check_range};
 use super::{Env, EnvSpec, Snapshot};
 use crate::error::FieldError;
 use crate::rng::Rng;
@@ -57,10 +57,10 @@ impl Default for SingleIntegratorConfig {
 impl SingleIntegratorConfig {
     pub fn validate(&self) -> Result<(), FieldError> {
         check_at_least("n_agents", self.n_agents, 1)?;
-        check_range("ts", self.ts, f64::MIN_POSITIVE, 1e3)?;
+        check_positive("ts", self.ts, 1e3)?;
         check_range("c", self.c, -1e3, 1e3)?;
         check_range("w", self.w, 0.0, 1e6)?;
-        check_range("x0", self.x0, f64::MIN_POSITIVE, 1e6)?;
+        check_positive("x0", self.x0, 1e6)?;
         check_range("d", self.d, 0.0, 1e6)?;
         check_range("beta", self.beta, 0.0, 1e6)?;
         check_range("local_ratio", self.local_ratio, 0.0, 1.0)?;

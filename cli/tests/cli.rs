@@ -1,0 +1,239 @@
+//! The `etmapg` binary as a user runs it: `replay` on files and standard input, its refusals of
+//! bad input, and `bench env`'s report.
+
+use std::io::Write;
+use std::process::{Command, Output, Stdio};
+
+use serde_json::{Value, json};
+
+fn etmapg(args: &[&str], stdin: Option<&str>) -> Output {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_etmapg"))
+        .args(args)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("the etmapg binary starts");
+    if let Some(text) = stdin {
+        child
+            .stdin
+            .take()
+            .expect("piped stdin")
+            .write_all(text.as_bytes())
+            .expect("stdin accepts the document");
+    }
+    drop(child.stdin.take());
+    child.wait_with_output().expect("etmapg finishes")
+}
+
+fn spread_doc() -> Value {
+    json!({"env": "simple_spread", "params": {"n_agents": 3, "local_ratio": 0.5, "max_cycles": 25},
+           "state": {"agent_pos": [[0, 0], [0.2, 0.1], [-0.5, 0.5]], "agent_vel": [[0, 0], [0, 0], [0, 0]],
+                     "landmark_pos": [[0.5, 0.5], [-0.5, -0.5], [0.9, -0.1]]},
+           "actions": [[2, 4, 0], [1, 3, 3]]})
+}
+
+/// Runs a replay that must fail; returns its one-line error message.
+fn refused(doc: &str) -> String {
+    let out = etmapg(&["replay", "-"], Some(doc));
+    assert!(!out.status.success(), "bad input is refused: {doc}");
+    assert!(out.stdout.is_empty(), "nothing on stdout for bad input");
+    let stderr = String::from_utf8(out.stderr).expect("utf-8 message");
+    assert_eq!(
+        stderr.trim_end().lines().count(),
+        1,
+        "one message: {stderr}"
+    );
+    stderr
+}
+
+fn with(mut doc: Value, pointer: &str, value: Value) -> String {
+    *doc.pointer_mut(pointer)
+        .expect("the pointer exists in the document") = value;
+    doc.to_string()
+}
+
+#[test]
+fn replay_prints_the_golden_episode_with_exactly_round_tripping_floats() {
+    let dir = std::env::temp_dir().join(format!("etmapg-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let file = dir.join("spread.json");
+    std::fs::write(&file, spread_doc().to_string()).expect("write the document");
+    let from_file = etmapg(&["replay", file.to_str().expect("utf-8 path")], None);
+    assert!(
+        from_file.status.success(),
+        "{}",
+        String::from_utf8_lossy(&from_file.stderr)
+    );
+    let from_stdin = etmapg(&["replay", "-"], Some(&spread_doc().to_string()));
+    assert_eq!(from_file.stdout, from_stdin.stdout);
+
+    let text = String::from_utf8(from_file.stdout).expect("utf-8 JSON");
+    assert_eq!(text.lines().count(), 1, "one JSON document");
+    let out: Value = serde_json::from_str(&text).expect("stdout is JSON");
+    // mpe.md §8 golden values, compared after a round trip through the printed text.
+    assert_eq!(
+        out["steps"][0]["rewards"],
+        json!([
+            -1.4675588850572996,
+            -1.4675588850572996,
+            -0.9675588850572996
+        ])
+    );
+    assert_eq!(
+        out["steps"][0]["agent_vel"][2],
+        json!([-1.1098298142995028e-179, 1.1098298142995028e-179])
+    );
+    assert_eq!(
+        out["steps"][1]["agent_pos"][0],
+        json!([-0.018328157299974723, -0.03416407864998736])
+    );
+    assert_eq!(out["steps"][1]["truncated"], json!(false));
+    // Observations are float32 printed in their shortest form: 0.2 - 0.0 is printed "0.2" and parses
+    // back to the same float32.
+    assert_eq!(out["initial_obs"][1][2], json!(0.2));
+    assert_eq!(out["initial_obs"][0].as_array().map(Vec::len), Some(18));
+    std::fs::remove_dir_all(dir).ok();
+}
+
+#[test]
+fn replay_of_the_other_environments() {
+    let chain = json!({"env": "single_integrator", "params": {"w": 0.0, "c": 0.5},
+                       "state": {"x": [10, 4]}, "actions": [[0, 7]]});
+    let out = etmapg(&["replay", "-"], Some(&chain.to_string()));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let out: Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    // By hand: x0' = 10 - 1 = 9, x1' = 4 + 0.1 * (1 + 0.5 * 6) = 4.4 (see single_integrator's tests).
+    let x = &out["steps"][0]["x"];
+    assert_eq!(x[0], json!(9.0));
+    assert!((x[1].as_f64().expect("number") - 4.4).abs() < 1e-12);
+    assert!(out["steps"][0].get("agent_pos").is_none());
+
+    let game = json!({"env": "matrix_game", "params": {"max_cycles": 2}, "state": {}, "actions": [[0, 2], [1, 1]]});
+    let out = etmapg(&["replay", "-"], Some(&game.to_string()));
+    let out: Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    assert_eq!(out["steps"][0]["rewards"], json!([10.0, 10.0]));
+    assert_eq!(out["steps"][1]["rewards"], json!([2.0, 2.0]));
+    assert_eq!(out["steps"][1]["truncated"], json!(true));
+}
+
+#[test]
+fn replay_refuses_bad_input_naming_the_field() {
+    let doc = spread_doc();
+    let cases = [
+        (with(doc.clone(), "/env", json!("simple_sprad")), "env"),
+        (
+            with(doc.clone(), "/params/local_ratio", json!(1.5)),
+            "params.local_ratio",
+        ),
+        (
+            with(doc.clone(), "/state/agent_pos", json!([[0, 0], [0.2, 0.1]])),
+            "state.agent_pos",
+        ),
+        (with(doc.clone(), "/actions/1", json!([1, 3])), "actions[1]"),
+        (with(doc.clone(), "/actions/1/2", json!(5)), "actions[1][2]"),
+        (
+            with(doc.clone(), "/actions/0/0", json!(-1)),
+            "actions[0][0]",
+        ),
+        (
+            with(doc.clone(), "/actions", json!(vec![[0, 0, 0]; 26])),
+            "actions",
+        ),
+        (
+            with(doc.clone(), "/state/landmark_pos/1/0", json!("x")),
+            "state.landmark_pos[1][0]",
+        ),
+        (
+            doc.to_string().replace("0.9", "1e999"),
+            "state.landmark_pos[2][0]: malformed JSON: number out of range",
+        ),
+        (
+            doc.to_string().replace("\"agent_vel\"", "\"agent_speed\""),
+            "agent_speed",
+        ),
+        (doc.to_string()[..40].to_string(), "malformed"),
+    ];
+    for (input, field) in cases {
+        let message = refused(&input);
+        assert!(
+            message.contains(field),
+            "the message names `{field}`: {message}"
+        );
+    }
+    // An unknown parameter is named with its place.
+    let mut unknown = spread_doc();
+    unknown["params"]["n_agent"] = json!(3);
+    let message = refused(&unknown.to_string());
+    assert!(
+        message.contains("params") && message.contains("n_agent"),
+        "{message}"
+    );
+}
+
+#[test]
+fn bench_env_reports_its_rates_as_the_last_line() {
+    let out = etmapg(
+        &[
+            "bench",
+            "env",
+            "--env",
+            "simple_spread",
+            "--envs",
+            "8",
+            "--seconds",
+            "0.2",
+        ],
+        None,
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8(out.stdout).expect("utf-8");
+    let report: Value =
+        serde_json::from_str(text.lines().last().expect("a last line")).expect("JSON");
+    let env_rate = report["env_steps_per_s"].as_f64().expect("env_steps_per_s");
+    let agent_rate = report["agent_steps_per_s"]
+        .as_f64()
+        .expect("agent_steps_per_s");
+    assert!(env_rate > 0.0);
+    assert!(
+        (agent_rate / env_rate - 3.0).abs() < 1e-9,
+        "3 agents per env step"
+    );
+    let steps = report["env_steps"].as_f64().expect("env_steps");
+    let seconds = report["seconds"].as_f64().expect("seconds");
+    assert!((steps / seconds - env_rate).abs() / env_rate < 1e-9);
+    assert_eq!(steps % 8.0, 0.0, "whole vectorised steps of 8 instances");
+
+    let out = etmapg(
+        &[
+            "bench",
+            "env",
+            "--env",
+            "simple_spread",
+            "--param",
+            "n_agents=5",
+            "--envs",
+            "4",
+            "--threads",
+            "2",
+            "--seconds",
+            "0.1",
+        ],
+        None,
+    );
+    let report: Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    assert_eq!(report["n_agents"], json!(5));
+    assert_eq!(report["threads"], json!(2));
+
+    let out = etmapg(&["bench", "env", "--env", "nope", "--seconds", "0.1"], None);
+    assert!(!out.status.success() && out.stdout.is_empty());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--env"));
+}

@@ -1,0 +1,65 @@
+"""Environment stepping speed of etmapg against the reference mpe2, measured side by side.
+
+Runs `etmapg bench env` (release build) and `scripts/bench_mpe2.py` one after the other on the
+same machine with the same environments and prints a Markdown table with the ratio, for
+docs/BENCHMARKS.md. Every number in the table is one that those two commands printed.
+
+Prerequisites:  cargo build --release -p etmapg;  pip install mpe2==1.1.1
+Run (from the repository root):  python3 scripts/bench_envs.py --seconds 10
+"""
+
+import argparse
+import json
+import platform
+import subprocess
+import sys
+
+ETMAPG = "target/release/etmapg"
+
+
+def last_json_line(cmd):
+    print("$ " + " ".join(cmd), file=sys.stderr)
+    out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=10.0)
+    parser.add_argument("--envs", type=int, default=64, help="etmapg instances per run")
+    args = parser.parse_args()
+    seconds = str(args.seconds)
+
+    rows = []
+    for env in ["simple_spread", "simple_reference"]:
+        peer = last_json_line([sys.executable, "scripts/bench_mpe2.py", "--env", env, "--seconds", seconds])
+        for threads in [1, 2]:
+            ours = last_json_line([ETMAPG, "bench", "env", "--env", env, "--envs", str(args.envs),
+                                   "--threads", str(threads), "--seconds", seconds])
+            rows.append((env, ours, threads, peer))
+    for env in ["single_integrator", "matrix_game"]:
+        ours = last_json_line([ETMAPG, "bench", "env", "--env", env, "--envs", str(args.envs),
+                               "--threads", "1", "--seconds", seconds])
+        rows.append((env, ours, 1, None))
+
+    cpu = "unknown CPU"
+    try:
+        with open("/proc/cpuinfo") as f:
+            cpu = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    print(f"Machine: {cpu}, {platform.machine()}, Linux {platform.release()}, Python {platform.python_version()}.")
+    print(f"Command: `python3 scripts/bench_envs.py --seconds {args.seconds} --envs {args.envs}`")
+    print()
+    print("| environment | agents | etmapg threads | etmapg env steps/s | etmapg agent steps/s "
+          "| mpe2 env steps/s (1 thread) | ratio |")
+    print("|---|---|---|---|---|---|---|")
+    for env, ours, threads, peer in rows:
+        peer_rate = f"{peer['env_steps_per_s']:,.0f}" if peer else "-"
+        ratio = f"{ours['env_steps_per_s'] / peer['env_steps_per_s']:,.0f}x" if peer else "-"
+        print(f"| {env} | {ours['n_agents']} | {threads} | {ours['env_steps_per_s']:,.0f} "
+              f"| {ours['agent_steps_per_s']:,.0f} | {peer_rate} | {ratio} |")
+
+
+if __name__ == "__main__":
+    main()
