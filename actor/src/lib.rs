@@ -1,7 +1,7 @@
-//! The rollout actor of etmapg: it steps vectorised environments from `etmapg-common`, evaluates
-//! the trigger heads locally, asks the policy server for actions only for triggered agents and
-//! streams trajectories to the learner.
-//!
-//! The rollout worker arrives with the learning and distributed issues of the tracker.
+//! The rollout actor of etmapg: it steps vectorised environments, evaluates every agent's trigger
+//! locally with the trigger-path weights it pulled, asks the policy server for actions only for
+//! the agents whose trigger fired, and records the rollout the learner trains on.
 
-pub use etmapg_common as common;
+pub mod worker;
+
+pub use worker::RolloutWorker;

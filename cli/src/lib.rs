@@ -4,3 +4,4 @@
 
 pub mod bench;
 pub mod params;
+pub mod train;

@@ -1,6 +1,7 @@
 //! The `etmapg` binary: parses the command line and hands over to the library.
 
 use std::io::Read;
+use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
 
@@ -8,6 +9,8 @@ use anyhow::Context;
 use clap::{Parser, Subcommand};
 use etmapg::bench::bench_env;
 use etmapg::params::parse_params;
+use etmapg::train::{ProgressBarReport, train};
+use etmapg_common::config::ExperimentConfig;
 use etmapg_common::env::EnvConfig;
 use etmapg_common::replay::replay_json;
 
@@ -25,6 +28,17 @@ enum Command {
     Replay {
         /// The replay document (JSON), or `-` for standard input.
         file: String,
+    },
+    /// Train a config in-process (learner, policy server and actor in one process).
+    Train {
+        /// The experiment config (TOML).
+        config: PathBuf,
+        /// Override a config key, KEY=VALUE with a dotted key (repeatable), e.g. `--set train.seed=3`.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        overrides: Vec<String>,
+        /// The run directory (default: runs/ENV__MODE__ALGO__sSEED__UNIXTIME).
+        #[arg(long)]
+        out: Option<PathBuf>,
     },
     /// Measure speed.
     Bench {
@@ -61,6 +75,12 @@ enum BenchTarget {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        // candle's per-operation thread fan-out costs more than it saves on this project's small
+        // tensors (docs/BENCHMARKS.md); one thread unless the user says otherwise. No other
+        // thread exists yet, so changing the environment is sound.
+        unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
+    }
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(err) => {
@@ -84,6 +104,30 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             };
             let output = replay_json(&text)?;
             println!("{}", serde_json::to_string(&output)?);
+        }
+        Command::Train {
+            config,
+            overrides,
+            out,
+        } => {
+            let text = std::fs::read_to_string(&config)
+                .with_context(|| format!("cannot read {}", config.display()))?;
+            let config = ExperimentConfig::load(&text, &overrides)
+                .map_err(|err| anyhow::anyhow!("{}: {err}", config.display()))?;
+            let out = out.unwrap_or_else(|| default_run_dir(&config));
+            eprintln!("training into {}", out.display());
+            let mut progress =
+                ProgressBarReport::new(config.num_updates() * config.batch_env_steps() as u64);
+            let summary = train(&config, &out, &mut progress)?;
+            eprintln!(
+                "done: eval return {:.3} +- {:.3}, trigger rate {:.3}, {:.0} env steps/s; results in {}",
+                summary.eval_return_mean,
+                summary.eval_return_std,
+                summary.eval_trigger_rate,
+                summary.env_steps_per_s,
+                out.display()
+            );
+            println!("{}", serde_json::to_string(&summary)?);
         }
         Command::Bench {
             target:
@@ -120,4 +164,18 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+/// `runs/{env}__{mode}__{algo}__s{seed}__{unix time}`.
+fn default_run_dir(config: &ExperimentConfig) -> PathBuf {
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
+    let mode = format!("{:?}", config.trigger.mode).to_lowercase();
+    let algo = format!("{:?}", config.algo.name).to_lowercase();
+    PathBuf::from("runs").join(format!(
+        "{}__{mode}__{algo}__s{}__{now}",
+        config.env.name(),
+        config.train.seed
+    ))
 }

@@ -5,9 +5,14 @@
 //! Both the actor (which steps the environments) and the learner (which needs their shapes) depend
 //! on this crate; it depends on neither.
 
+pub mod config;
 pub mod env;
 pub mod error;
+pub mod model;
+pub mod plot;
+pub mod policy;
 pub mod replay;
 pub mod rng;
+pub mod trajectory;
 
 pub use error::FieldError;

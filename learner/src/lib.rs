@@ -1,7 +1,14 @@
-//! The learner process of etmapg: the policy server that samples actions for triggered agents,
-//! the PPO / A2C updates with the trigger penalty, the experiment queue and the gRPC services.
-//!
-//! It builds on `etmapg-common`; the learning and distributed pieces arrive with the learning and
-//! distributed issues of the tracker.
+//! The learner side of etmapg: the policy server that samples actions for triggered agents, the
+//! PPO / A2C updates with the trigger penalty (`algo`), and the learner that turns rollouts into
+//! new, versioned weights.
 
-pub use etmapg_common as common;
+pub mod algo;
+pub mod checkpoint;
+pub mod learner;
+pub mod optim;
+pub mod policy_server;
+pub mod run_output;
+pub mod value_norm;
+
+pub use learner::{Learner, UpdateStats};
+pub use policy_server::PolicyServer;

@@ -1,0 +1,347 @@
+//! The rollout worker: event-triggered execution of `specs/algorithm.md` §1 over a vectorised
+//! environment. Each agent keeps its held action, the observation of its last event and the steps
+//! since; at every step the trigger decides (always, a learned head, or a threshold on the error),
+//! the triggered agents of all instances go to the policy server in one request, the others
+//! re-apply their held action, and everything the learner needs is recorded.
+
+use anyhow::Context;
+use candle::{Device, Tensor};
+use etmapg_common::config::{ExperimentConfig, TriggerMode};
+use etmapg_common::env::{EnvSpec, VecEnvironment, make_vec_env};
+use etmapg_common::model::sample::bernoulli_logit;
+use etmapg_common::model::{ModelSpec, PolicyModel, Weights};
+use etmapg_common::policy::{ActRequest, PolicyClient};
+use etmapg_common::rng::Rng;
+use etmapg_common::trajectory::{AgentsState, EpisodeStats, Rollout};
+
+/// One actor's environments and the trigger state of their agents.
+pub struct RolloutWorker {
+    envs: Box<dyn VecEnvironment>,
+    env_spec: EnvSpec,
+    model: PolicyModel,
+    policy_version: u64,
+    mode: TriggerMode,
+    penalty: f32,
+    threshold: f32,
+    rng: Rng,
+    /// Per agent (`[env][agent]`): the held action, the observation at its last event, and the
+    /// steps since that event.
+    held: Vec<Option<u32>>,
+    event_obs: Vec<f32>,
+    since_event: Vec<u32>,
+    /// AET: the observation behind every board entry.
+    board_obs: Vec<f32>,
+    /// Per instance: steps into the episode, events in it.
+    episode_step: Vec<u32>,
+    episode_events: Vec<u32>,
+    /// Per agent: the episode's sums of environment and penalised reward.
+    env_return: Vec<f64>,
+    penalised_return: Vec<f64>,
+    request: ActRequest,
+    actions: Vec<u32>,
+}
+
+impl RolloutWorker {
+    /// A worker over `num_envs` fresh instances, seeded from `seed`; the model starts with the
+    /// weights of `PolicyModel::new(spec, model_seed)` until weights are pulled.
+    pub fn new(config: &ExperimentConfig, num_envs: usize, seed: u64) -> anyhow::Result<Self> {
+        let envs = make_vec_env(&config.env, num_envs, Rng::stream(seed, 1).next_u64())
+            .map_err(|err| anyhow::anyhow!("{}", err.under("env")))?;
+        let env_spec = envs.spec().clone();
+        let spec = ModelSpec::new(config, &env_spec);
+        let model =
+            PolicyModel::new(spec, config.train.seed).context("building the trigger-path model")?;
+        let agents = num_envs * env_spec.n_agents;
+        let obs_len = agents * env_spec.obs_dim;
+        Ok(Self {
+            mode: config.trigger.mode,
+            penalty: config.trigger.penalty.unwrap_or(0.0) as f32,
+            threshold: config.trigger.threshold.unwrap_or(0.0) as f32,
+            rng: Rng::stream(seed, 2),
+            held: vec![None; agents],
+            event_obs: vec![0.0; obs_len],
+            since_event: vec![0; agents],
+            board_obs: if config.trigger.mode == TriggerMode::Attention {
+                vec![0.0; obs_len]
+            } else {
+                Vec::new()
+            },
+            episode_step: vec![0; num_envs],
+            episode_events: vec![0; num_envs],
+            env_return: vec![0.0; agents],
+            penalised_return: vec![0.0; agents],
+            request: ActRequest::default(),
+            actions: vec![0; agents],
+            envs,
+            env_spec,
+            model,
+            policy_version: 0,
+        })
+    }
+
+    pub fn env_spec(&self) -> &EnvSpec {
+        &self.env_spec
+    }
+
+    pub fn num_envs(&self) -> usize {
+        self.envs.num_envs()
+    }
+
+    /// The version of the trigger-path weights in use.
+    pub fn policy_version(&self) -> u64 {
+        self.policy_version
+    }
+
+    /// Installs pulled weights (the trigger path suffices) of `version`.
+    pub fn set_weights(&mut self, version: u64, weights: &Weights) -> anyhow::Result<()> {
+        self.model
+            .load_weights(weights)
+            .context("installing pulled weights")?;
+        self.policy_version = version;
+        Ok(())
+    }
+
+    /// Steps every instance `steps` times, asking `policy` for the actions of triggered agents.
+    pub fn collect(
+        &mut self,
+        steps: usize,
+        policy: &mut dyn PolicyClient,
+    ) -> anyhow::Result<Rollout> {
+        let EnvSpec {
+            n_agents, obs_dim, ..
+        } = self.env_spec;
+        let num_envs = self.envs.num_envs();
+        let agents = num_envs * n_agents;
+        let mut rollout = Rollout {
+            steps,
+            num_envs,
+            n_agents,
+            obs_dim,
+            ..Rollout::default()
+        };
+        let samples = steps * agents;
+        rollout.obs.reserve(samples * obs_dim);
+        rollout.event_obs.reserve(samples * obs_dim);
+        let mut event = vec![false; agents];
+        let mut trigger_logp = vec![0f32; agents];
+        let mut action_logp = vec![0f32; agents];
+        for t in 0..steps {
+            let obs = self.envs.obs().to_vec();
+            let forced: Vec<bool> = (0..agents)
+                .map(|a| self.episode_step[a / n_agents] == 0)
+                .collect();
+            for a in 0..agents {
+                if forced[a] {
+                    self.event_obs[a * obs_dim..(a + 1) * obs_dim]
+                        .copy_from_slice(&obs[a * obs_dim..(a + 1) * obs_dim]);
+                }
+            }
+            self.decide_triggers(&obs, &forced, &mut event, &mut trigger_logp)?;
+
+            rollout.obs.extend_from_slice(&obs);
+            rollout.event_obs.extend_from_slice(&self.event_obs);
+            rollout.held.extend_from_slice(&self.held);
+            rollout.since_event.extend_from_slice(&self.since_event);
+            rollout.event.extend_from_slice(&event);
+            rollout.forced.extend_from_slice(&forced);
+            rollout.trigger_logp.extend_from_slice(&trigger_logp);
+
+            self.request.clear();
+            for a in (0..agents).filter(|&a| event[a]) {
+                self.request.envs.push((a / n_agents) as u32);
+                self.request.agents.push((a % n_agents) as u32);
+                self.request
+                    .obs
+                    .extend_from_slice(&obs[a * obs_dim..(a + 1) * obs_dim]);
+            }
+            action_logp.fill(0.0);
+            let mut version = self.policy_version;
+            if !self.request.is_empty() {
+                let response = policy
+                    .act(&self.request)
+                    .context("asking the policy server for actions")?;
+                anyhow::ensure!(
+                    response.actions.len() == self.request.len()
+                        && response.logps.len() == self.request.len(),
+                    "the policy server answered {} actions for {} agents",
+                    response.actions.len(),
+                    self.request.len()
+                );
+                rollout.act_requests += 1;
+                version = response.policy_version;
+                for (entry, (&action, &logp)) in
+                    response.actions.iter().zip(&response.logps).enumerate()
+                {
+                    let a = self.request.envs[entry] as usize * n_agents
+                        + self.request.agents[entry] as usize;
+                    anyhow::ensure!(
+                        (action as usize) < self.env_spec.n_actions,
+                        "action {action} out of range"
+                    );
+                    self.held[a] = Some(action);
+                    action_logp[a] = logp;
+                    if !self.board_obs.is_empty() {
+                        self.board_obs[a * obs_dim..(a + 1) * obs_dim]
+                            .copy_from_slice(&obs[a * obs_dim..(a + 1) * obs_dim]);
+                    }
+                }
+            }
+            for (applied, held) in self.actions.iter_mut().zip(&self.held) {
+                *applied =
+                    held.expect("every agent has acted by the end of its episode's first step");
+            }
+            rollout.action.extend_from_slice(&self.actions);
+            rollout.action_logp.extend_from_slice(&action_logp);
+            rollout.board_obs.extend_from_slice(&self.board_obs);
+            rollout.policy_version.push(version);
+
+            self.envs.step(&self.actions);
+            self.record_step(t, &obs, &event, &forced, &mut rollout);
+        }
+        rollout.next = AgentsState {
+            step: steps,
+            env: 0,
+            obs: self.envs.obs().to_vec(),
+            held: self.held.clone(),
+            since_event: self.since_event.clone(),
+        };
+        Ok(rollout)
+    }
+
+    /// Sets `event` (and the trigger log-probabilities) for every agent.
+    fn decide_triggers(
+        &mut self,
+        obs: &[f32],
+        forced: &[bool],
+        event: &mut [bool],
+        trigger_logp: &mut [f32],
+    ) -> anyhow::Result<()> {
+        let obs_dim = self.env_spec.obs_dim;
+        trigger_logp.fill(0.0);
+        match self.mode {
+            TriggerMode::Always => event.fill(true),
+            TriggerMode::Threshold => {
+                for (a, e) in event.iter_mut().enumerate() {
+                    let range = a * obs_dim..(a + 1) * obs_dim;
+                    let error: f32 = obs[range.clone()]
+                        .iter()
+                        .zip(&self.event_obs[range])
+                        .map(|(o, p)| (o - p) * (o - p))
+                        .sum::<f32>()
+                        .sqrt();
+                    *e = forced[a] || error > self.threshold;
+                }
+            }
+            TriggerMode::Learned | TriggerMode::Attention => {
+                let logits = self.trigger_logits(obs)?;
+                for (a, e) in event.iter_mut().enumerate() {
+                    if forced[a] {
+                        *e = true;
+                    } else {
+                        let (fired, logp) = bernoulli_logit(logits[a], &mut self.rng);
+                        *e = fired;
+                        trigger_logp[a] = logp;
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The trigger head's logits for every agent, in one batched forward pass.
+    fn trigger_logits(&self, obs: &[f32]) -> anyhow::Result<Vec<f32>> {
+        let spec = self.model.spec();
+        let (n_agents, obs_dim) = (self.env_spec.n_agents, self.env_spec.obs_dim);
+        let agents = self.held.len();
+        let mut actor_in = Vec::with_capacity(agents * spec.actor_in());
+        let mut trigger_in = Vec::with_capacity(agents * spec.trigger_in());
+        for a in 0..agents {
+            let range = a * obs_dim..(a + 1) * obs_dim;
+            spec.push_actor_input(&mut actor_in, &obs[range.clone()], a % n_agents);
+            spec.push_trigger_input(
+                &mut trigger_in,
+                &obs[range.clone()],
+                &self.event_obs[range],
+                self.held[a],
+                self.since_event[a],
+            );
+        }
+        let actor_in = Tensor::from_vec(actor_in, (agents, spec.actor_in()), &Device::Cpu)?;
+        let trigger_in = Tensor::from_vec(trigger_in, (agents, spec.trigger_in()), &Device::Cpu)?;
+        let features = self.model.encode(&actor_in)?;
+        Ok(self
+            .model
+            .trigger_logits(&features, &trigger_in)?
+            .to_vec1::<f32>()?)
+    }
+
+    /// Books the step's rewards and advances every agent's trigger state and episode.
+    fn record_step(
+        &mut self,
+        t: usize,
+        obs: &[f32],
+        event: &[bool],
+        forced: &[bool],
+        rollout: &mut Rollout,
+    ) {
+        let EnvSpec {
+            n_agents, obs_dim, ..
+        } = self.env_spec;
+        let penalised_mode = self.mode.penalised();
+        for (a, &reward) in self.envs.rewards().iter().enumerate() {
+            let reward = reward as f32;
+            rollout.reward.push(reward);
+            let penalty = if penalised_mode && event[a] && !forced[a] {
+                self.penalty
+            } else {
+                0.0
+            };
+            self.env_return[a] += f64::from(reward);
+            self.penalised_return[a] += f64::from(reward - penalty);
+            if event[a] {
+                if !forced[a] {
+                    rollout.inter_event_steps.push(self.since_event[a]);
+                }
+                self.event_obs[a * obs_dim..(a + 1) * obs_dim]
+                    .copy_from_slice(&obs[a * obs_dim..(a + 1) * obs_dim]);
+                self.since_event[a] = 1;
+            } else {
+                self.since_event[a] += 1;
+            }
+        }
+        for env in 0..self.envs.num_envs() {
+            let range = env * n_agents..(env + 1) * n_agents;
+            self.episode_events[env] += event[range.clone()].iter().filter(|&&e| e).count() as u32;
+            self.episode_step[env] += 1;
+            let truncated = self.envs.truncated()[env];
+            rollout.truncated.push(truncated);
+            if !truncated {
+                continue;
+            }
+            let length = self.episode_step[env];
+            let mean = |values: &[f64]| values.iter().sum::<f64>() / n_agents as f64;
+            rollout.episodes.push(EpisodeStats {
+                env_return: mean(&self.env_return[range.clone()]),
+                penalised_return: mean(&self.penalised_return[range.clone()]),
+                trigger_rate: f64::from(self.episode_events[env])
+                    / f64::from(length * n_agents as u32),
+                length,
+            });
+            rollout.finals.push(AgentsState {
+                step: t,
+                env,
+                obs: self.envs.final_obs()
+                    [env * n_agents * obs_dim..(env + 1) * n_agents * obs_dim]
+                    .to_vec(),
+                held: self.held[range.clone()].to_vec(),
+                since_event: self.since_event[range.clone()].to_vec(),
+            });
+            self.episode_step[env] = 0;
+            self.episode_events[env] = 0;
+            self.env_return[range.clone()].fill(0.0);
+            self.penalised_return[range.clone()].fill(0.0);
+            self.held[range.clone()].fill(None);
+            self.since_event[range].fill(0);
+        }
+    }
+}

@@ -1,0 +1,540 @@
+//! The experiment config: what `etmapg train CONFIG.toml` reads and what the experiment service
+//! accepts as TOML text. Every field has a documented default (`specs/algorithm.md` §4, the
+//! JaxMARL IPPO MPE baseline) and some defaults depend on the environment; [`ExperimentConfig::load`]
+//! parses, applies `--set` overrides, fills those defaults and validates, so that the written
+//! `config.toml` of a run is complete. An unknown key or an invalid value is a [`FieldError`]
+//! naming it (`train.lr`, `trigger.mode`, ...).
+
+use serde::{Deserialize, Serialize};
+
+use crate::env::EnvConfig;
+use crate::error::FieldError;
+
+/// A whole experiment.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExperimentConfig {
+    /// The environment: `name` plus its parameters.
+    pub env: EnvConfig,
+    #[serde(default)]
+    pub algo: AlgoConfig,
+    #[serde(default)]
+    pub trigger: TriggerConfig,
+    #[serde(default)]
+    pub model: ModelConfig,
+    #[serde(default)]
+    pub train: TrainConfig,
+}
+
+/// The policy-gradient algorithm.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AlgoName {
+    /// Independent PPO: a critic on each agent's local observation.
+    Ippo,
+    /// Multi-agent PPO: a centralised critic on the global state.
+    Mappo,
+    /// Independent advantage actor-critic: one gradient step per batch, no ratio clipping.
+    Ia2c,
+}
+
+/// Hyperparameters of the update.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AlgoConfig {
+    /// ippo | mappo | ia2c.
+    pub name: AlgoName,
+    /// Discount factor.
+    pub gamma: f64,
+    /// GAE lambda.
+    pub gae_lambda: f64,
+    /// PPO ratio clip range (ignored by IA2C).
+    pub clip_coef: f64,
+    /// Coefficient of the action entropy bonus (on event steps).
+    pub ent_coef: f64,
+    /// Coefficient of the trigger entropy bonus (on sampled trigger decisions).
+    pub trigger_ent_coef: f64,
+    /// Coefficient of the value loss.
+    pub vf_coef: f64,
+    /// Global gradient-norm clip.
+    pub max_grad_norm: f64,
+    /// Normalise advantages per minibatch.
+    pub norm_adv: bool,
+    /// Clip the value loss around the old values (PPO only).
+    pub clip_vloss: bool,
+    /// Normalise value targets with running statistics (default: on for MAPPO only).
+    pub value_norm: Option<bool>,
+    /// Anneal the learning rate linearly to 0 over training.
+    pub anneal_lr: bool,
+}
+
+impl Default for AlgoConfig {
+    fn default() -> Self {
+        Self {
+            name: AlgoName::Ippo,
+            gamma: 0.99,
+            gae_lambda: 0.95,
+            clip_coef: 0.2,
+            ent_coef: 0.01,
+            trigger_ent_coef: 0.01,
+            vf_coef: 0.5,
+            max_grad_norm: 0.5,
+            norm_adv: true,
+            clip_vloss: false,
+            value_norm: None,
+            anneal_lr: true,
+        }
+    }
+}
+
+/// When agents decide again.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TriggerMode {
+    /// Every step is an event: the time-triggered IPPO / MAPPO / IA2C baseline.
+    Always,
+    /// ET-MAPG: a learned trigger head decides.
+    Learned,
+    /// AET-MAPG: a learned trigger head, and attention over messages sent at events.
+    Attention,
+    /// The hand-made rule: an event when `||o(k) - o(t_j)|| > threshold`.
+    Threshold,
+}
+
+impl TriggerMode {
+    /// Whether a trigger head is sampled (and trained).
+    pub fn learns_trigger(self) -> bool {
+        matches!(self, TriggerMode::Learned | TriggerMode::Attention)
+    }
+
+    /// Whether events are penalised: in every mode but the time-triggered baseline.
+    pub fn penalised(self) -> bool {
+        self != TriggerMode::Always
+    }
+}
+
+/// The event trigger.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TriggerConfig {
+    /// always | learned | attention | threshold.
+    pub mode: TriggerMode,
+    /// Penalty Psi subtracted from the learning reward at every sampled event (default: per
+    /// environment, see `EnvDefaults`).
+    pub penalty: Option<f64>,
+    /// `threshold` mode's sigma on `||o(k) - o(t_j)||` (default: per environment).
+    pub threshold: Option<f64>,
+    /// Cap A of the age input `min(k - t_j, A) / A`.
+    pub age_cap: u32,
+}
+
+impl Default for TriggerConfig {
+    fn default() -> Self {
+        Self {
+            mode: TriggerMode::Learned,
+            penalty: None,
+            threshold: None,
+            age_cap: 10,
+        }
+    }
+}
+
+/// Hidden-layer activation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Activation {
+    Tanh,
+    Relu,
+}
+
+/// The network.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ModelConfig {
+    /// Width of every hidden layer (and of the messages).
+    pub hidden: usize,
+    /// Attention heads of AET (must divide `hidden`).
+    pub heads: usize,
+    /// Append a one-hot agent id to the inputs (parameters are shared across agents).
+    pub agent_id: bool,
+    /// tanh | relu.
+    pub activation: Activation,
+}
+
+impl Default for ModelConfig {
+    fn default() -> Self {
+        Self {
+            hidden: 64,
+            heads: 4,
+            agent_id: true,
+            activation: Activation::Tanh,
+        }
+    }
+}
+
+/// The training run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Environment steps to train for, summed over instances (default: per environment).
+    pub total_env_steps: Option<u64>,
+    /// Environment instances stepped together.
+    pub num_envs: usize,
+    /// Steps per instance per update.
+    pub rollout_len: usize,
+    /// Passes over each batch (default 4; IA2C 1).
+    pub epochs: Option<usize>,
+    /// Minibatches per pass (default 4; IA2C 1).
+    pub minibatches: Option<usize>,
+    /// Adam learning rate (default 2.5e-4; IA2C 5e-4).
+    pub lr: Option<f64>,
+    /// Seed of every random number generator of the run.
+    pub seed: u64,
+    /// Episodes of the final evaluation.
+    pub eval_episodes: usize,
+    /// Write a checkpoint every this many updates (0: only at the end).
+    pub checkpoint_every: usize,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            total_env_steps: None,
+            num_envs: 16,
+            rollout_len: 128,
+            epochs: None,
+            minibatches: None,
+            lr: None,
+            seed: 0,
+            eval_episodes: 100,
+            checkpoint_every: 50,
+        }
+    }
+}
+
+/// The defaults that depend on the environment.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EnvDefaults {
+    pub total_env_steps: u64,
+    pub penalty: f64,
+    pub threshold: f64,
+}
+
+impl EnvDefaults {
+    /// Budgets that learn within minutes here, penalties of about 1-5% of a typical per-step
+    /// reward, thresholds of about one step's typical observation change.
+    pub fn of(env: &EnvConfig) -> Self {
+        match env {
+            EnvConfig::SingleIntegrator(_) => Self {
+                total_env_steps: 1_000_000,
+                penalty: 0.005,
+                threshold: 0.02,
+            },
+            EnvConfig::MatrixGame(_) => Self {
+                total_env_steps: 200_000,
+                penalty: 0.2,
+                threshold: 0.5,
+            },
+            EnvConfig::SimpleSpread(_) => Self {
+                total_env_steps: 3_000_000,
+                penalty: 0.02,
+                threshold: 0.2,
+            },
+            EnvConfig::SimpleReference(_) => Self {
+                total_env_steps: 3_000_000,
+                penalty: 0.02,
+                threshold: 0.2,
+            },
+        }
+    }
+}
+
+impl ExperimentConfig {
+    /// Parses TOML text, applies `overrides` (`KEY=VALUE` with a dotted key, the value in TOML
+    /// syntax or a bare string), fills the environment-dependent defaults and validates.
+    pub fn load(text: &str, overrides: &[String]) -> Result<Self, FieldError> {
+        let mut table: toml::Table = text.parse().map_err(|err: toml::de::Error| {
+            FieldError::new("", format!("malformed TOML: {}", err.message()))
+        })?;
+        for pair in overrides {
+            apply_override(&mut table, pair)?;
+        }
+        let config: ExperimentConfig = serde_path_to_error::deserialize(toml::Value::Table(table))
+            .map_err(|err| {
+                let path = err.path().to_string();
+                let field = if path == "." { String::new() } else { path };
+                // toml appends "in `table`" lines; the path already says where.
+                let message = err.into_inner().to_string();
+                let message = message.lines().next().unwrap_or_default().to_string();
+                // An environment error is reported as `env: name: ...`; give it its full path.
+                match message.split_once(": ") {
+                    Some((inner, rest)) if field == "env" && !inner.contains(' ') => {
+                        FieldError::new(format!("env.{inner}"), rest.trim())
+                    }
+                    _ => FieldError::new(field, message.trim()),
+                }
+            })?;
+        let config = config.resolved();
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// The same config with every environment- and algorithm-dependent default filled in.
+    pub fn resolved(mut self) -> Self {
+        let defaults = EnvDefaults::of(&self.env);
+        let ia2c = self.algo.name == AlgoName::Ia2c;
+        self.algo
+            .value_norm
+            .get_or_insert(self.algo.name == AlgoName::Mappo);
+        self.trigger.penalty.get_or_insert(defaults.penalty);
+        self.trigger.threshold.get_or_insert(defaults.threshold);
+        let train = &mut self.train;
+        train
+            .total_env_steps
+            .get_or_insert(defaults.total_env_steps);
+        train.epochs.get_or_insert(if ia2c { 1 } else { 4 });
+        train.minibatches.get_or_insert(if ia2c { 1 } else { 4 });
+        train.lr.get_or_insert(if ia2c { 5e-4 } else { 2.5e-4 });
+        self
+    }
+
+    /// Checks every range and every relation between fields of a resolved config.
+    pub fn validate(&self) -> Result<(), FieldError> {
+        self.env.validate().map_err(|err| err.under("env"))?;
+        let a = &self.algo;
+        in_range("algo.gamma", a.gamma, 0.0, 1.0, false)?;
+        in_range("algo.gae_lambda", a.gae_lambda, 0.0, 1.0, true)?;
+        in_range("algo.clip_coef", a.clip_coef, 0.0, 10.0, false)?;
+        in_range("algo.ent_coef", a.ent_coef, 0.0, 10.0, true)?;
+        in_range("algo.trigger_ent_coef", a.trigger_ent_coef, 0.0, 10.0, true)?;
+        in_range("algo.vf_coef", a.vf_coef, 0.0, 100.0, true)?;
+        in_range("algo.max_grad_norm", a.max_grad_norm, 0.0, 1e6, false)?;
+        let t = &self.trigger;
+        in_range("trigger.penalty", t.penalty.unwrap_or(0.0), 0.0, 1e6, true)?;
+        in_range(
+            "trigger.threshold",
+            t.threshold.unwrap_or(0.0),
+            0.0,
+            1e6,
+            true,
+        )?;
+        if t.age_cap == 0 {
+            return Err(FieldError::new("trigger.age_cap", "must be at least 1"));
+        }
+        let m = &self.model;
+        if m.hidden == 0 || m.hidden > 4096 {
+            return Err(FieldError::new(
+                "model.hidden",
+                format!("must be in 1..=4096, got {}", m.hidden),
+            ));
+        }
+        if m.heads == 0 || m.hidden % m.heads != 0 {
+            return Err(FieldError::new(
+                "model.heads",
+                format!(
+                    "must be at least 1 and divide model.hidden ({}), got {}",
+                    m.hidden, m.heads
+                ),
+            ));
+        }
+        let r = &self.train;
+        if r.num_envs == 0 {
+            return Err(FieldError::new("train.num_envs", "must be at least 1"));
+        }
+        if r.rollout_len == 0 {
+            return Err(FieldError::new("train.rollout_len", "must be at least 1"));
+        }
+        let epochs = r.epochs.unwrap_or(1);
+        let minibatches = r.minibatches.unwrap_or(1);
+        if epochs == 0 {
+            return Err(FieldError::new("train.epochs", "must be at least 1"));
+        }
+        if a.name == AlgoName::Ia2c && (epochs != 1 || minibatches != 1) {
+            let field = if epochs != 1 {
+                "train.epochs"
+            } else {
+                "train.minibatches"
+            };
+            return Err(FieldError::new(
+                field,
+                "IA2C takes exactly one gradient step per batch: use 1",
+            ));
+        }
+        let batch = self.batch_env_steps();
+        if minibatches == 0 || batch % minibatches != 0 {
+            return Err(FieldError::new(
+                "train.minibatches",
+                format!(
+                    "must be at least 1 and divide num_envs * rollout_len ({batch}), got {minibatches}"
+                ),
+            ));
+        }
+        in_range("train.lr", r.lr.unwrap_or(1e-3), 0.0, 1.0, false)?;
+        let total = r.total_env_steps.unwrap_or(0);
+        if total < batch as u64 {
+            return Err(FieldError::new(
+                "train.total_env_steps",
+                format!(
+                    "must be at least one batch, num_envs * rollout_len = {batch}, got {total}"
+                ),
+            ));
+        }
+        if r.eval_episodes == 0 {
+            return Err(FieldError::new("train.eval_episodes", "must be at least 1"));
+        }
+        Ok(())
+    }
+
+    /// Environment steps per update: `num_envs * rollout_len`.
+    pub fn batch_env_steps(&self) -> usize {
+        self.train.num_envs * self.train.rollout_len
+    }
+
+    /// Number of updates: whole batches within `total_env_steps`.
+    pub fn num_updates(&self) -> u64 {
+        self.train.total_env_steps.unwrap_or(0) / self.batch_env_steps() as u64
+    }
+
+    /// The config as TOML text (what a run writes as `config.toml`).
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("every config field has a TOML representation")
+    }
+}
+
+fn in_range(
+    field: &str,
+    value: f64,
+    low: f64,
+    high: f64,
+    low_inclusive: bool,
+) -> Result<(), FieldError> {
+    let above = if low_inclusive {
+        value >= low
+    } else {
+        value > low
+    };
+    if !value.is_finite() || !above || value > high {
+        let open = if low_inclusive { '[' } else { '(' };
+        return Err(FieldError::new(
+            field,
+            format!("must be in {open}{low}, {high}], got {value}"),
+        ));
+    }
+    Ok(())
+}
+
+/// Applies one `KEY=VALUE` override with a dotted key to a TOML table.
+fn apply_override(table: &mut toml::Table, pair: &str) -> Result<(), FieldError> {
+    let (key, raw) = pair
+        .split_once('=')
+        .ok_or_else(|| FieldError::new(pair, "an override is KEY=VALUE, e.g. train.lr=1e-3"))?;
+    let key = key.trim();
+    let raw = raw.trim();
+    let value = format!("v = {raw}")
+        .parse::<toml::Table>()
+        .ok()
+        .and_then(|mut t| t.remove("v"))
+        .unwrap_or_else(|| toml::Value::String(raw.to_string()));
+    let parts: Vec<&str> = key.split('.').collect();
+    if parts.iter().any(|p| p.is_empty()) {
+        return Err(FieldError::new(
+            key,
+            "an override key is dotted, e.g. train.lr",
+        ));
+    }
+    let (last, parents) = parts.split_last().expect("split yields at least one part");
+    let mut node = table;
+    for (depth, part) in parents.iter().enumerate() {
+        let entry = node
+            .entry(part.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        node = entry.as_table_mut().ok_or_else(|| {
+            FieldError::new(
+                parts[..=depth].join("."),
+                "is not a table, so it has no keys to set",
+            )
+        })?;
+    }
+    node.insert(last.to_string(), value);
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_config_naming_only_the_environment_gets_its_defaults() {
+        let config =
+            ExperimentConfig::load("[env]\nname = \"simple_spread\"\n", &[]).expect("valid");
+        assert_eq!(config.trigger.mode, TriggerMode::Learned);
+        assert_eq!(config.trigger.penalty, Some(0.02));
+        assert_eq!(config.train.lr, Some(2.5e-4));
+        assert_eq!(
+            (config.train.epochs, config.train.minibatches),
+            (Some(4), Some(4))
+        );
+        assert_eq!(config.algo.value_norm, Some(false));
+        assert_eq!(config.batch_env_steps(), 2048);
+        assert_eq!(config.num_updates(), 3_000_000 / 2048);
+        // The written config is complete and loads back to itself.
+        let again = ExperimentConfig::load(&config.to_toml(), &[]).expect("round trip");
+        assert_eq!(again, config);
+    }
+
+    #[test]
+    fn overrides_reach_nested_keys_and_keep_their_types() {
+        let config = ExperimentConfig::load(
+            "[env]\nname = \"matrix_game\"\n",
+            &[
+                "train.lr=1e-3".into(),
+                "env.game=climbing".into(),
+                "algo.name=mappo".into(),
+            ],
+        )
+        .expect("valid");
+        assert_eq!(config.train.lr, Some(1e-3));
+        assert_eq!(config.algo.name, AlgoName::Mappo);
+        assert_eq!(config.algo.value_norm, Some(true));
+        assert!(
+            matches!(&config.env, EnvConfig::MatrixGame(g) if g.game == crate::env::matrix_game::Game::Climbing)
+        );
+    }
+
+    #[test]
+    fn errors_name_the_field() {
+        let base = "[env]\nname = \"simple_spread\"\n";
+        let cases = [
+            (format!("{base}[train]\nlrr = 1.0\n"), "train.lrr"),
+            (format!("{base}[train]\nlr = -1.0\n"), "train.lr"),
+            (
+                format!("{base}[trigger]\nmode = \"sometimes\"\n"),
+                "trigger.mode",
+            ),
+            (
+                format!("{base}[model]\nhidden = 64\nheads = 5\n"),
+                "model.heads",
+            ),
+            (
+                format!("{base}[train]\nminibatches = 3\n"),
+                "train.minibatches",
+            ),
+            (
+                format!("{base}[algo]\nname = \"ia2c\"\n[train]\nepochs = 4\n"),
+                "train.epochs",
+            ),
+            ("[env]\nname = \"nope\"\n".to_string(), "env.name"),
+            (format!("{base}local_ratio = 2.0\n"), "env.local_ratio"),
+            (format!("{base}bogus = 1\n"), "env.bogus"),
+            ("[env\n".to_string(), ""),
+        ];
+        for (text, field) in cases {
+            let err = ExperimentConfig::load(&text, &[]).expect_err(&text);
+            assert_eq!(err.field, field, "{text}: {err}");
+        }
+        let err = ExperimentConfig::load(base, &["train.lrr=1".into()]).expect_err("unknown");
+        assert!(err.to_string().contains("lrr"), "{err}");
+        let err = ExperimentConfig::load("", &[]).expect_err("no env");
+        assert!(err.to_string().contains("env"), "{err}");
+    }
+}

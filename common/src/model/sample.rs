@@ -1,0 +1,94 @@
+//! Sampling from the model's outputs with the run's seeded generator, on plain slices (the
+//! per-step decisions are tiny; candle's own sampling cannot be seeded).
+
+use crate::rng::Rng;
+
+/// `log(sigmoid(z))`, stable for large |z|.
+pub fn log_sigmoid(z: f64) -> f64 {
+    -softplus(-z)
+}
+
+/// `log(1 + e^x)`, stable for large |x|.
+pub fn softplus(x: f64) -> f64 {
+    x.max(0.0) + (-x.abs()).exp().ln_1p()
+}
+
+/// Samples an event with probability `sigmoid(logit)`; returns it and its log-probability.
+pub fn bernoulli_logit(logit: f32, rng: &mut Rng) -> (bool, f32) {
+    let z = f64::from(logit);
+    let p = 1.0 / (1.0 + (-z).exp());
+    let event = rng.next_f64() < p;
+    let logp = if event {
+        log_sigmoid(z)
+    } else {
+        log_sigmoid(-z)
+    };
+    (event, logp as f32)
+}
+
+/// Samples from the categorical distribution with these logits; returns the index and its
+/// log-probability.
+pub fn categorical(logits: &[f32], rng: &mut Rng) -> (u32, f32) {
+    let max = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let total: f64 = logits.iter().map(|&l| f64::from(l - max).exp()).sum();
+    let log_total = total.ln();
+    let mut u = rng.next_f64() * total;
+    let mut chosen = logits.len() - 1;
+    for (i, &l) in logits.iter().enumerate() {
+        let weight = f64::from(l - max).exp();
+        if u < weight {
+            chosen = i;
+            break;
+        }
+        u -= weight;
+    }
+    let logp = f64::from(logits[chosen] - max) - log_total;
+    (chosen as u32, logp as f32)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn categorical_frequencies_and_log_probabilities_match_the_softmax() {
+        let logits = [0.0f32, 1.0, -1.0, 2.0];
+        let z: f64 = logits.iter().map(|&l| f64::from(l).exp()).sum();
+        let probs: Vec<f64> = logits.iter().map(|&l| f64::from(l).exp() / z).collect();
+        let mut rng = Rng::new(4);
+        let mut counts = [0u32; 4];
+        let n = 100_000;
+        for _ in 0..n {
+            let (a, logp) = categorical(&logits, &mut rng);
+            assert!((f64::from(logp) - probs[a as usize].ln()).abs() < 1e-6);
+            counts[a as usize] += 1;
+        }
+        for (c, p) in counts.iter().zip(&probs) {
+            // sd of a frequency is sqrt(p(1-p)/n) <= 0.0016.
+            assert!(
+                (f64::from(*c) / f64::from(n) - p).abs() < 0.008,
+                "{counts:?} {probs:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn bernoulli_log_probabilities_are_those_of_the_sigmoid() {
+        let mut rng = Rng::new(5);
+        let logit = 0.7f32;
+        let p = 1.0 / (1.0 + (-0.7f64).exp());
+        let mut events = 0;
+        for _ in 0..50_000 {
+            let (event, logp) = bernoulli_logit(logit, &mut rng);
+            let expected = if event { p.ln() } else { (1.0 - p).ln() };
+            assert!((f64::from(logp) - expected).abs() < 1e-6);
+            events += u32::from(event);
+        }
+        assert!((f64::from(events) / 50_000.0 - p).abs() < 0.01);
+        assert!(
+            (log_sigmoid(-800.0) + 800.0).abs() < 1e-9,
+            "stable far in the tail"
+        );
+        assert_eq!(softplus(0.0), std::f64::consts::LN_2);
+    }
+}

@@ -1,0 +1,46 @@
+//! The actor's side of the policy server: an actor asks for actions only for the agents whose
+//! trigger fired, all its instances in one request, and gets their actions with what the
+//! trajectory needs. In one process the server is called directly; over the network the same
+//! request travels as `PolicyService.Act`.
+
+/// Actions wanted for the triggered agents of one actor step.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ActRequest {
+    /// Instance of each triggered agent.
+    pub envs: Vec<u32>,
+    /// Agent index of each triggered agent.
+    pub agents: Vec<u32>,
+    /// Their observations, `[entry][obs_dim]`.
+    pub obs: Vec<f32>,
+}
+
+/// The policy server's answer, entry by entry.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ActResponse {
+    pub actions: Vec<u32>,
+    /// Log-probability of each sampled action under the behaviour policy.
+    pub logps: Vec<f32>,
+    /// Version of the weights that sampled them.
+    pub policy_version: u64,
+}
+
+impl ActRequest {
+    pub fn len(&self) -> usize {
+        self.envs.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.envs.is_empty()
+    }
+
+    pub fn clear(&mut self) {
+        self.envs.clear();
+        self.agents.clear();
+        self.obs.clear();
+    }
+}
+
+/// Something that answers Act requests.
+pub trait PolicyClient {
+    fn act(&mut self, request: &ActRequest) -> anyhow::Result<ActResponse>;
+}

@@ -1,0 +1,101 @@
+//! IA2C (Papoudakis et al. 2021): advantage actor-critic with one gradient step per batch. The
+//! policy loss is `-mean(logp * A)` on the joint log-probability (no ratio, no clipping); the
+//! value loss, entropy bonuses and gradient clipping are those of PPO.
+
+use candle::{Device, Tensor, Var};
+use etmapg_common::config::AlgoConfig;
+use etmapg_common::model::PolicyModel;
+
+use super::ppo::{Loss, Targets, value_loss};
+use super::{Batch, LossStats, masked_mean, normalize_masked, policy_terms};
+use crate::optim::Adam;
+
+/// `mean over mask of -(logp * A)`.
+pub fn policy_gradient_loss(
+    logp: &Tensor,
+    advantages: &Tensor,
+    mask: &[f32],
+) -> candle::Result<Tensor> {
+    masked_mean(&(logp * advantages)?.neg()?, mask)
+}
+
+/// The A2C loss on the whole batch.
+pub fn loss(
+    model: &PolicyModel,
+    batch: &Batch,
+    targets: &Targets<'_>,
+    config: &AlgoConfig,
+) -> candle::Result<Loss> {
+    let device = &Device::Cpu;
+    let groups: Vec<u32> = (0..batch.groups as u32).collect();
+    let rows = batch.rows_of(&groups);
+    let n = rows.len();
+    let trigger_mask: Vec<f32> = batch
+        .masks
+        .trigger_event
+        .iter()
+        .zip(&batch.masks.trigger_quiet)
+        .map(|(a, b)| a + b)
+        .collect();
+    let mut advantages = targets.advantages.to_vec();
+    if config.norm_adv {
+        normalize_masked(&mut advantages, &batch.masks.policy);
+    }
+    let advantages = Tensor::from_vec(advantages, n, device)?;
+    let returns = Tensor::from_slice(targets.returns, n, device)?;
+    let old_logp = Tensor::from_slice(&batch.old_logp, n, device)?;
+
+    let terms = policy_terms(model, batch, &groups, &rows)?;
+    let policy = policy_gradient_loss(&terms.logp, &advantages, &batch.masks.policy)?;
+    let value = value_loss(&terms.values, &returns, None)?;
+    let action_entropy = masked_mean(&terms.action_entropy, &batch.masks.action)?;
+    let trigger_entropy = masked_mean(&terms.trigger_entropy, &trigger_mask)?;
+    let total = (((&policy + (&value * config.vf_coef)?)?
+        - (&action_entropy * config.ent_coef)?)?
+        - (&trigger_entropy * config.trigger_ent_coef)?)?;
+    let log_ratio = (&terms.logp - &old_logp)?.detach();
+    Ok(Loss {
+        total,
+        policy,
+        value,
+        action_entropy,
+        trigger_entropy,
+        log_ratio,
+        policy_mask: batch.masks.policy.clone(),
+    })
+}
+
+/// One A2C step on the whole batch.
+pub fn update(
+    model: &PolicyModel,
+    vars: &[Var],
+    adam: &mut Adam,
+    batch: &Batch,
+    targets: &Targets<'_>,
+    config: &AlgoConfig,
+    lr: f64,
+) -> candle::Result<LossStats> {
+    let loss = loss(model, batch, targets, config)?;
+    let grads = loss.total.backward()?;
+    let grad_norm = adam.step(vars, &grads, lr, config.max_grad_norm)?;
+    let mut stats = loss.stats(config.clip_coef, grad_norm)?;
+    // There is no ratio in A2C; on-policy, the ratio of the single step is 1 anyway.
+    stats.clipfrac = 0.0;
+    Ok(stats)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn policy_gradient_loss_by_hand() {
+        // -(ln 0.5 * 1 + ln 0.3 * -2 + ln 0.9 * 0.5) / 3, the fourth sample masked out:
+        // = -(-0.693147 + 2.407946 - 0.052680) / 3 = -0.554040.
+        let t = |v: &[f32]| Tensor::from_slice(v, v.len(), &Device::Cpu).expect("tensor");
+        let logp = t(&[0.5f32.ln(), 0.3f32.ln(), 0.9f32.ln(), -3.0]);
+        let adv = t(&[1.0, -2.0, 0.5, 9.0]);
+        let loss = policy_gradient_loss(&logp, &adv, &[1.0, 1.0, 1.0, 0.0]).expect("loss");
+        assert!((loss.to_scalar::<f32>().expect("scalar") + 0.554040).abs() < 1e-5);
+    }
+}

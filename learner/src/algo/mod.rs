@@ -1,0 +1,412 @@
+//! The update algorithms (`specs/algorithm.md` §4) and what they share: the batch built from a
+//! rollout with every network input recomputed from raw observations, the joint log-probability
+//! of what each agent did, and the entropies.
+//!
+//! - `ppo`: IPPO and MAPPO (clipped surrogate, several epochs over shuffled minibatches).
+//! - `a2c`: IA2C (one gradient step per batch, no ratio).
+//!
+//! The joint log-probability of an agent's step (`specs/algorithm.md` §2):
+//! - event sampled by the trigger head: `log p + log pi(u | o [, b])`,
+//! - no event: `log (1 - p)`,
+//! - forced first-step event, `always` and `threshold` events: `log pi(u | o [, b])`,
+//! - `threshold` non-events: nothing was sampled, so the step is left out of the policy loss.
+//!
+//! Minibatches are made of whole environment steps (all agents of an instance at one time), so
+//! that AET's message boards stay with the agents that read them.
+
+pub mod a2c;
+pub mod gae;
+pub mod ppo;
+
+use candle::{D, Device, Tensor};
+use etmapg_common::config::TriggerMode;
+use etmapg_common::env::Env;
+use etmapg_common::model::{ModelSpec, PolicyModel};
+use etmapg_common::trajectory::{AgentsState, Rollout};
+
+/// A rollout turned into network inputs and loss masks, `S = steps * num_envs * n_agents` rows.
+pub struct Batch {
+    /// Environment steps (`steps * num_envs`), the unit of minibatching.
+    pub groups: usize,
+    pub n_agents: usize,
+    /// `(S, actor_in)`.
+    pub actor_in: Tensor,
+    /// `(S, trigger_in)`, with a learned trigger.
+    pub trigger_in: Option<Tensor>,
+    /// AET: `(groups, n_agents, actor_in)`, the encoder inputs behind every board entry.
+    pub board_in: Option<Tensor>,
+    /// `(S, critic_in)`.
+    pub critic_in: Tensor,
+    /// Critic inputs of the states after truncations and after the rollout, `(B, critic_in)`.
+    pub bootstrap_in: Tensor,
+    /// For each sample, where its next state's value comes from.
+    pub next_value_source: Vec<NextValue>,
+    /// `(S)` u32.
+    pub actions: Tensor,
+    pub masks: Masks,
+    /// Behaviour joint log-probability per sample.
+    pub old_logp: Vec<f32>,
+    /// Environment reward minus the trigger penalty.
+    pub penalised_reward: Vec<f32>,
+    /// Whether the sample's step ended its episode.
+    pub truncated: Vec<bool>,
+}
+
+/// Where the value of a sample's next state comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum NextValue {
+    /// The value of sample `i` (the same agent one step later).
+    Sample(usize),
+    /// Row `i` of the bootstrap inputs.
+    Bootstrap(usize),
+}
+
+/// Per-sample 0/1 masks, as CPU vectors and tensors.
+pub struct Masks {
+    /// Trigger sampled and fired.
+    pub trigger_event: Vec<f32>,
+    /// Trigger sampled and did not fire.
+    pub trigger_quiet: Vec<f32>,
+    /// A new action was sampled.
+    pub action: Vec<f32>,
+    /// Something was sampled (the sample enters the policy loss).
+    pub policy: Vec<f32>,
+}
+
+impl Batch {
+    /// Builds the batch. `state_env` is an instance of the rollout's environment, used to turn
+    /// joint observations into global states for a centralised critic.
+    pub fn new(
+        rollout: &Rollout,
+        spec: &ModelSpec,
+        state_env: &dyn Env,
+        penalty: f32,
+    ) -> candle::Result<Self> {
+        let (steps, num_envs, n, obs_dim) = (
+            rollout.steps,
+            rollout.num_envs,
+            rollout.n_agents,
+            rollout.obs_dim,
+        );
+        let samples = rollout.agent_steps();
+        let device = &Device::Cpu;
+        let mut actor_in = Vec::with_capacity(samples * spec.actor_in());
+        let mut trigger_in = Vec::with_capacity(if spec.mode.learns_trigger() {
+            samples * spec.trigger_in()
+        } else {
+            0
+        });
+        let mut critic_in = Vec::with_capacity(samples * spec.critic_in());
+        let mut state = vec![0f32; spec.state_dim];
+        for group in 0..steps * num_envs {
+            let joint = &rollout.obs[group * n * obs_dim..(group + 1) * n * obs_dim];
+            if spec.critic_global {
+                state_env.write_state(joint, &mut state);
+            }
+            for agent in 0..n {
+                let s = group * n + agent;
+                let obs = &joint[agent * obs_dim..(agent + 1) * obs_dim];
+                spec.push_actor_input(&mut actor_in, obs, agent);
+                if spec.mode.learns_trigger() {
+                    let event_obs = &rollout.event_obs[s * obs_dim..(s + 1) * obs_dim];
+                    spec.push_trigger_input(
+                        &mut trigger_in,
+                        obs,
+                        event_obs,
+                        rollout.held[s],
+                        rollout.since_event[s],
+                    );
+                }
+                let base = if spec.critic_global { &state[..] } else { obs };
+                spec.push_critic_input(
+                    &mut critic_in,
+                    base,
+                    agent,
+                    rollout.held[s],
+                    rollout.since_event[s],
+                );
+            }
+        }
+
+        // Bootstrap states: every truncation's final state, then the state after the rollout.
+        let mut bootstrap_in = Vec::new();
+        let mut push_state = |agents: &AgentsState, env_offset: usize, buffer: &mut Vec<f32>| {
+            let joint = &agents.obs[env_offset * n * obs_dim..(env_offset + 1) * n * obs_dim];
+            if spec.critic_global {
+                state_env.write_state(joint, &mut state);
+            }
+            for agent in 0..n {
+                let a = env_offset * n + agent;
+                let base = if spec.critic_global {
+                    &state[..]
+                } else {
+                    &joint[agent * obs_dim..(agent + 1) * obs_dim]
+                };
+                spec.push_critic_input(buffer, base, agent, agents.held[a], agents.since_event[a]);
+            }
+        };
+        let mut final_row = std::collections::HashMap::new();
+        for (f, agents) in rollout.finals.iter().enumerate() {
+            push_state(agents, 0, &mut bootstrap_in);
+            final_row.insert((agents.step, agents.env), f * n);
+        }
+        let next_base = rollout.finals.len() * n;
+        for env in 0..num_envs {
+            push_state(&rollout.next, env, &mut bootstrap_in);
+        }
+        let mut next_value_source = Vec::with_capacity(samples);
+        let mut truncated = Vec::with_capacity(samples);
+        for t in 0..steps {
+            for env in 0..num_envs {
+                let ended = rollout.truncated[t * num_envs + env];
+                for agent in 0..n {
+                    truncated.push(ended);
+                    next_value_source.push(if ended {
+                        NextValue::Bootstrap(final_row[&(t, env)] + agent)
+                    } else if t + 1 < steps {
+                        NextValue::Sample(((t + 1) * num_envs + env) * n + agent)
+                    } else {
+                        NextValue::Bootstrap(next_base + env * n + agent)
+                    });
+                }
+            }
+        }
+
+        let learns = spec.mode.learns_trigger();
+        let mut masks = Masks {
+            trigger_event: vec![0.0; samples],
+            trigger_quiet: vec![0.0; samples],
+            action: vec![0.0; samples],
+            policy: vec![0.0; samples],
+        };
+        let mut old_logp = Vec::with_capacity(samples);
+        let mut penalised_reward = Vec::with_capacity(samples);
+        for s in 0..samples {
+            let (event, forced) = (rollout.event[s], rollout.forced[s]);
+            let sampled_trigger = learns && !forced;
+            masks.trigger_event[s] = f32::from(u8::from(sampled_trigger && event));
+            masks.trigger_quiet[s] = f32::from(u8::from(sampled_trigger && !event));
+            masks.action[s] = f32::from(u8::from(event));
+            masks.policy[s] = f32::from(u8::from(sampled_trigger || event));
+            old_logp.push(rollout.trigger_logp[s] + rollout.action_logp[s]);
+            let penalised = spec.mode.penalised() && event && !forced;
+            penalised_reward.push(rollout.reward[s] - if penalised { penalty } else { 0.0 });
+        }
+
+        let bootstrap_rows = bootstrap_in.len() / spec.critic_in();
+        Ok(Self {
+            groups: steps * num_envs,
+            n_agents: n,
+            actor_in: Tensor::from_vec(actor_in, (samples, spec.actor_in()), device)?,
+            trigger_in: if learns {
+                Some(Tensor::from_vec(
+                    trigger_in,
+                    (samples, spec.trigger_in()),
+                    device,
+                )?)
+            } else {
+                None
+            },
+            board_in: if spec.mode == TriggerMode::Attention {
+                let mut board_in = Vec::with_capacity(samples * spec.actor_in());
+                for s in 0..samples {
+                    spec.push_actor_input(
+                        &mut board_in,
+                        &rollout.board_obs[s * obs_dim..(s + 1) * obs_dim],
+                        s % n,
+                    );
+                }
+                Some(Tensor::from_vec(
+                    board_in,
+                    (steps * num_envs, n, spec.actor_in()),
+                    device,
+                )?)
+            } else {
+                None
+            },
+            critic_in: Tensor::from_vec(critic_in, (samples, spec.critic_in()), device)?,
+            bootstrap_in: Tensor::from_vec(
+                bootstrap_in,
+                (bootstrap_rows, spec.critic_in()),
+                device,
+            )?,
+            next_value_source,
+            actions: Tensor::from_slice(&rollout.action, samples, device)?,
+            masks,
+            old_logp,
+            penalised_reward,
+            truncated,
+        })
+    }
+
+    pub fn samples(&self) -> usize {
+        self.groups * self.n_agents
+    }
+
+    /// The sample rows of the given environment steps.
+    pub fn rows_of(&self, groups: &[u32]) -> Vec<u32> {
+        let n = self.n_agents as u32;
+        groups
+            .iter()
+            .flat_map(|&g| (0..n).map(move |i| g * n + i))
+            .collect()
+    }
+}
+
+/// What the current parameters say about a set of samples.
+pub struct PolicyTerms {
+    /// Joint log-probability of what each agent did, `(rows)`.
+    pub logp: Tensor,
+    /// Entropy of the action distribution, `(rows)`.
+    pub action_entropy: Tensor,
+    /// Entropy of the trigger's Bernoulli, `(rows)` (zeros without a learned trigger).
+    pub trigger_entropy: Tensor,
+    /// Critic outputs, `(rows)`.
+    pub values: Tensor,
+}
+
+/// `log(sigmoid(z))`, differentiable and stable: `-(relu(-z) + log(1 + exp(-|z|)))`.
+fn log_sigmoid(z: &Tensor) -> candle::Result<Tensor> {
+    let softplus_neg = (z.neg()?.relu()? + (z.abs()?.neg()?.exp()? + 1.0)?.log()?)?;
+    softplus_neg.neg()
+}
+
+/// Evaluates the model on the samples of environment steps `groups` (`rows` = their sample
+/// rows, from [`Batch::rows_of`]).
+pub fn policy_terms(
+    model: &PolicyModel,
+    batch: &Batch,
+    groups: &[u32],
+    rows: &[u32],
+) -> candle::Result<PolicyTerms> {
+    let device = &Device::Cpu;
+    let row_index = Tensor::from_slice(rows, rows.len(), device)?;
+    let pick = |mask: &[f32]| -> candle::Result<Tensor> {
+        let values: Vec<f32> = rows.iter().map(|&r| mask[r as usize]).collect();
+        Tensor::from_vec(values, rows.len(), device)
+    };
+    let features = model.encode(&batch.actor_in.index_select(&row_index, 0)?)?;
+    let aggregate = match &batch.board_in {
+        Some(board_in) => {
+            let group_index = Tensor::from_slice(groups, groups.len(), device)?;
+            let messages = model.messages(&board_in.index_select(&group_index, 0)?)?;
+            let (m, n, h) = messages.dims3()?;
+            let per_agent = messages
+                .unsqueeze(1)?
+                .broadcast_as((m, n, n, h))?
+                .reshape((m * n, n, h))?;
+            Some(model.attend(&features, &per_agent)?)
+        }
+        None => None,
+    };
+    let logits = model.action_logits(&features, aggregate.as_ref())?;
+    let log_probs = candle_nn::ops::log_softmax(&logits, D::Minus1)?;
+    let actions = batch.actions.index_select(&row_index, 0)?.unsqueeze(1)?;
+    let action_logp = log_probs.gather(&actions, 1)?.squeeze(1)?;
+    let action_entropy = (log_probs.exp()? * &log_probs)?.sum(1)?.neg()?;
+    let mut logp = (action_logp * pick(&batch.masks.action)?)?;
+    let trigger_entropy = match &batch.trigger_in {
+        Some(trigger_in) => {
+            let z = model.trigger_logits(&features, &trigger_in.index_select(&row_index, 0)?)?;
+            let log_fire = log_sigmoid(&z)?;
+            let log_quiet = log_sigmoid(&z.neg()?)?;
+            logp = ((logp + (&log_fire * pick(&batch.masks.trigger_event)?)?)?
+                + (&log_quiet * pick(&batch.masks.trigger_quiet)?)?)?;
+            ((log_fire.exp()? * &log_fire)? + (log_quiet.exp()? * &log_quiet)?)?.neg()?
+        }
+        None => Tensor::zeros(rows.len(), candle::DType::F32, device)?,
+    };
+    let values = model.value(&batch.critic_in.index_select(&row_index, 0)?)?;
+    Ok(PolicyTerms {
+        logp,
+        action_entropy,
+        trigger_entropy,
+        values,
+    })
+}
+
+/// `sum(x * mask) / max(sum(mask), 1)` with the mask given on the CPU.
+pub fn masked_mean(x: &Tensor, mask: &[f32]) -> candle::Result<Tensor> {
+    let count = mask.iter().sum::<f32>().max(1.0);
+    let mask_t = Tensor::from_slice(mask, mask.len(), &Device::Cpu)?;
+    (x * mask_t)?.sum_all()? / f64::from(count)
+}
+
+/// Normalises `values` to zero mean and unit variance over the entries where `mask` is 1.
+pub fn normalize_masked(values: &mut [f32], mask: &[f32]) {
+    let count = mask.iter().sum::<f32>();
+    if count < 2.0 {
+        return;
+    }
+    let mean = values
+        .iter()
+        .zip(mask)
+        .map(|(v, m)| f64::from(v * m))
+        .sum::<f64>()
+        / f64::from(count);
+    let var = values
+        .iter()
+        .zip(mask)
+        .map(|(v, m)| f64::from(*m) * (f64::from(*v) - mean).powi(2))
+        .sum::<f64>()
+        / f64::from(count - 1.0);
+    let std = var.sqrt() + 1e-8;
+    for v in values.iter_mut() {
+        *v = ((f64::from(*v) - mean) / std) as f32;
+    }
+}
+
+/// `1 - Var(returns - values) / Var(returns)` (NaN when the returns are constant).
+pub fn explained_variance(values: &[f32], returns: &[f32]) -> f64 {
+    let n = returns.len() as f64;
+    let mean = |xs: &mut dyn Iterator<Item = f64>| xs.sum::<f64>() / n;
+    let mr = mean(&mut returns.iter().map(|&r| f64::from(r)));
+    let var_r = mean(&mut returns.iter().map(|&r| (f64::from(r) - mr).powi(2)));
+    let diffs: Vec<f64> = returns
+        .iter()
+        .zip(values)
+        .map(|(r, v)| f64::from(r - v))
+        .collect();
+    let md = mean(&mut diffs.iter().copied());
+    let var_d = mean(&mut diffs.iter().map(|d| (d - md).powi(2)));
+    if var_r == 0.0 {
+        f64::NAN
+    } else {
+        1.0 - var_d / var_r
+    }
+}
+
+/// Statistics of one update, averaged over its gradient steps.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct LossStats {
+    pub policy_loss: f64,
+    pub value_loss: f64,
+    pub action_entropy: f64,
+    pub trigger_entropy: f64,
+    pub approx_kl: f64,
+    pub clipfrac: f64,
+    pub grad_norm: f64,
+}
+
+impl LossStats {
+    fn accumulate(&mut self, other: &LossStats) {
+        self.policy_loss += other.policy_loss;
+        self.value_loss += other.value_loss;
+        self.action_entropy += other.action_entropy;
+        self.trigger_entropy += other.trigger_entropy;
+        self.approx_kl += other.approx_kl;
+        self.clipfrac += other.clipfrac;
+        self.grad_norm += other.grad_norm;
+    }
+
+    fn scaled(mut self, factor: f64) -> Self {
+        self.policy_loss *= factor;
+        self.value_loss *= factor;
+        self.action_entropy *= factor;
+        self.trigger_entropy *= factor;
+        self.approx_kl *= factor;
+        self.clipfrac *= factor;
+        self.grad_norm *= factor;
+        self
+    }
+}

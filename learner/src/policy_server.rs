@@ -1,0 +1,149 @@
+//! The policy server: answers Act requests for triggered agents with the current weights. For
+//! AET it also keeps every actor instance's message board (the observation behind each agent's
+//! latest message) and computes messages and attention from it, exactly as the learner will
+//! recompute them in the update.
+
+use std::collections::HashMap;
+
+use anyhow::Context;
+use candle::{Device, Tensor};
+use etmapg_common::config::{ExperimentConfig, TriggerMode};
+use etmapg_common::env::EnvSpec;
+use etmapg_common::model::sample::categorical;
+use etmapg_common::model::{ModelSpec, PolicyModel, Weights};
+use etmapg_common::policy::{ActRequest, ActResponse, PolicyClient};
+use etmapg_common::rng::Rng;
+
+/// The largest instance index an actor may use (a bound on board memory per session).
+pub const MAX_ENVS_PER_SESSION: u32 = 1 << 16;
+
+/// Samples actions for the triggered agents of any number of actor sessions.
+pub struct PolicyServer {
+    model: PolicyModel,
+    policy_version: u64,
+    rng: Rng,
+    env_spec: EnvSpec,
+    /// AET message boards per actor session: `[env][agent][actor_in]` encoder inputs.
+    boards: HashMap<u64, Vec<f32>>,
+}
+
+impl PolicyServer {
+    pub fn new(config: &ExperimentConfig, env_spec: &EnvSpec, seed: u64) -> anyhow::Result<Self> {
+        let spec = ModelSpec::new(config, env_spec);
+        Ok(Self {
+            model: PolicyModel::new(spec, config.train.seed)
+                .context("building the policy model")?,
+            policy_version: 0,
+            rng: Rng::stream(seed, 3),
+            env_spec: env_spec.clone(),
+            boards: HashMap::new(),
+        })
+    }
+
+    pub fn policy_version(&self) -> u64 {
+        self.policy_version
+    }
+
+    /// Installs new weights of `version`.
+    pub fn set_weights(&mut self, version: u64, weights: &Weights) -> anyhow::Result<()> {
+        self.model
+            .load_weights(weights)
+            .context("installing weights in the policy server")?;
+        self.policy_version = version;
+        Ok(())
+    }
+
+    /// Forgets a session's message boards.
+    pub fn end_session(&mut self, session: u64) {
+        self.boards.remove(&session);
+    }
+
+    /// Actions for every entry of `request`, from actor `session`.
+    pub fn act(&mut self, session: u64, request: &ActRequest) -> anyhow::Result<ActResponse> {
+        let EnvSpec {
+            n_agents, obs_dim, ..
+        } = self.env_spec;
+        let rows = request.len();
+        anyhow::ensure!(
+            request.agents.len() == rows,
+            "{} agent indices for {rows} entries",
+            request.agents.len()
+        );
+        anyhow::ensure!(
+            request.obs.len() == rows * obs_dim,
+            "{} observation values for {rows} entries of {obs_dim}",
+            request.obs.len()
+        );
+        anyhow::ensure!(
+            request.obs.iter().all(|v| v.is_finite()),
+            "non-finite observation"
+        );
+        if let Some(&agent) = request.agents.iter().find(|&&a| a as usize >= n_agents) {
+            anyhow::bail!("agent index {agent} out of range 0..{n_agents}");
+        }
+        if let Some(&env) = request.envs.iter().find(|&&e| e >= MAX_ENVS_PER_SESSION) {
+            anyhow::bail!("instance index {env} out of range 0..{MAX_ENVS_PER_SESSION}");
+        }
+        let spec = self.model.spec().clone();
+        let width = spec.actor_in();
+        let mut actor_in = Vec::with_capacity(rows * width);
+        for (entry, &agent) in request.agents.iter().enumerate() {
+            spec.push_actor_input(
+                &mut actor_in,
+                &request.obs[entry * obs_dim..(entry + 1) * obs_dim],
+                agent as usize,
+            );
+        }
+        let features =
+            self.model
+                .encode(&Tensor::from_slice(&actor_in, (rows, width), &Device::Cpu)?)?;
+        let aggregate = if spec.mode == TriggerMode::Attention {
+            let board = self.boards.entry(session).or_default();
+            let needed = (*request.envs.iter().max().unwrap_or(&0) as usize + 1) * n_agents * width;
+            if board.len() < needed {
+                board.resize(needed, 0.0);
+            }
+            for (entry, (&env, &agent)) in request.envs.iter().zip(&request.agents).enumerate() {
+                let at = (env as usize * n_agents + agent as usize) * width;
+                board[at..at + width]
+                    .copy_from_slice(&actor_in[entry * width..(entry + 1) * width]);
+            }
+            let mut boards_in = Vec::with_capacity(rows * n_agents * width);
+            for &env in &request.envs {
+                let at = env as usize * n_agents * width;
+                boards_in.extend_from_slice(&board[at..at + n_agents * width]);
+            }
+            let boards_in = Tensor::from_vec(boards_in, (rows, n_agents, width), &Device::Cpu)?;
+            let messages = self.model.messages(&boards_in)?;
+            Some(self.model.attend(&features, &messages)?)
+        } else {
+            None
+        };
+        let logits = self
+            .model
+            .action_logits(&features, aggregate.as_ref())?
+            .to_vec2::<f32>()?;
+        let mut response = ActResponse {
+            policy_version: self.policy_version,
+            ..ActResponse::default()
+        };
+        for row in &logits {
+            let (action, logp) = categorical(row, &mut self.rng);
+            response.actions.push(action);
+            response.logps.push(logp);
+        }
+        Ok(response)
+    }
+}
+
+/// A policy server called directly, in one process, by actor `session`.
+pub struct LocalPolicy<'a> {
+    pub server: &'a mut PolicyServer,
+    pub session: u64,
+}
+
+impl PolicyClient for LocalPolicy<'_> {
+    fn act(&mut self, request: &ActRequest) -> anyhow::Result<ActResponse> {
+        self.server.act(self.session, request)
+    }
+}

@@ -1,0 +1,270 @@
+//! The learning machinery checked piece by piece on real rollouts: the joint log-probability of
+//! held, event and forced-event steps, gradients reaching every parameter, exact resumption
+//! from a checkpoint, and reproducibility from the seed.
+
+use etmapg::train::{Quiet, train};
+use etmapg_actor::RolloutWorker;
+use etmapg_common::config::ExperimentConfig;
+use etmapg_common::model::TRIGGER_PATH;
+use etmapg_common::trajectory::Rollout;
+use etmapg_learner::algo::ppo::{Targets, minibatch_loss};
+use etmapg_learner::algo::{Batch, a2c, policy_terms};
+use etmapg_learner::policy_server::LocalPolicy;
+use etmapg_learner::{Learner, PolicyServer};
+
+fn config(env: &str, mode: &str, algo: &str) -> ExperimentConfig {
+    let overrides = [
+        format!("trigger.mode={mode}"),
+        format!("algo.name={algo}"),
+        "train.num_envs=4".into(),
+        "train.rollout_len=32".into(),
+        "train.total_env_steps=512".into(),
+        "train.eval_episodes=4".into(),
+    ];
+    let minibatches = if algo == "ia2c" { "1" } else { "4" };
+    let mut overrides = overrides.to_vec();
+    overrides.push(format!("train.minibatches={minibatches}"));
+    ExperimentConfig::load(&format!("[env]\nname = \"{env}\"\n"), &overrides)
+        .expect("a valid test config")
+}
+
+/// A learner and one rollout collected with its initial weights (policy version 0).
+fn rollout_of(config: &ExperimentConfig) -> (Learner, Rollout) {
+    let learner = Learner::new(config).expect("learner");
+    let mut server = PolicyServer::new(config, learner.env_spec(), 5).expect("server");
+    server
+        .set_weights(0, &learner.weights(&[]).expect("weights"))
+        .expect("install");
+    let mut worker = RolloutWorker::new(config, config.train.num_envs, 6).expect("worker");
+    worker
+        .set_weights(0, &learner.weights(&TRIGGER_PATH).expect("weights"))
+        .expect("install");
+    let rollout = worker
+        .collect(
+            config.train.rollout_len,
+            &mut LocalPolicy {
+                server: &mut server,
+                session: 0,
+            },
+        )
+        .expect("collect");
+    (learner, rollout)
+}
+
+fn batch_of(config: &ExperimentConfig, learner: &Learner, rollout: &Rollout) -> Batch {
+    let env = config.env.build();
+    Batch::new(
+        rollout,
+        learner.model().spec(),
+        env.as_ref(),
+        config.trigger.penalty.unwrap_or(0.0) as f32,
+    )
+    .expect("batch")
+}
+
+#[test]
+// One index walks a dozen parallel per-sample arrays; an iterator chain would hide that.
+#[allow(clippy::needless_range_loop)]
+fn joint_log_probability_of_held_event_and_forced_steps() {
+    for (env, mode) in [
+        ("simple_spread", "learned"),
+        ("simple_spread", "attention"),
+        ("single_integrator", "learned"),
+        ("simple_spread", "always"),
+        ("single_integrator", "threshold"),
+    ] {
+        let config = config(env, mode, "ippo");
+        let (learner, rollout) = rollout_of(&config);
+        let batch = batch_of(&config, &learner, &rollout);
+        let groups: Vec<u32> = (0..batch.groups as u32).collect();
+        let rows = batch.rows_of(&groups);
+        let terms = policy_terms(learner.model(), &batch, &groups, &rows).expect("terms");
+        let logp = terms.logp.to_vec1::<f32>().expect("values");
+        let (mut forced, mut sampled_events, mut quiet) = (0, 0, 0);
+        for s in 0..rollout.agent_steps() {
+            // The learner's recomputation (candle) equals the behaviour policy's (sampling code):
+            // the ratio of the first epoch is 1.
+            assert!(
+                (logp[s] - batch.old_logp[s]).abs() < 1e-4,
+                "{env}/{mode} sample {s}: {} vs {}",
+                logp[s],
+                batch.old_logp[s]
+            );
+            let (event, is_forced) = (rollout.event[s], rollout.forced[s]);
+            if is_forced {
+                // Forced: log pi(u | o) only; no trigger term.
+                assert!(event);
+                assert_eq!(rollout.trigger_logp[s], 0.0);
+                assert!(rollout.action_logp[s] < 0.0);
+                forced += 1;
+            } else if !event {
+                // Held: the applied action is the held one, and only the trigger's log(1 - p) counts.
+                assert_eq!(Some(rollout.action[s]), rollout.held[s]);
+                assert_eq!(rollout.action_logp[s], 0.0);
+                if mode == "learned" || mode == "attention" {
+                    assert!(rollout.trigger_logp[s] < 0.0);
+                } else {
+                    assert_eq!(
+                        batch.masks.policy[s], 0.0,
+                        "threshold non-events are not in the policy loss"
+                    );
+                }
+                quiet += 1;
+            } else {
+                // A sampled event: log p + log pi(u | o).
+                assert!(rollout.action_logp[s] < 0.0);
+                if mode == "learned" || mode == "attention" {
+                    assert!(rollout.trigger_logp[s] < 0.0);
+                    assert_eq!(
+                        batch.old_logp[s],
+                        rollout.trigger_logp[s] + rollout.action_logp[s]
+                    );
+                }
+                sampled_events += 1;
+            }
+        }
+        assert!(
+            forced > 0 && sampled_events > 0,
+            "{env}/{mode}: every kind of step occurs"
+        );
+        if mode != "always" {
+            assert!(quiet > 0, "{env}/{mode}: held steps occur");
+        } else {
+            assert_eq!(quiet, 0);
+        }
+    }
+}
+
+#[test]
+fn every_trainable_parameter_receives_a_finite_nonzero_gradient() {
+    let cases = [
+        ("simple_spread", "learned", "ippo"),
+        ("simple_spread", "attention", "ippo"),
+        ("simple_spread", "attention", "mappo"),
+        ("simple_reference", "attention", "ia2c"),
+        ("single_integrator", "always", "ippo"),
+        ("single_integrator", "threshold", "mappo"),
+    ];
+    for (env, mode, algo) in cases {
+        let config = config(env, mode, algo);
+        let (learner, rollout) = rollout_of(&config);
+        let batch = batch_of(&config, &learner, &rollout);
+        let n = batch.samples();
+        let advantages: Vec<f32> = (0..n)
+            .map(|i| if i % 3 == 0 { 1.0 } else { -0.5 })
+            .collect();
+        let returns: Vec<f32> = (0..n).map(|i| (i % 7) as f32 - 3.0).collect();
+        let old_values = vec![0.0; n];
+        let targets = Targets {
+            advantages: &advantages,
+            returns: &returns,
+            old_values: &old_values,
+        };
+        let groups: Vec<u32> = (0..batch.groups as u32).collect();
+        let loss = if algo == "ia2c" {
+            a2c::loss(learner.model(), &batch, &targets, &config.algo)
+        } else {
+            minibatch_loss(learner.model(), &batch, &targets, &config.algo, &groups)
+        }
+        .expect("loss");
+        let grads = loss.total.backward().expect("backward");
+        let vars = learner.model().named_vars();
+        assert!(!vars.is_empty());
+        if mode == "attention" {
+            assert!(
+                vars.iter()
+                    .any(|(name, _)| name.starts_with("attention.key"))
+            );
+        }
+        for (name, var) in vars {
+            let grad = grads
+                .get(var.as_tensor())
+                .unwrap_or_else(|| panic!("{env}/{mode}/{algo}: no gradient for {name}"));
+            let values = grad
+                .flatten_all()
+                .and_then(|g| g.to_vec1::<f32>())
+                .expect("gradient values");
+            assert!(
+                values.iter().all(|g| g.is_finite()),
+                "{env}/{mode}/{algo}: non-finite gradient for {name}"
+            );
+            assert!(
+                values.iter().any(|&g| g != 0.0),
+                "{env}/{mode}/{algo}: zero gradient for {name}"
+            );
+        }
+    }
+}
+
+#[test]
+fn a_checkpointed_learner_resumes_exactly() {
+    let dir = std::env::temp_dir().join(format!("etmapg-ckpt-{}", std::process::id()));
+    let config = config("simple_spread", "attention", "mappo");
+    let (mut original, first) = rollout_of(&config);
+    original.update(&first).expect("update");
+    original.save_checkpoint(&dir).expect("save");
+    let mut restored = Learner::load_checkpoint(&dir).expect("load");
+    assert_eq!(restored.policy_version(), 1);
+    assert_eq!(restored.env_steps(), original.env_steps());
+    assert_eq!(
+        restored.weights(&[]).expect("weights"),
+        original.weights(&[]).expect("weights")
+    );
+    // The next update from either gives the same bits: optimiser moments, value normaliser and
+    // minibatch order all came back.
+    let (_, second) = rollout_of(&config);
+    let a = original.update(&second).expect("update");
+    let b = restored.update(&second).expect("update");
+    assert_eq!(a, b);
+    assert_eq!(
+        restored.weights(&[]).expect("weights"),
+        original.weights(&[]).expect("weights")
+    );
+    std::fs::remove_dir_all(dir).ok();
+}
+
+#[test]
+fn the_same_seed_gives_the_same_metrics() {
+    let base = std::env::temp_dir().join(format!("etmapg-seed-{}", std::process::id()));
+    let read = |dir: &std::path::Path| -> Vec<Vec<String>> {
+        let text = std::fs::read_to_string(dir.join("metrics.csv")).expect("metrics.csv");
+        let mut lines = text.lines();
+        let header: Vec<&str> = lines.next().expect("header").split(',').collect();
+        let timing: Vec<usize> = header
+            .iter()
+            .enumerate()
+            .filter(|(_, h)| **h == "env_steps_per_s" || **h == "wall_s")
+            .map(|(i, _)| i)
+            .collect();
+        lines
+            .map(|l| {
+                l.split(',')
+                    .enumerate()
+                    .filter(|(i, _)| !timing.contains(i))
+                    .map(|(_, v)| v.to_string())
+                    .collect()
+            })
+            .collect()
+    };
+    for (env, mode) in [("simple_spread", "attention"), ("matrix_game", "learned")] {
+        let mut runs = Vec::new();
+        for (i, seed) in [3, 3, 4].iter().enumerate() {
+            let mut config = config(env, mode, "ippo");
+            config.train.seed = *seed;
+            config.train.total_env_steps = Some(128 * 3);
+            let dir = base.join(format!("{env}-{i}"));
+            let summary = train(&config, &dir, &mut Quiet).expect("train");
+            runs.push((read(&dir), summary.eval_return_mean));
+        }
+        assert_eq!(runs[0].0.len(), 3, "one row per update");
+        assert_eq!(
+            runs[0], runs[1],
+            "{env}/{mode}: the same seed reproduces the run"
+        );
+        assert_ne!(
+            runs[0].0, runs[2].0,
+            "{env}/{mode}: another seed gives another run"
+        );
+    }
+    std::fs::remove_dir_all(base).ok();
+}
