@@ -10,9 +10,10 @@ Run (from the repository root):  python3 scripts/bench_envs.py --seconds 10
 
 import argparse
 import json
-import platform
 import subprocess
 import sys
+
+from machine import describe
 
 ETMAPG = "target/release/etmapg"
 
@@ -42,13 +43,7 @@ def main():
                                "--threads", "1", "--seconds", seconds])
         rows.append((env, ours, 1, None))
 
-    cpu = "unknown CPU"
-    try:
-        with open("/proc/cpuinfo") as f:
-            cpu = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
-    print(f"Machine: {cpu}, {platform.machine()}, Linux {platform.release()}, Python {platform.python_version()}.")
+    print(describe())
     print(f"Command: `python3 scripts/bench_envs.py --seconds {args.seconds} --envs {args.envs}`")
     print()
     print("| environment | agents | etmapg threads | etmapg env steps/s | etmapg agent steps/s "

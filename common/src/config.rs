@@ -237,12 +237,12 @@ impl EnvDefaults {
             },
             EnvConfig::SimpleSpread(_) => Self {
                 total_env_steps: 3_000_000,
-                penalty: 0.02,
+                penalty: 0.1,
                 threshold: 0.2,
             },
             EnvConfig::SimpleReference(_) => Self {
                 total_env_steps: 3_000_000,
-                penalty: 0.02,
+                penalty: 0.1,
                 threshold: 0.2,
             },
         }
@@ -468,7 +468,7 @@ mod tests {
         let config =
             ExperimentConfig::load("[env]\nname = \"simple_spread\"\n", &[]).expect("valid");
         assert_eq!(config.trigger.mode, TriggerMode::Learned);
-        assert_eq!(config.trigger.penalty, Some(0.02));
+        assert_eq!(config.trigger.penalty, Some(0.1));
         assert_eq!(config.train.lr, Some(2.5e-4));
         assert_eq!(
             (config.train.epochs, config.train.minibatches),

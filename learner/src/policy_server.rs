@@ -115,7 +115,12 @@ impl PolicyServer {
             }
             let boards_in = Tensor::from_vec(boards_in, (rows, n_agents, width), &Device::Cpu)?;
             let messages = self.model.messages(&boards_in)?;
-            Some(self.model.attend(&features, &messages)?)
+            // Each triggered agent is the one query of its own board.
+            Some(
+                self.model
+                    .attend(&features.unsqueeze(1)?, &messages)?
+                    .squeeze(1)?,
+            )
         } else {
             None
         };

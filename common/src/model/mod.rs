@@ -18,12 +18,13 @@
 //! `trigger_head.*`), the policy server the action path. Shapes are given as `(rows, width)`.
 
 pub mod init;
+pub mod ops;
 pub mod sample;
 
 use std::collections::BTreeMap;
 
-use candle::{D, DType, Device, Module, Tensor, Var};
-use candle_nn::{Linear, VarMap};
+use candle::{D, DType, Device, Tensor, Var};
+use candle_nn::VarMap;
 
 use crate::config::{Activation, AlgoName, ExperimentConfig, TriggerMode};
 use crate::env::EnvSpec;
@@ -150,9 +151,32 @@ impl ModelSpec {
     }
 }
 
+/// `x W^T + b` over the last dimension of `x` (leading dimensions are flattened into rows).
+struct Affine {
+    weight: Tensor,
+    bias: Option<Tensor>,
+}
+
+impl Affine {
+    fn forward(&self, x: &Tensor) -> candle::Result<Tensor> {
+        let mut dims = x.dims().to_vec();
+        let inputs = dims.pop().ok_or_else(|| {
+            candle::Error::Msg("an affine layer needs an input with a width".into())
+        })?;
+        let rows = x.elem_count() / inputs.max(1);
+        let y = x.reshape((rows, inputs))?.matmul(&self.weight.t()?)?;
+        let y = match &self.bias {
+            Some(bias) => ops::add_bias(&y, bias)?,
+            None => y,
+        };
+        dims.push(self.weight.dim(0)?);
+        y.reshape(dims)
+    }
+}
+
 /// Affine layers with the activation between them (and after the last one if `activate_last`).
 struct Mlp {
-    layers: Vec<Linear>,
+    layers: Vec<Affine>,
     activation: Activation,
     activate_last: bool,
 }
@@ -164,7 +188,7 @@ impl Mlp {
             x = layer.forward(&x)?;
             if self.activate_last || i + 1 < self.layers.len() {
                 x = match self.activation {
-                    Activation::Tanh => x.tanh()?,
+                    Activation::Tanh => ops::tanh_tensor(&x)?,
                     Activation::Relu => x.relu()?,
                 };
             }
@@ -175,11 +199,11 @@ impl Mlp {
 
 /// AET's message encoder and multi-head attention over the message board.
 struct MessageAttention {
-    message: Linear,
-    query: Linear,
-    key: Linear,
-    value: Linear,
-    output: Linear,
+    message: Affine,
+    query: Affine,
+    key: Affine,
+    value: Affine,
+    output: Affine,
     heads: usize,
     activation: Activation,
 }
@@ -189,7 +213,7 @@ pub struct PolicyModel {
     spec: ModelSpec,
     varmap: VarMap,
     encoder: Mlp,
-    action_head: Linear,
+    action_head: Affine,
     trigger_head: Option<Mlp>,
     attention: Option<MessageAttention>,
     critic: Mlp,
@@ -217,7 +241,7 @@ impl Builder<'_> {
         inputs: usize,
         outputs: usize,
         gain: f64,
-    ) -> candle::Result<Linear> {
+    ) -> candle::Result<Affine> {
         self.affine(name, inputs, outputs, gain, true)
     }
 
@@ -228,7 +252,7 @@ impl Builder<'_> {
         outputs: usize,
         gain: f64,
         with_bias: bool,
-    ) -> candle::Result<Linear> {
+    ) -> candle::Result<Affine> {
         let weight = init::orthogonal(outputs, inputs, gain, &mut self.rng);
         let weight = Var::from_tensor(&Tensor::from_vec(weight, (outputs, inputs), &Device::Cpu)?)?;
         let mut vars = self
@@ -244,7 +268,10 @@ impl Builder<'_> {
         } else {
             None
         };
-        Ok(Linear::new(weight.as_tensor().clone(), bias))
+        Ok(Affine {
+            weight: weight.as_tensor().clone(),
+            bias,
+        })
     }
 
     fn mlp(
@@ -371,32 +398,36 @@ impl PolicyModel {
         let attention = self.attention()?;
         let messages = attention.message.forward(board_in)?;
         match attention.activation {
-            Activation::Tanh => messages.tanh(),
+            Activation::Tanh => ops::tanh_tensor(&messages),
             Activation::Relu => messages.relu(),
         }
     }
 
-    /// The attention aggregate `b_i`: each row's features attend over its own board.
-    /// `features: (rows, hidden)`, `messages: (rows, n_agents, hidden) -> (rows, hidden)`.
+    /// The attention aggregates `b_i`: in each group, every query attends over that group's
+    /// board. `features: (groups, queries, hidden)`, `messages: (groups, n_agents, hidden)
+    /// -> (groups, queries, hidden)`. Training passes the agents of an environment step as the
+    /// queries of its board; the policy server one triggered agent per group.
     pub fn attend(&self, features: &Tensor, messages: &Tensor) -> candle::Result<Tensor> {
         let attention = self.attention()?;
-        let (rows, n, hidden) = messages.dims3()?;
+        let (groups, queries, hidden) = features.dims3()?;
+        let n = messages.dim(1)?;
         let heads = attention.heads;
         let d = hidden / heads;
-        let q = attention
-            .query
-            .forward(features)?
-            .reshape((rows, heads, 1, d))?;
-        let split = |t: Tensor| {
-            t.reshape((rows, n, heads, d))?
+        let split = |t: Tensor, len: usize| {
+            t.reshape((groups, len, heads, d))?
                 .transpose(1, 2)?
                 .contiguous()
         };
-        let k = split(attention.key.forward(messages)?)?;
-        let v = split(attention.value.forward(messages)?)?;
+        let q = split(attention.query.forward(features)?, queries)?;
+        let k = split(attention.key.forward(messages)?, n)?;
+        let v = split(attention.value.forward(messages)?, n)?;
         let scores = (q.matmul(&k.transpose(2, 3)?.contiguous()?)? / (d as f64).sqrt())?;
         let weights = candle_nn::ops::softmax(&scores, D::Minus1)?;
-        let mixed = weights.matmul(&v)?.reshape((rows, hidden))?;
+        let mixed = weights
+            .matmul(&v)?
+            .transpose(1, 2)?
+            .contiguous()?
+            .reshape((groups, queries, hidden))?;
         attention.output.forward(&mixed)
     }
 

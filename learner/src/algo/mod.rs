@@ -291,11 +291,9 @@ pub fn policy_terms(
             let group_index = Tensor::from_slice(groups, groups.len(), device)?;
             let messages = model.messages(&board_in.index_select(&group_index, 0)?)?;
             let (m, n, h) = messages.dims3()?;
-            let per_agent = messages
-                .unsqueeze(1)?
-                .broadcast_as((m, n, n, h))?
-                .reshape((m * n, n, h))?;
-            Some(model.attend(&features, &per_agent)?)
+            // The agents of an environment step are the queries of that step's board.
+            let queries = features.reshape((m, n, h))?;
+            Some(model.attend(&queries, &messages)?.reshape((m * n, h))?)
         }
         None => None,
     };

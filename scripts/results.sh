@@ -1,0 +1,41 @@
+#!/usr/bin/env bash
+# Runs the training experiments behind docs/RESULTS.md and regenerates it.
+#
+#   scripts/results.sh [--lanes N] [GROUP...]
+#
+# GROUPs: spread, integrator, matrix (default: all). Each run goes to
+# runs/results/<env>/<config>/seed<S>/; a run whose summary.json exists is skipped, so the
+# script resumes where it stopped. N runs go in parallel (default 2, one per core).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+lanes=2
+if [ "${1:-}" = "--lanes" ]; then lanes=$2; shift 2; fi
+groups=("$@")
+[ ${#groups[@]} -gt 0 ] || groups=(spread integrator matrix)
+
+cargo build --release -p etmapg
+jobs=()
+for group in "${groups[@]}"; do
+  case "$group" in
+    spread) for c in ippo et_ippo aet_ippo; do for s in 0 1 2; do jobs+=("simple_spread $c $s"); done; done ;;
+    integrator) for c in ippo et_ippo aet_ippo et_mappo et_ia2c; do for s in 0 1 2; do jobs+=("single_integrator $c $s"); done; done ;;
+    matrix) for c in ippo et_ippo aet_ippo; do for s in 0 1 2; do jobs+=("matrix_game $c $s"); done; done ;;
+    *) echo "unknown group $group (spread, integrator, matrix)" >&2; exit 2 ;;
+  esac
+done
+
+run_one() {
+  read -r env config seed <<<"$1"
+  out="runs/results/$env/$config/seed$seed"
+  if [ -f "$out/summary.json" ]; then echo "have $out"; return 0; fi
+  rm -rf "$out"
+  echo "run  $out"
+  target/release/etmapg train "configs/$env/$config.toml" --set "train.seed=$seed" --out "$out" > "$out.log" 2>&1 \
+    || { echo "FAILED $out (see $out.log)"; return 1; }
+  mv "$out.log" "$out/train.log"
+}
+export -f run_one
+mkdir -p runs/results/{simple_spread,single_integrator,matrix_game}/{ippo,et_ippo,aet_ippo,et_mappo,et_ia2c}
+printf '%s\n' "${jobs[@]}" | xargs -P "$lanes" -I{} bash -c 'run_one "$@"' _ {}
+python3 scripts/results_report.py > docs/RESULTS.md
+echo "wrote docs/RESULTS.md"
