@@ -122,14 +122,17 @@ impl RolloutWorker {
         let samples = steps * agents;
         rollout.obs.reserve(samples * obs_dim);
         rollout.event_obs.reserve(samples * obs_dim);
+        // Per-step scratch, allocated once per rollout.
         let mut event = vec![false; agents];
+        let mut forced = vec![false; agents];
         let mut trigger_logp = vec![0f32; agents];
         let mut action_logp = vec![0f32; agents];
+        let mut obs = vec![0f32; agents * obs_dim];
         for t in 0..steps {
-            let obs = self.envs.obs().to_vec();
-            let forced: Vec<bool> = (0..agents)
-                .map(|a| self.episode_step[a / n_agents] == 0)
-                .collect();
+            obs.copy_from_slice(self.envs.obs());
+            for (a, f) in forced.iter_mut().enumerate() {
+                *f = self.episode_step[a / n_agents] == 0;
+            }
             for a in 0..agents {
                 if forced[a] {
                     self.event_obs[a * obs_dim..(a + 1) * obs_dim]
@@ -168,6 +171,8 @@ impl RolloutWorker {
                     self.request.len()
                 );
                 rollout.act_requests += 1;
+                rollout.act_bytes_up += self.request.payload_bytes();
+                rollout.act_bytes_down += response.payload_bytes();
                 version = response.policy_version;
                 for (entry, (&action, &logp)) in
                     response.actions.iter().zip(&response.logps).enumerate()

@@ -45,6 +45,9 @@ pub struct Summary {
     pub policy_calls: u64,
     pub act_requests: u64,
     pub messages: u64,
+    /// Payload bytes of the Act requests and responses during training.
+    pub bytes_up: u64,
+    pub bytes_down: u64,
     pub wall_s: f64,
     pub env_steps_per_s: f64,
 }
@@ -115,7 +118,7 @@ pub fn train(
 
     let num_updates = config.num_updates();
     let total_env_steps = num_updates * config.batch_env_steps() as u64;
-    let mut totals = (0u64, 0u64, 0u64);
+    let mut totals = Counts::default();
     let mut last_return = (f64::NAN, f64::NAN);
     for update in 1..=num_updates {
         let update_started = Instant::now();
@@ -130,11 +133,7 @@ pub fn train(
         publish(&learner, &mut server, &mut worker)?;
 
         let counts = Counts::of(&rollout, config.trigger.mode);
-        totals = (
-            totals.0 + counts.policy_calls,
-            totals.1 + counts.act_requests,
-            totals.2 + counts.messages,
-        );
+        totals.add(&counts);
         if !rollout.episodes.is_empty() {
             let n = rollout.episodes.len() as f64;
             last_return = (
@@ -158,6 +157,8 @@ pub fn train(
             policy_calls: counts.policy_calls,
             act_requests: counts.act_requests,
             messages: counts.messages,
+            bytes_up: counts.bytes_up,
+            bytes_down: counts.bytes_down,
             inter_event_mean: gaps.mean,
             inter_event_min: gaps.min,
             inter_event_max: gaps.max,
@@ -208,9 +209,11 @@ pub fn train(
         eval_final_abs_x_mean: evaluation.final_abs_x_mean,
         env_steps: learner.env_steps(),
         updates: learner.updates(),
-        policy_calls: totals.0,
-        act_requests: totals.1,
-        messages: totals.2,
+        policy_calls: totals.policy_calls,
+        act_requests: totals.act_requests,
+        messages: totals.messages,
+        bytes_up: totals.bytes_up,
+        bytes_down: totals.bytes_down,
         wall_s: train_wall,
         env_steps_per_s: learner.env_steps() as f64 / train_wall,
     };
@@ -229,11 +232,14 @@ fn publish(
     worker.set_weights(version, &learner.weights(&TRIGGER_PATH)?)
 }
 
-/// Calls and messages of one rollout.
+/// Calls, messages and bytes of one rollout, or of a whole run.
+#[derive(Default)]
 struct Counts {
     policy_calls: u64,
     act_requests: u64,
     messages: u64,
+    bytes_up: u64,
+    bytes_down: u64,
 }
 
 impl Counts {
@@ -243,12 +249,22 @@ impl Counts {
         Self {
             policy_calls: events,
             act_requests: rollout.act_requests,
+            bytes_up: rollout.act_bytes_up,
+            bytes_down: rollout.act_bytes_down,
             messages: if mode == TriggerMode::Attention {
                 events * recipients
             } else {
                 0
             },
         }
+    }
+
+    fn add(&mut self, other: &Counts) {
+        self.policy_calls += other.policy_calls;
+        self.act_requests += other.act_requests;
+        self.messages += other.messages;
+        self.bytes_up += other.bytes_up;
+        self.bytes_down += other.bytes_down;
     }
 }
 

@@ -237,3 +237,117 @@ fn bench_env_reports_its_rates_as_the_last_line() {
     assert!(!out.status.success() && out.stdout.is_empty());
     assert!(String::from_utf8_lossy(&out.stderr).contains("--env"));
 }
+
+#[test]
+fn train_writes_the_run_directory_and_refuses_bad_configs() {
+    let dir = std::env::temp_dir().join(format!("etmapg-cli-train-{}", std::process::id()));
+    std::fs::remove_dir_all(&dir).ok();
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let config = dir.join("game.toml");
+    std::fs::write(&config, "[env]\nname = \"matrix_game\"\n").expect("write config");
+    let out = dir.join("run");
+    let args = |extra: &[&str]| -> Vec<String> {
+        let mut a: Vec<String> = vec!["train".into(), config.display().to_string()];
+        a.extend(extra.iter().map(|s| s.to_string()));
+        a
+    };
+    let run_args = args(&[
+        "--set",
+        "train.total_env_steps=4096",
+        "--set",
+        "train.eval_episodes=3",
+        "--set",
+        "trigger.mode=attention",
+        "--out",
+        out.to_str().expect("utf-8 path"),
+    ]);
+    let run: Vec<&str> = run_args.iter().map(String::as_str).collect();
+    let output = etmapg(&run, None);
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let summary: Value = serde_json::from_str(
+        String::from_utf8(output.stdout)
+            .expect("utf-8")
+            .lines()
+            .last()
+            .expect("a summary line"),
+    )
+    .expect("the last line is the summary");
+    for key in [
+        "eval_return_mean",
+        "eval_return_std",
+        "eval_trigger_rate",
+        "inter_event_mean",
+        "inter_event_min",
+        "inter_event_max",
+        "env_steps",
+        "wall_s",
+        "env_steps_per_s",
+    ] {
+        assert!(summary[key].is_number(), "summary has {key}: {summary}");
+    }
+    assert_eq!(summary["env_steps"], json!(4096), "two updates of 16 x 128");
+    assert_eq!(summary["eval_episodes"], json!(3));
+    let written: Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("summary.json")).expect("summary.json"),
+    )
+    .expect("summary.json is JSON");
+    assert_eq!(written, summary);
+    let metrics = std::fs::read_to_string(out.join("metrics.csv")).expect("metrics.csv");
+    let mut lines = metrics.lines();
+    let header = lines.next().expect("a header");
+    assert!(
+        header.starts_with("update,env_steps,episode_return,penalised_return,"),
+        "{header}"
+    );
+    assert_eq!(lines.count(), 2, "one row per update");
+    let resolved = std::fs::read_to_string(out.join("config.toml")).expect("config.toml");
+    assert!(
+        resolved.contains("mode = \"attention\"") && resolved.contains("total_env_steps = 4096"),
+        "{resolved}"
+    );
+    for file in [
+        "return.svg",
+        "trigger_rate.svg",
+        "checkpoints/model.safetensors",
+        "checkpoints/state.json",
+    ] {
+        assert!(out.join(file).exists(), "{file} is written");
+    }
+
+    // The same directory again: refused, nothing overwritten.
+    let again = etmapg(&run, None);
+    assert!(!again.status.success());
+    assert!(String::from_utf8_lossy(&again.stderr).contains("already holds a run"));
+    assert_eq!(
+        std::fs::read_to_string(out.join("metrics.csv")).expect("metrics.csv"),
+        metrics
+    );
+
+    // A bad key or value: one line naming it, nothing trained.
+    for (set, field) in [
+        ("train.lrr=1", "train.lrr"),
+        ("model.heads=5", "model.heads"),
+        ("trigger.mode=never", "trigger.mode"),
+    ] {
+        let bad_args = args(&[
+            "--set",
+            set,
+            "--out",
+            dir.join("bad").to_str().expect("utf-8 path"),
+        ]);
+        let bad: Vec<&str> = bad_args.iter().map(String::as_str).collect();
+        let output = etmapg(&bad, None);
+        assert!(!output.status.success() && output.stdout.is_empty());
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert!(
+            stderr.contains(field) && stderr.trim_end().lines().count() == 1,
+            "{stderr}"
+        );
+        assert!(!dir.join("bad").exists());
+    }
+    std::fs::remove_dir_all(dir).ok();
+}

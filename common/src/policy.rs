@@ -25,6 +25,11 @@ pub struct ActResponse {
 }
 
 impl ActRequest {
+    /// Bytes of the request's payload: per entry two 4-byte indices and the float32 observation.
+    pub fn payload_bytes(&self) -> u64 {
+        (self.envs.len() * 8 + self.obs.len() * 4) as u64
+    }
+
     pub fn len(&self) -> usize {
         self.envs.len()
     }
@@ -37,6 +42,14 @@ impl ActRequest {
         self.envs.clear();
         self.agents.clear();
         self.obs.clear();
+    }
+}
+
+impl ActResponse {
+    /// Bytes of the response's payload: per entry a 4-byte action and log-probability, and the
+    /// 8-byte version.
+    pub fn payload_bytes(&self) -> u64 {
+        (self.actions.len() * 8 + 8) as u64
     }
 }
 

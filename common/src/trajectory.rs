@@ -46,6 +46,9 @@ pub struct Rollout {
     pub inter_event_steps: Vec<u32>,
     /// Act requests sent (one per actor step with at least one event).
     pub act_requests: u64,
+    /// Payload bytes of those requests and of their responses.
+    pub act_bytes_up: u64,
+    pub act_bytes_down: u64,
 }
 
 /// What the critic needs of every agent of one instance at a point in time.

@@ -32,6 +32,9 @@ pub struct MetricsRow {
     pub act_requests: u64,
     /// AET messages: events x (agents - 1).
     pub messages: u64,
+    /// Payload bytes of the Act requests and of their responses.
+    pub bytes_up: u64,
+    pub bytes_down: u64,
     pub inter_event_mean: f64,
     pub inter_event_min: f64,
     pub inter_event_max: f64,
@@ -54,7 +57,7 @@ pub struct MetricsRow {
 }
 
 /// The column names of `metrics.csv`, in order.
-pub const METRICS_COLUMNS: [&str; 25] = [
+pub const METRICS_COLUMNS: [&str; 27] = [
     "update",
     "env_steps",
     "episode_return",
@@ -64,6 +67,8 @@ pub const METRICS_COLUMNS: [&str; 25] = [
     "policy_calls",
     "act_requests",
     "messages",
+    "bytes_up",
+    "bytes_down",
     "inter_event_mean",
     "inter_event_min",
     "inter_event_max",
@@ -102,6 +107,8 @@ impl MetricsRow {
             self.policy_calls.to_string(),
             self.act_requests.to_string(),
             self.messages.to_string(),
+            self.bytes_up.to_string(),
+            self.bytes_down.to_string(),
             f(self.inter_event_mean),
             f(self.inter_event_min),
             f(self.inter_event_max),
