@@ -1,15 +1,16 @@
 """Writes docs/RESULTS.md (to stdout) from the runs under runs/results/, made by scripts/results.sh.
 
 Every number comes from a run's summary.json (the final evaluation: 100 episodes of the final
-policy) or metrics.csv; the run's resolved config sits beside them as config.toml. Per-config
-plots of seed 0 are copied to docs/results/.
+policy) or metrics.csv; the run's resolved config sits beside them as config.toml. The training
+curves of seed 0 of each config are drawn into docs/results/ by `etmapg plot`
+(target/release/etmapg, which scripts/results.sh builds).
 
 Run (from the repository root):  python3 scripts/results_report.py > docs/RESULTS.md
 """
 
 import json
-import shutil
 import statistics
+import subprocess
 import tomllib
 from pathlib import Path
 
@@ -39,9 +40,15 @@ def load(env):
 
 
 def mean_std(values):
+    """Mean and sample standard deviation (None for a single value)."""
     if len(values) == 1:
-        return values[0], 0.0
+        return values[0], None
     return statistics.mean(values), statistics.stdev(values)
+
+
+def pm(pair):
+    mean, std = pair
+    return fmt(mean) if std is None else f"{fmt(mean)} +- {fmt(std)}"
 
 
 def fmt(x, digits=3):
@@ -57,7 +64,9 @@ def main():
     print("of each agent's episode sum of environment reward, no trigger penalty), from the final")
     print("evaluation: 100 episodes of the final, stochastic policy. Trigger rate = events / agent-steps,")
     print("forced first-step events included, so the time-triggered `ippo` is exactly 1. Across seeds:")
-    print("mean +- sample standard deviation. Command per run:")
+    print("mean +- sample standard deviation (a single seed shows its value alone); `policy calls` and")
+    print("`messages` are training totals; `env steps/s` is each run's own throughput while other runs")
+    print("shared the two cores, not a benchmark (docs/BENCHMARKS.md has those). Command per run:")
     print("`etmapg train configs/ENV/CONFIG.toml --set train.seed=S --out runs/results/ENV/CONFIG/seedS`.")
     print()
     found = {}
@@ -66,10 +75,11 @@ def main():
         if not runs:
             continue
         found[env] = runs
+        PLOTS.mkdir(parents=True, exist_ok=True)
         print(f"## {title}")
         print()
-        print("| config | mode | algo | seeds | env steps | eval return | trigger rate | inter-event mean (min-max) | policy calls | env steps/s |")
-        print("|---|---|---|---|---|---|---|---|---|---|")
+        print("| config | mode | algo | seeds | env steps | eval return | trigger rate | inter-event mean (min-max) | policy calls | messages | env steps/s |")
+        print("|---|---|---|---|---|---|---|---|---|---|---|")
         for name in sorted(runs, key=lambda n: ORDER.index(n) if n in ORDER else 99):
             rows = runs[name]
             ret = mean_std([s["eval_return_mean"] for _, s, _ in rows])
@@ -78,6 +88,7 @@ def main():
             iemin = min(s["inter_event_min"] for _, s, _ in rows)
             iemax = max(s["inter_event_max"] for _, s, _ in rows)
             calls = statistics.mean([s["policy_calls"] for _, s, _ in rows])
+            messages = statistics.mean([s["messages"] for _, s, _ in rows])
             sps = statistics.mean([s["env_steps_per_s"] for _, s, _ in rows])
             steps = rows[0][1]["env_steps"]
             cfg = rows[0][2]
@@ -88,18 +99,16 @@ def main():
                 if xs:
                     extra = f" (final abs x {fmt(statistics.mean(xs))})"
             print(f"| `{name}` | {cfg['trigger']['mode']} | {cfg['algo']['name']} | {seeds} | {steps:,} "
-                  f"| {fmt(ret[0])} +- {fmt(ret[1])}{extra} | {fmt(trig[0])} +- {fmt(trig[1])} "
-                  f"| {fmt(iem, 2)} ({iemin:g}-{iemax:g}) | {calls:,.0f} | {sps:,.0f} |")
-            PLOTS.mkdir(parents=True, exist_ok=True)
-            first = RUNS / env / name / rows[0][0]
-            for plot in ["return", "trigger_rate"]:
-                src = first / f"{plot}.svg"
-                if src.exists():
-                    shutil.copyfile(src, PLOTS / f"{env}__{name}__{plot}.svg")
+                  f"| {pm(ret)}{extra} | {pm(trig)} "
+                  f"| {fmt(iem, 2)} ({iemin:g}-{iemax:g}) | {calls:,.0f} | {messages:,.0f} | {sps:,.0f} |")
         print()
-        plots = [f"[{name}](results/{env}__{name}__return.svg)" for name in sorted(runs) if (PLOTS / f"{env}__{name}__return.svg").exists()]
-        if plots:
-            print("Training curves of seed 0 (return; trigger rate beside it): " + ", ".join(plots) + ".")
+        seed0 = [RUNS / env / name / rows[0][0] for name, rows in sorted(runs.items(), key=lambda kv: ORDER.index(kv[0]) if kv[0] in ORDER else 99)]
+        for metric, title in [("episode_return", f"{env}: return per agent (seed 0 of each config)"),
+                              ("trigger_rate", f"{env}: trigger rate (seed 0 of each config)")]:
+            out = PLOTS / f"{env}__{metric}.svg"
+            subprocess.run([str(ROOT / "target/release/etmapg"), "plot", *map(str, seed0), "--metric", metric,
+                            "--title", title, "--out", str(out)], check=True)
+            print(f"![{title}](results/{out.name})")
             print()
 
     spread = found.get("simple_spread", {})
@@ -111,7 +120,8 @@ def main():
             return statistics.mean([s[key] for _, s, _ in rows]) if rows else None
         always, learned, attention = (stat(n, "eval_return_mean") for n in ["ippo", "et_ippo", "aet_ippo"])
         learned_rate = stat("et_ippo", "eval_trigger_rate")
-        print(f"Anchors measured on this machine: the random policy {RANDOM_SPREAD}, JaxMARL's IPPO after 10M env steps {JAXMARL_SPREAD}.")
+        print(f"Anchors from the tracker, measured on this kind of machine: the random policy {RANDOM_SPREAD} (mpe2),")
+        print(f"JaxMARL's IPPO after 10M env steps {JAXMARL_SPREAD}. Targets use the mean over the seeds that finished.")
         print()
         checks = []
         if always is not None:

@@ -4,4 +4,5 @@
 
 pub mod bench;
 pub mod params;
+pub mod plot;
 pub mod train;

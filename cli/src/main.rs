@@ -40,6 +40,21 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Draw one metric of several runs over environment steps as an SVG chart.
+    Plot {
+        /// Run directories (each with a metrics.csv).
+        #[arg(required = true)]
+        runs: Vec<PathBuf>,
+        /// The metrics.csv column to draw.
+        #[arg(long, default_value = "episode_return")]
+        metric: String,
+        /// The chart's title (default: the metric).
+        #[arg(long)]
+        title: Option<String>,
+        /// Where to write the SVG.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Measure speed.
     Bench {
         #[command(subcommand)]
@@ -128,6 +143,17 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 out.display()
             );
             println!("{}", serde_json::to_string(&summary)?);
+        }
+        Command::Plot {
+            runs,
+            metric,
+            title,
+            out,
+        } => {
+            let runs: Vec<&std::path::Path> = runs.iter().map(PathBuf::as_path).collect();
+            let chart = etmapg::plot::chart(&runs, &metric, title.as_deref().unwrap_or(&metric))?;
+            std::fs::write(&out, chart.to_svg())
+                .with_context(|| format!("cannot write {}", out.display()))?;
         }
         Command::Bench {
             target:

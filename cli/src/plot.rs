@@ -1,0 +1,99 @@
+//! `etmapg plot`: one metric of several runs over environment steps, in one SVG chart, from
+//! their `metrics.csv` files.
+
+use std::path::Path;
+
+use anyhow::Context;
+use etmapg_common::plot::{Chart, Series};
+
+/// The `(env_steps, metric)` points of a run's `metrics.csv`; empty fields are skipped.
+pub fn read_metric(run: &Path, metric: &str) -> anyhow::Result<Vec<(f64, f64)>> {
+    let path = run.join("metrics.csv");
+    let text = std::fs::read_to_string(&path)
+        .with_context(|| format!("cannot read {}", path.display()))?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines
+        .next()
+        .with_context(|| format!("{} is empty", path.display()))?
+        .split(',')
+        .collect();
+    let column = |name: &str| {
+        header.iter().position(|h| *h == name).with_context(|| {
+            format!(
+                "{} has no column `{name}` (it has {})",
+                path.display(),
+                header.join(", ")
+            )
+        })
+    };
+    let (x, y) = (column("env_steps")?, column(metric)?);
+    let mut points = Vec::new();
+    for (number, line) in lines.enumerate() {
+        let fields: Vec<&str> = line.split(',').collect();
+        let parse = |i: usize| -> anyhow::Result<Option<f64>> {
+            match fields.get(i).copied() {
+                None => anyhow::bail!("{} line {}: too few fields", path.display(), number + 2),
+                Some("") => Ok(None),
+                Some(v) => v
+                    .parse()
+                    .map(Some)
+                    .with_context(|| format!("{} line {}: `{v}`", path.display(), number + 2)),
+            }
+        };
+        if let (Some(x), Some(y)) = (parse(x)?, parse(y)?) {
+            points.push((x, y));
+        }
+    }
+    Ok(points)
+}
+
+/// A chart of `metric` for every run, each labelled by the last two parts of its path.
+pub fn chart(runs: &[&Path], metric: &str, title: &str) -> anyhow::Result<Chart> {
+    let series = runs
+        .iter()
+        .map(|run| {
+            // The last two path components (`aet_ippo/seed0`): enough to tell runs apart.
+            let parts: Vec<String> = run
+                .components()
+                .map(|c| c.as_os_str().to_string_lossy().into_owned())
+                .collect();
+            let label = parts[parts.len().saturating_sub(2)..].join("/");
+            Ok(Series {
+                label,
+                points: read_metric(run, metric)?,
+            })
+        })
+        .collect::<anyhow::Result<_>>()?;
+    Ok(Chart {
+        title: title.to_string(),
+        x_label: "environment steps".into(),
+        y_label: metric.replace('_', " "),
+        series,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn reads_a_column_against_env_steps_and_skips_empty_fields() {
+        let dir = std::env::temp_dir().join(format!("etmapg-plot-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("temp dir");
+        std::fs::write(
+            dir.join("metrics.csv"),
+            "update,env_steps,episode_return\n1,2048,-25.5\n2,4096,\n3,6144,-20\n",
+        )
+        .expect("write");
+        assert_eq!(
+            read_metric(&dir, "episode_return").expect("points"),
+            vec![(2048.0, -25.5), (6144.0, -20.0)]
+        );
+        let err = read_metric(&dir, "nope").expect_err("unknown column");
+        assert!(err.to_string().contains("no column `nope`"), "{err}");
+        let chart = chart(&[dir.as_path()], "episode_return", "t").expect("chart");
+        assert_eq!(chart.series.len(), 1);
+        assert_eq!(chart.y_label, "episode return");
+        std::fs::remove_dir_all(dir).ok();
+    }
+}
