@@ -133,6 +133,11 @@ def main():
             checks.append(("`et_ippo` trigger rate <= 0.4", learned_rate <= 0.4, fmt(learned_rate)))
         if attention is not None and learned is not None:
             checks.append(("`aet_ippo` (attention) >= `et_ippo`", attention >= learned, f"{fmt(attention)} vs {fmt(learned)}"))
+        missing = [f"`{name}` seed {seed}" for name in ["ippo", "et_ippo", "aet_ippo"] for seed in range(3)
+                   if not (RUNS / "simple_spread" / name / f"seed{seed}" / "summary.json").exists()]
+        if missing:
+            print("Not yet run (`scripts/results.sh spread` resumes them): " + ", ".join(missing) + ".")
+            print()
         print("| target | met | measured |")
         print("|---|---|---|")
         for what, ok, measured in checks:
