@@ -30,39 +30,20 @@ pub fn loss(
     let groups: Vec<u32> = (0..batch.groups as u32).collect();
     let rows = batch.rows_of(&groups);
     let n = rows.len();
-    let trigger_mask: Vec<f32> = batch
-        .masks
-        .trigger_event
-        .iter()
-        .zip(&batch.masks.trigger_quiet)
-        .map(|(a, b)| a + b)
-        .collect();
+    let masks = batch.masks.rows(&rows);
     let mut advantages = targets.advantages.to_vec();
     if config.norm_adv {
-        normalize_masked(&mut advantages, &batch.masks.policy);
+        normalize_masked(&mut advantages, &masks.policy);
     }
     let advantages = Tensor::from_vec(advantages, n, device)?;
     let returns = Tensor::from_slice(targets.returns, n, device)?;
     let old_logp = Tensor::from_slice(&batch.old_logp, n, device)?;
 
     let terms = policy_terms(model, batch, &groups, &rows)?;
-    let policy = policy_gradient_loss(&terms.logp, &advantages, &batch.masks.policy)?;
+    let policy = policy_gradient_loss(&terms.logp, &advantages, &masks.policy)?;
     let value = value_loss(&terms.values, &returns, None)?;
-    let action_entropy = masked_mean(&terms.action_entropy, &batch.masks.action)?;
-    let trigger_entropy = masked_mean(&terms.trigger_entropy, &trigger_mask)?;
-    let total = (((&policy + (&value * config.vf_coef)?)?
-        - (&action_entropy * config.ent_coef)?)?
-        - (&trigger_entropy * config.trigger_ent_coef)?)?;
     let log_ratio = (&terms.logp - &old_logp)?.detach();
-    Ok(Loss {
-        total,
-        policy,
-        value,
-        action_entropy,
-        trigger_entropy,
-        log_ratio,
-        policy_mask: batch.masks.policy.clone(),
-    })
+    Loss::assemble(config, &terms, masks, policy, value, log_ratio)
 }
 
 /// One A2C step on the whole batch.

@@ -73,6 +73,31 @@ pub struct Masks {
     pub policy: Vec<f32>,
 }
 
+/// The masks of a set of sample rows, in row order.
+pub struct RowMasks {
+    /// The sample enters the policy loss.
+    pub policy: Vec<f32>,
+    /// A new action was sampled (its entropy counts).
+    pub action: Vec<f32>,
+    /// The trigger was sampled (its entropy counts).
+    pub trigger: Vec<f32>,
+}
+
+impl Masks {
+    /// The masks of `rows`.
+    pub fn rows(&self, rows: &[u32]) -> RowMasks {
+        let take = |mask: &[f32]| rows.iter().map(|&r| mask[r as usize]).collect();
+        RowMasks {
+            policy: take(&self.policy),
+            action: take(&self.action),
+            trigger: rows
+                .iter()
+                .map(|&r| self.trigger_event[r as usize] + self.trigger_quiet[r as usize])
+                .collect(),
+        }
+    }
+}
+
 impl Batch {
     /// Builds the batch. `state_env` is an instance of the rollout's environment, used to turn
     /// joint observations into global states for a centralised critic.

@@ -9,7 +9,7 @@ use etmapg_common::config::AlgoConfig;
 use etmapg_common::model::PolicyModel;
 use etmapg_common::rng::Rng;
 
-use super::{Batch, LossStats, masked_mean, normalize_masked, policy_terms};
+use super::{Batch, LossStats, PolicyTerms, RowMasks, masked_mean, normalize_masked, policy_terms};
 use crate::optim::Adam;
 
 /// Per-sample targets of an update.
@@ -112,15 +112,10 @@ pub fn minibatch_loss(
     let device = &Device::Cpu;
     let rows = batch.rows_of(groups);
     let take = |values: &[f32]| -> Vec<f32> { rows.iter().map(|&r| values[r as usize]).collect() };
-    let policy_mask = take(&batch.masks.policy);
-    let action_mask = take(&batch.masks.action);
-    let trigger_mask: Vec<f32> = rows
-        .iter()
-        .map(|&r| batch.masks.trigger_event[r as usize] + batch.masks.trigger_quiet[r as usize])
-        .collect();
+    let masks = batch.masks.rows(&rows);
     let mut advantages = take(targets.advantages);
     if cfg.norm_adv {
-        normalize_masked(&mut advantages, &policy_mask);
+        normalize_masked(&mut advantages, &masks.policy);
     }
     let n = rows.len();
     let advantages = Tensor::from_vec(advantages, n, device)?;
@@ -133,7 +128,7 @@ pub fn minibatch_loss(
         &terms.logp,
         &old_logp,
         &advantages,
-        &policy_mask,
+        &masks.policy,
         cfg.clip_coef,
     )?;
     let value = value_loss(
@@ -141,23 +136,37 @@ pub fn minibatch_loss(
         &returns,
         cfg.clip_vloss.then_some((&old_values, cfg.clip_coef)),
     )?;
-    let action_entropy = masked_mean(&terms.action_entropy, &action_mask)?;
-    let trigger_entropy = masked_mean(&terms.trigger_entropy, &trigger_mask)?;
-    let total = (((&policy + (&value * cfg.vf_coef)?)? - (&action_entropy * cfg.ent_coef)?)?
-        - (&trigger_entropy * cfg.trigger_ent_coef)?)?;
     let log_ratio = (&terms.logp - &old_logp)?;
-    Ok(Loss {
-        total,
-        policy,
-        value,
-        action_entropy,
-        trigger_entropy,
-        log_ratio,
-        policy_mask,
-    })
+    Loss::assemble(cfg, &terms, masks, policy, value, log_ratio)
 }
 
 impl Loss {
+    /// The loss from its policy and value parts, with the entropy bonuses averaged over the rows
+    /// where actions and triggers were sampled:
+    /// `policy + vf_coef value - ent_coef H(action) - trigger_ent_coef H(trigger)`.
+    pub fn assemble(
+        cfg: &AlgoConfig,
+        terms: &PolicyTerms,
+        masks: RowMasks,
+        policy: Tensor,
+        value: Tensor,
+        log_ratio: Tensor,
+    ) -> candle::Result<Self> {
+        let action_entropy = masked_mean(&terms.action_entropy, &masks.action)?;
+        let trigger_entropy = masked_mean(&terms.trigger_entropy, &masks.trigger)?;
+        let total = (((&policy + (&value * cfg.vf_coef)?)? - (&action_entropy * cfg.ent_coef)?)?
+            - (&trigger_entropy * cfg.trigger_ent_coef)?)?;
+        Ok(Self {
+            total,
+            policy,
+            value,
+            action_entropy,
+            trigger_entropy,
+            log_ratio,
+            policy_mask: masks.policy,
+        })
+    }
+
     /// The loss's statistics: its parts, approx KL `mean((r - 1) - log r)` and the fraction of
     /// ratios outside the clip range, over the policy samples.
     pub fn stats(&self, clip: f64, grad_norm: f64) -> candle::Result<LossStats> {
