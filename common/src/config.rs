@@ -194,6 +194,11 @@ pub struct TrainConfig {
     pub eval_episodes: usize,
     /// Write a checkpoint every this many updates (0: only at the end).
     pub checkpoint_every: usize,
+    /// Distributed runs: the largest policy lag (learner version minus the version a decision
+    /// was made with) a rollout may have to enter an update; staler rollouts are dropped and
+    /// counted. Within it, PPO's ratio against the recorded behaviour log-probabilities
+    /// corrects for the lag. A single synchronous actor always has lag 0.
+    pub max_policy_lag: u64,
 }
 
 impl Default for TrainConfig {
@@ -208,6 +213,7 @@ impl Default for TrainConfig {
             seed: 0,
             eval_episodes: 100,
             checkpoint_every: 50,
+            max_policy_lag: 1,
         }
     }
 }

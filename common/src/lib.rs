@@ -14,5 +14,17 @@ pub mod policy;
 pub mod replay;
 pub mod rng;
 pub mod trajectory;
+pub mod transport;
+pub mod wire;
+pub mod worker;
 
 pub use error::FieldError;
+
+/// The wire contract, generated from `proto/etmapg.proto`.
+#[allow(clippy::all, clippy::pedantic, missing_docs)]
+pub mod proto {
+    tonic::include_proto!("etmapg.v1");
+
+    /// The encoded file descriptor set, for gRPC server reflection.
+    pub const FILE_DESCRIPTOR_SET: &[u8] = tonic::include_file_descriptor_set!("etmapg_descriptor");
+}

@@ -94,3 +94,268 @@ impl Rollout {
         self.event.iter().filter(|&&e| e).count()
     }
 }
+
+/// The shape a rollout must have to be accepted from an actor.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RolloutShape {
+    pub steps: usize,
+    pub num_envs: usize,
+    pub n_agents: usize,
+    pub obs_dim: usize,
+    pub n_actions: usize,
+    /// AET: whether `board_obs` must be present.
+    pub boards: bool,
+}
+
+impl Rollout {
+    /// Joins rollouts of the same length along the instance axis: the instances of `parts[0]`
+    /// first, then those of `parts[1]`, and so on. Each step's policy version is the oldest of
+    /// the parts', so the batch's lag is the largest of theirs.
+    pub fn concat_envs(mut parts: Vec<Rollout>) -> Rollout {
+        if parts.len() == 1 {
+            return parts.pop().expect("one part");
+        }
+        let first = &parts[0];
+        let (steps, n_agents, obs_dim) = (first.steps, first.n_agents, first.obs_dim);
+        let num_envs = parts.iter().map(|p| p.num_envs).sum();
+        let mut out = Rollout {
+            steps,
+            num_envs,
+            n_agents,
+            obs_dim,
+            ..Rollout::default()
+        };
+        fn join<T: Clone>(parts: &[Rollout], steps: usize, field: fn(&Rollout) -> &[T]) -> Vec<T> {
+            let mut out = Vec::with_capacity(parts.iter().map(|p| field(p).len()).sum());
+            for t in 0..steps {
+                for part in parts {
+                    let values = field(part);
+                    let per_step = values.len() / steps;
+                    out.extend_from_slice(&values[t * per_step..(t + 1) * per_step]);
+                }
+            }
+            out
+        }
+        out.obs = join(&parts, steps, |p| &p.obs);
+        out.event_obs = join(&parts, steps, |p| &p.event_obs);
+        out.held = join(&parts, steps, |p| &p.held);
+        out.since_event = join(&parts, steps, |p| &p.since_event);
+        out.event = join(&parts, steps, |p| &p.event);
+        out.forced = join(&parts, steps, |p| &p.forced);
+        out.action = join(&parts, steps, |p| &p.action);
+        out.trigger_logp = join(&parts, steps, |p| &p.trigger_logp);
+        out.action_logp = join(&parts, steps, |p| &p.action_logp);
+        out.reward = join(&parts, steps, |p| &p.reward);
+        out.truncated = join(&parts, steps, |p| &p.truncated);
+        out.board_obs = join(&parts, steps, |p| &p.board_obs);
+        out.policy_version = (0..steps)
+            .map(|t| parts.iter().map(|p| p.policy_version[t]).min().unwrap_or(0))
+            .collect();
+        let mut offset = 0;
+        for part in &parts {
+            out.finals.extend(part.finals.iter().map(|f| AgentsState {
+                env: f.env + offset,
+                ..f.clone()
+            }));
+            out.next.obs.extend_from_slice(&part.next.obs);
+            out.next.held.extend_from_slice(&part.next.held);
+            out.next
+                .since_event
+                .extend_from_slice(&part.next.since_event);
+            out.episodes.extend_from_slice(&part.episodes);
+            out.inter_event_steps
+                .extend_from_slice(&part.inter_event_steps);
+            out.act_requests += part.act_requests;
+            out.act_bytes_up += part.act_bytes_up;
+            out.act_bytes_down += part.act_bytes_down;
+            offset += part.num_envs;
+        }
+        out.next.step = steps;
+        out.finals.sort_by_key(|f| (f.step, f.env));
+        out
+    }
+
+    /// Checks that the rollout has `shape` and holds only values an actor can produce: every
+    /// array of the right length, finite observations and rewards, log-probabilities in
+    /// `(-inf, 0]`, actions in range, finals at valid steps and instances. The error names the
+    /// first offending field.
+    pub fn validate(&self, shape: &RolloutShape) -> Result<(), String> {
+        let RolloutShape {
+            steps,
+            num_envs,
+            n_agents,
+            obs_dim,
+            n_actions,
+            boards,
+        } = *shape;
+        let dims = [
+            ("steps", self.steps, steps),
+            ("num_envs", self.num_envs, num_envs),
+            ("n_agents", self.n_agents, n_agents),
+            ("obs_dim", self.obs_dim, obs_dim),
+        ];
+        for (name, got, want) in dims {
+            if got != want {
+                return Err(format!("{name}: expected {want}, got {got}"));
+            }
+        }
+        let lanes = steps * num_envs * n_agents;
+        let board_len = if boards { lanes * obs_dim } else { 0 };
+        let lengths = [
+            ("obs", self.obs.len(), lanes * obs_dim),
+            ("event_obs", self.event_obs.len(), lanes * obs_dim),
+            ("held", self.held.len(), lanes),
+            ("since_event", self.since_event.len(), lanes),
+            ("event", self.event.len(), lanes),
+            ("forced", self.forced.len(), lanes),
+            ("action", self.action.len(), lanes),
+            ("trigger_logp", self.trigger_logp.len(), lanes),
+            ("action_logp", self.action_logp.len(), lanes),
+            ("reward", self.reward.len(), lanes),
+            ("truncated", self.truncated.len(), steps * num_envs),
+            ("board_obs", self.board_obs.len(), board_len),
+            ("policy_version", self.policy_version.len(), steps),
+            (
+                "next.obs",
+                self.next.obs.len(),
+                num_envs * n_agents * obs_dim,
+            ),
+            ("next.held", self.next.held.len(), num_envs * n_agents),
+            (
+                "next.since_event",
+                self.next.since_event.len(),
+                num_envs * n_agents,
+            ),
+        ];
+        for (name, got, want) in lengths {
+            if got != want {
+                return Err(format!("{name}: expected {want} values, got {got}"));
+            }
+        }
+        let finite = [
+            ("obs", &self.obs),
+            ("event_obs", &self.event_obs),
+            ("board_obs", &self.board_obs),
+            ("reward", &self.reward),
+            ("next.obs", &self.next.obs),
+        ];
+        for (name, values) in finite {
+            if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+                return Err(format!("{name}[{i}]: not finite"));
+            }
+        }
+        for (name, values) in [
+            ("trigger_logp", &self.trigger_logp),
+            ("action_logp", &self.action_logp),
+        ] {
+            if let Some(i) = values.iter().position(|v| !v.is_finite() || *v > 0.0) {
+                return Err(format!("{name}[{i}]: not a log-probability"));
+            }
+        }
+        let action_ok = |a: &u32| (*a as usize) < n_actions;
+        if let Some(i) = self.action.iter().position(|a| !action_ok(a)) {
+            return Err(format!("action[{i}]: out of range 0..{n_actions}"));
+        }
+        for (name, held) in [("held", &self.held), ("next.held", &self.next.held)] {
+            if let Some(i) = held.iter().position(|h| h.is_some_and(|a| !action_ok(&a))) {
+                return Err(format!("{name}[{i}]: out of range 0..{n_actions}"));
+            }
+        }
+        if let Some(i) = self
+            .forced
+            .iter()
+            .zip(&self.event)
+            .position(|(f, e)| *f && !e)
+        {
+            return Err(format!("forced[{i}]: a forced step must be an event"));
+        }
+        for (i, f) in self.finals.iter().enumerate() {
+            if f.step >= steps || f.env >= num_envs {
+                return Err(format!("finals[{i}]: step or instance out of range"));
+            }
+            if f.obs.len() != n_agents * obs_dim
+                || f.held.len() != n_agents
+                || f.since_event.len() != n_agents
+                || f.obs.iter().any(|v| !v.is_finite())
+            {
+                return Err(format!("finals[{i}]: malformed state"));
+            }
+            if !self.truncated[f.step * num_envs + f.env] {
+                return Err(format!("finals[{i}]: its step did not truncate"));
+            }
+        }
+        let truncations = self.truncated.iter().filter(|&&t| t).count();
+        if self.finals.len() != truncations {
+            return Err(format!(
+                "finals: {} states for {truncations} truncations",
+                self.finals.len()
+            ));
+        }
+        for (i, e) in self.episodes.iter().enumerate() {
+            if !(e.env_return.is_finite()
+                && e.penalised_return.is_finite()
+                && e.trigger_rate.is_finite())
+            {
+                return Err(format!("episodes[{i}]: not finite"));
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A rollout whose every value names its place: obs = 1000 t + 100 env + 10 agent + k.
+    fn tagged(steps: usize, num_envs: usize, tag: u64) -> Rollout {
+        let (n, d) = (2, 2);
+        let mut r = Rollout {
+            steps,
+            num_envs,
+            n_agents: n,
+            obs_dim: d,
+            ..Rollout::default()
+        };
+        for t in 0..steps {
+            for env in 0..num_envs {
+                for agent in 0..n {
+                    for k in 0..d {
+                        r.obs.push((1000 * t + 100 * env + 10 * agent + k) as f32);
+                    }
+                    r.action.push((tag * 100 + (env * n + agent) as u64) as u32);
+                }
+                r.truncated.push(t == 1 && env == 0);
+            }
+            r.policy_version.push(tag + t as u64);
+        }
+        r.finals.push(AgentsState {
+            step: 1,
+            env: 0,
+            ..AgentsState::default()
+        });
+        r.act_requests = tag;
+        r
+    }
+
+    #[test]
+    fn concat_envs_interleaves_instances_step_by_step() {
+        let joined = Rollout::concat_envs(vec![tagged(3, 1, 1), tagged(3, 2, 5)]);
+        assert_eq!(joined.num_envs, 3);
+        // Step 1: instance 0 of the first, then instances 0 and 1 of the second.
+        let step1: Vec<u32> = joined.action[6..12].to_vec();
+        assert_eq!(step1, vec![100, 101, 500, 501, 502, 503]);
+        assert_eq!(joined.obs[12..14], [1000.0, 1001.0]);
+        assert_eq!(joined.obs[16..18], [1000.0, 1001.0]);
+        assert_eq!(joined.obs[20..22], [1100.0, 1101.0]);
+        assert_eq!(
+            joined.truncated,
+            vec![false, false, false, true, true, false, false, false, false]
+        );
+        // The second part's final moves to instance 1; the oldest version wins.
+        let finals: Vec<(usize, usize)> = joined.finals.iter().map(|f| (f.step, f.env)).collect();
+        assert_eq!(finals, vec![(1, 0), (1, 1)]);
+        assert_eq!(joined.policy_version, vec![1, 2, 3]);
+        assert_eq!(joined.act_requests, 6);
+    }
+}

@@ -4,15 +4,15 @@
 //! the triggered agents of all instances go to the policy server in one request, the others
 //! re-apply their held action, and everything the learner needs is recorded.
 
+use crate::config::{ExperimentConfig, TriggerMode};
+use crate::env::{EnvSpec, VecEnvironment, make_vec_env};
+use crate::model::sample::bernoulli_logit;
+use crate::model::{ModelSpec, PolicyModel, Weights};
+use crate::policy::{ActRequest, PolicyClient};
+use crate::rng::Rng;
+use crate::trajectory::{AgentsState, EpisodeStats, Rollout};
 use anyhow::Context;
 use candle::{Device, Tensor};
-use etmapg_common::config::{ExperimentConfig, TriggerMode};
-use etmapg_common::env::{EnvSpec, VecEnvironment, make_vec_env};
-use etmapg_common::model::sample::bernoulli_logit;
-use etmapg_common::model::{ModelSpec, PolicyModel, Weights};
-use etmapg_common::policy::{ActRequest, PolicyClient};
-use etmapg_common::rng::Rng;
-use etmapg_common::trajectory::{AgentsState, EpisodeStats, Rollout};
 
 /// One actor's environments and the trigger state of their agents.
 pub struct RolloutWorker {

@@ -1,0 +1,157 @@
+//! How the parts reach each other: a channel to a learner URL over TCP, or an in-process pipe
+//! (the embedded mode: the same gRPC services and clients, no socket), and the token check on
+//! both sides.
+
+use std::io;
+use std::pin::Pin;
+use std::task::{Context, Poll};
+
+use hyper_util::rt::TokioIo;
+use tokio::io::{AsyncRead, AsyncWrite, DuplexStream, ReadBuf};
+use tokio::sync::mpsc;
+use tokio_stream::wrappers::UnboundedReceiverStream;
+use tonic::metadata::MetadataValue;
+use tonic::service::Interceptor;
+use tonic::transport::{Channel, Endpoint};
+use tonic::{Request, Status};
+
+/// The server side of the token check: with a token, a request without
+/// `authorization: Bearer <token>` is UNAUTHENTICATED.
+#[derive(Clone, Default)]
+pub struct Auth {
+    expected: Option<String>,
+}
+
+impl Auth {
+    pub fn new(token: Option<&str>) -> Self {
+        Self {
+            expected: token.map(|t| format!("Bearer {t}")),
+        }
+    }
+}
+
+impl Interceptor for Auth {
+    fn call(&mut self, request: Request<()>) -> Result<Request<()>, Status> {
+        let Some(expected) = &self.expected else {
+            return Ok(request);
+        };
+        match request.metadata().get("authorization") {
+            Some(value) if constant_time_eq(value.as_bytes(), expected.as_bytes()) => Ok(request),
+            Some(_) => Err(Status::unauthenticated("wrong token")),
+            None => Err(Status::unauthenticated(
+                "this learner needs a token: authorization: Bearer <token>",
+            )),
+        }
+    }
+}
+
+fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
+    a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+}
+
+/// The client side: adds the token, if any, to every request.
+#[derive(Clone, Default)]
+pub struct ClientAuth {
+    header: Option<MetadataValue<tonic::metadata::Ascii>>,
+}
+
+impl ClientAuth {
+    /// Refuses a token that cannot travel in a header.
+    pub fn new(token: Option<&str>) -> anyhow::Result<Self> {
+        let header = token
+            .map(|t| {
+                format!("Bearer {t}")
+                    .parse()
+                    .map_err(|_| anyhow::anyhow!("the token must be printable ASCII"))
+            })
+            .transpose()?;
+        Ok(Self { header })
+    }
+}
+
+impl Interceptor for ClientAuth {
+    fn call(&mut self, mut request: Request<()>) -> Result<Request<()>, Status> {
+        if let Some(header) = &self.header {
+            request
+                .metadata_mut()
+                .insert("authorization", header.clone());
+        }
+        Ok(request)
+    }
+}
+
+/// A channel to the learner at `url` (`http://host:port`), connecting on first use and
+/// reconnecting whenever the connection drops.
+pub fn connect(url: &str) -> anyhow::Result<Channel> {
+    let endpoint = Endpoint::from_shared(url.to_string())
+        .map_err(|err| anyhow::anyhow!("invalid learner URL {url:?}: {err}"))?
+        .connect_timeout(std::time::Duration::from_secs(5))
+        .tcp_nodelay(true)
+        .http2_keep_alive_interval(std::time::Duration::from_secs(10))
+        .keep_alive_timeout(std::time::Duration::from_secs(20))
+        .keep_alive_while_idle(true);
+    Ok(endpoint.connect_lazy())
+}
+
+/// An in-process transport: each connection the client makes is a fresh in-memory pipe whose
+/// other end the server accepts from `incoming`.
+pub struct InProcess {
+    pub channel: Channel,
+    pub incoming: UnboundedReceiverStream<Result<Pipe, io::Error>>,
+}
+
+pub fn in_process() -> InProcess {
+    let (tx, rx) = mpsc::unbounded_channel();
+    let connector = tower::service_fn(move |_: tonic::transport::Uri| {
+        let tx = tx.clone();
+        async move {
+            let (client, server) = tokio::io::duplex(1 << 20);
+            tx.send(Ok(Pipe(server)))
+                .map_err(|_| io::Error::new(io::ErrorKind::ConnectionRefused, "server gone"))?;
+            Ok::<_, io::Error>(TokioIo::new(client))
+        }
+    });
+    let channel =
+        Endpoint::from_static("http://in-process.invalid").connect_with_connector_lazy(connector);
+    InProcess {
+        channel,
+        incoming: UnboundedReceiverStream::new(rx),
+    }
+}
+
+/// The server end of an in-process connection.
+pub struct Pipe(DuplexStream);
+
+impl tonic::transport::server::Connected for Pipe {
+    type ConnectInfo = ();
+
+    fn connect_info(&self) -> Self::ConnectInfo {}
+}
+
+impl AsyncRead for Pipe {
+    fn poll_read(
+        mut self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+        buf: &mut ReadBuf<'_>,
+    ) -> Poll<io::Result<()>> {
+        Pin::new(&mut self.0).poll_read(cx, buf)
+    }
+}
+
+impl AsyncWrite for Pipe {
+    fn poll_write(
+        mut self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+        buf: &[u8],
+    ) -> Poll<io::Result<usize>> {
+        Pin::new(&mut self.0).poll_write(cx, buf)
+    }
+
+    fn poll_flush(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<io::Result<()>> {
+        Pin::new(&mut self.0).poll_flush(cx)
+    }
+
+    fn poll_shutdown(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<io::Result<()>> {
+        Pin::new(&mut self.0).poll_shutdown(cx)
+    }
+}

@@ -1,0 +1,389 @@
+//! Between the in-memory types and the wire: rollouts cut into `RolloutPart`s and put back
+//! together, weights as named little-endian tensors, Act requests and responses.
+
+use crate::model::Weights;
+use crate::policy::{ActRequest, ActResponse};
+use crate::proto;
+use crate::trajectory::{AgentsState, EpisodeStats, Rollout};
+
+/// Cuts `rollout` into parts of at most `max_steps` consecutive steps. Episodes, gaps and Act
+/// counts travel in the last part, with the bootstrap state.
+pub fn rollout_parts(
+    rollout: &Rollout,
+    session_id: u64,
+    rollout_seq: u64,
+    max_steps: usize,
+) -> Vec<proto::RolloutPart> {
+    let steps = rollout.steps;
+    let max_steps = max_steps.max(1);
+    let lanes = rollout.num_envs * rollout.n_agents;
+    let mut parts = Vec::new();
+    let mut t0 = 0;
+    while t0 < steps || (steps == 0 && parts.is_empty()) {
+        let t1 = (t0 + max_steps).min(steps);
+        let last = t1 == steps;
+        let per = |width: usize| t0 * width..t1 * width;
+        let agents = per(lanes);
+        let obs = per(lanes * rollout.obs_dim);
+        let mut part = proto::RolloutPart {
+            session_id,
+            rollout_seq,
+            t0: t0 as u32,
+            steps: (t1 - t0) as u32,
+            total_steps: steps as u32,
+            num_envs: rollout.num_envs as u32,
+            n_agents: rollout.n_agents as u32,
+            obs_dim: rollout.obs_dim as u32,
+            obs: rollout.obs[obs.clone()].to_vec(),
+            event_obs: rollout.event_obs[obs.clone()].to_vec(),
+            held: rollout.held[agents.clone()]
+                .iter()
+                .map(|h| h.map_or(-1, |a| a as i32))
+                .collect(),
+            since_event: rollout.since_event[agents.clone()].to_vec(),
+            event: rollout.event[agents.clone()].to_vec(),
+            forced: rollout.forced[agents.clone()].to_vec(),
+            action: rollout.action[agents.clone()].to_vec(),
+            trigger_logp: rollout.trigger_logp[agents.clone()].to_vec(),
+            action_logp: rollout.action_logp[agents.clone()].to_vec(),
+            reward: rollout.reward[agents].to_vec(),
+            truncated: rollout.truncated[per(rollout.num_envs)].to_vec(),
+            board_obs: if rollout.board_obs.is_empty() {
+                Vec::new()
+            } else {
+                rollout.board_obs[obs].to_vec()
+            },
+            policy_version: rollout.policy_version[t0..t1].to_vec(),
+            finals: rollout
+                .finals
+                .iter()
+                .filter(|f| (t0..t1).contains(&f.step))
+                .map(state_to_wire)
+                .collect(),
+            last,
+            ..Default::default()
+        };
+        if last {
+            part.episodes = rollout.episodes.iter().map(episode_to_wire).collect();
+            part.inter_event_steps = rollout.inter_event_steps.clone();
+            part.act_requests = rollout.act_requests;
+            part.act_bytes_up = rollout.act_bytes_up;
+            part.act_bytes_down = rollout.act_bytes_down;
+            part.next = Some(state_to_wire(&rollout.next));
+        }
+        parts.push(part);
+        t0 = t1;
+    }
+    parts
+}
+
+/// Puts a rollout back together from its parts, in order. Shapes and values are checked later
+/// by [`Rollout::validate`]; this checks only that the parts fit together.
+#[derive(Debug, Default)]
+pub struct RolloutAssembler {
+    rollout: Option<Rollout>,
+    session_id: u64,
+    rollout_seq: u64,
+    done: bool,
+}
+
+impl RolloutAssembler {
+    /// Adds the next part; an error says why it does not continue the rollout.
+    pub fn push(&mut self, part: proto::RolloutPart) -> Result<(), String> {
+        if self.done {
+            return Err("a part after the last one".into());
+        }
+        let rollout = match &mut self.rollout {
+            None => {
+                if part.t0 != 0 {
+                    return Err(format!("the first part starts at step {}", part.t0));
+                }
+                self.session_id = part.session_id;
+                self.rollout_seq = part.rollout_seq;
+                self.rollout.insert(Rollout {
+                    steps: part.total_steps as usize,
+                    num_envs: part.num_envs as usize,
+                    n_agents: part.n_agents as usize,
+                    obs_dim: part.obs_dim as usize,
+                    ..Rollout::default()
+                })
+            }
+            Some(rollout) => rollout,
+        };
+        let received = rollout.policy_version.len();
+        let fits = part.session_id == self.session_id
+            && part.rollout_seq == self.rollout_seq
+            && part.t0 as usize == received
+            && part.total_steps as usize == rollout.steps
+            && part.num_envs as usize == rollout.num_envs
+            && part.n_agents as usize == rollout.n_agents
+            && part.obs_dim as usize == rollout.obs_dim
+            && part.policy_version.len() == part.steps as usize
+            && received + part.steps as usize <= rollout.steps;
+        if !fits {
+            return Err(format!(
+                "part at step {} does not continue the rollout (received {received} steps)",
+                part.t0
+            ));
+        }
+        rollout.obs.extend_from_slice(&part.obs);
+        rollout.event_obs.extend_from_slice(&part.event_obs);
+        rollout
+            .held
+            .extend(part.held.iter().map(|&h| u32::try_from(h).ok()));
+        rollout.since_event.extend_from_slice(&part.since_event);
+        rollout.event.extend_from_slice(&part.event);
+        rollout.forced.extend_from_slice(&part.forced);
+        rollout.action.extend_from_slice(&part.action);
+        rollout.trigger_logp.extend_from_slice(&part.trigger_logp);
+        rollout.action_logp.extend_from_slice(&part.action_logp);
+        rollout.reward.extend_from_slice(&part.reward);
+        rollout.truncated.extend_from_slice(&part.truncated);
+        rollout.board_obs.extend_from_slice(&part.board_obs);
+        rollout
+            .policy_version
+            .extend_from_slice(&part.policy_version);
+        rollout
+            .finals
+            .extend(part.finals.iter().map(state_from_wire));
+        if part.last {
+            if rollout.policy_version.len() != rollout.steps {
+                return Err(format!(
+                    "the last part ends at step {} of {}",
+                    rollout.policy_version.len(),
+                    rollout.steps
+                ));
+            }
+            rollout.episodes = part.episodes.iter().map(episode_from_wire).collect();
+            rollout.inter_event_steps = part.inter_event_steps;
+            rollout.act_requests = part.act_requests;
+            rollout.act_bytes_up = part.act_bytes_up;
+            rollout.act_bytes_down = part.act_bytes_down;
+            rollout.next = part
+                .next
+                .as_ref()
+                .map(state_from_wire)
+                .ok_or("the last part has no bootstrap state")?;
+            self.done = true;
+        }
+        Ok(())
+    }
+
+    pub fn session_id(&self) -> u64 {
+        self.session_id
+    }
+
+    /// Whether any part arrived.
+    pub fn started(&self) -> bool {
+        self.rollout.is_some()
+    }
+
+    /// The rollout, if its last part arrived.
+    pub fn finish(self) -> Option<Rollout> {
+        if self.done { self.rollout } else { None }
+    }
+}
+
+fn state_to_wire(state: &AgentsState) -> proto::AgentsState {
+    proto::AgentsState {
+        step: state.step as u32,
+        env: state.env as u32,
+        obs: state.obs.clone(),
+        held: state
+            .held
+            .iter()
+            .map(|h| h.map_or(-1, |a| a as i32))
+            .collect(),
+        since_event: state.since_event.clone(),
+    }
+}
+
+fn state_from_wire(state: &proto::AgentsState) -> AgentsState {
+    AgentsState {
+        step: state.step as usize,
+        env: state.env as usize,
+        obs: state.obs.clone(),
+        held: state.held.iter().map(|&h| u32::try_from(h).ok()).collect(),
+        since_event: state.since_event.clone(),
+    }
+}
+
+fn episode_to_wire(e: &EpisodeStats) -> proto::EpisodeStats {
+    proto::EpisodeStats {
+        env_return: e.env_return,
+        penalised_return: e.penalised_return,
+        trigger_rate: e.trigger_rate,
+        length: e.length,
+    }
+}
+
+fn episode_from_wire(e: &proto::EpisodeStats) -> EpisodeStats {
+    EpisodeStats {
+        env_return: e.env_return,
+        penalised_return: e.penalised_return,
+        trigger_rate: e.trigger_rate,
+        length: e.length,
+    }
+}
+
+/// Weights as named little-endian float32 tensors.
+pub fn weights_to_wire(version: u64, weights: &Weights) -> proto::Weights {
+    proto::Weights {
+        policy_version: version,
+        tensors: weights
+            .tensors
+            .iter()
+            .map(|(name, (shape, values))| proto::Tensor {
+                name: name.clone(),
+                shape: shape.iter().map(|&d| d as u32).collect(),
+                data: values.iter().flat_map(|v| v.to_le_bytes()).collect(),
+            })
+            .collect(),
+    }
+}
+
+/// The inverse of [`weights_to_wire`]; an error names a tensor whose data does not fit its
+/// shape or holds non-finite values.
+pub fn weights_from_wire(weights: &proto::Weights) -> Result<(u64, Weights), String> {
+    let mut out = Weights::default();
+    for tensor in &weights.tensors {
+        let shape: Vec<usize> = tensor.shape.iter().map(|&d| d as usize).collect();
+        let count: usize = shape.iter().product();
+        if tensor.data.len() != count * 4 {
+            return Err(format!(
+                "tensor {}: {} bytes for shape {shape:?}",
+                tensor.name,
+                tensor.data.len()
+            ));
+        }
+        let values: Vec<f32> = tensor
+            .data
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect();
+        if values.iter().any(|v| !v.is_finite()) {
+            return Err(format!("tensor {}: non-finite values", tensor.name));
+        }
+        out.tensors.insert(tensor.name.clone(), (shape, values));
+    }
+    Ok((weights.policy_version, out))
+}
+
+pub fn act_request_to_wire(session_id: u64, request: &ActRequest) -> proto::ActRequest {
+    proto::ActRequest {
+        session_id,
+        envs: request.envs.clone(),
+        agents: request.agents.clone(),
+        obs: request.obs.clone(),
+    }
+}
+
+pub fn act_request_from_wire(request: proto::ActRequest) -> ActRequest {
+    ActRequest {
+        envs: request.envs,
+        agents: request.agents,
+        obs: request.obs,
+    }
+}
+
+pub fn act_response_to_wire(response: ActResponse) -> proto::ActResponse {
+    proto::ActResponse {
+        actions: response.actions,
+        logps: response.logps,
+        policy_version: response.policy_version,
+    }
+}
+
+pub fn act_response_from_wire(response: proto::ActResponse) -> ActResponse {
+    ActResponse {
+        actions: response.actions,
+        logps: response.logps,
+        policy_version: response.policy_version,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::ExperimentConfig;
+    use crate::policy::PolicyClient;
+    use crate::worker::RolloutWorker;
+
+    /// A policy that answers action 1 with log-probability -0.5 (enough to record a rollout).
+    struct Fixed;
+
+    impl PolicyClient for Fixed {
+        fn act(&mut self, request: &ActRequest) -> anyhow::Result<ActResponse> {
+            Ok(ActResponse {
+                actions: vec![1; request.len()],
+                logps: vec![-0.5; request.len()],
+                policy_version: 7,
+            })
+        }
+    }
+
+    fn rollout(config: &str, steps: usize) -> Rollout {
+        let config = ExperimentConfig::load(config, &[]).expect("config");
+        let mut worker = RolloutWorker::new(&config, 3, 5).expect("worker");
+        worker.collect(steps, &mut Fixed).expect("rollout")
+    }
+
+    #[test]
+    fn parts_reassemble_to_the_same_rollout() {
+        // 60 steps of 25-step episodes: truncations fall into the second and third parts.
+        let original = rollout(
+            "[env]\nname = \"simple_spread\"\nmax_cycles = 25\n[trigger]\nmode = \"attention\"\n",
+            60,
+        );
+        assert_eq!(original.finals.len(), 6);
+        for max_steps in [1, 7, 25, 60, 100] {
+            let parts = rollout_parts(&original, 3, 9, max_steps);
+            assert_eq!(parts.len(), 60_usize.div_ceil(max_steps.min(60)));
+            assert!(parts.iter().rev().skip(1).all(|p| !p.last));
+            let mut assembler = RolloutAssembler::default();
+            for part in parts {
+                assembler.push(part).expect("fits");
+            }
+            assert_eq!(assembler.finish().expect("complete"), original);
+        }
+    }
+
+    #[test]
+    fn an_incomplete_or_disordered_upload_is_not_a_rollout() {
+        let original = rollout("[env]\nname = \"matrix_game\"\n", 10);
+        let parts = rollout_parts(&original, 1, 0, 4);
+        let mut cut = RolloutAssembler::default();
+        cut.push(parts[0].clone()).expect("fits");
+        cut.push(parts[1].clone()).expect("fits");
+        assert!(cut.finish().is_none());
+
+        let mut skipped = RolloutAssembler::default();
+        skipped.push(parts[0].clone()).expect("fits");
+        let err = skipped.push(parts[2].clone()).expect_err("a gap");
+        assert!(err.contains("does not continue"), "{err}");
+
+        let mut late = RolloutAssembler::default();
+        assert!(late.push(parts[1].clone()).is_err());
+    }
+
+    #[test]
+    fn weights_round_trip_and_refuse_torn_tensors() {
+        let mut weights = Weights::default();
+        weights.tensors.insert(
+            "a.weight".into(),
+            (vec![2, 3], vec![0.5, -1.0, 2.0, 3.5, 1e-8, -0.0]),
+        );
+        let wire = weights_to_wire(4, &weights);
+        assert_eq!(weights_from_wire(&wire).expect("fits"), (4, weights));
+        let mut torn = wire.clone();
+        torn.tensors[0].data.pop();
+        assert!(
+            weights_from_wire(&torn)
+                .expect_err("torn")
+                .contains("a.weight")
+        );
+        let mut nan = wire;
+        nan.tensors[0].data[..4].copy_from_slice(&f32::NAN.to_le_bytes());
+        assert!(weights_from_wire(&nan).is_err());
+    }
+}
