@@ -4,10 +4,15 @@
 
 pub mod algo;
 pub mod checkpoint;
+pub mod driver;
+pub mod hub;
 pub mod learner;
 pub mod optim;
 pub mod policy_server;
+pub mod run;
 pub mod run_output;
+pub mod server;
+pub mod service;
 pub mod value_norm;
 
 pub use learner::{Learner, UpdateStats};

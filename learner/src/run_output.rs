@@ -88,6 +88,63 @@ pub const METRICS_COLUMNS: [&str; 27] = [
 ];
 
 impl MetricsRow {
+    /// Parses a line of `metrics.csv` (the inverse of the writer; an empty field is NaN).
+    pub fn parse(line: &str) -> anyhow::Result<Self> {
+        let fields: Vec<&str> = line.split(',').collect();
+        anyhow::ensure!(
+            fields.len() == METRICS_COLUMNS.len(),
+            "{} fields where metrics.csv has {}",
+            fields.len(),
+            METRICS_COLUMNS.len()
+        );
+        let mut i = 0;
+        let mut next = || {
+            i += 1;
+            fields[i - 1]
+        };
+        let int = |s: &str| {
+            s.parse::<u64>()
+                .with_context(|| format!("integer field {s:?}"))
+        };
+        let float = |s: &str| {
+            if s.is_empty() {
+                Ok(f64::NAN)
+            } else {
+                s.parse::<f64>()
+                    .with_context(|| format!("number field {s:?}"))
+            }
+        };
+        Ok(Self {
+            update: int(next())?,
+            env_steps: int(next())?,
+            episode_return: float(next())?,
+            penalised_return: float(next())?,
+            episodes: int(next())?,
+            trigger_rate: float(next())?,
+            policy_calls: int(next())?,
+            act_requests: int(next())?,
+            messages: int(next())?,
+            bytes_up: int(next())?,
+            bytes_down: int(next())?,
+            inter_event_mean: float(next())?,
+            inter_event_min: float(next())?,
+            inter_event_max: float(next())?,
+            policy_loss: float(next())?,
+            value_loss: float(next())?,
+            action_entropy: float(next())?,
+            trigger_entropy: float(next())?,
+            approx_kl: float(next())?,
+            clipfrac: float(next())?,
+            explained_variance: float(next())?,
+            grad_norm: float(next())?,
+            lr: float(next())?,
+            policy_lag: int(next())?,
+            policy_version: int(next())?,
+            env_steps_per_s: float(next())?,
+            wall_s: float(next())?,
+        })
+    }
+
     /// The row as CSV fields, in [`METRICS_COLUMNS`] order; a NaN (nothing to measure) is empty.
     fn fields(&self) -> Vec<String> {
         let f = |x: f64| {
@@ -157,6 +214,50 @@ impl RunOutput {
             dir: dir.to_path_buf(),
             metrics,
             rows: Vec::new(),
+        })
+    }
+
+    /// Reopens a run that stopped after its checkpoint at `updates` updates: rows logged after
+    /// the checkpoint are dropped (their updates will be done again), the rest are kept.
+    pub fn resume(dir: &Path, updates: u64) -> anyhow::Result<Self> {
+        let metrics_path = dir.join("metrics.csv");
+        let text = std::fs::read_to_string(&metrics_path)
+            .with_context(|| format!("reading {}", metrics_path.display()))?;
+        let mut rows = Vec::new();
+        for (n, line) in text.lines().enumerate().skip(1) {
+            if line.is_empty() {
+                continue;
+            }
+            match MetricsRow::parse(line) {
+                Ok(row) if row.update <= updates => rows.push(row),
+                Ok(_) => {}
+                // A line torn by a crash can only be the last one.
+                Err(err) if n + 1 == text.lines().count() => {
+                    let _ = err;
+                }
+                Err(err) => return Err(err.context(format!("metrics.csv line {}", n + 1))),
+            }
+        }
+        let tmp = dir.join(".metrics.csv.tmp");
+        {
+            let mut out = BufWriter::new(File::create(&tmp).context("rewriting metrics.csv")?);
+            writeln!(out, "{}", METRICS_COLUMNS.join(","))?;
+            for row in &rows {
+                writeln!(out, "{}", row.fields().join(","))?;
+            }
+            out.flush()?;
+        }
+        std::fs::rename(&tmp, &metrics_path).context("replacing metrics.csv")?;
+        let metrics = BufWriter::new(
+            std::fs::OpenOptions::new()
+                .append(true)
+                .open(&metrics_path)
+                .context("opening metrics.csv")?,
+        );
+        Ok(Self {
+            dir: dir.to_path_buf(),
+            metrics,
+            rows,
         })
     }
 

@@ -1,0 +1,141 @@
+//! `learner`: hosts the experiment queue, the policy server, trajectory ingest and the updates
+//! for remote actors and clients. See `learner --help`.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Duration;
+
+use clap::Parser;
+use etmapg_common::transport::{ClientAuth, connect};
+use etmapg_learner::hub::HubOptions;
+use etmapg_learner::server::LearnerServer;
+
+/// The etmapg learner: experiments, policy server and PPO / A2C updates over gRPC.
+#[derive(Parser)]
+#[command(name = "learner", version)]
+struct Args {
+    /// Address to serve gRPC on.
+    #[arg(long, default_value = "127.0.0.1:50051")]
+    listen: SocketAddr,
+    /// Data directory: the experiment queue and every run's output.
+    #[arg(long, default_value = "learner-data")]
+    data: PathBuf,
+    /// Token every RPC must carry (`authorization: Bearer <token>`).
+    #[arg(long, env = "ETMAPG_TOKEN", hide_env_values = true)]
+    token: Option<String>,
+    /// Allow listening beyond loopback without a token.
+    #[arg(long)]
+    insecure: bool,
+    /// Seconds without an RPC after which an actor session is closed.
+    #[arg(long, default_value_t = 30.0)]
+    session_timeout: f64,
+    /// Instead of serving: check the health of the learner at this URL and exit 0 if it is
+    /// serving, 1 if not.
+    #[arg(long, value_name = "URL")]
+    health: Option<String>,
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        // One thread per tensor operation (docs/BENCHMARKS.md); no other thread exists yet.
+        unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
+    }
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .init();
+    let runtime = match tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+    {
+        Ok(runtime) => runtime,
+        Err(err) => {
+            eprintln!("learner: error: cannot start the runtime: {err}");
+            return ExitCode::from(2);
+        }
+    };
+    if let Some(url) = &args.health {
+        return runtime.block_on(health(url, args.token.as_deref()));
+    }
+    match runtime.block_on(serve(args)) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(err) => {
+            eprintln!("learner: error: {err:#}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+async fn serve(args: Args) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        args.listen.ip().is_loopback() || args.token.is_some() || args.insecure,
+        "refusing to listen on {} without a token: give --token (or ETMAPG_TOKEN), \
+         listen on loopback, or pass --insecure",
+        args.listen
+    );
+    anyhow::ensure!(
+        args.session_timeout.is_finite() && args.session_timeout > 0.0,
+        "--session-timeout: must be a positive number of seconds"
+    );
+    let options = HubOptions {
+        data: Some(args.data.clone()),
+        session_timeout: Duration::from_secs_f64(args.session_timeout),
+        ..HubOptions::default()
+    };
+    let server = LearnerServer::start(options, args.listen, args.token.as_deref()).await?;
+    tracing::info!(data = %args.data.display(), "listening on {}", server.addr());
+    eprintln!("learner: listening on {}", server.addr());
+    shutdown_signal().await;
+    tracing::info!("shutting down: checkpointing the run in progress");
+    server.stop(Duration::from_secs(5)).await?;
+    tracing::info!("stopped");
+    Ok(())
+}
+
+async fn shutdown_signal() {
+    let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+        .expect("installing the SIGTERM handler");
+    tokio::select! {
+        _ = term.recv() => {}
+        _ = tokio::signal::ctrl_c() => {}
+    }
+}
+
+async fn health(url: &str, token: Option<&str>) -> ExitCode {
+    let check = async {
+        let channel = connect(url)?;
+        let mut client = tonic_health::pb::health_client::HealthClient::with_interceptor(
+            channel,
+            ClientAuth::new(token)?,
+        );
+        let response = client
+            .check(tonic_health::pb::HealthCheckRequest {
+                service: String::new(),
+            })
+            .await?;
+        anyhow::Ok(response.into_inner().status())
+    };
+    match tokio::time::timeout(Duration::from_secs(5), check).await {
+        Ok(Ok(tonic_health::pb::health_check_response::ServingStatus::Serving)) => {
+            println!("serving");
+            ExitCode::SUCCESS
+        }
+        Ok(Ok(status)) => {
+            println!("not serving: {status:?}");
+            ExitCode::from(1)
+        }
+        Ok(Err(err)) => {
+            println!("unhealthy: {err:#}");
+            ExitCode::from(1)
+        }
+        Err(_) => {
+            println!("unhealthy: no answer within 5 s");
+            ExitCode::from(1)
+        }
+    }
+}

@@ -1,0 +1,308 @@
+//! Drives one run of an experiment: publishes weights, waits for a full batch of rollouts from
+//! the actor sessions, updates, logs, checkpoints, and at the end evaluates the final policy and
+//! writes `summary.json`. The same code runs the embedded `etmapg train` and the learner service.
+
+use std::sync::atomic::Ordering;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use etmapg_common::config::ExperimentConfig;
+use etmapg_common::model::TRIGGER_PATH;
+use etmapg_common::proto;
+use etmapg_common::rng::Rng;
+use etmapg_common::trajectory::Rollout;
+use etmapg_common::wire::weights_to_wire;
+use tokio::sync::watch;
+
+use crate::Learner;
+use crate::hub::{ActiveRun, BatchState, Hub, Progress};
+use crate::policy_server::PolicyServer;
+use crate::run::{Counts, GapStats, Summary, evaluate};
+use crate::run_output::{MetricsRow, RunOutput};
+
+/// How a run ended.
+#[derive(Debug)]
+pub enum Outcome {
+    Finished,
+    Cancelled,
+    /// The learner is shutting down; the run checkpointed and resumes on restart.
+    Shutdown,
+    Failed(anyhow::Error),
+}
+
+/// Runs run `run` of experiment `id` to its end.
+pub fn drive(hub: &Arc<Hub>, id: &str, run: u32) -> Outcome {
+    let mut active = None;
+    let outcome = drive_run(hub, id, run, &mut active).unwrap_or_else(Outcome::Failed);
+    if let Some(active) = active {
+        end(hub, &active);
+    }
+    outcome
+}
+
+/// Closes the run to actors: the weights streams end and sessions are told to register again.
+fn end(hub: &Hub, active: &ActiveRun) {
+    active.ended.store(true, Ordering::SeqCst);
+    active.weights.send_replace(None);
+    active.sessions_lock().clear();
+    hub.set_active(None);
+}
+
+fn drive_run(
+    hub: &Arc<Hub>,
+    id: &str,
+    run: u32,
+    active_slot: &mut Option<Arc<ActiveRun>>,
+) -> anyhow::Result<Outcome> {
+    let started = Instant::now();
+    let record = hub.record(id).context("unknown experiment")?;
+    let mut config = ExperimentConfig::load(&record.config_toml, &[])
+        .map_err(|e| anyhow::anyhow!("the stored config: {e}"))?;
+    let seed = record.seeds[run as usize];
+    config.train.seed = seed;
+    let dir = record.run_dirs[run as usize].clone();
+    let checkpoints = dir.join("checkpoints");
+    let (mut learner, mut out) = if checkpoints.join("state.json").exists() {
+        let learner = Learner::load_checkpoint(&checkpoints).context("resuming the checkpoint")?;
+        let out = RunOutput::resume(&dir, learner.updates())?;
+        tracing::info!(
+            experiment = id,
+            run,
+            updates = learner.updates(),
+            "resuming"
+        );
+        (learner, out)
+    } else {
+        // A run that stopped before its first checkpoint starts again.
+        let _ = std::fs::remove_file(dir.join("metrics.csv"));
+        (Learner::new(&config)?, RunOutput::create(&dir, &config)?)
+    };
+    let env_spec = learner.env_spec().clone();
+    let active = Arc::new(ActiveRun {
+        experiment_id: id.to_string(),
+        run,
+        seed,
+        config_toml: config.to_toml(),
+        env_spec: env_spec.clone(),
+        policy: Mutex::new(PolicyServer::new(&config, &env_spec, seed)?),
+        weights: watch::channel(None).0,
+        sessions: Mutex::default(),
+        batch: Mutex::new(BatchState::default()),
+        batch_ready: std::sync::Condvar::new(),
+        cancel: std::sync::atomic::AtomicBool::new(false),
+        ended: std::sync::atomic::AtomicBool::new(false),
+        counters: Mutex::default(),
+        config: config.clone(),
+    });
+    *active_slot = Some(active.clone());
+    publish(&learner, &active)?;
+
+    let mut totals = Counts::default();
+    let mut last_return = (f64::NAN, f64::NAN, f64::NAN);
+    for row in out.rows() {
+        totals.add(&Counts {
+            policy_calls: row.policy_calls,
+            act_requests: row.act_requests,
+            messages: row.messages,
+            bytes_up: row.bytes_up,
+            bytes_down: row.bytes_down,
+        });
+        if row.episode_return.is_finite() {
+            last_return = (row.episode_return, row.penalised_return, row.trigger_rate);
+        }
+    }
+    {
+        let mut counters = active.counters_lock();
+        counters.agent_steps = learner.env_steps() * env_spec.n_agents as u64;
+        counters.max_policy_lag = out.rows().iter().map(|r| r.policy_lag).max().unwrap_or(0);
+    }
+    let progress = |learner: &Learner, last: (f64, f64, f64), totals: &Counts| {
+        let mut accounting = *active.counters_lock();
+        accounting.policy_calls = totals.policy_calls;
+        accounting.act_requests = totals.act_requests;
+        accounting.messages = totals.messages;
+        accounting.bytes_up = totals.bytes_up;
+        accounting.bytes_down = totals.bytes_down;
+        Progress {
+            env_steps: learner.env_steps(),
+            total_env_steps: config.num_updates() * config.batch_env_steps() as u64,
+            updates: learner.updates(),
+            policy_version: learner.policy_version(),
+            latest_return: last.0,
+            latest_trigger_rate: last.2,
+            accounting,
+        }
+    };
+    hub.report(id, progress(&learner, last_return, &totals), None);
+    hub.set_active(Some(active.clone()));
+
+    let num_updates = config.num_updates();
+    let every = config.train.checkpoint_every as u64;
+    let mut last_update_end = Instant::now();
+    let wall_before = out.rows().last().map_or(0.0, |r| r.wall_s);
+    while learner.updates() < num_updates {
+        let Some(rollouts) = wait_for_batch(hub, &active) else {
+            learner
+                .save_checkpoint(&checkpoints)
+                .context("writing the checkpoint")?;
+            return Ok(if active.cancel.load(Ordering::SeqCst) {
+                Outcome::Cancelled
+            } else {
+                Outcome::Shutdown
+            });
+        };
+        let accepted = rollouts.len() as u64;
+        let rollout = Rollout::concat_envs(rollouts);
+        let stats = learner.update(&rollout)?;
+        if learner.updates() < num_updates {
+            publish(&learner, &active)?;
+        } else {
+            // The last update: actors stop here, so nothing is sampled that no update will use.
+            end(hub, &active);
+        }
+
+        let counts = Counts::of(&rollout, config.trigger.mode);
+        totals.add(&counts);
+        if !rollout.episodes.is_empty() {
+            let n = rollout.episodes.len() as f64;
+            let mean = |f: fn(&etmapg_common::trajectory::EpisodeStats) -> f64| {
+                rollout.episodes.iter().map(f).sum::<f64>() / n
+            };
+            last_return = (
+                mean(|e| e.env_return),
+                mean(|e| e.penalised_return),
+                rollout.events() as f64 / rollout.agent_steps() as f64,
+            );
+        }
+        {
+            let mut counters = active.counters_lock();
+            counters.rollouts_accepted += accepted;
+            counters.agent_steps += rollout.agent_steps() as u64;
+            counters.max_policy_lag = counters.max_policy_lag.max(stats.policy_lag);
+        }
+        let gaps = GapStats::of(&rollout.inter_event_steps);
+        let row = MetricsRow {
+            update: learner.updates(),
+            env_steps: learner.env_steps(),
+            episode_return: last_return.0,
+            penalised_return: last_return.1,
+            episodes: rollout.episodes.len() as u64,
+            trigger_rate: rollout.events() as f64 / rollout.agent_steps() as f64,
+            policy_calls: counts.policy_calls,
+            act_requests: counts.act_requests,
+            messages: counts.messages,
+            bytes_up: counts.bytes_up,
+            bytes_down: counts.bytes_down,
+            inter_event_mean: gaps.mean,
+            inter_event_min: gaps.min,
+            inter_event_max: gaps.max,
+            policy_loss: stats.losses.policy_loss,
+            value_loss: stats.losses.value_loss,
+            action_entropy: stats.losses.action_entropy,
+            trigger_entropy: stats.losses.trigger_entropy,
+            approx_kl: stats.losses.approx_kl,
+            clipfrac: stats.losses.clipfrac,
+            explained_variance: stats.explained_variance,
+            grad_norm: stats.losses.grad_norm,
+            lr: stats.lr,
+            policy_lag: stats.policy_lag,
+            policy_version: learner.policy_version(),
+            env_steps_per_s: rollout.env_steps() as f64 / last_update_end.elapsed().as_secs_f64(),
+            wall_s: wall_before + started.elapsed().as_secs_f64(),
+        };
+        last_update_end = Instant::now();
+        out.log(row.clone())?;
+        hub.report(
+            id,
+            progress(&learner, last_return, &totals),
+            Some((run, &row)),
+        );
+        if every > 0 && learner.updates() % every == 0 {
+            learner
+                .save_checkpoint(&checkpoints)
+                .context("writing a checkpoint")?;
+        }
+    }
+    learner
+        .save_checkpoint(&checkpoints)
+        .context("writing the final checkpoint")?;
+    let train_wall = wall_before + started.elapsed().as_secs_f64();
+    end(hub, &active);
+
+    // The evaluation samples from its own policy server, so that nothing an actor does can
+    // change its random numbers.
+    let mut server = PolicyServer::new(&config, &env_spec, Rng::stream(seed, 12).next_u64())?;
+    server.set_weights(learner.policy_version(), &learner.weights(&[])?)?;
+    let evaluation = evaluate(&config, &mut server, &learner)?;
+    let summary = Summary {
+        env: config.env.name().to_string(),
+        algo: format!("{:?}", config.algo.name).to_lowercase(),
+        trigger_mode: format!("{:?}", config.trigger.mode).to_lowercase(),
+        seed,
+        eval_episodes: config.train.eval_episodes,
+        eval_return_mean: evaluation.return_mean,
+        eval_return_std: evaluation.return_std,
+        eval_penalised_return_mean: evaluation.penalised_return_mean,
+        eval_trigger_rate: evaluation.trigger_rate,
+        inter_event_mean: evaluation.gaps.mean,
+        inter_event_min: evaluation.gaps.min,
+        inter_event_max: evaluation.gaps.max,
+        inter_event_histogram: evaluation.gaps.histogram,
+        eval_final_abs_x_mean: evaluation.final_abs_x_mean,
+        env_steps: learner.env_steps(),
+        updates: learner.updates(),
+        policy_calls: totals.policy_calls,
+        act_requests: totals.act_requests,
+        messages: totals.messages,
+        bytes_up: totals.bytes_up,
+        bytes_down: totals.bytes_down,
+        wall_s: train_wall,
+        env_steps_per_s: learner.env_steps() as f64 / train_wall,
+    };
+    out.finish(&summary)?;
+    hub.report(id, progress(&learner, last_return, &totals), None);
+    Ok(Outcome::Finished)
+}
+
+/// Waits until the first waiting batch is full and takes it; `None` on cancellation or
+/// shutdown. Silent sessions are closed while waiting.
+fn wait_for_batch(hub: &Hub, active: &ActiveRun) -> Option<Vec<Rollout>> {
+    let needed = active.config.batch_env_steps();
+    let timeout = hub.options().session_timeout;
+    let mut batch = active.batch_lock();
+    loop {
+        if active.cancel.load(Ordering::SeqCst) || hub.is_shutting_down() {
+            return None;
+        }
+        if let Some(rollouts) = batch.take_full(needed) {
+            batch.updating = true;
+            return Some(rollouts);
+        }
+        batch = active
+            .batch_ready
+            .wait_timeout(batch, Duration::from_millis(200))
+            .unwrap_or_else(|p| p.into_inner())
+            .0;
+        drop(batch);
+        active.reap(timeout);
+        batch = active.batch_lock();
+    }
+}
+
+/// Installs the learner's weights in the policy server (all of them) and offers the trigger path
+/// to actors; the first waiting batch now trains this version.
+fn publish(learner: &Learner, active: &ActiveRun) -> anyhow::Result<()> {
+    let version = learner.policy_version();
+    active
+        .policy
+        .lock()
+        .unwrap_or_else(|p| p.into_inner())
+        .set_weights(version, &learner.weights(&[])?)?;
+    let trigger: proto::Weights = weights_to_wire(version, &learner.weights(&TRIGGER_PATH)?);
+    active.weights.send_replace(Some(Arc::new(trigger)));
+    let mut batch = active.batch_lock();
+    batch.version = version;
+    batch.updating = false;
+    Ok(())
+}

@@ -1,0 +1,759 @@
+//! The experiment hub: the queue of experiments (persisted under the data directory), the one run
+//! in progress and its actor sessions, and the scheduler thread that drives runs one after
+//! another. The gRPC services (`service`) are thin adapters over this.
+//!
+//! The queue is plain files, `DIR/experiments/<id>/experiment.json` beside the experiment's run
+//! directories: a record is written under a temporary name and renamed, so a crash leaves either
+//! the old or the new record; the files can be read and copied with ordinary tools; and there is
+//! no C library to build. One learner owns a data directory, so nothing needs a database's
+//! concurrent writers.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Condvar, Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use etmapg_common::config::ExperimentConfig;
+use etmapg_common::env::EnvSpec;
+use etmapg_common::proto;
+use etmapg_common::trajectory::{Rollout, RolloutShape};
+use serde::{Deserialize, Serialize};
+use tokio::sync::{broadcast, watch};
+
+use crate::policy_server::PolicyServer;
+use crate::run_output::MetricsRow;
+
+/// How a hub runs.
+#[derive(Debug, Clone)]
+pub struct HubOptions {
+    /// Where experiments persist; `None` keeps them in memory (the embedded mode).
+    pub data: Option<PathBuf>,
+    /// A session without an RPC for this long is closed.
+    pub session_timeout: Duration,
+    /// The most environment instances one actor session may step.
+    pub max_envs_per_session: u32,
+}
+
+impl Default for HubOptions {
+    fn default() -> Self {
+        Self {
+            data: None,
+            session_timeout: Duration::from_secs(30),
+            max_envs_per_session: 4096,
+        }
+    }
+}
+
+/// An experiment's lifecycle.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum State {
+    Queued,
+    Running,
+    Done,
+    Failed,
+    Cancelled,
+}
+
+impl State {
+    pub fn ended(self) -> bool {
+        matches!(self, State::Done | State::Failed | State::Cancelled)
+    }
+
+    pub fn to_wire(self) -> proto::ExperimentState {
+        match self {
+            State::Queued => proto::ExperimentState::Queued,
+            State::Running => proto::ExperimentState::Running,
+            State::Done => proto::ExperimentState::Done,
+            State::Failed => proto::ExperimentState::Failed,
+            State::Cancelled => proto::ExperimentState::Cancelled,
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            State::Queued => "queued",
+            State::Running => "running",
+            State::Done => "done",
+            State::Failed => "failed",
+            State::Cancelled => "cancelled",
+        }
+    }
+}
+
+/// What persists of an experiment (`experiment.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ExperimentRecord {
+    pub id: String,
+    pub state: State,
+    pub config_toml: String,
+    pub seeds: Vec<u64>,
+    /// Index into `seeds` of the run in progress, or of the last one.
+    pub run: u32,
+    pub run_dirs: Vec<PathBuf>,
+    pub error: String,
+    /// Sessions opened for the current run so far: session `k` steps environments seeded from
+    /// stream `10 + k` of the run's seed, so that no two sessions repeat the same episodes.
+    pub sessions_opened: u64,
+}
+
+/// The live counters of an experiment's current run.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Progress {
+    pub env_steps: u64,
+    pub total_env_steps: u64,
+    pub updates: u64,
+    pub policy_version: u64,
+    pub latest_return: f64,
+    pub latest_trigger_rate: f64,
+    pub accounting: proto::Accounting,
+}
+
+struct Entry {
+    record: ExperimentRecord,
+    progress: Progress,
+    events: broadcast::Sender<proto::WatchEvent>,
+}
+
+struct Inner {
+    experiments: BTreeMap<String, Entry>,
+    active: Option<Arc<ActiveRun>>,
+    next_id: u64,
+}
+
+/// The experiments of one learner.
+pub struct Hub {
+    options: HubOptions,
+    inner: Mutex<Inner>,
+    /// Signalled when an experiment is queued, cancelled, or the hub shuts down.
+    wake: Condvar,
+    shutdown: AtomicBool,
+    next_session: AtomicU64,
+}
+
+/// Why a submission was refused: the field and what is wrong with it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Invalid(pub String);
+
+impl Hub {
+    /// A hub over `options.data`, reloading the experiments it holds. Experiments that were
+    /// running when the learner stopped are resumed from their last checkpoint.
+    pub fn open(options: HubOptions) -> anyhow::Result<Arc<Self>> {
+        let mut experiments = BTreeMap::new();
+        let mut next_id = 1;
+        if let Some(data) = &options.data {
+            let dir = data.join("experiments");
+            std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+            for entry in std::fs::read_dir(&dir)? {
+                let path = entry?.path().join("experiment.json");
+                if !path.exists() {
+                    continue;
+                }
+                let record: ExperimentRecord = serde_json::from_slice(&std::fs::read(&path)?)
+                    .with_context(|| format!("reading {}", path.display()))?;
+                if let Some(n) = record
+                    .id
+                    .strip_prefix("exp-")
+                    .and_then(|n| n.parse::<u64>().ok())
+                {
+                    next_id = next_id.max(n + 1);
+                }
+                experiments.insert(record.id.clone(), Entry::new(record));
+            }
+        }
+        // Session ids are unique across restarts of a learner, so a stale actor's old session is
+        // never mistaken for a new one.
+        let epoch = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_secs());
+        Ok(Arc::new(Self {
+            options,
+            inner: Mutex::new(Inner {
+                experiments,
+                active: None,
+                next_id,
+            }),
+            wake: Condvar::new(),
+            shutdown: AtomicBool::new(false),
+            next_session: AtomicU64::new((epoch << 20) + 1),
+        }))
+    }
+
+    pub fn options(&self) -> &HubOptions {
+        &self.options
+    }
+
+    fn lock(&self) -> MutexGuard<'_, Inner> {
+        self.inner
+            .lock()
+            .unwrap_or_else(|poison| poison.into_inner())
+    }
+
+    /// Queues an experiment of `config_toml` for `seeds` (the config's seed if empty). Its runs
+    /// go under the data directory, or into `run_dirs` when given (the embedded mode).
+    pub fn submit(
+        &self,
+        config_toml: &str,
+        seeds: &[u64],
+        run_dirs: Option<Vec<PathBuf>>,
+    ) -> Result<String, Invalid> {
+        let config =
+            ExperimentConfig::load(config_toml, &[]).map_err(|e| Invalid(e.to_string()))?;
+        let seeds = if seeds.is_empty() {
+            vec![config.train.seed]
+        } else {
+            seeds.to_vec()
+        };
+        let mut seen = std::collections::HashSet::new();
+        if let Some(dup) = seeds.iter().find(|s| !seen.insert(**s)) {
+            return Err(Invalid(format!("seeds: {dup} is listed twice")));
+        }
+        if seeds.len() > 1000 {
+            return Err(Invalid("seeds: at most 1000".into()));
+        }
+        let mut inner = self.lock();
+        let id = format!("exp-{:04}", inner.next_id);
+        inner.next_id += 1;
+        let run_dirs = match run_dirs {
+            Some(dirs) if dirs.len() == seeds.len() => dirs,
+            Some(_) => return Err(Invalid("one run directory per seed is needed".into())),
+            None => {
+                let base = self
+                    .experiment_dir(&id)
+                    .unwrap_or_else(|| PathBuf::from(&id));
+                seeds
+                    .iter()
+                    .map(|s| base.join(format!("seed{s}")))
+                    .collect()
+            }
+        };
+        let record = ExperimentRecord {
+            id: id.clone(),
+            state: State::Queued,
+            config_toml: config.to_toml(),
+            seeds,
+            run: 0,
+            run_dirs,
+            error: String::new(),
+            sessions_opened: 0,
+        };
+        if let Err(err) = self.persist(&record) {
+            return Err(Invalid(format!("cannot store the experiment: {err:#}")));
+        }
+        inner.experiments.insert(id.clone(), Entry::new(record));
+        drop(inner);
+        self.wake.notify_all();
+        Ok(id)
+    }
+
+    fn experiment_dir(&self, id: &str) -> Option<PathBuf> {
+        self.options
+            .data
+            .as_ref()
+            .map(|d| d.join("experiments").join(id))
+    }
+
+    fn persist(&self, record: &ExperimentRecord) -> anyhow::Result<()> {
+        let Some(dir) = self.experiment_dir(&record.id) else {
+            return Ok(());
+        };
+        std::fs::create_dir_all(&dir)?;
+        let tmp = dir.join(".experiment.json.tmp");
+        std::fs::write(&tmp, serde_json::to_vec_pretty(record)?)?;
+        std::fs::rename(&tmp, dir.join("experiment.json"))?;
+        Ok(())
+    }
+
+    /// The experiment as the API shows it.
+    pub fn get(&self, id: &str) -> Option<proto::Experiment> {
+        let inner = self.lock();
+        inner
+            .experiments
+            .get(id)
+            .map(|e| e.to_wire(inner.active.as_deref()))
+    }
+
+    pub fn list(&self) -> Vec<proto::Experiment> {
+        let inner = self.lock();
+        inner
+            .experiments
+            .values()
+            .map(|e| e.to_wire(inner.active.as_deref()))
+            .collect()
+    }
+
+    /// Cancels a queued or running experiment; `Err` says why not.
+    pub fn cancel(&self, id: &str) -> Result<proto::Experiment, CancelError> {
+        let mut inner = self.lock();
+        let active = inner.active.clone();
+        let entry = inner.experiments.get_mut(id).ok_or(CancelError::NotFound)?;
+        if entry.record.state.ended() {
+            return Err(CancelError::Ended(entry.record.state));
+        }
+        match &active {
+            Some(run) if run.experiment_id == id => run.cancel.store(true, Ordering::SeqCst),
+            _ => {
+                entry.record.state = State::Cancelled;
+                let _ = self.persist(&entry.record);
+            }
+        }
+        let wire = entry.to_wire(active.as_deref());
+        entry.broadcast_state(active.as_deref());
+        drop(inner);
+        self.wake.notify_all();
+        if let Some(run) = active {
+            run.batch_ready.notify_all();
+        }
+        Ok(wire)
+    }
+
+    /// Events of experiment `id` from now on, with the experiment as it is now.
+    pub fn watch(
+        &self,
+        id: &str,
+    ) -> Option<(proto::Experiment, broadcast::Receiver<proto::WatchEvent>)> {
+        let inner = self.lock();
+        let entry = inner.experiments.get(id)?;
+        Some((
+            entry.to_wire(inner.active.as_deref()),
+            entry.events.subscribe(),
+        ))
+    }
+
+    /// Stops the scheduler: the run in progress checkpoints and stays `running`, to be resumed
+    /// when a learner opens the data directory again.
+    pub fn shutdown(&self) {
+        self.shutdown.store(true, Ordering::SeqCst);
+        let active = self.lock().active.clone();
+        if let Some(run) = active {
+            run.batch_ready.notify_all();
+        }
+        self.wake.notify_all();
+    }
+
+    pub fn is_shutting_down(&self) -> bool {
+        self.shutdown.load(Ordering::SeqCst)
+    }
+
+    /// The run actors serve now, if any.
+    pub fn active(&self) -> Option<Arc<ActiveRun>> {
+        self.lock().active.clone()
+    }
+
+    /// Opens a session on the active run for an actor stepping `num_envs` instances (0: the
+    /// config's `train.num_envs`). `None` when no run needs actors.
+    pub fn register(
+        &self,
+        name: &str,
+        num_envs: u32,
+    ) -> Result<Option<proto::Assignment>, Invalid> {
+        if num_envs > self.options.max_envs_per_session {
+            return Err(Invalid(format!(
+                "num_envs: at most {} per actor, got {num_envs}",
+                self.options.max_envs_per_session
+            )));
+        }
+        let mut inner = self.lock();
+        let Some(run) = inner.active.clone() else {
+            return Ok(None);
+        };
+        if run.ended.load(Ordering::SeqCst) {
+            return Ok(None);
+        }
+        let entry = inner
+            .experiments
+            .get_mut(&run.experiment_id)
+            .expect("the active run's experiment is known");
+        let index = entry.record.sessions_opened;
+        entry.record.sessions_opened += 1;
+        let _ = self.persist(&entry.record);
+        let num_envs = if num_envs == 0 {
+            run.config.train.num_envs as u32
+        } else {
+            num_envs
+        };
+        let session_id = self.next_session.fetch_add(1, Ordering::SeqCst);
+        let seed = etmapg_common::rng::Rng::stream(run.seed, 10 + index).next_u64();
+        run.sessions_lock().insert(
+            session_id,
+            Session {
+                name: name.to_string(),
+                num_envs: num_envs as usize,
+                last_seen: Instant::now(),
+            },
+        );
+        tracing::info!(session_id, name, num_envs, experiment = %run.experiment_id, "actor registered");
+        Ok(Some(proto::Assignment {
+            idle: false,
+            retry_after_ms: 0,
+            session_id,
+            experiment_id: run.experiment_id.clone(),
+            run: run.run,
+            config_toml: run.config_toml.clone(),
+            seed,
+            num_envs,
+            rollout_len: run.config.train.rollout_len as u32,
+            session_timeout_ms: self.options.session_timeout.as_millis() as u32,
+        }))
+    }
+
+    /// Runs experiments until shutdown: the scheduler's loop, on its own thread.
+    pub fn run_scheduler(self: &Arc<Self>) {
+        while let Some((id, run)) = self.next_runnable() {
+            let outcome = crate::driver::drive(self, &id, run);
+            let mut inner = self.lock();
+            inner.active = None;
+            let entry = inner.experiments.get_mut(&id).expect("known experiment");
+            match outcome {
+                crate::driver::Outcome::Finished => {
+                    if (run as usize) + 1 < entry.record.seeds.len() {
+                        entry.record.run = run + 1;
+                        entry.record.sessions_opened = 0;
+                    } else {
+                        entry.record.state = State::Done;
+                    }
+                }
+                crate::driver::Outcome::Cancelled => entry.record.state = State::Cancelled,
+                crate::driver::Outcome::Shutdown => {}
+                crate::driver::Outcome::Failed(err) => {
+                    tracing::error!(experiment = %id, "run failed: {err:#}");
+                    entry.record.state = State::Failed;
+                    entry.record.error = format!("{err:#}");
+                }
+            }
+            let _ = self.persist(&entry.record);
+            entry.broadcast_state(None);
+        }
+    }
+
+    /// Waits for the next run to drive: a running experiment first (resumed), then the oldest
+    /// queued one. `None` on shutdown.
+    fn next_runnable(&self) -> Option<(String, u32)> {
+        let mut inner = self.lock();
+        loop {
+            if self.is_shutting_down() {
+                return None;
+            }
+            let pick = inner
+                .experiments
+                .values()
+                .filter(|e| e.record.state == State::Running)
+                .chain(
+                    inner
+                        .experiments
+                        .values()
+                        .filter(|e| e.record.state == State::Queued),
+                )
+                .map(|e| (e.record.id.clone(), e.record.run))
+                .next();
+            if let Some((id, run)) = pick {
+                let entry = inner.experiments.get_mut(&id).expect("picked");
+                entry.record.state = State::Running;
+                let _ = self.persist(&entry.record);
+                entry.broadcast_state(None);
+                return Some((id, run));
+            }
+            inner = self
+                .wake
+                .wait_timeout(inner, Duration::from_millis(500))
+                .unwrap_or_else(|p| p.into_inner())
+                .0;
+        }
+    }
+
+    /// The record of experiment `id`.
+    pub fn record(&self, id: &str) -> Option<ExperimentRecord> {
+        self.lock().experiments.get(id).map(|e| e.record.clone())
+    }
+
+    pub(crate) fn set_active(&self, run: Option<Arc<ActiveRun>>) {
+        self.lock().active = run;
+    }
+
+    /// Publishes the progress of the active run's experiment, with a metrics row if one was
+    /// logged.
+    pub(crate) fn report(&self, id: &str, progress: Progress, row: Option<(u32, &MetricsRow)>) {
+        let mut inner = self.lock();
+        let Some(entry) = inner.experiments.get_mut(id) else {
+            return;
+        };
+        entry.progress = progress;
+        if let Some((run, row)) = row {
+            let _ = entry.events.send(proto::WatchEvent {
+                event: Some(proto::watch_event::Event::Metrics(metrics_to_wire(
+                    run, row,
+                ))),
+            });
+        }
+    }
+}
+
+/// Why a cancellation was refused.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum CancelError {
+    NotFound,
+    Ended(State),
+}
+
+impl Entry {
+    fn new(record: ExperimentRecord) -> Self {
+        let total = ExperimentConfig::load(&record.config_toml, &[])
+            .map(|c| c.num_updates() * c.batch_env_steps() as u64)
+            .unwrap_or(0);
+        Self {
+            record,
+            progress: Progress {
+                total_env_steps: total,
+                latest_return: f64::NAN,
+                latest_trigger_rate: f64::NAN,
+                ..Progress::default()
+            },
+            events: broadcast::channel(1024).0,
+        }
+    }
+
+    fn to_wire(&self, active: Option<&ActiveRun>) -> proto::Experiment {
+        let r = &self.record;
+        let p = &self.progress;
+        let sessions = active
+            .filter(|a| a.experiment_id == r.id)
+            .map_or(0, |a| a.sessions_lock().len() as u32);
+        proto::Experiment {
+            id: r.id.clone(),
+            state: r.state.to_wire() as i32,
+            config_toml: r.config_toml.clone(),
+            seeds: r.seeds.clone(),
+            run: r.run,
+            env_steps: p.env_steps,
+            total_env_steps: p.total_env_steps,
+            updates: p.updates,
+            policy_version: p.policy_version,
+            latest_return: p.latest_return,
+            latest_trigger_rate: p.latest_trigger_rate,
+            accounting: Some(p.accounting),
+            sessions,
+            error: r.error.clone(),
+            run_dirs: r.run_dirs.iter().map(|d| d.display().to_string()).collect(),
+        }
+    }
+
+    fn broadcast_state(&self, active: Option<&ActiveRun>) {
+        let _ = self.events.send(proto::WatchEvent {
+            event: Some(proto::watch_event::Event::Experiment(self.to_wire(active))),
+        });
+    }
+}
+
+pub fn metrics_to_wire(run: u32, r: &MetricsRow) -> proto::MetricsRow {
+    proto::MetricsRow {
+        run,
+        update: r.update,
+        env_steps: r.env_steps,
+        episode_return: r.episode_return,
+        penalised_return: r.penalised_return,
+        episodes: r.episodes,
+        trigger_rate: r.trigger_rate,
+        policy_calls: r.policy_calls,
+        act_requests: r.act_requests,
+        messages: r.messages,
+        bytes_up: r.bytes_up,
+        bytes_down: r.bytes_down,
+        inter_event_mean: r.inter_event_mean,
+        inter_event_min: r.inter_event_min,
+        inter_event_max: r.inter_event_max,
+        policy_loss: r.policy_loss,
+        value_loss: r.value_loss,
+        action_entropy: r.action_entropy,
+        trigger_entropy: r.trigger_entropy,
+        approx_kl: r.approx_kl,
+        clipfrac: r.clipfrac,
+        explained_variance: r.explained_variance,
+        grad_norm: r.grad_norm,
+        lr: r.lr,
+        policy_lag: r.policy_lag,
+        policy_version: r.policy_version,
+        env_steps_per_s: r.env_steps_per_s,
+        wall_s: r.wall_s,
+    }
+}
+
+/// An actor's session on the active run.
+#[derive(Debug, Clone)]
+pub struct Session {
+    pub name: String,
+    pub num_envs: usize,
+    pub last_seen: Instant,
+}
+
+/// Rollouts waiting for updates.
+#[derive(Default)]
+pub struct BatchState {
+    /// The learner's policy version.
+    pub version: u64,
+    /// Whether an update from `version` is in progress (the first waiting batch will train the
+    /// version after it).
+    pub updating: bool,
+    /// Batches being filled, oldest first: `batches[k]` trains version
+    /// `version + updating + k`. Each holds whole rollouts, at least a batch's env steps once full.
+    pub batches: std::collections::VecDeque<(Vec<Rollout>, usize)>,
+}
+
+impl BatchState {
+    /// The first batch, if it is full.
+    pub fn take_full(&mut self, needed: usize) -> Option<Vec<Rollout>> {
+        if self
+            .batches
+            .front()
+            .is_some_and(|(_, steps)| *steps >= needed)
+        {
+            self.batches.pop_front().map(|(rollouts, _)| rollouts)
+        } else {
+            None
+        }
+    }
+}
+
+/// What the learner answers to an accepted (or stale) rollout.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Ack {
+    pub next_policy_version: u64,
+    pub stale: bool,
+    /// The run's last batch is already full: the rollout is not needed.
+    pub run_over: bool,
+}
+
+/// The run in progress: what the services need to answer actors.
+pub struct ActiveRun {
+    pub experiment_id: String,
+    pub run: u32,
+    pub seed: u64,
+    pub config: ExperimentConfig,
+    pub config_toml: String,
+    pub env_spec: EnvSpec,
+    pub policy: Mutex<PolicyServer>,
+    /// The trigger-path weights actors pull; `None` once the run ended.
+    pub weights: watch::Sender<Option<Arc<proto::Weights>>>,
+    pub sessions: Mutex<HashMap<u64, Session>>,
+    pub batch: Mutex<BatchState>,
+    pub batch_ready: Condvar,
+    pub cancel: AtomicBool,
+    pub ended: AtomicBool,
+    pub counters: Mutex<proto::Accounting>,
+}
+
+impl ActiveRun {
+    pub fn sessions_lock(&self) -> MutexGuard<'_, HashMap<u64, Session>> {
+        self.sessions.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    pub fn counters_lock(&self) -> MutexGuard<'_, proto::Accounting> {
+        self.counters.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    pub fn batch_lock(&self) -> MutexGuard<'_, BatchState> {
+        self.batch.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// Marks session `id` as alive; its instance count if it is open.
+    pub fn touch(&self, id: u64) -> Option<usize> {
+        let mut sessions = self.sessions_lock();
+        let session = sessions.get_mut(&id)?;
+        session.last_seen = Instant::now();
+        Some(session.num_envs)
+    }
+
+    /// The shape a rollout of session `id` must have.
+    pub fn rollout_shape(&self, num_envs: usize) -> RolloutShape {
+        RolloutShape {
+            steps: self.config.train.rollout_len,
+            num_envs,
+            n_agents: self.env_spec.n_agents,
+            obs_dim: self.env_spec.obs_dim,
+            n_actions: self.env_spec.n_actions,
+            boards: self.config.trigger.mode == etmapg_common::config::TriggerMode::Attention,
+        }
+    }
+
+    /// Takes a validated rollout of an open session into the pending batch, or drops it as
+    /// stale.
+    pub fn submit(&self, rollout: Rollout) -> Ack {
+        let needed = self.config.batch_env_steps();
+        let mut batch = self.batch_lock();
+        // The first batch with room; a new one after the last if all are full.
+        let k = batch
+            .batches
+            .iter()
+            .position(|(_, steps)| *steps < needed)
+            .unwrap_or(batch.batches.len());
+        let target = batch.version + u64::from(batch.updating) + k as u64;
+        // Version `v` is trained by update `v + 1`; the run has `num_updates` of them.
+        if target >= self.config.num_updates() {
+            return Ack {
+                next_policy_version: target,
+                stale: false,
+                run_over: true,
+            };
+        }
+        let oldest = rollout
+            .policy_version
+            .iter()
+            .copied()
+            .min()
+            .unwrap_or(target);
+        if target.saturating_sub(oldest) > self.config.train.max_policy_lag {
+            self.counters_lock().rollouts_stale += 1;
+            return Ack {
+                next_policy_version: target,
+                stale: true,
+                run_over: false,
+            };
+        }
+        if k == batch.batches.len() {
+            batch.batches.push_back((Vec::new(), 0));
+        }
+        let (rollouts, steps) = &mut batch.batches[k];
+        *steps += rollout.env_steps();
+        rollouts.push(rollout);
+        let full = *steps >= needed;
+        drop(batch);
+        if full {
+            self.batch_ready.notify_all();
+        }
+        Ack {
+            next_policy_version: if full { target + 1 } else { target },
+            stale: false,
+            run_over: false,
+        }
+    }
+
+    /// Closes sessions silent for longer than `timeout`, and their message boards.
+    pub fn reap(&self, timeout: Duration) {
+        let expired: Vec<u64> = self
+            .sessions_lock()
+            .iter()
+            .filter(|(_, s)| s.last_seen.elapsed() > timeout)
+            .map(|(&id, _)| id)
+            .collect();
+        for id in expired {
+            self.close_session(id);
+            tracing::warn!(session_id = id, "actor session expired");
+        }
+    }
+
+    pub fn close_session(&self, id: u64) {
+        self.sessions_lock().remove(&id);
+        self.policy
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .end_session(id);
+    }
+}
+
+/// Directory helpers for tests and tools: the run directories of an experiment.
+pub fn run_dir(data: &Path, id: &str, seed: u64) -> PathBuf {
+    data.join("experiments")
+        .join(id)
+        .join(format!("seed{seed}"))
+}

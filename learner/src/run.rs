@@ -1,0 +1,182 @@
+//! What a run measures besides the losses: the calls, messages and bytes of its rollouts, the
+//! inter-event times, the final evaluation of the trained policy, and `summary.json`.
+
+use etmapg_common::config::{ExperimentConfig, TriggerMode};
+use etmapg_common::env::EnvConfig;
+use etmapg_common::model::TRIGGER_PATH;
+use etmapg_common::rng::Rng;
+use etmapg_common::trajectory::Rollout;
+use etmapg_common::worker::RolloutWorker;
+use serde::{Deserialize, Serialize};
+
+use crate::Learner;
+use crate::policy_server::{LocalPolicy, PolicyServer};
+
+/// The session id the final evaluation uses on the policy server (no actor gets it).
+pub const EVALUATION_SESSION: u64 = u64::MAX;
+
+/// The final evaluation and totals, written as `summary.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Summary {
+    pub env: String,
+    pub algo: String,
+    pub trigger_mode: String,
+    pub seed: u64,
+    pub eval_episodes: usize,
+    pub eval_return_mean: f64,
+    pub eval_return_std: f64,
+    pub eval_penalised_return_mean: f64,
+    pub eval_trigger_rate: f64,
+    pub inter_event_mean: f64,
+    pub inter_event_min: f64,
+    pub inter_event_max: f64,
+    /// `inter_event_histogram[k]`: gaps of `k + 1` steps in the evaluation.
+    pub inter_event_histogram: Vec<u64>,
+    /// `single_integrator` only: mean final `|x_i|` over agents and evaluation episodes.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub eval_final_abs_x_mean: Option<f64>,
+    pub env_steps: u64,
+    pub updates: u64,
+    pub policy_calls: u64,
+    pub act_requests: u64,
+    pub messages: u64,
+    /// Payload bytes of the Act requests and responses during training.
+    pub bytes_up: u64,
+    pub bytes_down: u64,
+    pub wall_s: f64,
+    pub env_steps_per_s: f64,
+}
+
+/// Calls, messages and bytes of one rollout, or of a whole run.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Counts {
+    pub policy_calls: u64,
+    pub act_requests: u64,
+    pub messages: u64,
+    pub bytes_up: u64,
+    pub bytes_down: u64,
+}
+
+impl Counts {
+    pub fn of(rollout: &Rollout, mode: TriggerMode) -> Self {
+        let events = rollout.events() as u64;
+        let recipients = rollout.n_agents.saturating_sub(1) as u64;
+        Self {
+            policy_calls: events,
+            act_requests: rollout.act_requests,
+            bytes_up: rollout.act_bytes_up,
+            bytes_down: rollout.act_bytes_down,
+            messages: if mode == TriggerMode::Attention {
+                events * recipients
+            } else {
+                0
+            },
+        }
+    }
+
+    pub fn add(&mut self, other: &Counts) {
+        self.policy_calls += other.policy_calls;
+        self.act_requests += other.act_requests;
+        self.messages += other.messages;
+        self.bytes_up += other.bytes_up;
+        self.bytes_down += other.bytes_down;
+    }
+}
+
+/// Inter-event times: mean, min, max (NaN when there are none) and a histogram.
+pub struct GapStats {
+    pub mean: f64,
+    pub min: f64,
+    pub max: f64,
+    pub histogram: Vec<u64>,
+}
+
+impl GapStats {
+    pub fn of(gaps: &[u32]) -> Self {
+        if gaps.is_empty() {
+            return Self {
+                mean: f64::NAN,
+                min: f64::NAN,
+                max: f64::NAN,
+                histogram: Vec::new(),
+            };
+        }
+        let max = *gaps.iter().max().expect("not empty");
+        let mut histogram = vec![0u64; max as usize];
+        for &g in gaps {
+            histogram[g as usize - 1] += 1;
+        }
+        Self {
+            mean: gaps.iter().map(|&g| f64::from(g)).sum::<f64>() / gaps.len() as f64,
+            min: f64::from(*gaps.iter().min().expect("not empty")),
+            max: f64::from(max),
+            histogram,
+        }
+    }
+}
+
+pub struct Evaluation {
+    pub return_mean: f64,
+    pub return_std: f64,
+    pub penalised_return_mean: f64,
+    pub trigger_rate: f64,
+    pub gaps: GapStats,
+    pub final_abs_x_mean: Option<f64>,
+}
+
+/// Runs the final policy (stochastic, as trained) on fresh instances until `eval_episodes`
+/// episodes have ended; the first `eval_episodes` of them are reported.
+pub fn evaluate(
+    config: &ExperimentConfig,
+    server: &mut PolicyServer,
+    learner: &Learner,
+) -> anyhow::Result<Evaluation> {
+    let wanted = config.train.eval_episodes;
+    let num_envs = config.train.num_envs.min(wanted).max(1);
+    let mut worker = RolloutWorker::new(
+        config,
+        num_envs,
+        Rng::stream(config.train.seed, 11).next_u64(),
+    )?;
+    worker.set_weights(learner.policy_version(), &learner.weights(&TRIGGER_PATH)?)?;
+    let episode_len = worker.env_spec().max_steps;
+    let (obs_dim, n_agents) = (worker.env_spec().obs_dim, worker.env_spec().n_agents);
+    let mut episodes = Vec::new();
+    let mut gaps = Vec::new();
+    let mut final_abs_x = Vec::new();
+    while episodes.len() < wanted {
+        let rollout = worker.collect(
+            episode_len,
+            &mut LocalPolicy {
+                server,
+                session: EVALUATION_SESSION,
+            },
+        )?;
+        episodes.extend(rollout.episodes.iter().copied());
+        gaps.extend_from_slice(&rollout.inter_event_steps);
+        if let EnvConfig::SingleIntegrator(c) = &config.env {
+            for state in &rollout.finals {
+                final_abs_x
+                    .extend((0..n_agents).map(|i| f64::from(state.obs[i * obs_dim].abs()) * c.x0));
+            }
+        }
+    }
+    server.end_session(EVALUATION_SESSION);
+    episodes.truncate(wanted);
+    let n = episodes.len() as f64;
+    let mean = episodes.iter().map(|e| e.env_return).sum::<f64>() / n;
+    let var = episodes
+        .iter()
+        .map(|e| (e.env_return - mean).powi(2))
+        .sum::<f64>()
+        / n;
+    Ok(Evaluation {
+        return_mean: mean,
+        return_std: var.sqrt(),
+        penalised_return_mean: episodes.iter().map(|e| e.penalised_return).sum::<f64>() / n,
+        trigger_rate: episodes.iter().map(|e| e.trigger_rate).sum::<f64>() / n,
+        gaps: GapStats::of(&gaps),
+        final_abs_x_mean: (!final_abs_x.is_empty())
+            .then(|| final_abs_x.iter().sum::<f64>() / final_abs_x.len() as f64),
+    })
+}

@@ -1,0 +1,88 @@
+//! A learner listening on TCP: the hub, its scheduler thread and the gRPC server, started and
+//! stopped together. The `learner` binary and the integration tests both use this.
+
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::time::Duration;
+
+use anyhow::Context;
+use etmapg_common::transport::Auth;
+use tokio::net::TcpListener;
+use tokio::sync::oneshot;
+use tonic::transport::server::TcpIncoming;
+
+use crate::hub::{Hub, HubOptions};
+use crate::service;
+
+/// A running learner.
+pub struct LearnerServer {
+    addr: SocketAddr,
+    hub: Arc<Hub>,
+    scheduler: std::thread::JoinHandle<()>,
+    stop_serving: oneshot::Sender<()>,
+    server: tokio::task::JoinHandle<Result<(), tonic::transport::Error>>,
+}
+
+impl LearnerServer {
+    /// Opens the hub over `options.data` (resuming what was running) and serves on `listen`
+    /// (port 0 picks a free port).
+    pub async fn start(
+        options: HubOptions,
+        listen: SocketAddr,
+        token: Option<&str>,
+    ) -> anyhow::Result<Self> {
+        let hub = Hub::open(options)?;
+        let listener = TcpListener::bind(listen)
+            .await
+            .with_context(|| format!("cannot listen on {listen}"))?;
+        let addr = listener.local_addr()?;
+        let incoming = TcpIncoming::from(listener).with_nodelay(Some(true));
+        let (stop_serving, stopped) = oneshot::channel::<()>();
+        let router = service::router(hub.clone(), Auth::new(token))?;
+        let server = tokio::spawn(router.serve_with_incoming_shutdown(incoming, async {
+            let _ = stopped.await;
+        }));
+        let scheduler = {
+            let hub = hub.clone();
+            std::thread::Builder::new()
+                .name("scheduler".into())
+                .spawn(move || hub.run_scheduler())?
+        };
+        Ok(Self {
+            addr,
+            hub,
+            scheduler,
+            stop_serving,
+            server,
+        })
+    }
+
+    pub fn addr(&self) -> SocketAddr {
+        self.addr
+    }
+
+    /// `http://ADDR`, what actors and clients connect to.
+    pub fn url(&self) -> String {
+        format!("http://{}", self.addr)
+    }
+
+    pub fn hub(&self) -> &Arc<Hub> {
+        &self.hub
+    }
+
+    /// Stops: the run in progress checkpoints (and stays `running`, to resume on restart), then
+    /// the server closes its connections, waiting at most `grace` for open streams.
+    pub async fn stop(self, grace: Duration) -> anyhow::Result<()> {
+        self.hub.shutdown();
+        let scheduler = self.scheduler;
+        tokio::task::spawn_blocking(move || scheduler.join())
+            .await?
+            .map_err(|_| anyhow::anyhow!("the scheduler panicked"))?;
+        let _ = self.stop_serving.send(());
+        let mut server = self.server;
+        if tokio::time::timeout(grace, &mut server).await.is_err() {
+            server.abort();
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,388 @@
+//! The learner's gRPC services over the hub: experiments for clients; assignments, weights and
+//! trajectory uploads for actors; the policy server's Act stream; health and reflection. Every
+//! service sits behind the token check.
+
+use std::pin::Pin;
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
+use std::time::Duration;
+
+use etmapg_common::proto::{
+    self, actor_service_server::ActorService, experiment_service_server::ExperimentService,
+    policy_service_server::PolicyService,
+};
+use etmapg_common::transport::Auth;
+use etmapg_common::wire::{RolloutAssembler, act_request_from_wire, act_response_to_wire};
+use tokio::sync::{broadcast, mpsc};
+use tokio_stream::wrappers::ReceiverStream;
+use tokio_stream::{Stream, StreamExt};
+use tonic::service::interceptor::InterceptedService;
+use tonic::transport::server::Router;
+use tonic::{Request, Response, Status, Streaming};
+
+use crate::hub::{CancelError, Hub};
+
+/// The largest message the learner decodes (one rollout part, or one Act request).
+pub const MAX_MESSAGE_BYTES: usize = 16 << 20;
+/// The most float values one uploaded rollout may hold (about 256 MiB of observations).
+pub const MAX_ROLLOUT_VALUES: usize = 64 << 20;
+
+type Stream_<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Send + 'static>>;
+
+/// All of the learner's services on one router, behind `auth`.
+pub fn router(hub: Arc<Hub>, auth: Auth) -> anyhow::Result<Router> {
+    let (_reporter, health) = tonic_health::server::health_reporter();
+    let reflection = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(proto::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1()?;
+    let experiments =
+        proto::experiment_service_server::ExperimentServiceServer::new(Experiments(hub.clone()))
+            .max_decoding_message_size(MAX_MESSAGE_BYTES);
+    let actors = proto::actor_service_server::ActorServiceServer::new(Actors(hub.clone()))
+        .max_decoding_message_size(MAX_MESSAGE_BYTES);
+    let policy = proto::policy_service_server::PolicyServiceServer::new(Policy(hub))
+        .max_decoding_message_size(MAX_MESSAGE_BYTES);
+    Ok(tonic::transport::Server::builder()
+        .http2_keepalive_interval(Some(Duration::from_secs(10)))
+        .http2_keepalive_timeout(Some(Duration::from_secs(20)))
+        .add_service(InterceptedService::new(health, auth.clone()))
+        .add_service(InterceptedService::new(reflection, auth.clone()))
+        .add_service(InterceptedService::new(experiments, auth.clone()))
+        .add_service(InterceptedService::new(actors, auth.clone()))
+        .add_service(InterceptedService::new(policy, auth)))
+}
+
+struct Experiments(Arc<Hub>);
+
+#[tonic::async_trait]
+impl ExperimentService for Experiments {
+    async fn submit(
+        &self,
+        request: Request<proto::SubmitRequest>,
+    ) -> Result<Response<proto::SubmitResponse>, Status> {
+        let request = request.into_inner();
+        let id = self
+            .0
+            .submit(&request.config_toml, &request.seeds, None)
+            .map_err(|invalid| Status::invalid_argument(invalid.0))?;
+        tracing::info!(experiment = %id, "submitted");
+        Ok(Response::new(proto::SubmitResponse { id }))
+    }
+
+    async fn get(
+        &self,
+        request: Request<proto::ExperimentRef>,
+    ) -> Result<Response<proto::Experiment>, Status> {
+        let id = request.into_inner().id;
+        self.0
+            .get(&id)
+            .map(Response::new)
+            .ok_or_else(|| Status::not_found(format!("no experiment {id}")))
+    }
+
+    async fn list(
+        &self,
+        _request: Request<proto::ListRequest>,
+    ) -> Result<Response<proto::ListResponse>, Status> {
+        Ok(Response::new(proto::ListResponse {
+            experiments: self.0.list(),
+        }))
+    }
+
+    async fn cancel(
+        &self,
+        request: Request<proto::ExperimentRef>,
+    ) -> Result<Response<proto::Experiment>, Status> {
+        let id = request.into_inner().id;
+        match self.0.cancel(&id) {
+            Ok(experiment) => Ok(Response::new(experiment)),
+            Err(CancelError::NotFound) => Err(Status::not_found(format!("no experiment {id}"))),
+            Err(CancelError::Ended(state)) => Err(Status::failed_precondition(format!(
+                "experiment {id} has already ended ({})",
+                state.name()
+            ))),
+        }
+    }
+
+    type WatchMetricsStream = Stream_<proto::WatchEvent>;
+
+    async fn watch_metrics(
+        &self,
+        request: Request<proto::ExperimentRef>,
+    ) -> Result<Response<Self::WatchMetricsStream>, Status> {
+        let id = request.into_inner().id;
+        let (now, mut events) = self
+            .0
+            .watch(&id)
+            .ok_or_else(|| Status::not_found(format!("no experiment {id}")))?;
+        let (tx, rx) = mpsc::channel(64);
+        tokio::spawn(async move {
+            let ended = |e: &proto::Experiment| {
+                matches!(
+                    e.state(),
+                    proto::ExperimentState::Done
+                        | proto::ExperimentState::Failed
+                        | proto::ExperimentState::Cancelled
+                )
+            };
+            let over = ended(&now);
+            let first = proto::WatchEvent {
+                event: Some(proto::watch_event::Event::Experiment(now)),
+            };
+            if tx.send(Ok(first)).await.is_err() || over {
+                return;
+            }
+            loop {
+                match events.recv().await {
+                    Ok(event) => {
+                        let last = matches!(
+                            &event.event,
+                            Some(proto::watch_event::Event::Experiment(e)) if ended(e)
+                        );
+                        if tx.send(Ok(event)).await.is_err() || last {
+                            return;
+                        }
+                    }
+                    // A slow watcher misses rows, never the end.
+                    Err(broadcast::error::RecvError::Lagged(_)) => continue,
+                    Err(broadcast::error::RecvError::Closed) => return,
+                }
+            }
+        });
+        Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
+    }
+}
+
+struct Actors(Arc<Hub>);
+
+#[tonic::async_trait]
+impl ActorService for Actors {
+    async fn register(
+        &self,
+        request: Request<proto::RegisterRequest>,
+    ) -> Result<Response<proto::Assignment>, Status> {
+        let request = request.into_inner();
+        let assignment = self
+            .0
+            .register(&request.name, request.num_envs)
+            .map_err(|invalid| Status::invalid_argument(invalid.0))?;
+        Ok(Response::new(assignment.unwrap_or(proto::Assignment {
+            idle: true,
+            retry_after_ms: 500,
+            ..proto::Assignment::default()
+        })))
+    }
+
+    type WatchWeightsStream = Stream_<proto::Weights>;
+
+    async fn watch_weights(
+        &self,
+        request: Request<proto::WatchWeightsRequest>,
+    ) -> Result<Response<Self::WatchWeightsStream>, Status> {
+        let session = request.into_inner().session_id;
+        let active = self
+            .0
+            .active()
+            .filter(|a| a.touch(session).is_some())
+            .ok_or_else(|| unknown_session(session))?;
+        let mut weights = active.weights.subscribe();
+        let (tx, rx) = mpsc::channel(2);
+        tokio::spawn(async move {
+            loop {
+                let current = weights.borrow_and_update().clone();
+                let Some(current) = current else { return };
+                if tx.send(Ok((*current).clone())).await.is_err() {
+                    return;
+                }
+                // While the actor waits for the next version, its open stream keeps the session
+                // alive (a dead peer is found by HTTP/2 keepalive, which closes the stream).
+                loop {
+                    match tokio::time::timeout(Duration::from_secs(2), weights.changed()).await {
+                        Ok(Ok(())) => break,
+                        Ok(Err(_)) => return,
+                        Err(_) if tx.is_closed() || active.touch(session).is_none() => return,
+                        Err(_) => {}
+                    }
+                }
+            }
+        });
+        Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
+    }
+
+    async fn upload_trajectories(
+        &self,
+        request: Request<Streaming<proto::RolloutPart>>,
+    ) -> Result<Response<proto::UploadAck>, Status> {
+        let mut parts = request.into_inner();
+        let mut assembler = RolloutAssembler::default();
+        let mut active: Option<Arc<crate::hub::ActiveRun>> = None;
+        let mut shape = None;
+        loop {
+            let part = match parts.next().await {
+                Some(Ok(part)) => part,
+                Some(Err(status)) => {
+                    if let Some(run) = &active {
+                        count(run, |c| c.uploads_incomplete += 1);
+                    }
+                    return Err(status);
+                }
+                None => break,
+            };
+            if active.is_none() {
+                let session = part.session_id;
+                let run = self.0.active().filter(|a| !a.ended.load(Ordering::SeqCst));
+                let Some(run) = run else {
+                    return Ok(Response::new(proto::UploadAck {
+                        session_ended: true,
+                        ..proto::UploadAck::default()
+                    }));
+                };
+                let Some(num_envs) = run.touch(session) else {
+                    count(&run, |c| c.rollouts_rejected += 1);
+                    return Err(unknown_session(session));
+                };
+                let expected = run.rollout_shape(num_envs);
+                let values = expected.steps
+                    * expected.num_envs
+                    * expected.n_agents
+                    * expected.obs_dim.max(1);
+                let claimed = part.total_steps as usize
+                    * part.num_envs as usize
+                    * part.n_agents as usize
+                    * part.obs_dim.max(1) as usize;
+                if claimed > MAX_ROLLOUT_VALUES {
+                    count(&run, |c| c.rollouts_rejected += 1);
+                    return Err(Status::resource_exhausted(format!(
+                        "a rollout of {claimed} values is larger than the {MAX_ROLLOUT_VALUES} accepted"
+                    )));
+                }
+                if claimed != values {
+                    count(&run, |c| c.rollouts_rejected += 1);
+                    return Err(Status::invalid_argument(format!(
+                        "shape: expected {} steps x {} instances x {} agents x {} obs, got {} x {} x {} x {}",
+                        expected.steps,
+                        expected.num_envs,
+                        expected.n_agents,
+                        expected.obs_dim,
+                        part.total_steps,
+                        part.num_envs,
+                        part.n_agents,
+                        part.obs_dim
+                    )));
+                }
+                shape = Some(expected);
+                active = Some(run);
+            }
+            let run = active.as_ref().expect("set above");
+            if part.session_id != assembler.session_id() && assembler.started() {
+                count(run, |c| c.rollouts_rejected += 1);
+                return Err(Status::invalid_argument(
+                    "session_id changes within an upload",
+                ));
+            }
+            if let Err(why) = assembler.push(part) {
+                count(run, |c| c.rollouts_rejected += 1);
+                return Err(Status::invalid_argument(why));
+            }
+        }
+        let Some(run) = active else {
+            return Err(Status::invalid_argument("an upload with no parts"));
+        };
+        let session = assembler.session_id();
+        let Some(rollout) = assembler.finish() else {
+            count(&run, |c| c.uploads_incomplete += 1);
+            return Err(Status::invalid_argument(
+                "the upload ended before the rollout's last part",
+            ));
+        };
+        if let Err(why) = rollout.validate(&shape.expect("set with the run")) {
+            count(&run, |c| c.rollouts_rejected += 1);
+            tracing::warn!(session_id = session, "rejected a rollout: {why}");
+            return Err(Status::invalid_argument(why));
+        }
+        if run.ended.load(Ordering::SeqCst) || run.touch(session).is_none() {
+            return Ok(Response::new(proto::UploadAck {
+                session_ended: true,
+                ..proto::UploadAck::default()
+            }));
+        }
+        let env_steps = rollout.env_steps() as u64;
+        let ack = run.submit(rollout);
+        let taken = !ack.stale && !ack.run_over;
+        Ok(Response::new(proto::UploadAck {
+            accepted_env_steps: if taken { env_steps } else { 0 },
+            next_policy_version: ack.next_policy_version,
+            session_ended: ack.run_over,
+            stale: ack.stale,
+        }))
+    }
+}
+
+fn count(run: &crate::hub::ActiveRun, f: impl FnOnce(&mut proto::Accounting)) {
+    f(&mut run.counters_lock());
+}
+
+fn unknown_session(session: u64) -> Status {
+    Status::failed_precondition(format!(
+        "session {session} is not open (the run ended or the session expired): register again"
+    ))
+}
+
+struct Policy(Arc<Hub>);
+
+#[tonic::async_trait]
+impl PolicyService for Policy {
+    type ActStream = Stream_<proto::ActResponse>;
+
+    async fn act(
+        &self,
+        request: Request<Streaming<proto::ActRequest>>,
+    ) -> Result<Response<Self::ActStream>, Status> {
+        // Answered inline as the response stream is polled: no task or channel in between.
+        let hub = self.0.clone();
+        let mut failed = false;
+        let answers = request
+            .into_inner()
+            .map(move |request| request.and_then(|request| answer(&hub, request)))
+            .take_while(move |answer| {
+                let go = !failed;
+                failed |= answer.is_err();
+                go
+            });
+        Ok(Response::new(Box::pin(answers)))
+    }
+}
+
+fn answer(hub: &Hub, request: proto::ActRequest) -> Result<proto::ActResponse, Status> {
+    let session = request.session_id;
+    let active = hub
+        .active()
+        .filter(|a| !a.ended.load(Ordering::SeqCst))
+        .ok_or_else(|| unknown_session(session))?;
+    let num_envs = active
+        .touch(session)
+        .ok_or_else(|| unknown_session(session))?;
+    if let Some(&env) = request.envs.iter().find(|&&e| e as usize >= num_envs) {
+        return Err(Status::invalid_argument(format!(
+            "envs: instance {env} out of range 0..{num_envs}"
+        )));
+    }
+    if request.envs.is_empty() {
+        return Err(Status::invalid_argument(
+            "an Act request with no triggered agent",
+        ));
+    }
+    let request = act_request_from_wire(request);
+    let mut policy = active.policy.lock().unwrap_or_else(|p| p.into_inner());
+    // Checked again under the lock: once the run has ended, nothing more is sampled.
+    if active.ended.load(Ordering::SeqCst) {
+        return Err(unknown_session(session));
+    }
+    let response = policy
+        .act(session, &request)
+        .map_err(|err| Status::invalid_argument(format!("{err:#}")))?;
+    drop(policy);
+    active.counters_lock().decisions_served += response.actions.len() as u64;
+    Ok(act_response_to_wire(response))
+}
