@@ -1,7 +1,9 @@
-//! The rollout actor of etmapg: it steps vectorised environments, evaluates every agent's trigger
-//! locally with the trigger-path weights it pulled, asks the policy server for actions only for
-//! the agents whose trigger fired, and records the rollout the learner trains on.
+//! The rollout actor of etmapg: it registers with the learner, steps vectorised environments
+//! (`etmapg_common::worker::RolloutWorker`), evaluates every agent's trigger locally with the
+//! trigger-path weights it pulled, asks the policy server for actions only for the agents whose
+//! trigger fired, and uploads the rollouts the learner trains on.
 
-pub mod worker;
+pub mod client;
 
-pub use worker::RolloutWorker;
+pub use client::{Actor, ActorControl, ActorOptions, ActorStats};
+pub use etmapg_common::worker::RolloutWorker;

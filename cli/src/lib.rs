@@ -3,6 +3,7 @@
 //! functions.
 
 pub mod bench;
+pub mod client;
 pub mod params;
 pub mod plot;
 pub mod train;

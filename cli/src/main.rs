@@ -8,6 +8,7 @@ use std::time::Duration;
 use anyhow::Context;
 use clap::{Parser, Subcommand};
 use etmapg::bench::bench_env;
+use etmapg::client;
 use etmapg::params::parse_params;
 use etmapg::train::{ProgressBarReport, train};
 use etmapg_common::config::ExperimentConfig;
@@ -60,6 +61,56 @@ enum Command {
         #[command(subcommand)]
         target: BenchTarget,
     },
+    /// Queue an experiment on a learner; prints its id as the last line.
+    Submit {
+        /// The experiment config (TOML).
+        config: PathBuf,
+        /// Override a config field, e.g. `--set train.seed=3` (repeatable).
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        overrides: Vec<String>,
+        /// Seeds to run one after another, e.g. `0,1,2` (default: the config's train.seed).
+        #[arg(long, value_delimiter = ',')]
+        seeds: Vec<u64>,
+        #[command(flatten)]
+        learner: LearnerArgs,
+    },
+    /// List the learner's experiments.
+    List {
+        #[command(flatten)]
+        learner: LearnerArgs,
+    },
+    /// Show one experiment: state, progress, latest return and trigger rate, accounting.
+    Status {
+        id: String,
+        /// Print JSON instead of text.
+        #[arg(long)]
+        json: bool,
+        #[command(flatten)]
+        learner: LearnerArgs,
+    },
+    /// Follow an experiment with a progress bar until it ends.
+    Watch {
+        id: String,
+        #[command(flatten)]
+        learner: LearnerArgs,
+    },
+    /// Cancel a queued or running experiment.
+    Cancel {
+        id: String,
+        #[command(flatten)]
+        learner: LearnerArgs,
+    },
+}
+
+/// Where the learner is.
+#[derive(clap::Args)]
+struct LearnerArgs {
+    /// The learner's URL.
+    #[arg(long, default_value = "http://127.0.0.1:50051")]
+    learner: String,
+    /// The learner's token.
+    #[arg(long, env = "ETMAPG_TOKEN", hide_env_values = true)]
+    token: Option<String>,
 }
 
 #[derive(Subcommand)]
@@ -187,6 +238,64 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 seed,
             )?;
             println!("{}", serde_json::to_string(&report)?);
+        }
+        Command::Submit {
+            config,
+            overrides,
+            seeds,
+            learner,
+        } => {
+            let text = std::fs::read_to_string(&config)
+                .with_context(|| format!("cannot read {}", config.display()))?;
+            let id = client::submit(
+                &learner.learner,
+                learner.token.as_deref(),
+                &text,
+                &overrides,
+                &seeds,
+            )
+            .map_err(|err| anyhow::anyhow!("{}: {err:#}", config.display()))?;
+            eprintln!("submitted {} to {}", config.display(), learner.learner);
+            println!("{id}");
+        }
+        Command::List { learner } => {
+            let experiments = client::list(&learner.learner, learner.token.as_deref())?;
+            println!(
+                "{:<10} {:<10} {:>5} {:>22} {:>10} {:>8}",
+                "id", "state", "run", "env steps", "return", "trigger"
+            );
+            for e in &experiments {
+                println!(
+                    "{:<10} {:<10} {:>5} {:>22} {:>10.3} {:>8.3}",
+                    e.id,
+                    client::state_name(e),
+                    format!("{}/{}", e.run + 1, e.seeds.len()),
+                    format!("{}/{}", e.env_steps, e.total_env_steps),
+                    e.latest_return,
+                    e.latest_trigger_rate
+                );
+            }
+        }
+        Command::Status { id, json, learner } => {
+            let e = client::get(&learner.learner, learner.token.as_deref(), &id)?;
+            if json {
+                println!("{}", client::status_json(&e));
+            } else {
+                println!("{}", client::status_text(&e));
+            }
+        }
+        Command::Watch { id, learner } => {
+            let e = client::watch(&learner.learner, learner.token.as_deref(), &id)?;
+            println!("{}", client::status_text(&e));
+            anyhow::ensure!(
+                e.state() == etmapg_common::proto::ExperimentState::Done,
+                "experiment {id} ended {}",
+                client::state_name(&e)
+            );
+        }
+        Command::Cancel { id, learner } => {
+            let e = client::cancel(&learner.learner, learner.token.as_deref(), &id)?;
+            println!("{}", client::status_text(&e));
         }
     }
     Ok(())

@@ -3,10 +3,10 @@
 //! from a checkpoint, and reproducibility from the seed.
 
 use etmapg::train::{Quiet, train};
-use etmapg_actor::RolloutWorker;
 use etmapg_common::config::ExperimentConfig;
 use etmapg_common::model::TRIGGER_PATH;
 use etmapg_common::trajectory::Rollout;
+use etmapg_common::worker::RolloutWorker;
 use etmapg_learner::algo::ppo::{Targets, minibatch_loss};
 use etmapg_learner::algo::{Batch, a2c, policy_terms};
 use etmapg_learner::policy_server::LocalPolicy;

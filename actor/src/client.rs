@@ -1,0 +1,401 @@
+//! The networked actor: registers with the learner, pulls trigger-path weights by version, steps
+//! its environments with a [`RolloutWorker`], sends one `PolicyService.Act` request per step
+//! that has triggered agents, and uploads each finished rollout. Every RPC has a deadline; when
+//! the learner goes away the actor backs off and registers again, as a new session (a rollout in
+//! progress is abandoned, never merged into the next session's).
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::Duration;
+
+use anyhow::Context;
+use etmapg_common::config::ExperimentConfig;
+use etmapg_common::model::Weights;
+use etmapg_common::policy::{ActRequest, ActResponse, PolicyClient};
+use etmapg_common::proto::{
+    self, actor_service_client::ActorServiceClient, policy_service_client::PolicyServiceClient,
+};
+use etmapg_common::transport::ClientAuth;
+use etmapg_common::wire::{
+    act_request_to_wire, act_response_from_wire, rollout_parts, weights_from_wire,
+};
+use etmapg_common::worker::RolloutWorker;
+use tokio::runtime::Handle;
+use tokio::sync::{mpsc, watch};
+use tokio_stream::wrappers::ReceiverStream;
+use tonic::service::interceptor::InterceptedService;
+use tonic::transport::Channel;
+
+type Authed = InterceptedService<Channel, ClientAuth>;
+
+/// How an actor behaves.
+#[derive(Debug, Clone)]
+pub struct ActorOptions {
+    /// A name for the learner's logs.
+    pub name: String,
+    /// Environment instances to step (0: the experiment's `train.num_envs`).
+    pub num_envs: u32,
+    /// Deadline of every unary RPC and of each Act answer.
+    pub rpc_timeout: Duration,
+    /// Longest wait for the next policy version before the actor gives the session up.
+    pub weights_timeout: Duration,
+    /// First and largest pause between attempts to reach the learner.
+    pub backoff_min: Duration,
+    pub backoff_max: Duration,
+    /// Largest rollout part, in bytes.
+    pub max_part_bytes: usize,
+}
+
+impl Default for ActorOptions {
+    fn default() -> Self {
+        Self {
+            name: "actor".into(),
+            num_envs: 0,
+            rpc_timeout: Duration::from_secs(10),
+            weights_timeout: Duration::from_secs(300),
+            backoff_min: Duration::from_millis(100),
+            backoff_max: Duration::from_secs(5),
+            max_part_bytes: 4 << 20,
+        }
+    }
+}
+
+/// Switches from outside: `stop` ends the actor after the rollout in progress (it is not
+/// uploaded); `kill` abandons everything at once, as if the process died.
+#[derive(Debug, Clone, Default)]
+pub struct ActorControl {
+    pub stop: Arc<AtomicBool>,
+    pub kill: Arc<AtomicBool>,
+}
+
+impl ActorControl {
+    fn halted(&self) -> bool {
+        self.stop.load(Ordering::SeqCst) || self.kill.load(Ordering::SeqCst)
+    }
+}
+
+/// What an actor did, for logs and tests.
+#[derive(Debug, Default)]
+pub struct ActorStats {
+    pub sessions: AtomicU64,
+    /// Rollouts the learner accepted, and the Act requests made for them.
+    pub rollouts_uploaded: AtomicU64,
+    pub act_requests: AtomicU64,
+    pub reconnects: AtomicU64,
+}
+
+/// A rollout actor over `channel`.
+pub struct Actor {
+    actors: ActorServiceClient<Authed>,
+    policy: PolicyServiceClient<Authed>,
+    options: ActorOptions,
+    control: ActorControl,
+    stats: Arc<ActorStats>,
+}
+
+enum SessionEnd {
+    /// The run ended or the session closed: register again.
+    Closed,
+    Halted,
+}
+
+impl Actor {
+    pub fn new(channel: Channel, auth: ClientAuth, options: ActorOptions) -> Self {
+        let actors = ActorServiceClient::with_interceptor(channel.clone(), auth.clone())
+            .max_decoding_message_size(64 << 20)
+            .max_encoding_message_size(64 << 20);
+        let policy = PolicyServiceClient::with_interceptor(channel, auth)
+            .max_decoding_message_size(16 << 20)
+            .max_encoding_message_size(16 << 20);
+        Self {
+            actors,
+            policy,
+            options,
+            control: ActorControl::default(),
+            stats: Arc::default(),
+        }
+    }
+
+    pub fn control(&self) -> ActorControl {
+        self.control.clone()
+    }
+
+    pub fn stats(&self) -> Arc<ActorStats> {
+        self.stats.clone()
+    }
+
+    /// Serves experiments until stopped.
+    pub async fn run(mut self) -> anyhow::Result<()> {
+        let mut backoff = self.options.backoff_min;
+        while !self.control.halted() {
+            let request = proto::RegisterRequest {
+                name: self.options.name.clone(),
+                num_envs: self.options.num_envs,
+            };
+            let assignment =
+                match tokio::time::timeout(self.options.rpc_timeout, self.actors.register(request))
+                    .await
+                {
+                    Ok(Ok(response)) => response.into_inner(),
+                    Ok(Err(status)) if status.code() == tonic::Code::InvalidArgument => {
+                        anyhow::bail!("the learner refused this actor: {}", status.message());
+                    }
+                    Ok(Err(status)) if status.code() == tonic::Code::Unauthenticated => {
+                        anyhow::bail!("the learner refused the token: {}", status.message());
+                    }
+                    failed => {
+                        let why = match failed {
+                            Ok(Err(status)) => status.message().to_string(),
+                            _ => "no answer within the deadline".into(),
+                        };
+                        tracing::warn!("cannot register ({why}); retrying in {backoff:?}");
+                        self.stats.reconnects.fetch_add(1, Ordering::Relaxed);
+                        self.pause(backoff).await;
+                        backoff = (backoff * 2).min(self.options.backoff_max);
+                        continue;
+                    }
+                };
+            backoff = self.options.backoff_min;
+            if assignment.idle {
+                self.pause(Duration::from_millis(u64::from(
+                    assignment.retry_after_ms.max(50),
+                )))
+                .await;
+                continue;
+            }
+            self.stats.sessions.fetch_add(1, Ordering::Relaxed);
+            let session = assignment.session_id;
+            tracing::info!(
+                session,
+                experiment = %assignment.experiment_id,
+                run = assignment.run,
+                "serving"
+            );
+            match self.session(assignment).await {
+                Ok(SessionEnd::Closed) => tracing::info!(session, "session closed"),
+                Ok(SessionEnd::Halted) => break,
+                Err(err) => {
+                    tracing::warn!(session, "session lost: {err:#}; registering again");
+                    self.stats.reconnects.fetch_add(1, Ordering::Relaxed);
+                    self.pause(backoff).await;
+                    backoff = (backoff * 2).min(self.options.backoff_max);
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Sleeps for `duration`, waking early when halted.
+    async fn pause(&self, duration: Duration) {
+        let step = Duration::from_millis(50);
+        let mut left = duration;
+        while !left.is_zero() && !self.control.halted() {
+            let nap = left.min(step);
+            tokio::time::sleep(nap).await;
+            left -= nap;
+        }
+    }
+
+    async fn session(&mut self, assignment: proto::Assignment) -> anyhow::Result<SessionEnd> {
+        let config = ExperimentConfig::load(&assignment.config_toml, &[])
+            .map_err(|e| anyhow::anyhow!("the assigned config: {e}"))?;
+        let session = assignment.session_id;
+        let timeout = self.options.rpc_timeout;
+
+        let mut stream = tokio::time::timeout(
+            timeout,
+            self.actors.watch_weights(proto::WatchWeightsRequest {
+                session_id: session,
+            }),
+        )
+        .await
+        .context("watching weights: no answer within the deadline")??
+        .into_inner();
+        let (weights_tx, weights_rx) = watch::channel(WeightsState::Waiting);
+        let weights_task = tokio::spawn(async move {
+            loop {
+                let state = match stream.message().await {
+                    Ok(Some(weights)) => match weights_from_wire(&weights) {
+                        Ok((version, weights)) => WeightsState::Ready(version, Arc::new(weights)),
+                        Err(why) => WeightsState::Failed(format!("malformed weights: {why}")),
+                    },
+                    Ok(None) => WeightsState::Ended,
+                    Err(status) if status.code() == tonic::Code::FailedPrecondition => {
+                        WeightsState::Ended
+                    }
+                    Err(status) => WeightsState::Failed(status.message().to_string()),
+                };
+                let last = !matches!(state, WeightsState::Ready(..));
+                if weights_tx.send(state).is_err() || last {
+                    return;
+                }
+            }
+        });
+
+        let (request_tx, request_rx) = mpsc::channel(1);
+        let responses =
+            tokio::time::timeout(timeout, self.policy.act(ReceiverStream::new(request_rx)))
+                .await
+                .context("opening the Act stream: no answer within the deadline")??
+                .into_inner();
+
+        let handle = Handle::current();
+        let uploader = self.actors.clone();
+        let control = self.control.clone();
+        let stats = self.stats.clone();
+        let options = self.options.clone();
+        let work = tokio::task::spawn_blocking(move || {
+            let mut policy = RemotePolicy {
+                handle: handle.clone(),
+                session,
+                requests: request_tx,
+                responses,
+                timeout: options.rpc_timeout,
+                closed: false,
+                control: control.clone(),
+            };
+            let mut worker =
+                RolloutWorker::new(&config, assignment.num_envs as usize, assignment.seed)?;
+            let mut weights_rx = weights_rx;
+            let mut installed = None;
+            let mut required = 0;
+            let rollout_len = assignment.rollout_len as usize;
+            let spec = worker.env_spec().clone();
+            let step_bytes =
+                assignment.num_envs as usize * spec.n_agents * (3 * spec.obs_dim + 8) * 4;
+            let part_steps = (options.max_part_bytes / step_bytes.max(1)).max(1);
+            for seq in 0.. {
+                if control.halted() {
+                    return Ok(SessionEnd::Halted);
+                }
+                let wait = wait_for_version(&mut weights_rx, required, options.weights_timeout);
+                let (version, weights) = match handle.block_on(wait)? {
+                    Some(ready) => ready,
+                    None => return Ok(SessionEnd::Closed),
+                };
+                if installed != Some(version) {
+                    worker.set_weights(version, &weights)?;
+                    installed = Some(version);
+                }
+                let rollout = match worker.collect(rollout_len, &mut policy) {
+                    Ok(rollout) => rollout,
+                    Err(_) if control.halted() => return Ok(SessionEnd::Halted),
+                    Err(_) if policy.closed => return Ok(SessionEnd::Closed),
+                    Err(err) => return Err(err),
+                };
+                if control.halted() {
+                    return Ok(SessionEnd::Halted);
+                }
+                let act_requests = rollout.act_requests;
+                let parts = rollout_parts(&rollout, session, seq, part_steps);
+                let mut client = uploader.clone();
+                let ack = handle.block_on(async move {
+                    tokio::time::timeout(
+                        options.rpc_timeout,
+                        client.upload_trajectories(tokio_stream::iter(parts)),
+                    )
+                    .await
+                });
+                let ack = match ack {
+                    Ok(Ok(ack)) => ack.into_inner(),
+                    Ok(Err(status)) if status.code() == tonic::Code::FailedPrecondition => {
+                        return Ok(SessionEnd::Closed);
+                    }
+                    Ok(Err(status)) => {
+                        anyhow::bail!("uploading a rollout: {}", status.message())
+                    }
+                    Err(_) => anyhow::bail!("uploading a rollout: no ack within the deadline"),
+                };
+                if ack.session_ended {
+                    return Ok(SessionEnd::Closed);
+                }
+                if ack.stale {
+                    tracing::warn!(session, "the learner dropped a stale rollout");
+                } else {
+                    stats.rollouts_uploaded.fetch_add(1, Ordering::Relaxed);
+                    stats
+                        .act_requests
+                        .fetch_add(act_requests, Ordering::Relaxed);
+                }
+                required = ack.next_policy_version;
+            }
+            unreachable!("the loop returns")
+        });
+        let end = work.await.context("the rollout thread panicked")?;
+        weights_task.abort();
+        end
+    }
+}
+
+#[derive(Clone)]
+enum WeightsState {
+    Waiting,
+    Ready(u64, Arc<Weights>),
+    Ended,
+    Failed(String),
+}
+
+/// Waits until the pulled weights reach `version`; `None` when the run ended.
+async fn wait_for_version(
+    rx: &mut watch::Receiver<WeightsState>,
+    version: u64,
+    timeout: Duration,
+) -> anyhow::Result<Option<(u64, Arc<Weights>)>> {
+    let wait = async {
+        loop {
+            match &*rx.borrow_and_update() {
+                WeightsState::Ready(v, weights) if *v >= version => {
+                    return Ok(Some((*v, weights.clone())));
+                }
+                WeightsState::Ended => return Ok(None),
+                WeightsState::Failed(why) => anyhow::bail!("the weights stream failed: {why}"),
+                _ => {}
+            }
+            if rx.changed().await.is_err() {
+                anyhow::bail!("the weights stream stopped");
+            }
+        }
+    };
+    tokio::time::timeout(timeout, wait)
+        .await
+        .unwrap_or_else(|_| anyhow::bail!("no policy version {version} within {timeout:?}"))
+}
+
+/// The policy server over the Act stream, called from the rollout thread.
+struct RemotePolicy {
+    handle: Handle,
+    session: u64,
+    requests: mpsc::Sender<proto::ActRequest>,
+    responses: tonic::Streaming<proto::ActResponse>,
+    timeout: Duration,
+    /// Set when the learner closed the session.
+    closed: bool,
+    control: ActorControl,
+}
+
+impl PolicyClient for RemotePolicy {
+    fn act(&mut self, request: &ActRequest) -> anyhow::Result<ActResponse> {
+        anyhow::ensure!(!self.control.kill.load(Ordering::SeqCst), "killed");
+        let wire = act_request_to_wire(self.session, request);
+        let (requests, responses, timeout) = (&self.requests, &mut self.responses, self.timeout);
+        let answer = self.handle.block_on(async move {
+            tokio::time::timeout(timeout, async {
+                requests
+                    .send(wire)
+                    .await
+                    .map_err(|_| tonic::Status::unavailable("the Act stream closed"))?;
+                responses.message().await
+            })
+            .await
+        });
+        match answer {
+            Ok(Ok(Some(response))) => Ok(act_response_from_wire(response)),
+            Ok(Ok(None)) => anyhow::bail!("the Act stream ended"),
+            Ok(Err(status)) => {
+                self.closed = status.code() == tonic::Code::FailedPrecondition;
+                anyhow::bail!("Act: {}", status.message())
+            }
+            Err(_) => anyhow::bail!("Act: no answer within {timeout:?}"),
+        }
+    }
+}

@@ -1,0 +1,646 @@
+//! The distributed mode on real gRPC over loopback (port 0, in-process): a learner and actors
+//! complete experiments; one actor reproduces the embedded mode exactly; killed actors, cut
+//! uploads and a restarted learner lose nothing that was accepted or checkpointed; bad tokens and
+//! malformed requests are refused while the learner keeps serving.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::Ordering;
+use std::time::{Duration, Instant};
+
+use etmapg::train::{Quiet, train};
+use etmapg_actor::{Actor, ActorControl, ActorOptions, ActorStats};
+use etmapg_common::config::ExperimentConfig;
+use etmapg_common::policy::{ActRequest, ActResponse, PolicyClient};
+use etmapg_common::proto::{
+    self, actor_service_client::ActorServiceClient,
+    experiment_service_client::ExperimentServiceClient, policy_service_client::PolicyServiceClient,
+};
+use etmapg_common::transport::{ClientAuth, connect};
+use etmapg_common::wire::rollout_parts;
+use etmapg_common::worker::RolloutWorker;
+use etmapg_learner::hub::HubOptions;
+use etmapg_learner::server::LearnerServer;
+use tonic::Code;
+
+const TOKEN: &str = "s3cret-token";
+
+/// The penalty game with event-triggered IPPO: 8 instances x 32 steps a batch, 12 updates.
+fn config_text(updates: u64) -> String {
+    let config = ExperimentConfig::load(
+        "[env]\nname = \"matrix_game\"\n[trigger]\nmode = \"learned\"\n",
+        &[
+            "train.num_envs=8".into(),
+            "train.rollout_len=32".into(),
+            format!("train.total_env_steps={}", 256 * updates),
+            "train.eval_episodes=8".into(),
+            "train.checkpoint_every=2".into(),
+            "train.seed=7".into(),
+        ],
+    )
+    .expect("a valid config");
+    config.to_toml()
+}
+
+fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("etmapg-dist-{}-{name}", std::process::id()));
+    std::fs::remove_dir_all(&dir).ok();
+    dir
+}
+
+async fn start(data: &Path, addr: &str, token: Option<&str>) -> LearnerServer {
+    let options = HubOptions {
+        data: Some(data.to_path_buf()),
+        session_timeout: Duration::from_secs(2),
+        ..HubOptions::default()
+    };
+    LearnerServer::start(options, addr.parse().expect("an address"), token)
+        .await
+        .expect("the learner starts")
+}
+
+fn spawn_actor(
+    url: &str,
+    token: Option<&str>,
+    name: &str,
+    num_envs: u32,
+) -> (
+    ActorControl,
+    std::sync::Arc<ActorStats>,
+    tokio::task::JoinHandle<anyhow::Result<()>>,
+) {
+    let actor = Actor::new(
+        connect(url).expect("url"),
+        ClientAuth::new(token).expect("token"),
+        ActorOptions {
+            name: name.into(),
+            num_envs,
+            backoff_max: Duration::from_millis(500),
+            ..ActorOptions::default()
+        },
+    );
+    (actor.control(), actor.stats(), tokio::spawn(actor.run()))
+}
+
+fn experiments(
+    url: &str,
+    token: Option<&str>,
+) -> ExperimentServiceClient<
+    tonic::service::interceptor::InterceptedService<tonic::transport::Channel, ClientAuth>,
+> {
+    ExperimentServiceClient::with_interceptor(
+        connect(url).expect("url"),
+        ClientAuth::new(token).expect("token"),
+    )
+}
+
+async fn get(url: &str, id: &str) -> proto::Experiment {
+    experiments(url, Some(TOKEN))
+        .get(proto::ExperimentRef { id: id.into() })
+        .await
+        .expect("get")
+        .into_inner()
+}
+
+/// Polls experiment `id` until `done` holds, failing after `limit`.
+async fn wait_until(
+    url: &str,
+    id: &str,
+    limit: Duration,
+    what: &str,
+    done: impl Fn(&proto::Experiment) -> bool,
+) -> proto::Experiment {
+    let started = Instant::now();
+    loop {
+        let e = get(url, id).await;
+        if done(&e) {
+            return e;
+        }
+        assert!(
+            started.elapsed() < limit,
+            "{what}: not within {limit:?}; experiment is {e:?}"
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+fn is_done(e: &proto::Experiment) -> bool {
+    e.state() == proto::ExperimentState::Done
+}
+
+/// metrics.csv without its timing columns.
+fn metrics_without_timing(dir: &Path) -> Vec<Vec<String>> {
+    let text = std::fs::read_to_string(dir.join("metrics.csv")).expect("metrics.csv");
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().expect("header").split(',').collect();
+    let timing = ["env_steps_per_s", "wall_s"];
+    lines
+        .map(|line| {
+            line.split(',')
+                .zip(&header)
+                .filter(|(_, h)| !timing.contains(h))
+                .map(|(v, _)| v.to_string())
+                .collect()
+        })
+        .collect()
+}
+
+fn summary(dir: &Path) -> serde_json::Value {
+    serde_json::from_slice(&std::fs::read(dir.join("summary.json")).expect("summary.json"))
+        .expect("valid JSON")
+}
+
+async fn submit(url: &str, text: &str, seeds: &[u64]) -> String {
+    experiments(url, Some(TOKEN))
+        .submit(proto::SubmitRequest {
+            config_toml: text.into(),
+            seeds: seeds.to_vec(),
+        })
+        .await
+        .expect("submit")
+        .into_inner()
+        .id
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn one_actor_over_tcp_reproduces_the_embedded_run() {
+    let data = temp_dir("embedded-equal");
+    let text = config_text(6);
+    let config = ExperimentConfig::load(&text, &[]).expect("config");
+    let embedded_dir = data.join("embedded");
+    let cfg = config.clone();
+    let dir = embedded_dir.clone();
+    tokio::task::spawn_blocking(move || train(&cfg, &dir, &mut Quiet))
+        .await
+        .expect("join")
+        .expect("embedded training");
+
+    let learner = start(&data.join("learner"), "127.0.0.1:0", Some(TOKEN)).await;
+    let url = learner.url();
+    let id = submit(&url, &text, &[]).await;
+    let (control, _, actor) = spawn_actor(&url, Some(TOKEN), "only", 0);
+    let e = wait_until(&url, &id, Duration::from_secs(120), "done", is_done).await;
+    control.stop.store(true, Ordering::SeqCst);
+    actor.await.expect("join").expect("the actor ends cleanly");
+
+    let run_dir = PathBuf::from(&e.run_dirs[0]);
+    let distributed = metrics_without_timing(&run_dir);
+    assert_eq!(distributed.len(), 6, "one row per update");
+    assert_eq!(distributed, metrics_without_timing(&embedded_dir));
+    let (a, b) = (summary(&run_dir), summary(&embedded_dir));
+    let accounting = e.accounting.expect("accounting");
+    assert_eq!(
+        accounting.decisions_served, accounting.policy_calls,
+        "one synchronous actor: every decision served was trained on"
+    );
+    assert_eq!(
+        accounting.policy_calls as f64,
+        b["policy_calls"].as_f64().expect("calls")
+    );
+    for key in [
+        "eval_return_mean",
+        "eval_trigger_rate",
+        "policy_calls",
+        "bytes_up",
+        "bytes_down",
+    ] {
+        assert_eq!(a[key], b[key], "summary.json {key}");
+    }
+    learner.stop(Duration::from_secs(5)).await.expect("stop");
+    std::fs::remove_dir_all(&data).ok();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn two_actors_complete_an_experiment_and_every_decision_is_a_policy_call() {
+    let data = temp_dir("two-actors");
+    let learner = start(&data, "127.0.0.1:0", Some(TOKEN)).await;
+    let url = learner.url();
+    let id = submit(&url, &config_text(10), &[7, 8]).await;
+    let (c1, s1, a1) = spawn_actor(&url, Some(TOKEN), "one", 4);
+    let (c2, s2, a2) = spawn_actor(&url, Some(TOKEN), "two", 4);
+    let seen = wait_until(&url, &id, Duration::from_secs(60), "both serving", |e| {
+        e.sessions == 2
+    })
+    .await;
+    assert_eq!(seen.state(), proto::ExperimentState::Running);
+    let e = wait_until(&url, &id, Duration::from_secs(180), "done", is_done).await;
+    for c in [&c1, &c2] {
+        c.stop.store(true, Ordering::SeqCst);
+    }
+    a1.await.expect("join").expect("actor one");
+    a2.await.expect("join").expect("actor two");
+
+    // Both seeds ran, each into its own directory with the layout of `etmapg train`.
+    assert_eq!(e.run_dirs.len(), 2);
+    for dir in &e.run_dirs {
+        let dir = PathBuf::from(dir);
+        for file in [
+            "config.toml",
+            "metrics.csv",
+            "summary.json",
+            "return.svg",
+            "trigger_rate.svg",
+        ] {
+            assert!(dir.join(file).exists(), "{} lacks {file}", dir.display());
+        }
+        assert!(dir.join("checkpoints/state.json").exists());
+        let rows = metrics_without_timing(&dir);
+        assert_eq!(rows.len(), 10);
+        // Every update took exactly one batch: two 4-instance rollouts of 32 steps.
+        for (i, row) in rows.iter().enumerate() {
+            assert_eq!(
+                row[1],
+                ((i + 1) * 256).to_string(),
+                "env_steps of update {}",
+                i + 1
+            );
+        }
+    }
+    // The accounting of the last run: every agent decision recorded in the accepted rollouts was
+    // made by the policy server, and nothing was refused.
+    let a = e.accounting.expect("accounting");
+    assert_eq!(a.agent_steps, 10 * 256 * 2);
+    assert_eq!(a.rollouts_accepted, 20);
+    assert_eq!(
+        a.rollouts_rejected + a.rollouts_stale + a.uploads_incomplete,
+        0
+    );
+    // Decisions of rollouts in flight when a run's last batch filled are served but never
+    // trained on: a few rollouts per actor (each is 4 x 32 x 2 agent-steps).
+    assert!(a.policy_calls <= a.decisions_served);
+    assert!(
+        a.decisions_served <= a.policy_calls + 2 * (2 * 4 * 32 * 2),
+        "{a:?}"
+    );
+    let rows_calls: u64 = metrics_column(&PathBuf::from(&e.run_dirs[1]), "policy_calls")
+        .iter()
+        .sum::<f64>() as u64;
+    assert_eq!(a.policy_calls, rows_calls);
+    // The trigger rate times agent-steps is the number of events.
+    let rates = metrics_column(&PathBuf::from(&e.run_dirs[1]), "trigger_rate");
+    let events: f64 = rates.iter().map(|r| r * 512.0).sum();
+    assert!((events - a.policy_calls as f64).abs() < 1e-6 * events);
+    assert!(
+        a.policy_calls < a.agent_steps,
+        "some steps re-used held actions"
+    );
+    assert!(a.max_policy_lag <= 1);
+    // The actors sent one Act request per step with an event, and the learner saw all of them
+    // (both runs; the first run's are in its metrics).
+    let sent = s1.act_requests.load(Ordering::SeqCst) + s2.act_requests.load(Ordering::SeqCst);
+    let first_run: f64 = metrics_column(&PathBuf::from(&e.run_dirs[0]), "act_requests")
+        .iter()
+        .sum();
+    assert_eq!(sent, first_run as u64 + a.act_requests);
+    learner.stop(Duration::from_secs(5)).await.expect("stop");
+    std::fs::remove_dir_all(&data).ok();
+}
+
+fn metrics_column(dir: &Path, name: &str) -> Vec<f64> {
+    let text = std::fs::read_to_string(dir.join("metrics.csv")).expect("metrics.csv");
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().expect("header").split(',').collect();
+    let at = header.iter().position(|h| *h == name).expect("a column");
+    lines
+        .map(|l| {
+            l.split(',')
+                .nth(at)
+                .expect("field")
+                .parse()
+                .unwrap_or(f64::NAN)
+        })
+        .collect()
+}
+
+/// Answers every Act with action 0 (for building rollouts by hand).
+struct Zero;
+
+impl PolicyClient for Zero {
+    fn act(&mut self, request: &ActRequest) -> anyhow::Result<ActResponse> {
+        Ok(ActResponse {
+            actions: vec![0; request.len()],
+            logps: vec![-1.0; request.len()],
+            policy_version: 0,
+        })
+    }
+}
+
+type Authed =
+    tonic::service::interceptor::InterceptedService<tonic::transport::Channel, ClientAuth>;
+
+fn actor_client(url: &str, token: Option<&str>) -> ActorServiceClient<Authed> {
+    ActorServiceClient::with_interceptor(
+        connect(url).expect("url"),
+        ClientAuth::new(token).expect("token"),
+    )
+}
+
+async fn register(url: &str, num_envs: u32) -> proto::Assignment {
+    actor_client(url, Some(TOKEN))
+        .register(proto::RegisterRequest {
+            name: "by-hand".into(),
+            num_envs,
+        })
+        .await
+        .expect("register")
+        .into_inner()
+}
+
+/// A rollout of `assignment`'s shape, made by hand.
+fn rollout_for(assignment: &proto::Assignment) -> etmapg_common::trajectory::Rollout {
+    let config = ExperimentConfig::load(&assignment.config_toml, &[]).expect("config");
+    let mut worker = RolloutWorker::new(&config, assignment.num_envs as usize, 1).expect("worker");
+    worker
+        .collect(assignment.rollout_len as usize, &mut Zero)
+        .expect("rollout")
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_killed_actor_and_a_cut_upload_never_reach_an_update() {
+    let data = temp_dir("kill");
+    let learner = start(&data, "127.0.0.1:0", Some(TOKEN)).await;
+    let url = learner.url();
+    let id = submit(&url, &config_text(14), &[]).await;
+    let (victim, _, dead) = spawn_actor(&url, Some(TOKEN), "victim", 4);
+    let (survivor, _, alive) = spawn_actor(&url, Some(TOKEN), "survivor", 4);
+    wait_until(&url, &id, Duration::from_secs(60), "three updates", |e| {
+        e.updates >= 3
+    })
+    .await;
+
+    // Kill one actor mid-rollout: its rollout in progress is abandoned.
+    victim.kill.store(true, Ordering::SeqCst);
+    dead.await
+        .expect("join")
+        .expect("a killed actor just stops");
+
+    // A by-hand session uploads the first two parts of a rollout and stops.
+    let assignment = register(&url, 4).await;
+    assert!(!assignment.idle);
+    let parts = rollout_parts(&rollout_for(&assignment), assignment.session_id, 0, 8);
+    assert_eq!(parts.len(), 4);
+    let cut = actor_client(&url, Some(TOKEN))
+        .upload_trajectories(tokio_stream::iter(parts[..2].to_vec()))
+        .await
+        .expect_err("an incomplete upload is refused");
+    assert_eq!(cut.code(), Code::InvalidArgument, "{cut:?}");
+
+    let e = wait_until(&url, &id, Duration::from_secs(180), "done", is_done).await;
+    survivor.stop.store(true, Ordering::SeqCst);
+    alive.await.expect("join").expect("survivor");
+    let a = e.accounting.expect("accounting");
+    assert_eq!(a.uploads_incomplete, 1);
+    assert_eq!(a.rollouts_rejected, 0);
+    // Every update still took exactly full batches of complete rollouts.
+    let steps = metrics_column(&PathBuf::from(&e.run_dirs[0]), "env_steps");
+    assert_eq!(steps.len(), 14);
+    for (i, s) in steps.iter().enumerate() {
+        assert_eq!(*s as usize, (i + 1) * 256);
+    }
+    assert_eq!(a.agent_steps, 14 * 256 * 2);
+    assert!(a.decisions_served >= a.policy_calls);
+    learner.stop(Duration::from_secs(5)).await.expect("stop");
+    std::fs::remove_dir_all(&data).ok();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_restarted_learner_resumes_from_its_checkpoint_and_actors_reconnect() {
+    let data = temp_dir("restart");
+    let learner = start(&data, "127.0.0.1:0", Some(TOKEN)).await;
+    let addr = learner.addr().to_string();
+    let url = learner.url();
+    let id = submit(&url, &config_text(16), &[]).await;
+    let (control, stats, actor) = spawn_actor(&url, Some(TOKEN), "steady", 0);
+    wait_until(&url, &id, Duration::from_secs(60), "five updates", |e| {
+        e.updates >= 5
+    })
+    .await;
+    learner.stop(Duration::from_secs(5)).await.expect("stop");
+
+    // What the stop left: a checkpoint of the last update, and the metrics up to it.
+    let run_dir = data.join("experiments").join(&id).join("seed7");
+    let state: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(run_dir.join("checkpoints/state.json")).expect("state.json"),
+    )
+    .expect("JSON");
+    let checkpointed = state["updates"].as_u64().expect("updates");
+    assert!(checkpointed >= 5);
+    let before = metrics_without_timing(&run_dir);
+    assert_eq!(before.len() as u64, checkpointed);
+    let record: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(data.join("experiments").join(&id).join("experiment.json")).expect("record"),
+    )
+    .expect("JSON");
+    assert_eq!(
+        record["state"], "running",
+        "a stopped learner's run stays running"
+    );
+
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let learner = start(&data, &addr, Some(TOKEN)).await;
+    let e = wait_until(
+        &url,
+        &id,
+        Duration::from_secs(180),
+        "done after restart",
+        is_done,
+    )
+    .await;
+    control.stop.store(true, Ordering::SeqCst);
+    actor.await.expect("join").expect("actor");
+    assert!(
+        stats.sessions.load(Ordering::SeqCst) >= 2,
+        "the actor registered again"
+    );
+    let after = metrics_without_timing(&run_dir);
+    assert_eq!(after.len(), 16);
+    assert_eq!(
+        &after[..before.len()],
+        &before[..],
+        "nothing checkpointed is lost"
+    );
+    for (i, row) in after.iter().enumerate() {
+        assert_eq!(row[0], (i + 1).to_string(), "updates are consecutive");
+    }
+    assert!(e.updates == 16 && e.env_steps == 16 * 256);
+    assert!(run_dir.join("summary.json").exists());
+    learner.stop(Duration::from_secs(5)).await.expect("stop");
+    std::fs::remove_dir_all(&data).ok();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_tokens_and_malformed_requests_are_refused_and_the_learner_keeps_serving() {
+    let data = temp_dir("refusals");
+    let learner = start(&data, "127.0.0.1:0", Some(TOKEN)).await;
+    let url = learner.url();
+
+    // No token, a wrong token: every service refuses, health and reflection included.
+    for token in [None, Some("wrong")] {
+        let err = experiments(&url, token)
+            .list(proto::ListRequest {})
+            .await
+            .expect_err("refused");
+        assert_eq!(err.code(), Code::Unauthenticated);
+        let err = actor_client(&url, token)
+            .register(proto::RegisterRequest::default())
+            .await
+            .expect_err("refused");
+        assert_eq!(err.code(), Code::Unauthenticated);
+        let mut health = tonic_health::pb::health_client::HealthClient::with_interceptor(
+            connect(&url).expect("url"),
+            ClientAuth::new(token).expect("token"),
+        );
+        let err = health
+            .check(tonic_health::pb::HealthCheckRequest::default())
+            .await
+            .expect_err("refused");
+        assert_eq!(err.code(), Code::Unauthenticated);
+    }
+    let mut health = tonic_health::pb::health_client::HealthClient::with_interceptor(
+        connect(&url).expect("url"),
+        ClientAuth::new(Some(TOKEN)).expect("token"),
+    );
+    let status = health
+        .check(tonic_health::pb::HealthCheckRequest::default())
+        .await
+        .expect("health with the token")
+        .into_inner();
+    assert_eq!(
+        status.status(),
+        tonic_health::pb::health_check_response::ServingStatus::Serving
+    );
+
+    // An invalid config names its field; duplicated seeds are refused.
+    let mut client = experiments(&url, Some(TOKEN));
+    let err = client
+        .submit(proto::SubmitRequest {
+            config_toml: "[env]\nname = \"matrix_game\"\n[train]\nnum_envs = 0\n".into(),
+            seeds: vec![],
+        })
+        .await
+        .expect_err("invalid");
+    assert_eq!(err.code(), Code::InvalidArgument);
+    assert!(
+        err.message().contains("train.num_envs"),
+        "{}",
+        err.message()
+    );
+    let err = client
+        .submit(proto::SubmitRequest {
+            config_toml: "[env]\nname = \"matrix_game\"\n[model]\nhiden = 3\n".into(),
+            seeds: vec![],
+        })
+        .await
+        .expect_err("unknown key");
+    assert!(err.message().contains("hiden"), "{}", err.message());
+    let err = client
+        .submit(proto::SubmitRequest {
+            config_toml: config_text(4),
+            seeds: vec![1, 1],
+        })
+        .await
+        .expect_err("duplicate seeds");
+    assert_eq!(err.code(), Code::InvalidArgument);
+    let err = client
+        .get(proto::ExperimentRef {
+            id: "exp-9999".into(),
+        })
+        .await
+        .expect_err("unknown");
+    assert_eq!(err.code(), Code::NotFound);
+
+    // An actor that asks for absurdly many instances is refused; with no experiment, actors idle.
+    let err = actor_client(&url, Some(TOKEN))
+        .register(proto::RegisterRequest {
+            name: "greedy".into(),
+            num_envs: 1 << 30,
+        })
+        .await
+        .expect_err("too many");
+    assert_eq!(err.code(), Code::InvalidArgument);
+    assert!(register(&url, 4).await.idle);
+
+    // A running experiment, served by a real actor throughout.
+    let id = submit(&url, &config_text(10), &[]).await;
+    let (control, _, actor) = spawn_actor(&url, Some(TOKEN), "honest", 4);
+    wait_until(&url, &id, Duration::from_secs(60), "running", |e| {
+        e.updates >= 1
+    })
+    .await;
+    let assignment = register(&url, 4).await;
+    let good = rollout_for(&assignment);
+    let session = assignment.session_id;
+    let uploader = actor_client(&url, Some(TOKEN));
+    let upload = |rollout: etmapg_common::trajectory::Rollout, session: u64| {
+        let parts = rollout_parts(&rollout, session, 0, 64);
+        let mut client = uploader.clone();
+        async move { client.upload_trajectories(tokio_stream::iter(parts)).await }
+    };
+    let mut nan = good.clone();
+    nan.obs[5] = f32::NAN;
+    let err = upload(nan, session).await.expect_err("non-finite");
+    assert_eq!(err.code(), Code::InvalidArgument);
+    assert!(err.message().contains("obs[5]"), "{}", err.message());
+    let mut wrong_action = good.clone();
+    wrong_action.action[0] = 99;
+    let err = upload(wrong_action, session).await.expect_err("action");
+    assert!(err.message().contains("action[0]"), "{}", err.message());
+    let mut short = etmapg_common::wire::rollout_parts(&good, session, 0, 64);
+    short[0].reward.pop();
+    let err = uploader
+        .clone()
+        .upload_trajectories(tokio_stream::iter(short))
+        .await
+        .expect_err("short");
+    assert!(err.message().contains("reward"), "{}", err.message());
+    let err = upload(good.clone(), 12345)
+        .await
+        .expect_err("unknown session");
+    assert_eq!(err.code(), Code::FailedPrecondition);
+    let mut huge = etmapg_common::wire::rollout_parts(&good, session, 0, 64);
+    huge[0].total_steps = u32::MAX;
+    huge[0].num_envs = 1 << 20;
+    let err = uploader
+        .clone()
+        .upload_trajectories(tokio_stream::iter(huge))
+        .await
+        .expect_err("absurd");
+    assert_eq!(err.code(), Code::ResourceExhausted);
+
+    // Act: an unknown session, an agent out of range, an instance beyond the session's.
+    let mut policy = PolicyServiceClient::with_interceptor(
+        connect(&url).expect("url"),
+        ClientAuth::new(Some(TOKEN)).expect("token"),
+    );
+    let bad = [
+        (12345, vec![0], vec![0], Code::FailedPrecondition),
+        (session, vec![0], vec![7], Code::InvalidArgument),
+        (session, vec![9], vec![0], Code::InvalidArgument),
+    ];
+    let obs_dim = good.obs_dim;
+    for (session_id, envs, agents, code) in bad {
+        let request = proto::ActRequest {
+            session_id,
+            envs,
+            agents,
+            obs: vec![0.0; obs_dim],
+        };
+        let mut answers = policy
+            .act(tokio_stream::iter(vec![request]))
+            .await
+            .expect("the stream opens")
+            .into_inner();
+        let err = answers.message().await.expect_err("refused");
+        assert_eq!(err.code(), code, "{err:?}");
+    }
+
+    // Through all of it the experiment went on, and no bad rollout reached an update.
+    let e = wait_until(&url, &id, Duration::from_secs(180), "done", is_done).await;
+    control.stop.store(true, Ordering::SeqCst);
+    actor.await.expect("join").expect("actor");
+    let a = e.accounting.expect("accounting");
+    assert_eq!(a.rollouts_rejected, 5, "{a:?}");
+    let steps = metrics_column(&PathBuf::from(&e.run_dirs[0]), "env_steps");
+    assert_eq!(steps.last().copied(), Some(10.0 * 256.0));
+    learner.stop(Duration::from_secs(5)).await.expect("stop");
+    std::fs::remove_dir_all(&data).ok();
+}

@@ -1,0 +1,277 @@
+//! The distributed scenario once more with the real `learner`, `actor` and `etmapg` binaries as
+//! separate processes on loopback: submit, kill an actor with SIGKILL, stop the learner with
+//! SIGTERM and start it again, and the experiment completes from its checkpoint.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+const TOKEN: &str = "process-token";
+
+/// The workspace's binaries, built if needed (CI builds them before the tests).
+fn bin(name: &str) -> PathBuf {
+    static BUILD: std::sync::Once = std::sync::Once::new();
+    BUILD.call_once(|| {
+        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+        let status = Command::new(cargo)
+            .args([
+                "build",
+                "--bins",
+                "-p",
+                "etmapg-learner",
+                "-p",
+                "etmapg-actor",
+                "-p",
+                "etmapg",
+            ])
+            .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
+            .status()
+            .expect("cargo runs");
+        assert!(status.success(), "building the binaries");
+    });
+    let exe = std::env::current_exe().expect("the test binary's path");
+    // target/<profile>/deps/<test> -> target/<profile>/<name>
+    let dir = exe.parent().and_then(Path::parent).expect("target dir");
+    dir.join(name)
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .expect("bind")
+        .local_addr()
+        .expect("addr")
+        .port()
+}
+
+fn learner(port: u16, data: &Path, log: &Path) -> Child {
+    Command::new(bin("learner"))
+        .args(["--listen", &format!("127.0.0.1:{port}"), "--data"])
+        .arg(data)
+        .args(["--session-timeout", "3"])
+        .env("ETMAPG_TOKEN", TOKEN)
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(log).expect("log"))
+        .spawn()
+        .expect("the learner starts")
+}
+
+fn actor(url: &str, name: &str, log: &Path) -> Child {
+    Command::new(bin("actor"))
+        .args(["--learner", url, "--envs", "4", "--name", name])
+        .env("ETMAPG_TOKEN", TOKEN)
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(log).expect("log"))
+        .spawn()
+        .expect("an actor starts")
+}
+
+fn etmapg(args: &[&str]) -> Output {
+    Command::new(bin("etmapg"))
+        .args(args)
+        .env("ETMAPG_TOKEN", TOKEN)
+        .output()
+        .expect("etmapg runs")
+}
+
+fn terminate(child: &mut Child) -> std::process::ExitStatus {
+    let status = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .expect("kill runs");
+    assert!(status.success());
+    let started = Instant::now();
+    loop {
+        if let Some(status) = child.try_wait().expect("wait") {
+            return status;
+        }
+        assert!(
+            started.elapsed() < Duration::from_secs(30),
+            "no exit after SIGTERM"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+fn status(url: &str, id: &str) -> Option<serde_json::Value> {
+    let out = etmapg(&["status", id, "--json", "--learner", url]);
+    out.status
+        .success()
+        .then(|| serde_json::from_slice(&out.stdout).expect("status --json prints JSON"))
+}
+
+fn wait_for(
+    url: &str,
+    id: &str,
+    what: &str,
+    done: impl Fn(&serde_json::Value) -> bool,
+) -> serde_json::Value {
+    let started = Instant::now();
+    loop {
+        if let Some(s) = status(url, id)
+            && done(&s)
+        {
+            return s;
+        }
+        assert!(
+            started.elapsed() < Duration::from_secs(240),
+            "{what}: timed out"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+fn wait_healthy(url: &str) {
+    let started = Instant::now();
+    while !Command::new(bin("learner"))
+        .args(["--health", url])
+        .env("ETMAPG_TOKEN", TOKEN)
+        .stdout(Stdio::null())
+        .status()
+        .expect("health runs")
+        .success()
+    {
+        assert!(
+            started.elapsed() < Duration::from_secs(30),
+            "the learner never became healthy"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+#[test]
+fn learner_actors_and_client_as_processes_survive_a_killed_actor_and_a_learner_restart() {
+    let base = std::env::temp_dir().join(format!("etmapg-proc-{}", std::process::id()));
+    std::fs::remove_dir_all(&base).ok();
+    std::fs::create_dir_all(&base).expect("temp dir");
+    let data = base.join("data");
+    let port = free_port();
+    let url = format!("http://127.0.0.1:{port}");
+
+    // Beyond loopback without a token, the learner refuses to start.
+    let refused = Command::new(bin("learner"))
+        .args(["--listen", "0.0.0.0:0", "--data"])
+        .arg(&data)
+        .env_remove("ETMAPG_TOKEN")
+        .output()
+        .expect("runs");
+    assert_eq!(refused.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("without a token"));
+
+    let mut server = learner(port, &data, &base.join("learner1.log"));
+    wait_healthy(&url);
+    let wrong = Command::new(bin("learner"))
+        .args(["--health", &url, "--token", "wrong"])
+        .stdout(Stdio::null())
+        .status()
+        .expect("runs");
+    assert_eq!(wrong.code(), Some(1), "a wrong token is not healthy");
+
+    let mut doomed = actor(&url, "doomed", &base.join("actor1.log"));
+    let mut steady = actor(&url, "steady", &base.join("actor2.log"));
+    let config = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../configs/matrix_game/et_ippo.toml"
+    );
+    let out = etmapg(&[
+        "submit",
+        config,
+        "--learner",
+        &url,
+        "--set",
+        "train.num_envs=8",
+        "--set",
+        "train.rollout_len=32",
+        "--set",
+        "train.total_env_steps=153600",
+        "--set",
+        "train.checkpoint_every=5",
+        "--set",
+        "train.eval_episodes=10",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let id = String::from_utf8(out.stdout)
+        .expect("UTF-8")
+        .lines()
+        .last()
+        .expect("the id is the last line")
+        .to_string();
+    assert!(id.starts_with("exp-"), "{id}");
+
+    let seen = wait_for(&url, &id, "two sessions", |s| s["sessions"] == 2);
+    assert_eq!(seen["state"], "running");
+    let before = wait_for(&url, &id, "ten updates", |s| {
+        s["updates"].as_u64() >= Some(10)
+    });
+
+    doomed.kill().expect("SIGKILL");
+    doomed.wait().expect("reaped");
+    let after_kill = before["updates"].as_u64().expect("updates") + 10;
+    wait_for(&url, &id, "progress after the kill", |s| {
+        s["updates"].as_u64() >= Some(after_kill)
+    });
+
+    // SIGTERM: the learner checkpoints and exits 0; the run stays `running` on disk.
+    assert!(
+        terminate(&mut server).success(),
+        "the learner exits 0 on SIGTERM"
+    );
+    let run_dir = data.join("experiments").join(&id).join("seed0");
+    let state: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(run_dir.join("checkpoints/state.json")).expect("state"),
+    )
+    .expect("JSON");
+    let checkpointed = state["updates"].as_u64().expect("updates");
+    assert!(
+        checkpointed >= after_kill && checkpointed < 600,
+        "{checkpointed}"
+    );
+    let kept = std::fs::read_to_string(run_dir.join("metrics.csv")).expect("metrics");
+
+    std::thread::sleep(Duration::from_secs(1));
+    let mut server = learner(port, &data, &base.join("learner2.log"));
+    wait_healthy(&url);
+    let resumed = wait_for(&url, &id, "resumed", |s| s["state"] == "running");
+    assert!(resumed["updates"].as_u64() >= Some(checkpointed));
+
+    let watch = etmapg(&["watch", &id, "--learner", &url]);
+    assert!(
+        watch.status.success(),
+        "watch ends with the experiment done: {}",
+        String::from_utf8_lossy(&watch.stderr)
+    );
+    let done = status(&url, &id).expect("status");
+    assert_eq!(done["state"], "done");
+    assert_eq!(done["updates"], 600);
+    assert_eq!(done["env_steps"], 153600);
+    let metrics = std::fs::read_to_string(run_dir.join("metrics.csv")).expect("metrics");
+    assert!(
+        metrics.starts_with(&kept),
+        "the rows up to the checkpoint are kept as they were"
+    );
+    let updates: Vec<u64> = metrics
+        .lines()
+        .skip(1)
+        .map(|l| {
+            l.split(',')
+                .next()
+                .expect("update")
+                .parse()
+                .expect("a number")
+        })
+        .collect();
+    assert_eq!(updates, (1..=600).collect::<Vec<_>>());
+    assert!(run_dir.join("summary.json").exists());
+    let list = etmapg(&["list", "--learner", &url]);
+    assert!(String::from_utf8_lossy(&list.stdout).contains(&id));
+
+    assert!(
+        terminate(&mut steady).success(),
+        "an actor exits 0 on SIGTERM"
+    );
+    assert!(terminate(&mut server).success());
+    std::fs::remove_dir_all(&base).ok();
+}
