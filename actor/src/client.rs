@@ -20,7 +20,7 @@ use etmapg_common::wire::{
     act_request_to_wire, act_response_from_wire, rollout_parts, weights_from_wire,
 };
 use etmapg_common::worker::RolloutWorker;
-use tokio::runtime::Handle;
+use tokio::runtime::Runtime;
 use tokio::sync::{mpsc, watch};
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::service::interceptor::InterceptedService;
@@ -84,10 +84,13 @@ pub struct ActorStats {
     pub reconnects: AtomicU64,
 }
 
-/// A rollout actor over `channel`.
+type MakeChannel = Box<dyn FnOnce() -> anyhow::Result<Channel> + Send>;
+
+/// A rollout actor. It runs on a thread of its own with a single-threaded runtime that also
+/// drives its gRPC connection, so an Act round trip wakes no other thread of the actor.
 pub struct Actor {
-    actors: ActorServiceClient<Authed>,
-    policy: PolicyServiceClient<Authed>,
+    make_channel: MakeChannel,
+    auth: ClientAuth,
     options: ActorOptions,
     control: ActorControl,
     stats: Arc<ActorStats>,
@@ -100,20 +103,27 @@ enum SessionEnd {
 }
 
 impl Actor {
-    pub fn new(channel: Channel, auth: ClientAuth, options: ActorOptions) -> Self {
-        let actors = ActorServiceClient::with_interceptor(channel.clone(), auth.clone())
-            .max_decoding_message_size(64 << 20)
-            .max_encoding_message_size(64 << 20);
-        let policy = PolicyServiceClient::with_interceptor(channel, auth)
-            .max_decoding_message_size(16 << 20)
-            .max_encoding_message_size(16 << 20);
+    /// An actor whose channel `make_channel` opens (on the actor's own runtime).
+    pub fn new(
+        make_channel: impl FnOnce() -> anyhow::Result<Channel> + Send + 'static,
+        auth: ClientAuth,
+        options: ActorOptions,
+    ) -> Self {
         Self {
-            actors,
-            policy,
+            make_channel: Box::new(make_channel),
+            auth,
             options,
             control: ActorControl::default(),
             stats: Arc::default(),
         }
+    }
+
+    /// Runs the actor on a new thread.
+    pub fn spawn(self) -> std::thread::JoinHandle<anyhow::Result<()>> {
+        std::thread::Builder::new()
+            .name(format!("actor {}", self.options.name))
+            .spawn(move || self.run())
+            .expect("spawning the actor thread")
     }
 
     pub fn control(&self) -> ActorControl {
@@ -124,43 +134,84 @@ impl Actor {
         self.stats.clone()
     }
 
-    /// Serves experiments until stopped.
-    pub async fn run(mut self) -> anyhow::Result<()> {
+    /// Serves experiments until stopped, on the calling thread (which must not be driving an
+    /// async runtime).
+    pub fn run(self) -> anyhow::Result<()> {
+        let runtime = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .context("starting the actor's runtime")?;
+        let Actor {
+            make_channel,
+            auth,
+            options,
+            control,
+            stats,
+        } = self;
+        // Entered for the actor's lifetime: deadlines (timers) are made outside `block_on`.
+        let _entered = runtime.enter();
+        let channel = make_channel()?;
+        let mut actor = Connected {
+            runtime: &runtime,
+            actors: ActorServiceClient::with_interceptor(channel.clone(), auth.clone())
+                .max_decoding_message_size(64 << 20)
+                .max_encoding_message_size(64 << 20),
+            policy: PolicyServiceClient::with_interceptor(channel, auth)
+                .max_decoding_message_size(16 << 20)
+                .max_encoding_message_size(16 << 20),
+            options,
+            control,
+            stats,
+        };
+        actor.serve()
+    }
+}
+
+/// An actor with its runtime and clients.
+struct Connected<'a> {
+    runtime: &'a Runtime,
+    actors: ActorServiceClient<Authed>,
+    policy: PolicyServiceClient<Authed>,
+    options: ActorOptions,
+    control: ActorControl,
+    stats: Arc<ActorStats>,
+}
+
+impl Connected<'_> {
+    fn serve(&mut self) -> anyhow::Result<()> {
         let mut backoff = self.options.backoff_min;
         while !self.control.halted() {
             let request = proto::RegisterRequest {
                 name: self.options.name.clone(),
                 num_envs: self.options.num_envs,
             };
-            let assignment =
-                match tokio::time::timeout(self.options.rpc_timeout, self.actors.register(request))
-                    .await
-                {
-                    Ok(Ok(response)) => response.into_inner(),
-                    Ok(Err(status)) if status.code() == tonic::Code::InvalidArgument => {
-                        anyhow::bail!("the learner refused this actor: {}", status.message());
-                    }
-                    Ok(Err(status)) if status.code() == tonic::Code::Unauthenticated => {
-                        anyhow::bail!("the learner refused the token: {}", status.message());
-                    }
-                    failed => {
-                        let why = match failed {
-                            Ok(Err(status)) => status.message().to_string(),
-                            _ => "no answer within the deadline".into(),
-                        };
-                        tracing::warn!("cannot register ({why}); retrying in {backoff:?}");
-                        self.stats.reconnects.fetch_add(1, Ordering::Relaxed);
-                        self.pause(backoff).await;
-                        backoff = (backoff * 2).min(self.options.backoff_max);
-                        continue;
-                    }
-                };
+            let register =
+                tokio::time::timeout(self.options.rpc_timeout, self.actors.register(request));
+            let assignment = match self.runtime.block_on(register) {
+                Ok(Ok(response)) => response.into_inner(),
+                Ok(Err(status)) if status.code() == tonic::Code::InvalidArgument => {
+                    anyhow::bail!("the learner refused this actor: {}", status.message());
+                }
+                Ok(Err(status)) if status.code() == tonic::Code::Unauthenticated => {
+                    anyhow::bail!("the learner refused the token: {}", status.message());
+                }
+                failed => {
+                    let why = match failed {
+                        Ok(Err(status)) => status.message().to_string(),
+                        _ => "no answer within the deadline".into(),
+                    };
+                    tracing::warn!("cannot register ({why}); retrying in {backoff:?}");
+                    self.stats.reconnects.fetch_add(1, Ordering::Relaxed);
+                    self.pause(backoff);
+                    backoff = (backoff * 2).min(self.options.backoff_max);
+                    continue;
+                }
+            };
             backoff = self.options.backoff_min;
             if assignment.idle {
                 self.pause(Duration::from_millis(u64::from(
                     assignment.retry_after_ms.max(50),
-                )))
-                .await;
+                )));
                 continue;
             }
             self.stats.sessions.fetch_add(1, Ordering::Relaxed);
@@ -171,13 +222,13 @@ impl Actor {
                 run = assignment.run,
                 "serving"
             );
-            match self.session(assignment).await {
+            match self.session(assignment) {
                 Ok(SessionEnd::Closed) => tracing::info!(session, "session closed"),
                 Ok(SessionEnd::Halted) => break,
                 Err(err) => {
                     tracing::warn!(session, "session lost: {err:#}; registering again");
                     self.stats.reconnects.fetch_add(1, Ordering::Relaxed);
-                    self.pause(backoff).await;
+                    self.pause(backoff);
                     backoff = (backoff * 2).min(self.options.backoff_max);
                 }
             }
@@ -186,33 +237,33 @@ impl Actor {
     }
 
     /// Sleeps for `duration`, waking early when halted.
-    async fn pause(&self, duration: Duration) {
+    fn pause(&self, duration: Duration) {
         let step = Duration::from_millis(50);
         let mut left = duration;
         while !left.is_zero() && !self.control.halted() {
             let nap = left.min(step);
-            tokio::time::sleep(nap).await;
+            std::thread::sleep(nap);
             left -= nap;
         }
     }
 
-    async fn session(&mut self, assignment: proto::Assignment) -> anyhow::Result<SessionEnd> {
+    fn session(&mut self, assignment: proto::Assignment) -> anyhow::Result<SessionEnd> {
         let config = ExperimentConfig::load(&assignment.config_toml, &[])
             .map_err(|e| anyhow::anyhow!("the assigned config: {e}"))?;
         let session = assignment.session_id;
-        let timeout = self.options.rpc_timeout;
+        let runtime = self.runtime;
+        let options = self.options.clone();
+        let timeout = options.rpc_timeout;
 
-        let mut stream = tokio::time::timeout(
-            timeout,
-            self.actors.watch_weights(proto::WatchWeightsRequest {
-                session_id: session,
-            }),
-        )
-        .await
-        .context("watching weights: no answer within the deadline")??
-        .into_inner();
-        let (weights_tx, weights_rx) = watch::channel(WeightsState::Waiting);
-        let weights_task = tokio::spawn(async move {
+        let watch = self.actors.watch_weights(proto::WatchWeightsRequest {
+            session_id: session,
+        });
+        let mut stream = runtime
+            .block_on(tokio::time::timeout(timeout, watch))
+            .context("watching weights: no answer within the deadline")??
+            .into_inner();
+        let (weights_tx, mut weights_rx) = watch::channel(WeightsState::Waiting);
+        let weights_task = runtime.spawn(async move {
             loop {
                 let state = match stream.message().await {
                     Ok(Some(weights)) => match weights_from_wire(&weights) {
@@ -231,99 +282,90 @@ impl Actor {
                 }
             }
         });
-
-        let (request_tx, request_rx) = mpsc::channel(1);
-        let responses =
-            tokio::time::timeout(timeout, self.policy.act(ReceiverStream::new(request_rx)))
-                .await
-                .context("opening the Act stream: no answer within the deadline")??
-                .into_inner();
-
-        let handle = Handle::current();
-        let uploader = self.actors.clone();
-        let control = self.control.clone();
-        let stats = self.stats.clone();
-        let options = self.options.clone();
-        let work = tokio::task::spawn_blocking(move || {
-            let mut policy = RemotePolicy {
-                handle: handle.clone(),
-                session,
-                requests: request_tx,
-                responses,
-                timeout: options.rpc_timeout,
-                closed: false,
-                control: control.clone(),
-            };
-            let mut worker =
-                RolloutWorker::new(&config, assignment.num_envs as usize, assignment.seed)?;
-            let mut weights_rx = weights_rx;
-            let mut installed = None;
-            let mut required = 0;
-            let rollout_len = assignment.rollout_len as usize;
-            let spec = worker.env_spec().clone();
-            let step_bytes =
-                assignment.num_envs as usize * spec.n_agents * (3 * spec.obs_dim + 8) * 4;
-            let part_steps = (options.max_part_bytes / step_bytes.max(1)).max(1);
-            for seq in 0.. {
-                if control.halted() {
-                    return Ok(SessionEnd::Halted);
-                }
-                let wait = wait_for_version(&mut weights_rx, required, options.weights_timeout);
-                let (version, weights) = match handle.block_on(wait)? {
-                    Some(ready) => ready,
-                    None => return Ok(SessionEnd::Closed),
-                };
-                if installed != Some(version) {
-                    worker.set_weights(version, &weights)?;
-                    installed = Some(version);
-                }
-                let rollout = match worker.collect(rollout_len, &mut policy) {
-                    Ok(rollout) => rollout,
-                    Err(_) if control.halted() => return Ok(SessionEnd::Halted),
-                    Err(_) if policy.closed => return Ok(SessionEnd::Closed),
-                    Err(err) => return Err(err),
-                };
-                if control.halted() {
-                    return Ok(SessionEnd::Halted);
-                }
-                let act_requests = rollout.act_requests;
-                let parts = rollout_parts(&rollout, session, seq, part_steps);
-                let mut client = uploader.clone();
-                let ack = handle.block_on(async move {
-                    tokio::time::timeout(
-                        options.rpc_timeout,
-                        client.upload_trajectories(tokio_stream::iter(parts)),
-                    )
-                    .await
-                });
-                let ack = match ack {
-                    Ok(Ok(ack)) => ack.into_inner(),
-                    Ok(Err(status)) if status.code() == tonic::Code::FailedPrecondition => {
-                        return Ok(SessionEnd::Closed);
-                    }
-                    Ok(Err(status)) => {
-                        anyhow::bail!("uploading a rollout: {}", status.message())
-                    }
-                    Err(_) => anyhow::bail!("uploading a rollout: no ack within the deadline"),
-                };
-                if ack.session_ended {
-                    return Ok(SessionEnd::Closed);
-                }
-                if ack.stale {
-                    tracing::warn!(session, "the learner dropped a stale rollout");
-                } else {
-                    stats.rollouts_uploaded.fetch_add(1, Ordering::Relaxed);
-                    stats
-                        .act_requests
-                        .fetch_add(act_requests, Ordering::Relaxed);
-                }
-                required = ack.next_policy_version;
-            }
-            unreachable!("the loop returns")
-        });
-        let end = work.await.context("the rollout thread panicked")?;
+        let end = self.collect_and_upload(&config, &assignment, &mut weights_rx, &options);
         weights_task.abort();
         end
+    }
+
+    fn collect_and_upload(
+        &mut self,
+        config: &ExperimentConfig,
+        assignment: &proto::Assignment,
+        weights_rx: &mut watch::Receiver<WeightsState>,
+        options: &ActorOptions,
+    ) -> anyhow::Result<SessionEnd> {
+        let runtime = self.runtime;
+        let session = assignment.session_id;
+        let (request_tx, request_rx) = mpsc::channel(1);
+        let open = self.policy.act(ReceiverStream::new(request_rx));
+        let responses = runtime
+            .block_on(tokio::time::timeout(options.rpc_timeout, open))
+            .context("opening the Act stream: no answer within the deadline")??
+            .into_inner();
+        let mut policy = RemotePolicy {
+            runtime,
+            session,
+            requests: request_tx,
+            responses,
+            timeout: options.rpc_timeout,
+            closed: false,
+            control: self.control.clone(),
+        };
+        let mut worker = RolloutWorker::new(config, assignment.num_envs as usize, assignment.seed)?;
+        let mut installed = None;
+        let mut required = 0;
+        let rollout_len = assignment.rollout_len as usize;
+        let spec = worker.env_spec().clone();
+        let step_bytes = assignment.num_envs as usize * spec.n_agents * (3 * spec.obs_dim + 8) * 4;
+        let part_steps = (options.max_part_bytes / step_bytes.max(1)).max(1);
+        let control = self.control.clone();
+        for seq in 0.. {
+            if control.halted() {
+                return Ok(SessionEnd::Halted);
+            }
+            let wait = wait_for_version(weights_rx, required, options.weights_timeout);
+            let (version, weights) = match runtime.block_on(wait)? {
+                Some(ready) => ready,
+                None => return Ok(SessionEnd::Closed),
+            };
+            if installed != Some(version) {
+                worker.set_weights(version, &weights)?;
+                installed = Some(version);
+            }
+            let rollout = match worker.collect(rollout_len, &mut policy) {
+                Ok(rollout) => rollout,
+                Err(_) if control.halted() => return Ok(SessionEnd::Halted),
+                Err(_) if policy.closed => return Ok(SessionEnd::Closed),
+                Err(err) => return Err(err),
+            };
+            if control.halted() {
+                return Ok(SessionEnd::Halted);
+            }
+            let act_requests = rollout.act_requests;
+            let parts = rollout_parts(&rollout, session, seq, part_steps);
+            let upload = self.actors.upload_trajectories(tokio_stream::iter(parts));
+            let ack = match runtime.block_on(tokio::time::timeout(options.rpc_timeout, upload)) {
+                Ok(Ok(ack)) => ack.into_inner(),
+                Ok(Err(status)) if status.code() == tonic::Code::FailedPrecondition => {
+                    return Ok(SessionEnd::Closed);
+                }
+                Ok(Err(status)) => anyhow::bail!("uploading a rollout: {}", status.message()),
+                Err(_) => anyhow::bail!("uploading a rollout: no ack within the deadline"),
+            };
+            if ack.session_ended {
+                return Ok(SessionEnd::Closed);
+            }
+            if ack.stale {
+                tracing::warn!(session, "the learner dropped a stale rollout");
+            } else {
+                self.stats.rollouts_uploaded.fetch_add(1, Ordering::Relaxed);
+                self.stats
+                    .act_requests
+                    .fetch_add(act_requests, Ordering::Relaxed);
+            }
+            required = ack.next_policy_version;
+        }
+        unreachable!("the loop returns")
     }
 }
 
@@ -362,8 +404,8 @@ async fn wait_for_version(
 }
 
 /// The policy server over the Act stream, called from the rollout thread.
-struct RemotePolicy {
-    handle: Handle,
+struct RemotePolicy<'a> {
+    runtime: &'a Runtime,
     session: u64,
     requests: mpsc::Sender<proto::ActRequest>,
     responses: tonic::Streaming<proto::ActResponse>,
@@ -373,12 +415,12 @@ struct RemotePolicy {
     control: ActorControl,
 }
 
-impl PolicyClient for RemotePolicy {
+impl PolicyClient for RemotePolicy<'_> {
     fn act(&mut self, request: &ActRequest) -> anyhow::Result<ActResponse> {
         anyhow::ensure!(!self.control.kill.load(Ordering::SeqCst), "killed");
         let wire = act_request_to_wire(self.session, request);
         let (requests, responses, timeout) = (&self.requests, &mut self.responses, self.timeout);
-        let answer = self.handle.block_on(async move {
+        let answer = self.runtime.block_on(async move {
             tokio::time::timeout(timeout, async {
                 requests
                     .send(wire)

@@ -3,6 +3,7 @@
 //! functions.
 
 pub mod bench;
+pub mod bench_grpc;
 pub mod client;
 pub mod params;
 pub mod plot;

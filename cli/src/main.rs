@@ -137,6 +137,23 @@ enum BenchTarget {
         #[arg(long, default_value_t = 0)]
         seed: u64,
     },
+    /// Act round trips on loopback gRPC: p50, p99 and actions/s with concurrent actors.
+    Act {
+        /// Concurrent actors, each with its own connection and Act stream.
+        #[arg(long, default_value_t = 1)]
+        actors: usize,
+        /// Triggered agents per request (48: 16 spread instances, every agent triggering).
+        #[arg(long, default_value_t = 48)]
+        agents: usize,
+        #[arg(long, default_value_t = 5.0)]
+        seconds: f64,
+    },
+    /// The learner's trajectory ingest: real spread rollouts (16 x 128 steps) uploaded back to
+    /// back over loopback gRPC.
+    Ingest {
+        #[arg(long, default_value_t = 200)]
+        rollouts: u64,
+    },
 }
 
 fn main() -> ExitCode {
@@ -237,6 +254,28 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 Duration::from_secs_f64(seconds),
                 seed,
             )?;
+            println!("{}", serde_json::to_string(&report)?);
+        }
+        Command::Bench {
+            target:
+                BenchTarget::Act {
+                    actors,
+                    agents,
+                    seconds,
+                },
+        } => {
+            anyhow::ensure!(
+                seconds.is_finite() && seconds > 0.0,
+                "--seconds: must be a positive number"
+            );
+            let report =
+                etmapg::bench_grpc::bench_act(actors, agents, Duration::from_secs_f64(seconds))?;
+            println!("{}", serde_json::to_string(&report)?);
+        }
+        Command::Bench {
+            target: BenchTarget::Ingest { rollouts },
+        } => {
+            let report = etmapg::bench_grpc::bench_ingest(rollouts)?;
             println!("{}", serde_json::to_string(&report)?);
         }
         Command::Submit {

@@ -103,8 +103,9 @@ async fn embedded(
             Some(vec![out.to_path_buf()]),
         )
         .map_err(|invalid| anyhow::anyhow!("{}", invalid.0))?;
+    let connector = transport.connector.clone();
     let actor = Actor::new(
-        transport.channel.clone(),
+        move || Ok(connector.channel()),
         ClientAuth::default(),
         ActorOptions {
             name: "embedded".into(),
@@ -113,9 +114,9 @@ async fn embedded(
         },
     );
     let control = actor.control();
-    let actor = tokio::spawn(actor.run());
+    let actor = actor.spawn();
 
-    let mut client = ExperimentServiceClient::new(transport.channel.clone());
+    let mut client = ExperimentServiceClient::new(transport.connector.channel());
     let mut events = client
         .watch_metrics(proto::ExperimentRef { id: id.clone() })
         .await?
@@ -132,7 +133,9 @@ async fn embedded(
     control
         .stop
         .store(true, std::sync::atomic::Ordering::SeqCst);
-    let actor_result = actor.await.context("the actor task panicked")?;
+    let actor_result = tokio::task::spawn_blocking(move || actor.join())
+        .await?
+        .map_err(|_| anyhow::anyhow!("the actor thread panicked"))?;
     hub.shutdown();
     scheduler
         .join()

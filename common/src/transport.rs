@@ -93,28 +93,38 @@ pub fn connect(url: &str) -> anyhow::Result<Channel> {
     Ok(endpoint.connect_lazy())
 }
 
-/// An in-process transport: each connection the client makes is a fresh in-memory pipe whose
+/// An in-process transport: each connection a client makes is a fresh in-memory pipe whose
 /// other end the server accepts from `incoming`.
 pub struct InProcess {
-    pub channel: Channel,
+    pub connector: InProcessConnector,
     pub incoming: UnboundedReceiverStream<Result<Pipe, io::Error>>,
+}
+
+/// Opens in-process channels to the server of an [`InProcess`] transport.
+#[derive(Clone)]
+pub struct InProcessConnector(mpsc::UnboundedSender<Result<Pipe, io::Error>>);
+
+impl InProcessConnector {
+    /// A channel to the in-process server (call it within the runtime that will drive it).
+    pub fn channel(&self) -> Channel {
+        let tx = self.0.clone();
+        let connector = tower::service_fn(move |_: tonic::transport::Uri| {
+            let tx = tx.clone();
+            async move {
+                let (client, server) = tokio::io::duplex(1 << 20);
+                tx.send(Ok(Pipe(server)))
+                    .map_err(|_| io::Error::new(io::ErrorKind::ConnectionRefused, "server gone"))?;
+                Ok::<_, io::Error>(TokioIo::new(client))
+            }
+        });
+        Endpoint::from_static("http://in-process.invalid").connect_with_connector_lazy(connector)
+    }
 }
 
 pub fn in_process() -> InProcess {
     let (tx, rx) = mpsc::unbounded_channel();
-    let connector = tower::service_fn(move |_: tonic::transport::Uri| {
-        let tx = tx.clone();
-        async move {
-            let (client, server) = tokio::io::duplex(1 << 20);
-            tx.send(Ok(Pipe(server)))
-                .map_err(|_| io::Error::new(io::ErrorKind::ConnectionRefused, "server gone"))?;
-            Ok::<_, io::Error>(TokioIo::new(client))
-        }
-    });
-    let channel =
-        Endpoint::from_static("http://in-process.invalid").connect_with_connector_lazy(connector);
     InProcess {
-        channel,
+        connector: InProcessConnector(tx),
         incoming: UnboundedReceiverStream::new(rx),
     }
 }

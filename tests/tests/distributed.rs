@@ -68,8 +68,9 @@ fn spawn_actor(
     std::sync::Arc<ActorStats>,
     tokio::task::JoinHandle<anyhow::Result<()>>,
 ) {
+    let url = url.to_string();
     let actor = Actor::new(
-        connect(url).expect("url"),
+        move || connect(&url),
         ClientAuth::new(token).expect("token"),
         ActorOptions {
             name: name.into(),
@@ -78,7 +79,14 @@ fn spawn_actor(
             ..ActorOptions::default()
         },
     );
-    (actor.control(), actor.stats(), tokio::spawn(actor.run()))
+    let (control, stats) = (actor.control(), actor.stats());
+    let thread = actor.spawn();
+    let joined = tokio::task::spawn_blocking(move || {
+        thread
+            .join()
+            .unwrap_or_else(|_| Err(anyhow::anyhow!("the actor panicked")))
+    });
+    (control, stats, joined)
 }
 
 fn experiments(

@@ -49,35 +49,45 @@ fn main() -> ExitCode {
 }
 
 fn run(args: Args) -> anyhow::Result<()> {
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(1)
+    let name = args.name.unwrap_or_else(|| {
+        std::fs::read_to_string("/etc/hostname")
+            .map(|h| h.trim().to_string())
+            .unwrap_or_else(|_| format!("actor-{}", std::process::id()))
+    });
+    let url = args.learner.clone();
+    let actor = Actor::new(
+        move || connect(&url),
+        ClientAuth::new(args.token.as_deref())?,
+        ActorOptions {
+            name,
+            num_envs: args.envs,
+            ..ActorOptions::default()
+        },
+    );
+    let control = actor.control();
+    let work = actor.spawn();
+    // The main thread waits for a signal, or for the actor to stop by itself.
+    let signals = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()?;
-    runtime.block_on(async {
-        let name = args.name.unwrap_or_else(|| {
-            std::fs::read_to_string("/etc/hostname")
-                .map(|h| h.trim().to_string())
-                .unwrap_or_else(|_| format!("actor-{}", std::process::id()))
-        });
-        let actor = Actor::new(
-            connect(&args.learner)?,
-            ClientAuth::new(args.token.as_deref())?,
-            ActorOptions {
-                name,
-                num_envs: args.envs,
-                ..ActorOptions::default()
-            },
-        );
-        let control = actor.control();
+    let stopped = signals.block_on(async {
         let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
-        let mut work = tokio::spawn(actor.run());
-        tokio::select! {
-            result = &mut work => return result?,
-            _ = term.recv() => {}
-            _ = tokio::signal::ctrl_c() => {}
+        loop {
+            tokio::select! {
+                _ = term.recv() => return anyhow::Ok(false),
+                _ = tokio::signal::ctrl_c() => return anyhow::Ok(false),
+                _ = tokio::time::sleep(std::time::Duration::from_millis(100)) => {
+                    if work.is_finished() {
+                        return anyhow::Ok(true);
+                    }
+                }
+            }
         }
+    })?;
+    if !stopped {
         tracing::info!("stopping after the rollout in progress");
         control.stop.store(true, Ordering::SeqCst);
-        work.await?
-    })
+    }
+    work.join()
+        .map_err(|_| anyhow::anyhow!("the actor thread panicked"))?
 }
