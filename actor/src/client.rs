@@ -28,6 +28,20 @@ use tonic::transport::Channel;
 
 type Authed = InterceptedService<Channel, ClientAuth>;
 
+/// A policy server in the actor's own process: the embedded mode passes the learner's Act
+/// handler (`learner::service::act`) so that its per-step requests skip HTTP/2 and protobuf;
+/// everything else still goes over the channel.
+#[derive(Clone)]
+pub struct LocalAct(pub Arc<LocalActFn>);
+
+type LocalActFn = dyn Fn(u64, &ActRequest) -> Result<ActResponse, tonic::Status> + Send + Sync;
+
+impl std::fmt::Debug for LocalAct {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("LocalAct")
+    }
+}
+
 /// How an actor behaves.
 #[derive(Debug, Clone)]
 pub struct ActorOptions {
@@ -44,6 +58,8 @@ pub struct ActorOptions {
     pub backoff_max: Duration,
     /// Largest rollout part, in bytes.
     pub max_part_bytes: usize,
+    /// Act in-process instead of over the channel's Act stream.
+    pub local_act: Option<LocalAct>,
 }
 
 impl Default for ActorOptions {
@@ -56,6 +72,7 @@ impl Default for ActorOptions {
             backoff_min: Duration::from_millis(100),
             backoff_max: Duration::from_secs(5),
             max_part_bytes: 4 << 20,
+            local_act: None,
         }
     }
 }
@@ -296,20 +313,36 @@ impl Connected<'_> {
     ) -> anyhow::Result<SessionEnd> {
         let runtime = self.runtime;
         let session = assignment.session_id;
-        let (request_tx, request_rx) = mpsc::channel(1);
-        let open = self.policy.act(ReceiverStream::new(request_rx));
-        let responses = runtime
-            .block_on(tokio::time::timeout(options.rpc_timeout, open))
-            .context("opening the Act stream: no answer within the deadline")??
-            .into_inner();
-        let mut policy = RemotePolicy {
-            runtime,
-            session,
-            requests: request_tx,
-            responses,
-            timeout: options.rpc_timeout,
-            closed: false,
-            control: self.control.clone(),
+        let mut remote;
+        let mut local;
+        let policy: &mut dyn SessionPolicy = match &options.local_act {
+            Some(act) => {
+                local = InProcessPolicy {
+                    act: act.clone(),
+                    session,
+                    closed: false,
+                    control: self.control.clone(),
+                };
+                &mut local
+            }
+            None => {
+                let (request_tx, request_rx) = mpsc::channel(1);
+                let open = self.policy.act(ReceiverStream::new(request_rx));
+                let responses = runtime
+                    .block_on(tokio::time::timeout(options.rpc_timeout, open))
+                    .context("opening the Act stream: no answer within the deadline")??
+                    .into_inner();
+                remote = RemotePolicy {
+                    runtime,
+                    session,
+                    requests: request_tx,
+                    responses,
+                    timeout: options.rpc_timeout,
+                    closed: false,
+                    control: self.control.clone(),
+                };
+                &mut remote
+            }
         };
         let mut worker = RolloutWorker::new(config, assignment.num_envs as usize, assignment.seed)?;
         let mut installed = None;
@@ -332,10 +365,10 @@ impl Connected<'_> {
                 worker.set_weights(version, &weights)?;
                 installed = Some(version);
             }
-            let rollout = match worker.collect(rollout_len, &mut policy) {
+            let rollout = match worker.collect(rollout_len, policy.as_client()) {
                 Ok(rollout) => rollout,
                 Err(_) if control.halted() => return Ok(SessionEnd::Halted),
-                Err(_) if policy.closed => return Ok(SessionEnd::Closed),
+                Err(_) if policy.closed() => return Ok(SessionEnd::Closed),
                 Err(err) => return Err(err),
             };
             if control.halted() {
@@ -439,5 +472,50 @@ impl PolicyClient for RemotePolicy<'_> {
             }
             Err(_) => anyhow::bail!("Act: no answer within {timeout:?}"),
         }
+    }
+}
+
+/// A session's policy server: over the Act stream or in-process.
+trait SessionPolicy {
+    fn as_client(&mut self) -> &mut dyn PolicyClient;
+    /// Whether the learner closed the session.
+    fn closed(&self) -> bool;
+}
+
+impl SessionPolicy for RemotePolicy<'_> {
+    fn as_client(&mut self) -> &mut dyn PolicyClient {
+        self
+    }
+
+    fn closed(&self) -> bool {
+        self.closed
+    }
+}
+
+/// The learner's Act handler called directly (the embedded mode).
+struct InProcessPolicy {
+    act: LocalAct,
+    session: u64,
+    closed: bool,
+    control: ActorControl,
+}
+
+impl PolicyClient for InProcessPolicy {
+    fn act(&mut self, request: &ActRequest) -> anyhow::Result<ActResponse> {
+        anyhow::ensure!(!self.control.kill.load(Ordering::SeqCst), "killed");
+        (self.act.0)(self.session, request).map_err(|status| {
+            self.closed = status.code() == tonic::Code::FailedPrecondition;
+            anyhow::anyhow!("Act: {}", status.message())
+        })
+    }
+}
+
+impl SessionPolicy for InProcessPolicy {
+    fn as_client(&mut self) -> &mut dyn PolicyClient {
+        self
+    }
+
+    fn closed(&self) -> bool {
+        self.closed
     }
 }

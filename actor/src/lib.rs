@@ -5,5 +5,5 @@
 
 pub mod client;
 
-pub use client::{Actor, ActorControl, ActorOptions, ActorStats};
+pub use client::{Actor, ActorControl, ActorOptions, ActorStats, LocalAct};
 pub use etmapg_common::worker::RolloutWorker;

@@ -1,13 +1,15 @@
 //! `etmapg train`: the embedded mode. The learner's services (experiment hub, policy server,
-//! trajectory ingest, weights) and one rollout actor run in one process, talking gRPC over an
-//! in-process pipe: the same services, clients and driver as the distributed mode, without a
-//! socket. One synchronous actor stepping `train.num_envs` instances, so the same seed gives
-//! the same run.
+//! trajectory ingest, weights) and one rollout actor run in one process: the same services,
+//! clients and driver as the distributed mode, talking gRPC over an in-process pipe instead of a
+//! socket, except that the actor's per-step Act requests call the Act handler directly
+//! (`learner::service::act`, the function `PolicyService.Act` runs for each message), which
+//! skips HTTP/2 and protobuf where they would cost most. One synchronous actor stepping
+//! `train.num_envs` instances, so the same seed gives the same run.
 
 use std::path::Path;
 
 use anyhow::Context;
-use etmapg_actor::{Actor, ActorOptions};
+use etmapg_actor::{Actor, ActorOptions, LocalAct};
 use etmapg_common::config::ExperimentConfig;
 use etmapg_common::proto::{
     self, experiment_service_client::ExperimentServiceClient, watch_event::Event,
@@ -110,6 +112,10 @@ async fn embedded(
         ActorOptions {
             name: "embedded".into(),
             num_envs: config.train.num_envs as u32,
+            local_act: Some(LocalAct({
+                let hub = hub.clone();
+                std::sync::Arc::new(move |session, request| service::act(&hub, session, request))
+            })),
             ..ActorOptions::default()
         },
     );

@@ -7,6 +7,7 @@ use std::sync::Arc;
 use std::sync::atomic::Ordering;
 use std::time::Duration;
 
+use etmapg_common::policy::{ActRequest, ActResponse};
 use etmapg_common::proto::{
     self, actor_service_server::ActorService, experiment_service_server::ExperimentService,
     policy_service_server::PolicyService,
@@ -356,6 +357,12 @@ impl PolicyService for Policy {
 
 fn answer(hub: &Hub, request: proto::ActRequest) -> Result<proto::ActResponse, Status> {
     let session = request.session_id;
+    act(hub, session, &act_request_from_wire(request)).map(act_response_to_wire)
+}
+
+/// The policy server's answer to one Act request of `session`: what `PolicyService.Act` does
+/// with each message, and what the embedded mode calls directly.
+pub fn act(hub: &Hub, session: u64, request: &ActRequest) -> Result<ActResponse, Status> {
     let active = hub
         .active()
         .filter(|a| !a.ended.load(Ordering::SeqCst))
@@ -373,16 +380,15 @@ fn answer(hub: &Hub, request: proto::ActRequest) -> Result<proto::ActResponse, S
             "an Act request with no triggered agent",
         ));
     }
-    let request = act_request_from_wire(request);
     let mut policy = active.policy.lock().unwrap_or_else(|p| p.into_inner());
     // Checked again under the lock: once the run has ended, nothing more is sampled.
     if active.ended.load(Ordering::SeqCst) {
         return Err(unknown_session(session));
     }
     let response = policy
-        .act(session, &request)
+        .act(session, request)
         .map_err(|err| Status::invalid_argument(format!("{err:#}")))?;
     drop(policy);
     active.counters_lock().decisions_served += response.actions.len() as u64;
-    Ok(act_response_to_wire(response))
+    Ok(response)
 }
