@@ -3,9 +3,12 @@
 #
 #   scripts/results.sh [--lanes N] [GROUP...]
 #
-# GROUPs: spread, integrator, matrix (default: all). Each run goes to
-# runs/results/<env>/<config>/seed<S>/; a run whose summary.json exists is skipped, so the
-# script resumes where it stopped. N runs go in parallel (default 2, one per core).
+# GROUPs: spread, integrator, matrix (default: all). Each run trains into
+# runs/results/<env>/<config>/seed<S>/ (checkpoints, full metrics, plots, log: not committed)
+# and, when it finishes, leaves its record in results/<env>/<config>/seed<S>/ (config.toml,
+# summary.json and metrics.csv thinned to at most 500 rows, the last one kept), which is
+# committed, so that the report survives the machine that trained. A run whose record exists is
+# skipped, so the script resumes where it stopped. N runs go in parallel (default 2).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 lanes=2
@@ -27,12 +30,19 @@ done
 run_one() {
   read -r env config seed <<<"$1"
   out="runs/results/$env/$config/seed$seed"
-  if [ -f "$out/summary.json" ]; then echo "have $out"; return 0; fi
+  record="results/$env/$config/seed$seed"
+  if [ -f "$record/summary.json" ]; then echo "have $record"; return 0; fi
   rm -rf "$out"
   echo "run  $out"
   target/release/etmapg train "configs/$env/$config.toml" --set "train.seed=$seed" --out "$out" > "$out.log" 2>&1 \
     || { echo "FAILED $out (see $out.log)"; return 1; }
   mv "$out.log" "$out/train.log"
+  mkdir -p "$record"
+  cp "$out/config.toml" "$out/summary.json" "$record/"
+  # Every k-th row, k chosen for at most 500, and always the header and the last row.
+  awk -v n="$(($(wc -l < "$out/metrics.csv") - 1))" \
+    'BEGIN { k = int((n + 499) / 500); if (k < 1) k = 1 }
+     NR == 1 || (NR - 1) % k == 0 || NR == n + 1' "$out/metrics.csv" > "$record/metrics.csv"
 }
 export -f run_one
 mkdir -p runs/results/{simple_spread,single_integrator,matrix_game}/{ippo,et_ippo,aet_ippo,et_mappo,et_ia2c}
