@@ -160,7 +160,9 @@ impl Hub {
                 {
                     next_id = next_id.max(n + 1);
                 }
-                experiments.insert(record.id.clone(), Entry::new(record));
+                let mut entry = Entry::new(record);
+                entry.restore_progress();
+                experiments.insert(entry.record.id.clone(), entry);
             }
         }
         // Session ids are unique across restarts of a learner, so a stale actor's old session is
@@ -511,6 +513,25 @@ impl Entry {
                 ..Progress::default()
             },
             events: broadcast::channel(1024).0,
+        }
+    }
+
+    /// A run that was in progress shows its checkpoint's counters until its driver reports:
+    /// a restarted learner never shows a resumed run as starting from zero.
+    fn restore_progress(&mut self) {
+        if self.record.state != State::Running {
+            return;
+        }
+        let Some(dir) = self.record.run_dirs.get(self.record.run as usize) else {
+            return;
+        };
+        let Ok(text) = std::fs::read(dir.join("checkpoints").join("state.json")) else {
+            return;
+        };
+        if let Ok(state) = serde_json::from_slice::<crate::checkpoint::CheckpointState>(&text) {
+            self.progress.updates = state.updates;
+            self.progress.env_steps = state.env_steps;
+            self.progress.policy_version = state.policy_version;
         }
     }
 

@@ -445,6 +445,11 @@ async fn a_restarted_learner_resumes_from_its_checkpoint_and_actors_reconnect() 
 
     tokio::time::sleep(Duration::from_millis(300)).await;
     let learner = start(&data, &addr, Some(TOKEN)).await;
+    let reopened = get(&url, &id).await;
+    assert!(
+        reopened.updates >= checkpointed && reopened.env_steps >= checkpointed * 256,
+        "a resumed run shows its checkpoint's progress at once: {reopened:?}"
+    );
     let e = wait_until(
         &url,
         &id,
