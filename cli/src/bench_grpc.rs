@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use etmapg_common::config::ExperimentConfig;
-use etmapg_common::policy::{ActRequest, ActResponse, PolicyClient};
+use etmapg_common::policy::ConstantPolicy;
 use etmapg_common::proto::{
     self, actor_service_client::ActorServiceClient, policy_service_client::PolicyServiceClient,
 };
@@ -189,19 +189,6 @@ fn act_loop(
     })
 }
 
-/// Answers with action 0 (the ingest benchmark needs rollouts, not good ones).
-struct Zero;
-
-impl PolicyClient for Zero {
-    fn act(&mut self, request: &ActRequest) -> anyhow::Result<ActResponse> {
-        Ok(ActResponse {
-            actions: vec![0; request.len()],
-            logps: vec![-1.6; request.len()],
-            policy_version: 0,
-        })
-    }
-}
-
 /// Uploads of `rollouts` real rollouts back to back.
 pub fn bench_ingest(rollouts: u64) -> anyhow::Result<IngestBenchReport> {
     anyhow::ensure!((1..=250).contains(&rollouts), "--rollouts: 1..=250");
@@ -212,7 +199,13 @@ pub fn bench_ingest(rollouts: u64) -> anyhow::Result<IngestBenchReport> {
     let a = runtime.block_on(register(&url, 16))?;
     let config = ExperimentConfig::load(&a.config_toml, &[]).map_err(|e| anyhow::anyhow!("{e}"))?;
     let mut worker = RolloutWorker::new(&config, 16, 1)?;
-    let rollout = worker.collect(a.rollout_len as usize, &mut Zero)?;
+    // The ingest benchmark needs rollouts of the right shape, not good ones.
+    let mut zero = ConstantPolicy {
+        action: 0,
+        logp: -1.6,
+        policy_version: 0,
+    };
+    let rollout = worker.collect(a.rollout_len as usize, &mut zero)?;
     let parts = rollout_parts(&rollout, a.session_id, 0, 128);
     let bytes: u64 = parts
         .iter()

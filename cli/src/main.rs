@@ -158,12 +158,7 @@ enum BenchTarget {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
-        // candle's per-operation thread fan-out costs more than it saves on this project's small
-        // tensors (docs/BENCHMARKS.md); one thread unless the user says otherwise. No other
-        // thread exists yet, so changing the environment is sound.
-        unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
-    }
+    etmapg_common::process::single_threaded_tensor_ops();
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(err) => {

@@ -22,7 +22,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 /// What a caller wants to see while training runs.
 pub trait Progress {
-    fn update(&mut self, row: &proto::MetricsRow, total_env_steps: u64);
+    fn update(&mut self, row: &proto::MetricsRow);
     fn finish(&mut self);
 }
 
@@ -44,7 +44,7 @@ impl ProgressBarReport {
 }
 
 impl Progress for ProgressBarReport {
-    fn update(&mut self, row: &proto::MetricsRow, _total: u64) {
+    fn update(&mut self, row: &proto::MetricsRow) {
         self.0.set_position(row.env_steps);
         self.0.set_message(format!(
             "return {:.3}  trigger rate {:.3}  {:.0} steps/s",
@@ -61,7 +61,7 @@ impl Progress for ProgressBarReport {
 pub struct Quiet;
 
 impl Progress for Quiet {
-    fn update(&mut self, _row: &proto::MetricsRow, _total: u64) {}
+    fn update(&mut self, _row: &proto::MetricsRow) {}
     fn finish(&mut self) {}
 }
 
@@ -130,7 +130,7 @@ async fn embedded(
     let mut last = None;
     while let Some(event) = events.message().await? {
         match event.event {
-            Some(Event::Metrics(row)) => progress.update(&row, 0),
+            Some(Event::Metrics(row)) => progress.update(&row),
             Some(Event::Experiment(experiment)) => last = Some(experiment),
             None => {}
         }

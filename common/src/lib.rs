@@ -11,6 +11,7 @@ pub mod error;
 pub mod model;
 pub mod plot;
 pub mod policy;
+pub mod process;
 pub mod replay;
 pub mod rng;
 pub mod trajectory;

@@ -57,3 +57,22 @@ impl ActResponse {
 pub trait PolicyClient {
     fn act(&mut self, request: &ActRequest) -> anyhow::Result<ActResponse>;
 }
+
+/// Answers every agent with the same action and log-probability: rollouts of the right shape
+/// for tests and benchmarks, without a model.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ConstantPolicy {
+    pub action: u32,
+    pub logp: f32,
+    pub policy_version: u64,
+}
+
+impl PolicyClient for ConstantPolicy {
+    fn act(&mut self, request: &ActRequest) -> anyhow::Result<ActResponse> {
+        Ok(ActResponse {
+            actions: vec![self.action; request.len()],
+            logps: vec![self.logp; request.len()],
+            policy_version: self.policy_version,
+        })
+    }
+}

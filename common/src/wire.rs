@@ -306,26 +306,22 @@ pub fn act_response_from_wire(response: proto::ActResponse) -> ActResponse {
 mod tests {
     use super::*;
     use crate::config::ExperimentConfig;
-    use crate::policy::PolicyClient;
+    use crate::policy::ConstantPolicy;
     use crate::worker::RolloutWorker;
-
-    /// A policy that answers action 1 with log-probability -0.5 (enough to record a rollout).
-    struct Fixed;
-
-    impl PolicyClient for Fixed {
-        fn act(&mut self, request: &ActRequest) -> anyhow::Result<ActResponse> {
-            Ok(ActResponse {
-                actions: vec![1; request.len()],
-                logps: vec![-0.5; request.len()],
-                policy_version: 7,
-            })
-        }
-    }
 
     fn rollout(config: &str, steps: usize) -> Rollout {
         let config = ExperimentConfig::load(config, &[]).expect("config");
         let mut worker = RolloutWorker::new(&config, 3, 5).expect("worker");
-        worker.collect(steps, &mut Fixed).expect("rollout")
+        worker
+            .collect(
+                steps,
+                &mut ConstantPolicy {
+                    action: 1,
+                    logp: -0.5,
+                    policy_version: 7,
+                },
+            )
+            .expect("rollout")
     }
 
     #[test]

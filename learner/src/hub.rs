@@ -9,7 +9,7 @@
 //! concurrent writers.
 
 use std::collections::{BTreeMap, HashMap};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
@@ -770,11 +770,4 @@ impl ActiveRun {
             .unwrap_or_else(|p| p.into_inner())
             .end_session(id);
     }
-}
-
-/// Directory helpers for tests and tools: the run directories of an experiment.
-pub fn run_dir(data: &Path, id: &str, seed: u64) -> PathBuf {
-    data.join("experiments")
-        .join(id)
-        .join(format!("seed{seed}"))
 }

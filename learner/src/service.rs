@@ -276,12 +276,7 @@ impl ActorService for Actors {
                 active = Some(run);
             }
             let run = active.as_ref().expect("set above");
-            if part.session_id != assembler.session_id() && assembler.started() {
-                count(run, |c| c.rollouts_rejected += 1);
-                return Err(Status::invalid_argument(
-                    "session_id changes within an upload",
-                ));
-            }
+            // The assembler refuses a part of another session or rollout, too.
             if let Err(why) = assembler.push(part) {
                 count(run, |c| c.rollouts_rejected += 1);
                 return Err(Status::invalid_argument(why));

@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 use etmapg::train::{Quiet, train};
 use etmapg_actor::{Actor, ActorControl, ActorOptions, ActorStats};
 use etmapg_common::config::ExperimentConfig;
-use etmapg_common::policy::{ActRequest, ActResponse, PolicyClient};
+use etmapg_common::policy::ConstantPolicy;
 use etmapg_common::proto::{
     self, actor_service_client::ActorServiceClient,
     experiment_service_client::ExperimentServiceClient, policy_service_client::PolicyServiceClient,
@@ -319,19 +319,6 @@ fn metrics_column(dir: &Path, name: &str) -> Vec<f64> {
         .collect()
 }
 
-/// Answers every Act with action 0 (for building rollouts by hand).
-struct Zero;
-
-impl PolicyClient for Zero {
-    fn act(&mut self, request: &ActRequest) -> anyhow::Result<ActResponse> {
-        Ok(ActResponse {
-            actions: vec![0; request.len()],
-            logps: vec![-1.0; request.len()],
-            policy_version: 0,
-        })
-    }
-}
-
 type Authed =
     tonic::service::interceptor::InterceptedService<tonic::transport::Channel, ClientAuth>;
 
@@ -358,7 +345,14 @@ fn rollout_for(assignment: &proto::Assignment) -> etmapg_common::trajectory::Rol
     let config = ExperimentConfig::load(&assignment.config_toml, &[]).expect("config");
     let mut worker = RolloutWorker::new(&config, assignment.num_envs as usize, 1).expect("worker");
     worker
-        .collect(assignment.rollout_len as usize, &mut Zero)
+        .collect(
+            assignment.rollout_len as usize,
+            &mut ConstantPolicy {
+                action: 0,
+                logp: -1.0,
+                policy_version: 0,
+            },
+        )
         .expect("rollout")
 }
 

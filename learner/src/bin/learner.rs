@@ -38,17 +38,8 @@ struct Args {
 
 fn main() -> ExitCode {
     let args = Args::parse();
-    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
-        // One thread per tensor operation (docs/BENCHMARKS.md); no other thread exists yet.
-        unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
-    }
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
-        )
-        .with_writer(std::io::stderr)
-        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-        .init();
+    etmapg_common::process::single_threaded_tensor_ops();
+    etmapg_common::process::init_logging();
     let runtime = match tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()

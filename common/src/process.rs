@@ -1,0 +1,22 @@
+//! What every etmapg binary does first.
+
+/// Keeps candle to one thread per tensor operation unless `RAYON_NUM_THREADS` says otherwise:
+/// its per-operation fan-out costs more than it saves on this project's small tensors
+/// (docs/BENCHMARKS.md). Call it first thing in `main`, before any other thread exists.
+pub fn single_threaded_tensor_ops() {
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        // Sound: no other thread exists yet to read the environment concurrently.
+        unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
+    }
+}
+
+/// Logs to standard error at `RUST_LOG` (default `info`), in colour only on a terminal.
+pub fn init_logging() {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .init();
+}
