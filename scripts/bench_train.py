@@ -3,8 +3,10 @@
 Both train IPPO (time-triggered) on simple_spread (N = 3) with JaxMARL's MPE configuration
 (16 envs x 128 steps, 4 epochs, 4 minibatches, 64 hidden units, tanh, lr 2.5e-4 annealed) for the
 same number of environment steps, one after the other on the same machine; wall time includes
-start-up and, for JaxMARL, compilation. Prints a Markdown table with the ratio for
-docs/BENCHMARKS.md; every number in it is one the two commands printed.
+start-up and, for JaxMARL, compilation. etmapg runs twice, with `train.update_threads` 1 (one
+thread computes the gradients) and 2 (each minibatch's gradient split over both cores). Prints a
+Markdown table with the ratios for docs/BENCHMARKS.md; every number in it is one the commands
+printed.
 
 Prerequisites:  cargo build --release -p etmapg;
                 python3 -m venv /opt/jaxmarl-venv && /opt/jaxmarl-venv/bin/pip install jaxmarl
@@ -35,21 +37,27 @@ def main():
     parser.add_argument("--env-steps", type=int, default=10_000_000)
     args = parser.parse_args()
     steps = str(args.env_steps)
-    with tempfile.TemporaryDirectory() as out:
-        ours, ours_wall = last_json_line(["target/release/etmapg", "train", "configs/simple_spread/ippo.toml",
-                                          "--set", f"train.total_env_steps={steps}", "--set", "train.eval_episodes=1",
-                                          "--out", f"{out}/run"])
+    ours = []
+    for threads in (1, 2):
+        with tempfile.TemporaryDirectory() as out:
+            ours.append((threads,) + last_json_line([
+                "target/release/etmapg", "train", "configs/simple_spread/ippo.toml",
+                "--set", f"train.total_env_steps={steps}", "--set", "train.eval_episodes=1",
+                "--set", f"train.update_threads={threads}", "--out", f"{out}/run"]))
     peer, peer_wall = last_json_line([JAX_PYTHON, "scripts/bench_jaxmarl_ippo.py", "--total-env-steps", steps])
-    ours_rate = ours["env_steps"] / ours_wall
     peer_rate = peer["env_steps"] / peer_wall
     print(describe())
     print(f"Command: `python3 scripts/bench_train.py --env-steps {args.env_steps}`")
     print()
-    print("| implementation | env steps | wall s (whole process) | env steps/s | ratio to JaxMARL |")
-    print("|---|---|---|---|---|")
-    print(f"| etmapg train (embedded, 1 thread) | {ours['env_steps']:,} | {ours_wall:.1f} | {ours_rate:,.0f} | {ours_rate / peer_rate:.2f}x |")
-    print(f"| JaxMARL IPPO FF (jax {peer.get('jax_version')}, both cores) | {peer['env_steps']:,} | {peer_wall:.1f} | {peer_rate:,.0f} | 1.00x |")
-
+    print("| implementation | env steps | wall s (whole process) | env steps/s | eval return | ratio to JaxMARL |")
+    print("|---|---|---|---|---|---|")
+    for threads, summary, wall in ours:
+        rate = summary["env_steps"] / wall
+        label = "1 thread" if threads == 1 else f"update_threads = {threads}"
+        print(f"| etmapg train (embedded, {label}) | {summary['env_steps']:,} | {wall:.1f} | {rate:,.0f} "
+              f"| {summary['eval_return_mean']:.2f} (1 episode) | {rate / peer_rate:.2f}x |")
+    print(f"| JaxMARL IPPO FF (jax {peer.get('jax_version')}, both cores) | {peer['env_steps']:,} | {peer_wall:.1f} "
+          f"| {peer_rate:,.0f} | | 1.00x |")
 
 if __name__ == "__main__":
     main()

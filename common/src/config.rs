@@ -199,6 +199,10 @@ pub struct TrainConfig {
     /// counted. Within it, PPO's ratio against the recorded behaviour log-probabilities
     /// corrects for the lag. A single synchronous actor always has lag 0.
     pub max_policy_lag: u64,
+    /// Threads that compute each minibatch's gradient, each on an equal share of its
+    /// environment steps, summed in a fixed order. The result depends on this number (float
+    /// summation order), never on the machine; 1 reproduces the single-threaded update exactly.
+    pub update_threads: usize,
 }
 
 impl Default for TrainConfig {
@@ -214,6 +218,7 @@ impl Default for TrainConfig {
             eval_episodes: 100,
             checkpoint_every: 50,
             max_policy_lag: 1,
+            update_threads: 1,
         }
     }
 }
@@ -376,6 +381,16 @@ impl ExperimentConfig {
             ));
         }
         in_range("train.lr", r.lr.unwrap_or(1e-3), 0.0, 1.0, false)?;
+        let minibatch_steps = batch / minibatches;
+        if r.update_threads == 0 || r.update_threads > 64 || r.update_threads > minibatch_steps {
+            return Err(FieldError::new(
+                "train.update_threads",
+                format!(
+                    "must be 1 to 64 and at most a minibatch's env steps ({minibatch_steps}), got {}",
+                    r.update_threads
+                ),
+            ));
+        }
         let total = r.total_env_steps.unwrap_or(0);
         if total < batch as u64 {
             return Err(FieldError::new(
@@ -528,6 +543,17 @@ mod tests {
             (
                 format!("{base}[algo]\nname = \"ia2c\"\n[train]\nepochs = 4\n"),
                 "train.epochs",
+            ),
+            (
+                format!("{base}[train]\nupdate_threads = 0\n"),
+                "train.update_threads",
+            ),
+            // A minibatch of 4 x 2 / 4 = 2 env steps cannot be split over 3 threads.
+            (
+                format!(
+                    "{base}[train]\nnum_envs = 4\nrollout_len = 2\ntotal_env_steps = 8\nupdate_threads = 3\n"
+                ),
+                "train.update_threads",
             ),
             ("[env]\nname = \"nope\"\n".to_string(), "env.name"),
             (format!("{base}local_ratio = 2.0\n"), "env.local_ratio"),

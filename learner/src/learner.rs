@@ -162,6 +162,7 @@ impl Learner {
                     epochs: self.config.train.epochs.unwrap_or(4),
                     minibatches: self.config.train.minibatches.unwrap_or(4),
                     lr,
+                    threads: self.config.train.update_threads,
                 };
                 ppo::update(
                     &self.model,

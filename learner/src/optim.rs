@@ -41,18 +41,22 @@ impl Adam {
         lr: f64,
         max_grad_norm: f64,
     ) -> candle::Result<f64> {
-        let mut flat: Vec<Option<Vec<f32>>> = Vec::with_capacity(vars.len());
-        let mut sum_sq = 0f64;
-        for var in vars {
-            let grad = match grads.get(var.as_tensor()) {
-                Some(g) => Some(g.flatten_all()?.to_vec1::<f32>()?),
-                None => None,
-            };
-            if let Some(g) = &grad {
-                sum_sq += g.iter().map(|&x| f64::from(x) * f64::from(x)).sum::<f64>();
-            }
-            flat.push(grad);
-        }
+        self.step_flat(vars, flat_gradients(vars, grads)?, lr, max_grad_norm)
+    }
+
+    /// [`Adam::step`] with the gradients already flat, one entry per variable.
+    pub fn step_flat(
+        &mut self,
+        vars: &[Var],
+        flat: Vec<Option<Vec<f32>>>,
+        lr: f64,
+        max_grad_norm: f64,
+    ) -> candle::Result<f64> {
+        let sum_sq: f64 = flat
+            .iter()
+            .flatten()
+            .map(|g| g.iter().map(|&x| f64::from(x) * f64::from(x)).sum::<f64>())
+            .sum();
         let norm = sum_sq.sqrt();
         let scale = if norm > max_grad_norm {
             max_grad_norm / (norm + 1e-6)
@@ -80,6 +84,18 @@ impl Adam {
         }
         Ok(norm)
     }
+}
+
+/// The gradient of each variable of `vars` as a flat vector (`None` where it has none).
+pub fn flat_gradients(vars: &[Var], grads: &GradStore) -> candle::Result<Vec<Option<Vec<f32>>>> {
+    vars.iter()
+        .map(|var| {
+            grads
+                .get(var.as_tensor())
+                .map(|g| g.flatten_all()?.to_vec1::<f32>())
+                .transpose()
+        })
+        .collect()
 }
 
 #[cfg(test)]

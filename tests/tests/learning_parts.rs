@@ -7,8 +7,9 @@ use etmapg_common::config::ExperimentConfig;
 use etmapg_common::model::TRIGGER_PATH;
 use etmapg_common::trajectory::Rollout;
 use etmapg_common::worker::RolloutWorker;
-use etmapg_learner::algo::ppo::{Targets, minibatch_loss};
+use etmapg_learner::algo::ppo::{Targets, minibatch_gradient, minibatch_loss};
 use etmapg_learner::algo::{Batch, a2c, policy_terms};
+use etmapg_learner::optim::flat_gradients;
 use etmapg_learner::policy_server::LocalPolicy;
 use etmapg_learner::{Learner, PolicyServer};
 
@@ -191,6 +192,85 @@ fn every_trainable_parameter_receives_a_finite_nonzero_gradient() {
             assert!(
                 values.iter().any(|&g| g != 0.0),
                 "{env}/{mode}/{algo}: zero gradient for {name}"
+            );
+        }
+    }
+}
+
+#[test]
+fn a_minibatch_gradient_split_over_threads_adds_up_to_the_whole() {
+    for (mode, algo) in [("attention", "mappo"), ("learned", "ippo")] {
+        let config = config("simple_spread", mode, algo);
+        let (learner, rollout) = rollout_of(&config);
+        let batch = batch_of(&config, &learner, &rollout);
+        let n = batch.samples();
+        let advantages: Vec<f32> = (0..n).map(|i| ((i * 7) % 11) as f32 - 5.0).collect();
+        let returns: Vec<f32> = (0..n).map(|i| (i % 5) as f32 * 0.3).collect();
+        let old_values: Vec<f32> = (0..n).map(|i| (i % 3) as f32 * 0.1).collect();
+        let targets = Targets {
+            advantages: &advantages,
+            returns: &returns,
+            old_values: &old_values,
+        };
+        let vars: Vec<_> = learner
+            .model()
+            .named_vars()
+            .into_iter()
+            .map(|(_, v)| v)
+            .collect();
+        // A shuffled minibatch of a third of the environment steps.
+        let groups: Vec<u32> = (0..batch.groups as u32).rev().step_by(3).collect();
+        let whole =
+            minibatch_loss(learner.model(), &batch, &targets, &config.algo, &groups).expect("loss");
+        let expected =
+            flat_gradients(&vars, &whole.total.backward().expect("backward")).expect("gradients");
+        let expected_stats = whole.stats(config.algo.clip_coef, 0.0).expect("stats");
+        let gradient = |threads| {
+            minibatch_gradient(
+                learner.model(),
+                &vars,
+                &batch,
+                &targets,
+                &config.algo,
+                &groups,
+                threads,
+            )
+            .expect("gradient")
+        };
+        // One thread is the plain loss's gradient, bit for bit.
+        let (one, one_stats) = gradient(1);
+        assert_eq!(one, expected, "{mode}/{algo}");
+        assert_eq!(one_stats, expected_stats, "{mode}/{algo}");
+        // Three shards add up to it to float rounding, and the same three again give the same bits.
+        let (three, three_stats) = gradient(3);
+        assert_eq!(
+            gradient(3).0,
+            three,
+            "{mode}/{algo}: shards are deterministic"
+        );
+        let mut worst = 0f32;
+        for (a, b) in three.iter().zip(&expected) {
+            let (a, b) = (a.as_ref().expect("gradient"), b.as_ref().expect("gradient"));
+            let scale = b.iter().fold(1e-3f32, |m, x| m.max(x.abs()));
+            for (x, y) in a.iter().zip(b) {
+                worst = worst.max((x - y).abs() / scale);
+            }
+        }
+        assert!(
+            worst < 1e-4,
+            "{mode}/{algo}: shards differ by {worst} of the scale"
+        );
+        for (got, want) in [
+            (three_stats.policy_loss, expected_stats.policy_loss),
+            (three_stats.value_loss, expected_stats.value_loss),
+            (three_stats.action_entropy, expected_stats.action_entropy),
+            (three_stats.trigger_entropy, expected_stats.trigger_entropy),
+            (three_stats.approx_kl, expected_stats.approx_kl),
+            (three_stats.clipfrac, expected_stats.clipfrac),
+        ] {
+            assert!(
+                (got - want).abs() <= 1e-5 * want.abs().max(1.0),
+                "{got} vs {want}"
             );
         }
     }

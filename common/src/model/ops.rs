@@ -1,37 +1,41 @@
 //! Two fused CPU operations for candle that the small networks here spend most of their time in
 //! (`docs/BENCHMARKS.md`), each with a backward pass:
 //!
-//! - `tanh`: candle's own calls the C library's scalar `tanhf` element by element; this one
-//!   evaluates `tanh` in float64 from a polynomial `exp` without branches, vectorised with AVX2
-//!   where the processor has it, and rounds once to float32, so it is as accurate as `tanhf` and
-//!   several times faster. Its backward pass `grad * (1 - tanh^2)` is one fused loop.
+//! - `tanh`: candle's own calls the C library's scalar `tanhf` element by element; this one is
+//!   float32 arithmetic without branches (a polynomial near 0, a polynomial `exp` elsewhere), so
+//!   that the loop over a slice vectorises eight lanes wide with AVX2 where the processor has it.
+//!   It is within 3 ulps of the exactly rounded `tanh`. Its backward pass `grad * (1 - tanh^2)` is
+//!   one fused loop.
 //! - `add_bias`: `x + bias` over rows, whose backward sums the gradient over rows in one
 //!   contiguous pass (candle's broadcast backward reduces through strides).
 
+use std::mem::MaybeUninit;
+
 use candle::{CpuStorage, CustomOp1, CustomOp2, Layout, Shape, Tensor};
 
-/// `exp(-y)` for `y` in [0, 40], with a relative error below 1e-14: `y = n ln 2 - r`,
-/// `|r| <= ln 2 / 2`, `exp(-y) = 2^-n exp(r)` with a degree-12 Taylor polynomial for `exp(r)`.
+/// `exp(-y)` for `y` in [0.8, 18], with a relative error below 2e-7: `y = n ln 2 - r`,
+/// `|r| <= ln 2 / 2`, `exp(-y) = 2^-n exp(r)` with a degree-7 Taylor polynomial for `exp(r)`.
 #[inline(always)]
-fn exp_neg(y: f64) -> f64 {
+fn exp_neg(y: f32) -> f32 {
     // ln 2 split into a head with trailing zero bits (so `n * LN2_HI` is exact) and a tail.
-    const LN2_HI: f64 = f64::from_bits(0x3fe6_2e42_fee0_0000);
-    const LN2_LO: f64 = f64::from_bits(0x3dea_39ef_3579_3c76);
-    // Round to nearest by adding and subtracting 1.5 * 2^52 (exact for |v| < 2^51), which
-    // needs no library call and vectorises.
-    const ROUNDER: f64 = 6_755_399_441_055_744.0;
-    let n = (y * std::f64::consts::LOG2_E + ROUNDER) - ROUNDER;
+    const LN2_HI: f32 = f32::from_bits(0x3f31_7200);
+    const LN2_LO: f32 = f32::from_bits(0x35bf_be8e);
+    // Adding 1.5 * 2^23 rounds to an integer (exact for |v| < 2^22), which then sits in the low
+    // bits of the sum: no library call and no float-to-integer conversion, so it vectorises.
+    const ROUNDER: f32 = 12_582_912.0;
+    let t = y * std::f32::consts::LOG2_E + ROUNDER;
+    let n_int = t.to_bits().wrapping_sub(ROUNDER.to_bits());
+    let n = t - ROUNDER;
     let r = (n * LN2_HI - y) + n * LN2_LO;
-    let mut p = 1.0 / 479_001_600.0; // 1/12!
-    for k in (1..12).rev() {
+    let mut p = 1.0 / 5_040.0; // 1/7!
+    for k in (0..7).rev() {
         p = p * r + INVERSE_FACTORIALS[k];
     }
-    let p = p * r + 1.0;
-    p * f64::from_bits(((1023 - n as i64) as u64) << 52)
+    p * f32::from_bits((127 - n_int) << 23)
 }
 
-/// 1/k! for k = 0..12.
-const INVERSE_FACTORIALS: [f64; 12] = [
+/// 1/k! for k = 0..7.
+const INVERSE_FACTORIALS: [f32; 7] = [
     1.0,
     1.0,
     1.0 / 2.0,
@@ -39,57 +43,66 @@ const INVERSE_FACTORIALS: [f64; 12] = [
     1.0 / 24.0,
     1.0 / 120.0,
     1.0 / 720.0,
-    1.0 / 5_040.0,
-    1.0 / 40_320.0,
-    1.0 / 362_880.0,
-    1.0 / 3_628_800.0,
-    1.0 / 39_916_800.0,
 ];
 
-/// `tanh(x)`: near 0 its odd Taylor series to x^11 (no cancellation), elsewhere
-/// `(1 - e) / (1 + e)` with `e = exp(-2|x|)`; both are computed and one is selected, so the loop
-/// over a slice has no branches.
+/// `tanh(x)`: below 0.4 its odd Taylor series to x^13 (no cancellation), elsewhere
+/// `(1 - e) / (1 + e)` with `e = exp(-2|x|)`, |x| clamped to 9 (where `tanh` rounds to 1); both
+/// are computed and one is selected, so the loop over a slice has no branches.
 #[inline(always)]
 pub fn tanh(x: f32) -> f32 {
-    let x = f64::from(x);
-    let a = x.abs().min(20.0);
+    let a = x.abs().min(9.0);
     let e = exp_neg(2.0 * a);
     let far = (1.0 - e) / (1.0 + e);
     let s = a * a;
-    let near = a
-        * (1.0
-            + s * (-1.0 / 3.0
-                + s * (2.0 / 15.0
-                    + s * (-17.0 / 315.0 + s * (62.0 / 2_835.0 + s * (-1_382.0 / 155_925.0))))));
-    let magnitude = if a < 0.1 { near } else { far };
-    // `min` above turned a NaN into 20; a NaN must come out as NaN.
+    let mut q = 21_844.0 / 6_081_075.0;
+    for c in [
+        -1_382.0 / 155_925.0,
+        62.0 / 2_835.0,
+        -17.0 / 315.0,
+        2.0 / 15.0,
+        -1.0 / 3.0,
+    ] {
+        q = q * s + c;
+    }
+    let near = a + a * s * q;
+    let magnitude = if a < 0.4 { near } else { far };
+    // `min` above turned a NaN into 9; a NaN must come out as NaN.
     let magnitude = if x.is_nan() { x } else { magnitude };
-    (magnitude.copysign(x)) as f32
+    magnitude.copysign(x)
 }
 
-/// `output[i] = tanh(input[i])`, with AVX2 and FMA where the processor has them.
-pub fn tanh_slice(input: &[f32], output: &mut [f32]) {
+/// `tanh` of every element, with AVX2 where the processor has it.
+pub fn tanh_vec(input: &[f32]) -> Vec<f32> {
+    let mut output = Vec::with_capacity(input.len());
+    let spare = &mut output.spare_capacity_mut()[..input.len()];
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
-        // SAFETY: the features the function is compiled for were just detected.
-        unsafe { tanh_slice_avx2(input, output) };
-        return;
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the feature the function is compiled for was just detected.
+        unsafe { tanh_into_avx2(input, spare) };
+    } else {
+        tanh_into(input, spare);
     }
-    tanh_slice_portable(input, output);
+    #[cfg(not(target_arch = "x86_64"))]
+    tanh_into(input, spare);
+    // SAFETY: `tanh_into` wrote each of the first `input.len()` elements.
+    unsafe { output.set_len(input.len()) };
+    output
 }
 
+/// A plain loop over slices (no iterator adaptor left out of line), so that the compiler
+/// vectorises it in the caller's target features.
 #[inline(always)]
-fn tanh_slice_portable(input: &[f32], output: &mut [f32]) {
+fn tanh_into(input: &[f32], output: &mut [MaybeUninit<f32>]) {
     for (out, &x) in output.iter_mut().zip(input) {
-        *out = tanh(x);
+        out.write(tanh(x));
     }
 }
 
-/// The same loop compiled for AVX2 and FMA, so that it vectorises four lanes wide.
+/// The same loop compiled for AVX2, so that it runs eight lanes wide.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn tanh_slice_avx2(input: &[f32], output: &mut [f32]) {
-    tanh_slice_portable(input, output);
+#[target_feature(enable = "avx2")]
+unsafe fn tanh_into_avx2(input: &[f32], output: &mut [MaybeUninit<f32>]) {
+    tanh_into(input, output);
 }
 
 struct Tanh;
@@ -105,9 +118,7 @@ impl CustomOp1 for Tanh {
         layout: &Layout,
     ) -> candle::Result<(CpuStorage, Shape)> {
         let data = f32_contiguous(storage, layout)?;
-        let mut values = vec![0f32; data.len()];
-        tanh_slice(data, &mut values);
-        Ok((CpuStorage::F32(values), layout.shape().clone()))
+        Ok((CpuStorage::F32(tanh_vec(data)), layout.shape().clone()))
     }
 
     fn bwd(
@@ -242,37 +253,52 @@ mod tests {
     use super::*;
     use candle::{Device, Var};
 
+    /// The distance from `got` to `exact` in units of the float32 spacing at `exact`.
+    fn ulps(got: f32, exact: f64) -> f64 {
+        let rounded = (exact as f32).abs().max(f32::MIN_POSITIVE);
+        let spacing = f64::from(f32::from_bits(rounded.to_bits() + 1) - rounded);
+        (f64::from(got) - exact).abs() / spacing
+    }
+
     #[test]
-    fn agrees_with_the_float64_tanh_to_float32_rounding() {
-        let mut worst = 0f64;
+    fn is_within_three_ulps_of_the_exact_tanh() {
+        let mut worst = (0f64, 0f32);
         let mut x = -25.0f64;
         while x <= 25.0 {
-            let reference = x.tanh();
-            let got = f64::from(tanh(x as f32));
-            let exact = (x as f32 as f64).tanh();
-            // Half an ulp of float32 plus the float64 evaluation's own error.
-            let tolerance = (reference.abs() * f64::from(f32::EPSILON) * 0.5).max(1e-45) * 1.001;
-            worst = worst.max((got - exact).abs() / tolerance);
-            x += 0.000_97;
+            let x32 = x as f32;
+            let error = ulps(tanh(x32), f64::from(x32).tanh());
+            if error > worst.0 {
+                worst = (error, x32);
+            }
+            x += 0.000_097;
         }
-        assert!(worst <= 1.0, "worst error {worst} half-ulps");
-        for x in [
-            0.0f32,
-            -0.0,
-            1e-30,
-            -1e-8,
-            0.099_999,
-            0.1,
-            0.100_001,
-            9.0,
-            30.0,
-            f32::MAX,
-        ] {
-            let exact = f64::from(x).tanh() as f32;
-            assert_eq!(tanh(x), exact, "{x}");
+        assert!(
+            worst.0 <= 3.0,
+            "worst error {} ulps at {}",
+            worst.0,
+            worst.1
+        );
+        // Exact where the value is representable or rounds away from the polynomial's error.
+        for x in [0.0f32, 1e-30, -1e-8, 30.0, f32::MAX] {
+            assert_eq!(tanh(x), f64::from(x).tanh() as f32, "{x}");
         }
+        assert!(tanh(-0.0).is_sign_negative());
         assert!(tanh(f32::NAN).is_nan());
         assert_eq!(tanh(f32::NEG_INFINITY), -1.0);
+        assert_eq!(tanh(f32::INFINITY), 1.0);
+    }
+
+    #[test]
+    fn the_vectorised_loop_agrees_with_the_scalar_function_bit_for_bit() {
+        // Odd lengths leave a remainder after the eight-wide loop; both branches are covered.
+        let input: Vec<f32> = (0..1_003)
+            .map(|i| (i as f32 * 0.618_034).sin() * 6.0)
+            .collect();
+        let got = tanh_vec(&input);
+        assert_eq!(got.len(), input.len());
+        for (x, y) in input.iter().zip(&got) {
+            assert_eq!(y.to_bits(), tanh(*x).to_bits(), "{x}");
+        }
     }
 
     #[test]

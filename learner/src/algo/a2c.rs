@@ -6,7 +6,7 @@ use candle::{Device, Tensor, Var};
 use etmapg_common::config::AlgoConfig;
 use etmapg_common::model::PolicyModel;
 
-use super::ppo::{Loss, Targets, value_loss};
+use super::ppo::{Loss, LossWeights, Targets, value_loss};
 use super::{Batch, LossStats, masked_mean, normalize_masked, policy_terms};
 use crate::optim::Adam;
 
@@ -43,7 +43,15 @@ pub fn loss(
     let policy = policy_gradient_loss(&terms.logp, &advantages, &masks.policy)?;
     let value = value_loss(&terms.values, &returns, None)?;
     let log_ratio = (&terms.logp - &old_logp)?.detach();
-    Loss::assemble(config, &terms, masks, policy, value, log_ratio)
+    Loss::assemble(
+        config,
+        &terms,
+        masks,
+        policy,
+        value,
+        log_ratio,
+        LossWeights::ONE,
+    )
 }
 
 /// One A2C step on the whole batch.

@@ -4,13 +4,15 @@
 //! gradient-norm clipping, `epochs` passes over shuffled minibatches of environment steps.
 //! IPPO and MAPPO differ only in the critic's input, which the batch already holds.
 
+use std::ops::Range;
+
 use candle::{Device, Tensor, Var};
 use etmapg_common::config::AlgoConfig;
 use etmapg_common::model::PolicyModel;
 use etmapg_common::rng::Rng;
 
 use super::{Batch, LossStats, PolicyTerms, RowMasks, masked_mean, normalize_masked, policy_terms};
-use crate::optim::Adam;
+use crate::optim::{Adam, flat_gradients};
 
 /// Per-sample targets of an update.
 pub struct Targets<'a> {
@@ -27,9 +29,11 @@ pub struct PpoStep<'a> {
     pub epochs: usize,
     pub minibatches: usize,
     pub lr: f64,
+    /// Threads per minibatch gradient (`train.update_threads`).
+    pub threads: usize,
 }
 
-/// The loss of one minibatch and its parts.
+/// The loss of one minibatch (or of a shard of it) and its parts.
 pub struct Loss {
     /// What is differentiated: policy + vf_coef * value - entropy bonuses.
     pub total: Tensor,
@@ -41,6 +45,39 @@ pub struct Loss {
     pub log_ratio: Tensor,
     /// Which samples enter the policy loss.
     pub policy_mask: Vec<f32>,
+}
+
+/// What a shard's loss terms are multiplied by so that the shards' terms add up to the
+/// minibatch's: each term is a mean over the shard's counted samples, times the shard's share of
+/// the minibatch's count. With one shard every weight is 1 (0 for a term that counts nothing).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LossWeights {
+    pub policy: f64,
+    pub value: f64,
+    pub action_entropy: f64,
+    pub trigger_entropy: f64,
+}
+
+impl LossWeights {
+    pub const ONE: Self = Self {
+        policy: 1.0,
+        value: 1.0,
+        action_entropy: 1.0,
+        trigger_entropy: 1.0,
+    };
+
+    /// The weights of a shard with masks `shard` in a minibatch with masks `whole`.
+    fn of(shard: &RowMasks, whole: &RowMasks) -> Self {
+        let share = |part: &[f32], all: &[f32]| {
+            f64::from(part.iter().sum::<f32>()) / f64::from(all.iter().sum::<f32>().max(1.0))
+        };
+        Self {
+            policy: share(&shard.policy, &whole.policy),
+            value: shard.policy.len() as f64 / whole.policy.len().max(1) as f64,
+            action_entropy: share(&shard.action, &whole.action),
+            trigger_entropy: share(&shard.trigger, &whole.trigger),
+        }
+    }
 }
 
 /// `mean over mask of -min(r A, clip(r, 1 - c, 1 + c) A)` with `r = exp(logp - old_logp)`.
@@ -91,10 +128,17 @@ pub fn update(
     for _ in 0..step.epochs {
         rng.shuffle(&mut order);
         for groups in order.chunks(per_minibatch) {
-            let loss = minibatch_loss(model, batch, targets, step.config, groups)?;
-            let grads = loss.total.backward()?;
-            let grad_norm = adam.step(vars, &grads, step.lr, step.config.max_grad_norm)?;
-            total.accumulate(&loss.stats(step.config.clip_coef, grad_norm)?);
+            let (grads, mut stats) = minibatch_gradient(
+                model,
+                vars,
+                batch,
+                targets,
+                step.config,
+                groups,
+                step.threads,
+            )?;
+            stats.grad_norm = adam.step_flat(vars, grads, step.lr, step.config.max_grad_norm)?;
+            total.accumulate(&stats);
             count += 1;
         }
     }
@@ -109,40 +153,210 @@ pub fn minibatch_loss(
     cfg: &AlgoConfig,
     groups: &[u32],
 ) -> candle::Result<Loss> {
-    let device = &Device::Cpu;
-    let rows = batch.rows_of(groups);
-    let take = |values: &[f32]| -> Vec<f32> { rows.iter().map(|&r| values[r as usize]).collect() };
-    let masks = batch.masks.rows(&rows);
-    let mut advantages = take(targets.advantages);
-    if cfg.norm_adv {
-        normalize_masked(&mut advantages, &masks.policy);
-    }
-    let n = rows.len();
-    let advantages = Tensor::from_vec(advantages, n, device)?;
-    let old_logp = Tensor::from_vec(take(&batch.old_logp), n, device)?;
-    let returns = Tensor::from_vec(take(targets.returns), n, device)?;
-    let old_values = Tensor::from_vec(take(targets.old_values), n, device)?;
+    Minibatch::new(batch, targets, cfg, groups).shard_loss(model, cfg, 0..groups.len())
+}
 
-    let terms = policy_terms(model, batch, groups, &rows)?;
-    let policy = clipped_surrogate(
-        &terms.logp,
-        &old_logp,
-        &advantages,
-        &masks.policy,
-        cfg.clip_coef,
-    )?;
-    let value = value_loss(
-        &terms.values,
-        &returns,
-        cfg.clip_vloss.then_some((&old_values, cfg.clip_coef)),
-    )?;
-    let log_ratio = (&terms.logp - &old_logp)?;
-    Loss::assemble(cfg, &terms, masks, policy, value, log_ratio)
+/// The gradient of [`minibatch_loss`], flat per variable of `vars`, computed on `threads`
+/// threads, with the minibatch's loss statistics (the gradient norm left 0).
+#[allow(clippy::too_many_arguments)]
+pub fn minibatch_gradient(
+    model: &PolicyModel,
+    vars: &[Var],
+    batch: &Batch,
+    targets: &Targets<'_>,
+    cfg: &AlgoConfig,
+    groups: &[u32],
+    threads: usize,
+) -> candle::Result<(Vec<Option<Vec<f32>>>, LossStats)> {
+    Minibatch::new(batch, targets, cfg, groups).gradient(model, vars, cfg, threads)
+}
+
+/// A minibatch's samples and its normalised advantages, which its shards share.
+struct Minibatch<'a> {
+    batch: &'a Batch,
+    targets: &'a Targets<'a>,
+    groups: &'a [u32],
+    rows: Vec<u32>,
+    masks: RowMasks,
+    /// In row order, normalised over the whole minibatch.
+    advantages: Vec<f32>,
+}
+
+impl<'a> Minibatch<'a> {
+    fn new(
+        batch: &'a Batch,
+        targets: &'a Targets<'a>,
+        cfg: &AlgoConfig,
+        groups: &'a [u32],
+    ) -> Self {
+        let rows = batch.rows_of(groups);
+        let masks = batch.masks.rows(&rows);
+        let mut advantages: Vec<f32> = rows
+            .iter()
+            .map(|&r| targets.advantages[r as usize])
+            .collect();
+        if cfg.norm_adv {
+            normalize_masked(&mut advantages, &masks.policy);
+        }
+        Self {
+            batch,
+            targets,
+            groups,
+            rows,
+            masks,
+            advantages,
+        }
+    }
+
+    /// The loss of the environment steps `groups[shard]`, weighted as a part of the minibatch's.
+    fn shard_loss(
+        &self,
+        model: &PolicyModel,
+        cfg: &AlgoConfig,
+        shard: Range<usize>,
+    ) -> candle::Result<Loss> {
+        let device = &Device::Cpu;
+        let n_agents = self.batch.n_agents;
+        let span = shard.start * n_agents..shard.end * n_agents;
+        let rows = &self.rows[span.clone()];
+        let masks = RowMasks {
+            policy: self.masks.policy[span.clone()].to_vec(),
+            action: self.masks.action[span.clone()].to_vec(),
+            trigger: self.masks.trigger[span.clone()].to_vec(),
+        };
+        let weights = LossWeights::of(&masks, &self.masks);
+        let take =
+            |values: &[f32]| -> Vec<f32> { rows.iter().map(|&r| values[r as usize]).collect() };
+        let n = rows.len();
+        let advantages = Tensor::from_slice(&self.advantages[span], n, device)?;
+        let old_logp = Tensor::from_vec(take(&self.batch.old_logp), n, device)?;
+        let returns = Tensor::from_vec(take(self.targets.returns), n, device)?;
+        let old_values = Tensor::from_vec(take(self.targets.old_values), n, device)?;
+
+        let terms = policy_terms(model, self.batch, &self.groups[shard], rows)?;
+        let policy = clipped_surrogate(
+            &terms.logp,
+            &old_logp,
+            &advantages,
+            &masks.policy,
+            cfg.clip_coef,
+        )?;
+        let value = value_loss(
+            &terms.values,
+            &returns,
+            cfg.clip_vloss.then_some((&old_values, cfg.clip_coef)),
+        )?;
+        let log_ratio = (&terms.logp - &old_logp)?;
+        Loss::assemble(cfg, &terms, masks, policy, value, log_ratio, weights)
+    }
+
+    /// The minibatch's gradient, flat per variable of `vars`, and its loss statistics (all but
+    /// the gradient norm). With `threads` > 1 the environment steps are split into that many
+    /// contiguous shards, each differentiated on its own thread; their gradients and loss parts
+    /// are added in shard order.
+    fn gradient(
+        &self,
+        model: &PolicyModel,
+        vars: &[Var],
+        cfg: &AlgoConfig,
+        threads: usize,
+    ) -> candle::Result<(Vec<Option<Vec<f32>>>, LossStats)> {
+        let len = self.groups.len();
+        let shards = threads.clamp(1, len.max(1));
+        let run = |k: usize| -> candle::Result<ShardResult> {
+            let loss = self.shard_loss(model, cfg, k * len / shards..(k + 1) * len / shards)?;
+            let grads = flat_gradients(vars, &loss.total.backward()?)?;
+            Ok(ShardResult {
+                grads,
+                parts: loss.parts()?,
+                log_ratio: loss.log_ratio.to_vec1::<f32>()?,
+            })
+        };
+        let results: Vec<ShardResult> = if shards == 1 {
+            vec![run(0)?]
+        } else {
+            std::thread::scope(|scope| {
+                let others: Vec<_> = (1..shards).map(|k| scope.spawn(move || run(k))).collect();
+                let mut results = vec![run(0)];
+                results.extend(others.into_iter().map(|h| {
+                    h.join().unwrap_or_else(|_| {
+                        Err(candle::Error::Msg("a gradient thread panicked".into()))
+                    })
+                }));
+                results.into_iter().collect::<candle::Result<Vec<_>>>()
+            })?
+        };
+        let mut results = results.into_iter();
+        let first = results.next().expect("at least one shard");
+        let (mut grads, mut parts, mut log_ratio) = (first.grads, first.parts, first.log_ratio);
+        for shard in results {
+            for (sum, grad) in grads.iter_mut().zip(shard.grads) {
+                match (sum.as_mut(), grad) {
+                    (Some(sum), Some(grad)) => sum.iter_mut().zip(&grad).for_each(|(s, g)| *s += g),
+                    (None, Some(grad)) => *sum = Some(grad),
+                    (_, None) => {}
+                }
+            }
+            parts.add(&shard.parts);
+            log_ratio.extend(shard.log_ratio);
+        }
+        let (approx_kl, clipfrac) = ratio_stats(&log_ratio, &self.masks.policy, cfg.clip_coef);
+        Ok((
+            grads,
+            LossStats {
+                policy_loss: parts.policy,
+                value_loss: parts.value,
+                action_entropy: parts.action_entropy,
+                trigger_entropy: parts.trigger_entropy,
+                approx_kl,
+                clipfrac,
+                grad_norm: 0.0,
+            },
+        ))
+    }
+}
+
+/// What one shard's thread hands back.
+struct ShardResult {
+    grads: Vec<Option<Vec<f32>>>,
+    parts: LossParts,
+    log_ratio: Vec<f32>,
+}
+
+/// A loss's (weighted) terms as numbers.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct LossParts {
+    pub policy: f64,
+    pub value: f64,
+    pub action_entropy: f64,
+    pub trigger_entropy: f64,
+}
+
+impl LossParts {
+    fn add(&mut self, other: &Self) {
+        self.policy += other.policy;
+        self.value += other.value;
+        self.action_entropy += other.action_entropy;
+        self.trigger_entropy += other.trigger_entropy;
+    }
+}
+
+/// Approx KL `mean((r - 1) - log r)` and the fraction of ratios outside the clip range, over
+/// the samples where `mask` is 1.
+pub fn ratio_stats(log_ratio: &[f32], mask: &[f32], clip: f64) -> (f64, f64) {
+    let count = f64::from(mask.iter().sum::<f32>().max(1.0));
+    let (mut kl, mut clipped) = (0f64, 0f64);
+    for (lr, m) in log_ratio.iter().zip(mask) {
+        let r = f64::from(*lr).exp();
+        kl += f64::from(*m) * ((r - 1.0) - f64::from(*lr));
+        clipped += f64::from(*m) * f64::from(u8::from((r - 1.0).abs() > clip));
+    }
+    (kl / count, clipped / count)
 }
 
 impl Loss {
     /// The loss from its policy and value parts, with the entropy bonuses averaged over the rows
-    /// where actions and triggers were sampled:
+    /// where actions and triggers were sampled, each term multiplied by its weight:
     /// `policy + vf_coef value - ent_coef H(action) - trigger_ent_coef H(trigger)`.
     pub fn assemble(
         cfg: &AlgoConfig,
@@ -151,9 +365,14 @@ impl Loss {
         policy: Tensor,
         value: Tensor,
         log_ratio: Tensor,
+        weights: LossWeights,
     ) -> candle::Result<Self> {
-        let action_entropy = masked_mean(&terms.action_entropy, &masks.action)?;
-        let trigger_entropy = masked_mean(&terms.trigger_entropy, &masks.trigger)?;
+        let policy = (policy * weights.policy)?;
+        let value = (value * weights.value)?;
+        let action_entropy =
+            (masked_mean(&terms.action_entropy, &masks.action)? * weights.action_entropy)?;
+        let trigger_entropy =
+            (masked_mean(&terms.trigger_entropy, &masks.trigger)? * weights.trigger_entropy)?;
         let total = (((&policy + (&value * cfg.vf_coef)?)? - (&action_entropy * cfg.ent_coef)?)?
             - (&trigger_entropy * cfg.trigger_ent_coef)?)?;
         Ok(Self {
@@ -167,24 +386,29 @@ impl Loss {
         })
     }
 
-    /// The loss's statistics: its parts, approx KL `mean((r - 1) - log r)` and the fraction of
-    /// ratios outside the clip range, over the policy samples.
+    /// The loss's terms as numbers.
+    pub fn parts(&self) -> candle::Result<LossParts> {
+        let scalar = |t: &Tensor| -> candle::Result<f64> { Ok(f64::from(t.to_scalar::<f32>()?)) };
+        Ok(LossParts {
+            policy: scalar(&self.policy)?,
+            value: scalar(&self.value)?,
+            action_entropy: scalar(&self.action_entropy)?,
+            trigger_entropy: scalar(&self.trigger_entropy)?,
+        })
+    }
+
+    /// The loss's statistics: its parts, approx KL and clip fraction over the policy samples.
     pub fn stats(&self, clip: f64, grad_norm: f64) -> candle::Result<LossStats> {
-        let log_ratio = self.log_ratio.to_vec1::<f32>()?;
-        let count = f64::from(self.policy_mask.iter().sum::<f32>().max(1.0));
-        let (mut kl, mut clipped) = (0f64, 0f64);
-        for (lr, m) in log_ratio.iter().zip(&self.policy_mask) {
-            let r = f64::from(*lr).exp();
-            kl += f64::from(*m) * ((r - 1.0) - f64::from(*lr));
-            clipped += f64::from(*m) * f64::from(u8::from((r - 1.0).abs() > clip));
-        }
+        let parts = self.parts()?;
+        let (approx_kl, clipfrac) =
+            ratio_stats(&self.log_ratio.to_vec1::<f32>()?, &self.policy_mask, clip);
         Ok(LossStats {
-            policy_loss: f64::from(self.policy.to_scalar::<f32>()?),
-            value_loss: f64::from(self.value.to_scalar::<f32>()?),
-            action_entropy: f64::from(self.action_entropy.to_scalar::<f32>()?),
-            trigger_entropy: f64::from(self.trigger_entropy.to_scalar::<f32>()?),
-            approx_kl: kl / count,
-            clipfrac: clipped / count,
+            policy_loss: parts.policy,
+            value_loss: parts.value,
+            action_entropy: parts.action_entropy,
+            trigger_entropy: parts.trigger_entropy,
+            approx_kl,
+            clipfrac,
             grad_norm,
         })
     }
