@@ -1,20 +1,34 @@
 #!/usr/bin/env bash
 # Runs the training experiments behind docs/RESULTS.md and regenerates it.
 #
-#   scripts/results.sh [--lanes N] [GROUP...]
+#   scripts/results.sh [--lanes N] [--record-only] [GROUP...]
 #
-# GROUPs: spread, integrator, matrix (default: all). Each run trains into
+# GROUPs: spread, integrator, matrix, sweep (default: all). Each run trains into
 # runs/results/<env>/<config>/seed<S>/ (checkpoints, full metrics, plots, log: not committed)
 # and, when it finishes, leaves its record in results/<env>/<config>/seed<S>/ (config.toml,
 # summary.json and metrics.csv thinned to at most 500 rows, the last one kept), which is
 # committed, so that the report survives the machine that trained. A run whose record exists is
-# skipped, so the script resumes where it stopped. N runs go in parallel (default 2).
+# skipped, and a finished run without a record is recorded without training again, so the
+# script resumes where it stopped. N runs go in parallel (default 2). --record-only trains
+# nothing: it records the finished runs (trained by hand with the same command, or elsewhere) and
+# regenerates the report.
+#
+# `sweep` trains configs/simple_spread/et_ippo.toml (seed 0) at other trigger penalties and
+# trigger-entropy coefficients; its records go to results/sweeps/simple_spread/p<P>_te<T>/.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 lanes=2
-if [ "${1:-}" = "--lanes" ]; then lanes=$2; shift 2; fi
+record_only=0
+while [ $# -gt 0 ]; do
+  case "$1" in
+    --lanes) lanes=$2; shift 2 ;;
+    --record-only) record_only=1; shift ;;
+    *) break ;;
+  esac
+done
+export record_only
 groups=("$@")
-[ ${#groups[@]} -gt 0 ] || groups=(spread integrator matrix)
+[ ${#groups[@]} -gt 0 ] || groups=(spread integrator matrix sweep)
 
 cargo build --release -p etmapg
 jobs=()
@@ -23,26 +37,41 @@ for group in "${groups[@]}"; do
     spread) for c in ippo et_ippo aet_ippo; do for s in 0 1 2; do jobs+=("simple_spread $c $s"); done; done ;;
     integrator) for c in ippo et_ippo aet_ippo et_mappo et_ia2c; do for s in 0 1 2; do jobs+=("single_integrator $c $s"); done; done ;;
     matrix) for c in ippo et_ippo aet_ippo; do for s in 0 1 2; do jobs+=("matrix_game $c $s"); done; done ;;
-    *) echo "unknown group $group (spread, integrator, matrix)" >&2; exit 2 ;;
+    sweep) for pt in 0.01:0.01 0.03:0.01 0.02:0.001 0.04:0.001; do
+             jobs+=("simple_spread et_ippo 0 p${pt%:*}_te${pt#*:} trigger.penalty=${pt%:*} algo.trigger_ent_coef=${pt#*:}")
+           done ;;
+    *) echo "unknown group $group (spread, integrator, matrix, sweep)" >&2; exit 2 ;;
   esac
 done
 
 run_one() {
-  read -r env config seed <<<"$1"
-  out="runs/results/$env/$config/seed$seed"
-  record="results/$env/$config/seed$seed"
+  read -r env config seed variant overrides <<<"$1"
+  if [ -n "$variant" ]; then
+    out="runs/results/sweeps/$env/$variant/seed$seed"
+    record="results/sweeps/$env/$variant/seed$seed"
+  else
+    out="runs/results/$env/$config/seed$seed"
+    record="results/$env/$config/seed$seed"
+  fi
   if [ -f "$record/summary.json" ]; then echo "have $record"; return 0; fi
-  rm -rf "$out"
-  echo "run  $out"
-  target/release/etmapg train "configs/$env/$config.toml" --set "train.seed=$seed" --out "$out" > "$out.log" 2>&1 \
-    || { echo "FAILED $out (see $out.log)"; return 1; }
-  mv "$out.log" "$out/train.log"
+  if [ ! -f "$out/summary.json" ]; then
+    if [ "$record_only" = 1 ]; then echo "not run: $out"; return 0; fi
+    rm -rf "$out"
+    mkdir -p "$(dirname "$out")"
+    echo "run  $out"
+    sets=(--set "train.seed=$seed")
+    for o in $overrides; do sets+=(--set "$o"); done
+    target/release/etmapg train "configs/$env/$config.toml" "${sets[@]}" --out "$out" > "$out.log" 2>&1 \
+      || { echo "FAILED $out (see $out.log)"; return 1; }
+    mv "$out.log" "$out/train.log"
+  fi
   mkdir -p "$record"
   cp "$out/config.toml" "$out/summary.json" "$record/"
   # Every k-th row, k chosen for at most 500, and always the header and the last row.
   awk -v n="$(($(wc -l < "$out/metrics.csv") - 1))" \
     'BEGIN { k = int((n + 499) / 500); if (k < 1) k = 1 }
      NR == 1 || (NR - 1) % k == 0 || NR == n + 1' "$out/metrics.csv" > "$record/metrics.csv"
+  echo "recorded $record"
 }
 export -f run_one
 mkdir -p runs/results/{simple_spread,single_integrator,matrix_game}/{ippo,et_ippo,aet_ippo,et_mappo,et_ia2c}

@@ -144,6 +144,77 @@ def main():
         for what, ok, measured in checks:
             print(f"| {what} | {'yes' if ok else 'no'} | {measured} |")
         print()
+    sweep(spread)
+
+
+def sweep(spread):
+    """The trigger-penalty sweep on simple_spread: a table and the return-against-rate chart."""
+    points = []
+    for seed_dir in sorted((RUNS / "sweeps" / "simple_spread").glob("*/seed*")):
+        if (seed_dir / "summary.json").exists():
+            summary = json.loads((seed_dir / "summary.json").read_text())
+            cfg = tomllib.loads((seed_dir / "config.toml").read_text())
+            points.append((seed_dir.parent.name, seed_dir.name, summary, cfg))
+    if not points:
+        return
+    points.sort(key=lambda p: p[2]["eval_trigger_rate"])
+    print("## simple_spread: the trigger penalty against return and calls")
+    print()
+    print("ET-IPPO (`configs/simple_spread/et_ippo.toml`) at other trigger penalties Psi and trigger-entropy")
+    print("coefficients, 10M env steps, one seed each; records in `results/sweeps/simple_spread/`. Command per")
+    print("run: `etmapg train configs/simple_spread/et_ippo.toml --set trigger.penalty=P --set")
+    print("algo.trigger_ent_coef=T --set train.seed=0`.")
+    print()
+    print("| penalty | trigger entropy coef | seed | eval return | trigger rate | inter-event mean (min-max) | policy calls |")
+    print("|---|---|---|---|---|---|---|")
+    for name, seed, s, cfg in points:
+        print(f"| {cfg['trigger']['penalty']:g} | {cfg['algo']['trigger_ent_coef']:g} | {seed.removeprefix('seed')} "
+              f"| {fmt(s['eval_return_mean'])} | {fmt(s['eval_trigger_rate'])} "
+              f"| {fmt(s['inter_event_mean'], 2)} ({s['inter_event_min']:g}-{s['inter_event_max']:g}) | {s['policy_calls']:,} |")
+    print()
+    always = [s["eval_return_mean"] for _, s, _ in spread.get("ippo", [])]
+    out = PLOTS / "simple_spread__penalty_sweep.svg"
+    PLOTS.mkdir(parents=True, exist_ok=True)
+    out.write_text(tradeoff_svg(points, statistics.mean(always) if always else None))
+    print("![simple_spread: eval return against trigger rate](results/" + out.name + ")")
+    print()
+
+
+def tradeoff_svg(points, always):
+    """Eval return (y) against trigger rate (x), one dot per run labelled with its penalty; the
+    time-triggered return and the 5% band below it as lines, the 0.4 rate target dashed."""
+    w, h, left, right, top, bottom = 640, 400, 70, 20, 40, 50
+    returns = [p[2]["eval_return_mean"] for p in points] + ([always, always * 1.05] if always else [])
+    lo, hi = min(returns) - 0.5, max(returns) + 0.5
+    x = lambda rate: left + rate * (w - left - right)
+    y = lambda ret: top + (hi - ret) / (hi - lo) * (h - top - bottom)
+    parts = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" font-family="sans-serif" font-size="12">',
+             f'<rect width="{w}" height="{h}" fill="white"/>',
+             f'<text x="{w / 2}" y="20" text-anchor="middle" font-size="14">simple_spread ET-IPPO: eval return against trigger rate</text>',
+             f'<line x1="{left}" y1="{h - bottom}" x2="{w - right}" y2="{h - bottom}" stroke="black"/>',
+             f'<line x1="{left}" y1="{top}" x2="{left}" y2="{h - bottom}" stroke="black"/>',
+             f'<text x="{(left + w - right) / 2}" y="{h - 12}" text-anchor="middle">trigger rate (events / agent-steps)</text>',
+             f'<text x="16" y="{(top + h - bottom) / 2}" text-anchor="middle" transform="rotate(-90 16 {(top + h - bottom) / 2})">eval return per agent</text>']
+    for i in range(6):
+        rate = i / 5
+        parts.append(f'<text x="{x(rate)}" y="{h - bottom + 16}" text-anchor="middle">{rate:.1f}</text>')
+    steps = 5
+    for i in range(steps + 1):
+        ret = lo + (hi - lo) * i / steps
+        parts.append(f'<text x="{left - 6}" y="{y(ret) + 4}" text-anchor="end">{ret:.1f}</text>')
+    parts.append(f'<line x1="{x(0.4)}" y1="{top}" x2="{x(0.4)}" y2="{h - bottom}" stroke="grey" stroke-dasharray="4 3"/>')
+    parts.append(f'<text x="{x(0.4) + 4}" y="{top + 12}" fill="grey">rate 0.4</text>')
+    if always is not None:
+        for ret, label in [(always, f"ippo (always) {always:.2f}"), (always * 1.05, "5% below ippo")]:
+            parts.append(f'<line x1="{left}" y1="{y(ret)}" x2="{w - right}" y2="{y(ret)}" stroke="#1f77b4" stroke-dasharray="6 3"/>')
+            parts.append(f'<text x="{w - right - 4}" y="{y(ret) - 4}" text-anchor="end" fill="#1f77b4">{label}</text>')
+    for _, _, s, cfg in points:
+        cx, cy = x(s["eval_trigger_rate"]), y(s["eval_return_mean"])
+        label = f"Psi {cfg['trigger']['penalty']:g}, te {cfg['algo']['trigger_ent_coef']:g}"
+        parts.append(f'<circle cx="{cx:.1f}" cy="{cy:.1f}" r="5" fill="#d62728"/>')
+        parts.append(f'<text x="{cx + 8:.1f}" y="{cy + 4:.1f}">{label}</text>')
+    parts.append("</svg>")
+    return "\n".join(parts) + "\n"
 
 
 if __name__ == "__main__":

@@ -199,8 +199,8 @@ pub struct TrainConfig {
     /// counted. Within it, PPO's ratio against the recorded behaviour log-probabilities
     /// corrects for the lag. A single synchronous actor always has lag 0.
     pub max_policy_lag: u64,
-    /// Threads that compute each minibatch's gradient, each on an equal share of its
-    /// environment steps, summed in a fixed order. The result depends on this number (float
+    /// Threads that compute each PPO minibatch's gradient (IPPO, MAPPO; IA2C's one step uses one
+    /// thread), each on an equal share of its environment steps, summed in a fixed order. The result depends on this number (float
     /// summation order), never on the machine; 1 reproduces the single-threaded update exactly.
     pub update_threads: usize,
 }
