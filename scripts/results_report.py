@@ -70,6 +70,12 @@ def main():
     print("shared the two cores, not a benchmark (docs/BENCHMARKS.md has those). Command per run:")
     print("`etmapg train configs/ENV/CONFIG.toml --set train.seed=S --out runs/results/ENV/CONFIG/seedS`.")
     print()
+    print("The records were trained at different commits. Commit 24ce842 replaced the float64-evaluated")
+    print("tanh by a float32 one (within 3 ulps), which changes the network's rounding: the `matrix_game` and")
+    print("`single_integrator` records, `simple_spread` `ippo` seeds 0 and 2 and the sweep points at penalty")
+    print("0.01 and 0.03 come from before it, the rest from after; a rerun reproduces a record bit for bit")
+    print("only with the code it was trained with.")
+    print()
     found = {}
     for env, title in ENVS:
         runs = load(env)
@@ -134,6 +140,11 @@ def main():
             checks.append(("`et_ippo` trigger rate <= 0.4", learned_rate <= 0.4, fmt(learned_rate)))
         if attention is not None and learned is not None:
             checks.append(("`aet_ippo` (attention) >= `et_ippo`", attention >= learned, f"{fmt(attention)} vs {fmt(learned)}"))
+        attention_rate = stat("aet_ippo", "eval_trigger_rate")
+        if always is not None and attention is not None:
+            within = attention >= always - 0.05 * abs(always) and attention_rate <= 0.4
+            checks.append(("(beyond the targets) `aet_ippo` within 5% of `ippo` at trigger rate <= 0.4", within,
+                           f"{fmt(attention)} vs {fmt(always)}, rate {fmt(attention_rate)}"))
         missing = [f"`{name}` seed {seed}" for name in ["ippo", "et_ippo", "aet_ippo"] for seed in range(3)
                    if not (RUNS / "simple_spread" / name / f"seed{seed}" / "summary.json").exists()]
         if missing:
