@@ -300,19 +300,8 @@ impl<'a> Minibatch<'a> {
             parts.add(&shard.parts);
             log_ratio.extend(shard.log_ratio);
         }
-        let (approx_kl, clipfrac) = ratio_stats(&log_ratio, &self.masks.policy, cfg.clip_coef);
-        Ok((
-            grads,
-            LossStats {
-                policy_loss: parts.policy,
-                value_loss: parts.value,
-                action_entropy: parts.action_entropy,
-                trigger_entropy: parts.trigger_entropy,
-                approx_kl,
-                clipfrac,
-                grad_norm: 0.0,
-            },
-        ))
+        let stats = parts.stats(&log_ratio, &self.masks.policy, cfg.clip_coef, 0.0);
+        Ok((grads, stats))
     }
 }
 
@@ -338,6 +327,26 @@ impl LossParts {
         self.value += other.value;
         self.action_entropy += other.action_entropy;
         self.trigger_entropy += other.trigger_entropy;
+    }
+
+    /// The statistics of a loss with these parts and these log-ratios over the policy samples.
+    fn stats(
+        &self,
+        log_ratio: &[f32],
+        policy_mask: &[f32],
+        clip: f64,
+        grad_norm: f64,
+    ) -> LossStats {
+        let (approx_kl, clipfrac) = ratio_stats(log_ratio, policy_mask, clip);
+        LossStats {
+            policy_loss: self.policy,
+            value_loss: self.value,
+            action_entropy: self.action_entropy,
+            trigger_entropy: self.trigger_entropy,
+            approx_kl,
+            clipfrac,
+            grad_norm,
+        }
     }
 }
 
@@ -399,18 +408,10 @@ impl Loss {
 
     /// The loss's statistics: its parts, approx KL and clip fraction over the policy samples.
     pub fn stats(&self, clip: f64, grad_norm: f64) -> candle::Result<LossStats> {
-        let parts = self.parts()?;
-        let (approx_kl, clipfrac) =
-            ratio_stats(&self.log_ratio.to_vec1::<f32>()?, &self.policy_mask, clip);
-        Ok(LossStats {
-            policy_loss: parts.policy,
-            value_loss: parts.value,
-            action_entropy: parts.action_entropy,
-            trigger_entropy: parts.trigger_entropy,
-            approx_kl,
-            clipfrac,
-            grad_norm,
-        })
+        let log_ratio = self.log_ratio.to_vec1::<f32>()?;
+        Ok(self
+            .parts()?
+            .stats(&log_ratio, &self.policy_mask, clip, grad_norm))
     }
 }
 
