@@ -288,7 +288,7 @@ impl<'a> Minibatch<'a> {
         };
         let mut results = results.into_iter();
         let first = results.next().expect("at least one shard");
-        let (mut grads, mut parts, mut log_ratio) = (first.grads, first.parts, first.log_ratio);
+        let (mut grads, mut stats, mut log_ratio) = (first.grads, first.parts, first.log_ratio);
         for shard in results {
             for (sum, grad) in grads.iter_mut().zip(shard.grads) {
                 match (sum.as_mut(), grad) {
@@ -297,10 +297,11 @@ impl<'a> Minibatch<'a> {
                     (_, None) => {}
                 }
             }
-            parts.add(&shard.parts);
+            stats.accumulate(&shard.parts);
             log_ratio.extend(shard.log_ratio);
         }
-        let stats = parts.stats(&log_ratio, &self.masks.policy, cfg.clip_coef, 0.0);
+        (stats.approx_kl, stats.clipfrac) =
+            ratio_stats(&log_ratio, &self.masks.policy, cfg.clip_coef);
         Ok((grads, stats))
     }
 }
@@ -308,46 +309,9 @@ impl<'a> Minibatch<'a> {
 /// What one shard's thread hands back.
 struct ShardResult {
     grads: Vec<Option<Vec<f32>>>,
-    parts: LossParts,
+    /// The loss's terms ([`Loss::parts`]).
+    parts: LossStats,
     log_ratio: Vec<f32>,
-}
-
-/// A loss's (weighted) terms as numbers.
-#[derive(Debug, Clone, Copy, Default)]
-pub struct LossParts {
-    pub policy: f64,
-    pub value: f64,
-    pub action_entropy: f64,
-    pub trigger_entropy: f64,
-}
-
-impl LossParts {
-    fn add(&mut self, other: &Self) {
-        self.policy += other.policy;
-        self.value += other.value;
-        self.action_entropy += other.action_entropy;
-        self.trigger_entropy += other.trigger_entropy;
-    }
-
-    /// The statistics of a loss with these parts and these log-ratios over the policy samples.
-    fn stats(
-        &self,
-        log_ratio: &[f32],
-        policy_mask: &[f32],
-        clip: f64,
-        grad_norm: f64,
-    ) -> LossStats {
-        let (approx_kl, clipfrac) = ratio_stats(log_ratio, policy_mask, clip);
-        LossStats {
-            policy_loss: self.policy,
-            value_loss: self.value,
-            action_entropy: self.action_entropy,
-            trigger_entropy: self.trigger_entropy,
-            approx_kl,
-            clipfrac,
-            grad_norm,
-        }
-    }
 }
 
 /// Approx KL `mean((r - 1) - log r)` and the fraction of ratios outside the clip range, over
@@ -395,23 +359,25 @@ impl Loss {
         })
     }
 
-    /// The loss's terms as numbers.
-    pub fn parts(&self) -> candle::Result<LossParts> {
+    /// The loss's terms as numbers, the ratio statistics and gradient norm left 0.
+    pub fn parts(&self) -> candle::Result<LossStats> {
         let scalar = |t: &Tensor| -> candle::Result<f64> { Ok(f64::from(t.to_scalar::<f32>()?)) };
-        Ok(LossParts {
-            policy: scalar(&self.policy)?,
-            value: scalar(&self.value)?,
+        Ok(LossStats {
+            policy_loss: scalar(&self.policy)?,
+            value_loss: scalar(&self.value)?,
             action_entropy: scalar(&self.action_entropy)?,
             trigger_entropy: scalar(&self.trigger_entropy)?,
+            ..LossStats::default()
         })
     }
 
     /// The loss's statistics: its parts, approx KL and clip fraction over the policy samples.
     pub fn stats(&self, clip: f64, grad_norm: f64) -> candle::Result<LossStats> {
-        let log_ratio = self.log_ratio.to_vec1::<f32>()?;
-        Ok(self
-            .parts()?
-            .stats(&log_ratio, &self.policy_mask, clip, grad_norm))
+        let mut stats = self.parts()?;
+        (stats.approx_kl, stats.clipfrac) =
+            ratio_stats(&self.log_ratio.to_vec1::<f32>()?, &self.policy_mask, clip);
+        stats.grad_norm = grad_norm;
+        Ok(stats)
     }
 }
 
