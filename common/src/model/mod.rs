@@ -159,15 +159,34 @@ struct Affine {
 
 impl Affine {
     fn forward(&self, x: &Tensor) -> candle::Result<Tensor> {
+        self.forward_then(x, None)
+    }
+
+    /// The layer and then `activation` if there is one. With a bias, a tanh or no activation is
+    /// one fused operation (`ops::dense`).
+    fn forward_then(&self, x: &Tensor, activation: Option<Activation>) -> candle::Result<Tensor> {
         let mut dims = x.dims().to_vec();
         let inputs = dims.pop().ok_or_else(|| {
             candle::Error::Msg("an affine layer needs an input with a width".into())
         })?;
         let rows = x.elem_count() / inputs.max(1);
-        let y = x.reshape((rows, inputs))?.matmul(&self.weight.t()?)?;
-        let y = match &self.bias {
-            Some(bias) => ops::add_bias(&y, bias)?,
-            None => y,
+        let x = x.reshape((rows, inputs))?;
+        let y = match (&self.bias, activation) {
+            (Some(bias), None | Some(Activation::Tanh)) => {
+                ops::dense(&x, &self.weight, bias, activation == Some(Activation::Tanh))?
+            }
+            (bias, activation) => {
+                let y = x.matmul(&self.weight.t()?)?;
+                let y = match bias {
+                    Some(bias) => ops::add_bias(&y, bias)?,
+                    None => y,
+                };
+                match activation {
+                    Some(Activation::Tanh) => ops::tanh_tensor(&y)?,
+                    Some(Activation::Relu) => y.relu()?,
+                    None => y,
+                }
+            }
         };
         dims.push(self.weight.dim(0)?);
         y.reshape(dims)
@@ -185,13 +204,8 @@ impl Mlp {
     fn forward(&self, x: &Tensor) -> candle::Result<Tensor> {
         let mut x = x.clone();
         for (i, layer) in self.layers.iter().enumerate() {
-            x = layer.forward(&x)?;
-            if self.activate_last || i + 1 < self.layers.len() {
-                x = match self.activation {
-                    Activation::Tanh => ops::tanh_tensor(&x)?,
-                    Activation::Relu => x.relu()?,
-                };
-            }
+            let activated = self.activate_last || i + 1 < self.layers.len();
+            x = layer.forward_then(&x, activated.then_some(self.activation))?;
         }
         Ok(x)
     }
@@ -396,11 +410,9 @@ impl PolicyModel {
     /// Messages of a board. `board_in: (boards, n_agents, actor_in) -> (boards, n_agents, hidden)`.
     pub fn messages(&self, board_in: &Tensor) -> candle::Result<Tensor> {
         let attention = self.attention()?;
-        let messages = attention.message.forward(board_in)?;
-        match attention.activation {
-            Activation::Tanh => ops::tanh_tensor(&messages),
-            Activation::Relu => messages.relu(),
-        }
+        attention
+            .message
+            .forward_then(board_in, Some(attention.activation))
     }
 
     /// The attention aggregates `b_i`: in each group, every query attends over that group's

@@ -8,10 +8,16 @@
 //!   one fused loop.
 //! - `add_bias`: `x + bias` over rows, whose backward sums the gradient over rows in one
 //!   contiguous pass (candle's broadcast backward reduces through strides).
+//! - `dense`: a whole layer, `x W^T + b` and optionally the `tanh`, as one node of the graph in
+//!   place of four (matrix product, transpose, bias, tanh). Candle's backward pass allocates,
+//!   zeroes and adds a gradient buffer for every argument of every node; one node with three
+//!   arguments does that three times instead of six, and not at all for an input that needs no
+//!   gradient. It computes what the four nodes computed, with the same kernels in the same order.
 
 use std::mem::MaybeUninit;
 
-use candle::{CpuStorage, CustomOp1, CustomOp2, Layout, Shape, Tensor};
+use candle::backend::BackendStorage;
+use candle::{CpuStorage, CustomOp1, CustomOp2, CustomOp3, Layout, Shape, Tensor};
 
 /// `exp(-y)` for `y` in [0.8, 18], with a relative error below 2e-7: `y = n ln 2 - r`,
 /// `|r| <= ln 2 / 2`, `exp(-y) = 2^-n exp(r)` with a degree-7 Taylor polynomial for `exp(r)`.
@@ -103,6 +109,30 @@ fn tanh_into(input: &[f32], output: &mut [MaybeUninit<f32>]) {
 #[target_feature(enable = "avx2")]
 unsafe fn tanh_into_avx2(input: &[f32], output: &mut [MaybeUninit<f32>]) {
     tanh_into(input, output);
+}
+
+/// `tanh` of every element in place, with AVX2 where the processor has it.
+pub fn tanh_in_place(values: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the feature the function is compiled for was just detected.
+        unsafe { tanh_in_place_avx2(values) };
+        return;
+    }
+    tanh_in_place_plain(values);
+}
+
+#[inline(always)]
+fn tanh_in_place_plain(values: &mut [f32]) {
+    for v in values.iter_mut() {
+        *v = tanh(*v);
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn tanh_in_place_avx2(values: &mut [f32]) {
+    tanh_in_place_plain(values);
 }
 
 struct Tanh;
@@ -243,6 +273,99 @@ pub fn add_bias(x: &Tensor, bias: &Tensor) -> candle::Result<Tensor> {
     x.contiguous()?.apply_op2(&bias.contiguous()?, AddBias)
 }
 
+/// One layer: `x W^T + b` for `x: (rows, inputs)`, `W: (outputs, inputs)`, `b: (outputs)`,
+/// then `tanh` if `activate`.
+struct Dense {
+    activate: bool,
+}
+
+impl CustomOp3 for Dense {
+    fn name(&self) -> &'static str {
+        "etmapg-dense"
+    }
+
+    fn cpu_fwd(
+        &self,
+        x: &CpuStorage,
+        x_layout: &Layout,
+        weight: &CpuStorage,
+        weight_layout: &Layout,
+        bias: &CpuStorage,
+        bias_layout: &Layout,
+    ) -> candle::Result<(CpuStorage, Shape)> {
+        let (rows, inputs) = x_layout.shape().dims2()?;
+        let (outputs, weight_inputs) = weight_layout.shape().dims2()?;
+        let bias = f32_contiguous(bias, bias_layout)?;
+        if weight_inputs != inputs || bias.len() != outputs {
+            return Err(candle::Error::Msg(format!(
+                "a dense layer of {outputs} x {weight_inputs} with {} biases cannot take {inputs} \
+                 inputs",
+                bias.len()
+            )));
+        }
+        let mut values = if rows == 0 {
+            Vec::new()
+        } else {
+            // The product with the transposed view of W, exactly as `x.matmul(&w.t())` makes it.
+            let product = x.matmul(
+                weight,
+                (1, rows, outputs, inputs),
+                x_layout,
+                &weight_layout.transpose(0, 1)?,
+            )?;
+            match product {
+                CpuStorage::F32(values) => values,
+                _ => return Err(candle::Error::Msg("a dense layer takes f32 tensors".into())),
+            }
+        };
+        for row in values.chunks_exact_mut(outputs) {
+            for (v, b) in row.iter_mut().zip(bias) {
+                *v += b;
+            }
+        }
+        if self.activate {
+            tanh_in_place(&mut values);
+        }
+        Ok((CpuStorage::F32(values), Shape::from((rows, outputs))))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        weight: &Tensor,
+        bias: &Tensor,
+        res: &Tensor,
+        grad_res: &Tensor,
+    ) -> candle::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let grad_res = grad_res.contiguous()?;
+        let grad = if self.activate {
+            res.apply_op2_no_bwd(&grad_res, &TanhGrad)?
+        } else {
+            grad_res
+        };
+        // Data (no variable behind it) needs no gradient.
+        let grad_x = if x.track_op() {
+            Some(grad.matmul(weight)?)
+        } else {
+            None
+        };
+        let grad_weight = x.t()?.matmul(&grad)?.t()?;
+        let grad_bias = grad.apply_op1_no_bwd(&SumRows {
+            width: bias.elem_count(),
+        })?;
+        Ok((grad_x, Some(grad_weight), Some(grad_bias)))
+    }
+}
+
+/// `x W^T + b`, then `tanh` if `activate`, differentiable in all three; `x: (rows, inputs)`.
+pub fn dense(x: &Tensor, weight: &Tensor, bias: &Tensor, activate: bool) -> candle::Result<Tensor> {
+    x.contiguous()?.apply_op3(
+        &weight.contiguous()?,
+        &bias.contiguous()?,
+        Dense { activate },
+    )
+}
+
 /// Elementwise `tanh` of an f32 tensor, differentiable.
 pub fn tanh_tensor(x: &Tensor) -> candle::Result<Tensor> {
     x.contiguous()?.apply_op1(Tanh)
@@ -251,7 +374,7 @@ pub fn tanh_tensor(x: &Tensor) -> candle::Result<Tensor> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use candle::{Device, Var};
+    use candle::{DType, Device, Var};
 
     /// The distance from `got` to `exact` in units of the float32 spacing at `exact`.
     fn ulps(got: f32, exact: f64) -> f64 {
@@ -357,5 +480,125 @@ mod tests {
             .expect("values");
         assert_eq!(gx, [[1.0, -1.0, 0.5], [2.0, 0.0, 3.0]]);
         assert_eq!(gb, [3.0, -1.0, 3.5]);
+    }
+
+    /// `(y, grad x, grad W, grad b)` of `sum(y * w)`, by the fused layer or by candle's own
+    /// matrix product, transpose, `add_bias` and `tanh_tensor`.
+    fn layer_and_gradients(
+        fused: bool,
+        x_is_var: bool,
+        activate: bool,
+    ) -> (Vec<f32>, Option<Vec<f32>>, Vec<f32>, Vec<f32>) {
+        let (rows, inputs, outputs) = (37, 11, 6);
+        let values = |n: usize, scale: f32, phase: f32| -> Vec<f32> {
+            (0..n)
+                .map(|i| ((i as f32 + phase) * 0.731).sin() * scale)
+                .collect()
+        };
+        let cpu = &Device::Cpu;
+        let x_data =
+            Tensor::from_vec(values(rows * inputs, 1.5, 0.3), (rows, inputs), cpu).expect("x");
+        let x_var = Var::from_tensor(&x_data).expect("var");
+        let x = if x_is_var {
+            x_var.as_tensor().clone()
+        } else {
+            x_data
+        };
+        let w = Var::from_tensor(
+            &Tensor::from_vec(values(outputs * inputs, 0.8, 1.1), (outputs, inputs), cpu)
+                .expect("w"),
+        )
+        .expect("var");
+        let b = Var::from_tensor(
+            &Tensor::from_vec(values(outputs, 0.5, 2.9), outputs, cpu).expect("b"),
+        )
+        .expect("var");
+        let y = if fused {
+            dense(&x, w.as_tensor(), b.as_tensor(), activate).expect("dense")
+        } else {
+            let product = x.matmul(&w.as_tensor().t().expect("t")).expect("matmul");
+            let y = add_bias(&product, b.as_tensor()).expect("bias");
+            if activate {
+                tanh_tensor(&y).expect("tanh")
+            } else {
+                y
+            }
+        };
+        let weights = Tensor::from_vec(values(rows * outputs, 1.0, 4.2), (rows, outputs), cpu)
+            .expect("weights");
+        let grads = (&y * &weights)
+            .expect("mul")
+            .sum_all()
+            .expect("sum")
+            .backward()
+            .expect("backward");
+        let flat = |t: &Tensor| {
+            t.flatten_all()
+                .expect("flat")
+                .to_vec1::<f32>()
+                .expect("values")
+        };
+        (
+            flat(&y),
+            grads.get(x_var.as_tensor()).map(flat),
+            flat(grads.get(w.as_tensor()).expect("w gradient")),
+            flat(grads.get(b.as_tensor()).expect("b gradient")),
+        )
+    }
+
+    #[test]
+    fn the_fused_layer_computes_what_the_separate_operations_compute() {
+        for activate in [true, false] {
+            let reference = layer_and_gradients(false, true, activate);
+            assert_eq!(
+                layer_and_gradients(true, true, activate),
+                reference,
+                "{activate}"
+            );
+            // An input that is data gets no gradient; the others are unchanged.
+            let (y, grad_x, grad_w, grad_b) = layer_and_gradients(true, false, activate);
+            assert_eq!(grad_x, None);
+            assert_eq!((y, grad_w, grad_b), (reference.0, reference.2, reference.3));
+        }
+    }
+
+    #[test]
+    fn the_fused_layer_by_hand() {
+        // x = [1, 2], W = [[0.5, -1], [2, 0]], b = [0.1, 0.2]: pre-activations -1.4 and 2.2.
+        let cpu = &Device::Cpu;
+        let x = Var::new(&[[1f32, 2.0]], cpu).expect("x");
+        let w = Var::new(&[[0.5f32, -1.0], [2.0, 0.0]], cpu).expect("w");
+        let b = Var::new(&[0.1f32, 0.2], cpu).expect("b");
+        let y = dense(x.as_tensor(), w.as_tensor(), b.as_tensor(), true).expect("dense");
+        let got = y.to_vec2::<f32>().expect("values");
+        let (t0, t1) = ((-1.4f64).tanh(), 2.2f64.tanh());
+        assert!(
+            (f64::from(got[0][0]) - t0).abs() < 1e-6 && (f64::from(got[0][1]) - t1).abs() < 1e-6
+        );
+        // d sum(y) / d pre = 1 - tanh^2 = g; dW = g^T x, db = g, dx = g W.
+        let grads = y.sum_all().expect("sum").backward().expect("backward");
+        let (g0, g1) = (1.0 - t0 * t0, 1.0 - t1 * t1);
+        let get = |v: &Var| {
+            grads
+                .get(v.as_tensor())
+                .expect("gradient")
+                .flatten_all()
+                .expect("flat")
+                .to_vec1::<f32>()
+                .expect("values")
+        };
+        let close = |got: Vec<f32>, want: &[f64]| {
+            assert_eq!(got.len(), want.len());
+            for (g, w) in got.iter().zip(want) {
+                assert!((f64::from(*g) - w).abs() < 1e-6, "{got:?} vs {want:?}");
+            }
+        };
+        close(get(&w), &[g0, 2.0 * g0, g1, 2.0 * g1]);
+        close(get(&b), &[g0, g1]);
+        close(get(&x), &[0.5 * g0 + 2.0 * g1, -g0]);
+        // No rows in, no rows out.
+        let empty = Tensor::zeros((0, 2), DType::F32, cpu).expect("empty");
+        let none = dense(&empty, w.as_tensor(), b.as_tensor(), true).expect("dense");
+        assert_eq!(none.dims(), &[0, 2]);
     }
 }
