@@ -126,6 +126,9 @@ pub struct TriggerConfig {
     pub threshold: Option<f64>,
     /// Cap A of the age input `min(k - t_j, A) / A`.
     pub age_cap: u32,
+    /// Fraction of `train.total_env_steps` over which the learner ramps the penalty linearly from
+    /// 0 to Psi (0: the full penalty from the start).
+    pub penalty_warmup: f64,
 }
 
 impl Default for TriggerConfig {
@@ -135,6 +138,7 @@ impl Default for TriggerConfig {
             penalty: None,
             threshold: None,
             age_cap: 10,
+            penalty_warmup: 0.0,
         }
     }
 }
@@ -329,6 +333,7 @@ impl ExperimentConfig {
             1e6,
             true,
         )?;
+        in_range("trigger.penalty_warmup", t.penalty_warmup, 0.0, 1.0, true)?;
         if t.age_cap == 0 {
             return Err(FieldError::new("trigger.age_cap", "must be at least 1"));
         }
@@ -414,6 +419,18 @@ impl ExperimentConfig {
     /// Number of updates: whole batches within `total_env_steps`.
     pub fn num_updates(&self) -> u64 {
         self.train.total_env_steps.unwrap_or(0) / self.batch_env_steps() as u64
+    }
+
+    /// The trigger penalty the learner applies after `env_steps` env steps: Psi, ramped linearly
+    /// from 0 over the first `trigger.penalty_warmup` of `train.total_env_steps`.
+    pub fn penalty_at(&self, env_steps: u64) -> f64 {
+        let psi = self.trigger.penalty.unwrap_or(0.0);
+        let warmup = self.trigger.penalty_warmup * self.train.total_env_steps.unwrap_or(0) as f64;
+        if warmup > 0.0 {
+            psi * (env_steps as f64 / warmup).min(1.0)
+        } else {
+            psi
+        }
     }
 
     /// The config as TOML text (what a run writes as `config.toml`).
@@ -523,6 +540,21 @@ mod tests {
     }
 
     #[test]
+    fn the_penalty_warms_up_linearly_then_holds() {
+        let base = "[env]\nname = \"simple_spread\"\n[trigger]\npenalty = 0.04\n";
+        let sets = ["train.total_env_steps=4000".into()];
+        let flat = ExperimentConfig::load(base, &sets).expect("valid");
+        assert_eq!(flat.penalty_at(0), 0.04);
+        // Warm-up over 0.125 x 4000 = 500 env steps: 0.04 x 100 / 500 at 100 steps, full from 500.
+        let text = format!("{base}penalty_warmup = 0.125\n");
+        let warm = ExperimentConfig::load(&text, &sets).expect("valid");
+        let at = |steps| warm.penalty_at(steps);
+        assert_eq!((at(0), at(500), at(900)), (0.0, 0.04, 0.04));
+        assert!((at(100) - 0.008).abs() < 1e-15, "{}", at(100));
+        assert!((at(250) - 0.02).abs() < 1e-15, "{}", at(250));
+    }
+
+    #[test]
     fn errors_name_the_field() {
         let base = "[env]\nname = \"simple_spread\"\n";
         let cases = [
@@ -554,6 +586,10 @@ mod tests {
                     "{base}[train]\nnum_envs = 4\nrollout_len = 2\ntotal_env_steps = 8\nupdate_threads = 3\n"
                 ),
                 "train.update_threads",
+            ),
+            (
+                format!("{base}[trigger]\npenalty_warmup = 1.5\n"),
+                "trigger.penalty_warmup",
             ),
             ("[env]\nname = \"nope\"\n".to_string(), "env.name"),
             (format!("{base}local_ratio = 2.0\n"), "env.local_ratio"),

@@ -100,7 +100,7 @@ impl Learner {
 
     /// One update on `rollout`; the policy version goes up by one.
     pub fn update(&mut self, rollout: &Rollout) -> anyhow::Result<UpdateStats> {
-        let penalty = self.config.trigger.penalty.unwrap_or(0.0) as f32;
+        let penalty = self.config.penalty_at(self.env_steps) as f32;
         let batch = Batch::new(rollout, self.model.spec(), self.state_env.as_ref(), penalty)?;
         let critic_out = self
             .model
