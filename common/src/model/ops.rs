@@ -16,7 +16,6 @@
 
 use std::mem::MaybeUninit;
 
-use candle::backend::BackendStorage;
 use candle::{CpuStorage, CustomOp1, CustomOp2, CustomOp3, Layout, Shape, Tensor};
 
 /// `exp(-y)` for `y` in [0.8, 18], with a relative error below 2e-7: `y = n ln 2 - r`,
@@ -303,21 +302,14 @@ impl CustomOp3 for Dense {
                 bias.len()
             )));
         }
-        let mut values = if rows == 0 {
-            Vec::new()
-        } else {
-            // The product with the transposed view of W, exactly as `x.matmul(&w.t())` makes it.
-            let product = x.matmul(
-                weight,
-                (1, rows, outputs, inputs),
-                x_layout,
-                &weight_layout.transpose(0, 1)?,
-            )?;
-            match product {
-                CpuStorage::F32(values) => values,
-                _ => return Err(candle::Error::Msg("a dense layer takes f32 tensors".into())),
-            }
-        };
+        let x = f32_contiguous(x, x_layout)?;
+        let weight = f32_contiguous(weight, weight_layout)?;
+        // x W^T, with W^T the transposed view of W, as `x.matmul(&w.t())` multiplies.
+        let mut values = product(
+            Matrix::plain(x, rows, inputs),
+            Matrix::transposed(weight, outputs, inputs),
+            false,
+        );
         for row in values.chunks_exact_mut(outputs) {
             for (v, b) in row.iter_mut().zip(bias) {
                 *v += b;
@@ -345,16 +337,158 @@ impl CustomOp3 for Dense {
         };
         // Data (no variable behind it) needs no gradient.
         let grad_x = if x.track_op() {
-            Some(grad.matmul(weight)?)
+            Some(grad.apply_op2_no_bwd(weight, &DenseGrad::Input)?)
         } else {
             None
         };
-        let grad_weight = x.t()?.matmul(&grad)?.t()?;
+        let grad_weight = grad.apply_op2_no_bwd(x, &DenseGrad::Weight)?;
         let grad_bias = grad.apply_op1_no_bwd(&SumRows {
             width: bias.elem_count(),
         })?;
         Ok((grad_x, Some(grad_weight), Some(grad_bias)))
     }
+}
+
+/// The gradients of a dense layer's matrix product from `grad: (rows, outputs)`: of the input,
+/// `grad W` from `W: (outputs, inputs)`, and of the weight, `(x^T grad)^T` from `x: (rows, inputs)`,
+/// written contiguous `(outputs, inputs)` with the product candle's `x.t().matmul(grad)` makes.
+enum DenseGrad {
+    Input,
+    Weight,
+}
+
+impl CustomOp2 for DenseGrad {
+    fn name(&self) -> &'static str {
+        "etmapg-dense-grad"
+    }
+
+    fn cpu_fwd(
+        &self,
+        grad: &CpuStorage,
+        grad_layout: &Layout,
+        other: &CpuStorage,
+        other_layout: &Layout,
+    ) -> candle::Result<(CpuStorage, Shape)> {
+        let (rows, outputs) = grad_layout.shape().dims2()?;
+        let (other_rows, other_cols) = other_layout.shape().dims2()?;
+        let (grad, other) = (
+            f32_contiguous(grad, grad_layout)?,
+            f32_contiguous(other, other_layout)?,
+        );
+        let (values, shape) = match self {
+            DenseGrad::Input => {
+                if other_rows != outputs {
+                    return Err(candle::Error::Msg(
+                        "a dense gradient's widths disagree".into(),
+                    ));
+                }
+                let values = product(
+                    Matrix::plain(grad, rows, outputs),
+                    Matrix::plain(other, outputs, other_cols),
+                    false,
+                );
+                (values, Shape::from((rows, other_cols)))
+            }
+            DenseGrad::Weight => {
+                if other_rows != rows {
+                    return Err(candle::Error::Msg(
+                        "a dense gradient's rows disagree".into(),
+                    ));
+                }
+                let values = product(
+                    Matrix::transposed(other, rows, other_cols),
+                    Matrix::plain(grad, rows, outputs),
+                    true,
+                );
+                (values, Shape::from((outputs, other_cols)))
+            }
+        };
+        Ok((CpuStorage::F32(values), shape))
+    }
+}
+
+/// A matrix operand: contiguous `rows x cols` data, read as it is or as its transpose.
+#[derive(Clone, Copy)]
+struct Matrix<'a> {
+    data: &'a [f32],
+    /// Row and column strides of the matrix as read.
+    row_stride: usize,
+    col_stride: usize,
+    /// Shape as read.
+    rows: usize,
+    cols: usize,
+}
+
+impl<'a> Matrix<'a> {
+    fn plain(data: &'a [f32], rows: usize, cols: usize) -> Self {
+        assert_eq!(data.len(), rows * cols, "a {rows} x {cols} matrix");
+        Self {
+            data,
+            row_stride: cols,
+            col_stride: 1,
+            rows,
+            cols,
+        }
+    }
+
+    /// The transpose of contiguous `rows x cols` data: a `cols x rows` matrix.
+    fn transposed(data: &'a [f32], rows: usize, cols: usize) -> Self {
+        assert_eq!(data.len(), rows * cols, "a {rows} x {cols} matrix");
+        Self {
+            data,
+            row_stride: 1,
+            col_stride: cols,
+            rows: cols,
+            cols: rows,
+        }
+    }
+}
+
+/// `lhs rhs` into a fresh buffer, row-major, or row-major of its transpose if `transpose_out`.
+/// It calls the kernel candle's matrix product calls, with the same operands in the same order,
+/// so the values are those of candle's product; the buffer is not zeroed first.
+fn product(lhs: Matrix<'_>, rhs: Matrix<'_>, transpose_out: bool) -> Vec<f32> {
+    assert_eq!(lhs.cols, rhs.rows, "inner dimensions of a product");
+    let (m, n, k) = (lhs.rows, rhs.cols, lhs.cols);
+    let len = m * n;
+    let mut out: Vec<f32> = Vec::with_capacity(len);
+    if len > 0 {
+        let (dst_rs, dst_cs) = if transpose_out { (1, m) } else { (n, 1) };
+        let threads = candle::utils::get_num_threads();
+        let parallelism = if threads > 1 {
+            gemm::Parallelism::Rayon(threads)
+        } else {
+            gemm::Parallelism::None
+        };
+        // SAFETY: the operands' shapes and strides were checked against their data above, the
+        // destination has room for `m * n` elements at these strides, and with `read_dst`
+        // false the kernel writes every element of it without reading any.
+        unsafe {
+            gemm::gemm(
+                m,
+                n,
+                k,
+                out.as_mut_ptr(),
+                dst_cs as isize,
+                dst_rs as isize,
+                false,
+                lhs.data.as_ptr(),
+                lhs.col_stride as isize,
+                lhs.row_stride as isize,
+                rhs.data.as_ptr(),
+                rhs.col_stride as isize,
+                rhs.row_stride as isize,
+                0.0,
+                1.0,
+                false,
+                false,
+                false,
+                parallelism,
+            );
+            out.set_len(len);
+        }
+    }
+    out
 }
 
 /// `x W^T + b`, then `tanh` if `activate`, differentiable in all three; `x: (rows, inputs)`.
