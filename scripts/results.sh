@@ -13,8 +13,9 @@
 # nothing: it records the finished runs (trained by hand with the same command, or elsewhere) and
 # regenerates the report.
 #
-# `sweep` trains configs/simple_spread/et_ippo.toml (seed 0) at other trigger penalties and
-# trigger-entropy coefficients; its records go to results/sweeps/simple_spread/p<P>_te<T>/.
+# `sweep` trains configs/simple_spread/et_ippo.toml (seed 0) at other trigger penalties,
+# trigger-entropy coefficients and penalty warm-ups; its records go to
+# results/sweeps/simple_spread/p<P>_te<T>[_w<W>]/.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 lanes=2
@@ -37,8 +38,11 @@ for group in "${groups[@]}"; do
     spread) for c in ippo et_ippo aet_ippo; do for s in 0 1 2; do jobs+=("simple_spread $c $s"); done; done ;;
     integrator) for c in ippo et_ippo aet_ippo et_mappo et_ia2c; do for s in 0 1 2; do jobs+=("single_integrator $c $s"); done; done ;;
     matrix) for c in ippo et_ippo aet_ippo; do for s in 0 1 2; do jobs+=("matrix_game $c $s"); done; done ;;
-    sweep) for pt in 0.01:0.01 0.03:0.01 0.02:0.001 0.04:0.001; do
-             jobs+=("simple_spread et_ippo 0 p${pt%:*}_te${pt#*:} trigger.penalty=${pt%:*} algo.trigger_ent_coef=${pt#*:}")
+    # penalty:trigger_ent_coef[:penalty_warmup]
+    sweep) for point in 0.01:0.01 0.03:0.01 0.02:0.001 0.04:0.001 0.04:0.001:0.5 0.06:0.001:0.5; do
+             IFS=: read -r p te w <<<"$point"
+             job="simple_spread et_ippo 0 p${p}_te${te}${w:+_w$w} trigger.penalty=$p algo.trigger_ent_coef=$te"
+             jobs+=("$job${w:+ trigger.penalty_warmup=$w}")
            done ;;
     *) echo "unknown group $group (spread, integrator, matrix, sweep)" >&2; exit 2 ;;
   esac

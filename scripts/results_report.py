@@ -171,15 +171,16 @@ def sweep(spread):
     points.sort(key=lambda p: p[2]["eval_trigger_rate"])
     print("## simple_spread: the trigger penalty against return and calls")
     print()
-    print("ET-IPPO (`configs/simple_spread/et_ippo.toml`) at other trigger penalties Psi and trigger-entropy")
-    print("coefficients, 10M env steps, one seed each; records in `results/sweeps/simple_spread/`. Command per")
-    print("run: `etmapg train configs/simple_spread/et_ippo.toml --set trigger.penalty=P --set")
-    print("algo.trigger_ent_coef=T --set train.seed=0`.")
+    print("ET-IPPO (`configs/simple_spread/et_ippo.toml`) at other trigger penalties Psi, trigger-entropy")
+    print("coefficients and penalty warm-ups (the fraction of the run over which Psi ramps up from 0), 10M env")
+    print("steps, one seed each; records in `results/sweeps/simple_spread/`. Command per run: `etmapg train")
+    print("configs/simple_spread/et_ippo.toml --set trigger.penalty=P --set algo.trigger_ent_coef=T [--set")
+    print("trigger.penalty_warmup=W] --set train.seed=0`.")
     print()
-    print("| penalty | trigger entropy coef | seed | eval return | trigger rate | inter-event mean (min-max) | policy calls |")
-    print("|---|---|---|---|---|---|---|")
+    print("| penalty | trigger entropy coef | warm-up | seed | eval return | trigger rate | inter-event mean (min-max) | policy calls |")
+    print("|---|---|---|---|---|---|---|---|")
     for name, seed, s, cfg in points:
-        print(f"| {cfg['trigger']['penalty']:g} | {cfg['algo']['trigger_ent_coef']:g} | {seed.removeprefix('seed')} "
+        print(f"| {cfg['trigger']['penalty']:g} | {cfg['algo']['trigger_ent_coef']:g} | {warmup(cfg):g} | {seed.removeprefix('seed')} "
               f"| {fmt(s['eval_return_mean'])} | {fmt(s['eval_trigger_rate'])} "
               f"| {fmt(s['inter_event_mean'], 2)} ({s['inter_event_min']:g}-{s['inter_event_max']:g}) | {s['policy_calls']:,} |")
     print()
@@ -189,6 +190,11 @@ def sweep(spread):
     out.write_text(tradeoff_svg(points, statistics.mean(always) if always else None))
     print("![simple_spread: eval return against trigger rate](results/" + out.name + ")")
     print()
+
+
+def warmup(cfg):
+    """The penalty warm-up of a run (records from before the option existed have none)."""
+    return cfg["trigger"].get("penalty_warmup", 0.0)
 
 
 def tradeoff_svg(points, always):
@@ -222,6 +228,8 @@ def tradeoff_svg(points, always):
     for _, _, s, cfg in points:
         cx, cy = x(s["eval_trigger_rate"]), y(s["eval_return_mean"])
         label = f"Psi {cfg['trigger']['penalty']:g}, te {cfg['algo']['trigger_ent_coef']:g}"
+        if warmup(cfg):
+            label += f", warm-up {warmup(cfg):g}"
         parts.append(f'<circle cx="{cx:.1f}" cy="{cy:.1f}" r="5" fill="#d62728"/>')
         parts.append(f'<text x="{cx + 8:.1f}" y="{cy + 4:.1f}">{label}</text>')
     parts.append("</svg>")
