@@ -307,9 +307,9 @@ impl CustomOp3 for Dense {
         // x W^T, with W^T the transposed view of W, as `x.matmul(&w.t())` multiplies.
         let mut values = product(
             Matrix::plain(x, rows, inputs),
-            Matrix::transposed(weight, outputs, inputs),
+            Matrix::transposed(weight, outputs, weight_inputs),
             false,
-        );
+        )?;
         for row in values.chunks_exact_mut(outputs) {
             for (v, b) in row.iter_mut().zip(bias) {
                 *v += b;
@@ -375,35 +375,25 @@ impl CustomOp2 for DenseGrad {
             f32_contiguous(grad, grad_layout)?,
             f32_contiguous(other, other_layout)?,
         );
-        let (values, shape) = match self {
-            DenseGrad::Input => {
-                if other_rows != outputs {
-                    return Err(candle::Error::Msg(
-                        "a dense gradient's widths disagree".into(),
-                    ));
-                }
-                let values = product(
-                    Matrix::plain(grad, rows, outputs),
-                    Matrix::plain(other, outputs, other_cols),
-                    false,
-                );
-                (values, Shape::from((rows, other_cols)))
-            }
-            DenseGrad::Weight => {
-                if other_rows != rows {
-                    return Err(candle::Error::Msg(
-                        "a dense gradient's rows disagree".into(),
-                    ));
-                }
-                let values = product(
-                    Matrix::transposed(other, rows, other_cols),
-                    Matrix::plain(grad, rows, outputs),
-                    true,
-                );
-                (values, Shape::from((outputs, other_cols)))
-            }
+        let (lhs, rhs, transpose_out) = match self {
+            DenseGrad::Input => (
+                Matrix::plain(grad, rows, outputs),
+                Matrix::plain(other, other_rows, other_cols),
+                false,
+            ),
+            DenseGrad::Weight => (
+                Matrix::transposed(other, other_rows, other_cols),
+                Matrix::plain(grad, rows, outputs),
+                true,
+            ),
         };
-        Ok((CpuStorage::F32(values), shape))
+        let shape = if transpose_out {
+            (rhs.cols, lhs.rows)
+        } else {
+            (lhs.rows, rhs.cols)
+        };
+        let values = product(lhs, rhs, transpose_out)?;
+        Ok((CpuStorage::F32(values), Shape::from(shape)))
     }
 }
 
@@ -447,8 +437,13 @@ impl<'a> Matrix<'a> {
 /// `lhs rhs` into a fresh buffer, row-major, or row-major of its transpose if `transpose_out`.
 /// It calls the kernel candle's matrix product calls, with the same operands in the same order,
 /// so the values are those of candle's product; the buffer is not zeroed first.
-fn product(lhs: Matrix<'_>, rhs: Matrix<'_>, transpose_out: bool) -> Vec<f32> {
-    assert_eq!(lhs.cols, rhs.rows, "inner dimensions of a product");
+fn product(lhs: Matrix<'_>, rhs: Matrix<'_>, transpose_out: bool) -> candle::Result<Vec<f32>> {
+    if lhs.cols != rhs.rows {
+        return Err(candle::Error::Msg(format!(
+            "a product of {} x {} and {} x {} matrices",
+            lhs.rows, lhs.cols, rhs.rows, rhs.cols
+        )));
+    }
     let (m, n, k) = (lhs.rows, rhs.cols, lhs.cols);
     let len = m * n;
     let mut out: Vec<f32> = Vec::with_capacity(len);
@@ -488,7 +483,7 @@ fn product(lhs: Matrix<'_>, rhs: Matrix<'_>, transpose_out: bool) -> Vec<f32> {
             out.set_len(len);
         }
     }
-    out
+    Ok(out)
 }
 
 /// `x W^T + b`, then `tanh` if `activate`, differentiable in all three; `x: (rows, inputs)`.
@@ -734,5 +729,9 @@ mod tests {
         let empty = Tensor::zeros((0, 2), DType::F32, cpu).expect("empty");
         let none = dense(&empty, w.as_tensor(), b.as_tensor(), true).expect("dense");
         assert_eq!(none.dims(), &[0, 2]);
+        // Three inputs for a layer of two is refused, not read out of bounds.
+        let wide = Tensor::zeros((1, 3), DType::F32, cpu).expect("wide");
+        let err = dense(&wide, w.as_tensor(), b.as_tensor(), true).expect_err("widths differ");
+        assert!(err.to_string().contains("cannot take 3 inputs"), "{err}");
     }
 }
