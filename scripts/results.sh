@@ -13,9 +13,10 @@
 # nothing: it records the finished runs (trained by hand with the same command, or elsewhere) and
 # regenerates the report.
 #
-# `sweep` trains configs/simple_spread/et_ippo.toml (seed 0) at other trigger penalties,
-# trigger-entropy coefficients and penalty warm-ups; its records go to
-# results/sweeps/simple_spread/p<P>_te<T>[_w<W>]/.
+# `sweep` trains simple_spread configs (seed 0) with other settings: ET-IPPO at other trigger
+# penalties, trigger-entropy coefficients, penalty warm-ups and with value normalisation, and
+# IPPO and AET-IPPO with value normalisation; its records go to
+# results/sweeps/simple_spread/<variant>/, one variant per line of the list below.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 lanes=2
@@ -38,12 +39,21 @@ for group in "${groups[@]}"; do
     spread) for c in ippo et_ippo aet_ippo; do for s in 0 1 2; do jobs+=("simple_spread $c $s"); done; done ;;
     integrator) for c in ippo et_ippo aet_ippo et_mappo et_ia2c; do for s in 0 1 2; do jobs+=("single_integrator $c $s"); done; done ;;
     matrix) for c in ippo et_ippo aet_ippo; do for s in 0 1 2; do jobs+=("matrix_game $c $s"); done; done ;;
-    # penalty:trigger_ent_coef[:penalty_warmup]
-    sweep) for point in 0.01:0.01 0.03:0.01 0.02:0.001 0.04:0.001 0.04:0.001:0.5 0.06:0.001:0.5; do
-             IFS=: read -r p te w <<<"$point"
-             job="simple_spread et_ippo 0 p${p}_te${te}${w:+_w$w} trigger.penalty=$p algo.trigger_ent_coef=$te"
-             jobs+=("$job${w:+ trigger.penalty_warmup=$w}")
-           done ;;
+    sweep) while read -r variant config overrides; do
+             jobs+=("simple_spread $config 0 $variant $overrides")
+           done <<'SWEEP'
+p0.01_te0.01 et_ippo trigger.penalty=0.01 algo.trigger_ent_coef=0.01
+p0.03_te0.01 et_ippo trigger.penalty=0.03 algo.trigger_ent_coef=0.01
+p0.02_te0.001 et_ippo trigger.penalty=0.02 algo.trigger_ent_coef=0.001
+p0.04_te0.001 et_ippo trigger.penalty=0.04 algo.trigger_ent_coef=0.001
+p0.04_te0.001_w0.5 et_ippo trigger.penalty=0.04 algo.trigger_ent_coef=0.001 trigger.penalty_warmup=0.5
+p0.06_te0.001_w0.5 et_ippo trigger.penalty=0.06 algo.trigger_ent_coef=0.001 trigger.penalty_warmup=0.5
+p0.04_te0.001_vn et_ippo trigger.penalty=0.04 algo.trigger_ent_coef=0.001 algo.value_norm=true
+p0.06_te0.001_vn et_ippo trigger.penalty=0.06 algo.trigger_ent_coef=0.001 algo.value_norm=true
+ippo_vn ippo algo.value_norm=true
+aet_ippo_vn aet_ippo algo.value_norm=true
+SWEEP
+           ;;
     *) echo "unknown group $group (spread, integrator, matrix, sweep)" >&2; exit 2 ;;
   esac
 done

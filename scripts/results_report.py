@@ -8,6 +8,7 @@ curves of seed 0 of each config are drawn into docs/results/ by `etmapg plot`
 Run (from the repository root):  python3 scripts/results_report.py > docs/RESULTS.md
 """
 
+import csv
 import json
 import statistics
 import subprocess
@@ -159,44 +160,56 @@ def main():
 
 
 def sweep(spread):
-    """The trigger-penalty sweep on simple_spread: a table and the return-against-rate chart."""
+    """The simple_spread sweep: other trigger settings and value normalisation, a table and the
+    return-against-rate chart."""
     points = []
     for seed_dir in sorted((RUNS / "sweeps" / "simple_spread").glob("*/seed*")):
         if (seed_dir / "summary.json").exists():
             summary = json.loads((seed_dir / "summary.json").read_text())
             cfg = tomllib.loads((seed_dir / "config.toml").read_text())
+            with open(seed_dir / "metrics.csv") as f:
+                summary["last_explained_variance"] = float(list(csv.DictReader(f))[-1]["explained_variance"])
             points.append((seed_dir.parent.name, seed_dir.name, summary, cfg))
     if not points:
         return
-    points.sort(key=lambda p: p[2]["eval_trigger_rate"])
-    print("## simple_spread: the trigger penalty against return and calls")
+    points.sort(key=lambda p: (p[2]["eval_trigger_rate"], p[0]))
+    print("## simple_spread: the trigger settings against return and calls")
     print()
     print("ET-IPPO (`configs/simple_spread/et_ippo.toml`) at other trigger penalties Psi, trigger-entropy")
-    print("coefficients and penalty warm-ups (the fraction of the run over which Psi ramps up from 0), 10M env")
-    print("steps, one seed each; records in `results/sweeps/simple_spread/`. Command per run: `etmapg train")
-    print("configs/simple_spread/et_ippo.toml --set trigger.penalty=P --set algo.trigger_ent_coef=T [--set")
-    print("trigger.penalty_warmup=W] --set train.seed=0`.")
+    print("coefficients, penalty warm-ups (the fraction of the run over which Psi ramps up from 0) and with")
+    print("value normalisation, and IPPO and AET-IPPO with value normalisation; 10M env steps, seed 0;")
+    print("records in `results/sweeps/simple_spread/`, one per line of the list in `scripts/results.sh`.")
+    print("Command per run: `etmapg train configs/simple_spread/CONFIG.toml --set KEY=VALUE... --set")
+    print("train.seed=0`. The last column is the critic's explained variance in the run's last update.")
     print()
-    print("| penalty | trigger entropy coef | warm-up | seed | eval return | trigger rate | inter-event mean (min-max) | policy calls |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| config | penalty | trigger entropy coef | warm-up | value norm | eval return | trigger rate | inter-event mean (min-max) | policy calls | critic EV |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for name, seed, s, cfg in points:
-        print(f"| {cfg['trigger']['penalty']:g} | {cfg['algo']['trigger_ent_coef']:g} | {warmup(cfg):g} | {seed.removeprefix('seed')} "
+        penalty = f"{cfg['trigger']['penalty']:g}" if cfg["trigger"]["mode"] != "always" else "-"
+        print(f"| `{config_name(cfg)}` | {penalty} | {cfg['algo']['trigger_ent_coef']:g} | {warmup(cfg):g} "
+              f"| {'yes' if cfg['algo']['value_norm'] else 'no'} "
               f"| {fmt(s['eval_return_mean'])} | {fmt(s['eval_trigger_rate'])} "
-              f"| {fmt(s['inter_event_mean'], 2)} ({s['inter_event_min']:g}-{s['inter_event_max']:g}) | {s['policy_calls']:,} |")
+              f"| {fmt(s['inter_event_mean'], 2)} ({s['inter_event_min']:g}-{s['inter_event_max']:g}) | {s['policy_calls']:,} "
+              f"| {s['last_explained_variance']:.2f} |")
     print()
     always = [s["eval_return_mean"] for _, s, _ in spread.get("ippo", [])]
+    learned = [p for p in points if p[3]["trigger"]["mode"] == "learned"]
     if always:
         bar = statistics.mean(always) * 1.05
-        meets = [p for p in points if p[2]["eval_return_mean"] >= bar and p[2]["eval_trigger_rate"] <= 0.4]
-        print(f"Points that meet both ET-IPPO targets (return >= {bar:.3f}, 5% below IPPO's mean, at trigger rate")
-        print(f"<= 0.4): {len(meets)} of {len(points)}. In these runs the return falls with the trigger rate along one line")
-        print("whatever the penalty, trigger-entropy bonus or warm-up that produced the rate.")
+        meets = [p for p in learned if p[2]["eval_return_mean"] >= bar and p[2]["eval_trigger_rate"] <= 0.4]
+        print(f"ET-IPPO points that meet both of its targets (return >= {bar:.3f}, 5% below IPPO's mean, at")
+        print(f"trigger rate <= 0.4): {len(meets)} of {len(learned)}.")
         print()
     out = PLOTS / "simple_spread__penalty_sweep.svg"
     PLOTS.mkdir(parents=True, exist_ok=True)
     out.write_text(tradeoff_svg(points, statistics.mean(always) if always else None))
     print("![simple_spread: eval return against trigger rate](results/" + out.name + ")")
     print()
+
+
+def config_name(cfg):
+    """The example config a sweep run started from, by its trigger mode."""
+    return {"always": "ippo", "learned": "et_ippo", "attention": "aet_ippo"}.get(cfg["trigger"]["mode"], cfg["trigger"]["mode"])
 
 
 def warmup(cfg):
@@ -214,7 +227,7 @@ def tradeoff_svg(points, always):
     y = lambda ret: top + (hi - ret) / (hi - lo) * (h - top - bottom)
     parts = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" font-family="sans-serif" font-size="12">',
              f'<rect width="{w}" height="{h}" fill="white"/>',
-             f'<text x="{w / 2}" y="20" text-anchor="middle" font-size="14">simple_spread ET-IPPO: eval return against trigger rate</text>',
+             f'<text x="{w / 2}" y="20" text-anchor="middle" font-size="14">simple_spread: eval return against trigger rate (seed 0)</text>',
              f'<line x1="{left}" y1="{h - bottom}" x2="{w - right}" y2="{h - bottom}" stroke="black"/>',
              f'<line x1="{left}" y1="{top}" x2="{left}" y2="{h - bottom}" stroke="black"/>',
              f'<text x="{(left + w - right) / 2}" y="{h - 12}" text-anchor="middle">trigger rate (events / agent-steps)</text>',
@@ -229,16 +242,30 @@ def tradeoff_svg(points, always):
     parts.append(f'<line x1="{x(0.4)}" y1="{top}" x2="{x(0.4)}" y2="{h - bottom}" stroke="grey" stroke-dasharray="4 3"/>')
     parts.append(f'<text x="{x(0.4) + 4}" y="{top + 12}" fill="grey">rate 0.4</text>')
     if always is not None:
-        for ret, label in [(always, f"ippo (always) {always:.2f}"), (always * 1.05, "5% below ippo")]:
+        for ret, label in [(always, f"ippo (always), mean of its seeds {always:.2f}"), (always * 1.05, "5% below ippo")]:
             parts.append(f'<line x1="{left}" y1="{y(ret)}" x2="{w - right}" y2="{y(ret)}" stroke="#1f77b4" stroke-dasharray="6 3"/>')
-            parts.append(f'<text x="{w - right - 4}" y="{y(ret) - 4}" text-anchor="end" fill="#1f77b4">{label}</text>')
+            parts.append(f'<text x="{left + 4}" y="{y(ret) - 4}" fill="#1f77b4">{label}</text>')
+    placed = []
     for _, _, s, cfg in points:
         cx, cy = x(s["eval_trigger_rate"]), y(s["eval_return_mean"])
         label = f"Psi {cfg['trigger']['penalty']:g}, te {cfg['algo']['trigger_ent_coef']:g}"
         if warmup(cfg):
             label += f", warm-up {warmup(cfg):g}"
+        if cfg["trigger"]["mode"] != "learned":
+            label = config_name(cfg) + ("" if cfg["trigger"]["mode"] == "always" else ", " + label)
+        if cfg["algo"]["value_norm"]:
+            label += ", value norm"
         parts.append(f'<circle cx="{cx:.1f}" cy="{cy:.1f}" r="5" fill="#d62728"/>')
-        parts.append(f'<text x="{cx + 8:.1f}" y="{cy + 4:.1f}">{label}</text>')
+        # Labels of points on the right run leftwards; a label that would overlap one already
+        # placed moves down a line.
+        anchor, tx = ("end", cx - 8) if s["eval_trigger_rate"] > 0.7 else ("start", cx + 8)
+        ty = cy + 4
+        while any(abs(ty - py) < 13 and abs(tx - px) < 200 for px, py in placed):
+            ty += 13
+        placed.append((tx, ty))
+        if ty != cy + 4:
+            parts.append(f'<line x1="{cx:.1f}" y1="{cy:.1f}" x2="{tx:.1f}" y2="{ty - 4:.1f}" stroke="grey"/>')
+        parts.append(f'<text x="{tx:.1f}" y="{ty:.1f}" text-anchor="{anchor}">{label}</text>')
     parts.append("</svg>")
     return "\n".join(parts) + "\n"
 
