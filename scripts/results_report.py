@@ -75,7 +75,8 @@ def main():
     print("tanh by a float32 one (within 3 ulps), which changes the network's rounding: the `matrix_game` and")
     print("`single_integrator` records, `simple_spread` `ippo` seeds 0 and 2 and the sweep points at penalty")
     print("0.01 and 0.03 come from before it, the rest from after; a rerun reproduces a record bit for bit")
-    print("only with the code it was trained with.")
+    print("only with the code it was trained with. The fused layers that came later (commit 2555449) compute")
+    print("the same values bit for bit, so they do not split the records again.")
     print()
     found = {}
     for env, title in ENVS:
