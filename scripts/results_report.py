@@ -223,7 +223,7 @@ def tradeoff_svg(points, always):
     time-triggered return and the 5% band below it as lines, the 0.4 rate target dashed."""
     w, h, left, right, top, bottom = 640, 400, 70, 20, 40, 50
     returns = [p[2]["eval_return_mean"] for p in points] + ([always, always * 1.05] if always else [])
-    lo, hi = min(returns) - 0.5, max(returns) + 0.5
+    lo, hi = min(returns) - 1.2, max(returns) + 0.5
     x = lambda rate: left + rate * (w - left - right)
     y = lambda ret: top + (hi - ret) / (hi - lo) * (h - top - bottom)
     parts = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" font-family="sans-serif" font-size="12">',
