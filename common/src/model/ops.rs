@@ -446,6 +446,10 @@ fn product(lhs: Matrix<'_>, rhs: Matrix<'_>, transpose_out: bool) -> candle::Res
     }
     let (m, n, k) = (lhs.rows, rhs.cols, lhs.cols);
     let len = m * n;
+    if k == 0 {
+        // An empty sum: zeros, which the kernel might not write.
+        return Ok(vec![0.0; len]);
+    }
     let mut out: Vec<f32> = Vec::with_capacity(len);
     if len > 0 {
         let (dst_rs, dst_cs) = if transpose_out { (1, m) } else { (n, 1) };
@@ -729,6 +733,23 @@ mod tests {
         let empty = Tensor::zeros((0, 2), DType::F32, cpu).expect("empty");
         let none = dense(&empty, w.as_tensor(), b.as_tensor(), true).expect("dense");
         assert_eq!(none.dims(), &[0, 2]);
+        // The gradients through no rows are zeros.
+        let empty_x = Var::from_tensor(&empty).expect("var");
+        let grads = dense(empty_x.as_tensor(), w.as_tensor(), b.as_tensor(), true)
+            .expect("dense")
+            .sum_all()
+            .expect("sum")
+            .backward()
+            .expect("backward");
+        let zeros = |v: &Var| {
+            let g = grads.get(v.as_tensor()).expect("gradient");
+            g.flatten_all()
+                .expect("flat")
+                .to_vec1::<f32>()
+                .expect("values")
+        };
+        assert_eq!(zeros(&w), [0.0; 4]);
+        assert_eq!(zeros(&b), [0.0; 2]);
         // Three inputs for a layer of two is refused, not read out of bounds.
         let wide = Tensor::zeros((1, 3), DType::F32, cpu).expect("wide");
         let err = dense(&wide, w.as_tensor(), b.as_tensor(), true).expect_err("widths differ");
