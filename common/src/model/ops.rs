@@ -1,4 +1,4 @@
-//! Two fused CPU operations for candle that the small networks here spend most of their time in
+//! Fused CPU operations for candle that the small networks here spend most of their time in
 //! (`docs/BENCHMARKS.md`), each with a backward pass:
 //!
 //! - `tanh`: candle's own calls the C library's scalar `tanhf` element by element; this one is
@@ -13,8 +13,6 @@
 //!   zeroes and adds a gradient buffer for every argument of every node; one node with three
 //!   arguments does that three times instead of six, and not at all for an input that needs no
 //!   gradient. It computes what the four nodes computed, with the same kernels in the same order.
-
-use std::mem::MaybeUninit;
 
 use candle::{CpuStorage, CustomOp1, CustomOp2, CustomOp3, Layout, Shape, Tensor};
 
@@ -76,38 +74,11 @@ pub fn tanh(x: f32) -> f32 {
     magnitude.copysign(x)
 }
 
-/// `tanh` of every element, with AVX2 where the processor has it.
+/// `tanh` of every element into a new vector.
 pub fn tanh_vec(input: &[f32]) -> Vec<f32> {
-    let mut output = Vec::with_capacity(input.len());
-    let spare = &mut output.spare_capacity_mut()[..input.len()];
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the feature the function is compiled for was just detected.
-        unsafe { tanh_into_avx2(input, spare) };
-    } else {
-        tanh_into(input, spare);
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    tanh_into(input, spare);
-    // SAFETY: `tanh_into` wrote each of the first `input.len()` elements.
-    unsafe { output.set_len(input.len()) };
+    let mut output = input.to_vec();
+    tanh_in_place(&mut output);
     output
-}
-
-/// A plain loop over slices (no iterator adaptor left out of line), so that the compiler
-/// vectorises it in the caller's target features.
-#[inline(always)]
-fn tanh_into(input: &[f32], output: &mut [MaybeUninit<f32>]) {
-    for (out, &x) in output.iter_mut().zip(input) {
-        out.write(tanh(x));
-    }
-}
-
-/// The same loop compiled for AVX2, so that it runs eight lanes wide.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-unsafe fn tanh_into_avx2(input: &[f32], output: &mut [MaybeUninit<f32>]) {
-    tanh_into(input, output);
 }
 
 /// `tanh` of every element in place, with AVX2 where the processor has it.
@@ -121,6 +92,8 @@ pub fn tanh_in_place(values: &mut [f32]) {
     tanh_in_place_plain(values);
 }
 
+/// A plain loop over a slice (no iterator adaptor left out of line), so that the compiler
+/// vectorises it in the caller's target features.
 #[inline(always)]
 fn tanh_in_place_plain(values: &mut [f32]) {
     for v in values.iter_mut() {
@@ -128,6 +101,7 @@ fn tanh_in_place_plain(values: &mut [f32]) {
     }
 }
 
+/// The same loop compiled for AVX2, so that it runs eight lanes wide.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn tanh_in_place_avx2(values: &mut [f32]) {
@@ -453,7 +427,9 @@ fn product(lhs: Matrix<'_>, rhs: Matrix<'_>, transpose_out: bool) -> candle::Res
     let mut out: Vec<f32> = Vec::with_capacity(len);
     if len > 0 {
         let (dst_rs, dst_cs) = if transpose_out { (1, m) } else { (n, 1) };
-        let threads = candle::utils::get_num_threads();
+        // Candle's own thread count, read once rather than from the environment per product.
+        static THREADS: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
+        let threads = *THREADS.get_or_init(candle::utils::get_num_threads);
         let parallelism = if threads > 1 {
             gemm::Parallelism::Rayon(threads)
         } else {
