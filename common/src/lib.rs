@@ -14,6 +14,7 @@ pub mod policy;
 pub mod process;
 pub mod replay;
 pub mod rng;
+pub mod simd;
 pub mod trajectory;
 pub mod transport;
 pub mod wire;

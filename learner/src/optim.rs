@@ -6,6 +6,7 @@
 
 use candle::backprop::GradStore;
 use candle::{Device, Tensor, Var};
+use etmapg_common::simd::widest;
 
 /// Adam's state: the step count and both moments of every variable, in variable order.
 #[derive(Debug, Clone, PartialEq)]
@@ -71,15 +72,28 @@ impl Adam {
             let Some(grad) = grad else { continue };
             let mut theta = var.as_tensor().flatten_all()?.to_vec1::<f32>()?;
             let (m, v) = (&mut self.first_moment[i], &mut self.second_moment[i]);
-            for j in 0..theta.len() {
-                let g = f64::from(grad[j]) * scale;
-                let mj = self.beta1 * f64::from(m[j]) + (1.0 - self.beta1) * g;
-                let vj = self.beta2 * f64::from(v[j]) + (1.0 - self.beta2) * g * g;
-                m[j] = mj as f32;
-                v[j] = vj as f32;
-                let update = lr * (mj / correction1) / ((vj / correction2).sqrt() + self.eps);
-                theta[j] = (f64::from(theta[j]) - update) as f32;
+            if grad.len() != theta.len() || m.len() != theta.len() {
+                return Err(candle::Error::Msg(format!(
+                    "variable {i} has {} values, its gradient {} and its moments {}",
+                    theta.len(),
+                    grad.len(),
+                    m.len()
+                )));
             }
+            let (beta1, beta2, eps) = (self.beta1, self.beta2, self.eps);
+            // Element by element, so every vector path gives the same bits (`simd`).
+            widest(|| {
+                let moments = m.iter_mut().zip(v.iter_mut());
+                for ((theta, &g), (m, v)) in theta.iter_mut().zip(&grad).zip(moments) {
+                    let g = f64::from(g) * scale;
+                    let mj = beta1 * f64::from(*m) + (1.0 - beta1) * g;
+                    let vj = beta2 * f64::from(*v) + (1.0 - beta2) * g * g;
+                    *m = mj as f32;
+                    *v = vj as f32;
+                    let update = lr * (mj / correction1) / ((vj / correction2).sqrt() + eps);
+                    *theta = (f64::from(*theta) - update) as f32;
+                }
+            });
             var.set(&Tensor::from_vec(theta, var.shape(), &Device::Cpu)?)?;
         }
         Ok(norm)
@@ -162,5 +176,49 @@ mod tests {
             (f64::from(m[0]) - 0.1 * (-6.0 * 0.05)).abs() < 1e-6
                 && (f64::from(m[1]) - 0.1 * (-8.0 * 0.05)).abs() < 1e-6
         );
+    }
+
+    #[test]
+    fn every_vector_path_takes_the_same_steps_bit_for_bit() {
+        // 67 values: sixteen- and eight-wide loops with a remainder; three steps with clipping.
+        let start: Vec<f32> = (0..67).map(|i| (i as f32 * 0.37).sin()).collect();
+        let grad = |step: usize| -> Vec<f32> {
+            (0..67)
+                .map(|i| ((i * 7 + step * 13) as f32 * 0.11).cos() * 3.0)
+                .collect()
+        };
+        let runs = etmapg_common::simd::on_each_path(|| {
+            let w = Var::new(start.as_slice(), &Device::Cpu).expect("var");
+            let mut adam = Adam::new(&[67]);
+            for step in 0..3 {
+                adam.step_flat(std::slice::from_ref(&w), vec![Some(grad(step))], 0.01, 0.5)
+                    .expect("step");
+            }
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<u32>>();
+            let theta = w.as_tensor().to_vec1::<f32>().expect("values");
+            (
+                bits(&theta),
+                bits(&adam.first_moment[0]),
+                bits(&adam.second_moment[0]),
+            )
+        });
+        let (_, plain) = &runs[0];
+        assert_ne!(
+            plain.0,
+            start.iter().map(|x| x.to_bits()).collect::<Vec<_>>()
+        );
+        for (path, got) in &runs[1..] {
+            assert!(got == plain, "{path:?} differs from the plain path");
+        }
+    }
+
+    #[test]
+    fn a_gradient_of_the_wrong_length_is_an_error() {
+        let w = Var::new(&[1f32, 2.0], &Device::Cpu).expect("var");
+        let mut adam = Adam::new(&[2]);
+        let err = adam
+            .step_flat(std::slice::from_ref(&w), vec![Some(vec![1.0])], 0.1, 1.0)
+            .expect_err("one value for two");
+        assert!(err.to_string().contains("gradient 1"), "{err}");
     }
 }

@@ -3,7 +3,8 @@
 //!
 //! - `tanh`: candle's own calls the C library's scalar `tanhf` element by element; this one is
 //!   float32 arithmetic without branches (a polynomial near 0, a polynomial `exp` elsewhere), so
-//!   that the loop over a slice vectorises eight lanes wide with AVX2 where the processor has it.
+//!   that the loop over a slice vectorises, sixteen lanes wide with AVX-512 or eight with AVX2
+//!   where the processor has them (`crate::simd`, which the other elementwise loops here use too).
 //!   It is within 3 ulps of the exactly rounded `tanh`. Its backward pass `grad * (1 - tanh^2)` is
 //!   one fused loop.
 //! - `add_bias`: `x + bias` over rows, whose backward sums the gradient over rows in one
@@ -15,6 +16,8 @@
 //!   gradient. It computes what the four nodes computed, with the same kernels in the same order.
 
 use candle::{CpuStorage, CustomOp1, CustomOp2, CustomOp3, Layout, Shape, Tensor};
+
+use crate::simd::widest;
 
 /// `exp(-y)` for `y` in [0.8, 18], with a relative error below 2e-7: `y = n ln 2 - r`,
 /// `|r| <= ln 2 / 2`, `exp(-y) = 2^-n exp(r)` with a degree-7 Taylor polynomial for `exp(r)`.
@@ -81,31 +84,14 @@ pub fn tanh_vec(input: &[f32]) -> Vec<f32> {
     output
 }
 
-/// `tanh` of every element in place, with AVX2 where the processor has it.
+/// `tanh` of every element in place, with the widest vector unit the processor has (the same
+/// bits on every path: `crate::simd`).
 pub fn tanh_in_place(values: &mut [f32]) {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the feature the function is compiled for was just detected.
-        unsafe { tanh_in_place_avx2(values) };
-        return;
-    }
-    tanh_in_place_plain(values);
-}
-
-/// A plain loop over a slice (no iterator adaptor left out of line), so that the compiler
-/// vectorises it in the caller's target features.
-#[inline(always)]
-fn tanh_in_place_plain(values: &mut [f32]) {
-    for v in values.iter_mut() {
-        *v = tanh(*v);
-    }
-}
-
-/// The same loop compiled for AVX2, so that it runs eight lanes wide.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-unsafe fn tanh_in_place_avx2(values: &mut [f32]) {
-    tanh_in_place_plain(values);
+    widest(|| {
+        for v in values.iter_mut() {
+            *v = tanh(*v);
+        }
+    });
 }
 
 struct Tanh;
@@ -155,7 +141,7 @@ impl CustomOp2 for TanhGrad {
             f32_contiguous(y, y_layout)?,
             f32_contiguous(grad, grad_layout)?,
         );
-        let values = y.iter().zip(grad).map(|(y, g)| g * (1.0 - y * y)).collect();
+        let values = widest(|| y.iter().zip(grad).map(|(y, g)| g * (1.0 - y * y)).collect());
         Ok((CpuStorage::F32(values), y_layout.shape().clone()))
     }
 }
@@ -193,11 +179,13 @@ impl CustomOp2 for AddBias {
             f32_contiguous(bias, bias_layout)?,
         );
         let mut values = x.to_vec();
-        for row in values.chunks_exact_mut(bias.len()) {
-            for (v, b) in row.iter_mut().zip(bias) {
-                *v += b;
+        widest(|| {
+            for row in values.chunks_exact_mut(bias.len()) {
+                for (v, b) in row.iter_mut().zip(bias) {
+                    *v += b;
+                }
             }
-        }
+        });
         Ok((CpuStorage::F32(values), x_layout.shape().clone()))
     }
 
@@ -232,11 +220,14 @@ impl CustomOp1 for SumRows {
     ) -> candle::Result<(CpuStorage, Shape)> {
         let data = f32_contiguous(storage, layout)?;
         let mut sums = vec![0f32; self.width];
-        for row in data.chunks_exact(self.width) {
-            for (s, v) in sums.iter_mut().zip(row) {
-                *s += v;
+        // Column by column, each sum adds its rows in order; the lanes are columns.
+        widest(|| {
+            for row in data.chunks_exact(self.width) {
+                for (s, v) in sums.iter_mut().zip(row) {
+                    *s += v;
+                }
             }
-        }
+        });
         Ok((CpuStorage::F32(sums), Shape::from(self.width)))
     }
 }
@@ -284,11 +275,13 @@ impl CustomOp3 for Dense {
             Matrix::transposed(weight, outputs, weight_inputs),
             false,
         )?;
-        for row in values.chunks_exact_mut(outputs) {
-            for (v, b) in row.iter_mut().zip(bias) {
-                *v += b;
+        widest(|| {
+            for row in values.chunks_exact_mut(outputs) {
+                for (v, b) in row.iter_mut().zip(bias) {
+                    *v += b;
+                }
             }
-        }
+        });
         if self.activate {
             tanh_in_place(&mut values);
         }
@@ -522,14 +515,18 @@ mod tests {
 
     #[test]
     fn the_vectorised_loop_agrees_with_the_scalar_function_bit_for_bit() {
-        // Odd lengths leave a remainder after the eight-wide loop; both branches are covered.
+        // Odd lengths leave a remainder after the sixteen- and eight-wide loops; both branches
+        // of `tanh` are covered. Every path this processor can run is checked, not only the one
+        // `widest` picks.
         let input: Vec<f32> = (0..1_003)
             .map(|i| (i as f32 * 0.618_034).sin() * 6.0)
             .collect();
-        let got = tanh_vec(&input);
-        assert_eq!(got.len(), input.len());
-        for (x, y) in input.iter().zip(&got) {
-            assert_eq!(y.to_bits(), tanh(*x).to_bits(), "{x}");
+        let expected: Vec<u32> = input.iter().map(|x| tanh(*x).to_bits()).collect();
+        for (path, got) in crate::simd::on_each_path(|| tanh_vec(&input)) {
+            assert_eq!(got.len(), input.len());
+            for ((x, y), want) in input.iter().zip(&got).zip(&expected) {
+                assert_eq!(y.to_bits(), *want, "{path:?} at {x}");
+            }
         }
     }
 
@@ -598,7 +595,15 @@ mod tests {
         x_is_var: bool,
         activate: bool,
     ) -> (Vec<f32>, Option<Vec<f32>>, Vec<f32>, Vec<f32>) {
-        let (rows, inputs, outputs) = (37, 11, 6);
+        layer_and_gradients_of((37, 11, 6), fused, x_is_var, activate)
+    }
+
+    fn layer_and_gradients_of(
+        (rows, inputs, outputs): (usize, usize, usize),
+        fused: bool,
+        x_is_var: bool,
+        activate: bool,
+    ) -> (Vec<f32>, Option<Vec<f32>>, Vec<f32>, Vec<f32>) {
         let values = |n: usize, scale: f32, phase: f32| -> Vec<f32> {
             (0..n)
                 .map(|i| ((i as f32 + phase) * 0.731).sin() * scale)
@@ -668,6 +673,28 @@ mod tests {
             let (y, grad_x, grad_w, grad_b) = layer_and_gradients(true, false, activate);
             assert_eq!(grad_x, None);
             assert_eq!((y, grad_w, grad_b), (reference.0, reference.2, reference.3));
+        }
+    }
+
+    #[test]
+    fn every_vector_path_gives_the_same_bits() {
+        // Widths past sixteen lanes with remainders, so that the wide loops and their tails run.
+        for dims in [(37, 11, 6), (70, 23, 41)] {
+            for activate in [true, false] {
+                let runs = crate::simd::on_each_path(|| {
+                    let (y, grad_x, grad_w, grad_b) =
+                        layer_and_gradients_of(dims, true, true, activate);
+                    let bits = |v: Vec<f32>| v.iter().map(|x| x.to_bits()).collect::<Vec<u32>>();
+                    (bits(y), grad_x.map(bits), bits(grad_w), bits(grad_b))
+                });
+                let (_, plain) = &runs[0];
+                for (path, got) in &runs[1..] {
+                    assert!(
+                        got == plain,
+                        "{path:?} differs from the plain path at {dims:?}"
+                    );
+                }
+            }
         }
     }
 
