@@ -13,10 +13,12 @@
 # nothing: it records the finished runs (trained by hand with the same command, or elsewhere) and
 # regenerates the report.
 #
-# `sweep` trains simple_spread configs (seed 0) with other settings: ET-IPPO at other trigger
-# penalties, trigger-entropy coefficients, penalty warm-ups and with value normalisation, and
-# IPPO and AET-IPPO with value normalisation; its records go to
-# results/sweeps/simple_spread/<variant>/, one variant per line of the list below.
+# `sweep` trains simple_spread configs with other settings: ET-IPPO with IPPO's 4 epochs (3 seeds)
+# at other trigger penalties, trigger-entropy coefficients, penalty warm-ups, with value
+# normalisation and a larger learning rate, IPPO and AET-IPPO with value normalisation, and IPPO
+# and AET-IPPO with ET-IPPO's 8 epochs; its records go to
+# results/sweeps/simple_spread/<variant>/seed<S>/, one variant per line of the list below (name,
+# config, seeds, overrides).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 lanes=2
@@ -39,19 +41,22 @@ for group in "${groups[@]}"; do
     spread) for c in ippo et_ippo aet_ippo; do for s in 0 1 2; do jobs+=("simple_spread $c $s"); done; done ;;
     integrator) for c in ippo et_ippo aet_ippo et_mappo et_ia2c; do for s in 0 1 2; do jobs+=("single_integrator $c $s"); done; done ;;
     matrix) for c in ippo et_ippo aet_ippo; do for s in 0 1 2; do jobs+=("matrix_game $c $s"); done; done ;;
-    sweep) while read -r variant config overrides; do
-             jobs+=("simple_spread $config 0 $variant $overrides")
+    sweep) while read -r variant config seeds overrides; do
+             for s in ${seeds//,/ }; do jobs+=("simple_spread $config $s $variant $overrides"); done
            done <<'SWEEP'
-p0.01_te0.01 et_ippo trigger.penalty=0.01 algo.trigger_ent_coef=0.01
-p0.03_te0.01 et_ippo trigger.penalty=0.03 algo.trigger_ent_coef=0.01
-p0.02_te0.001 et_ippo trigger.penalty=0.02 algo.trigger_ent_coef=0.001
-p0.04_te0.001 et_ippo trigger.penalty=0.04 algo.trigger_ent_coef=0.001
-p0.04_te0.001_w0.5 et_ippo trigger.penalty=0.04 algo.trigger_ent_coef=0.001 trigger.penalty_warmup=0.5
-p0.06_te0.001_w0.5 et_ippo trigger.penalty=0.06 algo.trigger_ent_coef=0.001 trigger.penalty_warmup=0.5
-p0.04_te0.001_vn et_ippo trigger.penalty=0.04 algo.trigger_ent_coef=0.001 algo.value_norm=true
-p0.06_te0.001_vn et_ippo trigger.penalty=0.06 algo.trigger_ent_coef=0.001 algo.value_norm=true
-ippo_vn ippo algo.value_norm=true
-aet_ippo_vn aet_ippo algo.value_norm=true
+p0.01_te0.01 et_ippo 0 trigger.penalty=0.01 algo.trigger_ent_coef=0.01 train.epochs=4
+p0.03_te0.01 et_ippo 0 trigger.penalty=0.03 algo.trigger_ent_coef=0.01 train.epochs=4
+p0.02_te0.001 et_ippo 0 trigger.penalty=0.02 algo.trigger_ent_coef=0.001 train.epochs=4
+p0.04_te0.001 et_ippo 0,1,2 trigger.penalty=0.04 algo.trigger_ent_coef=0.001 train.epochs=4
+p0.04_te0.001_w0.5 et_ippo 0 trigger.penalty=0.04 algo.trigger_ent_coef=0.001 train.epochs=4 trigger.penalty_warmup=0.5
+p0.06_te0.001_w0.5 et_ippo 0 trigger.penalty=0.06 algo.trigger_ent_coef=0.001 train.epochs=4 trigger.penalty_warmup=0.5
+p0.04_te0.001_vn et_ippo 0 trigger.penalty=0.04 algo.trigger_ent_coef=0.001 train.epochs=4 algo.value_norm=true
+p0.06_te0.001_vn et_ippo 0 trigger.penalty=0.06 algo.trigger_ent_coef=0.001 train.epochs=4 algo.value_norm=true
+p0.04_te0.001_lr5e-4 et_ippo 0 trigger.penalty=0.04 algo.trigger_ent_coef=0.001 train.epochs=4 train.lr=5e-4
+ippo_vn ippo 0 algo.value_norm=true
+aet_ippo_vn aet_ippo 0 algo.value_norm=true
+ippo_ep8 ippo 0 train.epochs=8
+aet_ippo_ep8 aet_ippo 0 train.epochs=8
 SWEEP
            ;;
     *) echo "unknown group $group (spread, integrator, matrix, sweep)" >&2; exit 2 ;;

@@ -76,7 +76,8 @@ def main():
     print("`single_integrator` records, `simple_spread` `ippo` seeds 0 and 2 and the sweep points at penalty")
     print("0.01 and 0.03 come from before it, the rest from after; a rerun reproduces a record bit for bit")
     print("only with the code it was trained with. The fused layers that came later (commit 2555449) compute")
-    print("the same values bit for bit, so they do not split the records again.")
+    print("the same values bit for bit, so they do not split the records again; nor do the AVX-512 and AVX2")
+    print("paths of the elementwise loops (commit 04b4282), which give the same bits as the plain one.")
     print()
     found = {}
     for env, title in ENVS:
@@ -147,6 +148,22 @@ def main():
             within = attention >= always - 0.05 * abs(always) and attention_rate <= 0.4
             checks.append(("(beyond the targets) `aet_ippo` within 5% of `ippo` at trigger rate <= 0.4", within,
                            f"{fmt(attention)} vs {fmt(always)}, rate {fmt(attention_rate)}"))
+        # The example configs differ in epochs (et_ippo 8, ippo 4): IPPO with et_ippo's epochs
+        # from the sweep, so that the 5% comparison is also shown at matched settings.
+        learned_epochs = spread["et_ippo"][0][2]["train"]["epochs"] if "et_ippo" in spread else None
+        matched = []
+        for seed_dir in sorted((RUNS / "sweeps" / "simple_spread").glob("*/seed*")):
+            if (seed_dir / "summary.json").exists():
+                cfg = tomllib.loads((seed_dir / "config.toml").read_text())
+                if (cfg["trigger"]["mode"] == "always" and cfg["train"]["epochs"] == learned_epochs
+                        and not cfg["algo"]["value_norm"]):
+                    matched.append((seed_dir, json.loads((seed_dir / "summary.json").read_text())))
+        if learned is not None and matched and learned_epochs != spread["ippo"][0][2]["train"]["epochs"]:
+            same = statistics.mean(s["eval_return_mean"] for _, s in matched)
+            seeds = ",".join(d.name.removeprefix("seed") for d, _ in matched)
+            within = learned >= same - 0.05 * abs(same)
+            checks.append((f"(beyond the targets) `et_ippo` within 5% of IPPO with the same {learned_epochs} epochs "
+                           f"(`{matched[0][0].parent.name}`, seeds {seeds})", within, f"{fmt(learned)} vs {fmt(same)}"))
         missing = [f"`{name}` seed {seed}" for name in ["ippo", "et_ippo", "aet_ippo"] for seed in range(3)
                    if not (RUNS / "simple_spread" / name / f"seed{seed}" / "summary.json").exists()]
         if missing:
@@ -161,51 +178,79 @@ def main():
 
 
 def sweep(spread):
-    """The simple_spread sweep: other trigger settings and value normalisation, a table and the
-    return-against-rate chart."""
-    points = []
+    """The simple_spread sweep: other trigger settings, epochs, learning rates and value
+    normalisation; a table (one row per variant, over its seeds) and the return-against-rate
+    chart."""
+    variants = {}
     for seed_dir in sorted((RUNS / "sweeps" / "simple_spread").glob("*/seed*")):
         if (seed_dir / "summary.json").exists():
             summary = json.loads((seed_dir / "summary.json").read_text())
             cfg = tomllib.loads((seed_dir / "config.toml").read_text())
             with open(seed_dir / "metrics.csv") as f:
                 summary["last_explained_variance"] = float(list(csv.DictReader(f))[-1]["explained_variance"])
-            points.append((seed_dir.parent.name, seed_dir.name, summary, cfg))
-    if not points:
+            variants.setdefault(seed_dir.parent.name, []).append((seed_dir.name, summary, cfg))
+    if not variants:
         return
-    points.sort(key=lambda p: (p[2]["eval_trigger_rate"], p[0]))
+    points = [aggregate(name, rows) for name, rows in variants.items()]
+    points.sort(key=lambda p: (p["rate"][0], p["name"]))
     print("## simple_spread: the trigger settings against return and calls")
     print()
-    print("ET-IPPO (`configs/simple_spread/et_ippo.toml`) at other trigger penalties Psi, trigger-entropy")
-    print("coefficients, penalty warm-ups (the fraction of the run over which Psi ramps up from 0) and with")
-    print("value normalisation, and IPPO and AET-IPPO with value normalisation; 10M env steps, seed 0;")
-    print("records in `results/sweeps/simple_spread/`, one per line of the list in `scripts/results.sh`.")
+    print("ET-IPPO (`configs/simple_spread/et_ippo.toml`) with IPPO's 4 epochs at other trigger penalties")
+    print("Psi, trigger-entropy coefficients, penalty warm-ups (the fraction of the run over which Psi ramps")
+    print("up from 0), with value normalisation and with a larger learning rate; IPPO and AET-IPPO with")
+    print("value normalisation; IPPO and AET-IPPO with ET-IPPO's 8 epochs. 10M env steps each; records in")
+    print("`results/sweeps/simple_spread/`, one variant per line of the list in `scripts/results.sh`.")
     print("Command per run: `etmapg train configs/simple_spread/CONFIG.toml --set KEY=VALUE... --set")
-    print("train.seed=0`. The last column is the critic's explained variance in the run's last update.")
+    print("train.seed=S`. Several seeds: mean +- sample standard deviation. The last column is the critic's")
+    print("explained variance in the run's last update (mean over seeds).")
     print()
-    print("| config | penalty | trigger entropy coef | warm-up | value norm | eval return | trigger rate | inter-event mean (min-max) | policy calls | critic EV |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
-    for name, seed, s, cfg in points:
+    print("| variant | config | seeds | epochs | lr | penalty | trigger entropy coef | warm-up | value norm | eval return | trigger rate | inter-event mean (min-max) | policy calls | critic EV |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for p in points:
+        cfg = p["cfg"]
         penalty = f"{cfg['trigger']['penalty']:g}" if cfg["trigger"]["mode"] != "always" else "-"
-        print(f"| `{config_name(cfg)}` | {penalty} | {cfg['algo']['trigger_ent_coef']:g} | {warmup(cfg):g} "
+        print(f"| `{p['name']}` | `{config_name(cfg)}` | {p['seeds']} | {cfg['train']['epochs']} | {cfg['train']['lr']:g} "
+              f"| {penalty} | {cfg['algo']['trigger_ent_coef']:g} | {warmup(cfg):g} "
               f"| {'yes' if cfg['algo']['value_norm'] else 'no'} "
-              f"| {fmt(s['eval_return_mean'])} | {fmt(s['eval_trigger_rate'])} "
-              f"| {fmt(s['inter_event_mean'], 2)} ({s['inter_event_min']:g}-{s['inter_event_max']:g}) | {s['policy_calls']:,} "
-              f"| {s['last_explained_variance']:.2f} |")
+              f"| {pm(p['return'])} | {pm(p['rate'])} "
+              f"| {fmt(p['inter_event_mean'], 2)} ({p['inter_event_min']:g}-{p['inter_event_max']:g}) "
+              f"| {p['policy_calls']:,.0f} | {p['explained_variance']:.2f} |")
     print()
     always = [s["eval_return_mean"] for _, s, _ in spread.get("ippo", [])]
-    learned = [p for p in points if p[3]["trigger"]["mode"] == "learned"]
+    learned = [p for p in points if p["cfg"]["trigger"]["mode"] == "learned"]
     if always:
         bar = statistics.mean(always) * 1.05
-        meets = [p for p in learned if p[2]["eval_return_mean"] >= bar and p[2]["eval_trigger_rate"] <= 0.4]
-        print(f"ET-IPPO points that meet both of its targets (return >= {bar:.3f}, 5% below IPPO's mean, at")
-        print(f"trigger rate <= 0.4): {len(meets)} of {len(learned)}.")
+        meets = [p for p in learned if p["return"][0] >= bar and p["rate"][0] <= 0.4]
+        print(f"Sweep variants of ET-IPPO that meet both of its targets (return >= {bar:.3f}, 5% below IPPO's")
+        print(f"mean, at trigger rate <= 0.4): {len(meets)} of {len(learned)}"
+              + (f" ({', '.join('`' + p['name'] + '`' for p in meets)})." if meets else "."))
         print()
+    main_configs = [aggregate(name, spread[name]) for name in ["et_ippo", "aet_ippo"] if name in spread]
     out = PLOTS / "simple_spread__penalty_sweep.svg"
     PLOTS.mkdir(parents=True, exist_ok=True)
-    out.write_text(tradeoff_svg(points, statistics.mean(always) if always else None))
+    out.write_text(tradeoff_svg(points, main_configs, statistics.mean(always) if always else None))
+    print("Each dot is a variant of the table, labelled with its name; the squares are the example configs")
+    print("`et_ippo` (8 epochs) and `aet_ippo` (mean of their seeds).")
+    print()
     print("![simple_spread: eval return against trigger rate](results/" + out.name + ")")
     print()
+
+
+def aggregate(name, rows):
+    """One variant over its seeds: `rows` are `(seed, summary, config)`."""
+    summaries = [s for _, s, _ in rows]
+    return {
+        "name": name,
+        "seeds": ",".join(seed.removeprefix("seed") for seed, _, _ in rows),
+        "cfg": rows[0][2],
+        "return": mean_std([s["eval_return_mean"] for s in summaries]),
+        "rate": mean_std([s["eval_trigger_rate"] for s in summaries]),
+        "inter_event_mean": statistics.mean(s["inter_event_mean"] for s in summaries),
+        "inter_event_min": min(s["inter_event_min"] for s in summaries),
+        "inter_event_max": max(s["inter_event_max"] for s in summaries),
+        "policy_calls": statistics.mean(s["policy_calls"] for s in summaries),
+        "explained_variance": statistics.mean(s.get("last_explained_variance", float("nan")) for s in summaries),
+    }
 
 
 def config_name(cfg):
@@ -218,17 +263,18 @@ def warmup(cfg):
     return cfg["trigger"].get("penalty_warmup", 0.0)
 
 
-def tradeoff_svg(points, always):
-    """Eval return (y) against trigger rate (x), one dot per run labelled with its penalty; the
-    time-triggered return and the 5% band below it as lines, the 0.4 rate target dashed."""
+def tradeoff_svg(points, main_configs, always):
+    """Eval return (y) against trigger rate (x): one dot per sweep variant (mean over its seeds)
+    labelled with its name, one square per example config; the time-triggered return and the
+    5% band below it as lines, the 0.4 rate target dashed."""
     w, h, left, right, top, bottom = 640, 400, 70, 20, 40, 50
-    returns = [p[2]["eval_return_mean"] for p in points] + ([always, always * 1.05] if always else [])
+    returns = [p["return"][0] for p in points + main_configs] + ([always, always * 1.05] if always else [])
     lo, hi = min(returns) - 1.2, max(returns) + 0.5
     x = lambda rate: left + rate * (w - left - right)
     y = lambda ret: top + (hi - ret) / (hi - lo) * (h - top - bottom)
     parts = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" font-family="sans-serif" font-size="12">',
              f'<rect width="{w}" height="{h}" fill="white"/>',
-             f'<text x="{w / 2}" y="20" text-anchor="middle" font-size="14">simple_spread: eval return against trigger rate (seed 0)</text>',
+             f'<text x="{w / 2}" y="20" text-anchor="middle" font-size="14">simple_spread: eval return against trigger rate (mean over seeds)</text>',
              f'<line x1="{left}" y1="{h - bottom}" x2="{w - right}" y2="{h - bottom}" stroke="black"/>',
              f'<line x1="{left}" y1="{top}" x2="{left}" y2="{h - bottom}" stroke="black"/>',
              f'<text x="{(left + w - right) / 2}" y="{h - 12}" text-anchor="middle">trigger rate (events / agent-steps)</text>',
@@ -246,24 +292,35 @@ def tradeoff_svg(points, always):
         for ret, label in [(always, f"ippo (always), mean of its seeds {always:.2f}"), (always * 1.05, "5% below ippo")]:
             parts.append(f'<line x1="{left}" y1="{y(ret)}" x2="{w - right}" y2="{y(ret)}" stroke="#1f77b4" stroke-dasharray="6 3"/>')
             parts.append(f'<text x="{left + 4}" y="{y(ret) - 4}" fill="#1f77b4">{label}</text>')
-    placed = []
-    for _, _, s, cfg in points:
-        cx, cy = x(s["eval_trigger_rate"]), y(s["eval_return_mean"])
-        label = f"Psi {cfg['trigger']['penalty']:g}, te {cfg['algo']['trigger_ent_coef']:g}"
-        if warmup(cfg):
-            label += f", warm-up {warmup(cfg):g}"
-        if cfg["trigger"]["mode"] != "learned":
-            label = config_name(cfg) + ("" if cfg["trigger"]["mode"] == "always" else ", " + label)
-        if cfg["algo"]["value_norm"]:
-            label += ", value norm"
-        parts.append(f'<circle cx="{cx:.1f}" cy="{cy:.1f}" r="5" fill="#d62728"/>')
-        # Labels of points on the right run leftwards; a label that would overlap one already
-        # placed moves down a line.
-        anchor, tx = ("end", cx - 8) if s["eval_trigger_rate"] > 0.7 else ("start", cx + 8)
-        ty = cy + 4
-        while any(abs(ty - py) < 13 and abs(tx - px) < 200 for px, py in placed):
-            ty += 13
-        placed.append((tx, ty))
+    # Each dot is labelled with its variant's name (the rows of the table above), each square
+    # with its example config's. A label goes right of its point (left near the right edge), or
+    # failing that on the other side, moved up or down by lines until it overlaps no label
+    # already placed (extents estimated at 6.6 px per character), the band labels included.
+    placed = [(left + 4, left + 4 + 6.6 * 40, y(ret) - 4) for ret in ([always, always * 1.05] if always else [])]
+    for p in main_configs + points:
+        rate, ret = p["rate"][0], p["return"][0]
+        cx, cy = x(rate), y(ret)
+        label = p["name"]
+        if p in main_configs:
+            parts.append(f'<rect x="{cx - 5:.1f}" y="{cy - 5:.1f}" width="10" height="10" fill="#2ca02c"/>')
+        else:
+            parts.append(f'<circle cx="{cx:.1f}" cy="{cy:.1f}" r="5" fill="#d62728"/>')
+        width = 6.6 * len(label)
+        sides = [("start", cx + 8), ("end", cx - 8)]
+        if cx + 8 + width > w - right:
+            sides.reverse()
+        choice = None
+        for shift in [0, 13, -13, 26, -26, 39, -39, 52, -52]:
+            for anchor, tx in sides:
+                x0, x1 = (tx - width, tx) if anchor == "end" else (tx, tx + width)
+                ty = cy + 4 + shift
+                if not any(abs(ty - py) < 13 and x0 < px1 and px0 < x1 for px0, px1, py in placed):
+                    choice = (anchor, tx, ty, x0, x1)
+                    break
+            if choice:
+                break
+        anchor, tx, ty, x0, x1 = choice or (sides[0][0], sides[0][1], cy + 4, 0, 0)
+        placed.append((x0, x1, ty))
         if ty != cy + 4:
             parts.append(f'<line x1="{cx:.1f}" y1="{cy:.1f}" x2="{tx:.1f}" y2="{ty - 4:.1f}" stroke="grey"/>')
         parts.append(f'<text x="{tx:.1f}" y="{ty:.1f}" text-anchor="{anchor}">{label}</text>')
