@@ -88,8 +88,8 @@ def main():
         PLOTS.mkdir(parents=True, exist_ok=True)
         print(f"## {title}")
         print()
-        print("| config | mode | algo | seeds | env steps | eval return | trigger rate | inter-event mean (min-max) | policy calls | messages | env steps/s |")
-        print("|---|---|---|---|---|---|---|---|---|---|---|")
+        print("| config | mode | algo | epochs | seeds | env steps | eval return | trigger rate | inter-event mean (min-max) | policy calls | messages | env steps/s |")
+        print("|---|---|---|---|---|---|---|---|---|---|---|---|")
         for name in sorted(runs, key=lambda n: ORDER.index(n) if n in ORDER else 99):
             rows = runs[name]
             ret = mean_std([s["eval_return_mean"] for _, s, _ in rows])
@@ -108,7 +108,7 @@ def main():
                 xs = [s.get("eval_final_abs_x_mean") for _, s, _ in rows if s.get("eval_final_abs_x_mean") is not None]
                 if xs:
                     extra = f" (final abs x {fmt(statistics.mean(xs))})"
-            print(f"| `{name}` | {cfg['trigger']['mode']} | {cfg['algo']['name']} | {seeds} | {steps:,} "
+            print(f"| `{name}` | {cfg['trigger']['mode']} | {cfg['algo']['name']} | {cfg['train']['epochs']} | {seeds} | {steps:,} "
                   f"| {pm(ret)}{extra} | {pm(trig)} "
                   f"| {fmt(iem, 2)} ({iemin:g}-{iemax:g}) | {calls:,.0f} | {messages:,.0f} | {sps:,.0f} |")
         print()
