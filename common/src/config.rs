@@ -344,7 +344,7 @@ impl ExperimentConfig {
                 format!("must be in 1..=4096, got {}", m.hidden),
             ));
         }
-        if m.heads == 0 || m.hidden % m.heads != 0 {
+        if m.heads == 0 || !m.hidden.is_multiple_of(m.heads) {
             return Err(FieldError::new(
                 "model.heads",
                 format!(
@@ -377,7 +377,7 @@ impl ExperimentConfig {
             ));
         }
         let batch = self.batch_env_steps();
-        if minibatches == 0 || batch % minibatches != 0 {
+        if minibatches == 0 || !batch.is_multiple_of(minibatches) {
             return Err(FieldError::new(
                 "train.minibatches",
                 format!(
