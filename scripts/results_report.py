@@ -151,19 +151,15 @@ def main():
         # The example configs differ in epochs (et_ippo 8, ippo 4): IPPO with et_ippo's epochs
         # from the sweep, so that the 5% comparison is also shown at matched settings.
         learned_epochs = spread["et_ippo"][0][2]["train"]["epochs"] if "et_ippo" in spread else None
-        matched = []
-        for seed_dir in sorted((RUNS / "sweeps" / "simple_spread").glob("*/seed*")):
-            if (seed_dir / "summary.json").exists():
-                cfg = tomllib.loads((seed_dir / "config.toml").read_text())
-                if (cfg["trigger"]["mode"] == "always" and cfg["train"]["epochs"] == learned_epochs
-                        and not cfg["algo"]["value_norm"]):
-                    matched.append((seed_dir, json.loads((seed_dir / "summary.json").read_text())))
+        matched = [(name, rows) for name, rows in load_sweep().items()
+                   if rows[0][2]["trigger"]["mode"] == "always" and rows[0][2]["train"]["epochs"] == learned_epochs
+                   and not rows[0][2]["algo"]["value_norm"]]
         if learned is not None and matched and learned_epochs != spread["ippo"][0][2]["train"]["epochs"]:
-            same = statistics.mean(s["eval_return_mean"] for _, s in matched)
-            seeds = ",".join(d.name.removeprefix("seed") for d, _ in matched)
-            within = learned >= same - 0.05 * abs(same)
+            name, rows = matched[0]
+            same = aggregate(name, rows)
+            within = learned >= same["return"][0] - 0.05 * abs(same["return"][0])
             checks.append((f"(beyond the targets) `et_ippo` within 5% of IPPO with the same {learned_epochs} epochs "
-                           f"(`{matched[0][0].parent.name}`, seeds {seeds})", within, f"{fmt(learned)} vs {fmt(same)}"))
+                           f"(`{name}`, seeds {same['seeds']})", within, f"{fmt(learned)} vs {fmt(same['return'][0])}"))
         missing = [f"`{name}` seed {seed}" for name in ["ippo", "et_ippo", "aet_ippo"] for seed in range(3)
                    if not (RUNS / "simple_spread" / name / f"seed{seed}" / "summary.json").exists()]
         if missing:
@@ -181,14 +177,7 @@ def sweep(spread):
     """The simple_spread sweep: other trigger settings, epochs, learning rates and value
     normalisation; a table (one row per variant, over its seeds) and the return-against-rate
     chart."""
-    variants = {}
-    for seed_dir in sorted((RUNS / "sweeps" / "simple_spread").glob("*/seed*")):
-        if (seed_dir / "summary.json").exists():
-            summary = json.loads((seed_dir / "summary.json").read_text())
-            cfg = tomllib.loads((seed_dir / "config.toml").read_text())
-            with open(seed_dir / "metrics.csv") as f:
-                summary["last_explained_variance"] = float(list(csv.DictReader(f))[-1]["explained_variance"])
-            variants.setdefault(seed_dir.parent.name, []).append((seed_dir.name, summary, cfg))
+    variants = load_sweep()
     if not variants:
         return
     points = [aggregate(name, rows) for name, rows in variants.items()]
@@ -234,6 +223,20 @@ def sweep(spread):
     print()
     print("![simple_spread: eval return against trigger rate](results/" + out.name + ")")
     print()
+
+
+def load_sweep():
+    """{variant: [(seed, summary, config_toml)]} for the finished sweep runs; each summary also
+    carries the critic's explained variance of the run's last update."""
+    variants = {}
+    for seed_dir in sorted((RUNS / "sweeps" / "simple_spread").glob("*/seed*")):
+        if (seed_dir / "summary.json").exists():
+            summary = json.loads((seed_dir / "summary.json").read_text())
+            cfg = tomllib.loads((seed_dir / "config.toml").read_text())
+            with open(seed_dir / "metrics.csv") as f:
+                summary["last_explained_variance"] = float(list(csv.DictReader(f))[-1]["explained_variance"])
+            variants.setdefault(seed_dir.parent.name, []).append((seed_dir.name, summary, cfg))
+    return variants
 
 
 def aggregate(name, rows):

@@ -159,6 +159,17 @@ fn f32_contiguous<'a>(storage: &'a CpuStorage, layout: &Layout) -> candle::Resul
     Ok(&data[start..end])
 }
 
+/// Adds `bias` to every row of `values` (rows of `bias.len()`).
+fn add_bias_in_place(values: &mut [f32], bias: &[f32]) {
+    widest(|| {
+        for row in values.chunks_exact_mut(bias.len()) {
+            for (v, b) in row.iter_mut().zip(bias) {
+                *v += b;
+            }
+        }
+    });
+}
+
 /// `x + bias` for `x: (rows, width)` and `bias: (width)`.
 struct AddBias;
 
@@ -179,13 +190,7 @@ impl CustomOp2 for AddBias {
             f32_contiguous(bias, bias_layout)?,
         );
         let mut values = x.to_vec();
-        widest(|| {
-            for row in values.chunks_exact_mut(bias.len()) {
-                for (v, b) in row.iter_mut().zip(bias) {
-                    *v += b;
-                }
-            }
-        });
+        add_bias_in_place(&mut values, bias);
         Ok((CpuStorage::F32(values), x_layout.shape().clone()))
     }
 
@@ -275,13 +280,7 @@ impl CustomOp3 for Dense {
             Matrix::transposed(weight, outputs, weight_inputs),
             false,
         )?;
-        widest(|| {
-            for row in values.chunks_exact_mut(outputs) {
-                for (v, b) in row.iter_mut().zip(bias) {
-                    *v += b;
-                }
-            }
-        });
+        add_bias_in_place(&mut values, bias);
         if self.activate {
             tanh_in_place(&mut values);
         }
