@@ -18,6 +18,7 @@
 //! `trigger_head.*`), the policy server the action path. Shapes are given as `(rows, width)`.
 
 pub mod init;
+mod kernel;
 pub mod ops;
 pub mod sample;
 

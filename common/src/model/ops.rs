@@ -13,10 +13,13 @@
 //!   place of four (matrix product, transpose, bias, tanh). Candle's backward pass allocates,
 //!   zeroes and adds a gradient buffer for every argument of every node; one node with three
 //!   arguments does that three times instead of six, and not at all for an input that needs no
-//!   gradient. It computes what the four nodes computed, with the same kernels in the same order.
+//!   gradient. It computes what the four nodes computed, in the same order: its matrix products
+//!   run in candle's `gemm` kernel or, where the processor has AVX-512, in `super::kernel`, which
+//!   gives the same bits sixteen lanes wide.
 
 use candle::{CpuStorage, CustomOp1, CustomOp2, CustomOp3, Layout, Shape, Tensor};
 
+use super::kernel;
 use crate::simd::widest;
 
 /// `exp(-y)` for `y` in [0.8, 18], with a relative error below 2e-7: `y = n ln 2 - r`,
@@ -387,6 +390,17 @@ impl<'a> Matrix<'a> {
         }
     }
 
+    /// This matrix's transpose, read from the same data.
+    fn transposed_view(self) -> Self {
+        Self {
+            data: self.data,
+            row_stride: self.col_stride,
+            col_stride: self.row_stride,
+            rows: self.cols,
+            cols: self.rows,
+        }
+    }
+
     /// The transpose of contiguous `rows x cols` data: a `cols x rows` matrix.
     fn transposed(data: &'a [f32], rows: usize, cols: usize) -> Self {
         assert_eq!(data.len(), rows * cols, "a {rows} x {cols} matrix");
@@ -401,8 +415,10 @@ impl<'a> Matrix<'a> {
 }
 
 /// `lhs rhs` into a fresh buffer, row-major, or row-major of its transpose if `transpose_out`.
-/// It calls the kernel candle's matrix product calls, with the same operands in the same order,
-/// so the values are those of candle's product; the buffer is not zeroed first.
+/// The values are those of candle's product: it calls the kernel candle's matrix product calls
+/// (`gemm`), with the same operands in the same order, or, for the shapes where that kernel
+/// accumulates each element in order, [`kernel::product`], which does the same with wider
+/// vectors. The buffer is not zeroed first.
 fn product(lhs: Matrix<'_>, rhs: Matrix<'_>, transpose_out: bool) -> candle::Result<Vec<f32>> {
     if lhs.cols != rhs.rows {
         return Err(candle::Error::Msg(format!(
@@ -411,51 +427,103 @@ fn product(lhs: Matrix<'_>, rhs: Matrix<'_>, transpose_out: bool) -> candle::Res
         )));
     }
     let (m, n, k) = (lhs.rows, rhs.cols, lhs.cols);
-    let len = m * n;
     if k == 0 {
-        // An empty sum: zeros, which the kernel might not write.
-        return Ok(vec![0.0; len]);
+        // An empty sum: zeros, which the kernels might not write.
+        return Ok(vec![0.0; m * n]);
     }
-    let mut out: Vec<f32> = Vec::with_capacity(len);
-    if len > 0 {
-        let (dst_rs, dst_cs) = if transpose_out { (1, m) } else { (n, 1) };
-        // Candle's own thread count, read once rather than from the environment per product.
-        static THREADS: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
-        let threads = *THREADS.get_or_init(candle::utils::get_num_threads);
-        let parallelism = if threads > 1 {
-            gemm::Parallelism::Rayon(threads)
-        } else {
-            gemm::Parallelism::None
-        };
-        // SAFETY: the operands' shapes and strides were checked against their data above, the
-        // destination has room for `m * n` elements at these strides, and with `read_dst`
-        // false the kernel writes every element of it without reading any.
-        unsafe {
-            gemm::gemm(
-                m,
-                n,
-                k,
-                out.as_mut_ptr(),
-                dst_cs as isize,
-                dst_rs as isize,
-                false,
-                lhs.data.as_ptr(),
-                lhs.col_stride as isize,
-                lhs.row_stride as isize,
-                rhs.data.as_ptr(),
-                rhs.col_stride as isize,
-                rhs.row_stride as isize,
-                0.0,
-                1.0,
-                false,
-                false,
-                false,
-                parallelism,
-            );
-            out.set_len(len);
+    if m * n == 0 {
+        return Ok(Vec::new());
+    }
+    // Candle's own thread count, read once rather than from the environment per product.
+    static THREADS: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
+    let threads = *THREADS.get_or_init(candle::utils::get_num_threads);
+    match kernel::block_len(m, n, k) {
+        Some(block) if threads == 1 && kernel::available() => {
+            Ok(wide_product(lhs, rhs, transpose_out, block))
         }
+        _ => Ok(gemm_product(lhs, rhs, transpose_out, threads)),
     }
-    Ok(out)
+}
+
+/// [`product`] with the `gemm` crate, on `threads` threads; shapes checked by the caller, `k` and
+/// the output not empty.
+fn gemm_product(lhs: Matrix<'_>, rhs: Matrix<'_>, transpose_out: bool, threads: usize) -> Vec<f32> {
+    let (m, n, k) = (lhs.rows, rhs.cols, lhs.cols);
+    let mut out: Vec<f32> = Vec::with_capacity(m * n);
+    let (dst_rs, dst_cs) = if transpose_out { (1, m) } else { (n, 1) };
+    let parallelism = if threads > 1 {
+        gemm::Parallelism::Rayon(threads)
+    } else {
+        gemm::Parallelism::None
+    };
+    // SAFETY: the operands' shapes and strides were checked against their data (`Matrix`'s
+    // constructors and the caller), the destination has room for `m * n` elements at these
+    // strides, and with `read_dst` false the kernel writes every element of it without reading
+    // any.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            out.as_mut_ptr(),
+            dst_cs as isize,
+            dst_rs as isize,
+            false,
+            lhs.data.as_ptr(),
+            lhs.col_stride as isize,
+            lhs.row_stride as isize,
+            rhs.data.as_ptr(),
+            rhs.col_stride as isize,
+            rhs.row_stride as isize,
+            0.0,
+            1.0,
+            false,
+            false,
+            false,
+            parallelism,
+        );
+        out.set_len(m * n);
+    }
+    out
+}
+
+/// [`product`] with [`kernel::product`]: the output row-major `p x q`, which is `lhs rhs` or,
+/// if `transpose_out`, its transpose `rhs^T lhs^T`; the operand read along the output's rows is
+/// copied into contiguous rows first where it is not already.
+fn wide_product(lhs: Matrix<'_>, rhs: Matrix<'_>, transpose_out: bool, block: usize) -> Vec<f32> {
+    let (broadcast, along, q) = if transpose_out {
+        (rhs.transposed_view(), lhs.transposed_view(), lhs.rows)
+    } else {
+        (lhs, rhs, rhs.cols)
+    };
+    let (p, k) = (broadcast.rows, broadcast.cols);
+    let packed;
+    let rows = if along.col_stride == 1 && along.row_stride == q {
+        along.data
+    } else {
+        packed = (0..k)
+            .flat_map(|kk| {
+                (0..q).map(move |j| along.data[kk * along.row_stride + j * along.col_stride])
+            })
+            .collect::<Vec<f32>>();
+        &packed
+    };
+    let lhs = kernel::Strided {
+        data: broadcast.data,
+        rows: broadcast.row_stride,
+        cols: broadcast.col_stride,
+    };
+    let mut out: Vec<f32> = Vec::with_capacity(p * q);
+    kernel::product(
+        lhs,
+        rows,
+        &mut out.spare_capacity_mut()[..p * q],
+        (p, q, k),
+        block,
+    );
+    // SAFETY: the kernel wrote all `p * q` elements.
+    unsafe { out.set_len(p * q) };
+    out
 }
 
 /// `x W^T + b`, then `tanh` if `activate`, differentiable in all three; `x: (rows, inputs)`.
@@ -695,6 +763,81 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn the_wide_kernel_gives_the_bits_of_gemm_on_the_shapes_it_takes() {
+        if !kernel::available() {
+            eprintln!("skipped: this processor has no AVX-512, so every product runs in gemm");
+            return;
+        }
+        let values = |n: usize, phase: f32| -> Vec<f32> {
+            (0..n)
+                .map(|i| ((i as f32 + phase) * 0.731).sin() * (1.0 + (i % 7) as f32))
+                .collect()
+        };
+        // (m, n, k): the layers' products at a minibatch of 1,536 rows and a shard of 768, the
+        // actor's 48 rows, heads of 5 and 2 outputs, output widths past 64 with remainders, and
+        // the shared dimension at 3, 512 and past it (blocks of 512, added).
+        let shapes = [
+            (1536, 64, 21),
+            (768, 64, 64),
+            (768, 5, 64),
+            (1536, 2, 64),
+            (48, 64, 21),
+            (64, 64, 1536),
+            (21, 64, 768),
+            (5, 64, 1000),
+            (64, 64, 512),
+            (64, 64, 513),
+            (17, 130, 33),
+            (130, 17, 300),
+            (3, 100, 7),
+            (2, 129, 3),
+        ];
+        for (m, n, k) in shapes {
+            let block = kernel::block_len(m, n, k).expect("a shape the kernel takes");
+            let (a, b) = (values(m * k, 0.3), values(k * n, 1.9));
+            for (lhs_transposed, rhs_transposed, transpose_out) in
+                (0..8).map(|bits| (bits & 1 == 1, bits & 2 == 2, bits & 4 == 4))
+            {
+                let lhs = if lhs_transposed {
+                    Matrix::transposed(&a, k, m)
+                } else {
+                    Matrix::plain(&a, m, k)
+                };
+                let rhs = if rhs_transposed {
+                    Matrix::transposed(&b, n, k)
+                } else {
+                    Matrix::plain(&b, k, n)
+                };
+                let bits = |v: Vec<f32>| v.iter().map(|x| x.to_bits()).collect::<Vec<u32>>();
+                let wide = bits(wide_product(lhs, rhs, transpose_out, block));
+                let reference = bits(gemm_product(lhs, rhs, transpose_out, 1));
+                let case = (m, n, k, lhs_transposed, rhs_transposed, transpose_out);
+                assert_eq!(wide.len(), reference.len(), "{case:?}");
+                let differing = wide.iter().zip(&reference).filter(|(w, r)| w != r).count();
+                assert_eq!(differing, 0, "{differing} elements differ at {case:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn the_wide_kernel_leaves_to_gemm_the_shapes_gemm_reduces_otherwise() {
+        // At most 256 outputs (a horizontal kernel), one row or column (matrix-vector kernels),
+        // k <= 2 (an outer-product kernel), and k past 512 with an output dimension past 64
+        // (blocks that depend on the caches).
+        for (m, n, k) in [
+            (16, 16, 64),
+            (1, 300, 64),
+            (300, 1, 64),
+            (100, 100, 2),
+            (65, 64, 513),
+        ] {
+            assert_eq!(kernel::block_len(m, n, k), None, "{m} x {n} x {k}");
+        }
+        assert_eq!(kernel::block_len(64, 64, 1536), Some(512));
+        assert_eq!(kernel::block_len(1536, 64, 64), Some(64));
     }
 
     #[test]

@@ -1,0 +1,228 @@
+//! A matrix-product kernel sixteen lanes wide for the layers' small products, with the same bits
+//! as the `gemm` crate's.
+//!
+//! `gemm` 0.19 runs its AVX2 kernel (eight lanes) on stable Rust even where the processor has
+//! AVX-512; its AVX-512 kernels need a nightly compiler. Its products were the largest cost of
+//! training (`docs/BENCHMARKS.md`). This kernel computes the same products with AVX-512 FMAs.
+//!
+//! It gives the same bits because it performs the same operations on every element: `gemm`'s
+//! microkernel keeps one accumulator per output element, starts it at zero and adds each term
+//! with a fused multiply-add, in order along the shared dimension; past a block of that
+//! dimension (512 for the sizes where [`block_len`] accepts a long one) it adds the block's
+//! accumulator into the output. Multiplication commutes exactly, so which operand is broadcast
+//! does not matter. [`block_len`] accepts only the shapes for which `gemm` takes that path; the
+//! others (very small products, matrix-vector products, long shared dimensions between large
+//! operands, whose blocking depends on the processor's caches) stay with `gemm`. The tests
+//! compare the two bit for bit over shapes that cover each boundary.
+
+#[cfg(target_arch = "x86_64")]
+use std::arch::x86_64::{
+    __m512, _mm512_add_ps, _mm512_fmadd_ps, _mm512_loadu_ps, _mm512_mask_storeu_ps,
+    _mm512_maskz_loadu_ps, _mm512_set1_ps, _mm512_setzero_ps,
+};
+
+/// `gemm`'s block of the shared dimension when both output dimensions are at most 64.
+const SMALL_BLOCK: usize = 512;
+
+/// The block length along the shared dimension `k` that `gemm` uses for an `m x n` product,
+/// when it takes its general path with one accumulator per element; `None` where it may do
+/// otherwise. From `gemm-common` 0.19's `gemm_basic_generic`: products of at most 256 elements
+/// go to a kernel that reduces horizontally, `k <= 2` and a single row or column to
+/// vector-product kernels; outputs of at most 64 x 64 use blocks of 512, larger ones blocks that
+/// depend on the cache sizes but equal `k` when `k <= 512`.
+pub(crate) fn block_len(m: usize, n: usize, k: usize) -> Option<usize> {
+    if m <= 1 || n <= 1 || m * n <= 256 || k <= 2 {
+        return None;
+    }
+    if k <= SMALL_BLOCK {
+        Some(k)
+    } else if m <= 64 && n <= 64 {
+        Some(SMALL_BLOCK)
+    } else {
+        None
+    }
+}
+
+/// Whether [`product`] can run here: AVX-512 and FMA. Checked once.
+pub(crate) fn available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        static AVAILABLE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+        *AVAILABLE.get_or_init(|| {
+            std::arch::is_x86_feature_detected!("avx512f")
+                && std::arch::is_x86_feature_detected!("fma")
+        })
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// An operand read through strides: element `(i, j)` is `data[i * rows + j * cols]`.
+#[derive(Clone, Copy)]
+pub(crate) struct Strided<'a> {
+    pub data: &'a [f32],
+    pub rows: usize,
+    pub cols: usize,
+}
+
+/// `out = lhs rhs`, `out` row-major `p x q`, `lhs: (p, k)` read through any strides and `rhs:
+/// (k, q)` with contiguous rows (`rhs[kk * q + j]`), the sum over `k` in blocks of `block`. It
+/// writes every element of `out` and reads only what it wrote.
+///
+/// Panics if an operand is shorter than its shape needs, or if [`available`] is false.
+pub(crate) fn product(
+    lhs: Strided<'_>,
+    rhs: &[f32],
+    out: &mut [std::mem::MaybeUninit<f32>],
+    (p, q, k): (usize, usize, usize),
+    block: usize,
+) {
+    assert!(available(), "the kernel needs AVX-512 and FMA");
+    assert!(p > 0 && q > 0 && k > 0 && block > 0, "an empty product");
+    let last = (p - 1) * lhs.rows + (k - 1) * lhs.cols;
+    assert!(last < lhs.data.len(), "the left operand is too short");
+    assert!(rhs.len() >= k * q, "the right operand is too short");
+    assert!(out.len() >= p * q, "the output is too short");
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: the processor has the features (asserted above), and every index the kernel forms
+    // is within the bounds asserted above.
+    unsafe {
+        product_avx512(lhs, rhs, out, (p, q, k), block);
+    }
+}
+
+/// Rows of the output per tile.
+#[cfg(target_arch = "x86_64")]
+const TILE_ROWS: usize = 4;
+/// Sixteen-lane column chunks per tile.
+#[cfg(target_arch = "x86_64")]
+const TILE_CHUNKS: usize = 4;
+#[cfg(target_arch = "x86_64")]
+const LANES: usize = 16;
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,fma")]
+unsafe fn product_avx512(
+    lhs: Strided<'_>,
+    rhs: &[f32],
+    out: &mut [std::mem::MaybeUninit<f32>],
+    (p, q, k): (usize, usize, usize),
+    block: usize,
+) {
+    let panel = TILE_CHUNKS * LANES;
+    for col in (0..q).step_by(panel) {
+        let width = (q - col).min(panel);
+        let chunks = width.div_ceil(LANES);
+        let tail = width - (chunks - 1) * LANES;
+        let tail_mask: u16 = if tail == LANES {
+            u16::MAX
+        } else {
+            (1 << tail) - 1
+        };
+        let mut row = 0;
+        while row < p {
+            let rows = (p - row).min(TILE_ROWS);
+            let at = Tile {
+                row,
+                col,
+                chunks,
+                tail_mask,
+            };
+            let mut depth = 0;
+            while depth < k {
+                let len = block.min(k - depth);
+                // SAFETY: the tile's rows, columns and depths are within the asserted shapes.
+                unsafe {
+                    match (rows, chunks) {
+                        (4, 4) => tile::<4, 4>(lhs, rhs, out, q, at, depth, len),
+                        (4, 3) => tile::<4, 3>(lhs, rhs, out, q, at, depth, len),
+                        (4, 2) => tile::<4, 2>(lhs, rhs, out, q, at, depth, len),
+                        (4, 1) => tile::<4, 1>(lhs, rhs, out, q, at, depth, len),
+                        (3, 4) => tile::<3, 4>(lhs, rhs, out, q, at, depth, len),
+                        (3, 3) => tile::<3, 3>(lhs, rhs, out, q, at, depth, len),
+                        (3, 2) => tile::<3, 2>(lhs, rhs, out, q, at, depth, len),
+                        (3, 1) => tile::<3, 1>(lhs, rhs, out, q, at, depth, len),
+                        (2, 4) => tile::<2, 4>(lhs, rhs, out, q, at, depth, len),
+                        (2, 3) => tile::<2, 3>(lhs, rhs, out, q, at, depth, len),
+                        (2, 2) => tile::<2, 2>(lhs, rhs, out, q, at, depth, len),
+                        (2, 1) => tile::<2, 1>(lhs, rhs, out, q, at, depth, len),
+                        (1, 4) => tile::<1, 4>(lhs, rhs, out, q, at, depth, len),
+                        (1, 3) => tile::<1, 3>(lhs, rhs, out, q, at, depth, len),
+                        (1, 2) => tile::<1, 2>(lhs, rhs, out, q, at, depth, len),
+                        _ => tile::<1, 1>(lhs, rhs, out, q, at, depth, len),
+                    }
+                }
+                depth += len;
+            }
+            row += rows;
+        }
+    }
+}
+
+/// Where a tile sits: its first output row and column, its chunks, and the lanes of its last
+/// chunk.
+#[cfg(target_arch = "x86_64")]
+#[derive(Clone, Copy)]
+struct Tile {
+    row: usize,
+    col: usize,
+    chunks: usize,
+    tail_mask: u16,
+}
+
+/// One `R x (16 C)` tile of the output over depths `depth..depth + len`: written if `depth` is
+/// 0, added into the output otherwise (`gemm`'s `dst = 1 * acc` and `dst = fma(1, acc, dst)`).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,fma")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn tile<const R: usize, const C: usize>(
+    lhs: Strided<'_>,
+    rhs: &[f32],
+    out: &mut [std::mem::MaybeUninit<f32>],
+    q: usize,
+    at: Tile,
+    depth: usize,
+    len: usize,
+) {
+    debug_assert_eq!(C, at.chunks);
+    let mask = |c: usize| if c + 1 == C { at.tail_mask } else { u16::MAX };
+    let mut acc = [[_mm512_setzero_ps(); C]; R];
+    let (lhs_ptr, rhs_ptr) = (lhs.data.as_ptr(), rhs.as_ptr());
+    for kk in depth..depth + len {
+        // SAFETY (all loads): the caller keeps the tile's rows, columns and depths in bounds,
+        // and a masked load reads only its unmasked lanes.
+        let mut b = [_mm512_setzero_ps(); C];
+        for (c, b) in b.iter_mut().enumerate() {
+            let at_rhs = unsafe { rhs_ptr.add(kk * q + at.col + c * LANES) };
+            *b = if c + 1 == C {
+                unsafe { _mm512_maskz_loadu_ps(mask(c), at_rhs) }
+            } else {
+                unsafe { _mm512_loadu_ps(at_rhs) }
+            };
+        }
+        for (r, acc) in acc.iter_mut().enumerate() {
+            let a =
+                _mm512_set1_ps(unsafe { *lhs_ptr.add((at.row + r) * lhs.rows + kk * lhs.cols) });
+            for (acc, b) in acc.iter_mut().zip(&b) {
+                *acc = _mm512_fmadd_ps(a, *b, *acc);
+            }
+        }
+    }
+    let out_ptr = out.as_mut_ptr().cast::<f32>();
+    for (r, acc) in acc.iter().enumerate() {
+        for (c, acc) in acc.iter().enumerate() {
+            // SAFETY: within the output, masked to the tile's columns.
+            unsafe {
+                let dst = out_ptr.add((at.row + r) * q + at.col + c * LANES);
+                let value: __m512 = if depth == 0 {
+                    *acc
+                } else {
+                    _mm512_add_ps(_mm512_maskz_loadu_ps(mask(c), dst), *acc)
+                };
+                _mm512_mask_storeu_ps(dst, mask(c), value);
+            }
+        }
+    }
+}
