@@ -7,7 +7,7 @@ use std::time::Duration;
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
-use etmapg::bench::bench_env;
+use etmapg::bench::{bench_env, bench_products};
 use etmapg::client;
 use etmapg::params::parse_params;
 use etmapg::train::{ProgressBarReport, train};
@@ -115,6 +115,24 @@ struct LearnerArgs {
 
 #[derive(Subcommand)]
 enum BenchTarget {
+    /// Time a dense layer's three matrix products (forward, input gradient, weight gradient) in
+    /// gemm and in the model's sixteen-lane kernel, checking that both give the same bits; one
+    /// JSON object per line.
+    Products {
+        /// Rows of the batch (a simple_spread minibatch: 16 x 128 / 4 env steps x 3 agents).
+        #[arg(long, default_value_t = 1536)]
+        rows: usize,
+        /// Layers as INPUTSxOUTPUTS (default: simple_spread IPPO's encoder, action head and
+        /// value head).
+        #[arg(long, value_delimiter = ',', default_value = "21x64,64x64,64x5,64x1")]
+        layers: Vec<String>,
+        /// Rounds per implementation, alternating; the fastest is kept.
+        #[arg(long, default_value_t = 20)]
+        rounds: usize,
+        /// Products per round.
+        #[arg(long, default_value_t = 50)]
+        reps: usize,
+    },
     /// Step vectorised environments with uniformly random actions; the last line of output is
     /// a JSON object with `env_steps_per_s` and `agent_steps_per_s`.
     Env {
@@ -250,6 +268,32 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 seed,
             )?;
             println!("{}", serde_json::to_string(&report)?);
+        }
+        Command::Bench {
+            target:
+                BenchTarget::Products {
+                    rows,
+                    layers,
+                    rounds,
+                    reps,
+                },
+        } => {
+            let layers = layers
+                .iter()
+                .map(|layer| {
+                    let parsed = layer
+                        .split_once('x')
+                        .and_then(|(i, o)| Some((i.parse().ok()?, o.parse().ok()?)));
+                    parsed.ok_or_else(|| {
+                        anyhow::anyhow!(
+                            "--layers: expected INPUTSxOUTPUTS such as 64x64, got {layer:?}"
+                        )
+                    })
+                })
+                .collect::<anyhow::Result<Vec<(usize, usize)>>>()?;
+            for row in bench_products(rows, &layers, rounds, reps)? {
+                println!("{}", serde_json::to_string(&row)?);
+            }
         }
         Command::Bench {
             target:

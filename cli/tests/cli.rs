@@ -1,5 +1,5 @@
 //! The `etmapg` binary as a user runs it: `replay` on files and standard input, its refusals of
-//! bad input, and `bench env`'s report.
+//! bad input, and the reports of `bench env` and `bench products`.
 
 use std::io::Write;
 use std::process::{Command, Output, Stdio};
@@ -350,4 +350,74 @@ fn train_writes_the_run_directory_and_refuses_bad_configs() {
         assert!(!dir.join("bad").exists());
     }
     std::fs::remove_dir_all(dir).ok();
+}
+
+#[test]
+fn bench_products_reports_each_product_of_each_layer() {
+    let out = etmapg(
+        &[
+            "bench",
+            "products",
+            "--rows",
+            "100",
+            "--layers",
+            "64x64,64x5,64x1",
+            "--rounds",
+            "1",
+            "--reps",
+            "1",
+        ],
+        None,
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let rows: Vec<Value> = String::from_utf8(out.stdout)
+        .expect("utf-8")
+        .lines()
+        .map(|line| serde_json::from_str(line).expect("a JSON line"))
+        .collect();
+    let products = ["forward", "input_gradient", "weight_gradient"];
+    assert_eq!(rows.len(), 9, "three products of three layers");
+    for (i, row) in rows.iter().enumerate() {
+        let (inputs, outputs) = [(64, 64), (64, 5), (64, 1)][i / 3];
+        assert_eq!(
+            (
+                &row["rows"],
+                &row["inputs"],
+                &row["outputs"],
+                &row["product"]
+            ),
+            (
+                &json!(100),
+                &json!(inputs),
+                &json!(outputs),
+                &json!(products[i % 3])
+            ),
+            "{row}"
+        );
+        assert!(row["gemm_us"].as_f64().expect("gemm_us") > 0.0);
+        // With one output the products are matrix-vector products, which stay with gemm;
+        // training never runs the kernel on a shape it does not take.
+        let kernel = row["kernel_us"].as_f64();
+        if outputs == 1 {
+            assert_eq!(kernel, None, "{row}");
+        }
+        if row["training_uses_kernel"] == json!(true) {
+            let (speedup, gemm, kernel) = (
+                row["speedup"].as_f64().expect("speedup"),
+                row["gemm_us"].as_f64().expect("gemm_us"),
+                kernel.expect("kernel_us"),
+            );
+            assert!((speedup - gemm / kernel).abs() < 1e-9, "{row}");
+        }
+    }
+    // The forward product of five outputs is narrower than a vector: training leaves it to gemm.
+    assert_eq!(rows[3]["training_uses_kernel"], json!(false));
+
+    let out = etmapg(&["bench", "products", "--layers", "64x"], None);
+    assert!(!out.status.success() && out.stdout.is_empty());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--layers"));
 }

@@ -17,8 +17,8 @@
 
 #[cfg(target_arch = "x86_64")]
 use std::arch::x86_64::{
-    __m512, _mm512_add_ps, _mm512_fmadd_ps, _mm512_loadu_ps, _mm512_mask_storeu_ps,
-    _mm512_maskz_loadu_ps, _mm512_set1_ps, _mm512_setzero_ps,
+    _mm512_fmadd_ps, _mm512_loadu_ps, _mm512_mask_storeu_ps, _mm512_maskz_loadu_ps, _mm512_set1_ps,
+    _mm512_setzero_ps,
 };
 
 /// `gemm`'s block of the shared dimension when both output dimensions are at most 64.
@@ -42,6 +42,11 @@ pub(crate) fn block_len(m: usize, n: usize, k: usize) -> Option<usize> {
         None
     }
 }
+
+/// The narrowest output rows [`product`] is for: it vectorises along them, and below one vector
+/// of sixteen lanes `gemm`, which vectorises along the other dimension, is faster (measured at
+/// widths 2 and 5, `docs/BENCHMARKS.md`).
+pub(crate) const MIN_WIDTH: usize = 16;
 
 /// Whether [`product`] can run here: AVX-512 and FMA. Checked once.
 pub(crate) fn available() -> bool {
@@ -101,6 +106,11 @@ const TILE_ROWS: usize = 4;
 const TILE_CHUNKS: usize = 4;
 #[cfg(target_arch = "x86_64")]
 const LANES: usize = 16;
+/// Depths per pass over the tiles: the right operand's rows for them, at 64 columns, take 32 KiB
+/// and stay in the first-level cache while every tile of the output reads them. Between passes
+/// a tile's accumulators wait in the output, so each element's sum runs in the same order.
+#[cfg(target_arch = "x86_64")]
+const PASS_DEPTH: usize = 128;
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,fma")]
@@ -111,6 +121,13 @@ unsafe fn product_avx512(
     (p, q, k): (usize, usize, usize),
     block: usize,
 ) {
+    // The blocks after the first sum into here; each is then added into the output.
+    let mut later_blocks: Vec<f32> = if k > block {
+        vec![0.0; p * q]
+    } else {
+        Vec::new()
+    };
+    let out = out.as_mut_ptr().cast::<f32>();
     let panel = TILE_CHUNKS * LANES;
     for col in (0..q).step_by(panel) {
         let width = (q - col).min(panel);
@@ -121,42 +138,60 @@ unsafe fn product_avx512(
         } else {
             (1 << tail) - 1
         };
-        let mut row = 0;
-        while row < p {
-            let rows = (p - row).min(TILE_ROWS);
-            let at = Tile {
-                row,
-                col,
-                chunks,
-                tail_mask,
+        for block_start in (0..k).step_by(block) {
+            let block_end = (block_start + block).min(k);
+            let sums = if block_start == 0 {
+                out
+            } else {
+                later_blocks.as_mut_ptr()
             };
-            let mut depth = 0;
-            while depth < k {
-                let len = block.min(k - depth);
-                // SAFETY: the tile's rows, columns and depths are within the asserted shapes.
-                unsafe {
-                    match (rows, chunks) {
-                        (4, 4) => tile::<4, 4>(lhs, rhs, out, q, at, depth, len),
-                        (4, 3) => tile::<4, 3>(lhs, rhs, out, q, at, depth, len),
-                        (4, 2) => tile::<4, 2>(lhs, rhs, out, q, at, depth, len),
-                        (4, 1) => tile::<4, 1>(lhs, rhs, out, q, at, depth, len),
-                        (3, 4) => tile::<3, 4>(lhs, rhs, out, q, at, depth, len),
-                        (3, 3) => tile::<3, 3>(lhs, rhs, out, q, at, depth, len),
-                        (3, 2) => tile::<3, 2>(lhs, rhs, out, q, at, depth, len),
-                        (3, 1) => tile::<3, 1>(lhs, rhs, out, q, at, depth, len),
-                        (2, 4) => tile::<2, 4>(lhs, rhs, out, q, at, depth, len),
-                        (2, 3) => tile::<2, 3>(lhs, rhs, out, q, at, depth, len),
-                        (2, 2) => tile::<2, 2>(lhs, rhs, out, q, at, depth, len),
-                        (2, 1) => tile::<2, 1>(lhs, rhs, out, q, at, depth, len),
-                        (1, 4) => tile::<1, 4>(lhs, rhs, out, q, at, depth, len),
-                        (1, 3) => tile::<1, 3>(lhs, rhs, out, q, at, depth, len),
-                        (1, 2) => tile::<1, 2>(lhs, rhs, out, q, at, depth, len),
-                        _ => tile::<1, 1>(lhs, rhs, out, q, at, depth, len),
+            for pass_start in (block_start..block_end).step_by(PASS_DEPTH) {
+                let depths = pass_start..(pass_start + PASS_DEPTH).min(block_end);
+                let resume = pass_start > block_start;
+                let mut row = 0;
+                while row < p {
+                    let rows = (p - row).min(TILE_ROWS);
+                    let at = Tile {
+                        row,
+                        col,
+                        chunks,
+                        tail_mask,
+                    };
+                    let d = depths.clone();
+                    // SAFETY: the tile's rows, columns and depths are within the asserted shapes,
+                    // and it resumes only sums an earlier pass wrote.
+                    unsafe {
+                        match (rows, chunks) {
+                            (4, 4) => tile::<4, 4>(lhs, rhs, sums, q, at, d, resume),
+                            (4, 3) => tile::<4, 3>(lhs, rhs, sums, q, at, d, resume),
+                            (4, 2) => tile::<4, 2>(lhs, rhs, sums, q, at, d, resume),
+                            (4, 1) => tile::<4, 1>(lhs, rhs, sums, q, at, d, resume),
+                            (3, 4) => tile::<3, 4>(lhs, rhs, sums, q, at, d, resume),
+                            (3, 3) => tile::<3, 3>(lhs, rhs, sums, q, at, d, resume),
+                            (3, 2) => tile::<3, 2>(lhs, rhs, sums, q, at, d, resume),
+                            (3, 1) => tile::<3, 1>(lhs, rhs, sums, q, at, d, resume),
+                            (2, 4) => tile::<2, 4>(lhs, rhs, sums, q, at, d, resume),
+                            (2, 3) => tile::<2, 3>(lhs, rhs, sums, q, at, d, resume),
+                            (2, 2) => tile::<2, 2>(lhs, rhs, sums, q, at, d, resume),
+                            (2, 1) => tile::<2, 1>(lhs, rhs, sums, q, at, d, resume),
+                            (1, 4) => tile::<1, 4>(lhs, rhs, sums, q, at, d, resume),
+                            (1, 3) => tile::<1, 3>(lhs, rhs, sums, q, at, d, resume),
+                            (1, 2) => tile::<1, 2>(lhs, rhs, sums, q, at, d, resume),
+                            _ => tile::<1, 1>(lhs, rhs, sums, q, at, d, resume),
+                        }
+                    }
+                    row += rows;
+                }
+            }
+            if block_start > 0 {
+                // `gemm`'s `dst = fma(1, acc, dst)`: one rounded addition.
+                for i in 0..p {
+                    for j in col..col + width {
+                        // SAFETY: within both `p x q` buffers; the first block wrote the output.
+                        unsafe { *out.add(i * q + j) += later_blocks[i * q + j] };
                     }
                 }
-                depth += len;
             }
-            row += rows;
         }
     }
 }
@@ -172,25 +207,33 @@ struct Tile {
     tail_mask: u16,
 }
 
-/// One `R x (16 C)` tile of the output over depths `depth..depth + len`: written if `depth` is
-/// 0, added into the output otherwise (`gemm`'s `dst = 1 * acc` and `dst = fma(1, acc, dst)`).
+/// One `R x (16 C)` tile of the sums over `depths`, from zero or, if `resume`, from the sums
+/// there; written back to `sums` (row-major, `q` columns).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,fma")]
-#[allow(clippy::too_many_arguments)]
 unsafe fn tile<const R: usize, const C: usize>(
     lhs: Strided<'_>,
     rhs: &[f32],
-    out: &mut [std::mem::MaybeUninit<f32>],
+    sums: *mut f32,
     q: usize,
     at: Tile,
-    depth: usize,
-    len: usize,
+    depths: std::ops::Range<usize>,
+    resume: bool,
 ) {
     debug_assert_eq!(C, at.chunks);
     let mask = |c: usize| if c + 1 == C { at.tail_mask } else { u16::MAX };
+    let at_sums = |r: usize, c: usize| (at.row + r) * q + at.col + c * LANES;
     let mut acc = [[_mm512_setzero_ps(); C]; R];
+    if resume {
+        for (r, acc) in acc.iter_mut().enumerate() {
+            for (c, acc) in acc.iter_mut().enumerate() {
+                // SAFETY: within the sums, masked to the tile's columns.
+                *acc = unsafe { _mm512_maskz_loadu_ps(mask(c), sums.add(at_sums(r, c))) };
+            }
+        }
+    }
     let (lhs_ptr, rhs_ptr) = (lhs.data.as_ptr(), rhs.as_ptr());
-    for kk in depth..depth + len {
+    for kk in depths {
         // SAFETY (all loads): the caller keeps the tile's rows, columns and depths in bounds,
         // and a masked load reads only its unmasked lanes.
         let mut b = [_mm512_setzero_ps(); C];
@@ -210,19 +253,10 @@ unsafe fn tile<const R: usize, const C: usize>(
             }
         }
     }
-    let out_ptr = out.as_mut_ptr().cast::<f32>();
     for (r, acc) in acc.iter().enumerate() {
         for (c, acc) in acc.iter().enumerate() {
-            // SAFETY: within the output, masked to the tile's columns.
-            unsafe {
-                let dst = out_ptr.add((at.row + r) * q + at.col + c * LANES);
-                let value: __m512 = if depth == 0 {
-                    *acc
-                } else {
-                    _mm512_add_ps(_mm512_maskz_loadu_ps(mask(c), dst), *acc)
-                };
-                _mm512_mask_storeu_ps(dst, mask(c), value);
-            }
+            // SAFETY: within the sums, masked to the tile's columns.
+            unsafe { _mm512_mask_storeu_ps(sums.add(at_sums(r, c)), mask(c), *acc) };
         }
     }
 }

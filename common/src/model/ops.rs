@@ -437,12 +437,19 @@ fn product(lhs: Matrix<'_>, rhs: Matrix<'_>, transpose_out: bool) -> candle::Res
     // Candle's own thread count, read once rather than from the environment per product.
     static THREADS: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
     let threads = *THREADS.get_or_init(candle::utils::get_num_threads);
-    match kernel::block_len(m, n, k) {
-        Some(block) if threads == 1 && kernel::available() => {
-            Ok(wide_product(lhs, rhs, transpose_out, block))
-        }
+    match wide_block(lhs, rhs, transpose_out) {
+        Some(block) if threads == 1 => Ok(wide_product(lhs, rhs, transpose_out, block)),
         _ => Ok(gemm_product(lhs, rhs, transpose_out, threads)),
     }
+}
+
+/// The block length [`product`] runs [`kernel::product`] with (on one thread), or `None` where
+/// it runs `gemm`: shapes the kernel does not take, outputs narrower than
+/// [`kernel::MIN_WIDTH`], or a processor without AVX-512.
+fn wide_block(lhs: Matrix<'_>, rhs: Matrix<'_>, transpose_out: bool) -> Option<usize> {
+    let width = if transpose_out { lhs.rows } else { rhs.cols };
+    let block = kernel::block_len(lhs.rows, rhs.cols, lhs.cols)?;
+    (width >= kernel::MIN_WIDTH && kernel::available()).then_some(block)
 }
 
 /// [`product`] with the `gemm` crate, on `threads` threads; shapes checked by the caller, `k` and
@@ -524,6 +531,60 @@ fn wide_product(lhs: Matrix<'_>, rhs: Matrix<'_>, transpose_out: bool, block: us
     // SAFETY: the kernel wrote all `p * q` elements.
     unsafe { out.set_len(p * q) };
     out
+}
+
+/// One of a dense layer's three matrix products (for `etmapg bench products`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LayerProduct {
+    /// `x W^T`: `(rows, inputs)` by `(outputs, inputs)` transposed.
+    Forward,
+    /// `grad W`: `(rows, outputs)` by `(outputs, inputs)`.
+    InputGradient,
+    /// `(x^T grad)^T`: `(inputs, rows)` by `(rows, outputs)`, written `(outputs, inputs)`.
+    WeightGradient,
+}
+
+/// `which` product of a layer of `(rows, inputs, outputs)` from `x: (rows, inputs)`,
+/// `w: (outputs, inputs)` and `grad: (rows, outputs)`, in `gemm` or, if `wide`, in the
+/// sixteen-lane kernel (`None` where the kernel does not take the shape or the processor lacks
+/// AVX-512); with whether training runs this product in the kernel. Panics if a slice does not
+/// match the shape.
+pub fn layer_product(
+    which: LayerProduct,
+    wide: bool,
+    (rows, inputs, outputs): (usize, usize, usize),
+    x: &[f32],
+    w: &[f32],
+    grad: &[f32],
+) -> (Option<Vec<f32>>, bool) {
+    assert!(rows > 0 && inputs > 0 && outputs > 0, "an empty layer");
+    let (lhs, rhs, transpose_out) = match which {
+        LayerProduct::Forward => (
+            Matrix::plain(x, rows, inputs),
+            Matrix::transposed(w, outputs, inputs),
+            false,
+        ),
+        LayerProduct::InputGradient => (
+            Matrix::plain(grad, rows, outputs),
+            Matrix::plain(w, outputs, inputs),
+            false,
+        ),
+        LayerProduct::WeightGradient => (
+            Matrix::transposed(x, rows, inputs),
+            Matrix::plain(grad, rows, outputs),
+            true,
+        ),
+    };
+    let in_training = wide_block(lhs, rhs, transpose_out).is_some();
+    let values = if wide {
+        kernel::block_len(lhs.rows, rhs.cols, lhs.cols)
+            .filter(|_| kernel::available())
+            .map(|block| wide_product(lhs, rhs, transpose_out, block))
+    } else {
+        Some(gemm_product(lhs, rhs, transpose_out, 1))
+    };
+    (values, in_training)
 }
 
 /// `x W^T + b`, then `tanh` if `activate`, differentiable in all three; `x: (rows, inputs)`.
