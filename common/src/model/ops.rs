@@ -508,11 +508,23 @@ fn wide_product(lhs: Matrix<'_>, rhs: Matrix<'_>, transpose_out: bool, block: us
     let rows = if along.col_stride == 1 && along.row_stride == q {
         along.data
     } else {
-        packed = (0..k)
-            .flat_map(|kk| {
-                (0..q).map(move |j| along.data[kk * along.row_stride + j * along.col_stride])
-            })
-            .collect::<Vec<f32>>();
+        // The inner loop runs along the operand's contiguous dimension.
+        let mut copy = vec![0.0f32; k * q];
+        let (rs, cs) = (along.row_stride, along.col_stride);
+        if rs < cs {
+            for j in 0..q {
+                for kk in 0..k {
+                    copy[kk * q + j] = along.data[kk * rs + j * cs];
+                }
+            }
+        } else {
+            for (kk, row) in copy.chunks_exact_mut(q).enumerate() {
+                for (j, value) in row.iter_mut().enumerate() {
+                    *value = along.data[kk * rs + j * cs];
+                }
+            }
+        }
+        packed = copy;
         &packed
     };
     let lhs = kernel::Strided {
