@@ -77,7 +77,8 @@ def main():
     print("0.01 and 0.03 come from before it, the rest from after; a rerun reproduces a record bit for bit")
     print("only with the code it was trained with. The fused layers that came later (commit 2555449) compute")
     print("the same values bit for bit, so they do not split the records again; nor do the AVX-512 and AVX2")
-    print("paths of the elementwise loops (commit 04b4282), which give the same bits as the plain one.")
+    print("paths of the elementwise loops (commit 04b4282), which give the same bits as the plain one, nor")
+    print("the AVX-512 matrix-product kernel (commit 438eba8), which gives the bits of the `gemm` kernel.")
     print()
     found = {}
     for env, title in ENVS:
@@ -187,7 +188,7 @@ def sweep(spread):
     print("ET-IPPO (`configs/simple_spread/et_ippo.toml`) with IPPO's 4 epochs at other trigger penalties")
     print("Psi, trigger-entropy coefficients, penalty warm-ups (the fraction of the run over which Psi ramps")
     print("up from 0), with value normalisation and with a larger learning rate; IPPO and AET-IPPO with")
-    print("value normalisation; IPPO and AET-IPPO with ET-IPPO's 8 epochs. 10M env steps each; records in")
+    print("value normalisation; IPPO with ET-IPPO's 8 epochs, AET-IPPO with IPPO's 4. 10M env steps each; records in")
     print("`results/sweeps/simple_spread/`, one variant per line of the list in `scripts/results.sh`.")
     print("Command per run: `etmapg train configs/simple_spread/CONFIG.toml --set KEY=VALUE... --set")
     print("train.seed=S`. Several seeds: mean +- sample standard deviation. The last column is the critic's")
@@ -219,7 +220,7 @@ def sweep(spread):
     PLOTS.mkdir(parents=True, exist_ok=True)
     out.write_text(tradeoff_svg(points, main_configs, statistics.mean(always) if always else None))
     print("Each dot is a variant of the table, labelled with its name; the squares are the example configs")
-    print("`et_ippo` (8 epochs) and `aet_ippo` (mean of their seeds).")
+    print("`et_ippo` and `aet_ippo` (8 epochs each, mean of their seeds).")
     print()
     print("![simple_spread: eval return against trigger rate](results/" + out.name + ")")
     print()
