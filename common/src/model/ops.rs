@@ -277,12 +277,8 @@ impl CustomOp3 for Dense {
         }
         let x = f32_contiguous(x, x_layout)?;
         let weight = f32_contiguous(weight, weight_layout)?;
-        // x W^T, with W^T the transposed view of W, as `x.matmul(&w.t())` multiplies.
-        let mut values = product(
-            Matrix::plain(x, rows, inputs),
-            Matrix::transposed(weight, outputs, weight_inputs),
-            false,
-        )?;
+        let (lhs, rhs, _) = LayerProduct::Forward.operands((rows, inputs, outputs), x, weight, &[]);
+        let mut values = product(lhs, rhs, false)?;
         add_bias_in_place(&mut values, bias);
         if self.activate {
             tanh_in_place(&mut values);
@@ -344,18 +340,23 @@ impl CustomOp2 for DenseGrad {
             f32_contiguous(grad, grad_layout)?,
             f32_contiguous(other, other_layout)?,
         );
-        let (lhs, rhs, transpose_out) = match self {
+        let (shared, expected, which, x, w) = match self {
             DenseGrad::Input => (
-                Matrix::plain(grad, rows, outputs),
-                Matrix::plain(other, other_rows, other_cols),
-                false,
+                outputs,
+                "outputs",
+                LayerProduct::InputGradient,
+                &[][..],
+                other,
             ),
-            DenseGrad::Weight => (
-                Matrix::transposed(other, other_rows, other_cols),
-                Matrix::plain(grad, rows, outputs),
-                true,
-            ),
+            DenseGrad::Weight => (rows, "rows", LayerProduct::WeightGradient, other, &[][..]),
         };
+        if other_rows != shared {
+            return Err(candle::Error::Msg(format!(
+                "a gradient of {rows} x {outputs} needs {shared} {expected} of the other operand, \
+                 not {other_rows}"
+            )));
+        }
+        let (lhs, rhs, transpose_out) = which.operands((rows, other_cols, outputs), x, w, grad);
         let shape = if transpose_out {
             (rhs.cols, lhs.rows)
         } else {
@@ -557,6 +558,41 @@ pub enum LayerProduct {
     WeightGradient,
 }
 
+impl LayerProduct {
+    /// The product's operands, and whether its output is written transposed, from a layer of
+    /// `(rows, inputs, outputs)`: `x: (rows, inputs)`, `w: (outputs, inputs)`, `grad: (rows,
+    /// outputs)`; only the two it multiplies are read. Panics if one of them does not match the
+    /// shape.
+    fn operands<'a>(
+        self,
+        (rows, inputs, outputs): (usize, usize, usize),
+        x: &'a [f32],
+        w: &'a [f32],
+        grad: &'a [f32],
+    ) -> (Matrix<'a>, Matrix<'a>, bool) {
+        match self {
+            // `x.matmul(&w.t())`: W^T is the transposed view of W.
+            LayerProduct::Forward => (
+                Matrix::plain(x, rows, inputs),
+                Matrix::transposed(w, outputs, inputs),
+                false,
+            ),
+            LayerProduct::InputGradient => (
+                Matrix::plain(grad, rows, outputs),
+                Matrix::plain(w, outputs, inputs),
+                false,
+            ),
+            // candle's `x.t().matmul(grad)`, written transposed so that it comes out contiguous
+            // `(outputs, inputs)`.
+            LayerProduct::WeightGradient => (
+                Matrix::transposed(x, rows, inputs),
+                Matrix::plain(grad, rows, outputs),
+                true,
+            ),
+        }
+    }
+}
+
 /// `which` product of a layer of `(rows, inputs, outputs)` from `x: (rows, inputs)`,
 /// `w: (outputs, inputs)` and `grad: (rows, outputs)`, in `gemm` or, if `wide`, in the
 /// sixteen-lane kernel (`None` where the kernel does not take the shape or the processor lacks
@@ -571,23 +607,7 @@ pub fn layer_product(
     grad: &[f32],
 ) -> (Option<Vec<f32>>, bool) {
     assert!(rows > 0 && inputs > 0 && outputs > 0, "an empty layer");
-    let (lhs, rhs, transpose_out) = match which {
-        LayerProduct::Forward => (
-            Matrix::plain(x, rows, inputs),
-            Matrix::transposed(w, outputs, inputs),
-            false,
-        ),
-        LayerProduct::InputGradient => (
-            Matrix::plain(grad, rows, outputs),
-            Matrix::plain(w, outputs, inputs),
-            false,
-        ),
-        LayerProduct::WeightGradient => (
-            Matrix::transposed(x, rows, inputs),
-            Matrix::plain(grad, rows, outputs),
-            true,
-        ),
-    };
+    let (lhs, rhs, transpose_out) = which.operands((rows, inputs, outputs), x, w, grad);
     let in_training = wide_block(lhs, rhs, transpose_out).is_some();
     let values = if wide {
         kernel::block_len(lhs.rows, rhs.cols, lhs.cols)
