@@ -16,7 +16,7 @@
 # `sweep` trains simple_spread configs with other settings: ET-IPPO with IPPO's 4 epochs (3 seeds)
 # at other trigger penalties, trigger-entropy coefficients, penalty warm-ups, with value
 # normalisation and a larger learning rate, IPPO and AET-IPPO with value normalisation, IPPO with
-# ET-IPPO's 8 epochs and AET-IPPO with IPPO's 4 (3 seeds); its records go to
+# ET-IPPO's 8 epochs, AET-IPPO with IPPO's 4 (3 seeds) and at a larger penalty; its records go to
 # results/sweeps/simple_spread/<variant>/seed<S>/, one variant per line of the list below (name,
 # config, seeds, overrides).
 set -euo pipefail
@@ -57,6 +57,7 @@ ippo_vn ippo 0 algo.value_norm=true
 aet_ippo_vn aet_ippo 0 algo.value_norm=true train.epochs=4
 ippo_ep8 ippo 0 train.epochs=8
 aet_ippo_ep4 aet_ippo 0,1,2 train.epochs=4
+aet_ippo_p0.05 aet_ippo 0 trigger.penalty=0.05
 SWEEP
            ;;
     *) echo "unknown group $group (spread, integrator, matrix, sweep)" >&2; exit 2 ;;
