@@ -154,7 +154,6 @@ unsafe fn product_avx512(
                     let at = Tile {
                         row,
                         col,
-                        chunks,
                         tail_mask,
                     };
                     let d = depths.clone();
@@ -196,14 +195,12 @@ unsafe fn product_avx512(
     }
 }
 
-/// Where a tile sits: its first output row and column, its chunks, and the lanes of its last
-/// chunk.
+/// Where a tile sits: its first output row and column, and the lanes of its last chunk.
 #[cfg(target_arch = "x86_64")]
 #[derive(Clone, Copy)]
 struct Tile {
     row: usize,
     col: usize,
-    chunks: usize,
     tail_mask: u16,
 }
 
@@ -220,7 +217,6 @@ unsafe fn tile<const R: usize, const C: usize>(
     depths: std::ops::Range<usize>,
     resume: bool,
 ) {
-    debug_assert_eq!(C, at.chunks);
     let mask = |c: usize| if c + 1 == C { at.tail_mask } else { u16::MAX };
     let at_sums = |r: usize, c: usize| (at.row + r) * q + at.col + c * LANES;
     let mut acc = [[_mm512_setzero_ps(); C]; R];
