@@ -61,6 +61,7 @@ pub fn chart(runs: &[&Path], metric: &str, title: &str) -> anyhow::Result<Chart>
             Ok(Series {
                 label,
                 points: read_metric(run, metric)?,
+                markers: false,
             })
         })
         .collect::<anyhow::Result<_>>()?;

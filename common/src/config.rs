@@ -38,6 +38,18 @@ pub enum AlgoName {
     Ia2c,
 }
 
+/// What the end of an episode at the time limit means to the critic.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TimeLimit {
+    /// The time limit is part of the task (the return that is evaluated is over the episode):
+    /// the critic sees the time into the episode and the return ends at the limit.
+    Terminal,
+    /// The task is an unbounded one cut for variety: the critic sees no time, and the value of
+    /// the state at the limit stands in for the rest (the discounted infinite-horizon return).
+    Bootstrap,
+}
+
 /// Hyperparameters of the update.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -56,14 +68,23 @@ pub struct AlgoConfig {
     pub trigger_ent_coef: f64,
     /// Coefficient of the value loss.
     pub vf_coef: f64,
-    /// Global gradient-norm clip.
+    /// Gradient-norm clip, applied to the policy's gradient (encoder, heads, attention) and to
+    /// the critic's separately (`clip_separately`) or to both together.
     pub max_grad_norm: f64,
+    /// Clip the policy's and the critic's gradient norms each on its own. With one clip over both,
+    /// the value loss's gradient sets the scale and the policy's share shrinks with it.
+    pub clip_separately: bool,
     /// Normalise advantages per minibatch.
     pub norm_adv: bool,
     /// Clip the value loss around the old values (PPO only).
     pub clip_vloss: bool,
-    /// Normalise value targets with running statistics (default: on for MAPPO only).
-    pub value_norm: Option<bool>,
+    /// Normalise value targets with decaying running statistics, rescaling the critic's output
+    /// layer so that its predictions are kept when the statistics move.
+    pub value_norm: bool,
+    /// Weight of the past in the value normaliser's moving averages, per update.
+    pub value_norm_beta: f64,
+    /// terminal | bootstrap: how the critic treats the episode's time limit.
+    pub time_limit: TimeLimit,
     /// Anneal the learning rate linearly to 0 over training.
     pub anneal_lr: bool,
 }
@@ -79,9 +100,12 @@ impl Default for AlgoConfig {
             trigger_ent_coef: 0.01,
             vf_coef: 0.5,
             max_grad_norm: 0.5,
+            clip_separately: true,
             norm_adv: true,
             clip_vloss: false,
-            value_norm: None,
+            value_norm: true,
+            value_norm_beta: 0.99,
+            time_limit: TimeLimit::Terminal,
             anneal_lr: true,
         }
     }
@@ -107,9 +131,14 @@ impl TriggerMode {
         matches!(self, TriggerMode::Learned | TriggerMode::Attention)
     }
 
-    /// Whether events are penalised: in every mode but the time-triggered baseline.
-    pub fn penalised(self) -> bool {
-        self != TriggerMode::Always
+    /// Whether an agent's event pays the trigger penalty Psi: the one rule, used by the rollout
+    /// worker's accounting and by the learner's rewards. Only events the learned trigger chose
+    /// are penalised; the penalty is what teaches the trigger head to fire less. A forced event
+    /// (the first step of an episode) was not chosen. The `always` and `threshold` modes have no
+    /// trigger head to teach, and a penalty there would only bias the action policy towards
+    /// states that happen to fire the rule less, so their events are not penalised.
+    pub fn penalises(self, event: bool, forced: bool) -> bool {
+        self.learns_trigger() && event && !forced
     }
 }
 
@@ -163,6 +192,8 @@ pub struct ModelConfig {
     pub agent_id: bool,
     /// tanh | relu.
     pub activation: Activation,
+    /// The learned trigger's firing probability at initialisation, in (0, 1).
+    pub trigger_init_rate: f64,
 }
 
 impl Default for ModelConfig {
@@ -172,6 +203,7 @@ impl Default for ModelConfig {
             heads: 4,
             agent_id: true,
             activation: Activation::Tanh,
+            trigger_init_rate: 0.5,
         }
     }
 }
@@ -194,8 +226,9 @@ pub struct TrainConfig {
     pub lr: Option<f64>,
     /// Seed of every random number generator of the run.
     pub seed: u64,
-    /// Episodes of the final evaluation.
-    pub eval_episodes: usize,
+    /// Episodes of the final evaluation (default: per environment, enough for a standard error
+    /// of the mean return of about 0.1 per agent or less).
+    pub eval_episodes: Option<usize>,
     /// Write a checkpoint every this many updates (0: only at the end).
     pub checkpoint_every: usize,
     /// Distributed runs: the largest policy lag (learner version minus the version a decision
@@ -219,7 +252,7 @@ impl Default for TrainConfig {
             minibatches: None,
             lr: None,
             seed: 0,
-            eval_episodes: 100,
+            eval_episodes: None,
             checkpoint_every: 50,
             max_policy_lag: 1,
             update_threads: 1,
@@ -231,6 +264,7 @@ impl Default for TrainConfig {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EnvDefaults {
     pub total_env_steps: u64,
+    pub eval_episodes: usize,
     pub penalty: f64,
     pub threshold: f64,
 }
@@ -242,21 +276,25 @@ impl EnvDefaults {
         match env {
             EnvConfig::SingleIntegrator(_) => Self {
                 total_env_steps: 1_000_000,
+                eval_episodes: 200,
                 penalty: 0.005,
                 threshold: 0.02,
             },
             EnvConfig::MatrixGame(_) => Self {
                 total_env_steps: 200_000,
+                eval_episodes: 200,
                 penalty: 0.2,
                 threshold: 0.5,
             },
             EnvConfig::SimpleSpread(_) => Self {
                 total_env_steps: 3_000_000,
+                eval_episodes: 2000,
                 penalty: 0.1,
                 threshold: 0.2,
             },
             EnvConfig::SimpleReference(_) => Self {
                 total_env_steps: 3_000_000,
+                eval_episodes: 2000,
                 penalty: 0.1,
                 threshold: 0.2,
             },
@@ -298,15 +336,13 @@ impl ExperimentConfig {
     pub fn resolved(mut self) -> Self {
         let defaults = EnvDefaults::of(&self.env);
         let ia2c = self.algo.name == AlgoName::Ia2c;
-        self.algo
-            .value_norm
-            .get_or_insert(self.algo.name == AlgoName::Mappo);
         self.trigger.penalty.get_or_insert(defaults.penalty);
         self.trigger.threshold.get_or_insert(defaults.threshold);
         let train = &mut self.train;
         train
             .total_env_steps
             .get_or_insert(defaults.total_env_steps);
+        train.eval_episodes.get_or_insert(defaults.eval_episodes);
         train.epochs.get_or_insert(if ia2c { 1 } else { 4 });
         train.minibatches.get_or_insert(if ia2c { 1 } else { 4 });
         train.lr.get_or_insert(if ia2c { 5e-4 } else { 2.5e-4 });
@@ -324,6 +360,12 @@ impl ExperimentConfig {
         in_range("algo.trigger_ent_coef", a.trigger_ent_coef, 0.0, 10.0, true)?;
         in_range("algo.vf_coef", a.vf_coef, 0.0, 100.0, true)?;
         in_range("algo.max_grad_norm", a.max_grad_norm, 0.0, 1e6, false)?;
+        if !(a.value_norm_beta > 0.0 && a.value_norm_beta < 1.0) {
+            return Err(FieldError::new(
+                "algo.value_norm_beta",
+                format!("must be in (0, 1), got {}", a.value_norm_beta),
+            ));
+        }
         let t = &self.trigger;
         in_range("trigger.penalty", t.penalty.unwrap_or(0.0), 0.0, 1e6, true)?;
         in_range(
@@ -351,6 +393,12 @@ impl ExperimentConfig {
                     "must be at least 1 and divide model.hidden ({}), got {}",
                     m.hidden, m.heads
                 ),
+            ));
+        }
+        if !(m.trigger_init_rate > 0.0 && m.trigger_init_rate < 1.0) {
+            return Err(FieldError::new(
+                "model.trigger_init_rate",
+                format!("must be in (0, 1), got {}", m.trigger_init_rate),
             ));
         }
         let r = &self.train;
@@ -405,10 +453,17 @@ impl ExperimentConfig {
                 ),
             ));
         }
-        if r.eval_episodes == 0 {
+        if r.eval_episodes == Some(0) {
             return Err(FieldError::new("train.eval_episodes", "must be at least 1"));
         }
         Ok(())
+    }
+
+    /// Episodes of the final evaluation.
+    pub fn eval_episodes(&self) -> usize {
+        self.train
+            .eval_episodes
+            .unwrap_or_else(|| EnvDefaults::of(&self.env).eval_episodes)
     }
 
     /// Environment steps per update: `num_envs * rollout_len`.
@@ -512,7 +567,7 @@ mod tests {
             (config.train.epochs, config.train.minibatches),
             (Some(4), Some(4))
         );
-        assert_eq!(config.algo.value_norm, Some(false));
+        assert!(config.algo.value_norm && config.algo.clip_separately);
         assert_eq!(config.batch_env_steps(), 2048);
         assert_eq!(config.num_updates(), 3_000_000 / 2048);
         // The written config is complete and loads back to itself.
@@ -533,7 +588,6 @@ mod tests {
         .expect("valid");
         assert_eq!(config.train.lr, Some(1e-3));
         assert_eq!(config.algo.name, AlgoName::Mappo);
-        assert_eq!(config.algo.value_norm, Some(true));
         assert!(
             matches!(&config.env, EnvConfig::MatrixGame(g) if g.game == crate::env::matrix_game::Game::Climbing)
         );

@@ -37,6 +37,8 @@ pub struct Series {
     pub label: String,
     /// `(x, y)` points in drawing order; a point with a non-finite coordinate breaks the line.
     pub points: Vec<(f64, f64)>,
+    /// Draw each point as a marker and no line (a scatter).
+    pub markers: bool,
 }
 
 /// A line chart: one or more series over a shared x axis.
@@ -84,7 +86,13 @@ impl Chart {
                     .iter()
                     .map(|&(x, y)| area.pixel(x_axis.fraction(x), y_axis.fraction(y)))
                     .collect();
-                svg.run(&pixels, colour(index));
+                if self.series[index].markers {
+                    for &(x, y) in &pixels {
+                        svg.marker((x, y), colour(index));
+                    }
+                } else {
+                    svg.run(&pixels, colour(index));
+                }
             }
         }
         if finite().next().is_none() {
@@ -329,6 +337,13 @@ impl Svg {
 
     /// One run of a series in pixels: a polyline, or a dot for a lone point (which a polyline
     /// would not show).
+    /// A hollow circle: markers of several series stay visible where they overlap.
+    fn marker(&mut self, (x, y): (f64, f64), colour: &str) {
+        self.push(&format!(
+            r#"<circle cx="{x:.2}" cy="{y:.2}" r="4.5" fill="none" stroke="{colour}" stroke-width="2"/>"#
+        ));
+    }
+
     fn run(&mut self, pixels: &[(f64, f64)], colour: &str) {
         if let [(x, y)] = pixels {
             self.push(&format!(
@@ -375,6 +390,7 @@ mod tests {
         Series {
             label: label.to_string(),
             points: points.to_vec(),
+            markers: false,
         }
     }
 

@@ -31,6 +31,8 @@ pub struct Rollout {
     pub reward: Vec<f32>,
     /// Per `[t][env]`: whether the episode was truncated by this step.
     pub truncated: Vec<bool>,
+    /// Per `[t][env]`: the step's index in its episode (0 at the first step).
+    pub episode_step: Vec<u32>,
     /// The state after each truncating step, for bootstrapping.
     pub finals: Vec<AgentsState>,
     /// The state after the last step, for bootstrapping.
@@ -71,11 +73,19 @@ pub struct AgentsState {
 pub struct EpisodeStats {
     /// Mean over agents of each agent's sum of environment reward.
     pub env_return: f64,
-    /// The same with the trigger penalty subtracted.
-    pub penalised_return: f64,
+    /// Mean over agents of each agent's penalised events (`TriggerMode::penalises`).
+    pub penalised_events: f64,
     /// Events / agent-steps in the episode, forced events included.
     pub trigger_rate: f64,
     pub length: u32,
+}
+
+impl EpisodeStats {
+    /// The mean per-agent return with a penalty `psi` per penalised event: what the learner
+    /// optimises when it applies `psi`.
+    pub fn penalised_return(&self, psi: f64) -> f64 {
+        self.env_return - psi * self.penalised_events
+    }
 }
 
 impl Rollout {
@@ -103,6 +113,8 @@ pub struct RolloutShape {
     pub n_agents: usize,
     pub obs_dim: usize,
     pub n_actions: usize,
+    /// The episode length: every `episode_step` is below it.
+    pub max_steps: usize,
     /// AET: whether `board_obs` must be present.
     pub boards: bool,
 }
@@ -147,6 +159,7 @@ impl Rollout {
         out.action_logp = join(&parts, steps, |p| &p.action_logp);
         out.reward = join(&parts, steps, |p| &p.reward);
         out.truncated = join(&parts, steps, |p| &p.truncated);
+        out.episode_step = join(&parts, steps, |p| &p.episode_step);
         out.board_obs = join(&parts, steps, |p| &p.board_obs);
         out.policy_version = (0..steps)
             .map(|t| parts.iter().map(|p| p.policy_version[t]).min().unwrap_or(0))
@@ -186,6 +199,7 @@ impl Rollout {
             n_agents,
             obs_dim,
             n_actions,
+            max_steps,
             boards,
         } = *shape;
         let dims = [
@@ -213,6 +227,7 @@ impl Rollout {
             ("action_logp", self.action_logp.len(), lanes),
             ("reward", self.reward.len(), lanes),
             ("truncated", self.truncated.len(), steps * num_envs),
+            ("episode_step", self.episode_step.len(), steps * num_envs),
             ("board_obs", self.board_obs.len(), board_len),
             ("policy_version", self.policy_version.len(), steps),
             (
@@ -251,6 +266,15 @@ impl Rollout {
             if let Some(i) = values.iter().position(|v| !v.is_finite() || *v > 0.0) {
                 return Err(format!("{name}[{i}]: not a log-probability"));
             }
+        }
+        if let Some(i) = self
+            .episode_step
+            .iter()
+            .position(|&s| s as usize >= max_steps)
+        {
+            return Err(format!(
+                "episode_step[{i}]: beyond the episode length {max_steps}"
+            ));
         }
         let action_ok = |a: &u32| (*a as usize) < n_actions;
         if let Some(i) = self.action.iter().position(|a| !action_ok(a)) {
@@ -293,7 +317,7 @@ impl Rollout {
         }
         for (i, e) in self.episodes.iter().enumerate() {
             if !(e.env_return.is_finite()
-                && e.penalised_return.is_finite()
+                && e.penalised_events.is_finite()
                 && e.trigger_rate.is_finite())
             {
                 return Err(format!("episodes[{i}]: not finite"));
@@ -326,6 +350,8 @@ mod tests {
                     r.action.push((tag * 100 + (env * n + agent) as u64) as u32);
                 }
                 r.truncated.push(t == 1 && env == 0);
+                r.episode_step
+                    .push((100 * tag) as u32 + (10 * t + env) as u32);
             }
             r.policy_version.push(tag + t as u64);
         }
@@ -351,6 +377,10 @@ mod tests {
         assert_eq!(
             joined.truncated,
             vec![false, false, false, true, true, false, false, false, false]
+        );
+        assert_eq!(
+            joined.episode_step,
+            vec![100, 500, 501, 110, 510, 511, 120, 520, 521]
         );
         // The second part's final moves to instance 1; the oldest version wins.
         let finals: Vec<(usize, usize)> = joined.finals.iter().map(|f| (f.step, f.env)).collect();

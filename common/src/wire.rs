@@ -48,6 +48,7 @@ pub fn rollout_parts(
             action_logp: rollout.action_logp[agents.clone()].to_vec(),
             reward: rollout.reward[agents].to_vec(),
             truncated: rollout.truncated[per(rollout.num_envs)].to_vec(),
+            episode_step: rollout.episode_step[per(rollout.num_envs)].to_vec(),
             board_obs: if rollout.board_obs.is_empty() {
                 Vec::new()
             } else {
@@ -139,6 +140,7 @@ impl RolloutAssembler {
         rollout.action_logp.extend_from_slice(&part.action_logp);
         rollout.reward.extend_from_slice(&part.reward);
         rollout.truncated.extend_from_slice(&part.truncated);
+        rollout.episode_step.extend_from_slice(&part.episode_step);
         rollout.board_obs.extend_from_slice(&part.board_obs);
         rollout
             .policy_version
@@ -211,7 +213,7 @@ fn state_from_wire(state: &proto::AgentsState) -> AgentsState {
 fn episode_to_wire(e: &EpisodeStats) -> proto::EpisodeStats {
     proto::EpisodeStats {
         env_return: e.env_return,
-        penalised_return: e.penalised_return,
+        penalised_events: e.penalised_events,
         trigger_rate: e.trigger_rate,
         length: e.length,
     }
@@ -220,7 +222,7 @@ fn episode_to_wire(e: &EpisodeStats) -> proto::EpisodeStats {
 fn episode_from_wire(e: &proto::EpisodeStats) -> EpisodeStats {
     EpisodeStats {
         env_return: e.env_return,
-        penalised_return: e.penalised_return,
+        penalised_events: e.penalised_events,
         trigger_rate: e.trigger_rate,
         length: e.length,
     }

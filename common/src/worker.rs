@@ -21,7 +21,6 @@ pub struct RolloutWorker {
     model: PolicyModel,
     policy_version: u64,
     mode: TriggerMode,
-    penalty: f32,
     threshold: f32,
     rng: Rng,
     /// Per agent (`[env][agent]`): the held action, the observation at its last event, and the
@@ -34,9 +33,9 @@ pub struct RolloutWorker {
     /// Per instance: steps into the episode, events in it.
     episode_step: Vec<u32>,
     episode_events: Vec<u32>,
-    /// Per agent: the episode's sums of environment and penalised reward.
+    /// Per agent: the episode's sum of environment reward and its penalised events.
     env_return: Vec<f64>,
-    penalised_return: Vec<f64>,
+    penalised_events: Vec<f64>,
     request: ActRequest,
     actions: Vec<u32>,
 }
@@ -55,7 +54,6 @@ impl RolloutWorker {
         let obs_len = agents * env_spec.obs_dim;
         Ok(Self {
             mode: config.trigger.mode,
-            penalty: config.trigger.penalty.unwrap_or(0.0) as f32,
             threshold: config.trigger.threshold.unwrap_or(0.0) as f32,
             rng: Rng::stream(seed, 2),
             held: vec![None; agents],
@@ -69,7 +67,7 @@ impl RolloutWorker {
             episode_step: vec![0; num_envs],
             episode_events: vec![0; num_envs],
             env_return: vec![0.0; agents],
-            penalised_return: vec![0.0; agents],
+            penalised_events: vec![0.0; agents],
             request: ActRequest::default(),
             actions: vec![0; agents],
             envs,
@@ -292,17 +290,13 @@ impl RolloutWorker {
         let EnvSpec {
             n_agents, obs_dim, ..
         } = self.env_spec;
-        let penalised_mode = self.mode.penalised();
         for (a, &reward) in self.envs.rewards().iter().enumerate() {
             let reward = reward as f32;
             rollout.reward.push(reward);
-            let penalty = if penalised_mode && event[a] && !forced[a] {
-                self.penalty
-            } else {
-                0.0
-            };
             self.env_return[a] += f64::from(reward);
-            self.penalised_return[a] += f64::from(reward - penalty);
+            if self.mode.penalises(event[a], forced[a]) {
+                self.penalised_events[a] += 1.0;
+            }
             if event[a] {
                 if !forced[a] {
                     rollout.inter_event_steps.push(self.since_event[a]);
@@ -320,6 +314,7 @@ impl RolloutWorker {
             self.episode_step[env] += 1;
             let truncated = self.envs.truncated()[env];
             rollout.truncated.push(truncated);
+            rollout.episode_step.push(self.episode_step[env] - 1);
             if !truncated {
                 continue;
             }
@@ -327,7 +322,7 @@ impl RolloutWorker {
             let mean = |values: &[f64]| values.iter().sum::<f64>() / n_agents as f64;
             rollout.episodes.push(EpisodeStats {
                 env_return: mean(&self.env_return[range.clone()]),
-                penalised_return: mean(&self.penalised_return[range.clone()]),
+                penalised_events: mean(&self.penalised_events[range.clone()]),
                 trigger_rate: f64::from(self.episode_events[env])
                     / f64::from(length * n_agents as u32),
                 length,
@@ -344,7 +339,7 @@ impl RolloutWorker {
             self.episode_step[env] = 0;
             self.episode_events[env] = 0;
             self.env_return[range.clone()].fill(0.0);
-            self.penalised_return[range.clone()].fill(0.0);
+            self.penalised_events[range.clone()].fill(0.0);
             self.held[range.clone()].fill(None);
             self.since_event[range].fill(0);
         }

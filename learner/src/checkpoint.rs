@@ -25,11 +25,13 @@ pub struct CheckpointState {
     pub updates: u64,
     pub env_steps: u64,
     pub adam_step: u64,
+    /// The value normaliser's moving averages: of the means, of the mean squares, of 1.
     pub value_norm: Option<(f64, f64, f64)>,
     pub rng_state: [u64; 4],
 }
 
-const FORMAT: u32 = 1;
+/// 2: the value normaliser's statistics are moving averages (1 held a mean, variance, count).
+const FORMAT: u32 = 2;
 
 impl Learner {
     /// Writes a checkpoint into `dir` (created if needed). Files are written under temporary
@@ -61,7 +63,10 @@ impl Learner {
             updates: self.updates,
             env_steps: self.env_steps,
             adam_step: self.adam.step,
-            value_norm: self.value_norm.as_ref().map(|n| (n.mean, n.var, n.count)),
+            value_norm: self
+                .value_norm
+                .as_ref()
+                .map(|n| (n.mean_ema, n.mean_sq_ema, n.debias)),
             rng_state: self.rng.state(),
         };
         std::fs::write(tmp("state.json"), serde_json::to_vec_pretty(&state)?)?;
@@ -104,10 +109,14 @@ impl Learner {
             learner.adam.second_moment[i] = get(format!("v.{name}"))?;
         }
         learner.adam.step = state.adam_step;
-        learner.value_norm =
-            state
-                .value_norm
-                .map(|(mean, var, count)| ValueNorm { mean, var, count });
+        learner.value_norm = state
+            .value_norm
+            .map(|(mean_ema, mean_sq_ema, debias)| ValueNorm {
+                beta: config.algo.value_norm_beta,
+                mean_ema,
+                mean_sq_ema,
+                debias,
+            });
         learner.rng = Rng::from_state(state.rng_state);
         learner.policy_version = state.policy_version;
         learner.updates = state.updates;

@@ -171,7 +171,12 @@ fn drive_run(
             };
             last_return = (
                 mean(|e| e.env_return),
-                mean(|e| e.penalised_return),
+                rollout
+                    .episodes
+                    .iter()
+                    .map(|e| e.penalised_return(stats.penalty))
+                    .sum::<f64>()
+                    / n,
                 rollout.events() as f64 / rollout.agent_steps() as f64,
             );
         }
@@ -205,6 +210,7 @@ fn drive_run(
             clipfrac: stats.losses.clipfrac,
             explained_variance: stats.explained_variance,
             grad_norm: stats.losses.grad_norm,
+            value_grad_norm: stats.losses.value_grad_norm,
             lr: stats.lr,
             policy_lag: stats.policy_lag,
             policy_version: learner.policy_version(),
@@ -240,9 +246,10 @@ fn drive_run(
         algo: format!("{:?}", config.algo.name).to_lowercase(),
         trigger_mode: format!("{:?}", config.trigger.mode).to_lowercase(),
         seed,
-        eval_episodes: config.train.eval_episodes,
+        eval_episodes: config.eval_episodes(),
         eval_return_mean: evaluation.return_mean,
         eval_return_std: evaluation.return_std,
+        eval_return_se: evaluation.return_se,
         eval_penalised_return_mean: evaluation.penalised_return_mean,
         eval_trigger_rate: evaluation.trigger_rate,
         inter_event_mean: evaluation.gaps.mean,

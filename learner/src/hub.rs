@@ -592,6 +592,7 @@ pub fn metrics_to_wire(run: u32, r: &MetricsRow) -> proto::MetricsRow {
         clipfrac: r.clipfrac,
         explained_variance: r.explained_variance,
         grad_norm: r.grad_norm,
+        value_grad_norm: r.value_grad_norm,
         lr: r.lr,
         policy_lag: r.policy_lag,
         policy_version: r.policy_version,
@@ -693,6 +694,7 @@ impl ActiveRun {
             n_agents: self.env_spec.n_agents,
             obs_dim: self.env_spec.obs_dim,
             n_actions: self.env_spec.n_actions,
+            max_steps: self.env_spec.max_steps,
             boards: self.config.trigger.mode == etmapg_common::config::TriggerMode::Attention,
         }
     }

@@ -13,7 +13,7 @@ use etmapg_common::trajectory::Rollout;
 use crate::algo::gae::{Samples, gae};
 use crate::algo::ppo::{PpoStep, Targets};
 use crate::algo::{Batch, LossStats, NextValue, a2c, explained_variance, ppo};
-use crate::optim::Adam;
+use crate::optim::{Adam, Clip};
 use crate::value_norm::ValueNorm;
 
 /// What one update did.
@@ -23,6 +23,8 @@ pub struct UpdateStats {
     pub explained_variance: f64,
     /// Learning rate used.
     pub lr: f64,
+    /// The trigger penalty Psi applied to the rollout's penalised events.
+    pub penalty: f64,
     /// Largest difference between the learner's version and a decision's version in the batch.
     pub policy_lag: u64,
 }
@@ -33,6 +35,8 @@ pub struct Learner {
     pub(crate) model: PolicyModel,
     pub(crate) vars: Vec<Var>,
     pub(crate) var_names: Vec<String>,
+    /// Per variable: 0 for the policy's, 1 for the critic's (the gradient clip's groups).
+    clip_groups: Vec<usize>,
     pub(crate) adam: Adam,
     pub(crate) value_norm: Option<ValueNorm>,
     pub(crate) rng: Rng,
@@ -53,13 +57,16 @@ impl Learner {
         Ok(Self {
             config: config.clone(),
             var_names: named.iter().map(|(n, _)| n.clone()).collect(),
+            clip_groups: named
+                .iter()
+                .map(|(n, _)| usize::from(PolicyModel::is_critic_var(n)))
+                .collect(),
             vars: named.into_iter().map(|(_, v)| v).collect(),
             adam: Adam::new(&sizes),
             value_norm: config
                 .algo
                 .value_norm
-                .unwrap_or(false)
-                .then(ValueNorm::default),
+                .then(|| ValueNorm::new(config.algo.value_norm_beta)),
             rng: Rng::stream(config.train.seed, 4),
             policy_version: 0,
             updates: 0,
@@ -100,8 +107,13 @@ impl Learner {
 
     /// One update on `rollout`; the policy version goes up by one.
     pub fn update(&mut self, rollout: &Rollout) -> anyhow::Result<UpdateStats> {
-        let penalty = self.config.penalty_at(self.env_steps) as f32;
-        let batch = Batch::new(rollout, self.model.spec(), self.state_env.as_ref(), penalty)?;
+        let penalty = self.config.penalty_at(self.env_steps);
+        let batch = Batch::new(
+            rollout,
+            self.model.spec(),
+            self.state_env.as_ref(),
+            penalty as f32,
+        )?;
         let critic_out = self
             .model
             .value(&batch.critic_in)?
@@ -124,6 +136,7 @@ impl Learner {
             .map(|source| match *source {
                 NextValue::Sample(i) => values[i],
                 NextValue::Bootstrap(i) => denormalize(bootstrap_out[i]),
+                NextValue::End => 0.0,
             })
             .collect();
         let lanes = rollout.num_envs * rollout.n_agents;
@@ -136,15 +149,28 @@ impl Learner {
         };
         let (advantages, returns) =
             gae(rollout.steps, lanes, &samples, algo.gamma, algo.gae_lambda);
-        let targets: Vec<f32> = match &mut self.value_norm {
+        // In the critic's units: with value normalisation, the statistics take in the new returns
+        // and the critic's output layer is rescaled so that its predictions stay what they were
+        // (the old outputs are converted the same way).
+        let (targets, old_values): (Vec<f32>, Vec<f32>) = match &mut self.value_norm {
             Some(norm) => {
-                norm.update(&returns);
-                returns.iter().map(|&r| norm.normalize(r)).collect()
+                if let Some(rescale) = norm.update(&returns) {
+                    self.model
+                        .rescale_value_output(rescale.scale, rescale.shift)?;
+                }
+                (
+                    returns.iter().map(|&r| norm.normalize(r)).collect(),
+                    values.iter().map(|&v| norm.normalize(v)).collect(),
+                )
             }
-            None => returns.clone(),
+            None => (returns.clone(), critic_out),
         };
         let num_updates = self.config.num_updates().max(1) as f64;
-        let base_lr = self.config.train.lr.unwrap_or(2.5e-4);
+        let base_lr = self
+            .config
+            .train
+            .lr
+            .context("a resolved config has train.lr")?;
         let lr = if algo.anneal_lr {
             base_lr * (1.0 - self.updates as f64 / num_updates).max(0.0)
         } else {
@@ -153,16 +179,30 @@ impl Learner {
         let update_targets = Targets {
             advantages: &advantages,
             returns: &targets,
-            old_values: &critic_out,
+            old_values: &old_values,
+        };
+        let clip = Clip {
+            max_norm: algo.max_grad_norm,
+            groups: &self.clip_groups,
+            separately: algo.clip_separately,
         };
         let losses = match algo.name {
             AlgoName::Ippo | AlgoName::Mappo => {
                 let step = PpoStep {
                     config: algo,
-                    epochs: self.config.train.epochs.unwrap_or(4),
-                    minibatches: self.config.train.minibatches.unwrap_or(4),
+                    epochs: self
+                        .config
+                        .train
+                        .epochs
+                        .context("a resolved config has epochs")?,
+                    minibatches: self
+                        .config
+                        .train
+                        .minibatches
+                        .context("a resolved config has minibatches")?,
                     lr,
                     threads: self.config.train.update_threads,
+                    clip,
                 };
                 ppo::update(
                     &self.model,
@@ -180,8 +220,11 @@ impl Learner {
                 &mut self.adam,
                 &batch,
                 &update_targets,
-                algo,
-                lr,
+                &a2c::A2cStep {
+                    config: algo,
+                    lr,
+                    clip,
+                },
             )?,
         };
         let policy_lag = rollout
@@ -197,6 +240,7 @@ impl Learner {
             losses,
             explained_variance: explained_variance(&values, &returns),
             lr,
+            penalty,
             policy_lag,
         })
     }

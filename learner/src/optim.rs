@@ -1,4 +1,4 @@
-//! Adam (Kingma and Ba) with global gradient-norm clipping, on the variables' flat values.
+//! Adam (Kingma and Ba) with gradient-norm clipping (over all variables or per group), on the variables' flat values.
 //!
 //! candle-nn's `AdamW` keeps its moments private (a checkpoint could not hold them) and spends ten
 //! tensor operations per variable per step, which dominates for a network this small; this one
@@ -33,16 +33,16 @@ impl Adam {
     }
 
     /// One step on `vars` (the same variables, in the same order, every time) with their
-    /// gradients scaled so that the global norm is at most `max_grad_norm`. A variable without a
-    /// gradient is treated as having a zero gradient. Returns the norm before clipping.
+    /// gradients clipped as `clip` says. A variable without a gradient is treated as having a zero
+    /// gradient. Returns each clip group's gradient norm before clipping.
     pub fn step(
         &mut self,
         vars: &[Var],
         grads: &GradStore,
         lr: f64,
-        max_grad_norm: f64,
-    ) -> candle::Result<f64> {
-        self.step_flat(vars, flat_gradients(vars, grads)?, lr, max_grad_norm)
+        clip: &Clip<'_>,
+    ) -> candle::Result<Vec<f64>> {
+        self.step_flat(vars, flat_gradients(vars, grads)?, lr, clip)
     }
 
     /// [`Adam::step`] with the gradients already flat, one entry per variable.
@@ -51,18 +51,32 @@ impl Adam {
         vars: &[Var],
         flat: Vec<Option<Vec<f32>>>,
         lr: f64,
-        max_grad_norm: f64,
-    ) -> candle::Result<f64> {
-        let sum_sq: f64 = flat
-            .iter()
-            .flatten()
-            .map(|g| g.iter().map(|&x| f64::from(x) * f64::from(x)).sum::<f64>())
-            .sum();
-        let norm = sum_sq.sqrt();
-        let scale = if norm > max_grad_norm {
-            max_grad_norm / (norm + 1e-6)
+        clip: &Clip<'_>,
+    ) -> candle::Result<Vec<f64>> {
+        let group = |i: usize| clip.groups.get(i).copied().unwrap_or(0);
+        let groups = (0..vars.len()).map(group).max().map_or(1, |g| g + 1);
+        let mut sum_sq = vec![0f64; groups];
+        for (i, grad) in flat.iter().enumerate() {
+            if let Some(grad) = grad {
+                sum_sq[group(i)] += grad
+                    .iter()
+                    .map(|&x| f64::from(x) * f64::from(x))
+                    .sum::<f64>();
+            }
+        }
+        let norms: Vec<f64> = sum_sq.iter().map(|s| s.sqrt()).collect();
+        let global = sum_sq.iter().sum::<f64>().sqrt();
+        let scale_of = |norm: f64| {
+            if norm > clip.max_norm {
+                clip.max_norm / (norm + 1e-6)
+            } else {
+                1.0
+            }
+        };
+        let scales: Vec<f64> = if clip.separately {
+            norms.iter().map(|&n| scale_of(n)).collect()
         } else {
-            1.0
+            vec![scale_of(global); groups]
         };
         self.step += 1;
         let t = self.step as i32;
@@ -81,6 +95,7 @@ impl Adam {
                 )));
             }
             let (beta1, beta2, eps) = (self.beta1, self.beta2, self.eps);
+            let scale = scales[group(i)];
             // Element by element, so every vector path gives the same bits (`simd`).
             widest(|| {
                 let moments = m.iter_mut().zip(v.iter_mut());
@@ -96,7 +111,29 @@ impl Adam {
             });
             var.set(&Tensor::from_vec(theta, var.shape(), &Device::Cpu)?)?;
         }
-        Ok(norm)
+        Ok(norms)
+    }
+}
+
+/// How gradients are clipped: by norm, per group of variables or over all of them.
+#[derive(Debug, Clone, Copy)]
+pub struct Clip<'a> {
+    pub max_norm: f64,
+    /// The group of each variable (by index; missing entries are group 0). Norms are reported
+    /// per group.
+    pub groups: &'a [usize],
+    /// Clip each group's norm on its own; otherwise scale all by the norm over every group.
+    pub separately: bool,
+}
+
+impl Clip<'static> {
+    /// One norm over every variable.
+    pub fn global(max_norm: f64) -> Self {
+        Self {
+            max_norm,
+            groups: &[],
+            separately: false,
+        }
     }
 }
 
@@ -130,8 +167,8 @@ mod tests {
         };
         let grads = loss(&w).backward().expect("backward");
         let norm = adam
-            .step(std::slice::from_ref(&w), &grads, 0.1, 100.0)
-            .expect("step");
+            .step(std::slice::from_ref(&w), &grads, 0.1, &Clip::global(100.0))
+            .expect("step")[0];
         assert!((norm - 2.0).abs() < 1e-9);
         let w1 = w.as_tensor().to_vec1::<f32>().expect("values")[0];
         assert!(
@@ -146,7 +183,7 @@ mod tests {
         let expected = f64::from(w1)
             - 0.1 * (m / (1.0 - 0.81)) / ((v / (1.0 - 0.999f64.powi(2))).sqrt() + 1e-5);
         let grads = loss(&w).backward().expect("backward");
-        adam.step(std::slice::from_ref(&w), &grads, 0.1, 100.0)
+        adam.step(std::slice::from_ref(&w), &grads, 0.1, &Clip::global(100.0))
             .expect("step");
         let w2 = w.as_tensor().to_vec1::<f32>().expect("values")[0];
         assert!(
@@ -168,13 +205,53 @@ mod tests {
             .expect("backward");
         // d/dx sum((x - t)^2) = 2 (x - t) = (-6, -8): norm 10.
         let norm = adam
-            .step(std::slice::from_ref(&x), &grads, 0.1, 0.5)
-            .expect("step");
+            .step(std::slice::from_ref(&x), &grads, 0.1, &Clip::global(0.5))
+            .expect("step")[0];
         assert!((norm - 10.0).abs() < 1e-6);
         let m = &adam.first_moment[0];
         assert!(
             (f64::from(m[0]) - 0.1 * (-6.0 * 0.05)).abs() < 1e-6
                 && (f64::from(m[1]) - 0.1 * (-8.0 * 0.05)).abs() < 1e-6
+        );
+    }
+
+    #[test]
+    fn groups_clip_on_their_own_or_together() {
+        // Gradients (3, 4) in group 0 (norm 5) and (0.1) in group 1 (norm 0.1), clip 0.5.
+        let grads = || vec![Some(vec![3.0f32, 4.0]), Some(vec![0.1f32])];
+        let first_moments = |separately: bool| {
+            let vars = [
+                Var::new(&[0f32, 0.0], &Device::Cpu).expect("var"),
+                Var::new(&[0f32], &Device::Cpu).expect("var"),
+            ];
+            let mut adam = Adam::new(&[2, 1]);
+            let clip = Clip {
+                max_norm: 0.5,
+                groups: &[0, 1],
+                separately,
+            };
+            let norms = adam.step_flat(&vars, grads(), 0.1, &clip).expect("step");
+            assert!((norms[0] - 5.0).abs() < 1e-6 && (norms[1] - 0.1).abs() < 1e-6);
+            adam.first_moment.concat()
+        };
+        // Separately: group 0 scaled by 0.5 / 5 = 0.1, group 1 untouched; m = 0.1 * g.
+        let m = first_moments(true);
+        let expected = [0.1 * 0.3, 0.1 * 0.4, 0.1 * 0.1];
+        assert!(
+            m.iter()
+                .zip(expected)
+                .all(|(a, b)| (f64::from(*a) - b).abs() < 1e-6),
+            "{m:?}"
+        );
+        // Together: the global norm sqrt(25.01) sets one scale for all.
+        let scale = 0.5 / 25.01f64.sqrt();
+        let m = first_moments(false);
+        let expected = [0.3 * scale, 0.4 * scale, 0.01 * scale];
+        assert!(
+            m.iter()
+                .zip(expected)
+                .all(|(a, b)| (f64::from(*a) - b).abs() < 1e-6),
+            "{m:?}"
         );
     }
 
@@ -191,8 +268,13 @@ mod tests {
             let w = Var::new(start.as_slice(), &Device::Cpu).expect("var");
             let mut adam = Adam::new(&[67]);
             for step in 0..3 {
-                adam.step_flat(std::slice::from_ref(&w), vec![Some(grad(step))], 0.01, 0.5)
-                    .expect("step");
+                adam.step_flat(
+                    std::slice::from_ref(&w),
+                    vec![Some(grad(step))],
+                    0.01,
+                    &Clip::global(0.5),
+                )
+                .expect("step");
             }
             let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<u32>>();
             let theta = w.as_tensor().to_vec1::<f32>().expect("values");
@@ -217,7 +299,12 @@ mod tests {
         let w = Var::new(&[1f32, 2.0], &Device::Cpu).expect("var");
         let mut adam = Adam::new(&[2]);
         let err = adam
-            .step_flat(std::slice::from_ref(&w), vec![Some(vec![1.0])], 0.1, 1.0)
+            .step_flat(
+                std::slice::from_ref(&w),
+                vec![Some(vec![1.0])],
+                0.1,
+                &Clip::global(1.0),
+            )
             .expect_err("one value for two");
         assert!(err.to_string().contains("gradient 1"), "{err}");
     }

@@ -25,6 +25,8 @@ pub struct Summary {
     pub eval_episodes: usize,
     pub eval_return_mean: f64,
     pub eval_return_std: f64,
+    /// Standard error of the mean return: `eval_return_std / sqrt(eval_episodes)`.
+    pub eval_return_se: f64,
     pub eval_penalised_return_mean: f64,
     pub eval_trigger_rate: f64,
     pub inter_event_mean: f64,
@@ -118,33 +120,45 @@ impl GapStats {
 pub struct Evaluation {
     pub return_mean: f64,
     pub return_std: f64,
+    pub return_se: f64,
     pub penalised_return_mean: f64,
     pub trigger_rate: f64,
     pub gaps: GapStats,
     pub final_abs_x_mean: Option<f64>,
 }
 
-/// Runs the final policy (stochastic, as trained) on fresh instances until `eval_episodes`
-/// episodes have ended; the first `eval_episodes` of them are reported.
+/// Runs the final policy (stochastic, as trained) on fresh instances for exactly `eval_episodes`
+/// episodes, every statistic (returns, trigger rate, inter-event times, final states) from the
+/// same episodes: rounds of one episode on `train.num_envs` instances, the last round on as many
+/// instances as episodes remain. Evaluation events are penalised with the full Psi.
 pub fn evaluate(
     config: &ExperimentConfig,
     server: &mut PolicyServer,
     learner: &Learner,
 ) -> anyhow::Result<Evaluation> {
-    let wanted = config.train.eval_episodes;
-    let num_envs = config.train.num_envs.min(wanted).max(1);
-    let mut worker = RolloutWorker::new(
-        config,
-        num_envs,
-        Rng::stream(config.train.seed, 11).next_u64(),
-    )?;
-    worker.set_weights(learner.policy_version(), &learner.weights(&TRIGGER_PATH)?)?;
+    let wanted = config.eval_episodes();
+    let width = config.train.num_envs.clamp(1, wanted.max(1));
+    let weights = learner.weights(&TRIGGER_PATH)?;
+    let worker_for = |num_envs: usize, stream: u64| -> anyhow::Result<RolloutWorker> {
+        let mut worker = RolloutWorker::new(
+            config,
+            num_envs,
+            Rng::stream(config.train.seed, stream).next_u64(),
+        )?;
+        worker.set_weights(learner.policy_version(), &weights)?;
+        Ok(worker)
+    };
+    let mut worker = worker_for(width, 11)?;
     let episode_len = worker.env_spec().max_steps;
     let (obs_dim, n_agents) = (worker.env_spec().obs_dim, worker.env_spec().n_agents);
     let mut episodes = Vec::new();
     let mut gaps = Vec::new();
     let mut final_abs_x = Vec::new();
     while episodes.len() < wanted {
+        let remaining = wanted - episodes.len();
+        if remaining < worker.num_envs() {
+            worker = worker_for(remaining, 13)?;
+        }
         let rollout = worker.collect(
             episode_len,
             &mut LocalPolicy {
@@ -152,7 +166,19 @@ pub fn evaluate(
                 session: EVALUATION_SESSION,
             },
         )?;
-        episodes.extend(rollout.episodes.iter().copied());
+        anyhow::ensure!(
+            rollout.episodes.len() == worker.num_envs(),
+            "an evaluation round of {episode_len} steps ended {} episodes on {} instances",
+            rollout.episodes.len(),
+            worker.num_envs()
+        );
+        let psi = config.penalty_at(u64::MAX);
+        episodes.extend(
+            rollout
+                .episodes
+                .iter()
+                .map(|e| (*e, e.penalised_return(psi))),
+        );
         gaps.extend_from_slice(&rollout.inter_event_steps);
         if let EnvConfig::SingleIntegrator(c) = &config.env {
             for state in &rollout.finals {
@@ -162,19 +188,19 @@ pub fn evaluate(
         }
     }
     server.end_session(EVALUATION_SESSION);
-    episodes.truncate(wanted);
     let n = episodes.len() as f64;
-    let mean = episodes.iter().map(|e| e.env_return).sum::<f64>() / n;
+    let mean = episodes.iter().map(|e| e.0.env_return).sum::<f64>() / n;
     let var = episodes
         .iter()
-        .map(|e| (e.env_return - mean).powi(2))
+        .map(|e| (e.0.env_return - mean).powi(2))
         .sum::<f64>()
         / n;
     Ok(Evaluation {
         return_mean: mean,
         return_std: var.sqrt(),
-        penalised_return_mean: episodes.iter().map(|e| e.penalised_return).sum::<f64>() / n,
-        trigger_rate: episodes.iter().map(|e| e.trigger_rate).sum::<f64>() / n,
+        return_se: (var / n).sqrt(),
+        penalised_return_mean: episodes.iter().map(|e| e.1).sum::<f64>() / n,
+        trigger_rate: episodes.iter().map(|e| e.0.trigger_rate).sum::<f64>() / n,
         gaps: GapStats::of(&gaps),
         final_abs_x_mean: (!final_abs_x.is_empty())
             .then(|| final_abs_x.iter().sum::<f64>() / final_abs_x.len() as f64),

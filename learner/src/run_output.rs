@@ -45,7 +45,10 @@ pub struct MetricsRow {
     pub approx_kl: f64,
     pub clipfrac: f64,
     pub explained_variance: f64,
+    /// Norms of the policy's and the critic's gradients before clipping (averaged over the
+    /// update's gradient steps).
     pub grad_norm: f64,
+    pub value_grad_norm: f64,
     pub lr: f64,
     /// Largest policy-version lag of a decision in the batch.
     pub policy_lag: u64,
@@ -57,7 +60,7 @@ pub struct MetricsRow {
 }
 
 /// The column names of `metrics.csv`, in order.
-pub const METRICS_COLUMNS: [&str; 27] = [
+pub const METRICS_COLUMNS: [&str; 28] = [
     "update",
     "env_steps",
     "episode_return",
@@ -80,6 +83,7 @@ pub const METRICS_COLUMNS: [&str; 27] = [
     "clipfrac",
     "explained_variance",
     "grad_norm",
+    "value_grad_norm",
     "lr",
     "policy_lag",
     "policy_version",
@@ -87,8 +91,38 @@ pub const METRICS_COLUMNS: [&str; 27] = [
     "wall_s",
 ];
 
+/// Every row of a `metrics.csv`, read by its header: columns the file lacks (a record written
+/// before they existed) read as empty fields, columns it has beyond these are ignored.
+pub fn read_metrics(path: &Path) -> anyhow::Result<Vec<MetricsRow>> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines
+        .next()
+        .with_context(|| format!("{} is empty", path.display()))?
+        .split(',')
+        .collect();
+    let positions: Vec<Option<usize>> = METRICS_COLUMNS
+        .iter()
+        .map(|name| header.iter().position(|h| h == name))
+        .collect();
+    let mut rows = Vec::new();
+    for (n, line) in lines.enumerate().filter(|(_, l)| !l.is_empty()) {
+        let fields: Vec<&str> = line.split(',').collect();
+        let ordered: Vec<&str> = positions
+            .iter()
+            .map(|p| p.and_then(|i| fields.get(i).copied()).unwrap_or(""))
+            .collect();
+        let row = MetricsRow::parse(&ordered.join(","))
+            .with_context(|| format!("{} line {}", path.display(), n + 2))?;
+        rows.push(row);
+    }
+    Ok(rows)
+}
+
 impl MetricsRow {
-    /// Parses a line of `metrics.csv` (the inverse of the writer; an empty field is NaN).
+    /// Parses a line of `metrics.csv` (the inverse of the writer; an empty field is NaN, or 0
+    /// for a count).
     pub fn parse(line: &str) -> anyhow::Result<Self> {
         let fields: Vec<&str> = line.split(',').collect();
         anyhow::ensure!(
@@ -103,8 +137,12 @@ impl MetricsRow {
             fields[i - 1]
         };
         let int = |s: &str| {
-            s.parse::<u64>()
-                .with_context(|| format!("integer field {s:?}"))
+            if s.is_empty() {
+                Ok(0)
+            } else {
+                s.parse::<u64>()
+                    .with_context(|| format!("integer field {s:?}"))
+            }
         };
         let float = |s: &str| {
             if s.is_empty() {
@@ -137,6 +175,7 @@ impl MetricsRow {
             clipfrac: float(next())?,
             explained_variance: float(next())?,
             grad_norm: float(next())?,
+            value_grad_norm: float(next())?,
             lr: float(next())?,
             policy_lag: int(next())?,
             policy_version: int(next())?,
@@ -177,6 +216,7 @@ impl MetricsRow {
             f(self.clipfrac),
             f(self.explained_variance),
             f(self.grad_norm),
+            f(self.value_grad_norm),
             f(self.lr),
             self.policy_lag.to_string(),
             self.policy_version.to_string(),
@@ -295,6 +335,7 @@ impl RunOutput {
                 .iter()
                 .map(|r| (r.env_steps as f64, value(r)))
                 .collect(),
+            markers: false,
         };
         let returns = Chart {
             title: "Return per agent".into(),

@@ -1,10 +1,17 @@
-//! Learning happens: the shipped example configs, trained in-process on small budgets, beat the
-//! references of `specs/envs.md` and the issue tracker. Each test states its reference.
+//! Learning happens: the shipped example configs, trained in-process on small budgets, beat
+//! references measured independently (each test states its own), and the critic explains the
+//! returns it is trained on.
 
 use etmapg::train::{Quiet, Summary, train};
 use etmapg_common::config::ExperimentConfig;
+use etmapg_learner::run_output::{MetricsRow, read_metrics};
 
 fn train_config(path: &str, overrides: &[&str]) -> Summary {
+    train_config_rows(path, overrides).0
+}
+
+/// The summary and the metrics rows of a run of the config at `path`.
+fn train_config_rows(path: &str, overrides: &[&str]) -> (Summary, Vec<MetricsRow>) {
     let root = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
     let text =
         std::fs::read_to_string(format!("{root}/{path}")).expect("the example config exists");
@@ -17,8 +24,15 @@ fn train_config(path: &str, overrides: &[&str]) -> Summary {
     ));
     std::fs::remove_dir_all(&out).ok();
     let summary = train(&config, &out, &mut Quiet).expect("training runs");
+    let rows = read_metrics(&out.join("metrics.csv")).expect("metrics");
     std::fs::remove_dir_all(&out).ok();
-    summary
+    (summary, rows)
+}
+
+/// Mean explained variance of the critic over the last 10 updates.
+fn final_explained_variance(rows: &[MetricsRow]) -> f64 {
+    let tail = &rows[rows.len().saturating_sub(10)..];
+    tail.iter().map(|r| r.explained_variance).sum::<f64>() / tail.len() as f64
 }
 
 #[test]
@@ -54,11 +68,13 @@ fn event_triggered_ippo_stabilises_the_integrator_chain_with_few_events() {
 
 #[test]
 fn event_triggered_ippo_beats_the_random_policy_on_simple_spread() {
-    // The random policy's per-agent return is -26.1 (measured with mpe2, specs/envs.md and the
-    // tracker); a clear margin after 400k environment steps.
-    let summary = train_config(
+    // The random policy's per-agent return is -26.1 (measured with mpe2 1.1.1's own
+    // simple_spread); a clear margin after 400k environment steps. The critic, with the time into
+    // the episode and normalised targets, explains most of the return's variance well before
+    // (0.85 to 0.9 here; a critic that cannot follow its targets sits at 0).
+    let (summary, rows) = train_config_rows(
         "configs/simple_spread/et_ippo.toml",
-        &["train.total_env_steps=400000"],
+        &["train.total_env_steps=400000", "train.eval_episodes=200"],
     );
     assert!(
         summary.eval_return_mean > -24.0,
@@ -66,4 +82,6 @@ fn event_triggered_ippo_beats_the_random_policy_on_simple_spread() {
         summary.eval_return_mean
     );
     assert!(summary.eval_trigger_rate < 1.0);
+    let ev = final_explained_variance(&rows);
+    assert!(ev > 0.6, "explained variance {ev}");
 }

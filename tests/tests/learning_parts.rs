@@ -8,7 +8,7 @@ use etmapg_common::model::TRIGGER_PATH;
 use etmapg_common::trajectory::Rollout;
 use etmapg_common::worker::RolloutWorker;
 use etmapg_learner::algo::ppo::{Targets, minibatch_gradient, minibatch_loss};
-use etmapg_learner::algo::{Batch, a2c, policy_terms};
+use etmapg_learner::algo::{Batch, NextValue, a2c, policy_terms};
 use etmapg_learner::optim::flat_gradients;
 use etmapg_learner::policy_server::LocalPolicy;
 use etmapg_learner::{Learner, PolicyServer};
@@ -133,6 +133,79 @@ fn joint_log_probability_of_held_event_and_forced_steps() {
         } else {
             assert_eq!(quiet, 0);
         }
+    }
+}
+
+#[test]
+fn the_time_limit_ends_the_return_and_the_critic_sees_the_time() {
+    // simple_spread episodes last 25 steps; a 32-step rollout from fresh instances truncates at
+    // t = 24 and runs 7 steps into the next episode.
+    for time_limit in ["terminal", "bootstrap"] {
+        let mut config = config("simple_spread", "learned", "ippo");
+        config = ExperimentConfig::load(
+            &config.to_toml(),
+            &[format!("algo.time_limit={time_limit}")],
+        )
+        .expect("valid");
+        let (learner, rollout) = rollout_of(&config);
+        let batch = batch_of(&config, &learner, &rollout);
+        let (n, num_envs) = (rollout.n_agents, rollout.num_envs);
+        let spec = learner.model().spec();
+        let width = spec.critic_in();
+        let critic_in = batch
+            .critic_in
+            .flatten_all()
+            .and_then(|t| t.to_vec1::<f32>())
+            .expect("critic inputs");
+        let terminal = time_limit == "terminal";
+        assert_eq!(spec.critic_time, terminal);
+        for t in 0..32 {
+            for env in 0..num_envs {
+                let group = t * num_envs + env;
+                let step = if t < 25 { t } else { t - 25 };
+                assert_eq!(rollout.episode_step[group] as usize, step);
+                for agent in 0..n {
+                    let s = group * n + agent;
+                    if terminal {
+                        // The last input is the time into the episode.
+                        let time = critic_in[s * width + width - 1];
+                        assert_eq!(time, step as f32 / 25.0, "t {t}");
+                    }
+                    let source = batch.next_value_source[s];
+                    match t {
+                        24 if terminal => assert_eq!(source, NextValue::End),
+                        24 => assert!(matches!(source, NextValue::Bootstrap(_))),
+                        31 => assert!(matches!(source, NextValue::Bootstrap(_))),
+                        _ => assert_eq!(source, NextValue::Sample(s + num_envs * n)),
+                    }
+                }
+            }
+        }
+        // Bootstrap rows: the finals' only when the time limit is bootstrapped, then the states
+        // after the rollout.
+        let rows = batch.bootstrap_in.dims()[0];
+        let finals = if terminal { 0 } else { num_envs * n };
+        assert_eq!(rows, finals + num_envs * n);
+    }
+}
+
+#[test]
+fn only_events_the_learned_trigger_chose_pay_the_penalty() {
+    for mode in ["learned", "attention", "threshold", "always"] {
+        let config = config("simple_spread", mode, "ippo");
+        let (learner, rollout) = rollout_of(&config);
+        let psi = 0.25f32;
+        let env = config.env.build();
+        let batch = Batch::new(&rollout, learner.model().spec(), env.as_ref(), psi).expect("batch");
+        let learned = mode == "learned" || mode == "attention";
+        let mut penalised = 0;
+        for s in 0..rollout.agent_steps() {
+            let pays = learned && rollout.event[s] && !rollout.forced[s];
+            let expected = rollout.reward[s] - if pays { psi } else { 0.0 };
+            assert_eq!(batch.penalised_reward[s], expected, "{mode} sample {s}");
+            penalised += usize::from(pays);
+        }
+        assert_eq!(penalised > 0, learned, "{mode}");
     }
 }
 

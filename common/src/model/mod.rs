@@ -11,7 +11,8 @@
 //!   every agent's latest message.
 //! - `critic`: a separate MLP on the local observation (IPPO, IA2C) or the global state (MAPPO),
 //!   plus the id and, in event-triggered modes, the held action and age (which are part of the
-//!   agent's state: between events the held action is what it applies).
+//!   agent's state: between events the held action is what it applies), and with
+//!   `algo.time_limit = "terminal"` the time into the episode (the return left depends on it).
 //!
 //! Variables are named after the parts (`encoder.0.weight`, `trigger_head.1.bias`, ...), so a
 //! checkpoint shows the architecture; the actor needs only the trigger path (`encoder.*`,
@@ -27,7 +28,7 @@ use std::collections::BTreeMap;
 use candle::{D, DType, Device, Tensor, Var};
 use candle_nn::VarMap;
 
-use crate::config::{Activation, AlgoName, ExperimentConfig, TriggerMode};
+use crate::config::{Activation, AlgoName, ExperimentConfig, TimeLimit, TriggerMode};
 use crate::env::EnvSpec;
 use crate::rng::Rng;
 
@@ -47,6 +48,13 @@ pub struct ModelSpec {
     pub activation: Activation,
     /// A of the age input.
     pub age_cap: u32,
+    /// The critic sees the time into the episode, `episode_step / max_steps`
+    /// (`algo.time_limit = "terminal"`).
+    pub critic_time: bool,
+    /// The episode length.
+    pub max_steps: usize,
+    /// The trigger head's firing probability at initialisation.
+    pub trigger_init_rate: f64,
 }
 
 impl ModelSpec {
@@ -63,6 +71,9 @@ impl ModelSpec {
             agent_id: config.model.agent_id,
             activation: config.model.activation,
             age_cap: config.trigger.age_cap,
+            critic_time: config.algo.time_limit == TimeLimit::Terminal,
+            max_steps: env.max_steps,
+            trigger_init_rate: config.model.trigger_init_rate,
         }
     }
 
@@ -97,7 +108,7 @@ impl ModelSpec {
         } else {
             0
         };
-        base + self.id_width() + trigger_state
+        base + self.id_width() + trigger_state + usize::from(self.critic_time)
     }
 
     /// Appends agent `agent`'s encoder input: `[obs, one-hot id]`.
@@ -119,7 +130,8 @@ impl ModelSpec {
         self.push_trigger_state(out, held, steps_since_event);
     }
 
-    /// Appends the critic's input: `[obs or state, one-hot id, (one-hot(held), age)]`.
+    /// Appends the critic's input: `[obs or state, one-hot id, (one-hot(held), age), (time)]`,
+    /// the time being `episode_step / max_steps`.
     pub fn push_critic_input(
         &self,
         out: &mut Vec<f32>,
@@ -127,11 +139,15 @@ impl ModelSpec {
         agent: usize,
         held: Option<u32>,
         steps_since_event: u32,
+        episode_step: u32,
     ) {
         out.extend_from_slice(obs_or_state);
         self.push_id(out, agent);
         if self.critic_sees_trigger_state() {
             self.push_trigger_state(out, held, steps_since_event);
+        }
+        if self.critic_time {
+            out.push(episode_step as f32 / self.max_steps.max(1) as f32);
         }
     }
 
@@ -346,13 +362,21 @@ impl PolicyModel {
         let action_in = if attention.is_some() { 2 * h } else { h };
         let action_head = b.linear("action_head", action_in, spec.n_actions, 0.01)?;
         let trigger_head = if spec.mode.learns_trigger() {
-            Some(b.mlp(
+            let head = b.mlp(
                 "trigger_head",
                 &[h + spec.trigger_in(), h, 1],
                 &[SQRT_2, 0.01],
                 act,
                 false,
-            )?)
+            )?;
+            // The output weights are near zero, so the bias alone sets the initial firing
+            // probability: logit(trigger_init_rate).
+            let rate = spec.trigger_init_rate;
+            if let Some(bias) = head.layers.last().and_then(|l| l.bias.as_ref()) {
+                let logit = (rate / (1.0 - rate)).ln() as f32;
+                bias.slice_set(&Tensor::new(&[logit], &Device::Cpu)?, 0, 0)?;
+            }
+            Some(head)
         } else {
             None
         };
@@ -465,6 +489,42 @@ impl PolicyModel {
         self.critic.forward(critic_in)?.squeeze(1)
     }
 
+    /// Maps the critic's output `v` to `v * scale + shift` for every input, by rescaling its output
+    /// layer (`W <- W scale`, `b <- b scale + shift`): what the value normaliser does when its
+    /// statistics move, so that the critic's predictions in return units are kept.
+    pub fn rescale_value_output(&self, scale: f64, shift: f64) -> candle::Result<()> {
+        let last = self
+            .critic
+            .layers
+            .last()
+            .ok_or_else(|| candle::Error::Msg("the critic has no layers".into()))?;
+        let weight = (&last.weight * scale)?;
+        let bias = last
+            .bias
+            .as_ref()
+            .ok_or_else(|| candle::Error::Msg("the critic's output layer has a bias".into()))?;
+        let bias = bias.affine(scale, shift)?;
+        let vars = self
+            .varmap
+            .data()
+            .lock()
+            .expect("the var map lock is never poisoned");
+        let layer = self.critic.layers.len() - 1;
+        for (name, value) in [("weight", weight), ("bias", bias)] {
+            let key = format!("critic.{layer}.{name}");
+            vars.get(&key)
+                .ok_or_else(|| candle::Error::Msg(format!("no variable named {key}")))?
+                .set(&value)?;
+        }
+        Ok(())
+    }
+
+    /// Whether a variable belongs to the critic (the rest is the policy: encoder, heads,
+    /// attention), for clipping their gradients apart.
+    pub fn is_critic_var(name: &str) -> bool {
+        name.starts_with("critic.")
+    }
+
     fn attention(&self) -> candle::Result<&MessageAttention> {
         self.attention
             .as_ref()
@@ -519,3 +579,36 @@ impl PolicyModel {
 
 /// The names of the variables on the actor's trigger path.
 pub const TRIGGER_PATH: [&str; 2] = ["encoder.", "trigger_head."];
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rescaling_the_value_output_maps_every_value_affinely() {
+        let config = ExperimentConfig::load("[env]\nname = \"simple_spread\"\n", &[])
+            .expect("a valid config");
+        let env = config.env.build();
+        let model = PolicyModel::new(ModelSpec::new(&config, env.spec()), 3).expect("model");
+        let width = model.spec().critic_in();
+        let inputs: Vec<f32> = (0..5 * width)
+            .map(|i| ((i * 37) % 11) as f32 * 0.1 - 0.5)
+            .collect();
+        let inputs = Tensor::from_vec(inputs, (5, width), &Device::Cpu).expect("inputs");
+        let values = |m: &PolicyModel| {
+            m.value(&inputs)
+                .and_then(|v| v.to_vec1::<f32>())
+                .expect("values")
+        };
+        let before = values(&model);
+        model.rescale_value_output(0.25, -3.0).expect("rescale");
+        let after = values(&model);
+        for (b, a) in before.iter().zip(&after) {
+            assert!((a - (b * 0.25 - 3.0)).abs() < 1e-5, "{b} -> {a}");
+        }
+        // The critic's output layer moved; nothing else did.
+        let weights = model.weights(&["encoder."]).expect("weights");
+        let fresh = PolicyModel::new(ModelSpec::new(&config, env.spec()), 3).expect("model");
+        assert_eq!(weights, fresh.weights(&["encoder."]).expect("weights"));
+    }
+}

@@ -8,7 +8,7 @@ use etmapg_common::model::PolicyModel;
 
 use super::ppo::{Loss, LossWeights, Targets, value_loss};
 use super::{Batch, LossStats, masked_mean, normalize_masked, policy_terms};
-use crate::optim::Adam;
+use crate::optim::{Adam, Clip};
 
 /// `mean over mask of -(logp * A)`.
 pub fn policy_gradient_loss(
@@ -31,6 +31,7 @@ pub fn loss(
     let rows = batch.rows_of(&groups);
     let n = rows.len();
     let masks = batch.masks.rows(&rows);
+    let weights = LossWeights::of(&masks, &masks);
     let mut advantages = targets.advantages.to_vec();
     if config.norm_adv {
         normalize_masked(&mut advantages, &masks.policy);
@@ -43,15 +44,14 @@ pub fn loss(
     let policy = policy_gradient_loss(&terms.logp, &advantages, &masks.policy)?;
     let value = value_loss(&terms.values, &returns, None)?;
     let log_ratio = (&terms.logp - &old_logp)?.detach();
-    Loss::assemble(
-        config,
-        &terms,
-        masks,
-        policy,
-        value,
-        log_ratio,
-        LossWeights::ONE,
-    )
+    Loss::assemble(config, &terms, masks, policy, value, log_ratio, weights)
+}
+
+/// Everything one A2C step needs besides the model, its optimiser and the batch.
+pub struct A2cStep<'a> {
+    pub config: &'a AlgoConfig,
+    pub lr: f64,
+    pub clip: Clip<'a>,
 }
 
 /// One A2C step on the whole batch.
@@ -61,13 +61,14 @@ pub fn update(
     adam: &mut Adam,
     batch: &Batch,
     targets: &Targets<'_>,
-    config: &AlgoConfig,
-    lr: f64,
+    step: &A2cStep<'_>,
 ) -> candle::Result<LossStats> {
+    let config = step.config;
     let loss = loss(model, batch, targets, config)?;
     let grads = loss.total.backward()?;
-    let grad_norm = adam.step(vars, &grads, lr, config.max_grad_norm)?;
-    let mut stats = loss.stats(config.clip_coef, grad_norm)?;
+    let norms = adam.step(vars, &grads, step.lr, &step.clip)?;
+    let mut stats = loss.stats(config.clip_coef, norms[0])?;
+    stats.value_grad_norm = norms.get(1).copied().unwrap_or(0.0);
     // There is no ratio in A2C; on-policy, the ratio of the single step is 1 anyway.
     stats.clipfrac = 0.0;
     Ok(stats)

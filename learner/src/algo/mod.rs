@@ -48,7 +48,7 @@ pub struct Batch {
     pub old_logp: Vec<f32>,
     /// Environment reward minus the trigger penalty.
     pub penalised_reward: Vec<f32>,
-    /// Whether the sample's step ended its episode.
+    /// Whether the sample's step ended its episode (GAE does not carry advantages across).
     pub truncated: Vec<bool>,
 }
 
@@ -59,6 +59,8 @@ pub enum NextValue {
     Sample(usize),
     /// Row `i` of the bootstrap inputs.
     Bootstrap(usize),
+    /// None: the step ended the episode at its time limit, and the time limit is terminal.
+    End,
 }
 
 /// Per-sample 0/1 masks, as CPU vectors and tensors.
@@ -149,35 +151,54 @@ impl Batch {
                     agent,
                     rollout.held[s],
                     rollout.since_event[s],
+                    rollout.episode_step[group],
                 );
             }
         }
 
-        // Bootstrap states: every truncation's final state, then the state after the rollout.
+        // Bootstrap states: every truncation's final state (when the time limit is bootstrapped),
+        // then the state after the rollout, whose time is one step after the rollout's last.
+        let bootstrap_limit = !spec.critic_time;
         let mut bootstrap_in = Vec::new();
-        let mut push_state = |agents: &AgentsState, env_offset: usize, buffer: &mut Vec<f32>| {
-            let joint = &agents.obs[env_offset * n * obs_dim..(env_offset + 1) * n * obs_dim];
-            if spec.critic_global {
-                state_env.write_state(joint, &mut state);
-            }
-            for agent in 0..n {
-                let a = env_offset * n + agent;
-                let base = if spec.critic_global {
-                    &state[..]
-                } else {
-                    &joint[agent * obs_dim..(agent + 1) * obs_dim]
-                };
-                spec.push_critic_input(buffer, base, agent, agents.held[a], agents.since_event[a]);
-            }
-        };
+        let mut push_state =
+            |agents: &AgentsState, env_offset: usize, episode_step: u32, buffer: &mut Vec<f32>| {
+                let joint = &agents.obs[env_offset * n * obs_dim..(env_offset + 1) * n * obs_dim];
+                if spec.critic_global {
+                    state_env.write_state(joint, &mut state);
+                }
+                for agent in 0..n {
+                    let a = env_offset * n + agent;
+                    let base = if spec.critic_global {
+                        &state[..]
+                    } else {
+                        &joint[agent * obs_dim..(agent + 1) * obs_dim]
+                    };
+                    spec.push_critic_input(
+                        buffer,
+                        base,
+                        agent,
+                        agents.held[a],
+                        agents.since_event[a],
+                        episode_step,
+                    );
+                }
+            };
         let mut final_row = std::collections::HashMap::new();
-        for (f, agents) in rollout.finals.iter().enumerate() {
-            push_state(agents, 0, &mut bootstrap_in);
-            final_row.insert((agents.step, agents.env), f * n);
+        if bootstrap_limit {
+            for (f, agents) in rollout.finals.iter().enumerate() {
+                push_state(agents, 0, 0, &mut bootstrap_in);
+                final_row.insert((agents.step, agents.env), f * n);
+            }
         }
-        let next_base = rollout.finals.len() * n;
+        let next_base = bootstrap_in.len() / spec.critic_in();
         for env in 0..num_envs {
-            push_state(&rollout.next, env, &mut bootstrap_in);
+            let last = (steps - 1) * num_envs + env;
+            let episode_step = if rollout.truncated[last] {
+                0
+            } else {
+                rollout.episode_step[last] + 1
+            };
+            push_state(&rollout.next, env, episode_step, &mut bootstrap_in);
         }
         let mut next_value_source = Vec::with_capacity(samples);
         let mut truncated = Vec::with_capacity(samples);
@@ -186,7 +207,9 @@ impl Batch {
                 let ended = rollout.truncated[t * num_envs + env];
                 for agent in 0..n {
                     truncated.push(ended);
-                    next_value_source.push(if ended {
+                    next_value_source.push(if ended && !bootstrap_limit {
+                        NextValue::End
+                    } else if ended {
                         NextValue::Bootstrap(final_row[&(t, env)] + agent)
                     } else if t + 1 < steps {
                         NextValue::Sample(((t + 1) * num_envs + env) * n + agent)
@@ -214,7 +237,7 @@ impl Batch {
             masks.action[s] = f32::from(u8::from(event));
             masks.policy[s] = f32::from(u8::from(sampled_trigger || event));
             old_logp.push(rollout.trigger_logp[s] + rollout.action_logp[s]);
-            let penalised = spec.mode.penalised() && event && !forced;
+            let penalised = spec.mode.penalises(event, forced);
             penalised_reward.push(rollout.reward[s] - if penalised { penalty } else { 0.0 });
         }
 
@@ -408,7 +431,10 @@ pub struct LossStats {
     pub trigger_entropy: f64,
     pub approx_kl: f64,
     pub clipfrac: f64,
+    /// Norm of the policy's gradient (encoder, heads, attention) before clipping.
     pub grad_norm: f64,
+    /// Norm of the critic's gradient before clipping.
+    pub value_grad_norm: f64,
 }
 
 impl LossStats {
@@ -420,6 +446,7 @@ impl LossStats {
         self.approx_kl += other.approx_kl;
         self.clipfrac += other.clipfrac;
         self.grad_norm += other.grad_norm;
+        self.value_grad_norm += other.value_grad_norm;
     }
 
     fn scaled(mut self, factor: f64) -> Self {
@@ -430,6 +457,7 @@ impl LossStats {
         self.approx_kl *= factor;
         self.clipfrac *= factor;
         self.grad_norm *= factor;
+        self.value_grad_norm *= factor;
         self
     }
 }

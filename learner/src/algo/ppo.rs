@@ -12,7 +12,7 @@ use etmapg_common::model::PolicyModel;
 use etmapg_common::rng::Rng;
 
 use super::{Batch, LossStats, PolicyTerms, RowMasks, masked_mean, normalize_masked, policy_terms};
-use crate::optim::{Adam, flat_gradients};
+use crate::optim::{Adam, Clip, flat_gradients};
 
 /// Per-sample targets of an update.
 pub struct Targets<'a> {
@@ -31,6 +31,8 @@ pub struct PpoStep<'a> {
     pub lr: f64,
     /// Threads per minibatch gradient (`train.update_threads`).
     pub threads: usize,
+    /// The gradient clip (policy and critic groups).
+    pub clip: Clip<'a>,
 }
 
 /// The loss of one minibatch (or of a shard of it) and its parts.
@@ -49,33 +51,36 @@ pub struct Loss {
 
 /// What a shard's loss terms are multiplied by so that the shards' terms add up to the
 /// minibatch's: each term is a mean over the shard's counted samples, times the shard's share of
-/// the minibatch's count. With one shard every weight is 1 (0 for a term that counts nothing).
+/// the minibatch's count. With one shard every share is 1 (0 for a term that counts nothing).
+///
+/// The entropy bonuses enter the loss per policy sample, like the policy loss they regularise: an
+/// entropy averaged over the event rows alone would weigh each event's entropy by
+/// `1 / trigger_rate` against its policy gradient, more the rarer events get. So the bonus is the
+/// mean entropy (what is reported) times the fraction of policy samples that sampled an action
+/// (`action_per_policy`) or a trigger (`trigger_per_policy`).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LossWeights {
     pub policy: f64,
     pub value: f64,
     pub action_entropy: f64,
     pub trigger_entropy: f64,
+    pub action_per_policy: f64,
+    pub trigger_per_policy: f64,
 }
 
 impl LossWeights {
-    pub const ONE: Self = Self {
-        policy: 1.0,
-        value: 1.0,
-        action_entropy: 1.0,
-        trigger_entropy: 1.0,
-    };
-
-    /// The weights of a shard with masks `shard` in a minibatch with masks `whole`.
-    fn of(shard: &RowMasks, whole: &RowMasks) -> Self {
-        let share = |part: &[f32], all: &[f32]| {
-            f64::from(part.iter().sum::<f32>()) / f64::from(all.iter().sum::<f32>().max(1.0))
-        };
+    /// The weights of a shard with masks `shard` in a minibatch with masks `whole` (the same
+    /// masks for an unsharded loss).
+    pub fn of(shard: &RowMasks, whole: &RowMasks) -> Self {
+        let count = |mask: &[f32]| f64::from(mask.iter().sum::<f32>());
+        let share = |part: &[f32], all: &[f32]| count(part) / count(all).max(1.0);
         Self {
             policy: share(&shard.policy, &whole.policy),
             value: shard.policy.len() as f64 / whole.policy.len().max(1) as f64,
             action_entropy: share(&shard.action, &whole.action),
             trigger_entropy: share(&shard.trigger, &whole.trigger),
+            action_per_policy: share(&whole.action, &whole.policy),
+            trigger_per_policy: share(&whole.trigger, &whole.policy),
         }
     }
 }
@@ -137,7 +142,9 @@ pub fn update(
                 groups,
                 step.threads,
             )?;
-            stats.grad_norm = adam.step_flat(vars, grads, step.lr, step.config.max_grad_norm)?;
+            let norms = adam.step_flat(vars, grads, step.lr, &step.clip)?;
+            stats.grad_norm = norms[0];
+            stats.value_grad_norm = norms.get(1).copied().unwrap_or(0.0);
             total.accumulate(&stats);
             count += 1;
         }
@@ -328,9 +335,10 @@ pub fn ratio_stats(log_ratio: &[f32], mask: &[f32], clip: f64) -> (f64, f64) {
 }
 
 impl Loss {
-    /// The loss from its policy and value parts, with the entropy bonuses averaged over the rows
-    /// where actions and triggers were sampled, each term multiplied by its weight:
-    /// `policy + vf_coef value - ent_coef H(action) - trigger_ent_coef H(trigger)`.
+    /// The loss from its policy and value parts, with the entropies averaged over the rows where
+    /// actions and triggers were sampled, each term multiplied by its weight:
+    /// `policy + vf_coef value - ent_coef f_a H(action) - trigger_ent_coef f_t H(trigger)`, where
+    /// `f_a`, `f_t` turn the entropies into bonuses per policy sample ([`LossWeights`]).
     pub fn assemble(
         cfg: &AlgoConfig,
         terms: &PolicyTerms,
@@ -346,8 +354,9 @@ impl Loss {
             (masked_mean(&terms.action_entropy, &masks.action)? * weights.action_entropy)?;
         let trigger_entropy =
             (masked_mean(&terms.trigger_entropy, &masks.trigger)? * weights.trigger_entropy)?;
-        let total = (((&policy + (&value * cfg.vf_coef)?)? - (&action_entropy * cfg.ent_coef)?)?
-            - (&trigger_entropy * cfg.trigger_ent_coef)?)?;
+        let action_bonus = &action_entropy * (cfg.ent_coef * weights.action_per_policy);
+        let trigger_bonus = &trigger_entropy * (cfg.trigger_ent_coef * weights.trigger_per_policy);
+        let total = (((&policy + (&value * cfg.vf_coef)?)? - action_bonus?)? - trigger_bonus?)?;
         Ok(Self {
             total,
             policy,
@@ -402,6 +411,33 @@ mod tests {
         let loss = clipped_surrogate(&logp, &old, &adv, &[1.0, 1.0, 1.0, 0.0], 0.2).expect("loss");
         let loss = loss.to_scalar::<f32>().expect("scalar");
         assert!((f64::from(loss) + 0.2 / 3.0).abs() < 1e-6, "{loss}");
+    }
+
+    #[test]
+    fn entropy_bonuses_count_per_policy_sample_and_shards_add_up() {
+        // Four policy samples, two with a new action, three with a sampled trigger.
+        let whole = RowMasks {
+            policy: vec![1.0, 1.0, 1.0, 1.0],
+            action: vec![1.0, 0.0, 0.0, 1.0],
+            trigger: vec![0.0, 1.0, 1.0, 1.0],
+        };
+        let w = LossWeights::of(&whole, &whole);
+        assert_eq!(
+            (w.policy, w.value, w.action_entropy, w.trigger_entropy),
+            (1.0, 1.0, 1.0, 1.0)
+        );
+        assert_eq!((w.action_per_policy, w.trigger_per_policy), (0.5, 0.75));
+        // The second half as a shard: half the policy and value weight, one of two actions, two
+        // of three triggers; the per-policy fractions are the minibatch's.
+        let shard = RowMasks {
+            policy: vec![1.0, 1.0],
+            action: vec![0.0, 1.0],
+            trigger: vec![1.0, 1.0],
+        };
+        let w = LossWeights::of(&shard, &whole);
+        assert_eq!((w.policy, w.value, w.action_entropy), (0.5, 0.5, 0.5));
+        assert!((w.trigger_entropy - 2.0 / 3.0).abs() < 1e-12);
+        assert_eq!((w.action_per_policy, w.trigger_per_policy), (0.5, 0.75));
     }
 
     #[test]
