@@ -7,4 +7,5 @@ pub mod bench_grpc;
 pub mod client;
 pub mod params;
 pub mod plot;
+pub mod sweep;
 pub mod train;

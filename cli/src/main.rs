@@ -10,6 +10,7 @@ use clap::{Parser, Subcommand};
 use etmapg::bench::{bench_env, bench_products};
 use etmapg::client;
 use etmapg::params::parse_params;
+use etmapg::sweep::Sweep;
 use etmapg::train::{ProgressBarReport, train};
 use etmapg_common::config::ExperimentConfig;
 use etmapg_common::env::EnvConfig;
@@ -40,6 +41,21 @@ enum Command {
         /// The run directory (default: runs/ENV__MODE__ALGO__sSEED__UNIXTIME).
         #[arg(long)]
         out: Option<PathBuf>,
+    },
+    /// Run a hyperparameter sweep (grid and/or seeded random search over config keys, times
+    /// seeds), resumable; writes sweep.csv, sweep.md and pareto.svg into its directory.
+    Sweep {
+        /// The sweep file (TOML; see the README).
+        file: PathBuf,
+        /// Runs trained at the same time, each in its own process.
+        #[arg(long, default_value_t = 1)]
+        jobs: usize,
+        /// The sweep's directory (default: runs/sweeps/NAME).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Train nothing: write the tables and chart from the finished runs.
+        #[arg(long)]
+        report_only: bool,
     },
     /// Draw one metric of several runs over environment steps as an SVG chart.
     Plot {
@@ -216,14 +232,72 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 ProgressBarReport::new(config.num_updates() * config.batch_env_steps() as u64);
             let summary = train(&config, &out, &mut progress)?;
             eprintln!(
-                "done: eval return {:.3} +- {:.3}, trigger rate {:.3}, {:.0} env steps/s; results in {}",
+                "done: eval return {:.3} +- {:.3} (standard error, {} episodes), trigger rate {:.3}, {:.0} env steps/s; results in {}",
                 summary.eval_return_mean,
-                summary.eval_return_std,
+                summary.eval_return_se,
+                summary.eval_episodes,
                 summary.eval_trigger_rate,
                 summary.env_steps_per_s,
                 out.display()
             );
             println!("{}", serde_json::to_string(&summary)?);
+        }
+        Command::Sweep {
+            file,
+            jobs,
+            out,
+            report_only,
+        } => {
+            let sweep = Sweep::load(&file, out)?;
+            let done = sweep
+                .runs
+                .iter()
+                .filter(|r| r.dir.join("summary.json").exists())
+                .count();
+            eprintln!(
+                "sweep {}: {} runs ({} variants x {} points x {} seeds), {done} finished, in {}",
+                sweep.file.name,
+                sweep.runs.len(),
+                sweep.file.variants.len(),
+                sweep.points.len(),
+                sweep.file.seeds.len(),
+                sweep.out.display()
+            );
+            if !report_only {
+                let bar = indicatif::ProgressBar::new(sweep.runs.len() as u64);
+                bar.set_style(
+                    indicatif::ProgressStyle::with_template(
+                        "{elapsed_precise} [{bar:30}] {pos}/{len} runs  {msg}",
+                    )
+                    .expect("the template is valid")
+                    .progress_chars("=> "),
+                );
+                bar.set_position(done as u64);
+                let exe = std::env::current_exe().context("locating the etmapg binary")?;
+                let trained = sweep.train(&exe, jobs, &|run, result| {
+                    bar.inc(1);
+                    let what = format!("{}/{}/seed{}", run.variant, run.point.label, run.seed);
+                    let line = match result {
+                        Ok(s) => format!(
+                            "{what}: return {:.3} +- {:.3}, trigger rate {:.3}",
+                            s.eval_return_mean, s.eval_return_se, s.eval_trigger_rate
+                        ),
+                        Err(err) => format!("{what}: failed: {err:#}"),
+                    };
+                    // Without a terminal the bar is hidden, and so would its lines be.
+                    if bar.is_hidden() {
+                        eprintln!("{line}");
+                    } else {
+                        bar.println(line);
+                    }
+                });
+                bar.finish();
+                // The finished runs are reported even when others failed.
+                println!("{}", sweep.report()?);
+                trained?;
+            } else {
+                println!("{}", sweep.report()?);
+            }
         }
         Command::Plot {
             runs,

@@ -1,0 +1,839 @@
+//! `etmapg sweep SWEEP.toml`: a hyperparameter search. A sweep file names one or more variants
+//! (a base config and its overrides), a grid and/or a seeded random search over config keys,
+//! and the seeds; every (variant, point, seed) is one `etmapg train` run in its own process,
+//! `jobs` at a time. A run whose `summary.json` exists is not trained again, so a stopped sweep
+//! resumes where it stopped. At the end (and with `--report-only`) the sweep writes `sweep.csv`
+//! (one row per run), `sweep.md` (one row per variant and point, mean +- standard error over
+//! seeds) and `pareto.svg` (return against trigger rate, the Pareto front marked).
+//!
+//! ```toml
+//! name = "spread_lr"                 # runs go to runs/sweeps/spread_lr/ (or --out)
+//! seeds = [0, 1, 2]
+//! set = { "train.total_env_steps" = 2_000_000 }   # overrides of every run
+//!
+//! [[variant]]
+//! name = "ippo"
+//! config = "../simple_spread/ippo.toml"          # relative to the sweep file
+//!
+//! [[variant]]
+//! name = "et_ippo"
+//! config = "../simple_spread/et_ippo.toml"
+//! set = { "trigger.penalty" = 0.02 }
+//!
+//! [grid]                             # every combination of these values
+//! "train.lr" = [2e-3, 5e-3]
+//!
+//! [random]                           # and/or this many seeded random draws
+//! samples = 4
+//! seed = 0
+//! space = { "trigger.penalty" = { log_uniform = [0.005, 0.1] }, "model.hidden" = { choice = [64, 128] } }
+//! ```
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::Mutex;
+
+use anyhow::Context;
+use etmapg_common::config::ExperimentConfig;
+use etmapg_common::plot::{Chart, Series};
+use etmapg_common::rng::Rng;
+use etmapg_learner::run::Summary;
+use etmapg_learner::run_output::read_metrics;
+use serde::Deserialize;
+
+/// The sweep file.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SweepFile {
+    pub name: String,
+    #[serde(default = "default_seeds")]
+    pub seeds: Vec<u64>,
+    /// Overrides of every run (before the variant's and the point's).
+    #[serde(default)]
+    pub set: BTreeMap<String, toml::Value>,
+    #[serde(rename = "variant")]
+    pub variants: Vec<Variant>,
+    #[serde(default)]
+    pub grid: BTreeMap<String, Vec<toml::Value>>,
+    pub random: Option<RandomSearch>,
+}
+
+fn default_seeds() -> Vec<u64> {
+    vec![0]
+}
+
+/// A base config and its overrides.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Variant {
+    pub name: String,
+    /// Path of the base config, relative to the sweep file.
+    pub config: PathBuf,
+    #[serde(default)]
+    pub set: BTreeMap<String, toml::Value>,
+}
+
+/// `samples` draws from `space`, from a generator seeded with `seed`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RandomSearch {
+    pub samples: usize,
+    #[serde(default)]
+    pub seed: u64,
+    pub space: BTreeMap<String, Distribution>,
+}
+
+/// Where a random key's values come from.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum Distribution {
+    /// Uniform on `[low, high]`.
+    Uniform([f64; 2]),
+    /// `exp` of a uniform draw on `[ln low, ln high]` (both positive).
+    LogUniform([f64; 2]),
+    /// One of the values, each equally likely.
+    Choice(Vec<toml::Value>),
+}
+
+impl Distribution {
+    fn draw(&self, rng: &mut Rng) -> toml::Value {
+        match self {
+            Distribution::Uniform([low, high]) => {
+                toml::Value::Float(low + (high - low) * rng.next_f64())
+            }
+            Distribution::LogUniform([low, high]) => {
+                let (a, b) = (low.ln(), high.ln());
+                toml::Value::Float((a + (b - a) * rng.next_f64()).exp())
+            }
+            Distribution::Choice(values) => {
+                let i = ((rng.next_f64() * values.len() as f64) as usize).min(values.len() - 1);
+                values[i].clone()
+            }
+        }
+    }
+
+    fn check(&self, key: &str) -> anyhow::Result<()> {
+        match self {
+            Distribution::Uniform([low, high]) => {
+                anyhow::ensure!(
+                    low <= high,
+                    "random.space.{key}: low {low} above high {high}"
+                )
+            }
+            Distribution::LogUniform([low, high]) => anyhow::ensure!(
+                *low > 0.0 && low <= high,
+                "random.space.{key}: log_uniform needs 0 < low <= high, got [{low}, {high}]"
+            ),
+            Distribution::Choice(values) => {
+                anyhow::ensure!(
+                    !values.is_empty(),
+                    "random.space.{key}: no values to choose"
+                )
+            }
+        }
+        Ok(())
+    }
+}
+
+/// One point of the search: config keys and their values, with a label for paths and tables.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Point {
+    pub label: String,
+    pub values: Vec<(String, toml::Value)>,
+}
+
+/// One training run of the sweep.
+#[derive(Debug, Clone)]
+pub struct Run {
+    pub variant: String,
+    pub point: Point,
+    pub seed: u64,
+    pub config: PathBuf,
+    /// Every override, in the order applied: the sweep's, the variant's, the point's, the seed.
+    pub overrides: Vec<String>,
+    pub dir: PathBuf,
+}
+
+/// A sweep file read and expanded into its runs.
+#[derive(Debug)]
+pub struct Sweep {
+    pub file: SweepFile,
+    pub out: PathBuf,
+    pub points: Vec<Point>,
+    pub runs: Vec<Run>,
+}
+
+/// A value as TOML text (what `--set` takes).
+fn toml_text(value: &toml::Value) -> String {
+    match value {
+        toml::Value::String(s) => s.clone(),
+        other => other.to_string(),
+    }
+}
+
+/// A value as a short label: floats with four significant digits.
+fn short(value: &toml::Value) -> String {
+    match value {
+        toml::Value::Float(f) => {
+            let text = format!("{f:.3e}");
+            let (mantissa, exponent) = text.split_once('e').unwrap_or((&text, "0"));
+            let mantissa = mantissa.trim_end_matches('0').trim_end_matches('.');
+            let exponent: i32 = exponent.parse().unwrap_or(0);
+            let plain = format!("{f}");
+            if (-3..4).contains(&exponent) && plain.len() <= 8 {
+                plain
+            } else {
+                format!("{mantissa}e{exponent}")
+            }
+        }
+        other => toml_text(other),
+    }
+}
+
+/// `lr=0.005_penalty=0.04`: each key by its last segment, `default` for no keys.
+fn label(values: &[(String, toml::Value)]) -> String {
+    if values.is_empty() {
+        return "default".into();
+    }
+    values
+        .iter()
+        .map(|(key, value)| {
+            let name = key.rsplit('.').next().unwrap_or(key);
+            format!("{name}={}", short(value))
+        })
+        .collect::<Vec<_>>()
+        .join("_")
+}
+
+impl Sweep {
+    /// Reads `path` and lays out its runs under `out` (default `runs/sweeps/<name>`).
+    pub fn load(path: &Path, out: Option<PathBuf>) -> anyhow::Result<Self> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read {}", path.display()))?;
+        let file: SweepFile = toml::from_str(&text)
+            .map_err(|err| anyhow::anyhow!("{}: {}", path.display(), err.to_string().trim()))?;
+        Self::new(file, path.parent().unwrap_or(Path::new(".")), out)
+    }
+
+    /// The runs of `file`, whose config paths are relative to `base`.
+    pub fn new(file: SweepFile, base: &Path, out: Option<PathBuf>) -> anyhow::Result<Self> {
+        anyhow::ensure!(
+            !file.name.is_empty()
+                && file
+                    .name
+                    .chars()
+                    .all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c)),
+            "name: use letters, digits, '-', '_' and '.', got {:?}",
+            file.name
+        );
+        anyhow::ensure!(!file.variants.is_empty(), "variant: at least one is needed");
+        anyhow::ensure!(!file.seeds.is_empty(), "seeds: at least one is needed");
+        let mut names = std::collections::BTreeSet::new();
+        for variant in &file.variants {
+            anyhow::ensure!(
+                names.insert(variant.name.as_str()),
+                "variant {:?} is named twice",
+                variant.name
+            );
+        }
+        for (key, values) in &file.grid {
+            anyhow::ensure!(!values.is_empty(), "grid.{key}: no values");
+        }
+        let mut points: Vec<Vec<(String, toml::Value)>> = vec![Vec::new()];
+        for (key, values) in &file.grid {
+            points = points
+                .into_iter()
+                .flat_map(|point| {
+                    values.iter().map(move |value| {
+                        let mut point = point.clone();
+                        point.push((key.clone(), value.clone()));
+                        point
+                    })
+                })
+                .collect();
+        }
+        if let Some(random) = &file.random {
+            anyhow::ensure!(random.samples > 0, "random.samples: at least 1");
+            for (key, distribution) in &random.space {
+                anyhow::ensure!(
+                    !file.grid.contains_key(key),
+                    "{key} is both in the grid and in the random space"
+                );
+                distribution.check(key)?;
+            }
+            let mut rng = Rng::stream(random.seed, 0x5eed);
+            let draws: Vec<Vec<(String, toml::Value)>> = (0..random.samples)
+                .map(|_| {
+                    random
+                        .space
+                        .iter()
+                        .map(|(key, d)| (key.clone(), d.draw(&mut rng)))
+                        .collect()
+                })
+                .collect();
+            points = points
+                .into_iter()
+                .flat_map(|point| {
+                    draws.iter().map(move |draw| {
+                        let mut point = point.clone();
+                        point.extend(draw.iter().cloned());
+                        point
+                    })
+                })
+                .collect();
+        }
+        let random = file.random.is_some();
+        let points: Vec<Point> = points
+            .into_iter()
+            .enumerate()
+            .map(|(i, values)| Point {
+                // Random draws can round to the same label: their index tells them apart.
+                label: if random {
+                    format!("r{i:02}_{}", label(&values))
+                } else {
+                    label(&values)
+                },
+                values,
+            })
+            .collect();
+        let out = out.unwrap_or_else(|| PathBuf::from("runs/sweeps").join(&file.name));
+        let as_set = |map: &BTreeMap<String, toml::Value>| -> Vec<String> {
+            map.iter()
+                .map(|(k, v)| format!("{k}={}", toml_text(v)))
+                .collect()
+        };
+        let mut runs = Vec::new();
+        for variant in &file.variants {
+            let config = base.join(&variant.config);
+            let text = std::fs::read_to_string(&config).with_context(|| {
+                format!("variant {}: cannot read {}", variant.name, config.display())
+            })?;
+            for point in &points {
+                let mut overrides = as_set(&file.set);
+                overrides.extend(as_set(&variant.set));
+                overrides.extend(
+                    point
+                        .values
+                        .iter()
+                        .map(|(k, v)| format!("{k}={}", toml_text(v))),
+                );
+                for &seed in &file.seeds {
+                    let mut overrides = overrides.clone();
+                    overrides.push(format!("train.seed={seed}"));
+                    // Every run's config must load before anything trains.
+                    ExperimentConfig::load(&text, &overrides).map_err(|err| {
+                        anyhow::anyhow!(
+                            "variant {} at {} seed {seed}: {err}",
+                            variant.name,
+                            point.label
+                        )
+                    })?;
+                    runs.push(Run {
+                        variant: variant.name.clone(),
+                        point: point.clone(),
+                        seed,
+                        config: config.clone(),
+                        overrides,
+                        dir: out
+                            .join(&variant.name)
+                            .join(&point.label)
+                            .join(format!("seed{seed}")),
+                    });
+                }
+            }
+        }
+        Ok(Self {
+            file,
+            out,
+            points,
+            runs,
+        })
+    }
+
+    /// Trains every run without a `summary.json`, `jobs` at a time, each as `exe train` in its
+    /// own process with its output in `<run dir>.log`. A run directory left by an interrupted
+    /// run (no summary) is removed and trained again. `progress` hears of each finished run.
+    pub fn train(
+        &self,
+        exe: &Path,
+        jobs: usize,
+        progress: &(dyn Fn(&Run, &anyhow::Result<Summary>) + Sync),
+    ) -> anyhow::Result<()> {
+        let pending: Vec<&Run> = self
+            .runs
+            .iter()
+            .filter(|r| !r.dir.join("summary.json").exists())
+            .collect();
+        let queue = Mutex::new(pending.into_iter());
+        let failures = Mutex::new(Vec::new());
+        std::thread::scope(|scope| {
+            for _ in 0..jobs.max(1) {
+                scope.spawn(|| {
+                    loop {
+                        let next = queue.lock().expect("queue lock").next();
+                        let Some(run) = next else { break };
+                        let result = train_one(exe, run);
+                        progress(run, &result);
+                        if let Err(err) = result {
+                            failures
+                                .lock()
+                                .expect("failures lock")
+                                .push(format!("{}: {err:#}", run.dir.display()));
+                        }
+                    }
+                });
+            }
+        });
+        let failures = failures.into_inner().expect("failures lock");
+        anyhow::ensure!(
+            failures.is_empty(),
+            "{} run(s) failed:\n{}",
+            failures.len(),
+            failures.join("\n")
+        );
+        Ok(())
+    }
+
+    /// The finished runs' results.
+    pub fn results(&self) -> anyhow::Result<Vec<RunResult>> {
+        let mut out = Vec::new();
+        for run in &self.runs {
+            let path = run.dir.join("summary.json");
+            if !path.exists() {
+                continue;
+            }
+            let summary: Summary = serde_json::from_slice(
+                &std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?,
+            )
+            .with_context(|| format!("parsing {}", path.display()))?;
+            let rows = read_metrics(&run.dir.join("metrics.csv"))?;
+            let mean = |value: fn(&etmapg_learner::run_output::MetricsRow) -> f64, tail: usize| {
+                let values: Vec<f64> = rows[rows.len().saturating_sub(tail)..]
+                    .iter()
+                    .map(value)
+                    .filter(|v| v.is_finite())
+                    .collect();
+                values.iter().sum::<f64>() / values.len().max(1) as f64
+            };
+            let agent_steps = summary.env_steps as f64 * n_agents(run)? as f64;
+            out.push(RunResult {
+                run: run.clone(),
+                explained_variance: mean(|r| r.explained_variance, 10),
+                approx_kl: mean(|r| r.approx_kl, usize::MAX),
+                clipfrac: mean(|r| r.clipfrac, usize::MAX),
+                calls_per_agent_step: summary.policy_calls as f64 / agent_steps.max(1.0),
+                messages_per_agent_step: summary.messages as f64 / agent_steps.max(1.0),
+                summary,
+            });
+        }
+        Ok(out)
+    }
+
+    /// Writes `sweep.csv`, `sweep.md` and `pareto.svg` into the sweep's directory from the
+    /// finished runs; returns the Markdown.
+    pub fn report(&self) -> anyhow::Result<String> {
+        let results = self.results()?;
+        std::fs::create_dir_all(&self.out)
+            .with_context(|| format!("creating {}", self.out.display()))?;
+        std::fs::write(self.out.join("sweep.csv"), runs_csv(&results))?;
+        let rows = aggregate(&self.file, &self.points, &results);
+        let markdown = table_markdown(&self.file.name, &rows);
+        std::fs::write(self.out.join("sweep.md"), &markdown)?;
+        std::fs::write(self.out.join("pareto.svg"), pareto_chart(&rows).to_svg())?;
+        Ok(markdown)
+    }
+}
+
+fn n_agents(run: &Run) -> anyhow::Result<usize> {
+    let text = std::fs::read_to_string(run.dir.join("config.toml"))
+        .with_context(|| format!("reading {}/config.toml", run.dir.display()))?;
+    let config = ExperimentConfig::load(&text, &[])
+        .map_err(|err| anyhow::anyhow!("{}/config.toml: {err}", run.dir.display()))?;
+    Ok(config.env.build().spec().n_agents)
+}
+
+/// Trains one run in its own process.
+fn train_one(exe: &Path, run: &Run) -> anyhow::Result<Summary> {
+    if run.dir.exists() {
+        std::fs::remove_dir_all(&run.dir)
+            .with_context(|| format!("removing the unfinished run {}", run.dir.display()))?;
+    }
+    let parent = run.dir.parent().context("a run directory has a parent")?;
+    std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
+    let log_path = run.dir.with_extension("log");
+    let log = std::fs::File::create(&log_path)
+        .with_context(|| format!("creating {}", log_path.display()))?;
+    let mut command = Command::new(exe);
+    command.arg("train").arg(&run.config);
+    for o in &run.overrides {
+        command.arg("--set").arg(o);
+    }
+    command
+        .arg("--out")
+        .arg(&run.dir)
+        .stdout(log.try_clone()?)
+        .stderr(log);
+    let status = command
+        .status()
+        .with_context(|| format!("starting {}", exe.display()))?;
+    anyhow::ensure!(
+        status.success(),
+        "training exited with {status}; see {}",
+        log_path.display()
+    );
+    let summary = std::fs::read(run.dir.join("summary.json")).context("reading summary.json")?;
+    serde_json::from_slice(&summary).context("parsing summary.json")
+}
+
+/// One finished run and what the sweep reports of it.
+#[derive(Debug, Clone)]
+pub struct RunResult {
+    pub run: Run,
+    pub summary: Summary,
+    /// Mean of the last 10 updates.
+    pub explained_variance: f64,
+    /// Means over all updates.
+    pub approx_kl: f64,
+    pub clipfrac: f64,
+    pub calls_per_agent_step: f64,
+    pub messages_per_agent_step: f64,
+}
+
+fn runs_csv(results: &[RunResult]) -> String {
+    let mut out = String::from(
+        "variant,point,seed,eval_episodes,eval_return_mean,eval_return_se,eval_trigger_rate,\
+         inter_event_mean,explained_variance_last10,approx_kl_mean,clipfrac_mean,\
+         policy_calls_per_agent_step,messages_per_agent_step,env_steps,wall_s,dir\n",
+    );
+    for r in results {
+        let s = &r.summary;
+        out.push_str(&format!(
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+            r.run.variant,
+            r.run.point.label,
+            r.run.seed,
+            s.eval_episodes,
+            s.eval_return_mean,
+            s.eval_return_se,
+            s.eval_trigger_rate,
+            s.inter_event_mean,
+            r.explained_variance,
+            r.approx_kl,
+            r.clipfrac,
+            r.calls_per_agent_step,
+            r.messages_per_agent_step,
+            s.env_steps,
+            s.wall_s,
+            r.run.dir.display()
+        ));
+    }
+    out
+}
+
+/// Mean and standard error (0 for one value) of `values`.
+pub fn mean_se(values: &[f64]) -> (f64, f64) {
+    let n = values.len() as f64;
+    let mean = values.iter().sum::<f64>() / n.max(1.0);
+    if values.len() < 2 {
+        return (mean, 0.0);
+    }
+    let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0);
+    (mean, (var / n).sqrt())
+}
+
+/// One variant at one point, over its finished seeds.
+#[derive(Debug, Clone)]
+pub struct Aggregate {
+    pub variant: String,
+    pub point: String,
+    pub seeds: usize,
+    pub seeds_wanted: usize,
+    pub eval_return: (f64, f64),
+    pub trigger_rate: (f64, f64),
+    pub explained_variance: f64,
+    pub approx_kl: f64,
+    pub clipfrac: f64,
+    pub calls_per_agent_step: f64,
+    pub pareto: bool,
+}
+
+fn aggregate(file: &SweepFile, points: &[Point], results: &[RunResult]) -> Vec<Aggregate> {
+    let mut rows = Vec::new();
+    for variant in &file.variants {
+        for point in points {
+            let runs: Vec<&RunResult> = results
+                .iter()
+                .filter(|r| r.run.variant == variant.name && r.run.point.label == point.label)
+                .collect();
+            if runs.is_empty() {
+                continue;
+            }
+            let of = |f: fn(&RunResult) -> f64| runs.iter().map(|r| f(r)).collect::<Vec<_>>();
+            let mean = |f: fn(&RunResult) -> f64| mean_se(&of(f)).0;
+            rows.push(Aggregate {
+                variant: variant.name.clone(),
+                point: point.label.clone(),
+                seeds: runs.len(),
+                seeds_wanted: file.seeds.len(),
+                eval_return: mean_se(&of(|r| r.summary.eval_return_mean)),
+                trigger_rate: mean_se(&of(|r| r.summary.eval_trigger_rate)),
+                explained_variance: mean(|r| r.explained_variance),
+                approx_kl: mean(|r| r.approx_kl),
+                clipfrac: mean(|r| r.clipfrac),
+                calls_per_agent_step: mean(|r| r.calls_per_agent_step),
+                pareto: false,
+            });
+        }
+    }
+    mark_pareto(&mut rows);
+    rows
+}
+
+/// Marks the rows that no other row beats in both return (higher) and trigger rate (lower).
+fn mark_pareto(rows: &mut [Aggregate]) {
+    let points: Vec<(f64, f64)> = rows
+        .iter()
+        .map(|r| (r.eval_return.0, r.trigger_rate.0))
+        .collect();
+    for (i, row) in rows.iter_mut().enumerate() {
+        let (ret, rate) = points[i];
+        row.pareto = !points
+            .iter()
+            .enumerate()
+            .any(|(j, &(r, t))| j != i && r >= ret && t <= rate && (r > ret || t < rate));
+    }
+}
+
+fn table_markdown(name: &str, rows: &[Aggregate]) -> String {
+    let mut out = format!(
+        "# Sweep `{name}`\n\nPer variant and point, over its finished seeds: the final evaluation's \
+         per-agent return and trigger rate (mean +- standard error over seeds), the critic's \
+         explained variance (mean of the last 10 updates), approx KL and clip fraction (means \
+         over all updates), policy calls per agent-step in training. `*` marks the Pareto front \
+         of return against trigger rate.\n\n\
+         | variant | point | seeds | return | trigger rate | EV | KL | clipfrac | calls/agent-step | front |\n\
+         |---|---|---|---|---|---|---|---|---|---|\n"
+    );
+    for r in rows {
+        out.push_str(&format!(
+            "| {} | {} | {}/{} | {:.3} +- {:.3} | {:.3} +- {:.3} | {:.2} | {:.4} | {:.3} | {:.3} | {} |\n",
+            r.variant,
+            r.point,
+            r.seeds,
+            r.seeds_wanted,
+            r.eval_return.0,
+            r.eval_return.1,
+            r.trigger_rate.0,
+            r.trigger_rate.1,
+            r.explained_variance,
+            r.approx_kl,
+            r.clipfrac,
+            r.calls_per_agent_step,
+            if r.pareto { "*" } else { "" }
+        ));
+    }
+    out
+}
+
+/// Return against trigger rate: one marker series per variant, and the Pareto front as a line.
+pub fn pareto_chart(rows: &[Aggregate]) -> Chart {
+    let mut series: Vec<Series> = Vec::new();
+    for row in rows {
+        let point = (row.trigger_rate.0, row.eval_return.0);
+        match series.iter_mut().find(|s| s.label == row.variant) {
+            Some(s) => s.points.push(point),
+            None => series.push(Series {
+                label: row.variant.clone(),
+                points: vec![point],
+                markers: true,
+            }),
+        }
+    }
+    let mut front: Vec<(f64, f64)> = rows
+        .iter()
+        .filter(|r| r.pareto)
+        .map(|r| (r.trigger_rate.0, r.eval_return.0))
+        .collect();
+    front.sort_by(|a, b| a.0.total_cmp(&b.0));
+    series.push(Series {
+        label: "Pareto front".into(),
+        points: front,
+        markers: false,
+    });
+    Chart {
+        title: "Return against trigger rate".into(),
+        x_label: "trigger rate (events per agent-step)".into(),
+        y_label: "evaluation return per agent".into(),
+        series,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sweep_file(text: &str) -> SweepFile {
+        toml::from_str(text).expect("sweep file")
+    }
+
+    #[test]
+    fn a_grid_and_seeds_expand_into_labelled_runs_with_their_overrides() {
+        let dir = tempdir();
+        std::fs::write(dir.join("base.toml"), "[env]\nname = \"matrix_game\"\n").expect("write");
+        let file = sweep_file(
+            r#"
+            name = "t"
+            seeds = [0, 3]
+            set = { "train.total_env_steps" = 4096 }
+            [[variant]]
+            name = "a"
+            config = "base.toml"
+            set = { "trigger.mode" = "always" }
+            [grid]
+            "train.lr" = [0.001, 0.005]
+            "trigger.penalty" = [0.1]
+            "#,
+        );
+        let sweep = Sweep::new(file, &dir, Some(dir.join("out"))).expect("sweep");
+        let labels: Vec<&str> = sweep.points.iter().map(|p| p.label.as_str()).collect();
+        // Keys in name order (a BTreeMap): train.lr before trigger.penalty.
+        assert_eq!(labels, ["lr=0.001_penalty=0.1", "lr=0.005_penalty=0.1"]);
+        assert_eq!(sweep.runs.len(), 4);
+        let last = &sweep.runs[3];
+        assert_eq!(
+            last.overrides,
+            [
+                "train.total_env_steps=4096",
+                "trigger.mode=always",
+                "train.lr=0.005",
+                "trigger.penalty=0.1",
+                "train.seed=3"
+            ]
+        );
+        assert_eq!(last.dir, dir.join("out/a/lr=0.005_penalty=0.1/seed3"));
+        std::fs::remove_dir_all(dir).ok();
+    }
+
+    #[test]
+    fn random_draws_are_seeded_and_inside_their_ranges() {
+        let dir = tempdir();
+        std::fs::write(dir.join("base.toml"), "[env]\nname = \"matrix_game\"\n").expect("write");
+        let text = r#"
+            name = "r"
+            [[variant]]
+            name = "a"
+            config = "base.toml"
+            [random]
+            samples = 20
+            seed = 7
+            space = { "train.lr" = { log_uniform = [1e-4, 1e-2] }, "model.hidden" = { choice = [32, 64] } }
+            "#;
+        let draws = |text: &str| {
+            let sweep = Sweep::new(sweep_file(text), &dir, Some(dir.join("o"))).expect("sweep");
+            sweep
+                .points
+                .iter()
+                .map(|p| p.values.clone())
+                .collect::<Vec<_>>()
+        };
+        let first = draws(text);
+        assert_eq!(first, draws(text), "the same seed draws the same points");
+        assert_ne!(first, draws(&text.replace("seed = 7", "seed = 8")));
+        let mut hidden = std::collections::BTreeSet::new();
+        for point in &first {
+            let lr = point[1].1.as_float().expect("lr is a float");
+            assert!((1e-4..=1e-2).contains(&lr), "{lr}");
+            hidden.insert(point[0].1.as_integer().expect("hidden is an integer"));
+        }
+        assert_eq!(hidden, [32, 64].into_iter().collect());
+        std::fs::remove_dir_all(dir).ok();
+    }
+
+    #[test]
+    fn a_bad_sweep_names_what_is_wrong() {
+        let dir = tempdir();
+        std::fs::write(dir.join("base.toml"), "[env]\nname = \"matrix_game\"\n").expect("write");
+        let err = |text: &str| {
+            Sweep::new(sweep_file(text), &dir, None)
+                .expect_err("invalid")
+                .to_string()
+        };
+        let variant = "[[variant]]\nname = \"a\"\nconfig = \"base.toml\"\n";
+        assert!(
+            err(&format!(
+                "name = \"x\"\n{variant}[grid]\n\"train.lr\" = [2.0]\n"
+            ))
+            .contains("train.lr")
+        );
+        assert!(
+            err(&format!(
+                "name = \"x\"\n{variant}[grid]\n\"train.lr\" = []\n"
+            ))
+            .contains("grid.train.lr: no values")
+        );
+        assert!(err(&format!("name = \"a/b\"\n{variant}")).contains("name"));
+        assert!(
+            err("name = \"x\"\n[[variant]]\nname = \"a\"\nconfig = \"missing.toml\"\n")
+                .contains("cannot read")
+        );
+        std::fs::remove_dir_all(dir).ok();
+    }
+
+    #[test]
+    fn the_pareto_front_keeps_what_nothing_beats_on_both_axes() {
+        let row = |variant: &str, ret: f64, rate: f64| Aggregate {
+            variant: variant.into(),
+            point: String::new(),
+            seeds: 1,
+            seeds_wanted: 1,
+            eval_return: (ret, 0.0),
+            trigger_rate: (rate, 0.0),
+            explained_variance: 0.0,
+            approx_kl: 0.0,
+            clipfrac: 0.0,
+            calls_per_agent_step: rate,
+            pareto: false,
+        };
+        // (return, rate): (-10, 1.0) and (-12, 0.3) and (-11, 0.5) are on the front; (-13, 0.4)
+        // is beaten by (-12, 0.3); (-11, 0.6) by (-11, 0.5).
+        let mut rows = vec![
+            row("ippo", -10.0, 1.0),
+            row("et", -12.0, 0.3),
+            row("et", -13.0, 0.4),
+            row("et", -11.0, 0.5),
+            row("et", -11.0, 0.6),
+        ];
+        mark_pareto(&mut rows);
+        let front: Vec<bool> = rows.iter().map(|r| r.pareto).collect();
+        assert_eq!(front, [true, true, false, true, false]);
+        let chart = pareto_chart(&rows);
+        assert_eq!(chart.series.len(), 3);
+        assert_eq!(
+            chart.series[2].points,
+            vec![(0.3, -12.0), (0.5, -11.0), (1.0, -10.0)]
+        );
+        assert!(chart.series[0].markers && !chart.series[2].markers);
+    }
+
+    #[test]
+    fn mean_and_standard_error_by_hand() {
+        // (1, 2, 3, 6): mean 3, sample variance (4 + 1 + 0 + 9) / 3 = 14/3, se sqrt(14/12).
+        let (mean, se) = mean_se(&[1.0, 2.0, 3.0, 6.0]);
+        assert_eq!(mean, 3.0);
+        assert!((se - (14.0f64 / 12.0).sqrt()).abs() < 1e-12);
+        assert_eq!(mean_se(&[4.0]), (4.0, 0.0));
+    }
+
+    fn tempdir() -> PathBuf {
+        use std::sync::atomic::{AtomicU32, Ordering};
+        static COUNT: AtomicU32 = AtomicU32::new(0);
+        let dir = std::env::temp_dir().join(format!(
+            "etmapg-sweep-{}-{}",
+            std::process::id(),
+            COUNT.fetch_add(1, Ordering::SeqCst)
+        ));
+        std::fs::create_dir_all(&dir).expect("temp dir");
+        dir
+    }
+}
