@@ -56,6 +56,10 @@ enum Command {
         /// Train nothing: write the tables and chart from the finished runs.
         #[arg(long)]
         report_only: bool,
+        /// Leave a small record of every finished run here (resolved config, summary, thinned
+        /// metrics), and the tables and chart, built from the records (e.g. results/sweeps/NAME).
+        #[arg(long)]
+        record: Option<PathBuf>,
     },
     /// Draw one metric of several runs over environment steps as an SVG chart.
     Plot {
@@ -247,19 +251,19 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             jobs,
             out,
             report_only,
+            record,
         } => {
-            let sweep = Sweep::load(&file, out)?;
-            let done = sweep
-                .runs
-                .iter()
-                .filter(|r| r.dir.join("summary.json").exists())
-                .count();
+            let mut sweep = Sweep::load(&file, out)?;
+            if let Some(record) = record {
+                sweep = sweep.with_records(record);
+            }
+            let done = sweep.runs.iter().filter(|r| sweep.finished(r)).count();
             eprintln!(
-                "sweep {}: {} runs ({} variants x {} points x {} seeds), {done} finished, in {}",
+                "sweep {}: {} runs ({} variants, {} points in all, x {} seeds), {done} finished, in {}",
                 sweep.file.name,
                 sweep.runs.len(),
                 sweep.file.variants.len(),
-                sweep.points.len(),
+                sweep.points.iter().map(|(_, p)| p.len()).sum::<usize>(),
                 sweep.file.seeds.len(),
                 sweep.out.display()
             );

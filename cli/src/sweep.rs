@@ -72,6 +72,9 @@ pub struct Variant {
     pub config: PathBuf,
     #[serde(default)]
     pub set: BTreeMap<String, toml::Value>,
+    /// This variant's own grid, crossed with the sweep's.
+    #[serde(default)]
+    pub grid: BTreeMap<String, Vec<toml::Value>>,
 }
 
 /// `samples` draws from `space`, from a generator seeded with `seed`.
@@ -160,9 +163,17 @@ pub struct Run {
 pub struct Sweep {
     pub file: SweepFile,
     pub out: PathBuf,
-    pub points: Vec<Point>,
+    /// Each variant's points, in variant order.
+    pub points: Vec<(String, Vec<Point>)>,
     pub runs: Vec<Run>,
+    /// Where finished runs leave their records (see [`Sweep::with_records`]).
+    pub records: Option<PathBuf>,
 }
+
+/// Rows of `metrics.csv` a record keeps at most.
+pub const RECORD_ROWS: usize = 500;
+/// The final updates a record keeps in full (the sweep's tables average over them).
+const RECORD_TAIL: usize = 10;
 
 /// A value as TOML text (what `--set` takes).
 fn toml_text(value: &toml::Value) -> String {
@@ -237,66 +248,10 @@ impl Sweep {
                 variant.name
             );
         }
-        for (key, values) in &file.grid {
-            anyhow::ensure!(!values.is_empty(), "grid.{key}: no values");
+        let mut points = Vec::new();
+        for variant in &file.variants {
+            points.push((variant.name.clone(), variant_points(&file, variant)?));
         }
-        let mut points: Vec<Vec<(String, toml::Value)>> = vec![Vec::new()];
-        for (key, values) in &file.grid {
-            points = points
-                .into_iter()
-                .flat_map(|point| {
-                    values.iter().map(move |value| {
-                        let mut point = point.clone();
-                        point.push((key.clone(), value.clone()));
-                        point
-                    })
-                })
-                .collect();
-        }
-        if let Some(random) = &file.random {
-            anyhow::ensure!(random.samples > 0, "random.samples: at least 1");
-            for (key, distribution) in &random.space {
-                anyhow::ensure!(
-                    !file.grid.contains_key(key),
-                    "{key} is both in the grid and in the random space"
-                );
-                distribution.check(key)?;
-            }
-            let mut rng = Rng::stream(random.seed, 0x5eed);
-            let draws: Vec<Vec<(String, toml::Value)>> = (0..random.samples)
-                .map(|_| {
-                    random
-                        .space
-                        .iter()
-                        .map(|(key, d)| (key.clone(), d.draw(&mut rng)))
-                        .collect()
-                })
-                .collect();
-            points = points
-                .into_iter()
-                .flat_map(|point| {
-                    draws.iter().map(move |draw| {
-                        let mut point = point.clone();
-                        point.extend(draw.iter().cloned());
-                        point
-                    })
-                })
-                .collect();
-        }
-        let random = file.random.is_some();
-        let points: Vec<Point> = points
-            .into_iter()
-            .enumerate()
-            .map(|(i, values)| Point {
-                // Random draws can round to the same label: their index tells them apart.
-                label: if random {
-                    format!("r{i:02}_{}", label(&values))
-                } else {
-                    label(&values)
-                },
-                values,
-            })
-            .collect();
         let out = out.unwrap_or_else(|| PathBuf::from("runs/sweeps").join(&file.name));
         let as_set = |map: &BTreeMap<String, toml::Value>| -> Vec<String> {
             map.iter()
@@ -309,7 +264,11 @@ impl Sweep {
             let text = std::fs::read_to_string(&config).with_context(|| {
                 format!("variant {}: cannot read {}", variant.name, config.display())
             })?;
-            for point in &points {
+            let (_, variant_points) = points
+                .iter()
+                .find(|(name, _)| *name == variant.name)
+                .expect("every variant has its points");
+            for point in variant_points {
                 let mut overrides = as_set(&file.set);
                 overrides.extend(as_set(&variant.set));
                 overrides.extend(
@@ -348,7 +307,54 @@ impl Sweep {
             out,
             points,
             runs,
+            records: None,
         })
+    }
+
+    /// Finished runs also leave a record under `dir` (`<variant>/<point>/seed<S>/`: the resolved
+    /// `config.toml`, `summary.json`, and `metrics.csv` thinned to at most 500 rows with the last
+    /// 10 updates whole), small enough to commit; the tables and chart are then written there,
+    /// from the records, so that they can be rebuilt where the runs themselves are gone.
+    pub fn with_records(mut self, dir: PathBuf) -> Self {
+        self.records = Some(dir);
+        self
+    }
+
+    /// A run's record directory, if the sweep keeps records.
+    pub fn record_dir(&self, run: &Run) -> Option<PathBuf> {
+        let relative = run.dir.strip_prefix(&self.out).ok()?;
+        Some(self.records.as_ref()?.join(relative))
+    }
+
+    /// Whether the run is finished: its summary exists in its run or record directory.
+    pub fn finished(&self, run: &Run) -> bool {
+        run.dir.join("summary.json").exists()
+            || self
+                .record_dir(run)
+                .is_some_and(|d| d.join("summary.json").exists())
+    }
+
+    /// Writes the record of a finished run (nothing without records or when it exists).
+    fn record(&self, run: &Run) -> anyhow::Result<()> {
+        let Some(dir) = self.record_dir(run) else {
+            return Ok(());
+        };
+        if dir.join("summary.json").exists() || !run.dir.join("summary.json").exists() {
+            return Ok(());
+        }
+        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+        std::fs::copy(run.dir.join("config.toml"), dir.join("config.toml"))?;
+        let metrics = std::fs::read_to_string(run.dir.join("metrics.csv"))
+            .with_context(|| format!("reading {}/metrics.csv", run.dir.display()))?;
+        std::fs::write(dir.join("metrics.csv"), thin_metrics(&metrics))?;
+        // The summary last: its presence says the record is whole.
+        std::fs::copy(run.dir.join("summary.json"), dir.join("summary.json"))?;
+        Ok(())
+    }
+
+    /// Where the sweep's tables and chart go: the records' directory, else the runs'.
+    pub fn report_dir(&self) -> &Path {
+        self.records.as_deref().unwrap_or(&self.out)
     }
 
     /// Trains every run without a `summary.json`, `jobs` at a time, each as `exe train` in its
@@ -360,11 +366,10 @@ impl Sweep {
         jobs: usize,
         progress: &(dyn Fn(&Run, &anyhow::Result<Summary>) + Sync),
     ) -> anyhow::Result<()> {
-        let pending: Vec<&Run> = self
-            .runs
-            .iter()
-            .filter(|r| !r.dir.join("summary.json").exists())
-            .collect();
+        for run in &self.runs {
+            self.record(run)?;
+        }
+        let pending: Vec<&Run> = self.runs.iter().filter(|r| !self.finished(r)).collect();
         let queue = Mutex::new(pending.into_iter());
         let failures = Mutex::new(Vec::new());
         std::thread::scope(|scope| {
@@ -373,7 +378,7 @@ impl Sweep {
                     loop {
                         let next = queue.lock().expect("queue lock").next();
                         let Some(run) = next else { break };
-                        let result = train_one(exe, run);
+                        let result = train_one(exe, run).and_then(|s| self.record(run).map(|()| s));
                         progress(run, &result);
                         if let Err(err) = result {
                             failures
@@ -399,7 +404,12 @@ impl Sweep {
     pub fn results(&self) -> anyhow::Result<Vec<RunResult>> {
         let mut out = Vec::new();
         for run in &self.runs {
-            let path = run.dir.join("summary.json");
+            // A record, when the sweep keeps them, else the run itself.
+            let dir = match self.record_dir(run) {
+                Some(dir) if dir.join("summary.json").exists() => dir,
+                _ => run.dir.clone(),
+            };
+            let path = dir.join("summary.json");
             if !path.exists() {
                 continue;
             }
@@ -407,7 +417,7 @@ impl Sweep {
                 &std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?,
             )
             .with_context(|| format!("parsing {}", path.display()))?;
-            let rows = read_metrics(&run.dir.join("metrics.csv"))?;
+            let rows = read_metrics(&dir.join("metrics.csv"))?;
             let mean = |value: fn(&etmapg_learner::run_output::MetricsRow) -> f64, tail: usize| {
                 let values: Vec<f64> = rows[rows.len().saturating_sub(tail)..]
                     .iter()
@@ -416,7 +426,7 @@ impl Sweep {
                     .collect();
                 values.iter().sum::<f64>() / values.len().max(1) as f64
             };
-            let agent_steps = summary.env_steps as f64 * n_agents(run)? as f64;
+            let agent_steps = summary.env_steps as f64 * n_agents(&dir)? as f64;
             out.push(RunResult {
                 run: run.clone(),
                 explained_variance: mean(|r| r.explained_variance, 10),
@@ -434,22 +444,115 @@ impl Sweep {
     /// finished runs; returns the Markdown.
     pub fn report(&self) -> anyhow::Result<String> {
         let results = self.results()?;
-        std::fs::create_dir_all(&self.out)
-            .with_context(|| format!("creating {}", self.out.display()))?;
-        std::fs::write(self.out.join("sweep.csv"), runs_csv(&results))?;
+        let dir = self.report_dir();
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        std::fs::write(dir.join("sweep.csv"), runs_csv(self, &results))?;
         let rows = aggregate(&self.file, &self.points, &results);
         let markdown = table_markdown(&self.file.name, &rows);
-        std::fs::write(self.out.join("sweep.md"), &markdown)?;
-        std::fs::write(self.out.join("pareto.svg"), pareto_chart(&rows).to_svg())?;
+        std::fs::write(dir.join("sweep.md"), &markdown)?;
+        std::fs::write(dir.join("pareto.svg"), pareto_chart(&rows).to_svg())?;
         Ok(markdown)
     }
 }
 
-fn n_agents(run: &Run) -> anyhow::Result<usize> {
-    let text = std::fs::read_to_string(run.dir.join("config.toml"))
-        .with_context(|| format!("reading {}/config.toml", run.dir.display()))?;
+/// The points of `variant`: every combination of the sweep's and the variant's grid values,
+/// crossed with the random draws (the same draws for every variant).
+fn variant_points(file: &SweepFile, variant: &Variant) -> anyhow::Result<Vec<Point>> {
+    let mut grid = file.grid.clone();
+    for (key, values) in &variant.grid {
+        anyhow::ensure!(
+            grid.insert(key.clone(), values.clone()).is_none(),
+            "variant {}: grid.{key} is also in the sweep's grid",
+            variant.name
+        );
+    }
+    for (key, values) in &grid {
+        anyhow::ensure!(!values.is_empty(), "grid.{key}: no values");
+    }
+    let mut points: Vec<Vec<(String, toml::Value)>> = vec![Vec::new()];
+    for (key, values) in &grid {
+        points = points
+            .into_iter()
+            .flat_map(|point| {
+                values.iter().map(move |value| {
+                    let mut point = point.clone();
+                    point.push((key.clone(), value.clone()));
+                    point
+                })
+            })
+            .collect();
+    }
+    if let Some(random) = &file.random {
+        anyhow::ensure!(random.samples > 0, "random.samples: at least 1");
+        for (key, distribution) in &random.space {
+            anyhow::ensure!(
+                !grid.contains_key(key),
+                "{key} is both in the grid and in the random space"
+            );
+            distribution.check(key)?;
+        }
+        let mut rng = Rng::stream(random.seed, 0x5eed);
+        let draws: Vec<Vec<(String, toml::Value)>> = (0..random.samples)
+            .map(|_| {
+                random
+                    .space
+                    .iter()
+                    .map(|(key, d)| (key.clone(), d.draw(&mut rng)))
+                    .collect()
+            })
+            .collect();
+        points = points
+            .into_iter()
+            .flat_map(|point| {
+                draws.iter().map(move |draw| {
+                    let mut point = point.clone();
+                    point.extend(draw.iter().cloned());
+                    point
+                })
+            })
+            .collect();
+    }
+    let random = file.random.is_some();
+    Ok(points
+        .into_iter()
+        .enumerate()
+        .map(|(i, values)| Point {
+            // Random draws can round to the same label: their index tells them apart.
+            label: if random {
+                format!("r{i:02}_{}", label(&values))
+            } else {
+                label(&values)
+            },
+            values,
+        })
+        .collect())
+}
+
+/// `metrics.csv` text with at most [`RECORD_ROWS`] rows: every k-th of the rows before the last
+/// [`RECORD_TAIL`], then those whole.
+pub fn thin_metrics(text: &str) -> String {
+    let mut lines = text.lines().filter(|l| !l.is_empty());
+    let Some(header) = lines.next() else {
+        return String::new();
+    };
+    let rows: Vec<&str> = lines.collect();
+    let split = rows.len().saturating_sub(RECORD_TAIL);
+    let (head, tail) = rows.split_at(split);
+    let room = RECORD_ROWS - RECORD_TAIL;
+    let stride = head.len().div_ceil(room).max(1);
+    let mut out = format!("{header}\n");
+    for line in head.iter().step_by(stride).chain(tail) {
+        out.push_str(line);
+        out.push('\n');
+    }
+    out
+}
+
+fn n_agents(dir: &Path) -> anyhow::Result<usize> {
+    let text = std::fs::read_to_string(dir.join("config.toml"))
+        .with_context(|| format!("reading {}/config.toml", dir.display()))?;
     let config = ExperimentConfig::load(&text, &[])
-        .map_err(|err| anyhow::anyhow!("{}/config.toml: {err}", run.dir.display()))?;
+        .map_err(|err| anyhow::anyhow!("{}/config.toml: {err}", dir.display()))?;
     Ok(config.env.build().spec().n_agents)
 }
 
@@ -500,7 +603,7 @@ pub struct RunResult {
     pub messages_per_agent_step: f64,
 }
 
-fn runs_csv(results: &[RunResult]) -> String {
+fn runs_csv(sweep: &Sweep, results: &[RunResult]) -> String {
     let mut out = String::from(
         "variant,point,seed,eval_episodes,eval_return_mean,eval_return_se,eval_trigger_rate,\
          inter_event_mean,explained_variance_last10,approx_kl_mean,clipfrac_mean,\
@@ -525,7 +628,10 @@ fn runs_csv(results: &[RunResult]) -> String {
             r.messages_per_agent_step,
             s.env_steps,
             s.wall_s,
-            r.run.dir.display()
+            sweep
+                .record_dir(&r.run)
+                .unwrap_or(r.run.dir.clone())
+                .display()
         ));
     }
     out
@@ -558,13 +664,17 @@ pub struct Aggregate {
     pub pareto: bool,
 }
 
-fn aggregate(file: &SweepFile, points: &[Point], results: &[RunResult]) -> Vec<Aggregate> {
+fn aggregate(
+    file: &SweepFile,
+    points: &[(String, Vec<Point>)],
+    results: &[RunResult],
+) -> Vec<Aggregate> {
     let mut rows = Vec::new();
-    for variant in &file.variants {
+    for (variant, points) in points {
         for point in points {
             let runs: Vec<&RunResult> = results
                 .iter()
-                .filter(|r| r.run.variant == variant.name && r.run.point.label == point.label)
+                .filter(|r| r.run.variant == *variant && r.run.point.label == point.label)
                 .collect();
             if runs.is_empty() {
                 continue;
@@ -572,7 +682,7 @@ fn aggregate(file: &SweepFile, points: &[Point], results: &[RunResult]) -> Vec<A
             let of = |f: fn(&RunResult) -> f64| runs.iter().map(|r| f(r)).collect::<Vec<_>>();
             let mean = |f: fn(&RunResult) -> f64| mean_se(&of(f)).0;
             rows.push(Aggregate {
-                variant: variant.name.clone(),
+                variant: variant.clone(),
                 point: point.label.clone(),
                 seeds: runs.len(),
                 seeds_wanted: file.seeds.len(),
@@ -696,7 +806,7 @@ mod tests {
             "#,
         );
         let sweep = Sweep::new(file, &dir, Some(dir.join("out"))).expect("sweep");
-        let labels: Vec<&str> = sweep.points.iter().map(|p| p.label.as_str()).collect();
+        let labels: Vec<&str> = sweep.points[0].1.iter().map(|p| p.label.as_str()).collect();
         // Keys in name order (a BTreeMap): train.lr before trigger.penalty.
         assert_eq!(labels, ["lr=0.001_penalty=0.1", "lr=0.005_penalty=0.1"]);
         assert_eq!(sweep.runs.len(), 4);
@@ -731,8 +841,8 @@ mod tests {
             "#;
         let draws = |text: &str| {
             let sweep = Sweep::new(sweep_file(text), &dir, Some(dir.join("o"))).expect("sweep");
-            sweep
-                .points
+            sweep.points[0]
+                .1
                 .iter()
                 .map(|p| p.values.clone())
                 .collect::<Vec<_>>()
@@ -814,6 +924,28 @@ mod tests {
             vec![(0.3, -12.0), (0.5, -11.0), (1.0, -10.0)]
         );
         assert!(chart.series[0].markers && !chart.series[2].markers);
+    }
+
+    #[test]
+    fn a_record_keeps_the_header_a_sample_of_rows_and_the_last_ten_whole() {
+        let mut text = String::from("update,x\n");
+        for u in 1..=2000 {
+            text.push_str(&format!("{u},{}\n", u * 2));
+        }
+        let thinned = thin_metrics(&text);
+        let lines: Vec<&str> = thinned.lines().collect();
+        assert_eq!(lines[0], "update,x");
+        // 1990 rows before the tail, stride ceil(1990 / 490) = 5: rows 1, 6, ..., 1986 (398),
+        // then 1991..=2000.
+        assert_eq!(lines.len(), 1 + 398 + 10);
+        assert!(lines.len() - 1 <= RECORD_ROWS);
+        assert_eq!(lines[1], "1,2");
+        assert_eq!(lines[2], "6,12");
+        let tail: Vec<&str> = lines[lines.len() - 10..].to_vec();
+        assert_eq!(tail[0], "1991,3982");
+        assert_eq!(tail[9], "2000,4000");
+        // A short file is kept whole.
+        assert_eq!(thin_metrics("a\n1\n2\n"), "a\n1\n2\n");
     }
 
     #[test]
