@@ -203,7 +203,7 @@ impl Default for ModelConfig {
             heads: 4,
             agent_id: true,
             activation: Activation::Tanh,
-            trigger_init_rate: 0.5,
+            trigger_init_rate: 0.9,
         }
     }
 }
@@ -265,37 +265,45 @@ impl Default for TrainConfig {
 pub struct EnvDefaults {
     pub total_env_steps: u64,
     pub eval_episodes: usize,
+    /// PPO's learning rate (IA2C's is 5e-4 everywhere).
+    pub lr: f64,
     pub penalty: f64,
     pub threshold: f64,
 }
 
 impl EnvDefaults {
-    /// Budgets that learn within minutes here, penalties of about 1-5% of a typical per-step
-    /// reward, thresholds of about one step's typical observation change.
+    /// Budgets that learn within minutes here; the learning rates and penalties the sweeps found
+    /// (docs/RESULTS.md; `simple_reference` takes `simple_spread`'s until it has its own sweep);
+    /// thresholds of about one step's typical observation change; evaluations long enough for a
+    /// standard error of the mean return of about 0.1 per agent.
     pub fn of(env: &EnvConfig) -> Self {
         match env {
             EnvConfig::SingleIntegrator(_) => Self {
                 total_env_steps: 1_000_000,
                 eval_episodes: 200,
+                lr: 1e-3,
                 penalty: 0.005,
                 threshold: 0.02,
             },
             EnvConfig::MatrixGame(_) => Self {
                 total_env_steps: 200_000,
                 eval_episodes: 200,
+                lr: 2.5e-4,
                 penalty: 0.2,
                 threshold: 0.5,
             },
             EnvConfig::SimpleSpread(_) => Self {
                 total_env_steps: 3_000_000,
                 eval_episodes: 2000,
-                penalty: 0.1,
+                lr: 5e-3,
+                penalty: 0.06,
                 threshold: 0.2,
             },
             EnvConfig::SimpleReference(_) => Self {
                 total_env_steps: 3_000_000,
                 eval_episodes: 2000,
-                penalty: 0.1,
+                lr: 5e-3,
+                penalty: 0.06,
                 threshold: 0.2,
             },
         }
@@ -345,7 +353,7 @@ impl ExperimentConfig {
         train.eval_episodes.get_or_insert(defaults.eval_episodes);
         train.epochs.get_or_insert(if ia2c { 1 } else { 4 });
         train.minibatches.get_or_insert(if ia2c { 1 } else { 4 });
-        train.lr.get_or_insert(if ia2c { 5e-4 } else { 2.5e-4 });
+        train.lr.get_or_insert(if ia2c { 5e-4 } else { defaults.lr });
         self
     }
 
@@ -561,8 +569,9 @@ mod tests {
         let config =
             ExperimentConfig::load("[env]\nname = \"simple_spread\"\n", &[]).expect("valid");
         assert_eq!(config.trigger.mode, TriggerMode::Learned);
-        assert_eq!(config.trigger.penalty, Some(0.1));
-        assert_eq!(config.train.lr, Some(2.5e-4));
+        assert_eq!(config.trigger.penalty, Some(0.06));
+        assert_eq!(config.train.lr, Some(5e-3));
+        assert_eq!(config.train.eval_episodes, Some(2000));
         assert_eq!(
             (config.train.epochs, config.train.minibatches),
             (Some(4), Some(4))
