@@ -1,336 +1,201 @@
-"""Writes docs/RESULTS.md (to stdout) from the run records under results/, made by scripts/results.sh.
+"""Writes docs/RESULTS.md (to stdout) from the sweep records under results/, made by scripts/results.sh.
 
-Every number comes from a run's summary.json (the final evaluation: 100 episodes of the final
-policy) or metrics.csv; the run's resolved config sits beside them as config.toml. The training
-curves of seed 0 of each config are drawn into docs/results/ by `etmapg plot`
+Each sweep in configs/sweeps/ has its records in results/<sweep>/: per run <variant>/<point>/seed<S>/
+with the resolved config.toml, summary.json and thinned metrics.csv, and the sweep's own tables
+(sweep.csv, one row per run; sweep.md; pareto.svg), written by `etmapg sweep --record`. Every
+number here comes from those files. Training curves are drawn into docs/results/ by `etmapg plot`
 (target/release/etmapg, which scripts/results.sh builds).
 
 Run (from the repository root):  python3 scripts/results_report.py > docs/RESULTS.md
 """
 
 import csv
-import json
+import math
 import statistics
 import subprocess
 import tomllib
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-RUNS = ROOT / "results"
+RESULTS = ROOT / "results"
+SWEEPS = ROOT / "configs" / "sweeps"
 PLOTS = ROOT / "docs" / "results"
-ORDER = ["ippo", "et_ippo", "aet_ippo", "et_mappo", "et_ia2c"]
-ENVS = [
-    ("simple_spread", "simple_spread (N = 3)"),
-    ("single_integrator", "single_integrator (N = 2)"),
-    ("matrix_game", "matrix_game (penalty game, l = -100)"),
-]
-RANDOM_SPREAD = -26.1
-JAXMARL_SPREAD = -20.0
+# Anchors measured on this machine (mpe2 1.1.1 and JaxMARL's CPU IPPO), for orientation.
+ANCHORS = {
+    "simple_spread": "the random policy -26.1 (mpe2), JaxMARL's IPPO after 10M env steps -18.3",
+    "simple_reference": "the random policy -28.5, JaxMARL's IPPO after 10M env steps -18.3, a hand controller told its target -7.45",
+}
 
 
-def load(env):
-    """{config: [(seed, summary, config_toml)]} for the finished runs of env."""
+def load_runs(name):
+    """The rows of results/<name>/sweep.csv, numbers parsed."""
+    path = RESULTS / name / "sweep.csv"
+    if not path.exists():
+        return []
+    rows = []
+    with path.open() as f:
+        for row in csv.DictReader(f):
+            for key, value in row.items():
+                if key not in ("variant", "point", "dir"):
+                    row[key] = float(value) if value not in ("", "NaN", "nan") else math.nan
+            rows.append(row)
+    return rows
+
+
+def mean_se(values):
+    mean = statistics.mean(values)
+    se = statistics.stdev(values) / math.sqrt(len(values)) if len(values) > 1 else 0.0
+    return mean, se
+
+
+def group(rows):
+    """{(variant, point): [rows]} in first-seen order."""
     out = {}
-    for config_dir in sorted((RUNS / env).glob("*")):
-        for seed_dir in sorted(config_dir.glob("seed*")):
-            summary = seed_dir / "summary.json"
-            if summary.exists():
-                cfg = tomllib.loads((seed_dir / "config.toml").read_text())
-                out.setdefault(config_dir.name, []).append((seed_dir.name, json.loads(summary.read_text()), cfg))
+    for row in rows:
+        out.setdefault((row["variant"], row["point"]), []).append(row)
     return out
-
-
-def mean_std(values):
-    """Mean and sample standard deviation (None for a single value)."""
-    if len(values) == 1:
-        return values[0], None
-    return statistics.mean(values), statistics.stdev(values)
-
-
-def pm(pair):
-    mean, std = pair
-    return fmt(mean) if std is None else f"{fmt(mean)} +- {fmt(std)}"
 
 
 def fmt(x, digits=3):
     return f"{x:.{digits}f}"
 
 
+def config_of(row):
+    return tomllib.loads((ROOT / row["dir"] / "config.toml").read_text())
+
+
+def describe(cfg):
+    t, a, tr = cfg["train"], cfg["algo"], cfg["trigger"]
+    return (f"{a['name']}, {tr['mode']}, lr {t['lr']:g}, {t['epochs']} epochs x {t['minibatches']} minibatches, "
+            f"penalty {tr['penalty']:g}, {t['total_env_steps']:,} env steps")
+
+
+def curves(name, groups, best):
+    """Return and trigger-rate curves of every seed of each variant's best point."""
+    PLOTS.mkdir(parents=True, exist_ok=True)
+    dirs = [ROOT / r["dir"] for key in best.values() for r in groups[key]]
+    exe = ROOT / "target" / "release" / "etmapg"
+    out = []
+    for metric, title in [("episode_return", "return per agent"), ("trigger_rate", "trigger rate")]:
+        path = PLOTS / f"{name}__{metric}.svg"
+        subprocess.run([str(exe), "plot", *map(str, dirs), "--metric", metric, "--title",
+                        f"{name}: {title} (each variant's best point, every seed)", "--out", str(path)],
+                       check=True)
+        out.append(f"![{name}: {title}](results/{path.name})")
+    return out
+
+
+def section(name):
+    rows = load_runs(name)
+    if not rows:
+        return
+    groups = group(rows)
+    sweep_file = tomllib.loads((SWEEPS / f"{name}.toml").read_text())
+    print(f"## Sweep `{name}`")
+    print()
+    print(f"Sweep file `configs/sweeps/{name}.toml`; records in `results/{name}/`. Rebuild with")
+    print(f"`scripts/results.sh {name}` (trains what is missing) or `scripts/results.sh --report-only {name}`.")
+    env = config_of(rows[0])["env"]["name"]
+    if env in ANCHORS:
+        print(f"Anchors: {ANCHORS[env]}.")
+    print()
+    print("| variant | point | seeds | return | trigger rate | inter-event mean (min) | EV (last 10) | KL | clipfrac | calls / agent-step | msgs / agent-step |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    stats = {}
+    for (variant, point), runs in groups.items():
+        ret = mean_se([r["eval_return_mean"] for r in runs])
+        rate = mean_se([r["eval_trigger_rate"] for r in runs])
+        stats[(variant, point)] = (ret, rate)
+        gap = statistics.mean(r["inter_event_mean"] for r in runs)
+        ev = statistics.mean(r["explained_variance_last10"] for r in runs)
+        kl = statistics.mean(r["approx_kl_mean"] for r in runs)
+        clip = statistics.mean(r["clipfrac_mean"] for r in runs)
+        calls = statistics.mean(r["policy_calls_per_agent_step"] for r in runs)
+        msgs = statistics.mean(r["messages_per_agent_step"] for r in runs)
+        seeds = ",".join(str(int(r["seed"])) for r in runs)
+        print(f"| `{variant}` | `{point}` | {seeds} | {fmt(ret[0])} +- {fmt(ret[1])} | {fmt(rate[0])} +- {fmt(rate[1])} "
+              f"| {fmt(gap, 2)} | {fmt(ev, 2)} | {kl:.4f} | {fmt(clip)} | {fmt(calls)} | {fmt(msgs)} |")
+    print()
+    print("Return: the final evaluation's per-agent return (environment reward, no penalty), mean +-")
+    print("standard error over seeds; each seed's own evaluation has a standard error of about")
+    print(f"{fmt(statistics.mean(r['eval_return_se'] for r in rows), 2)} ({int(rows[0]['eval_episodes'])} episodes). "
+          "Trigger rate: events / agent-steps, forced first-step events included. KL and clip fraction:")
+    print("means over all updates.")
+    print()
+    print(f"![{name}: return against trigger rate](../results/{name}/pareto.svg)")
+    print()
+    best = {}
+    for (variant, point), (ret, _) in stats.items():
+        if variant not in best or ret[0] > stats[best[variant]][0][0]:
+            best[variant] = (variant, point)
+    print("Each variant's best point:")
+    print()
+    for variant, key in best.items():
+        print(f"- `{variant}` at `{key[1]}`: {describe(config_of(groups[key][0]))}.")
+    print()
+    for line in curves(name, groups, best):
+        print(line)
+        print()
+    return stats, sweep_file
+
+
+def targets_simple_spread(stats):
+    """The learning issue's simple_spread targets, from the sweep's points."""
+    ippo = [(ret, rate, key) for key, (ret, rate) in stats.items() if key[0] == "ippo"]
+    if not ippo:
+        return
+    best_ippo = max(ippo, key=lambda x: x[0][0])
+    base = best_ippo[0][0]
+    print("### simple_spread against the targets (10M env steps, same update for every method)")
+    print()
+    print(f"The best IPPO: `{best_ippo[2][1]}`, {fmt(base)}. Within 5% means a return of at least {fmt(base - 0.05 * abs(base))}.")
+    print()
+    print("| target | met | measured |")
+    print("|---|---|---|")
+
+    def best_at(variant, cap):
+        points = [(ret, rate, key) for key, (ret, rate) in stats.items() if key[0] == variant and rate[0] <= cap]
+        return max(points, key=lambda x: x[0][0]) if points else None
+
+    et = best_at("et_ippo", 0.3)
+    aet = best_at("aet_ippo", 0.3)
+    if et:
+        ok = et[0][0] >= base - 0.05 * abs(base)
+        print(f"| ET-IPPO within 5% of the best IPPO at trigger rate <= 0.3 | {'yes' if ok else 'no'} "
+              f"| {fmt(et[0][0])} at rate {fmt(et[1][0])} (`{et[2][1]}`), {fmt(100 * (et[0][0] - base) / abs(base), 1)}% |")
+    else:
+        print("| ET-IPPO within 5% of the best IPPO at trigger rate <= 0.3 | no | no ET-IPPO point at rate <= 0.3 |")
+    if aet and et:
+        ok = aet[0][0] >= et[0][0]
+        print(f"| AET-IPPO at least as good as ET-IPPO at <= 0.3 | {'yes' if ok else 'no'} "
+              f"| {fmt(aet[0][0])} at rate {fmt(aet[1][0])} (`{aet[2][1]}`) |")
+    elif et:
+        print("| AET-IPPO at least as good as ET-IPPO at <= 0.3 | no | no AET-IPPO point at rate <= 0.3 yet |")
+    print()
+
+
 def main():
     print("# Results")
     print()
-    print("Generated by `scripts/results.sh` (which trains) and `scripts/results_report.py` (which")
-    print("writes this page) from the run records under `results/` (each run's resolved `config.toml`,")
-    print("`summary.json` and `metrics.csv` thinned to at most 500 rows; the runs themselves train into")
-    print("`runs/results/`). The example configs are in `configs/`. Returns are per agent (mean over agents")
-    print("of each agent's episode sum of environment reward, no trigger penalty), from the final")
-    print("evaluation: 100 episodes of the final, stochastic policy. Trigger rate = events / agent-steps,")
-    print("forced first-step events included, so the time-triggered `ippo` is exactly 1. Across seeds:")
-    print("mean +- sample standard deviation (a single seed shows its value alone); `policy calls` and")
-    print("`messages` are training totals; `env steps/s` is each run's own throughput while other runs")
-    print("shared the two cores, not a benchmark (docs/BENCHMARKS.md has those). Command per run:")
-    print("`etmapg train configs/ENV/CONFIG.toml --set train.seed=S --out runs/results/ENV/CONFIG/seedS`.")
+    print("Generated by `scripts/results.sh` (which trains the sweeps of `configs/sweeps/`) and")
+    print("`scripts/results_report.py` (which writes this page) from the records under `results/`.")
+    print("Every method in a comparison runs the same update (epochs, minibatches, learning rate,")
+    print("env steps); the tables show every point tried, so that the chosen configs can be checked")
+    print("against the rest. A record reproduces bit for bit with the code of the commit that added it.")
     print()
-    print("The records were trained at different commits. Commit 24ce842 replaced the float64-evaluated")
-    print("tanh by a float32 one (within 3 ulps), which changes the network's rounding: the `matrix_game` and")
-    print("`single_integrator` records, `simple_spread` `ippo` seeds 0 and 2 and the sweep points at penalty")
-    print("0.01 and 0.03 come from before it, the rest from after; a rerun reproduces a record bit for bit")
-    print("only with the code it was trained with. The fused layers that came later (commit 2555449) compute")
-    print("the same values bit for bit, so they do not split the records again; nor do the AVX-512 and AVX2")
-    print("paths of the elementwise loops (commit 04b4282), which give the same bits as the plain one, nor")
-    print("the AVX-512 matrix-product kernel (commit 438eba8), which gives the bits of the `gemm` kernel.")
+    names = sorted(p.stem for p in SWEEPS.glob("*.toml"))
+    for name in names:
+        result = section(name)
+        if result and name == "simple_spread":
+            targets_simple_spread(result[0])
+    print("## Earlier results")
     print()
-    found = {}
-    for env, title in ENVS:
-        runs = load(env)
-        if not runs:
-            continue
-        found[env] = runs
-        PLOTS.mkdir(parents=True, exist_ok=True)
-        print(f"## {title}")
-        print()
-        print("| config | mode | algo | epochs | seeds | env steps | eval return | trigger rate | inter-event mean (min-max) | policy calls | messages | env steps/s |")
-        print("|---|---|---|---|---|---|---|---|---|---|---|---|")
-        for name in sorted(runs, key=lambda n: ORDER.index(n) if n in ORDER else 99):
-            rows = runs[name]
-            ret = mean_std([s["eval_return_mean"] for _, s, _ in rows])
-            trig = mean_std([s["eval_trigger_rate"] for _, s, _ in rows])
-            iem = statistics.mean([s["inter_event_mean"] for _, s, _ in rows])
-            iemin = min(s["inter_event_min"] for _, s, _ in rows)
-            iemax = max(s["inter_event_max"] for _, s, _ in rows)
-            calls = statistics.mean([s["policy_calls"] for _, s, _ in rows])
-            messages = statistics.mean([s["messages"] for _, s, _ in rows])
-            sps = statistics.mean([s["env_steps_per_s"] for _, s, _ in rows])
-            steps = rows[0][1]["env_steps"]
-            cfg = rows[0][2]
-            seeds = ",".join(seed.removeprefix("seed") for seed, _, _ in rows)
-            extra = ""
-            if env == "single_integrator":
-                xs = [s.get("eval_final_abs_x_mean") for _, s, _ in rows if s.get("eval_final_abs_x_mean") is not None]
-                if xs:
-                    extra = f" (final abs x {fmt(statistics.mean(xs))})"
-            print(f"| `{name}` | {cfg['trigger']['mode']} | {cfg['algo']['name']} | {cfg['train']['epochs']} | {seeds} | {steps:,} "
-                  f"| {pm(ret)}{extra} | {pm(trig)} "
-                  f"| {fmt(iem, 2)} ({iemin:g}-{iemax:g}) | {calls:,.0f} | {messages:,.0f} | {sps:,.0f} |")
-        print()
-        seed0 = [RUNS / env / name / rows[0][0] for name, rows in sorted(runs.items(), key=lambda kv: ORDER.index(kv[0]) if kv[0] in ORDER else 99)]
-        for metric, title in [("episode_return", f"{env}: return per agent (seed 0 of each config)"),
-                              ("trigger_rate", f"{env}: trigger rate (seed 0 of each config)")]:
-            out = PLOTS / f"{env}__{metric}.svg"
-            subprocess.run([str(ROOT / "target/release/etmapg"), "plot", *map(str, seed0), "--metric", metric,
-                            "--title", title, "--out", str(out)], check=True)
-            print(f"![{title}](results/{out.name})")
-            print()
-
-    spread = found.get("simple_spread", {})
-    if spread:
-        print("## simple_spread against the targets")
-        print()
-        def stat(name, key):
-            rows = spread.get(name)
-            return statistics.mean([s[key] for _, s, _ in rows]) if rows else None
-        always, learned, attention = (stat(n, "eval_return_mean") for n in ["ippo", "et_ippo", "aet_ippo"])
-        learned_rate = stat("et_ippo", "eval_trigger_rate")
-        print(f"Anchors from the tracker, measured on this kind of machine: the random policy {RANDOM_SPREAD} (mpe2),")
-        print(f"JaxMARL's IPPO after 10M env steps {JAXMARL_SPREAD}. Targets use the mean over the seeds that finished.")
-        print()
-        checks = []
-        if always is not None:
-            checks.append(("`ippo` (always) >= -20.5", always >= -20.5, f"{fmt(always)}"))
-        if always is not None and learned is not None:
-            within = learned >= always - 0.05 * abs(always)
-            checks.append(("`et_ippo` (learned) within 5% of `ippo`", within, f"{fmt(learned)} vs {fmt(always)}"))
-        if learned_rate is not None:
-            checks.append(("`et_ippo` trigger rate <= 0.4", learned_rate <= 0.4, fmt(learned_rate)))
-        if attention is not None and learned is not None:
-            checks.append(("`aet_ippo` (attention) >= `et_ippo`", attention >= learned, f"{fmt(attention)} vs {fmt(learned)}"))
-        attention_rate = stat("aet_ippo", "eval_trigger_rate")
-        if always is not None and attention is not None:
-            within = attention >= always - 0.05 * abs(always) and attention_rate <= 0.4
-            checks.append(("(beyond the targets) `aet_ippo` within 5% of `ippo` at trigger rate <= 0.4", within,
-                           f"{fmt(attention)} vs {fmt(always)}, rate {fmt(attention_rate)}"))
-        # The example configs differ in epochs (et_ippo 8, ippo 4): IPPO with et_ippo's epochs
-        # from the sweep, so that the 5% comparison is also shown at matched settings.
-        learned_epochs = spread["et_ippo"][0][2]["train"]["epochs"] if "et_ippo" in spread else None
-        matched = [(name, rows) for name, rows in load_sweep().items()
-                   if rows[0][2]["trigger"]["mode"] == "always" and rows[0][2]["train"]["epochs"] == learned_epochs
-                   and not rows[0][2]["algo"]["value_norm"]]
-        if learned is not None and matched and learned_epochs != spread["ippo"][0][2]["train"]["epochs"]:
-            name, rows = matched[0]
-            same = aggregate(name, rows)
-            within = learned >= same["return"][0] - 0.05 * abs(same["return"][0])
-            checks.append((f"(beyond the targets) `et_ippo` within 5% of IPPO with the same {learned_epochs} epochs "
-                           f"(`{name}`, seeds {same['seeds']})", within, f"{fmt(learned)} vs {fmt(same['return'][0])}"))
-        missing = [f"`{name}` seed {seed}" for name in ["ippo", "et_ippo", "aet_ippo"] for seed in range(3)
-                   if not (RUNS / "simple_spread" / name / f"seed{seed}" / "summary.json").exists()]
-        if missing:
-            print("Not yet run (`scripts/results.sh spread` resumes them): " + ", ".join(missing) + ".")
-            print()
-        print("| target | met | measured |")
-        print("|---|---|---|")
-        for what, ok, measured in checks:
-            print(f"| {what} | {'yes' if ok else 'no'} | {measured} |")
-        print()
-    sweep(spread)
-
-
-def sweep(spread):
-    """The simple_spread sweep: other trigger settings, epochs, learning rates and value
-    normalisation; a table (one row per variant, over its seeds) and the return-against-rate
-    chart."""
-    variants = load_sweep()
-    if not variants:
-        return
-    points = [aggregate(name, rows) for name, rows in variants.items()]
-    points.sort(key=lambda p: (p["rate"][0], p["name"]))
-    print("## simple_spread: the trigger settings against return and calls")
-    print()
-    print("ET-IPPO (`configs/simple_spread/et_ippo.toml`) with IPPO's 4 epochs at other trigger penalties")
-    print("Psi, trigger-entropy coefficients, penalty warm-ups (the fraction of the run over which Psi ramps")
-    print("up from 0), with value normalisation and with a larger learning rate; IPPO and AET-IPPO with")
-    print("value normalisation; IPPO with ET-IPPO's 8 epochs; AET-IPPO with IPPO's 4 and at penalty 0.05.")
-    print("10M env steps each; records in")
-    print("`results/sweeps/simple_spread/`, one variant per line of the list in `scripts/results.sh`.")
-    print("Command per run: `etmapg train configs/simple_spread/CONFIG.toml --set KEY=VALUE... --set")
-    print("train.seed=S`. Several seeds: mean +- sample standard deviation. The last column is the critic's")
-    print("explained variance in the run's last update (mean over seeds).")
-    print()
-    print("| variant | config | seeds | epochs | lr | penalty | trigger entropy coef | warm-up | value norm | eval return | trigger rate | inter-event mean (min-max) | policy calls | critic EV |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
-    for p in points:
-        cfg = p["cfg"]
-        penalty = f"{cfg['trigger']['penalty']:g}" if cfg["trigger"]["mode"] != "always" else "-"
-        print(f"| `{p['name']}` | `{config_name(cfg)}` | {p['seeds']} | {cfg['train']['epochs']} | {cfg['train']['lr']:g} "
-              f"| {penalty} | {cfg['algo']['trigger_ent_coef']:g} | {warmup(cfg):g} "
-              f"| {'yes' if cfg['algo']['value_norm'] else 'no'} "
-              f"| {pm(p['return'])} | {pm(p['rate'])} "
-              f"| {fmt(p['inter_event_mean'], 2)} ({p['inter_event_min']:g}-{p['inter_event_max']:g}) "
-              f"| {p['policy_calls']:,.0f} | {p['explained_variance']:.2f} |")
-    print()
-    always = [s["eval_return_mean"] for _, s, _ in spread.get("ippo", [])]
-    learned = [p for p in points if p["cfg"]["trigger"]["mode"] == "learned"]
-    if always:
-        bar = statistics.mean(always) * 1.05
-        meets = [p for p in learned if p["return"][0] >= bar and p["rate"][0] <= 0.4]
-        print(f"Sweep variants of ET-IPPO that meet both of its targets (return >= {bar:.3f}, 5% below IPPO's")
-        print(f"mean, at trigger rate <= 0.4): {len(meets)} of {len(learned)}"
-              + (f" ({', '.join('`' + p['name'] + '`' for p in meets)})." if meets else "."))
-        print()
-    main_configs = [aggregate(name, spread[name]) for name in ["et_ippo", "aet_ippo"] if name in spread]
-    out = PLOTS / "simple_spread__penalty_sweep.svg"
-    PLOTS.mkdir(parents=True, exist_ok=True)
-    out.write_text(tradeoff_svg(points, main_configs, statistics.mean(always) if always else None))
-    print("Each dot is a variant of the table, labelled with its name; the squares are the example configs")
-    print("`et_ippo` and `aet_ippo` (8 epochs each, mean of their seeds).")
-    print()
-    print("![simple_spread: eval return against trigger rate](results/" + out.name + ")")
-    print()
-
-
-def load_sweep():
-    """{variant: [(seed, summary, config_toml)]} for the finished sweep runs; each summary also
-    carries the critic's explained variance of the run's last update."""
-    variants = {}
-    for seed_dir in sorted((RUNS / "sweeps" / "simple_spread").glob("*/seed*")):
-        if (seed_dir / "summary.json").exists():
-            summary = json.loads((seed_dir / "summary.json").read_text())
-            cfg = tomllib.loads((seed_dir / "config.toml").read_text())
-            with open(seed_dir / "metrics.csv") as f:
-                summary["last_explained_variance"] = float(list(csv.DictReader(f))[-1]["explained_variance"])
-            variants.setdefault(seed_dir.parent.name, []).append((seed_dir.name, summary, cfg))
-    return variants
-
-
-def aggregate(name, rows):
-    """One variant over its seeds: `rows` are `(seed, summary, config)`."""
-    summaries = [s for _, s, _ in rows]
-    return {
-        "name": name,
-        "seeds": ",".join(seed.removeprefix("seed") for seed, _, _ in rows),
-        "cfg": rows[0][2],
-        "return": mean_std([s["eval_return_mean"] for s in summaries]),
-        "rate": mean_std([s["eval_trigger_rate"] for s in summaries]),
-        "inter_event_mean": statistics.mean(s["inter_event_mean"] for s in summaries),
-        "inter_event_min": min(s["inter_event_min"] for s in summaries),
-        "inter_event_max": max(s["inter_event_max"] for s in summaries),
-        "policy_calls": statistics.mean(s["policy_calls"] for s in summaries),
-        "explained_variance": statistics.mean(s.get("last_explained_variance", float("nan")) for s in summaries),
-    }
-
-
-def config_name(cfg):
-    """The example config a sweep run started from, by its trigger mode."""
-    return {"always": "ippo", "learned": "et_ippo", "attention": "aet_ippo"}.get(cfg["trigger"]["mode"], cfg["trigger"]["mode"])
-
-
-def warmup(cfg):
-    """The penalty warm-up of a run (records from before the option existed have none)."""
-    return cfg["trigger"].get("penalty_warmup", 0.0)
-
-
-def tradeoff_svg(points, main_configs, always):
-    """Eval return (y) against trigger rate (x): one dot per sweep variant (mean over its seeds)
-    labelled with its name, one square per example config; the time-triggered return and the
-    5% band below it as lines, the 0.4 rate target dashed."""
-    w, h, left, right, top, bottom = 640, 400, 70, 20, 40, 50
-    returns = [p["return"][0] for p in points + main_configs] + ([always, always * 1.05] if always else [])
-    lo, hi = min(returns) - 1.2, max(returns) + 0.5
-    x = lambda rate: left + rate * (w - left - right)
-    y = lambda ret: top + (hi - ret) / (hi - lo) * (h - top - bottom)
-    parts = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" font-family="sans-serif" font-size="12">',
-             f'<rect width="{w}" height="{h}" fill="white"/>',
-             f'<text x="{w / 2}" y="20" text-anchor="middle" font-size="14">simple_spread: eval return against trigger rate (mean over seeds)</text>',
-             f'<line x1="{left}" y1="{h - bottom}" x2="{w - right}" y2="{h - bottom}" stroke="black"/>',
-             f'<line x1="{left}" y1="{top}" x2="{left}" y2="{h - bottom}" stroke="black"/>',
-             f'<text x="{(left + w - right) / 2}" y="{h - 12}" text-anchor="middle">trigger rate (events / agent-steps)</text>',
-             f'<text x="16" y="{(top + h - bottom) / 2}" text-anchor="middle" transform="rotate(-90 16 {(top + h - bottom) / 2})">eval return per agent</text>']
-    for i in range(6):
-        rate = i / 5
-        parts.append(f'<text x="{x(rate)}" y="{h - bottom + 16}" text-anchor="middle">{rate:.1f}</text>')
-    steps = 5
-    for i in range(steps + 1):
-        ret = lo + (hi - lo) * i / steps
-        parts.append(f'<text x="{left - 6}" y="{y(ret) + 4}" text-anchor="end">{ret:.1f}</text>')
-    parts.append(f'<line x1="{x(0.4)}" y1="{top}" x2="{x(0.4)}" y2="{h - bottom}" stroke="grey" stroke-dasharray="4 3"/>')
-    parts.append(f'<text x="{x(0.4) + 4}" y="{top + 12}" fill="grey">rate 0.4</text>')
-    if always is not None:
-        for ret, label in [(always, f"ippo (always), mean of its seeds {always:.2f}"), (always * 1.05, "5% below ippo")]:
-            parts.append(f'<line x1="{left}" y1="{y(ret)}" x2="{w - right}" y2="{y(ret)}" stroke="#1f77b4" stroke-dasharray="6 3"/>')
-            parts.append(f'<text x="{left + 4}" y="{y(ret) - 4}" fill="#1f77b4">{label}</text>')
-    # Each dot is labelled with its variant's name (the rows of the table above), each square
-    # with its example config's. A label goes right of its point (left near the right edge), or
-    # failing that on the other side, moved up or down by lines until it overlaps no label
-    # already placed (extents estimated at 6.6 px per character), the band labels included.
-    placed = [(left + 4, left + 4 + 6.6 * 40, y(ret) - 4) for ret in ([always, always * 1.05] if always else [])]
-    for p in main_configs + points:
-        rate, ret = p["rate"][0], p["return"][0]
-        cx, cy = x(rate), y(ret)
-        label = p["name"]
-        if p in main_configs:
-            parts.append(f'<rect x="{cx - 5:.1f}" y="{cy - 5:.1f}" width="10" height="10" fill="#2ca02c"/>')
-        else:
-            parts.append(f'<circle cx="{cx:.1f}" cy="{cy:.1f}" r="5" fill="#d62728"/>')
-        width = 6.6 * len(label)
-        sides = [("start", cx + 8), ("end", cx - 8)]
-        if cx + 8 + width > w - right:
-            sides.reverse()
-        choice = None
-        for shift in [0, 13, -13, 26, -26, 39, -39, 52, -52]:
-            for anchor, tx in sides:
-                x0, x1 = (tx - width, tx) if anchor == "end" else (tx, tx + width)
-                ty = cy + 4 + shift
-                if not any(abs(ty - py) < 13 and x0 < px1 and px0 < x1 for px0, px1, py in placed):
-                    choice = (anchor, tx, ty, x0, x1)
-                    break
-            if choice:
-                break
-        anchor, tx, ty, x0, x1 = choice or (sides[0][0], sides[0][1], cy + 4, 0, 0)
-        placed.append((x0, x1, ty))
-        if ty != cy + 4:
-            parts.append(f'<line x1="{cx:.1f}" y1="{cy:.1f}" x2="{tx:.1f}" y2="{ty - 4:.1f}" stroke="grey"/>')
-        parts.append(f'<text x="{tx:.1f}" y="{ty:.1f}" text-anchor="{anchor}">{label}</text>')
-    parts.append("</svg>")
-    return "\n".join(parts) + "\n"
+    print("`results/history/` keeps the records of the earlier update (before the time-limit, value")
+    print("normalisation and gradient-clip changes of docs/ALGORITHM.md): there the critic's explained")
+    print("variance stayed about 0 in every event-triggered run, and ET-IPPO and AET-IPPO needed 8 PPO epochs")
+    print("to reach IPPO's 4-epoch return on simple_spread (IPPO -13.195, ET-IPPO -13.207 at rate 0.362,")
+    print("AET-IPPO -12.163 at 0.426, 3 seeds, 10M env steps, 100-episode evaluations). They are history,")
+    print("not the headline: their configs train with the update of their own commits.")
 
 
 if __name__ == "__main__":

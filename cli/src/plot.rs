@@ -47,17 +47,18 @@ pub fn read_metric(run: &Path, metric: &str) -> anyhow::Result<Vec<(f64, f64)>> 
     Ok(points)
 }
 
-/// A chart of `metric` for every run, each labelled by the last two parts of its path.
+/// A chart of `metric` for every run, each labelled by the last three parts of its path.
 pub fn chart(runs: &[&Path], metric: &str, title: &str) -> anyhow::Result<Chart> {
     let series = runs
         .iter()
         .map(|run| {
-            // The last two path components (`aet_ippo/seed0`): enough to tell runs apart.
+            // The last three path components (`et_ippo/penalty=0.04/seed0`): enough to tell the
+            // runs of a sweep or of results/ apart.
             let parts: Vec<String> = run
                 .components()
                 .map(|c| c.as_os_str().to_string_lossy().into_owned())
                 .collect();
-            let label = parts[parts.len().saturating_sub(2)..].join("/");
+            let label = parts[parts.len().saturating_sub(3)..].join("/");
             Ok(Series {
                 label,
                 points: read_metric(run, metric)?,
