@@ -126,6 +126,8 @@ struct Inner {
 /// The experiments of one learner.
 pub struct Hub {
     options: HubOptions,
+    /// In-memory hubs: where runs without a directory of their own go.
+    scratch: Option<PathBuf>,
     inner: Mutex<Inner>,
     /// Signalled when an experiment is queued, cancelled, or the hub shuts down.
     wake: Condvar,
@@ -136,6 +138,17 @@ pub struct Hub {
 /// Why a submission was refused: the field and what is wrong with it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Invalid(pub String);
+
+/// Tells the scratch directories of the hubs of one process apart.
+static SCRATCH: AtomicU64 = AtomicU64::new(0);
+
+impl Drop for Hub {
+    fn drop(&mut self) {
+        if let Some(scratch) = &self.scratch {
+            let _ = std::fs::remove_dir_all(scratch);
+        }
+    }
+}
 
 impl Hub {
     /// A hub over `options.data`, reloading the experiments it holds. Experiments that were
@@ -170,8 +183,19 @@ impl Hub {
         let epoch = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
             .map_or(0, |d| d.as_secs());
+        // Without a data directory, runs submitted without their own directories go into a
+        // scratch directory the hub owns and removes when it is dropped.
+        let scratch = match &options.data {
+            Some(_) => None,
+            None => Some(std::env::temp_dir().join(format!(
+                "etmapg-hub-{}-{}",
+                std::process::id(),
+                SCRATCH.fetch_add(1, Ordering::SeqCst)
+            ))),
+        };
         Ok(Arc::new(Self {
             options,
+            scratch,
             inner: Mutex::new(Inner {
                 experiments,
                 active: None,
@@ -222,9 +246,11 @@ impl Hub {
             Some(dirs) if dirs.len() == seeds.len() => dirs,
             Some(_) => return Err(Invalid("one run directory per seed is needed".into())),
             None => {
-                let base = self
-                    .experiment_dir(&id)
-                    .unwrap_or_else(|| PathBuf::from(&id));
+                let base = match (self.experiment_dir(&id), &self.scratch) {
+                    (Some(dir), _) => dir,
+                    (None, Some(scratch)) => scratch.join(&id),
+                    (None, None) => unreachable!("a hub has a data or a scratch directory"),
+                };
                 seeds
                     .iter()
                     .map(|s| base.join(format!("seed{s}")))
@@ -771,5 +797,33 @@ impl ActiveRun {
             .lock()
             .unwrap_or_else(|p| p.into_inner())
             .end_session(id);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_in_memory_hub_puts_runs_without_a_directory_in_scratch_space_it_removes() {
+        let hub = Hub::open(HubOptions::default()).expect("hub");
+        let id = hub
+            .submit("[env]\nname = \"matrix_game\"\n", &[0, 4], None)
+            .expect("submitted");
+        let dirs = hub.record(&id).expect("the experiment").run_dirs;
+        let scratch = dirs[0]
+            .parent()
+            .expect("the experiment's directory")
+            .to_path_buf();
+        assert!(
+            scratch.starts_with(std::env::temp_dir()),
+            "{}",
+            scratch.display()
+        );
+        assert_eq!(dirs[1], scratch.join("seed4"));
+        // What a run would write there goes with the hub.
+        std::fs::create_dir_all(&dirs[0]).expect("a run directory");
+        drop(hub);
+        assert!(!scratch.exists(), "{} is left behind", scratch.display());
     }
 }
