@@ -353,7 +353,9 @@ impl ExperimentConfig {
         train.eval_episodes.get_or_insert(defaults.eval_episodes);
         train.epochs.get_or_insert(if ia2c { 1 } else { 4 });
         train.minibatches.get_or_insert(if ia2c { 1 } else { 4 });
-        train.lr.get_or_insert(if ia2c { 5e-4 } else { defaults.lr });
+        train
+            .lr
+            .get_or_insert(if ia2c { 5e-4 } else { defaults.lr });
         self
     }
 
