@@ -5,6 +5,7 @@
 pub mod bench;
 pub mod bench_grpc;
 pub mod client;
+pub mod eval;
 pub mod params;
 pub mod plot;
 pub mod sweep;

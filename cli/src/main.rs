@@ -61,6 +61,21 @@ enum Command {
         #[arg(long)]
         record: Option<PathBuf>,
     },
+    /// Evaluate a run's final checkpoint again; prints the evaluation as JSON. The defaults (the
+    /// run's seed and episode count) repeat its final evaluation exactly.
+    Eval {
+        /// The run directory (with checkpoints/).
+        run: PathBuf,
+        /// Episodes (default: the run's train.eval_episodes).
+        #[arg(long)]
+        episodes: Option<usize>,
+        /// Seed of the evaluation's environments and sampling (default: the run's train.seed).
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Also write the JSON to this file.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// Draw one metric of several runs over environment steps as an SVG chart.
     Plot {
         /// Run directories (each with a metrics.csv).
@@ -302,6 +317,20 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             } else {
                 println!("{}", sweep.report()?);
             }
+        }
+        Command::Eval {
+            run,
+            episodes,
+            seed,
+            out,
+        } => {
+            let report = etmapg::eval::eval_run(&run, episodes, seed)?;
+            let json = serde_json::to_string(&report)?;
+            if let Some(out) = out {
+                std::fs::write(&out, format!("{json}\n"))
+                    .with_context(|| format!("writing {}", out.display()))?;
+            }
+            println!("{json}");
         }
         Command::Plot {
             runs,

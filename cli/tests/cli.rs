@@ -296,6 +296,40 @@ fn train_writes_the_run_directory_and_refuses_bad_configs() {
     )
     .expect("summary.json is JSON");
     assert_eq!(written, summary);
+
+    // `etmapg eval` repeats the final evaluation from the checkpoint exactly; another seed or
+    // episode count draws other episodes, the same ones every time.
+    let run_dir = out.to_str().expect("utf-8 path");
+    let eval = |extra: &[&str]| -> Value {
+        let mut args = vec!["eval", run_dir];
+        args.extend_from_slice(extra);
+        let output = etmapg(&args, None);
+        assert!(
+            output.status.success(),
+            "{}",
+            String::from_utf8_lossy(&output.stderr)
+        );
+        serde_json::from_slice(&output.stdout).expect("eval prints JSON")
+    };
+    let again = eval(&[]);
+    for key in [
+        "eval_episodes",
+        "eval_return_mean",
+        "eval_return_std",
+        "eval_return_se",
+        "eval_trigger_rate",
+        "inter_event_histogram",
+    ] {
+        assert_eq!(again[key], summary[key], "{key}");
+    }
+    let other = eval(&["--episodes", "5", "--seed", "9"]);
+    assert_eq!(other["eval_episodes"], json!(5));
+    assert_eq!(other, eval(&["--episodes", "5", "--seed", "9"]));
+    assert_ne!(other["eval_return_mean"], summary["eval_return_mean"]);
+    let missing = etmapg(&["eval", dir.to_str().expect("utf-8 path")], None);
+    assert!(!missing.status.success());
+    assert!(String::from_utf8_lossy(&missing.stderr).contains("has no checkpoint"));
+
     let metrics = std::fs::read_to_string(out.join("metrics.csv")).expect("metrics.csv");
     let mut lines = metrics.lines();
     let header = lines.next().expect("a header");

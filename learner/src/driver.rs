@@ -10,7 +10,6 @@ use anyhow::Context;
 use etmapg_common::config::ExperimentConfig;
 use etmapg_common::model::TRIGGER_PATH;
 use etmapg_common::proto;
-use etmapg_common::rng::Rng;
 use etmapg_common::trajectory::Rollout;
 use etmapg_common::wire::weights_to_wire;
 use tokio::sync::watch;
@@ -18,7 +17,7 @@ use tokio::sync::watch;
 use crate::Learner;
 use crate::hub::{ActiveRun, BatchState, Hub, Progress};
 use crate::policy_server::PolicyServer;
-use crate::run::{Counts, GapStats, Summary, evaluate};
+use crate::run::{Counts, GapStats, Summary, final_evaluation};
 use crate::run_output::{MetricsRow, RunOutput};
 
 /// How a run ended.
@@ -236,11 +235,7 @@ fn drive_run(
     let train_wall = wall_before + started.elapsed().as_secs_f64();
     end(hub, &active);
 
-    // The evaluation samples from its own policy server, so that nothing an actor does can
-    // change its random numbers.
-    let mut server = PolicyServer::new(&config, &env_spec, Rng::stream(seed, 12).next_u64())?;
-    server.set_weights(learner.policy_version(), &learner.weights(&[])?)?;
-    let evaluation = evaluate(&config, &mut server, &learner)?;
+    let evaluation = final_evaluation(&config, &learner)?;
     let summary = Summary {
         env: config.env.name().to_string(),
         algo: format!("{:?}", config.algo.name).to_lowercase(),

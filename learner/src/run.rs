@@ -127,6 +127,19 @@ pub struct Evaluation {
     pub final_abs_x_mean: Option<f64>,
 }
 
+/// The final evaluation of a run: [`evaluate`] on a policy server of its own, seeded from
+/// `train.seed`, so that nothing an actor did can change its random numbers. `etmapg eval`
+/// repeats it from the checkpoint.
+pub fn final_evaluation(
+    config: &ExperimentConfig,
+    learner: &Learner,
+) -> anyhow::Result<Evaluation> {
+    let seed = Rng::stream(config.train.seed, 12).next_u64();
+    let mut server = PolicyServer::new(config, learner.env_spec(), seed)?;
+    server.set_weights(learner.policy_version(), &learner.weights(&[])?)?;
+    evaluate(config, &mut server, learner)
+}
+
 /// Runs the final policy (stochastic, as trained) on fresh instances for exactly `eval_episodes`
 /// episodes, every statistic (returns, trigger rate, inter-event times, final states) from the
 /// same episodes: rounds of one episode on `train.num_envs` instances, the last round on as many

@@ -1,0 +1,74 @@
+//! `etmapg eval RUN_DIR`: evaluates a run's final checkpoint again. With the run's own seed and
+//! episode count (the defaults) it repeats the final evaluation of `summary.json` exactly; with
+//! `--seed` and `--episodes` it draws other episodes.
+
+use std::path::Path;
+
+use anyhow::Context;
+use etmapg_common::config::ExperimentConfig;
+use etmapg_learner::Learner;
+use etmapg_learner::run::final_evaluation;
+use serde::Serialize;
+
+/// What `etmapg eval` prints: the evaluation's statistics, named as in `summary.json`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct EvalReport {
+    pub run: String,
+    pub policy_version: u64,
+    pub seed: u64,
+    pub eval_episodes: usize,
+    pub eval_return_mean: f64,
+    pub eval_return_std: f64,
+    pub eval_return_se: f64,
+    pub eval_penalised_return_mean: f64,
+    pub eval_trigger_rate: f64,
+    pub inter_event_mean: f64,
+    pub inter_event_min: f64,
+    pub inter_event_max: f64,
+    pub inter_event_histogram: Vec<u64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub eval_final_abs_x_mean: Option<f64>,
+}
+
+/// Evaluates the checkpoint of `run` (`run/checkpoints`) on `episodes` episodes (default: the
+/// run's `train.eval_episodes`) seeded from `seed` (default: the run's `train.seed`).
+pub fn eval_run(
+    run: &Path,
+    episodes: Option<usize>,
+    seed: Option<u64>,
+) -> anyhow::Result<EvalReport> {
+    let checkpoints = run.join("checkpoints");
+    anyhow::ensure!(
+        checkpoints.join("state.json").exists(),
+        "{} has no checkpoint (checkpoints/state.json)",
+        run.display()
+    );
+    let learner = Learner::load_checkpoint(&checkpoints)
+        .with_context(|| format!("loading the checkpoint of {}", run.display()))?;
+    let mut config: ExperimentConfig = learner.config().clone();
+    if let Some(episodes) = episodes {
+        anyhow::ensure!(episodes > 0, "--episodes: at least 1");
+        config.train.eval_episodes = Some(episodes);
+    }
+    if let Some(seed) = seed {
+        config.train.seed = seed;
+    }
+    let seed = config.train.seed;
+    let evaluation = final_evaluation(&config, &learner)?;
+    Ok(EvalReport {
+        run: run.display().to_string(),
+        policy_version: learner.policy_version(),
+        seed,
+        eval_episodes: config.eval_episodes(),
+        eval_return_mean: evaluation.return_mean,
+        eval_return_std: evaluation.return_std,
+        eval_return_se: evaluation.return_se,
+        eval_penalised_return_mean: evaluation.penalised_return_mean,
+        eval_trigger_rate: evaluation.trigger_rate,
+        inter_event_mean: evaluation.gaps.mean,
+        inter_event_min: evaluation.gaps.min,
+        inter_event_max: evaluation.gaps.max,
+        inter_event_histogram: evaluation.gaps.histogram,
+        eval_final_abs_x_mean: evaluation.final_abs_x_mean,
+    })
+}
