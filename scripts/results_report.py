@@ -66,8 +66,9 @@ def config_of(row):
 
 def describe(cfg):
     t, a, tr = cfg["train"], cfg["algo"], cfg["trigger"]
-    return (f"{a['name']}, {tr['mode']}, lr {t['lr']:g}, {t['epochs']} epochs x {t['minibatches']} minibatches, "
-            f"penalty {tr['penalty']:g}, {t['total_env_steps']:,} env steps")
+    penalty = f", penalty {tr['penalty']:g}" if tr["mode"] in ("learned", "attention") else ""
+    return (f"{a['name']}, {tr['mode']}, lr {t['lr']:g}, {t['epochs']} epochs x {t['minibatches']} minibatches"
+            f"{penalty}, {t['total_env_steps']:,} env steps")
 
 
 def curves(name, groups, best):
@@ -99,7 +100,7 @@ def section(name):
     if env in ANCHORS:
         print(f"Anchors: {ANCHORS[env]}.")
     print()
-    print("| variant | point | seeds | return | trigger rate | inter-event mean (min) | EV (last 10) | KL | clipfrac | calls / agent-step | msgs / agent-step |")
+    print("| variant | point | seeds | return | trigger rate | inter-event mean (min) | EV (last 10) | KL | clipfrac | training calls / agent-step | training msgs / agent-step |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     stats = {}
     for (variant, point), runs in groups.items():
@@ -107,17 +108,19 @@ def section(name):
         rate = mean_se([r["eval_trigger_rate"] for r in runs])
         stats[(variant, point)] = (ret, rate)
         gap = statistics.mean(r["inter_event_mean"] for r in runs)
+        gap_min = min(r.get("inter_event_min", math.nan) for r in runs)
         ev = statistics.mean(r["explained_variance_last10"] for r in runs)
         kl = statistics.mean(r["approx_kl_mean"] for r in runs)
         clip = statistics.mean(r["clipfrac_mean"] for r in runs)
         calls = statistics.mean(r["policy_calls_per_agent_step"] for r in runs)
         msgs = statistics.mean(r["messages_per_agent_step"] for r in runs)
         seeds = ",".join(str(int(r["seed"])) for r in runs)
-        print(f"| `{variant}` | `{point}` | {seeds} | {fmt(ret[0])} +- {fmt(ret[1])} | {fmt(rate[0])} +- {fmt(rate[1])} "
-              f"| {fmt(gap, 2)} | {fmt(ev, 2)} | {kl:.4f} | {fmt(clip)} | {fmt(calls)} | {fmt(msgs)} |")
+        pm = lambda pair: fmt(pair[0]) if len(runs) == 1 else f"{fmt(pair[0])} +- {fmt(pair[1])}"
+        print(f"| `{variant}` | `{point}` | {seeds} | {pm(ret)} | {pm(rate)} "
+              f"| {fmt(gap, 2)} ({gap_min:g}) | {fmt(ev, 2)} | {kl:.4f} | {fmt(clip)} | {fmt(calls)} | {fmt(msgs)} |")
     print()
     print("Return: the final evaluation's per-agent return (environment reward, no penalty), mean +-")
-    print("standard error over seeds; each seed's own evaluation has a standard error of about")
+    print("standard error over seeds (one seed: its value alone); each seed's own evaluation has a standard error of about")
     print(f"{fmt(statistics.mean(r['eval_return_se'] for r in rows), 2)} ({int(rows[0]['eval_episodes'])} episodes). "
           "Trigger rate: events / agent-steps, forced first-step events included. KL and clip fraction:")
     print("means over all updates.")

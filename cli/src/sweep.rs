@@ -606,13 +606,13 @@ pub struct RunResult {
 fn runs_csv(sweep: &Sweep, results: &[RunResult]) -> String {
     let mut out = String::from(
         "variant,point,seed,eval_episodes,eval_return_mean,eval_return_se,eval_trigger_rate,\
-         inter_event_mean,explained_variance_last10,approx_kl_mean,clipfrac_mean,\
+         inter_event_mean,inter_event_min,explained_variance_last10,approx_kl_mean,clipfrac_mean,\
          policy_calls_per_agent_step,messages_per_agent_step,env_steps,wall_s,dir\n",
     );
     for r in results {
         let s = &r.summary;
         out.push_str(&format!(
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
             r.run.variant,
             r.run.point.label,
             r.run.seed,
@@ -621,6 +621,7 @@ fn runs_csv(sweep: &Sweep, results: &[RunResult]) -> String {
             s.eval_return_se,
             s.eval_trigger_rate,
             s.inter_event_mean,
+            s.inter_event_min,
             r.explained_variance,
             r.approx_kl,
             r.clipfrac,
