@@ -295,14 +295,14 @@ impl EnvDefaults {
             EnvConfig::SimpleSpread(_) => Self {
                 total_env_steps: 3_000_000,
                 eval_episodes: 2000,
-                lr: 5e-3,
+                lr: 2e-3,
                 penalty: 0.06,
                 threshold: 0.2,
             },
             EnvConfig::SimpleReference(_) => Self {
                 total_env_steps: 3_000_000,
                 eval_episodes: 2000,
-                lr: 5e-3,
+                lr: 2e-3,
                 penalty: 0.06,
                 threshold: 0.2,
             },
@@ -572,7 +572,7 @@ mod tests {
             ExperimentConfig::load("[env]\nname = \"simple_spread\"\n", &[]).expect("valid");
         assert_eq!(config.trigger.mode, TriggerMode::Learned);
         assert_eq!(config.trigger.penalty, Some(0.06));
-        assert_eq!(config.train.lr, Some(5e-3));
+        assert_eq!(config.train.lr, Some(2e-3));
         assert_eq!(config.train.eval_episodes, Some(2000));
         assert_eq!(
             (config.train.epochs, config.train.minibatches),
