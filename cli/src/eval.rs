@@ -30,13 +30,16 @@ pub struct EvalReport {
     pub eval_final_abs_x_mean: Option<f64>,
 }
 
+/// [`eval_run`]'s report and the trace of its first episodes.
+pub type Evaluated = (EvalReport, etmapg_learner::run::EvalTrace);
+
 /// Evaluates the checkpoint of `run` (`run/checkpoints`) on `episodes` episodes (default: the
 /// run's `train.eval_episodes`) seeded from `seed` (default: the run's `train.seed`).
 pub fn eval_run(
     run: &Path,
     episodes: Option<usize>,
     seed: Option<u64>,
-) -> anyhow::Result<EvalReport> {
+) -> anyhow::Result<Evaluated> {
     let checkpoints = run.join("checkpoints");
     anyhow::ensure!(
         checkpoints.join("state.json").exists(),
@@ -55,7 +58,7 @@ pub fn eval_run(
     }
     let seed = config.train.seed;
     let evaluation = final_evaluation(&config, &learner)?;
-    Ok(EvalReport {
+    let report = EvalReport {
         run: run.display().to_string(),
         policy_version: learner.policy_version(),
         seed,
@@ -70,5 +73,6 @@ pub fn eval_run(
         inter_event_max: evaluation.gaps.max,
         inter_event_histogram: evaluation.gaps.histogram,
         eval_final_abs_x_mean: evaluation.final_abs_x_mean,
-    })
+    };
+    Ok((report, evaluation.trace))
 }

@@ -75,6 +75,9 @@ enum Command {
         /// Also write the JSON to this file.
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Write the first episodes step by step (eval_trace.json's format) to this file.
+        #[arg(long)]
+        trace: Option<PathBuf>,
     },
     /// Draw one metric of several runs over environment steps as an SVG chart.
     Plot {
@@ -323,8 +326,13 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             episodes,
             seed,
             out,
+            trace,
         } => {
-            let report = etmapg::eval::eval_run(&run, episodes, seed)?;
+            let (report, traced) = etmapg::eval::eval_run(&run, episodes, seed)?;
+            if let Some(path) = trace {
+                std::fs::write(&path, serde_json::to_vec(&traced)?)
+                    .with_context(|| format!("writing {}", path.display()))?;
+            }
             let json = serde_json::to_string(&report)?;
             if let Some(out) = out {
                 std::fs::write(&out, format!("{json}\n"))

@@ -326,6 +326,38 @@ fn train_writes_the_run_directory_and_refuses_bad_configs() {
     assert_eq!(other["eval_episodes"], json!(5));
     assert_eq!(other, eval(&["--episodes", "5", "--seed", "9"]));
     assert_ne!(other["eval_return_mean"], summary["eval_return_mean"]);
+    // eval_trace.json: the 3 evaluation episodes (fewer than the 4 traced), 25 steps of 2 agents;
+    // every first step is a forced event, and its events are the summary's trigger rate.
+    let trace: Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("eval_trace.json")).expect("eval_trace.json"),
+    )
+    .expect("the trace is JSON");
+    let episodes = trace["episodes"].as_array().expect("episodes");
+    assert_eq!(episodes.len(), 3);
+    let mut events = 0;
+    for episode in episodes {
+        let steps = episode["event"].as_array().expect("events");
+        assert_eq!(steps.len(), 25);
+        assert_eq!(steps[0], json!([1, 1]), "the first step is forced");
+        assert_eq!(episode["action"].as_array().expect("actions").len(), 25);
+        assert!(episode.get("x").is_none(), "x only for the integrator");
+        events += steps
+            .iter()
+            .flat_map(|s| s.as_array().expect("agents"))
+            .filter(|e| **e == json!(1))
+            .count();
+    }
+    let rate = summary["eval_trigger_rate"].as_f64().expect("rate");
+    assert!(
+        (events as f64 / 150.0 - rate).abs() < 1e-12,
+        "{events} events, rate {rate}"
+    );
+    let trace_path = dir.join("again_trace.json");
+    eval(&["--trace", trace_path.to_str().expect("utf-8 path")]);
+    let again_trace: Value =
+        serde_json::from_str(&std::fs::read_to_string(&trace_path).expect("trace")).expect("JSON");
+    assert_eq!(again_trace, trace);
+
     let missing = etmapg(&["eval", dir.to_str().expect("utf-8 path")], None);
     assert!(!missing.status.success());
     assert!(String::from_utf8_lossy(&missing.stderr).contains("has no checkpoint"));

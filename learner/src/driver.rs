@@ -262,6 +262,12 @@ fn drive_run(
         wall_s: train_wall,
         env_steps_per_s: learner.env_steps() as f64 / train_wall,
     };
+    // The trace first: summary.json last says the run is whole.
+    std::fs::write(
+        out.dir().join("eval_trace.json"),
+        serde_json::to_vec(&evaluation.trace)?,
+    )
+    .context("writing eval_trace.json")?;
     out.finish(&summary)?;
     hub.report(id, progress(&learner, last_return, &totals), None);
     Ok(Outcome::Finished)

@@ -117,7 +117,74 @@ impl GapStats {
     }
 }
 
+/// Episodes of the final evaluation traced step by step (`eval_trace.json`).
+pub const TRACED_EPISODES: usize = 4;
+
+/// What the agents did, step by step, in the first evaluation episodes: `[episode][step][agent]`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct EvalTrace {
+    pub env: String,
+    pub trigger_mode: String,
+    pub n_agents: usize,
+    pub episodes: Vec<TracedEpisode>,
+}
+
+/// One traced episode.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct TracedEpisode {
+    /// 1 where the agent decided again (forced first-step events included).
+    pub event: Vec<Vec<u8>>,
+    /// The action applied (held between events).
+    pub action: Vec<Vec<u32>>,
+    /// The environment reward.
+    pub reward: Vec<Vec<f32>>,
+    /// `single_integrator` only: each agent's state x before the step.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub x: Vec<Vec<f64>>,
+}
+
+impl EvalTrace {
+    /// The first `episodes` instances of a round of whole episodes from fresh instances.
+    fn of(config: &ExperimentConfig, rollout: &Rollout, episodes: usize) -> Self {
+        let (n, d) = (rollout.n_agents, rollout.obs_dim);
+        let x0 = match &config.env {
+            EnvConfig::SingleIntegrator(c) => Some(c.x0),
+            _ => None,
+        };
+        let traced = (0..episodes.min(rollout.num_envs))
+            .map(|env| {
+                let lane = |t: usize, i: usize| (t * rollout.num_envs + env) * n + i;
+                /// `[step][agent]` values of one instance.
+                fn grid<T>(steps: usize, n: usize, f: impl Fn(usize, usize) -> T) -> Vec<Vec<T>> {
+                    (0..steps)
+                        .map(|t| (0..n).map(|i| f(t, i)).collect())
+                        .collect()
+                }
+                let steps = rollout.steps;
+                TracedEpisode {
+                    event: grid(steps, n, |t, i| u8::from(rollout.event[lane(t, i)])),
+                    action: grid(steps, n, |t, i| rollout.action[lane(t, i)]),
+                    reward: grid(steps, n, |t, i| rollout.reward[lane(t, i)]),
+                    x: match x0 {
+                        Some(x0) => {
+                            grid(steps, n, |t, i| f64::from(rollout.obs[lane(t, i) * d]) * x0)
+                        }
+                        None => Vec::new(),
+                    },
+                }
+            })
+            .collect();
+        Self {
+            env: config.env.name().to_string(),
+            trigger_mode: format!("{:?}", config.trigger.mode).to_lowercase(),
+            n_agents: n,
+            episodes: traced,
+        }
+    }
+}
+
 pub struct Evaluation {
+    pub trace: EvalTrace,
     pub return_mean: f64,
     pub return_std: f64,
     pub return_se: f64,
@@ -167,6 +234,7 @@ pub fn evaluate(
     let mut episodes = Vec::new();
     let mut gaps = Vec::new();
     let mut final_abs_x = Vec::new();
+    let mut trace = None;
     while episodes.len() < wanted {
         let remaining = wanted - episodes.len();
         if remaining < worker.num_envs() {
@@ -185,6 +253,9 @@ pub fn evaluate(
             rollout.episodes.len(),
             worker.num_envs()
         );
+        if trace.is_none() {
+            trace = Some(EvalTrace::of(config, &rollout, TRACED_EPISODES));
+        }
         let psi = config.penalty_at(u64::MAX);
         episodes.extend(
             rollout
@@ -209,6 +280,7 @@ pub fn evaluate(
         .sum::<f64>()
         / n;
     Ok(Evaluation {
+        trace: trace.unwrap_or_default(),
         return_mean: mean,
         return_std: var.sqrt(),
         return_se: (var / n).sqrt(),
