@@ -72,15 +72,15 @@ def describe(cfg):
 
 
 def curves(name, groups, best):
-    """Return and trigger-rate curves of every seed of each variant's best point."""
+    """Return and trigger-rate curves of each variant's best point, the mean over its seeds."""
     PLOTS.mkdir(parents=True, exist_ok=True)
     dirs = [ROOT / r["dir"] for key in best.values() for r in groups[key]]
     exe = ROOT / "target" / "release" / "etmapg"
     out = []
     for metric, title in [("episode_return", "return per agent"), ("trigger_rate", "trigger rate")]:
         path = PLOTS / f"{name}__{metric}.svg"
-        subprocess.run([str(exe), "plot", *map(str, dirs), "--metric", metric, "--title",
-                        f"{name}: {title} (each variant's best point, every seed)", "--out", str(path)],
+        subprocess.run([str(exe), "plot", *map(str, dirs), "--metric", metric, "--seed-mean", "--title",
+                        f"{name}: {title} (each variant's best point)", "--out", str(path)],
                        check=True)
         out.append(f"![{name}: {title}](results/{path.name})")
     return out

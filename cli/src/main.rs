@@ -93,6 +93,10 @@ enum Command {
         /// Where to write the SVG.
         #[arg(long)]
         out: PathBuf,
+        /// One line per group of runs with the same parent directory (the seeds of a sweep
+        /// point), their mean.
+        #[arg(long)]
+        seed_mean: bool,
     },
     /// Measure speed.
     Bench {
@@ -345,9 +349,15 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             metric,
             title,
             out,
+            seed_mean,
         } => {
             let runs: Vec<&std::path::Path> = runs.iter().map(PathBuf::as_path).collect();
-            let chart = etmapg::plot::chart(&runs, &metric, title.as_deref().unwrap_or(&metric))?;
+            let title = title.as_deref().unwrap_or(&metric);
+            let chart = if seed_mean {
+                etmapg::plot::seed_mean_chart(&runs, &metric, title)?
+            } else {
+                etmapg::plot::chart(&runs, &metric, title)?
+            };
             std::fs::write(&out, chart.to_svg())
                 .with_context(|| format!("cannot write {}", out.display()))?;
         }

@@ -74,6 +74,57 @@ pub fn chart(runs: &[&Path], metric: &str, title: &str) -> anyhow::Result<Chart>
     })
 }
 
+/// A chart of `metric` averaged over the seeds of each group of runs: runs whose directories
+/// share a parent (`et_ippo/penalty=0.04/seed0`, `.../seed1`) form one group, drawn as one line
+/// labelled by the parent's last two path parts, at the env steps every run of the group has.
+pub fn seed_mean_chart(runs: &[&Path], metric: &str, title: &str) -> anyhow::Result<Chart> {
+    let mut groups: Vec<(std::path::PathBuf, Vec<Vec<(f64, f64)>>)> = Vec::new();
+    for run in runs {
+        let parent = run.parent().unwrap_or(Path::new("")).to_path_buf();
+        let points = read_metric(run, metric)?;
+        match groups.iter_mut().find(|(p, _)| *p == parent) {
+            Some((_, members)) => members.push(points),
+            None => groups.push((parent, vec![points])),
+        }
+    }
+    let series = groups
+        .into_iter()
+        .map(|(parent, members)| {
+            let parts: Vec<String> = parent
+                .components()
+                .map(|c| c.as_os_str().to_string_lossy().into_owned())
+                .collect();
+            let seeds = members.len();
+            let label = format!(
+                "{} ({seeds} seed{})",
+                parts[parts.len().saturating_sub(2)..].join("/"),
+                if seeds == 1 { "" } else { "s" }
+            );
+            let points = members[0]
+                .iter()
+                .filter_map(|&(x, _)| {
+                    let ys: Vec<f64> = members
+                        .iter()
+                        .filter_map(|m| m.iter().find(|p| p.0 == x).map(|p| p.1))
+                        .collect();
+                    (ys.len() == seeds).then(|| (x, ys.iter().sum::<f64>() / seeds as f64))
+                })
+                .collect();
+            Series {
+                label,
+                points,
+                markers: false,
+            }
+        })
+        .collect();
+    Ok(Chart {
+        title: title.to_string(),
+        x_label: "environment steps".into(),
+        y_label: format!("{} (mean over seeds)", metric.replace('_', " ")),
+        series,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -96,6 +147,27 @@ mod tests {
         let chart = chart(&[dir.as_path()], "episode_return", "t").expect("chart");
         assert_eq!(chart.series.len(), 1);
         assert_eq!(chart.y_label, "episode return");
+        // Two seeds of one group: the mean at the steps both have.
+        let (a, b) = (dir.join("g/seed0"), dir.join("g/seed1"));
+        for (run, text) in [
+            (
+                &a,
+                "update,env_steps,episode_return\n1,2048,-10\n2,4096,-6\n",
+            ),
+            (&b, "update,env_steps,episode_return\n1,2048,-20\n2,4096,\n"),
+        ] {
+            std::fs::create_dir_all(run).expect("run dir");
+            std::fs::write(run.join("metrics.csv"), text).expect("write");
+        }
+        let mean =
+            seed_mean_chart(&[a.as_path(), b.as_path()], "episode_return", "t").expect("chart");
+        assert_eq!(mean.series.len(), 1);
+        assert_eq!(mean.series[0].points, vec![(2048.0, -15.0)]);
+        assert!(
+            mean.series[0].label.ends_with("/g (2 seeds)"),
+            "{}",
+            mean.series[0].label
+        );
         std::fs::remove_dir_all(dir).ok();
     }
 }
