@@ -74,11 +74,14 @@ pub fn chart(runs: &[&Path], metric: &str, title: &str) -> anyhow::Result<Chart>
     })
 }
 
+/// One run's `(env_steps, metric)` points.
+type Points = Vec<(f64, f64)>;
+
 /// A chart of `metric` averaged over the seeds of each group of runs: runs whose directories
 /// share a parent (`et_ippo/penalty=0.04/seed0`, `.../seed1`) form one group, drawn as one line
 /// labelled by the parent's last two path parts, at the env steps every run of the group has.
 pub fn seed_mean_chart(runs: &[&Path], metric: &str, title: &str) -> anyhow::Result<Chart> {
-    let mut groups: Vec<(std::path::PathBuf, Vec<Vec<(f64, f64)>>)> = Vec::new();
+    let mut groups: Vec<(std::path::PathBuf, Vec<Points>)> = Vec::new();
     for run in runs {
         let parent = run.parent().unwrap_or(Path::new("")).to_path_buf();
         let points = read_metric(run, metric)?;
