@@ -168,6 +168,12 @@ def targets_simple_spread(stats):
               f"| {fmt(et[0][0])} at rate {fmt(et[1][0])} (`{et[2][1]}`), {fmt(100 * (et[0][0] - base) / abs(base), 1)}% |")
     else:
         print("| ET-IPPO within 5% of the best IPPO at trigger rate <= 0.3 | no | no ET-IPPO point at rate <= 0.3 |")
+    for variant, label in [("et_ippo", "ET-IPPO"), ("aet_ippo", "AET-IPPO")]:
+        near = best_at(variant, 0.4)
+        if near:
+            gap = 100 * (near[0][0] - base) / abs(base)
+            print(f"| (context) {label}'s best at trigger rate <= 0.4 | - | {fmt(near[0][0])} at rate "
+                  f"{fmt(near[1][0])} (`{near[2][1]}`), {fmt(gap, 1)}% |")
     if aet and et:
         ok = aet[0][0] >= et[0][0]
         print(f"| AET-IPPO at least as good as ET-IPPO at <= 0.3 | {'yes' if ok else 'no'} "
