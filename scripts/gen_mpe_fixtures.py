@@ -1,10 +1,10 @@
 """Generate the MPE reference fixtures used by our replay tests.
 
 Drives the Python reference implementation `mpe2` 1.1.1 from explicit initial
-states (the state-overwrite procedure of specs/mpe.md §8) and records, for each
+states (by overwriting mpe2's state) and records, for each
 case, the initial observations and, per step, the observations, rewards, agent
 positions/velocities and the truncation flag.  Before anything is written the
-driver is checked against the golden values of specs/mpe.md §8.
+driver is checked against the hand-checked golden values.
 
 Prerequisite:  pip install mpe2==1.1.1
 Run (from the repository root):  python3 scripts/gen_mpe_fixtures.py
@@ -83,7 +83,7 @@ def run_case(env, params, state, actions):
 
 
 def check_golden_values():
-    """Reproduce the golden values of specs/mpe.md §8 exactly (compared with ==)."""
+    """Reproduce the hand-checked golden values exactly (compared with ==)."""
     landmarks = [[0.5, 0.5], [-0.5, -0.5], [0.9, -0.1]]
 
     spread_pos = [[0.0, 0.0], [0.2, 0.1], [-0.5, 0.5]]
@@ -182,7 +182,7 @@ def build_cases(rng):
 
 def main():
     check_golden_values()
-    print("golden values of specs/mpe.md §8: OK")
+    print("golden values: OK")
 
     cases = build_cases(np.random.default_rng(SEED))
     doc = {"generator": "scripts/gen_mpe_fixtures.py", "mpe2_version": MPE2_VERSION, "cases": cases}

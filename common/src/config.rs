@@ -1,5 +1,5 @@
 //! The experiment config: what `etmapg train CONFIG.toml` reads and what the experiment service
-//! accepts as TOML text. Every field has a documented default (`specs/algorithm.md` §4, the
+//! accepts as TOML text. Every field has a documented default (docs/ALGORITHM.md, the
 //! JaxMARL IPPO MPE baseline) and some defaults depend on the environment; [`ExperimentConfig::load`]
 //! parses, applies `--set` overrides, fills those defaults and validates, so that the written
 //! `config.toml` of a run is complete. An unknown key or an invalid value is a [`FieldError`]

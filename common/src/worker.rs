@@ -1,4 +1,4 @@
-//! The rollout worker: event-triggered execution of `specs/algorithm.md` §1 over a vectorised
+//! The rollout worker: event-triggered execution (docs/ALGORITHM.md §1) over a vectorised
 //! environment. Each agent keeps its held action, the observation of its last event and the steps
 //! since; at every step the trigger decides (always, a learned head, or a threshold on the error),
 //! the triggered agents of all instances go to the policy server in one request, the others

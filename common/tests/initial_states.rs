@@ -1,5 +1,5 @@
-//! The random initial states follow the reference's distributions (`specs/mpe.md` §2,
-//! `specs/envs.md`): the random stream need not be numpy's, the distribution must be.
+//! The random initial states follow the reference's distributions (Farama `mpe2`
+//! 1.1.1 and the paper's integrators): the random stream need not be numpy's, the distribution must be.
 
 use etmapg_common::env::simple_reference::SimpleReferenceConfig;
 use etmapg_common::env::simple_spread::SimpleSpreadConfig;

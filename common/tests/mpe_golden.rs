@@ -1,4 +1,4 @@
-//! The golden values of `specs/mpe.md` §8, produced by Farama `mpe2` 1.1.1, reproduced bit for
+//! Golden values produced by Farama `mpe2` 1.1.1, reproduced bit for
 //! bit through the replay path.
 
 use etmapg_common::replay::{ReplayOutput, replay_json};

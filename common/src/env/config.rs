@@ -1,5 +1,5 @@
 //! Environment configuration: which environment and its parameters, by the names of
-//! `specs/envs.md`. In a TOML experiment config it is the `[env]` table (`name = "simple_spread"`
+//! the README's environment table. In a TOML experiment config it is the `[env]` table (`name = "simple_spread"`
 //! plus parameters); in a replay document the `env` and `params` fields. Omitted parameters take
 //! their defaults; an unknown environment or parameter, or an invalid value, is an error naming it.
 

@@ -1,4 +1,4 @@
-//! `matrix_game`: a repeated two-player cooperative matrix game (`specs/envs.md`). Agent 0 picks
+//! `matrix_game`: a repeated two-player cooperative matrix game. Agent 0 picks
 //! the row, agent 1 the column, and both receive the payoff. The penalty game (Claus and
 //! Boutilier 1998) has two optimal joint actions next to penalties `l`; the climbing game has a
 //! safe but poor equilibrium that independent learners tend to climb to.

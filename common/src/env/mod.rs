@@ -7,7 +7,7 @@
 //! code sees it through the object-safe [`VecEnvironment`], built from an [`EnvConfig`] by
 //! [`make_vec_env`].
 //!
-//! The environments are those of `specs/envs.md`: [`single_integrator`], [`matrix_game`],
+//! The environments (the README's table): [`single_integrator`], [`matrix_game`],
 //! [`simple_spread`] and [`simple_reference`]; the last two share the particle physics of [`mpe`]
 //! and reproduce Farama `mpe2` 1.1.1 bit for bit.
 

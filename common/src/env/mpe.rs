@@ -1,5 +1,5 @@
 //! The particle physics shared by `simple_spread` and `simple_reference`, exact to Farama `mpe2`
-//! 1.1.1 (`specs/mpe.md` §3-4): float64 state, forces from pre-step positions, softplus contact
+//! 1.1.1: float64 state, forces from pre-step positions, softplus contact
 //! forces evaluated as numpy's `logaddexp` does, and explicit Euler integration in the reference's
 //! operation order, so that the same state and actions give the same bits.
 //!

@@ -1,4 +1,4 @@
-//! `simple_reference`: two agents, three coloured landmarks (`specs/mpe.md`, Farama `mpe2`
+//! `simple_reference`: two agents, three coloured landmarks (Farama `mpe2`
 //! `simple_reference_v3`). Each agent sees the colour of the landmark the *other* agent must
 //! reach, and can only tell it by speaking: an action `a = 5 * k + m` moves by `m` and says symbol
 //! `k` of 10, which the other agent observes after the step.

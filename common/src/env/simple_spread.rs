@@ -1,4 +1,4 @@
-//! `simple_spread`: N agents cover N landmarks while avoiding each other (`specs/mpe.md`, Farama
+//! `simple_spread`: N agents cover N landmarks while avoiding each other (Farama
 //! `mpe2` `simple_spread_v3`). The team is rewarded by the negative sum over landmarks of the
 //! nearest agent's distance; each agent is penalised by 1 for every other agent it overlaps.
 

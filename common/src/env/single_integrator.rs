@@ -1,4 +1,4 @@
-//! `single_integrator`: the perturbed chain of single integrators of the paper (`specs/envs.md`).
+//! `single_integrator`: the perturbed chain of single integrators of the paper.
 //! Each agent drives its scalar state to 0 with one of 11 discrete velocities; agent i is pulled
 //! toward its predecessor by the chain coupling `c` and perturbed by uniform noise.
 

@@ -1,4 +1,4 @@
-//! The ET-MAPG / AET-MAPG network (`specs/algorithm.md` §2-3): one model with two heads, shared
+//! The ET-MAPG / AET-MAPG network (docs/ALGORITHM.md §1-2): one model with two heads, shared
 //! by all agents (a one-hot agent id tells them apart).
 //!
 //! - `encoder`: an MLP over the agent's observation (and id), feeding both heads.

@@ -1,11 +1,11 @@
-//! The update algorithms (`specs/algorithm.md` §4) and what they share: the batch built from a
+//! The update algorithms (docs/ALGORITHM.md §5) and what they share: the batch built from a
 //! rollout with every network input recomputed from raw observations, the joint log-probability
 //! of what each agent did, and the entropies.
 //!
 //! - `ppo`: IPPO and MAPPO (clipped surrogate, several epochs over shuffled minibatches).
 //! - `a2c`: IA2C (one gradient step per batch, no ratio).
 //!
-//! The joint log-probability of an agent's step (`specs/algorithm.md` §2):
+//! The joint log-probability of an agent's step (docs/ALGORITHM.md §3):
 //! - event sampled by the trigger head: `log p + log pi(u | o [, b])`,
 //! - no event: `log (1 - p)`,
 //! - forced first-step event, `always` and `threshold` events: `log pi(u | o [, b])`,
