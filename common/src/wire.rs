@@ -7,7 +7,8 @@ use crate::proto;
 use crate::trajectory::{AgentsState, EpisodeStats, Rollout};
 
 /// Cuts `rollout` into parts of at most `max_steps` consecutive steps. Episodes, gaps and Act
-/// counts travel in the last part, with the bootstrap state.
+/// counts travel in the last part, with the bootstrap state (a reader adds them up over all
+/// parts, so another writer may spread them).
 pub fn rollout_parts(
     rollout: &Rollout,
     session_id: u64,
@@ -127,6 +128,72 @@ impl RolloutAssembler {
                 part.t0
             ));
         }
+        // Each part holds exactly its own steps, so that an upload can never buffer more than
+        // its declared shape; the whole rollout's values are checked by `Rollout::validate`.
+        let steps = part.steps as usize;
+        if steps == 0 && !part.last {
+            return Err(format!("part at step {}: no steps", part.t0));
+        }
+        let per_env = steps * rollout.num_envs;
+        let lanes = per_env * rollout.n_agents;
+        let obs = lanes * rollout.obs_dim;
+        let lengths = [
+            ("obs", part.obs.len(), obs),
+            ("event_obs", part.event_obs.len(), obs),
+            ("held", part.held.len(), lanes),
+            ("since_event", part.since_event.len(), lanes),
+            ("event", part.event.len(), lanes),
+            ("forced", part.forced.len(), lanes),
+            ("action", part.action.len(), lanes),
+            ("trigger_logp", part.trigger_logp.len(), lanes),
+            ("action_logp", part.action_logp.len(), lanes),
+            ("reward", part.reward.len(), lanes),
+            ("truncated", part.truncated.len(), per_env),
+            ("episode_step", part.episode_step.len(), per_env),
+        ];
+        for (name, got, want) in lengths {
+            if got != want {
+                return Err(format!(
+                    "{name}: the part at step {} of {steps} steps needs {want} values, got {got}",
+                    part.t0
+                ));
+            }
+        }
+        if !part.board_obs.is_empty() && part.board_obs.len() != obs {
+            return Err(format!(
+                "board_obs: the part at step {} needs {obs} values or none, got {}",
+                part.t0,
+                part.board_obs.len()
+            ));
+        }
+        // A rollout has at most one episode end and one truncation state per instance-step, and
+        // one inter-event gap per agent-step, whichever parts carry them.
+        let instance_steps = rollout.steps * rollout.num_envs;
+        let bounded = [
+            (
+                "finals",
+                rollout.finals.len() + part.finals.len(),
+                instance_steps,
+            ),
+            (
+                "episodes",
+                rollout.episodes.len() + part.episodes.len(),
+                instance_steps,
+            ),
+            (
+                "inter_event_steps",
+                rollout.inter_event_steps.len() + part.inter_event_steps.len(),
+                instance_steps * rollout.n_agents,
+            ),
+        ];
+        for (name, got, most) in bounded {
+            if got > most {
+                return Err(format!(
+                    "{name}: a rollout of {} steps x {} instances holds at most {most}, got {got}",
+                    rollout.steps, rollout.num_envs
+                ));
+            }
+        }
         rollout.obs.extend_from_slice(&part.obs);
         rollout.event_obs.extend_from_slice(&part.event_obs);
         rollout
@@ -148,6 +215,16 @@ impl RolloutAssembler {
         rollout
             .finals
             .extend(part.finals.iter().map(state_from_wire));
+        // What a part says about its own steps adds up over the parts.
+        rollout
+            .episodes
+            .extend(part.episodes.iter().map(episode_from_wire));
+        rollout
+            .inter_event_steps
+            .extend_from_slice(&part.inter_event_steps);
+        rollout.act_requests += part.act_requests;
+        rollout.act_bytes_up += part.act_bytes_up;
+        rollout.act_bytes_down += part.act_bytes_down;
         if part.last {
             if rollout.policy_version.len() != rollout.steps {
                 return Err(format!(
@@ -156,11 +233,6 @@ impl RolloutAssembler {
                     rollout.steps
                 ));
             }
-            rollout.episodes = part.episodes.iter().map(episode_from_wire).collect();
-            rollout.inter_event_steps = part.inter_event_steps;
-            rollout.act_requests = part.act_requests;
-            rollout.act_bytes_up = part.act_bytes_up;
-            rollout.act_bytes_down = part.act_bytes_down;
             rollout.next = part
                 .next
                 .as_ref()
@@ -362,6 +434,58 @@ mod tests {
 
         let mut late = RolloutAssembler::default();
         assert!(late.push(parts[1].clone()).is_err());
+    }
+
+    #[test]
+    fn episodes_gaps_and_act_counts_add_up_over_the_parts_that_carry_them() {
+        // 60 steps of 25-step episodes over 3 instances: 6 episodes end.
+        let original = rollout("[env]\nname = \"simple_spread\"\nmax_cycles = 25\n", 60);
+        assert_eq!(original.episodes.len(), 6);
+        assert!(original.act_requests > 0 && !original.inter_event_steps.is_empty());
+        let mut parts = rollout_parts(&original, 3, 9, 30);
+        assert_eq!(parts.len(), 2);
+        // Another writer reports the first half of each list, and 5 of the counts, early.
+        let (first, last) = parts.split_at_mut(1);
+        let (first, last) = (&mut first[0], &mut last[0]);
+        first.episodes = last.episodes.drain(..3).collect();
+        let gaps = last.inter_event_steps.len() / 2;
+        first.inter_event_steps = last.inter_event_steps.drain(..gaps).collect();
+        (first.act_requests, last.act_requests) = (5, last.act_requests - 5);
+        (first.act_bytes_up, last.act_bytes_up) = (5, last.act_bytes_up - 5);
+        (first.act_bytes_down, last.act_bytes_down) = (5, last.act_bytes_down - 5);
+        let mut assembler = RolloutAssembler::default();
+        for part in parts {
+            assembler.push(part).expect("fits");
+        }
+        assert_eq!(assembler.finish().expect("complete"), original);
+    }
+
+    #[test]
+    fn a_part_holds_exactly_its_own_steps() {
+        let original = rollout("[env]\nname = \"matrix_game\"\n", 10);
+        let parts = rollout_parts(&original, 1, 0, 4);
+        // Values beyond the part's steps: refused at once, not buffered.
+        let mut long = parts[0].clone();
+        long.obs.extend_from_slice(&[0.0; 1000]);
+        let err = RolloutAssembler::default()
+            .push(long)
+            .expect_err("too long");
+        assert!(err.starts_with("obs:"), "{err}");
+        // A part of no steps cannot stand in for the rest.
+        let mut empty = parts[1].clone();
+        empty.steps = 0;
+        empty.policy_version.clear();
+        let mut assembler = RolloutAssembler::default();
+        assembler.push(parts[0].clone()).expect("fits");
+        let err = assembler.push(empty).expect_err("empty");
+        assert!(err.contains("no steps"), "{err}");
+        // More episode ends than the rollout's instance-steps.
+        let mut crowded = parts[0].clone();
+        crowded.episodes = vec![proto::EpisodeStats::default(); 10 * 3 + 1];
+        let err = RolloutAssembler::default()
+            .push(crowded)
+            .expect_err("crowded");
+        assert!(err.starts_with("episodes:"), "{err}");
     }
 
     #[test]

@@ -134,7 +134,9 @@ fn drive_run(
         }
     };
     hub.report(id, progress(&learner, last_return, &totals), None);
-    hub.set_active(Some(active.clone()));
+    if !hub.open_run(active.clone()) {
+        return Ok(Outcome::Cancelled);
+    }
 
     let num_updates = config.num_updates();
     let every = config.train.checkpoint_every as u64;

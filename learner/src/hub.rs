@@ -320,13 +320,14 @@ impl Hub {
         if entry.record.state.ended() {
             return Err(CancelError::Ended(entry.record.state));
         }
-        match &active {
-            Some(run) if run.experiment_id == id => run.cancel.store(true, Ordering::SeqCst),
-            _ => {
-                entry.record.state = State::Cancelled;
-                let _ = self.persist(&entry.record);
-            }
+        // The experiment is cancelled from now on, in its record too: a learner restarted before
+        // the run in progress has stopped does not resume it. That run stops after its update in
+        // progress.
+        if let Some(run) = active.as_ref().filter(|run| run.experiment_id == id) {
+            run.cancel.store(true, Ordering::SeqCst);
         }
+        entry.record.state = State::Cancelled;
+        let _ = self.persist(&entry.record);
         let wire = entry.to_wire(active.as_deref());
         entry.broadcast_state(active.as_deref());
         drop(inner);
@@ -434,7 +435,10 @@ impl Hub {
             let mut inner = self.lock();
             inner.active = None;
             let entry = inner.experiments.get_mut(&id).expect("known experiment");
+            // A cancel during the run's last update already ended the experiment.
+            let cancelled = entry.record.state == State::Cancelled;
             match outcome {
+                _ if cancelled => {}
                 crate::driver::Outcome::Finished => {
                     if (run as usize) + 1 < entry.record.seeds.len() {
                         entry.record.run = run + 1;
@@ -476,12 +480,8 @@ impl Hub {
                 )
                 .map(|e| (e.record.id.clone(), e.record.run))
                 .next();
-            if let Some((id, run)) = pick {
-                let entry = inner.experiments.get_mut(&id).expect("picked");
-                entry.record.state = State::Running;
-                let _ = self.persist(&entry.record);
-                entry.broadcast_state(None);
-                return Some((id, run));
+            if let Some(pick) = pick {
+                return Some(pick);
             }
             inner = self
                 .wake
@@ -498,6 +498,28 @@ impl Hub {
 
     pub(crate) fn set_active(&self, run: Option<Arc<ActiveRun>>) {
         self.lock().active = run;
+    }
+
+    /// Opens `run` to actors and marks its experiment running, at once: an experiment is
+    /// `running` exactly while actors can be assigned to it. `false` if it was cancelled while
+    /// the run was being set up.
+    pub(crate) fn open_run(&self, run: Arc<ActiveRun>) -> bool {
+        let mut inner = self.lock();
+        let inner = &mut *inner;
+        let entry = inner
+            .experiments
+            .get_mut(&run.experiment_id)
+            .expect("the run's experiment is known");
+        if entry.record.state.ended() {
+            return false;
+        }
+        inner.active = Some(run);
+        if entry.record.state != State::Running {
+            entry.record.state = State::Running;
+            let _ = self.persist(&entry.record);
+        }
+        entry.broadcast_state(inner.active.as_deref());
+        true
     }
 
     /// Publishes the progress of the active run's experiment, with a metrics row if one was

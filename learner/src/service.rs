@@ -223,7 +223,21 @@ impl ActorService for Actors {
             let part = match parts.next().await {
                 Some(Ok(part)) => part,
                 Some(Err(status)) => {
-                    if let Some(run) = &active {
+                    // Counted against the run in progress even when the first part is what
+                    // failed: such an upload can only have been meant for it.
+                    let run = active.clone().or_else(|| self.0.active());
+                    // The transport refuses a part over the size limit as OUT_OF_RANGE; the
+                    // contract's name for a request too large is RESOURCE_EXHAUSTED.
+                    if status.code() == tonic::Code::OutOfRange {
+                        if let Some(run) = &run {
+                            count(run, |c| c.rollouts_rejected += 1);
+                        }
+                        return Err(Status::resource_exhausted(format!(
+                            "a rollout part over the {MAX_MESSAGE_BYTES}-byte limit: {}",
+                            status.message()
+                        )));
+                    }
+                    if let Some(run) = &run {
                         count(run, |c| c.uploads_incomplete += 1);
                     }
                     return Err(status);
@@ -234,10 +248,7 @@ impl ActorService for Actors {
                 let session = part.session_id;
                 let run = self.0.active().filter(|a| !a.ended.load(Ordering::SeqCst));
                 let Some(run) = run else {
-                    return Ok(Response::new(proto::UploadAck {
-                        session_ended: true,
-                        ..proto::UploadAck::default()
-                    }));
+                    return Err(unknown_session(session));
                 };
                 let Some(num_envs) = run.touch(session) else {
                     count(&run, |c| c.rollouts_rejected += 1);
@@ -298,10 +309,7 @@ impl ActorService for Actors {
             return Err(Status::invalid_argument(why));
         }
         if run.ended.load(Ordering::SeqCst) || run.touch(session).is_none() {
-            return Ok(Response::new(proto::UploadAck {
-                session_ended: true,
-                ..proto::UploadAck::default()
-            }));
+            return Err(unknown_session(session));
         }
         let env_steps = rollout.env_steps() as u64;
         let ack = run.submit(rollout);

@@ -3,171 +3,17 @@
 //! uploads and a restarted learner lose nothing that was accepted or checkpointed; bad tokens and
 //! malformed requests are refused while the learner keeps serving.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::atomic::Ordering;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use etmapg::train::{Quiet, train};
-use etmapg_actor::{Actor, ActorControl, ActorOptions, ActorStats};
 use etmapg_common::config::ExperimentConfig;
-use etmapg_common::policy::ConstantPolicy;
-use etmapg_common::proto::{
-    self, actor_service_client::ActorServiceClient,
-    experiment_service_client::ExperimentServiceClient, policy_service_client::PolicyServiceClient,
-};
+use etmapg_common::proto::{self, policy_service_client::PolicyServiceClient};
 use etmapg_common::transport::{ClientAuth, connect};
 use etmapg_common::wire::rollout_parts;
-use etmapg_common::worker::RolloutWorker;
-use etmapg_learner::hub::HubOptions;
-use etmapg_learner::server::LearnerServer;
+use etmapg_tests::*;
 use tonic::Code;
-
-const TOKEN: &str = "s3cret-token";
-
-/// The penalty game with event-triggered IPPO: 8 instances x 32 steps a batch, 12 updates.
-fn config_text(updates: u64) -> String {
-    let config = ExperimentConfig::load(
-        "[env]\nname = \"matrix_game\"\n[trigger]\nmode = \"learned\"\n",
-        &[
-            "train.num_envs=8".into(),
-            "train.rollout_len=32".into(),
-            format!("train.total_env_steps={}", 256 * updates),
-            "train.eval_episodes=8".into(),
-            "train.checkpoint_every=2".into(),
-            "train.seed=7".into(),
-        ],
-    )
-    .expect("a valid config");
-    config.to_toml()
-}
-
-fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("etmapg-dist-{}-{name}", std::process::id()));
-    std::fs::remove_dir_all(&dir).ok();
-    dir
-}
-
-async fn start(data: &Path, addr: &str, token: Option<&str>) -> LearnerServer {
-    let options = HubOptions {
-        data: Some(data.to_path_buf()),
-        session_timeout: Duration::from_secs(2),
-        ..HubOptions::default()
-    };
-    LearnerServer::start(options, addr.parse().expect("an address"), token)
-        .await
-        .expect("the learner starts")
-}
-
-fn spawn_actor(
-    url: &str,
-    token: Option<&str>,
-    name: &str,
-    num_envs: u32,
-) -> (
-    ActorControl,
-    std::sync::Arc<ActorStats>,
-    tokio::task::JoinHandle<anyhow::Result<()>>,
-) {
-    let url = url.to_string();
-    let actor = Actor::new(
-        move || connect(&url),
-        ClientAuth::new(token).expect("token"),
-        ActorOptions {
-            name: name.into(),
-            num_envs,
-            backoff_max: Duration::from_millis(500),
-            ..ActorOptions::default()
-        },
-    );
-    let (control, stats) = (actor.control(), actor.stats());
-    let thread = actor.spawn();
-    let joined = tokio::task::spawn_blocking(move || {
-        thread
-            .join()
-            .unwrap_or_else(|_| Err(anyhow::anyhow!("the actor panicked")))
-    });
-    (control, stats, joined)
-}
-
-fn experiments(
-    url: &str,
-    token: Option<&str>,
-) -> ExperimentServiceClient<
-    tonic::service::interceptor::InterceptedService<tonic::transport::Channel, ClientAuth>,
-> {
-    ExperimentServiceClient::with_interceptor(
-        connect(url).expect("url"),
-        ClientAuth::new(token).expect("token"),
-    )
-}
-
-async fn get(url: &str, id: &str) -> proto::Experiment {
-    experiments(url, Some(TOKEN))
-        .get(proto::ExperimentRef { id: id.into() })
-        .await
-        .expect("get")
-        .into_inner()
-}
-
-/// Polls experiment `id` until `done` holds, failing after `limit`.
-async fn wait_until(
-    url: &str,
-    id: &str,
-    limit: Duration,
-    what: &str,
-    done: impl Fn(&proto::Experiment) -> bool,
-) -> proto::Experiment {
-    let started = Instant::now();
-    loop {
-        let e = get(url, id).await;
-        if done(&e) {
-            return e;
-        }
-        assert!(
-            started.elapsed() < limit,
-            "{what}: not within {limit:?}; experiment is {e:?}"
-        );
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
-}
-
-fn is_done(e: &proto::Experiment) -> bool {
-    e.state() == proto::ExperimentState::Done
-}
-
-/// metrics.csv without its timing columns.
-fn metrics_without_timing(dir: &Path) -> Vec<Vec<String>> {
-    let text = std::fs::read_to_string(dir.join("metrics.csv")).expect("metrics.csv");
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().expect("header").split(',').collect();
-    let timing = ["env_steps_per_s", "wall_s"];
-    lines
-        .map(|line| {
-            line.split(',')
-                .zip(&header)
-                .filter(|(_, h)| !timing.contains(h))
-                .map(|(v, _)| v.to_string())
-                .collect()
-        })
-        .collect()
-}
-
-fn summary(dir: &Path) -> serde_json::Value {
-    serde_json::from_slice(&std::fs::read(dir.join("summary.json")).expect("summary.json"))
-        .expect("valid JSON")
-}
-
-async fn submit(url: &str, text: &str, seeds: &[u64]) -> String {
-    experiments(url, Some(TOKEN))
-        .submit(proto::SubmitRequest {
-            config_toml: text.into(),
-            seeds: seeds.to_vec(),
-        })
-        .await
-        .expect("submit")
-        .into_inner()
-        .id
-}
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn one_actor_over_tcp_reproduces_the_embedded_run() {
@@ -301,59 +147,6 @@ async fn two_actors_complete_an_experiment_and_every_decision_is_a_policy_call()
     assert_eq!(sent, first_run as u64 + a.act_requests);
     learner.stop(Duration::from_secs(5)).await.expect("stop");
     std::fs::remove_dir_all(&data).ok();
-}
-
-fn metrics_column(dir: &Path, name: &str) -> Vec<f64> {
-    let text = std::fs::read_to_string(dir.join("metrics.csv")).expect("metrics.csv");
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().expect("header").split(',').collect();
-    let at = header.iter().position(|h| *h == name).expect("a column");
-    lines
-        .map(|l| {
-            l.split(',')
-                .nth(at)
-                .expect("field")
-                .parse()
-                .unwrap_or(f64::NAN)
-        })
-        .collect()
-}
-
-type Authed =
-    tonic::service::interceptor::InterceptedService<tonic::transport::Channel, ClientAuth>;
-
-fn actor_client(url: &str, token: Option<&str>) -> ActorServiceClient<Authed> {
-    ActorServiceClient::with_interceptor(
-        connect(url).expect("url"),
-        ClientAuth::new(token).expect("token"),
-    )
-}
-
-async fn register(url: &str, num_envs: u32) -> proto::Assignment {
-    actor_client(url, Some(TOKEN))
-        .register(proto::RegisterRequest {
-            name: "by-hand".into(),
-            num_envs,
-        })
-        .await
-        .expect("register")
-        .into_inner()
-}
-
-/// A rollout of `assignment`'s shape, made by hand.
-fn rollout_for(assignment: &proto::Assignment) -> etmapg_common::trajectory::Rollout {
-    let config = ExperimentConfig::load(&assignment.config_toml, &[]).expect("config");
-    let mut worker = RolloutWorker::new(&config, assignment.num_envs as usize, 1).expect("worker");
-    worker
-        .collect(
-            assignment.rollout_len as usize,
-            &mut ConstantPolicy {
-                action: 0,
-                logp: -1.0,
-                policy_version: 0,
-            },
-        )
-        .expect("rollout")
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

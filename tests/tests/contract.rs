@@ -1,0 +1,158 @@
+//! The wire contract to the letter, on real gRPC over loopback: what `proto/etmapg.proto` says of
+//! Register, Submit, Cancel, the experiment's state and length, and uploads that come too late or
+//! too large is what the learner does.
+
+use std::path::PathBuf;
+use std::sync::atomic::Ordering;
+use std::time::{Duration, Instant};
+
+use etmapg_common::config::ExperimentConfig;
+use etmapg_common::proto;
+use etmapg_common::wire::rollout_parts;
+use etmapg_tests::*;
+use tonic::Code;
+
+/// `config_text` with `total_env_steps` that is not a whole number of batches.
+fn config_with_total(total_env_steps: u64) -> String {
+    ExperimentConfig::load(
+        &config_text(1),
+        &[format!("train.total_env_steps={total_env_steps}")],
+    )
+    .expect("a valid config")
+    .to_toml()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_running_experiment_takes_actors_at_once_and_says_what_it_will_train() {
+    let data = temp_dir("contract-running");
+    let learner = start(&data, "127.0.0.1:0", Some(TOKEN)).await;
+    let url = learner.url();
+    // 1000 env steps in batches of 8 instances x 32 steps: 3 whole batches.
+    let id = submit(&url, &config_with_total(1000), &[]).await;
+    let queued = get(&url, &id).await;
+    assert_eq!(queued.total_env_steps, 768, "rounded down to whole batches");
+    assert_eq!(queued.seeds, vec![7], "no seeds: the config's seed");
+
+    // The moment the experiment reads `running`, Register assigns an actor to it.
+    let started = Instant::now();
+    loop {
+        let e = get(&url, &id).await;
+        if e.state() == proto::ExperimentState::Running {
+            break;
+        }
+        assert_eq!(e.state(), proto::ExperimentState::Queued, "{e:?}");
+        assert!(started.elapsed() < Duration::from_secs(30), "never running");
+        tokio::time::sleep(Duration::from_millis(1)).await;
+    }
+    // No instance count: the experiment's own.
+    let assignment = register(&url, 0).await;
+    assert!(!assignment.idle, "running, yet idle: {assignment:?}");
+    assert_eq!(assignment.num_envs, 8);
+    assert_eq!(assignment.experiment_id, id);
+
+    let (control, _, actor) = spawn_actor(&url, Some(TOKEN), "worker", 0);
+    let e = wait_until(&url, &id, Duration::from_secs(120), "done", is_done).await;
+    control.stop.store(true, Ordering::SeqCst);
+    actor.await.expect("join").expect("actor");
+    assert_eq!((e.updates, e.env_steps), (3, 768));
+    learner.stop(Duration::from_secs(5)).await.expect("stop");
+    std::fs::remove_dir_all(&data).ok();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn cancel_answers_the_cancelled_experiment_once_and_the_queue_goes_on() {
+    let data = temp_dir("contract-cancel");
+    let learner = start(&data, "127.0.0.1:0", Some(TOKEN)).await;
+    let url = learner.url();
+    let long = submit(&url, &config_text(100_000), &[]).await;
+    let next = submit(&url, &config_text(2), &[]).await;
+    let (control, _, actor) = spawn_actor(&url, Some(TOKEN), "worker", 4);
+    wait_until(&url, &long, Duration::from_secs(60), "training", |e| {
+        e.updates >= 1
+    })
+    .await;
+
+    let mut client = experiments(&url, Some(TOKEN));
+    let answer = client
+        .cancel(proto::ExperimentRef { id: long.clone() })
+        .await
+        .expect("cancel")
+        .into_inner();
+    assert_eq!(answer.state(), proto::ExperimentState::Cancelled);
+    let again = client
+        .cancel(proto::ExperimentRef { id: long.clone() })
+        .await
+        .expect_err("a second cancel");
+    assert_eq!(again.code(), Code::FailedPrecondition, "{again:?}");
+    assert!(again.message().contains("cancelled"), "{}", again.message());
+    // The record says so at once: a learner restarted now would not resume the run.
+    let record: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(data.join("experiments").join(&long).join("experiment.json"))
+            .expect("record"),
+    )
+    .expect("JSON");
+    assert_eq!(record["state"], "cancelled");
+
+    // The next experiment trains, served by the same actor; the cancelled run stopped early.
+    wait_until(&url, &next, Duration::from_secs(120), "done", is_done).await;
+    control.stop.store(true, Ordering::SeqCst);
+    actor.await.expect("join").expect("actor");
+    let cancelled = get(&url, &long).await;
+    assert_eq!(cancelled.state(), proto::ExperimentState::Cancelled);
+    let rows = metrics_column(&PathBuf::from(&cancelled.run_dirs[0]), "update");
+    assert!(
+        !rows.is_empty() && rows.len() < 1000,
+        "{} updates",
+        rows.len()
+    );
+    learner.stop(Duration::from_secs(5)).await.expect("stop");
+    std::fs::remove_dir_all(&data).ok();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn uploads_too_late_or_too_large_are_refused_with_the_documented_codes() {
+    let data = temp_dir("contract-uploads");
+    let learner = start(&data, "127.0.0.1:0", Some(TOKEN)).await;
+    let url = learner.url();
+    let uploader = actor_client(&url, Some(TOKEN));
+    let upload = |parts: Vec<proto::RolloutPart>| {
+        let mut client = uploader.clone();
+        async move { client.upload_trajectories(tokio_stream::iter(parts)).await }
+    };
+
+    let id = submit(&url, &config_text(12), &[]).await;
+    let (control, _, actor) = spawn_actor(&url, Some(TOKEN), "worker", 4);
+    wait_until(&url, &id, Duration::from_secs(60), "training", |e| {
+        e.updates >= 1
+    })
+    .await;
+    let assignment = register(&url, 4).await;
+    let session = assignment.session_id;
+    let rollout = rollout_for(&assignment);
+
+    // A part over the 16 MiB message limit: RESOURCE_EXHAUSTED, and counted.
+    let mut parts = rollout_parts(&rollout, session, 0, 64);
+    parts[0].obs.resize(5 << 20, 0.0);
+    let err = upload(parts).await.expect_err("too large");
+    assert_eq!(err.code(), Code::ResourceExhausted, "{err:?}");
+
+    let e = wait_until(&url, &id, Duration::from_secs(120), "done", is_done).await;
+    let a = e.accounting.expect("accounting");
+    assert_eq!((a.rollouts_rejected, a.uploads_incomplete), (1, 0), "{a:?}");
+
+    // The run is over: the by-hand session's rollout comes too late.
+    let err = upload(rollout_parts(&rollout, session, 0, 64))
+        .await
+        .expect_err("after the run");
+    assert_eq!(err.code(), Code::FailedPrecondition, "{err:?}");
+    // With no experiment at all, any session is unknown.
+    let err = upload(rollout_parts(&rollout, 424242, 0, 64))
+        .await
+        .expect_err("no run");
+    assert_eq!(err.code(), Code::FailedPrecondition, "{err:?}");
+
+    control.stop.store(true, Ordering::SeqCst);
+    actor.await.expect("join").expect("actor");
+    learner.stop(Duration::from_secs(5)).await.expect("stop");
+    std::fs::remove_dir_all(&data).ok();
+}
