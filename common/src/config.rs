@@ -314,8 +314,26 @@ impl ExperimentConfig {
     /// Parses TOML text, applies `overrides` (`KEY=VALUE` with a dotted key, the value in TOML
     /// syntax or a bare string), fills the environment-dependent defaults and validates.
     pub fn load(text: &str, overrides: &[String]) -> Result<Self, FieldError> {
+        Self::load_unlocated(text, overrides).map_err(|mut err| {
+            // Where in the text: the key's line when the config sets the field itself (an
+            // override or a default has no line).
+            if let Some(line) = line_of_field(text, &err.field) {
+                err.message = format!("{} (line {line})", err.message);
+            }
+            err
+        })
+    }
+
+    fn load_unlocated(text: &str, overrides: &[String]) -> Result<Self, FieldError> {
         let mut table: toml::Table = text.parse().map_err(|err: toml::de::Error| {
-            FieldError::new("", format!("malformed TOML: {}", err.message()))
+            let at = err
+                .span()
+                .map(|span| {
+                    let (line, column) = line_and_column(text, span.start);
+                    format!(" at line {line}, column {column}")
+                })
+                .unwrap_or_default();
+            FieldError::new("", format!("malformed TOML{at}: {}", err.message()))
         })?;
         for pair in overrides {
             apply_override(&mut table, pair)?;
@@ -562,6 +580,34 @@ fn apply_override(table: &mut toml::Table, pair: &str) -> Result<(), FieldError>
     Ok(())
 }
 
+/// The 1-based line and column (in characters) of byte `offset` of `text`.
+fn line_and_column(text: &str, offset: usize) -> (usize, usize) {
+    let before = &text[..offset.min(text.len())];
+    let line = before.matches('\n').count() + 1;
+    let line_start = before.rfind('\n').map_or(0, |i| i + 1);
+    (line, before[line_start..].chars().count() + 1)
+}
+
+/// The 1-based line of `text` that sets `field` (`train.num_envs`: the key `num_envs` under the
+/// `[train]` header), if a line does.
+fn line_of_field(text: &str, field: &str) -> Option<usize> {
+    let (table, key) = field.rsplit_once('.')?;
+    let mut current = String::new();
+    for (index, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if let Some(header) = line.strip_prefix('[').and_then(|l| l.strip_suffix(']')) {
+            current = header.trim().to_string();
+        } else if current == table
+            && line
+                .strip_prefix(key)
+                .is_some_and(|rest| rest.trim_start().starts_with('='))
+        {
+            return Some(index + 1);
+        }
+    }
+    None
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -669,5 +715,28 @@ mod tests {
         assert!(err.to_string().contains("lrr"), "{err}");
         let err = ExperimentConfig::load("", &[]).expect_err("no env");
         assert!(err.to_string().contains("env"), "{err}");
+    }
+
+    #[test]
+    fn errors_say_where_in_the_text() {
+        // A syntax error: line 3, column 6 is where the value should start.
+        let err = ExperimentConfig::load("[env]\nname = \"matrix_game\"\nlr = \n", &[])
+            .expect_err("malformed");
+        assert!(
+            err.message
+                .starts_with("malformed TOML at line 3, column 6:"),
+            "{err}"
+        );
+        // A field the text sets: its line; the same field from an override has none.
+        let text = "[env]\nname = \"matrix_game\"\n\n[train]\nseed = 1\n  num_envs = 0\n";
+        let err = ExperimentConfig::load(text, &[]).expect_err("invalid");
+        assert_eq!(err.field, "train.num_envs");
+        assert!(err.message.ends_with("(line 6)"), "{err}");
+        let err = ExperimentConfig::load(
+            "[env]\nname = \"matrix_game\"\n",
+            &["train.num_envs=0".into()],
+        )
+        .expect_err("invalid");
+        assert!(!err.message.contains("line"), "{err}");
     }
 }

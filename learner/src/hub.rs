@@ -456,7 +456,11 @@ impl Hub {
                 }
             }
             let _ = self.persist(&entry.record);
-            entry.broadcast_state(None);
+            // Watchers hear of the end here (a cancel told them already); of the next seed's
+            // run when it opens.
+            if entry.record.state.ended() && !cancelled {
+                entry.broadcast_state(None);
+            }
         }
     }
 
@@ -586,9 +590,17 @@ impl Entry {
     fn to_wire(&self, active: Option<&ActiveRun>) -> proto::Experiment {
         let r = &self.record;
         let p = &self.progress;
-        let sessions = active
-            .filter(|a| a.experiment_id == r.id)
-            .map_or(0, |a| a.sessions_lock().len() as u32);
+        let active = active.filter(|a| a.experiment_id == r.id);
+        let sessions = active.map_or(0, |a| a.sessions_lock().len() as u32);
+        // Refusals count the moment they happen, not at the next update's report.
+        let mut accounting = p.accounting;
+        if let Some(run) = active {
+            let live = run.counters_lock();
+            accounting.rollouts_stale = live.rollouts_stale;
+            accounting.rollouts_rejected = live.rollouts_rejected;
+            accounting.uploads_incomplete = live.uploads_incomplete;
+            accounting.decisions_served = live.decisions_served;
+        }
         proto::Experiment {
             id: r.id.clone(),
             state: r.state.to_wire() as i32,
@@ -601,7 +613,7 @@ impl Entry {
             policy_version: p.policy_version,
             latest_return: p.latest_return,
             latest_trigger_rate: p.latest_trigger_rate,
-            accounting: Some(p.accounting),
+            accounting: Some(accounting),
             sessions,
             error: r.error.clone(),
             run_dirs: r.run_dirs.iter().map(|d| d.display().to_string()).collect(),

@@ -59,31 +59,56 @@ impl PolicyServer {
     }
 
     /// Actions for every entry of `request`, from actor `session`.
-    pub fn act(&mut self, session: u64, request: &ActRequest) -> anyhow::Result<ActResponse> {
+    /// What is wrong with `request`, if anything: what the caller sent, as opposed to what can
+    /// fail inside [`Self::act`].
+    pub fn check(&self, request: &ActRequest) -> Result<(), String> {
         let EnvSpec {
             n_agents, obs_dim, ..
         } = self.env_spec;
         let rows = request.len();
-        anyhow::ensure!(
-            request.agents.len() == rows,
-            "{} agent indices for {rows} entries",
-            request.agents.len()
-        );
-        anyhow::ensure!(
-            request.obs.len() == rows * obs_dim,
-            "{} observation values for {rows} entries of {obs_dim}",
-            request.obs.len()
-        );
-        anyhow::ensure!(
-            request.obs.iter().all(|v| v.is_finite()),
-            "non-finite observation"
-        );
+        if request.agents.len() != rows {
+            return Err(format!(
+                "agents: {} agent indices for {rows} entries",
+                request.agents.len()
+            ));
+        }
+        if request.obs.len() != rows * obs_dim {
+            return Err(format!(
+                "obs: {} observation values for {rows} entries of {obs_dim}",
+                request.obs.len()
+            ));
+        }
+        if let Some(at) = request.obs.iter().position(|v| !v.is_finite()) {
+            return Err(format!("obs[{at}]: non-finite observation"));
+        }
         if let Some(&agent) = request.agents.iter().find(|&&a| a as usize >= n_agents) {
-            anyhow::bail!("agent index {agent} out of range 0..{n_agents}");
+            return Err(format!(
+                "agents: agent index {agent} out of range 0..{n_agents}"
+            ));
         }
         if let Some(&env) = request.envs.iter().find(|&&e| e >= MAX_ENVS_PER_SESSION) {
-            anyhow::bail!("instance index {env} out of range 0..{MAX_ENVS_PER_SESSION}");
+            return Err(format!(
+                "envs: instance index {env} out of range 0..{MAX_ENVS_PER_SESSION}"
+            ));
         }
+        // One decision per agent per step.
+        let mut seen = std::collections::HashSet::with_capacity(rows);
+        if let Some(entry) = (0..rows).find(|&e| !seen.insert((request.envs[e], request.agents[e])))
+        {
+            return Err(format!(
+                "agents[{entry}]: agent {} of instance {} is listed twice",
+                request.agents[entry], request.envs[entry]
+            ));
+        }
+        Ok(())
+    }
+
+    pub fn act(&mut self, session: u64, request: &ActRequest) -> anyhow::Result<ActResponse> {
+        self.check(request).map_err(anyhow::Error::msg)?;
+        let EnvSpec {
+            n_agents, obs_dim, ..
+        } = self.env_spec;
+        let rows = request.len();
         let spec = self.model.spec().clone();
         let width = spec.actor_in();
         let mut actor_in = Vec::with_capacity(rows * width);

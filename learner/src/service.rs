@@ -388,9 +388,12 @@ pub fn act(hub: &Hub, session: u64, request: &ActRequest) -> Result<ActResponse,
     if active.ended.load(Ordering::SeqCst) {
         return Err(unknown_session(session));
     }
-    let response = policy
-        .act(session, request)
-        .map_err(|err| Status::invalid_argument(format!("{err:#}")))?;
+    policy.check(request).map_err(Status::invalid_argument)?;
+    // The request is well-formed: a failure from here on is the learner's own.
+    let response = policy.act(session, request).map_err(|err| {
+        tracing::error!(session_id = session, "Act failed: {err:#}");
+        Status::internal(format!("sampling actions: {err:#}"))
+    })?;
     drop(policy);
     active.counters_lock().decisions_served += response.actions.len() as u64;
     Ok(response)

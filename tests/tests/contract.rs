@@ -156,3 +156,104 @@ async fn uploads_too_late_or_too_large_are_refused_with_the_documented_codes() {
     learner.stop(Duration::from_secs(5)).await.expect("stop");
     std::fs::remove_dir_all(&data).ok();
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn refusals_count_the_moment_they_happen_and_act_takes_one_decision_per_agent() {
+    let data = temp_dir("contract-refusals");
+    let learner = start(&data, "127.0.0.1:0", Some(TOKEN)).await;
+    let url = learner.url();
+    // No actor: the run is open, and nothing updates.
+    let id = submit(&url, &config_text(4), &[]).await;
+    wait_until(&url, &id, Duration::from_secs(30), "running", |e| {
+        e.state() == proto::ExperimentState::Running
+    })
+    .await;
+    let assignment = register(&url, 4).await;
+    let rollout = rollout_for(&assignment);
+    let err = actor_client(&url, Some(TOKEN))
+        .upload_trajectories(tokio_stream::iter(rollout_parts(&rollout, 424242, 0, 64)))
+        .await
+        .expect_err("unknown session");
+    assert_eq!(err.code(), Code::FailedPrecondition);
+    let e = get(&url, &id).await;
+    assert_eq!(e.updates, 0);
+    assert_eq!(e.accounting.expect("accounting").rollouts_rejected, 1);
+
+    // The same agent of the same instance twice in one step.
+    let obs_dim = rollout.obs_dim;
+    let request = proto::ActRequest {
+        session_id: assignment.session_id,
+        envs: vec![2, 1, 2],
+        agents: vec![0, 0, 0],
+        obs: vec![0.0; 3 * obs_dim],
+    };
+    let mut policy = proto::policy_service_client::PolicyServiceClient::with_interceptor(
+        etmapg_common::transport::connect(&url).expect("url"),
+        etmapg_common::transport::ClientAuth::new(Some(TOKEN)).expect("token"),
+    );
+    let mut answers = policy
+        .act(tokio_stream::iter(vec![request]))
+        .await
+        .expect("the stream opens")
+        .into_inner();
+    let err = answers.message().await.expect_err("a duplicate");
+    assert_eq!(err.code(), Code::InvalidArgument, "{err:?}");
+    assert!(
+        err.message()
+            .starts_with("agents[2]: agent 0 of instance 2 is listed twice"),
+        "{}",
+        err.message()
+    );
+    assert_eq!(
+        get(&url, &id)
+            .await
+            .accounting
+            .expect("accounting")
+            .decisions_served,
+        0
+    );
+    learner.stop(Duration::from_secs(5)).await.expect("stop");
+    std::fs::remove_dir_all(&data).ok();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn watch_metrics_tells_each_change_of_state_once() {
+    let data = temp_dir("contract-watch");
+    let learner = start(&data, "127.0.0.1:0", Some(TOKEN)).await;
+    let url = learner.url();
+    // Watched from before its first run opens: queued first.
+    let blocker = submit(&url, &config_text(100_000), &[]).await;
+    let id = submit(&url, &config_text(3), &[1, 2]).await;
+    let mut events = experiments(&url, Some(TOKEN))
+        .watch_metrics(proto::ExperimentRef { id: id.clone() })
+        .await
+        .expect("watch")
+        .into_inner();
+    experiments(&url, Some(TOKEN))
+        .cancel(proto::ExperimentRef { id: blocker })
+        .await
+        .expect("cancel");
+    let (control, _, actor) = spawn_actor(&url, Some(TOKEN), "worker", 0);
+    let mut states = Vec::new();
+    let mut rows = Vec::new();
+    while let Some(event) = tokio::time::timeout(Duration::from_secs(120), events.message())
+        .await
+        .expect("an event within the deadline")
+        .expect("the stream")
+    {
+        match event.event.expect("an event") {
+            proto::watch_event::Event::Experiment(e) => states.push((e.state(), e.run)),
+            proto::watch_event::Event::Metrics(m) => rows.push((m.run, m.update)),
+        }
+    }
+    control.stop.store(true, Ordering::SeqCst);
+    actor.await.expect("join").expect("actor");
+    use proto::ExperimentState::{Done, Queued, Running};
+    assert_eq!(
+        states,
+        vec![(Queued, 0), (Running, 0), (Running, 1), (Done, 1)]
+    );
+    assert_eq!(rows, vec![(0, 1), (0, 2), (0, 3), (1, 1), (1, 2), (1, 3)]);
+    learner.stop(Duration::from_secs(5)).await.expect("stop");
+    std::fs::remove_dir_all(&data).ok();
+}
