@@ -247,6 +247,10 @@ impl RolloutAssembler {
         self.session_id
     }
 
+    pub fn rollout_seq(&self) -> u64 {
+        self.rollout_seq
+    }
+
     /// Whether any part arrived.
     pub fn started(&self) -> bool {
         self.rollout.is_some()

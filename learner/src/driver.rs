@@ -236,8 +236,6 @@ fn drive_run(
         .context("writing the final checkpoint")?;
     let train_wall = wall_before + started.elapsed().as_secs_f64();
     end(hub, &active);
-    // The run's final accounting, with what was refused during its last update.
-    hub.report(id, progress(&learner, last_return, &totals), None);
 
     let evaluation = final_evaluation(&config, &learner)?;
     let summary = Summary {

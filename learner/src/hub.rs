@@ -411,6 +411,7 @@ impl Hub {
                 name: name.to_string(),
                 num_envs: num_envs as usize,
                 last_seen: Instant::now(),
+                next_seq: 0,
             },
         );
         tracing::info!(session_id, name, num_envs, experiment = %run.experiment_id, "actor registered");
@@ -667,6 +668,9 @@ pub struct Session {
     pub name: String,
     pub num_envs: usize,
     pub last_seen: Instant,
+    /// The `rollout_seq` the session's next upload must carry: its rollouts count from 0, one
+    /// per upload the learner took (accepted or stale).
+    pub next_seq: u64,
 }
 
 /// Rollouts waiting for updates.
@@ -744,6 +748,40 @@ impl ActiveRun {
         let session = sessions.get_mut(&id)?;
         session.last_seen = Instant::now();
         Some(session.num_envs)
+    }
+
+    /// Takes rollout `seq` of session `id`, sampled with policy versions up to `newest`, if it
+    /// is the session's next and no version is newer than the one published; `Err` says why
+    /// not (the session's count does not move then).
+    pub fn take_seq(&self, id: u64, seq: u64, newest: u64) -> Result<(), String> {
+        let published = self
+            .weights
+            .borrow()
+            .as_ref()
+            .map_or(0, |w| w.policy_version);
+        if newest > published {
+            return Err(format!(
+                "policy_version: {newest} is newer than the learner's {published}"
+            ));
+        }
+        let mut sessions = self.sessions_lock();
+        let session = sessions
+            .get_mut(&id)
+            .ok_or_else(|| format!("session {id} is not open"))?;
+        match seq.cmp(&session.next_seq) {
+            std::cmp::Ordering::Equal => {
+                session.next_seq += 1;
+                Ok(())
+            }
+            std::cmp::Ordering::Less => Err(format!(
+                "rollout_seq: rollout {seq} of session {id} was taken already (next is {})",
+                session.next_seq
+            )),
+            std::cmp::Ordering::Greater => Err(format!(
+                "rollout_seq: expected rollout {} of session {id}, got {seq}",
+                session.next_seq
+            )),
+        }
     }
 
     /// The shape a rollout of session `id` must have.

@@ -297,6 +297,7 @@ impl ActorService for Actors {
             return Err(Status::invalid_argument("an upload with no parts"));
         };
         let session = assembler.session_id();
+        let seq = assembler.rollout_seq();
         let Some(rollout) = assembler.finish() else {
             count(&run, |c| c.uploads_incomplete += 1);
             return Err(Status::invalid_argument(
@@ -310,6 +311,12 @@ impl ActorService for Actors {
         }
         if run.ended.load(Ordering::SeqCst) || run.touch(session).is_none() {
             return Err(unknown_session(session));
+        }
+        let newest = rollout.policy_version.iter().copied().max().unwrap_or(0);
+        if let Err(why) = run.take_seq(session, seq, newest) {
+            count(&run, |c| c.rollouts_rejected += 1);
+            tracing::warn!(session_id = session, "rejected a rollout: {why}");
+            return Err(Status::invalid_argument(why));
         }
         let env_steps = rollout.env_steps() as u64;
         let ack = run.submit(rollout);

@@ -120,10 +120,10 @@ async fn uploads_too_late_or_too_large_are_refused_with_the_documented_codes() {
         async move { client.upload_trajectories(tokio_stream::iter(parts)).await }
     };
 
+    // The run opens, and waits for actors: the by-hand uploads come while it runs.
     let id = submit(&url, &config_text(12), &[]).await;
-    let (control, _, actor) = spawn_actor(&url, Some(TOKEN), "worker", 4);
-    wait_until(&url, &id, Duration::from_secs(60), "training", |e| {
-        e.updates >= 1
+    wait_until(&url, &id, Duration::from_secs(60), "running", |e| {
+        e.state() == proto::ExperimentState::Running
     })
     .await;
     let assignment = register(&url, 4).await;
@@ -135,7 +135,14 @@ async fn uploads_too_late_or_too_large_are_refused_with_the_documented_codes() {
     parts[0].obs.resize(5 << 20, 0.0);
     let err = upload(parts).await.expect_err("too large");
     assert_eq!(err.code(), Code::ResourceExhausted, "{err:?}");
+    assert!(
+        err.message()
+            .starts_with("a rollout part over the 16777216-byte limit"),
+        "{err:?}"
+    );
 
+    // The run trains to its end; its final accounting keeps the refusal.
+    let (control, _, actor) = spawn_actor(&url, Some(TOKEN), "worker", 4);
     let e = wait_until(&url, &id, Duration::from_secs(120), "done", is_done).await;
     let a = e.accounting.expect("accounting");
     assert_eq!((a.rollouts_rejected, a.uploads_incomplete), (1, 0), "{a:?}");
@@ -178,6 +185,35 @@ async fn refusals_count_the_moment_they_happen_and_act_takes_one_decision_per_ag
     let e = get(&url, &id).await;
     assert_eq!(e.updates, 0);
     assert_eq!(e.accounting.expect("accounting").rollouts_rejected, 1);
+
+    // A session's rollouts count from 0, each once; versions come from the learner.
+    let session = assignment.session_id;
+    let upload = |seq: u64, version: u64| {
+        let mut rollout = rollout.clone();
+        rollout.policy_version.iter_mut().for_each(|v| *v = version);
+        let mut client = actor_client(&url, Some(TOKEN));
+        async move {
+            client
+                .upload_trajectories(tokio_stream::iter(rollout_parts(
+                    &rollout, session, seq, 64,
+                )))
+                .await
+        }
+    };
+    let ack = upload(0, 0).await.expect("the first rollout").into_inner();
+    assert_eq!(ack.accepted_env_steps, 4 * 32);
+    for (seq, version, why) in [
+        (0, 0, "rollout_seq: rollout 0 of session"),
+        (2, 0, "rollout_seq: expected rollout 1"),
+        (1, 99, "policy_version: 99 is newer than the learner's 0"),
+    ] {
+        let err = upload(seq, version).await.expect_err(why);
+        assert_eq!(err.code(), Code::InvalidArgument, "{err:?}");
+        assert!(err.message().starts_with(why), "{}", err.message());
+    }
+    upload(1, 0).await.expect("the next rollout, at last");
+    let a = get(&url, &id).await.accounting.expect("accounting");
+    assert_eq!(a.rollouts_rejected, 4);
 
     // The same agent of the same instance twice in one step.
     let obs_dim = rollout.obs_dim;
