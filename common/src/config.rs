@@ -310,6 +310,29 @@ impl EnvDefaults {
     }
 }
 
+/// The most environment instances one run (and one actor) steps.
+pub const MAX_NUM_ENVS: usize = 4096;
+/// The longest rollout, in steps per instance.
+pub const MAX_ROLLOUT_LEN: usize = 1 << 16;
+/// The most float32 bytes one batch may hold (see [`ExperimentConfig::sizes`]): 4 GiB, so that
+/// the update's copies of it fit a 24 GiB machine.
+pub const MAX_BATCH_BYTES: u64 = 4 << 30;
+/// The longest run, in env steps.
+pub const MAX_TOTAL_ENV_STEPS: u64 = 1 << 40;
+/// The most episodes of a final evaluation.
+pub const MAX_EVAL_EPISODES: usize = 1_000_000;
+
+/// What one batch of a run holds ([`ExperimentConfig::sizes`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RunSizes {
+    /// `num_envs x rollout_len`.
+    pub batch_env_steps: usize,
+    /// `batch_env_steps x n_agents`.
+    pub agent_rows: usize,
+    /// `agent_rows x (obs_dim x (2 + n_agents for AET) + state_dim + 16) x 4`.
+    pub batch_bytes: u64,
+}
+
 impl ExperimentConfig {
     /// Parses TOML text, applies `overrides` (`KEY=VALUE` with a dotted key, the value in TOML
     /// syntax or a bare string), fills the environment-dependent defaults and validates.
@@ -430,12 +453,19 @@ impl ExperimentConfig {
             ));
         }
         let r = &self.train;
-        if r.num_envs == 0 {
-            return Err(FieldError::new("train.num_envs", "must be at least 1"));
+        if r.num_envs == 0 || r.num_envs > MAX_NUM_ENVS {
+            return Err(FieldError::new(
+                "train.num_envs",
+                format!("must be in 1..={MAX_NUM_ENVS}, got {}", r.num_envs),
+            ));
         }
-        if r.rollout_len == 0 {
-            return Err(FieldError::new("train.rollout_len", "must be at least 1"));
+        if r.rollout_len == 0 || r.rollout_len > MAX_ROLLOUT_LEN {
+            return Err(FieldError::new(
+                "train.rollout_len",
+                format!("must be in 1..={MAX_ROLLOUT_LEN}, got {}", r.rollout_len),
+            ));
         }
+        self.sizes()?;
         let epochs = r.epochs.unwrap_or(1);
         let minibatches = r.minibatches.unwrap_or(1);
         if epochs == 0 {
@@ -481,10 +511,72 @@ impl ExperimentConfig {
                 ),
             ));
         }
-        if r.eval_episodes == Some(0) {
-            return Err(FieldError::new("train.eval_episodes", "must be at least 1"));
+        if total > MAX_TOTAL_ENV_STEPS {
+            return Err(FieldError::new(
+                "train.total_env_steps",
+                format!("must be at most {MAX_TOTAL_ENV_STEPS}, got {total}"),
+            ));
+        }
+        if let Some(episodes) = r.eval_episodes
+            && !(1..=MAX_EVAL_EPISODES).contains(&episodes)
+        {
+            return Err(FieldError::new(
+                "train.eval_episodes",
+                format!("must be in 1..={MAX_EVAL_EPISODES}, got {episodes}"),
+            ));
         }
         Ok(())
+    }
+
+    /// What one batch of the run holds, computed with checked arithmetic: the one place that
+    /// sizes a run, and the bound that keeps it within a machine's memory. `Err` when a product
+    /// overflows or the batch would pass [`MAX_BATCH_BYTES`]. Needs a validated environment.
+    pub fn sizes(&self) -> Result<RunSizes, FieldError> {
+        let spec = self.env.spec();
+        let too_big = |what: &str| {
+            FieldError::new(
+                "train.num_envs",
+                format!(
+                    "a batch of {} instances x {} steps x {} agents: {what}",
+                    self.train.num_envs, self.train.rollout_len, spec.n_agents
+                ),
+            )
+        };
+        let batch_env_steps = self
+            .train
+            .num_envs
+            .checked_mul(self.train.rollout_len)
+            .ok_or_else(|| too_big("the step count overflows"))?;
+        let agent_rows = batch_env_steps
+            .checked_mul(spec.n_agents)
+            .ok_or_else(|| too_big("the agent-step count overflows"))?;
+        // Per agent-step: the observation and the one at the last event, the AET board (every
+        // agent's message input), the centralised critic's state, and about 16 scalars.
+        let boards = if self.trigger.mode == TriggerMode::Attention {
+            spec.n_agents
+        } else {
+            0
+        };
+        let per_row = spec
+            .obs_dim
+            .checked_mul(2 + boards)
+            .and_then(|v| v.checked_add(spec.state_dim))
+            .and_then(|v| v.checked_add(16))
+            .ok_or_else(|| too_big("the row width overflows"))?;
+        let batch_bytes = (agent_rows as u64)
+            .checked_mul(per_row as u64)
+            .and_then(|v| v.checked_mul(4))
+            .ok_or_else(|| too_big("the batch size overflows"))?;
+        if batch_bytes > MAX_BATCH_BYTES {
+            return Err(too_big(&format!(
+                "{batch_bytes} bytes of float32 (about {per_row} values per agent-step) is over the {MAX_BATCH_BYTES} allowed"
+            )));
+        }
+        Ok(RunSizes {
+            batch_env_steps,
+            agent_rows,
+            batch_bytes,
+        })
     }
 
     /// Episodes of the final evaluation.
@@ -706,6 +798,37 @@ mod tests {
             (format!("{base}local_ratio = 2.0\n"), "env.local_ratio"),
             (format!("{base}bogus = 1\n"), "env.bogus"),
             ("[env\n".to_string(), ""),
+            // Sizes: each bound, and the products that would overflow or not fit in memory.
+            (
+                format!("{base}max_cycles = 1000000000000000000\n"),
+                "env.max_cycles",
+            ),
+            (
+                "[env]\nname = \"single_integrator\"\nn_agents = 1000000000\n".to_string(),
+                "env.n_agents",
+            ),
+            (format!("{base}n_agents = 1000\n"), "env.n_agents"),
+            (
+                format!("{base}[train]\nrollout_len = 4611686018427387905\n"),
+                "train.rollout_len",
+            ),
+            (
+                format!("{base}[train]\nnum_envs = 4611686018427387905\n"),
+                "train.num_envs",
+            ),
+            // 4096 x 65536 steps x 3 agents x (18 x 2 + 54 + 16) x 4 bytes is 341 GB.
+            (
+                format!("{base}[train]\nnum_envs = 4096\nrollout_len = 65536\n"),
+                "train.num_envs",
+            ),
+            (
+                format!("{base}[train]\ntotal_env_steps = 2000000000000\n"),
+                "train.total_env_steps",
+            ),
+            (
+                format!("{base}[train]\neval_episodes = 2000000\n"),
+                "train.eval_episodes",
+            ),
         ];
         for (text, field) in cases {
             let err = ExperimentConfig::load(&text, &[]).expect_err(&text);
@@ -715,6 +838,25 @@ mod tests {
         assert!(err.to_string().contains("lrr"), "{err}");
         let err = ExperimentConfig::load("", &[]).expect_err("no env");
         assert!(err.to_string().contains("env"), "{err}");
+    }
+
+    #[test]
+    fn a_run_is_sized_in_one_place() {
+        // simple_spread, 3 agents: obs 18, state 54; 16 x 128 steps.
+        let text = "[env]\nname = \"simple_spread\"\n[train]\nnum_envs = 16\nrollout_len = 128\n";
+        let sizes = ExperimentConfig::load(text, &[])
+            .expect("valid")
+            .sizes()
+            .expect("sized");
+        assert_eq!(sizes.batch_env_steps, 2048);
+        assert_eq!(sizes.agent_rows, 6144);
+        assert_eq!(sizes.batch_bytes, 6144 * (18 * 2 + 54 + 16) * 4);
+        // AET keeps every agent's message input beside each row.
+        let aet = ExperimentConfig::load(text, &["trigger.mode=attention".into()])
+            .expect("valid")
+            .sizes()
+            .expect("sized");
+        assert_eq!(aet.batch_bytes, 6144 * (18 * 5 + 54 + 16) * 4);
     }
 
     #[test]

@@ -22,11 +22,41 @@ pub struct Auth {
     expected: Option<String>,
 }
 
+/// The shortest token a learner accepts.
+pub const MIN_TOKEN_LEN: usize = 16;
+/// The placeholder of `deploy/etmapg.env.example`, which a learner refuses as a token.
+pub const EXAMPLE_TOKEN: &str = "replace-with-a-long-random-secret";
+
+/// Why `token` cannot protect a learner, if it cannot: empty or blank, shorter than
+/// [`MIN_TOKEN_LEN`], the example's placeholder, or not printable ASCII without spaces.
+pub fn check_token(token: &str) -> Result<(), String> {
+    if token.trim().is_empty() {
+        return Err("the token is empty or blank".into());
+    }
+    if token == EXAMPLE_TOKEN {
+        return Err("the token is the example's placeholder: generate a random one".into());
+    }
+    if !token.bytes().all(|b| b.is_ascii_graphic()) {
+        return Err("the token must be printable ASCII without spaces".into());
+    }
+    if token.len() < MIN_TOKEN_LEN {
+        return Err(format!(
+            "the token has {} characters, at least {MIN_TOKEN_LEN} are needed",
+            token.len()
+        ));
+    }
+    Ok(())
+}
+
 impl Auth {
-    pub fn new(token: Option<&str>) -> Self {
-        Self {
-            expected: token.map(|t| format!("Bearer {t}")),
+    /// The check for `token` (`None`: no check), refused if [`check_token`] refuses it.
+    pub fn new(token: Option<&str>) -> anyhow::Result<Self> {
+        if let Some(token) = token {
+            check_token(token).map_err(anyhow::Error::msg)?;
         }
+        Ok(Self {
+            expected: token.map(|t| format!("Bearer {t}")),
+        })
     }
 }
 
@@ -163,5 +193,28 @@ impl AsyncWrite for Pipe {
 
     fn poll_shutdown(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<io::Result<()>> {
         Pin::new(&mut self.0).poll_shutdown(cx)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn weak_tokens_are_refused() {
+        for (token, why) in [
+            ("", "empty or blank"),
+            ("   ", "empty or blank"),
+            (EXAMPLE_TOKEN, "placeholder"),
+            ("x", "1 characters, at least 16"),
+            ("fifteen-chars-x", "15 characters"),
+            ("sixteen chars ok", "printable ASCII without spaces"),
+        ] {
+            let err = check_token(token).expect_err(token);
+            assert!(err.contains(why), "{token:?}: {err}");
+            assert!(Auth::new(Some(token)).is_err());
+        }
+        check_token("sixteen-chars-ok").expect("16 printable characters");
+        assert!(Auth::new(None).is_ok(), "no token: no check");
     }
 }

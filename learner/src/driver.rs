@@ -33,7 +33,20 @@ pub enum Outcome {
 /// Runs run `run` of experiment `id` to its end.
 pub fn drive(hub: &Arc<Hub>, id: &str, run: u32) -> Outcome {
     let mut active = None;
-    let outcome = drive_run(hub, id, run, &mut active).unwrap_or_else(Outcome::Failed);
+    // A panic inside the run fails this experiment, with its message, and no other: the run is
+    // closed to actors below and the scheduler goes on with the next experiment.
+    let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        drive_run(hub, id, run, &mut active)
+    }))
+    .unwrap_or_else(|panic| {
+        let message = panic
+            .downcast_ref::<&str>()
+            .map(|s| s.to_string())
+            .or_else(|| panic.downcast_ref::<String>().cloned())
+            .unwrap_or_else(|| "no message".into());
+        Err(anyhow::anyhow!("the run panicked: {message}"))
+    })
+    .unwrap_or_else(Outcome::Failed);
     if let Some(active) = active {
         end(hub, &active);
     }

@@ -41,7 +41,7 @@ impl Default for HubOptions {
         Self {
             data: None,
             session_timeout: Duration::from_secs(30),
-            max_envs_per_session: 4096,
+            max_envs_per_session: etmapg_common::config::MAX_NUM_ENVS as u32,
         }
     }
 }

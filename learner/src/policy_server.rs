@@ -15,7 +15,7 @@ use etmapg_common::policy::{ActRequest, ActResponse, PolicyClient};
 use etmapg_common::rng::Rng;
 
 /// The largest instance index an actor may use (a bound on board memory per session).
-pub const MAX_ENVS_PER_SESSION: u32 = 1 << 16;
+const MAX_ENVS_PER_SESSION: u32 = etmapg_common::config::MAX_NUM_ENVS as u32;
 
 /// Samples actions for the triggered agents of any number of actor sessions.
 pub struct PolicyServer {

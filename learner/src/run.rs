@@ -23,14 +23,22 @@ pub struct Summary {
     pub trigger_mode: String,
     pub seed: u64,
     pub eval_episodes: usize,
+    #[serde(deserialize_with = "null_as_nan")]
     pub eval_return_mean: f64,
+    #[serde(deserialize_with = "null_as_nan")]
     pub eval_return_std: f64,
     /// Standard error of the mean return: `eval_return_std / sqrt(eval_episodes)`.
+    #[serde(deserialize_with = "null_as_nan")]
     pub eval_return_se: f64,
+    #[serde(deserialize_with = "null_as_nan")]
     pub eval_penalised_return_mean: f64,
+    #[serde(deserialize_with = "null_as_nan")]
     pub eval_trigger_rate: f64,
+    #[serde(deserialize_with = "null_as_nan")]
     pub inter_event_mean: f64,
+    #[serde(deserialize_with = "null_as_nan")]
     pub inter_event_min: f64,
+    #[serde(deserialize_with = "null_as_nan")]
     pub inter_event_max: f64,
     /// `inter_event_histogram[k]`: gaps of `k + 1` steps in the evaluation.
     pub inter_event_histogram: Vec<u64>,
@@ -45,8 +53,16 @@ pub struct Summary {
     /// Payload bytes of the Act requests and responses during training.
     pub bytes_up: u64,
     pub bytes_down: u64,
+    #[serde(deserialize_with = "null_as_nan")]
     pub wall_s: f64,
+    #[serde(deserialize_with = "null_as_nan")]
     pub env_steps_per_s: f64,
+}
+
+/// JSON has no NaN: serde_json writes it as `null` (an inter-event statistic of a run without a
+/// gap, a return that diverged), and this reads it back.
+fn null_as_nan<'de, D: serde::Deserializer<'de>>(deserializer: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(deserializer)?.unwrap_or(f64::NAN))
 }
 
 /// Calls, messages and bytes of one rollout, or of a whole run.
@@ -290,4 +306,29 @@ pub fn evaluate(
         final_abs_x_mean: (!final_abs_x.is_empty())
             .then(|| final_abs_x.iter().sum::<f64>() / final_abs_x.len() as f64),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_summary_with_nan_statistics_reads_back() {
+        // A threshold run that never fired twice in an episode has no gap statistics.
+        let text = r#"{"env":"matrix_game","algo":"ippo","trigger_mode":"threshold","seed":0,
+            "eval_episodes":8,"eval_return_mean":-1.5,"eval_return_std":0.5,"eval_return_se":0.177,
+            "eval_penalised_return_mean":-1.5,"eval_trigger_rate":0.04,"inter_event_mean":null,
+            "inter_event_min":null,"inter_event_max":null,"inter_event_histogram":[],
+            "env_steps":256,"updates":1,"policy_calls":10,"act_requests":10,"messages":0,
+            "bytes_up":80,"bytes_down":80,"wall_s":0.5,"env_steps_per_s":512.0}"#;
+        let summary: Summary = serde_json::from_str(text).expect("reads");
+        assert!(summary.inter_event_mean.is_nan() && summary.inter_event_max.is_nan());
+        assert_eq!(summary.eval_return_mean, -1.5);
+        assert_eq!(summary.eval_final_abs_x_mean, None);
+        // And what it writes, it reads.
+        let again: Summary =
+            serde_json::from_str(&serde_json::to_string(&summary).expect("writes")).expect("reads");
+        assert!(again.inter_event_min.is_nan());
+        assert_eq!(again.policy_calls, 10);
+    }
 }

@@ -31,6 +31,7 @@ impl LearnerServer {
         listen: SocketAddr,
         token: Option<&str>,
     ) -> anyhow::Result<Self> {
+        let auth = Auth::new(token)?;
         let hub = Hub::open(options)?;
         let listener = TcpListener::bind(listen)
             .await
@@ -38,7 +39,7 @@ impl LearnerServer {
         let addr = listener.local_addr()?;
         let incoming = TcpIncoming::from(listener).with_nodelay(Some(true));
         let (stop_serving, stopped) = oneshot::channel::<()>();
-        let router = service::router(hub.clone(), Auth::new(token))?;
+        let router = service::router(hub.clone(), auth)?;
         let server = tokio::spawn(router.serve_with_incoming_shutdown(incoming, async {
             let _ = stopped.await;
         }));

@@ -17,7 +17,7 @@ use etmapg_common::worker::RolloutWorker;
 use etmapg_learner::hub::HubOptions;
 use etmapg_learner::server::LearnerServer;
 
-pub const TOKEN: &str = "s3cret-token";
+pub const TOKEN: &str = "s3cret-token-for-tests";
 
 /// The penalty game with event-triggered IPPO: 8 instances x 32 steps a batch, 12 updates.
 pub fn config_text(updates: u64) -> String {

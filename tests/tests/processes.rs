@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-const TOKEN: &str = "process-token";
+const TOKEN: &str = "process-token-for-tests";
 
 /// The workspace's binaries, built if needed (CI builds them before the tests).
 fn bin(name: &str) -> PathBuf {
@@ -156,6 +156,21 @@ fn learner_actors_and_client_as_processes_survive_a_killed_actor_and_a_learner_r
         .expect("runs");
     assert_eq!(refused.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&refused.stderr).contains("without a token"));
+    // A blank token, or the example's placeholder, protects nothing: refused too.
+    for (token, why) in [
+        (" ", "empty or blank"),
+        ("replace-with-a-long-random-secret", "placeholder"),
+    ] {
+        let refused = Command::new(bin("learner"))
+            .args(["--listen", "0.0.0.0:0", "--data"])
+            .arg(&data)
+            .env("ETMAPG_TOKEN", token)
+            .output()
+            .expect("runs");
+        assert_eq!(refused.status.code(), Some(2));
+        let stderr = String::from_utf8_lossy(&refused.stderr);
+        assert!(stderr.contains(why), "{token:?}: {stderr}");
+    }
 
     let mut server = learner(port, &data, &base.join("learner1.log"));
     wait_healthy(&url);

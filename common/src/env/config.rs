@@ -141,15 +141,35 @@ pub(crate) fn check_positive(field: &str, value: f64, high: f64) -> Result<(), F
     Ok(())
 }
 
-/// Checks that `value` is at least `low`.
-pub(crate) fn check_at_least(field: &str, value: usize, low: usize) -> Result<(), FieldError> {
-    if value < low {
+/// The most agents an environment instance may have.
+pub const MAX_AGENTS: usize = 64;
+/// The longest episode, in steps.
+pub const MAX_CYCLES: usize = 100_000;
+
+/// Checks that `value` is within `low..=high`.
+pub(crate) fn check_count(
+    field: &str,
+    value: usize,
+    low: usize,
+    high: usize,
+) -> Result<(), FieldError> {
+    if value < low || value > high {
         return Err(FieldError::new(
             field,
-            format!("must be at least {low}, got {value}"),
+            format!("must be in {low}..={high}, got {value}"),
         ));
     }
     Ok(())
+}
+
+/// Checks an agent count against [`MAX_AGENTS`].
+pub(crate) fn check_agents(value: usize) -> Result<(), FieldError> {
+    check_count("n_agents", value, 1, MAX_AGENTS)
+}
+
+/// Checks an episode length against [`MAX_CYCLES`].
+pub(crate) fn check_cycles(value: usize) -> Result<(), FieldError> {
+    check_count("max_cycles", value, 1, MAX_CYCLES)
 }
 
 #[cfg(test)]

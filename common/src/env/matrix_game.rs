@@ -5,7 +5,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::config::{check_at_least, check_range};
+use super::config::{check_cycles, check_range};
 use super::{Env, EnvSpec, Snapshot};
 use crate::error::FieldError;
 use crate::rng::Rng;
@@ -45,7 +45,7 @@ impl Default for MatrixGameConfig {
 impl MatrixGameConfig {
     pub fn validate(&self) -> Result<(), FieldError> {
         check_range("penalty", self.penalty, -1e9, 0.0)?;
-        check_at_least("max_cycles", self.max_cycles, 1)
+        check_cycles(self.max_cycles)
     }
 
     /// The payoff matrix, `payoff[row][column]`.

@@ -5,7 +5,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::config::{check_at_least, check_range};
+use super::config::{check_cycles, check_range};
 use super::mpe::{Particles, distance};
 use super::{Env, EnvSpec, Snapshot};
 use crate::error::FieldError;
@@ -49,7 +49,7 @@ impl Default for SimpleReferenceConfig {
 impl SimpleReferenceConfig {
     pub fn validate(&self) -> Result<(), FieldError> {
         check_range("local_ratio", self.local_ratio, 0.0, 1.0)?;
-        check_at_least("max_cycles", self.max_cycles, 1)
+        check_cycles(self.max_cycles)
     }
 
     pub fn build(&self) -> SimpleReference {

@@ -4,7 +4,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::config::{check_at_least, check_range};
+use super::config::{check_agents, check_cycles, check_range};
 use super::mpe::{Particles, squared_distance};
 use super::{Env, EnvSpec, Snapshot};
 use crate::error::FieldError;
@@ -39,9 +39,9 @@ impl Default for SimpleSpreadConfig {
 
 impl SimpleSpreadConfig {
     pub fn validate(&self) -> Result<(), FieldError> {
-        check_at_least("n_agents", self.n_agents, 1)?;
+        check_agents(self.n_agents)?;
         check_range("local_ratio", self.local_ratio, 0.0, 1.0)?;
-        check_at_least("max_cycles", self.max_cycles, 1)
+        check_cycles(self.max_cycles)
     }
 
     pub fn build(&self) -> SimpleSpread {

@@ -4,7 +4,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::config::{check_at_least, check_positive, check_range};
+use super::config::{check_agents, check_cycles, check_positive, check_range};
 use super::{Env, EnvSpec, Snapshot};
 use crate::error::FieldError;
 use crate::rng::Rng;
@@ -56,7 +56,7 @@ impl Default for SingleIntegratorConfig {
 
 impl SingleIntegratorConfig {
     pub fn validate(&self) -> Result<(), FieldError> {
-        check_at_least("n_agents", self.n_agents, 1)?;
+        check_agents(self.n_agents)?;
         check_positive("ts", self.ts, 1e3)?;
         check_range("c", self.c, -1e3, 1e3)?;
         check_range("w", self.w, 0.0, 1e6)?;
@@ -64,7 +64,7 @@ impl SingleIntegratorConfig {
         check_range("d", self.d, 0.0, 1e6)?;
         check_range("beta", self.beta, 0.0, 1e6)?;
         check_range("local_ratio", self.local_ratio, 0.0, 1.0)?;
-        check_at_least("max_cycles", self.max_cycles, 1)
+        check_cycles(self.max_cycles)
     }
 
     pub fn build(&self) -> SingleIntegrator {

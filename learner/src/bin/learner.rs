@@ -63,6 +63,10 @@ fn main() -> ExitCode {
 }
 
 async fn serve(args: Args) -> anyhow::Result<()> {
+    if let Some(token) = &args.token {
+        etmapg_common::transport::check_token(token)
+            .map_err(|why| anyhow::anyhow!("--token (or ETMAPG_TOKEN): {why}"))?;
+    }
     anyhow::ensure!(
         args.listen.ip().is_loopback() || args.token.is_some() || args.insecure,
         "refusing to listen on {} without a token: give --token (or ETMAPG_TOKEN), \
