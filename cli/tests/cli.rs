@@ -378,8 +378,10 @@ fn train_writes_the_run_directory_and_refuses_bad_configs() {
     for file in [
         "return.svg",
         "trigger_rate.svg",
-        "checkpoints/model.safetensors",
         "checkpoints/state.json",
+        // 4096 env steps in batches of 2048: the checkpoint of update 2.
+        "checkpoints/model-2.safetensors",
+        "checkpoints/optimizer-2.safetensors",
     ] {
         assert!(out.join(file).exists(), "{file} is written");
     }

@@ -1,8 +1,13 @@
-//! Checkpoints: the model's variables as safetensors (`model.safetensors`, loadable by PyTorch's
-//! `safetensors`), the optimiser's moments as safetensors (`optimizer.safetensors`), and a JSON
-//! sidecar (`state.json`) with the config, policy version, step counters, the optimiser's step,
-//! the value normaliser and the minibatch generator's state, so that a learner resumes exactly
-//! where it stopped.
+//! Checkpoints: the model's variables as safetensors (`model-<updates>.safetensors`, loadable by
+//! PyTorch's `safetensors`), the optimiser's moments as safetensors
+//! (`optimizer-<updates>.safetensors`), and a JSON sidecar (`state.json`) naming them, with the
+//! config, policy version, step counters, the optimiser's step, the value normaliser and the
+//! minibatch generator's state, so that a learner resumes exactly where it stopped.
+//!
+//! A checkpoint appears whole or not at all: the data files of a new checkpoint are written
+//! under names of their own, then the sidecar is replaced in one rename, and only then are the
+//! previous checkpoint's files removed. A crash at any moment leaves a sidecar that names files
+//! written in full, from the same update.
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -28,19 +33,35 @@ pub struct CheckpointState {
     /// The value normaliser's moving averages: of the means, of the mean squares, of 1.
     pub value_norm: Option<(f64, f64, f64)>,
     pub rng_state: [u64; 4],
+    /// The checkpoint's data files, in the same directory (format 2 had fixed names).
+    #[serde(default = "format_2_model")]
+    pub model_file: String,
+    #[serde(default = "format_2_optimizer")]
+    pub optimizer_file: String,
 }
 
-/// 2: the value normaliser's statistics are moving averages (1 held a mean, variance, count).
-const FORMAT: u32 = 2;
+fn format_2_model() -> String {
+    "model.safetensors".into()
+}
+
+fn format_2_optimizer() -> String {
+    "optimizer.safetensors".into()
+}
+
+/// 3: data files named per update in the sidecar (2 had fixed names, replaced one by one; 1 held
+/// the value normaliser as a mean, variance and count).
+const FORMAT: u32 = 3;
 
 impl Learner {
-    /// Writes a checkpoint into `dir` (created if needed). Files are written under temporary
-    /// names and renamed, sidecar last, so that a crash never leaves a torn checkpoint.
+    /// Writes a checkpoint into `dir` (created if needed), whole or not at all (see the module's
+    /// documentation).
     pub fn save_checkpoint(&self, dir: &Path) -> anyhow::Result<()> {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        let model_file = format!("model-{}.safetensors", self.updates);
+        let optimizer_file = format!("optimizer-{}.safetensors", self.updates);
         let tmp = |name: &str| dir.join(format!(".{name}.tmp"));
         self.model
-            .save(&tmp("model.safetensors"))
+            .save(&tmp(&model_file))
             .context("writing the model")?;
         let mut moments = HashMap::new();
         for (i, name) in self.var_names.iter().enumerate() {
@@ -54,7 +75,7 @@ impl Learner {
                 Tensor::from_slice(&self.adam.second_moment[i], &shape, &Device::Cpu)?,
             );
         }
-        candle::safetensors::save(&moments, tmp("optimizer.safetensors"))
+        candle::safetensors::save(&moments, tmp(&optimizer_file))
             .context("writing the optimizer")?;
         let state = CheckpointState {
             format: FORMAT,
@@ -68,11 +89,27 @@ impl Learner {
                 .as_ref()
                 .map(|n| (n.mean_ema, n.mean_sq_ema, n.debias)),
             rng_state: self.rng.state(),
+            model_file: model_file.clone(),
+            optimizer_file: optimizer_file.clone(),
         };
         std::fs::write(tmp("state.json"), serde_json::to_vec_pretty(&state)?)?;
-        for name in ["model.safetensors", "optimizer.safetensors", "state.json"] {
+        // Data first, durable, then the sidecar that makes them the checkpoint.
+        for name in [&model_file, &optimizer_file] {
+            sync(&tmp(name))?;
             std::fs::rename(tmp(name), dir.join(name))
                 .with_context(|| format!("installing {name}"))?;
+        }
+        sync(&tmp("state.json"))?;
+        std::fs::rename(tmp("state.json"), dir.join("state.json"))
+            .context("installing state.json")?;
+        // What no sidecar names any more: the previous checkpoint, and leftovers of a crash.
+        for entry in std::fs::read_dir(dir)? {
+            let name = entry?.file_name();
+            let name = name.to_string_lossy();
+            let data = name.ends_with(".safetensors") || name.ends_with(".tmp");
+            if data && name != model_file && name != optimizer_file {
+                let _ = std::fs::remove_file(dir.join(name.as_ref()));
+            }
         }
         Ok(())
     }
@@ -84,9 +121,10 @@ impl Learner {
                 .with_context(|| format!("reading {}/state.json", dir.display()))?,
         )
         .context("parsing state.json")?;
+        // Format 2 differs only in its fixed file names, which the defaults above supply.
         anyhow::ensure!(
-            state.format == FORMAT,
-            "checkpoint format {} is not {FORMAT}",
+            state.format == FORMAT || state.format == 2,
+            "checkpoint format {} is neither {FORMAT} nor 2",
             state.format
         );
         let config = ExperimentConfig::load(&state.config_toml, &[])
@@ -94,10 +132,10 @@ impl Learner {
         let mut learner = Learner::new(&config)?;
         learner
             .model
-            .load(&dir.join("model.safetensors"))
-            .context("reading the model")?;
-        let moments = candle::safetensors::load(dir.join("optimizer.safetensors"), &Device::Cpu)
-            .context("reading the optimizer")?;
+            .load(&dir.join(&state.model_file))
+            .with_context(|| format!("reading the model, {}", state.model_file))?;
+        let moments = candle::safetensors::load(dir.join(&state.optimizer_file), &Device::Cpu)
+            .with_context(|| format!("reading the optimizer, {}", state.optimizer_file))?;
         for (i, name) in learner.var_names.iter().enumerate() {
             let get = |key: String| -> anyhow::Result<Vec<f32>> {
                 let t = moments
@@ -123,4 +161,12 @@ impl Learner {
         learner.env_steps = state.env_steps;
         Ok(learner)
     }
+}
+
+/// Flushes `path` to the disk, so that a rename after it never installs a file that a power
+/// cut could still lose.
+fn sync(path: &Path) -> anyhow::Result<()> {
+    std::fs::File::open(path)
+        .and_then(|f| f.sync_all())
+        .with_context(|| format!("flushing {}", path.display()))
 }

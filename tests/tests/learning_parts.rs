@@ -377,6 +377,56 @@ fn a_checkpointed_learner_resumes_exactly() {
 }
 
 #[test]
+fn a_crash_while_checkpointing_leaves_the_previous_checkpoint_whole() {
+    let dir = std::env::temp_dir().join(format!("etmapg-torn-{}", std::process::id()));
+    std::fs::remove_dir_all(&dir).ok();
+    let config = config("simple_spread", "learned", "ippo");
+    let (mut learner, first) = rollout_of(&config);
+    learner.update(&first).expect("update");
+    learner.save_checkpoint(&dir).expect("save");
+    let saved = learner.weights(&[]).expect("weights");
+    // Update 2 is being checkpointed when the process dies: its model is in place, its
+    // optimiser only half written, its sidecar not yet.
+    let (_, second) = rollout_of(&config);
+    learner.update(&second).expect("update");
+    let scratch = dir.join("scratch");
+    learner.save_checkpoint(&scratch).expect("save");
+    std::fs::copy(
+        scratch.join("model-2.safetensors"),
+        dir.join("model-2.safetensors"),
+    )
+    .expect("copy");
+    let optimizer = std::fs::read(scratch.join("optimizer-2.safetensors")).expect("read");
+    std::fs::write(
+        dir.join(".optimizer-2.safetensors.tmp"),
+        &optimizer[..optimizer.len() / 2],
+    )
+    .expect("write");
+    std::fs::remove_dir_all(&scratch).expect("clean");
+
+    // The learner comes back from update 1, whole.
+    let restored = Learner::load_checkpoint(&dir).expect("load");
+    assert_eq!(restored.updates(), 1);
+    assert_eq!(restored.weights(&[]).expect("weights"), saved);
+    // Its next checkpoint sweeps away what the crash left.
+    restored.save_checkpoint(&dir).expect("save");
+    let mut left: Vec<String> = std::fs::read_dir(&dir)
+        .expect("dir")
+        .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
+        .collect();
+    left.sort();
+    assert_eq!(
+        left,
+        [
+            "model-1.safetensors",
+            "optimizer-1.safetensors",
+            "state.json"
+        ]
+    );
+    std::fs::remove_dir_all(dir).ok();
+}
+
+#[test]
 fn the_same_seed_gives_the_same_metrics() {
     let base = std::env::temp_dir().join(format!("etmapg-seed-{}", std::process::id()));
     let read = |dir: &std::path::Path| -> Vec<Vec<String>> {
