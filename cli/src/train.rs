@@ -92,7 +92,9 @@ async fn embedded(
     let hub = Hub::open(HubOptions::default())?;
     let transport = in_process();
     let server = tokio::spawn(
-        service::router(hub.clone(), Auth::default())?.serve_with_incoming(transport.incoming),
+        service::router(hub.clone(), Auth::default(), false)?
+            .0
+            .serve_with_incoming(transport.incoming),
     );
     let scheduler = {
         let hub = hub.clone();

@@ -179,10 +179,16 @@ impl Hub {
             }
         }
         // Session ids are unique across restarts of a learner, so a stale actor's old session is
-        // never mistaken for a new one.
-        let epoch = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0, |d| d.as_secs());
+        // never mistaken for a new one: each learner counts from a random start of its own (the
+        // standard library's randomly keyed hasher, seeded by the operating system), leaving
+        // 2^20 sessions before two starts could meet, with odds of about 2^-42 per pair of starts.
+        let epoch = {
+            use std::hash::{BuildHasher, Hasher};
+            let random = std::collections::hash_map::RandomState::new()
+                .build_hasher()
+                .finish();
+            random >> 21
+        };
         // Without a data directory, runs submitted without their own directories go into a
         // scratch directory the hub owns and removes when it is dropped.
         let scratch = match &options.data {
@@ -875,6 +881,27 @@ impl ActiveRun {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn learners_started_in_the_same_second_open_different_sessions() {
+        let data = std::env::temp_dir().join(format!("etmapg-hub-ids-{}", std::process::id()));
+        let options = HubOptions {
+            data: Some(data.clone()),
+            ..HubOptions::default()
+        };
+        let starts: Vec<u64> = (0..8)
+            .map(|_| {
+                let hub = Hub::open(options.clone()).expect("hub");
+                hub.next_session.load(Ordering::SeqCst)
+            })
+            .collect();
+        for (i, a) in starts.iter().enumerate() {
+            for b in &starts[i + 1..] {
+                assert!(a.abs_diff(*b) >= 1 << 20, "{a} and {b} would meet");
+            }
+        }
+        std::fs::remove_dir_all(data).ok();
+    }
 
     #[test]
     fn an_in_memory_hub_puts_runs_without_a_directory_in_scratch_space_it_removes() {

@@ -31,6 +31,17 @@ impl LearnerServer {
         listen: SocketAddr,
         token: Option<&str>,
     ) -> anyhow::Result<Self> {
+        Self::serve(options, listen, token, false).await
+    }
+
+    /// [`Self::start`], with `open_health`: the health service answers without the token.
+    /// Health says NOT_SERVING once the scheduler is gone while the learner still serves.
+    pub async fn serve(
+        options: HubOptions,
+        listen: SocketAddr,
+        token: Option<&str>,
+        open_health: bool,
+    ) -> anyhow::Result<Self> {
         let auth = Auth::new(token)?;
         let hub = Hub::open(options)?;
         let listener = TcpListener::bind(listen)
@@ -39,15 +50,29 @@ impl LearnerServer {
         let addr = listener.local_addr()?;
         let incoming = TcpIncoming::from(listener).with_nodelay(Some(true));
         let (stop_serving, stopped) = oneshot::channel::<()>();
-        let router = service::router(hub.clone(), auth)?;
+        let (router, health) = service::router(hub.clone(), auth, open_health)?;
         let server = tokio::spawn(router.serve_with_incoming_shutdown(incoming, async {
             let _ = stopped.await;
         }));
         let scheduler = {
             let hub = hub.clone();
+            let runtime = tokio::runtime::Handle::current();
             std::thread::Builder::new()
                 .name("scheduler".into())
-                .spawn(move || hub.run_scheduler())?
+                .spawn(move || {
+                    let ended = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                        hub.run_scheduler()
+                    }));
+                    if !hub.is_shutting_down() {
+                        tracing::error!("the scheduler stopped: no experiment will run");
+                        runtime.block_on(
+                            health.set_service_status("", tonic_health::ServingStatus::NotServing),
+                        );
+                    }
+                    if let Err(panic) = ended {
+                        std::panic::resume_unwind(panic);
+                    }
+                })?
         };
         Ok(Self {
             addr,

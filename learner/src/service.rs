@@ -30,9 +30,15 @@ pub const MAX_ROLLOUT_VALUES: usize = 64 << 20;
 
 type Stream_<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Send + 'static>>;
 
-/// All of the learner's services on one router, behind `auth`.
-pub fn router(hub: Arc<Hub>, auth: Auth) -> anyhow::Result<Router> {
-    let (_reporter, health) = tonic_health::server::health_reporter();
+/// All of the learner's services on one router, behind `auth`; with `open_health`, the health
+/// service answers without the token (for an orchestrator's probes). The reporter sets what
+/// health says.
+pub fn router(
+    hub: Arc<Hub>,
+    auth: Auth,
+    open_health: bool,
+) -> anyhow::Result<(Router, tonic_health::server::HealthReporter)> {
+    let (reporter, health) = tonic_health::server::health_reporter();
     let reflection = tonic_reflection::server::Builder::configure()
         .register_encoded_file_descriptor_set(proto::FILE_DESCRIPTOR_SET)
         .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
@@ -44,14 +50,23 @@ pub fn router(hub: Arc<Hub>, auth: Auth) -> anyhow::Result<Router> {
         .max_decoding_message_size(MAX_MESSAGE_BYTES);
     let policy = proto::policy_service_server::PolicyServiceServer::new(Policy(hub))
         .max_decoding_message_size(MAX_MESSAGE_BYTES);
-    Ok(tonic::transport::Server::builder()
+    let health = InterceptedService::new(
+        health,
+        if open_health {
+            Auth::default()
+        } else {
+            auth.clone()
+        },
+    );
+    let router = tonic::transport::Server::builder()
         .http2_keepalive_interval(Some(Duration::from_secs(10)))
         .http2_keepalive_timeout(Some(Duration::from_secs(20)))
-        .add_service(InterceptedService::new(health, auth.clone()))
+        .add_service(health)
         .add_service(InterceptedService::new(reflection, auth.clone()))
         .add_service(InterceptedService::new(experiments, auth.clone()))
         .add_service(InterceptedService::new(actors, auth.clone()))
-        .add_service(InterceptedService::new(policy, auth)))
+        .add_service(InterceptedService::new(policy, auth));
+    Ok((router, reporter))
 }
 
 struct Experiments(Arc<Hub>);

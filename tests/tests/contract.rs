@@ -293,3 +293,40 @@ async fn watch_metrics_tells_each_change_of_state_once() {
     learner.stop(Duration::from_secs(5)).await.expect("stop");
     std::fs::remove_dir_all(&data).ok();
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn open_health_answers_probes_without_the_token_and_nothing_else_does() {
+    let data = temp_dir("contract-health");
+    let options = etmapg_learner::hub::HubOptions {
+        data: Some(data.clone()),
+        ..etmapg_learner::hub::HubOptions::default()
+    };
+    let learner = etmapg_learner::server::LearnerServer::serve(
+        options,
+        "127.0.0.1:0".parse().expect("an address"),
+        Some(TOKEN),
+        true,
+    )
+    .await
+    .expect("the learner starts");
+    let url = learner.url();
+    let mut health = tonic_health::pb::health_client::HealthClient::new(
+        etmapg_common::transport::connect(&url).expect("url"),
+    );
+    let status = health
+        .check(tonic_health::pb::HealthCheckRequest::default())
+        .await
+        .expect("a probe without the token")
+        .into_inner();
+    assert_eq!(
+        status.status(),
+        tonic_health::pb::health_check_response::ServingStatus::Serving
+    );
+    let err = experiments(&url, None)
+        .list(proto::ListRequest {})
+        .await
+        .expect_err("the rest needs the token");
+    assert_eq!(err.code(), Code::Unauthenticated);
+    learner.stop(Duration::from_secs(5)).await.expect("stop");
+    std::fs::remove_dir_all(&data).ok();
+}

@@ -27,6 +27,10 @@ struct Args {
     /// Allow listening beyond loopback without a token.
     #[arg(long)]
     insecure: bool,
+    /// Answer grpc.health.v1 without the token, for an orchestrator's probes (every other
+    /// service, reflection included, still needs it).
+    #[arg(long)]
+    open_health: bool,
     /// Seconds without an RPC after which an actor session is closed.
     #[arg(long, default_value_t = 30.0)]
     session_timeout: f64,
@@ -82,7 +86,13 @@ async fn serve(args: Args) -> anyhow::Result<()> {
         session_timeout: Duration::from_secs_f64(args.session_timeout),
         ..HubOptions::default()
     };
-    let server = LearnerServer::start(options, args.listen, args.token.as_deref()).await?;
+    let server = LearnerServer::serve(
+        options,
+        args.listen,
+        args.token.as_deref(),
+        args.open_health,
+    )
+    .await?;
     tracing::info!(data = %args.data.display(), "listening on {}", server.addr());
     eprintln!("learner: listening on {}", server.addr());
     shutdown_signal().await;
