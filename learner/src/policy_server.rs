@@ -66,6 +66,9 @@ impl PolicyServer {
             n_agents, obs_dim, ..
         } = self.env_spec;
         let rows = request.len();
+        if rows == 0 {
+            return Err("an Act request with no triggered agent".into());
+        }
         if request.agents.len() != rows {
             return Err(format!(
                 "agents: {} agent indices for {rows} entries",

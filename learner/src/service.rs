@@ -400,11 +400,6 @@ pub fn act(hub: &Hub, session: u64, request: &ActRequest) -> Result<ActResponse,
             "envs: instance {env} out of range 0..{num_envs}"
         )));
     }
-    if request.envs.is_empty() {
-        return Err(Status::invalid_argument(
-            "an Act request with no triggered agent",
-        ));
-    }
     let mut policy = active.policy.lock().unwrap_or_else(|p| p.into_inner());
     // Checked again under the lock: once the run has ended, nothing more is sampled.
     if active.ended.load(Ordering::SeqCst) {
