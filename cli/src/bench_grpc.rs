@@ -68,7 +68,7 @@ async fn learner() -> anyhow::Result<(LearnerServer, String)> {
     server
         .hub()
         .submit(&experiment(), &[], None)
-        .map_err(|e| anyhow::anyhow!("{}", e.0))?;
+        .map_err(anyhow::Error::new)?;
     // Wait for the run to start.
     let started = Instant::now();
     while server.hub().active().is_none() {

@@ -87,7 +87,20 @@ pub fn get(url: &str, token: Option<&str>, id: &str) -> anyhow::Result<proto::Ex
 pub fn list(url: &str, token: Option<&str>) -> anyhow::Result<Vec<proto::Experiment>> {
     runtime()?.block_on(async {
         let mut client = client(url, token)?;
-        Ok(unary(client.list(proto::ListRequest {})).await?.experiments)
+        let mut experiments = Vec::new();
+        let mut page_token = String::new();
+        loop {
+            let page = unary(client.list(proto::ListRequest {
+                page_size: 1000,
+                page_token,
+            }))
+            .await?;
+            experiments.extend(page.experiments);
+            if page.next_page_token.is_empty() {
+                return Ok(experiments);
+            }
+            page_token = page.next_page_token;
+        }
     })
 }
 

@@ -106,7 +106,7 @@ async fn embedded(
             &[config.train.seed],
             Some(vec![out.to_path_buf()]),
         )
-        .map_err(|invalid| anyhow::anyhow!("{}", invalid.0))?;
+        .map_err(anyhow::Error::new)?;
     let connector = transport.connector.clone();
     let actor = Actor::new(
         move || Ok(connector.channel()),

@@ -114,7 +114,8 @@ pub struct Progress {
 struct Entry {
     record: ExperimentRecord,
     progress: Progress,
-    events: broadcast::Sender<proto::WatchEvent>,
+    /// Watchers' channel, dropped once the experiment has ended (and told them).
+    events: Option<broadcast::Sender<proto::WatchEvent>>,
 }
 
 struct Inner {
@@ -135,9 +136,34 @@ pub struct Hub {
     next_session: AtomicU64,
 }
 
-/// Why a submission was refused: the field and what is wrong with it.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Invalid(pub String);
+/// Why the hub refused a request, in the classes the API tells apart: what the caller sent
+/// (naming the field), a limit reached, or a failure of the learner's own.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum HubError {
+    #[error("{0}")]
+    Invalid(String),
+    #[error("{0}")]
+    Exhausted(String),
+    #[error("{0}")]
+    Internal(String),
+}
+
+impl From<HubError> for tonic::Status {
+    fn from(err: HubError) -> Self {
+        match err {
+            HubError::Invalid(why) => tonic::Status::invalid_argument(why),
+            HubError::Exhausted(why) => tonic::Status::resource_exhausted(why),
+            HubError::Internal(why) => tonic::Status::internal(why),
+        }
+    }
+}
+
+/// Events buffered per experiment for its watchers: one slower than this skips rows (never the
+/// end).
+const WATCH_BUFFER: usize = 64;
+
+/// The most experiments a learner holds queued or running at once.
+pub const MAX_PENDING_EXPERIMENTS: usize = 1000;
 
 /// Tells the scratch directories of the hubs of one process apart.
 static SCRATCH: AtomicU64 = AtomicU64::new(0);
@@ -230,9 +256,9 @@ impl Hub {
         config_toml: &str,
         seeds: &[u64],
         run_dirs: Option<Vec<PathBuf>>,
-    ) -> Result<String, Invalid> {
-        let config =
-            ExperimentConfig::load(config_toml, &[]).map_err(|e| Invalid(e.to_string()))?;
+    ) -> Result<String, HubError> {
+        let config = ExperimentConfig::load(config_toml, &[])
+            .map_err(|e| HubError::Invalid(e.to_string()))?;
         let seeds = if seeds.is_empty() {
             vec![config.train.seed]
         } else {
@@ -240,17 +266,31 @@ impl Hub {
         };
         let mut seen = std::collections::HashSet::new();
         if let Some(dup) = seeds.iter().find(|s| !seen.insert(**s)) {
-            return Err(Invalid(format!("seeds: {dup} is listed twice")));
+            return Err(HubError::Invalid(format!("seeds: {dup} is listed twice")));
         }
         if seeds.len() > 1000 {
-            return Err(Invalid("seeds: at most 1000".into()));
+            return Err(HubError::Invalid("seeds: at most 1000".into()));
         }
         let mut inner = self.lock();
+        let pending = inner
+            .experiments
+            .values()
+            .filter(|e| !e.record.state.ended())
+            .count();
+        if pending >= MAX_PENDING_EXPERIMENTS {
+            return Err(HubError::Exhausted(format!(
+                "{pending} experiments are queued or running, the most this learner holds: wait for some to end or cancel them"
+            )));
+        }
         let id = format!("exp-{:04}", inner.next_id);
         inner.next_id += 1;
         let run_dirs = match run_dirs {
             Some(dirs) if dirs.len() == seeds.len() => dirs,
-            Some(_) => return Err(Invalid("one run directory per seed is needed".into())),
+            Some(_) => {
+                return Err(HubError::Invalid(
+                    "one run directory per seed is needed".into(),
+                ));
+            }
             None => {
                 let base = match (self.experiment_dir(&id), &self.scratch) {
                     (Some(dir), _) => dir,
@@ -274,7 +314,9 @@ impl Hub {
             sessions_opened: 0,
         };
         if let Err(err) = self.persist(&record) {
-            return Err(Invalid(format!("cannot store the experiment: {err:#}")));
+            return Err(HubError::Internal(format!(
+                "cannot store the experiment: {err:#}"
+            )));
         }
         inner.experiments.insert(id.clone(), Entry::new(record));
         drop(inner);
@@ -309,13 +351,31 @@ impl Hub {
             .map(|e| e.to_wire(inner.active.as_deref()))
     }
 
-    pub fn list(&self) -> Vec<proto::Experiment> {
+    /// A page of at most `size` experiments, oldest first, from the one after id `after` (the
+    /// first page when empty); with the id to continue after, if more follow.
+    pub fn list(&self, after: &str, size: usize) -> (Vec<proto::Experiment>, Option<String>) {
         let inner = self.lock();
-        inner
+        let mut rest = inner
             .experiments
-            .values()
+            .range::<str, _>((
+                if after.is_empty() {
+                    std::ops::Bound::Unbounded
+                } else {
+                    std::ops::Bound::Excluded(after)
+                },
+                std::ops::Bound::Unbounded,
+            ))
+            .map(|(_, e)| e);
+        let page: Vec<proto::Experiment> = rest
+            .by_ref()
+            .take(size)
             .map(|e| e.to_wire(inner.active.as_deref()))
-            .collect()
+            .collect();
+        let next = match (rest.next(), page.last()) {
+            (Some(_), Some(last)) => Some(last.id.clone()),
+            _ => None,
+        };
+        (page, next)
     }
 
     /// Cancels a queued or running experiment; `Err` says why not.
@@ -351,10 +411,12 @@ impl Hub {
     ) -> Option<(proto::Experiment, broadcast::Receiver<proto::WatchEvent>)> {
         let inner = self.lock();
         let entry = inner.experiments.get(id)?;
-        Some((
-            entry.to_wire(inner.active.as_deref()),
-            entry.events.subscribe(),
-        ))
+        // An ended experiment has no channel: its watchers get it as it is, and the end.
+        let events = match &entry.events {
+            Some(events) => events.subscribe(),
+            None => broadcast::channel(1).1,
+        };
+        Some((entry.to_wire(inner.active.as_deref()), events))
     }
 
     /// Stops the scheduler: the run in progress checkpoints and stays `running`, to be resumed
@@ -383,9 +445,9 @@ impl Hub {
         &self,
         name: &str,
         num_envs: u32,
-    ) -> Result<Option<proto::Assignment>, Invalid> {
+    ) -> Result<Option<proto::Assignment>, HubError> {
         if num_envs > self.options.max_envs_per_session {
-            return Err(Invalid(format!(
+            return Err(HubError::Invalid(format!(
                 "num_envs: at most {} per actor, got {num_envs}",
                 self.options.max_envs_per_session
             )));
@@ -541,8 +603,10 @@ impl Hub {
             return;
         };
         entry.progress = progress;
-        if let Some((run, row)) = row {
-            let _ = entry.events.send(proto::WatchEvent {
+        if let Some((run, row)) = row
+            && let Some(events) = &entry.events
+        {
+            let _ = events.send(proto::WatchEvent {
                 event: Some(proto::watch_event::Event::Metrics(metrics_to_wire(
                     run, row,
                 ))),
@@ -560,6 +624,7 @@ pub enum CancelError {
 
 impl Entry {
     fn new(record: ExperimentRecord) -> Self {
+        let events = (!record.state.ended()).then(|| broadcast::channel(WATCH_BUFFER).0);
         let total = ExperimentConfig::load(&record.config_toml, &[])
             .map(|c| c.num_updates() * c.batch_env_steps() as u64)
             .unwrap_or(0);
@@ -571,7 +636,7 @@ impl Entry {
                 latest_trigger_rate: f64::NAN,
                 ..Progress::default()
             },
-            events: broadcast::channel(1024).0,
+            events,
         }
     }
 
@@ -627,10 +692,16 @@ impl Entry {
         }
     }
 
-    fn broadcast_state(&self, active: Option<&ActiveRun>) {
-        let _ = self.events.send(proto::WatchEvent {
-            event: Some(proto::watch_event::Event::Experiment(self.to_wire(active))),
-        });
+    /// Tells watchers the experiment as it is now; after its end, drops their channel.
+    fn broadcast_state(&mut self, active: Option<&ActiveRun>) {
+        if let Some(events) = &self.events {
+            let _ = events.send(proto::WatchEvent {
+                event: Some(proto::watch_event::Event::Experiment(self.to_wire(active))),
+            });
+        }
+        if self.record.state.ended() {
+            self.events = None;
+        }
     }
 }
 
@@ -881,6 +952,28 @@ impl ActiveRun {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_hub_holds_a_bounded_number_of_pending_experiments_and_forgets_ended_watchers() {
+        let hub = Hub::open(HubOptions::default()).expect("hub");
+        let text = "[env]\nname = \"matrix_game\"\n";
+        let ids: Vec<String> = (0..MAX_PENDING_EXPERIMENTS)
+            .map(|_| hub.submit(text, &[], None).expect("room"))
+            .collect();
+        let err = hub.submit(text, &[], None).expect_err("full");
+        assert!(matches!(err, HubError::Exhausted(_)), "{err:?}");
+        assert_eq!(
+            tonic::Status::from(err).code(),
+            tonic::Code::ResourceExhausted
+        );
+        // Cancelling one makes room, and drops its watchers' channel.
+        hub.cancel(&ids[0]).expect("cancel");
+        assert!(hub.lock().experiments[&ids[0]].events.is_none());
+        let (now, mut events) = hub.watch(&ids[0]).expect("known");
+        assert_eq!(now.state(), proto::ExperimentState::Cancelled);
+        assert!(events.try_recv().is_err());
+        hub.submit(text, &[], None).expect("room again");
+    }
 
     #[test]
     fn learners_started_in_the_same_second_open_different_sessions() {

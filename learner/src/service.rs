@@ -78,10 +78,7 @@ impl ExperimentService for Experiments {
         request: Request<proto::SubmitRequest>,
     ) -> Result<Response<proto::SubmitResponse>, Status> {
         let request = request.into_inner();
-        let id = self
-            .0
-            .submit(&request.config_toml, &request.seeds, None)
-            .map_err(|invalid| Status::invalid_argument(invalid.0))?;
+        let id = self.0.submit(&request.config_toml, &request.seeds, None)?;
         tracing::info!(experiment = %id, "submitted");
         Ok(Response::new(proto::SubmitResponse { id }))
     }
@@ -99,10 +96,29 @@ impl ExperimentService for Experiments {
 
     async fn list(
         &self,
-        _request: Request<proto::ListRequest>,
+        request: Request<proto::ListRequest>,
     ) -> Result<Response<proto::ListResponse>, Status> {
+        let request = request.into_inner();
+        let size = match request.page_size {
+            0 => 100,
+            n @ 1..=1000 => n as usize,
+            n => {
+                return Err(Status::invalid_argument(format!(
+                    "page_size: at most 1000, got {n}"
+                )));
+            }
+        };
+        // A page token is the id of the last experiment of the page before.
+        let after = request.page_token;
+        if !after.is_empty() && self.0.get(&after).is_none() {
+            return Err(Status::invalid_argument(format!(
+                "page_token: {after:?} is not a token of this learner"
+            )));
+        }
+        let (experiments, next) = self.0.list(&after, size);
         Ok(Response::new(proto::ListResponse {
-            experiments: self.0.list(),
+            experiments,
+            next_page_token: next.unwrap_or_default(),
         }))
     }
 
@@ -179,10 +195,7 @@ impl ActorService for Actors {
         request: Request<proto::RegisterRequest>,
     ) -> Result<Response<proto::Assignment>, Status> {
         let request = request.into_inner();
-        let assignment = self
-            .0
-            .register(&request.name, request.num_envs)
-            .map_err(|invalid| Status::invalid_argument(invalid.0))?;
+        let assignment = self.0.register(&request.name, request.num_envs)?;
         Ok(Response::new(assignment.unwrap_or(proto::Assignment {
             idle: true,
             retry_after_ms: 500,

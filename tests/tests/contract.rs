@@ -323,10 +323,66 @@ async fn open_health_answers_probes_without_the_token_and_nothing_else_does() {
         tonic_health::pb::health_check_response::ServingStatus::Serving
     );
     let err = experiments(&url, None)
-        .list(proto::ListRequest {})
+        .list(proto::ListRequest::default())
         .await
         .expect_err("the rest needs the token");
     assert_eq!(err.code(), Code::Unauthenticated);
+    learner.stop(Duration::from_secs(5)).await.expect("stop");
+    std::fs::remove_dir_all(&data).ok();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn list_pages_through_every_experiment_in_order() {
+    let data = temp_dir("contract-list");
+    let learner = start(&data, "127.0.0.1:0", Some(TOKEN)).await;
+    let url = learner.url();
+    let mut ids = Vec::new();
+    for _ in 0..5 {
+        ids.push(submit(&url, &config_text(100_000), &[]).await);
+    }
+    let mut client = experiments(&url, Some(TOKEN));
+    let mut seen = Vec::new();
+    let mut pages = 0;
+    let mut page_token = String::new();
+    loop {
+        let page = client
+            .list(proto::ListRequest {
+                page_size: 2,
+                page_token,
+            })
+            .await
+            .expect("a page")
+            .into_inner();
+        pages += 1;
+        assert!(page.experiments.len() <= 2);
+        seen.extend(page.experiments.into_iter().map(|e| e.id));
+        if page.next_page_token.is_empty() {
+            break;
+        }
+        page_token = page.next_page_token;
+    }
+    assert_eq!((seen, pages), (ids.clone(), 3));
+    // The default page holds them all; a made-up token and an oversized page are refused.
+    let all = client
+        .list(proto::ListRequest::default())
+        .await
+        .expect("list")
+        .into_inner();
+    assert_eq!(all.experiments.len(), 5);
+    assert!(all.next_page_token.is_empty());
+    for request in [
+        proto::ListRequest {
+            page_size: 0,
+            page_token: "exp-9999".into(),
+        },
+        proto::ListRequest {
+            page_size: 1001,
+            page_token: String::new(),
+        },
+    ] {
+        let err = client.list(request).await.expect_err("refused");
+        assert_eq!(err.code(), Code::InvalidArgument, "{err:?}");
+    }
     learner.stop(Duration::from_secs(5)).await.expect("stop");
     std::fs::remove_dir_all(&data).ok();
 }

@@ -276,7 +276,7 @@ async fn bad_tokens_and_malformed_requests_are_refused_and_the_learner_keeps_ser
     // No token, a wrong token: every service refuses, health and reflection included.
     for token in [None, Some("wrong")] {
         let err = experiments(&url, token)
-            .list(proto::ListRequest {})
+            .list(proto::ListRequest::default())
             .await
             .expect_err("refused");
         assert_eq!(err.code(), Code::Unauthenticated);
