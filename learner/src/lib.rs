@@ -7,6 +7,7 @@ pub mod checkpoint;
 pub mod driver;
 pub mod hub;
 pub mod learner;
+pub mod listener;
 pub mod optim;
 pub mod policy_server;
 pub mod run;

@@ -9,10 +9,30 @@ use anyhow::Context;
 use etmapg_common::transport::Auth;
 use tokio::net::TcpListener;
 use tokio::sync::oneshot;
-use tonic::transport::server::TcpIncoming;
 
 use crate::hub::{Hub, HubOptions};
 use crate::service;
+
+/// How a learner serves its connections.
+#[derive(Debug, Clone)]
+pub struct ServeOptions {
+    /// Health answers without the token (for an orchestrator's probes).
+    pub open_health: bool,
+    /// Connections open at once; one over is closed at accept.
+    pub max_connections: usize,
+    /// A connection that sends nothing for this long after it opened is closed.
+    pub handshake_timeout: Duration,
+}
+
+impl Default for ServeOptions {
+    fn default() -> Self {
+        Self {
+            open_health: false,
+            max_connections: 512,
+            handshake_timeout: Duration::from_secs(10),
+        }
+    }
+}
 
 /// A running learner.
 pub struct LearnerServer {
@@ -31,16 +51,16 @@ impl LearnerServer {
         listen: SocketAddr,
         token: Option<&str>,
     ) -> anyhow::Result<Self> {
-        Self::serve(options, listen, token, false).await
+        Self::serve(options, listen, token, ServeOptions::default()).await
     }
 
-    /// [`Self::start`], with `open_health`: the health service answers without the token.
-    /// Health says NOT_SERVING once the scheduler is gone while the learner still serves.
+    /// [`Self::start`], served as `serve` says. Health says NOT_SERVING once the scheduler is
+    /// gone while the learner still serves.
     pub async fn serve(
         options: HubOptions,
         listen: SocketAddr,
         token: Option<&str>,
-        open_health: bool,
+        serve: ServeOptions,
     ) -> anyhow::Result<Self> {
         let auth = Auth::new(token)?;
         let hub = Hub::open(options)?;
@@ -48,9 +68,10 @@ impl LearnerServer {
             .await
             .with_context(|| format!("cannot listen on {listen}"))?;
         let addr = listener.local_addr()?;
-        let incoming = TcpIncoming::from(listener).with_nodelay(Some(true));
+        let incoming =
+            crate::listener::bounded(listener, serve.max_connections, serve.handshake_timeout);
         let (stop_serving, stopped) = oneshot::channel::<()>();
-        let (router, health) = service::router(hub.clone(), auth, open_health)?;
+        let (router, health) = service::router(hub.clone(), auth, serve.open_health)?;
         let server = tokio::spawn(router.serve_with_incoming_shutdown(incoming, async {
             let _ = stopped.await;
         }));

@@ -305,7 +305,10 @@ async fn open_health_answers_probes_without_the_token_and_nothing_else_does() {
         options,
         "127.0.0.1:0".parse().expect("an address"),
         Some(TOKEN),
-        true,
+        etmapg_learner::server::ServeOptions {
+            open_health: true,
+            ..Default::default()
+        },
     )
     .await
     .expect("the learner starts");
@@ -385,4 +388,100 @@ async fn list_pages_through_every_experiment_in_order() {
     }
     learner.stop(Duration::from_secs(5)).await.expect("stop");
     std::fs::remove_dir_all(&data).ok();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn idle_and_excess_connections_are_closed_and_health_still_answers() {
+    let data = temp_dir("contract-connections");
+    let options = etmapg_learner::hub::HubOptions {
+        data: Some(data.clone()),
+        ..etmapg_learner::hub::HubOptions::default()
+    };
+    let learner = etmapg_learner::server::LearnerServer::serve(
+        options,
+        "127.0.0.1:0".parse().expect("an address"),
+        Some(TOKEN),
+        etmapg_learner::server::ServeOptions {
+            max_connections: 40,
+            handshake_timeout: Duration::from_millis(2000),
+            ..Default::default()
+        },
+    )
+    .await
+    .expect("the learner starts");
+    let url = learner.url();
+    let health = || async {
+        let mut client = tonic_health::pb::health_client::HealthClient::with_interceptor(
+            etmapg_common::transport::connect(&url).expect("url"),
+            etmapg_common::transport::ClientAuth::new(Some(TOKEN)).expect("token"),
+        );
+        tokio::time::timeout(
+            Duration::from_secs(1),
+            client.check(tonic_health::pb::HealthCheckRequest::default()),
+        )
+        .await
+        .expect("health within 1 s")
+        .expect("serving")
+    };
+    // 30 connections that never say anything: the learner still answers.
+    let mut idle = Vec::new();
+    for _ in 0..30 {
+        idle.push(
+            tokio::net::TcpStream::connect(learner.addr())
+                .await
+                .expect("connect"),
+        );
+    }
+    health().await;
+    // 20 more: the 11 over the limit of 40 (the health probe's included) are closed at once.
+    let mut excess = Vec::new();
+    for _ in 0..20 {
+        excess.push(
+            tokio::net::TcpStream::connect(learner.addr())
+                .await
+                .expect("connect"),
+        );
+    }
+    // Each is read for 200 ms, all at once: well before the handshake timeout.
+    let refused = count_closed(excess).await;
+    assert!(
+        (10..=11).contains(&refused),
+        "{refused} of 20 closed, not the 10 over the limit"
+    );
+    // After the handshake timeout, every silent connection is gone, and there is room again.
+    tokio::time::sleep(Duration::from_millis(2200)).await;
+    for stream in &mut idle {
+        assert!(closed(stream).await, "an idle connection is still open");
+    }
+    health().await;
+    learner.stop(Duration::from_secs(5)).await.expect("stop");
+    std::fs::remove_dir_all(&data).ok();
+}
+
+/// Whether the peer closed `stream`: reading it (past what the learner sent, its HTTP/2
+/// settings) comes to the end, or an error, within 200 ms.
+async fn closed(stream: &mut tokio::net::TcpStream) -> bool {
+    use tokio::io::AsyncReadExt;
+    let mut buf = [0u8; 256];
+    let deadline = tokio::time::Instant::now() + Duration::from_millis(200);
+    loop {
+        match tokio::time::timeout_at(deadline, stream.read(&mut buf)).await {
+            Ok(Ok(0)) | Ok(Err(_)) => return true,
+            Ok(Ok(_)) => continue,
+            Err(_) => return false,
+        }
+    }
+}
+
+/// How many of `streams` the peer closed (each read as in `closed`, all at once).
+async fn count_closed(streams: Vec<tokio::net::TcpStream>) -> usize {
+    let mut tasks = tokio::task::JoinSet::new();
+    for mut stream in streams {
+        tasks.spawn(async move { closed(&mut stream).await });
+    }
+    let mut count = 0;
+    while let Some(was_closed) = tasks.join_next().await {
+        count += usize::from(was_closed.expect("join"));
+    }
+    count
 }

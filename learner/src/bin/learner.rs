@@ -9,7 +9,7 @@ use std::time::Duration;
 use clap::Parser;
 use etmapg_common::transport::{ClientAuth, connect};
 use etmapg_learner::hub::HubOptions;
-use etmapg_learner::server::LearnerServer;
+use etmapg_learner::server::{LearnerServer, ServeOptions};
 
 /// The etmapg learner: experiments, policy server and PPO / A2C updates over gRPC.
 #[derive(Parser)]
@@ -31,6 +31,11 @@ struct Args {
     /// service, reflection included, still needs it).
     #[arg(long)]
     open_health: bool,
+    /// Connections open at once (one over is closed at once; keep it below the process's
+    /// descriptor limit, `ulimit -n`, with room for run files). A connection that sends nothing
+    /// for 10 s is closed.
+    #[arg(long, default_value_t = 512)]
+    max_connections: usize,
     /// Seconds without an RPC after which an actor session is closed.
     #[arg(long, default_value_t = 30.0)]
     session_timeout: f64,
@@ -86,13 +91,12 @@ async fn serve(args: Args) -> anyhow::Result<()> {
         session_timeout: Duration::from_secs_f64(args.session_timeout),
         ..HubOptions::default()
     };
-    let server = LearnerServer::serve(
-        options,
-        args.listen,
-        args.token.as_deref(),
-        args.open_health,
-    )
-    .await?;
+    let serve = ServeOptions {
+        open_health: args.open_health,
+        max_connections: args.max_connections,
+        ..ServeOptions::default()
+    };
+    let server = LearnerServer::serve(options, args.listen, args.token.as_deref(), serve).await?;
     tracing::info!(data = %args.data.display(), "listening on {}", server.addr());
     eprintln!("learner: listening on {}", server.addr());
     shutdown_signal().await;
