@@ -27,7 +27,13 @@ pub struct ActResponse {
 impl ActRequest {
     /// Bytes of the request's payload: per entry two 4-byte indices and the float32 observation.
     pub fn payload_bytes(&self) -> u64 {
-        (self.envs.len() * 8 + self.obs.len() * 4) as u64
+        Self::payload_bytes_of(self.envs.len(), self.obs.len())
+    }
+
+    /// The payload bytes of a request of `entries` triggered agents and `obs_values` observation
+    /// values in all.
+    pub fn payload_bytes_of(entries: usize, obs_values: usize) -> u64 {
+        (entries * 8 + obs_values * 4) as u64
     }
 
     pub fn len(&self) -> usize {
@@ -49,7 +55,12 @@ impl ActResponse {
     /// Bytes of the response's payload: per entry a 4-byte action and log-probability, and the
     /// 8-byte version.
     pub fn payload_bytes(&self) -> u64 {
-        (self.actions.len() * 8 + 8) as u64
+        Self::payload_bytes_of(self.actions.len(), 1)
+    }
+
+    /// The payload bytes of `responses` responses with `entries` actions in all.
+    pub fn payload_bytes_of(entries: usize, responses: usize) -> u64 {
+        (entries * 8 + responses * 8) as u64
     }
 }
 

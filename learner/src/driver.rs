@@ -167,6 +167,11 @@ fn drive_run(
             });
         };
         let accepted = rollouts.len() as u64;
+        // Counted per actor's rollout: each sent its own Act requests.
+        let mut counts = Counts::default();
+        for rollout in &rollouts {
+            counts.add(&Counts::of(rollout, config.trigger.mode));
+        }
         let rollout = Rollout::concat_envs(rollouts);
         let stats = learner.update(&rollout)?;
         if learner.updates() < num_updates {
@@ -176,7 +181,6 @@ fn drive_run(
             end(hub, &active);
         }
 
-        let counts = Counts::of(&rollout, config.trigger.mode);
         totals.add(&counts);
         if !rollout.episodes.is_empty() {
             let n = rollout.episodes.len() as f64;

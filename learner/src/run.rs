@@ -4,6 +4,7 @@
 use etmapg_common::config::{ExperimentConfig, TriggerMode};
 use etmapg_common::env::EnvConfig;
 use etmapg_common::model::TRIGGER_PATH;
+use etmapg_common::policy::{ActRequest, ActResponse};
 use etmapg_common::rng::Rng;
 use etmapg_common::trajectory::Rollout;
 use etmapg_common::worker::RolloutWorker;
@@ -76,16 +77,29 @@ pub struct Counts {
 }
 
 impl Counts {
+    /// The counts of one actor's rollout, from its events alone (what the actor reports of its
+    /// own Act traffic is not needed): every event was one entry of an Act request, and the actor
+    /// sent one request per step with at least one event among its instances.
     pub fn of(rollout: &Rollout, mode: TriggerMode) -> Self {
-        let events = rollout.events() as u64;
+        let events = rollout.events();
+        let lanes = rollout.num_envs * rollout.n_agents;
+        let act_requests = if lanes == 0 {
+            0
+        } else {
+            rollout
+                .event
+                .chunks(lanes)
+                .filter(|step| step.contains(&true))
+                .count()
+        };
         let recipients = rollout.n_agents.saturating_sub(1) as u64;
         Self {
-            policy_calls: events,
-            act_requests: rollout.act_requests,
-            bytes_up: rollout.act_bytes_up,
-            bytes_down: rollout.act_bytes_down,
+            policy_calls: events as u64,
+            act_requests: act_requests as u64,
+            bytes_up: ActRequest::payload_bytes_of(events, events * rollout.obs_dim),
+            bytes_down: ActResponse::payload_bytes_of(events, act_requests),
             messages: if mode == TriggerMode::Attention {
-                events * recipients
+                events as u64 * recipients
             } else {
                 0
             },
@@ -311,6 +325,41 @@ pub fn evaluate(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn act_traffic_is_counted_from_the_events_as_the_actor_sent_it() {
+        let config = ExperimentConfig::load(
+            "[env]\nname = \"simple_spread\"\n[trigger]\nmode = \"learned\"\n",
+            &[],
+        )
+        .expect("config");
+        let mut worker = RolloutWorker::new(&config, 3, 11).expect("worker");
+        let mut rollout = worker
+            .collect(
+                40,
+                &mut etmapg_common::policy::ConstantPolicy {
+                    action: 2,
+                    logp: -1.0,
+                    policy_version: 0,
+                },
+            )
+            .expect("rollout");
+        // The worker counted the requests it sent and their bytes; the learner gets the same
+        // from the events, and ignores what the actor says.
+        let (requests, up, down) = (
+            rollout.act_requests,
+            rollout.act_bytes_up,
+            rollout.act_bytes_down,
+        );
+        assert!(requests > 0 && (rollout.events() as u64) < 40 * 3 * 3);
+        (rollout.act_requests, rollout.act_bytes_up, rollout.act_bytes_down) = (0, 0, 7);
+        let counts = Counts::of(&rollout, TriggerMode::Learned);
+        assert_eq!(
+            (counts.act_requests, counts.bytes_up, counts.bytes_down),
+            (requests, up, down)
+        );
+        assert_eq!(counts.policy_calls, rollout.events() as u64);
+    }
 
     #[test]
     fn a_summary_with_nan_statistics_reads_back() {
