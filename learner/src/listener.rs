@@ -15,17 +15,25 @@ use tokio::sync::{OwnedSemaphorePermit, Semaphore, mpsc};
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::transport::server::{Connected, TcpConnectInfo};
 
-/// Accepted connections, each holding its place under the limit until it closes.
+/// Accepted connections, each holding its place under the limit until it closes; and the task
+/// that accepts them, which owns the listener and ends (closing it) when the stream is dropped.
 pub fn bounded(
     listener: TcpListener,
     max_connections: usize,
     handshake_timeout: Duration,
-) -> ReceiverStream<io::Result<Bounded>> {
+) -> (
+    ReceiverStream<io::Result<Bounded>>,
+    tokio::task::JoinHandle<()>,
+) {
     let (tx, rx) = mpsc::channel(16);
     let places = Arc::new(Semaphore::new(max_connections));
-    tokio::spawn(async move {
+    let acceptor = tokio::spawn(async move {
         loop {
-            let stream = match listener.accept().await {
+            let accepted = tokio::select! {
+                accepted = listener.accept() => accepted,
+                () = tx.closed() => return,
+            };
+            let stream = match accepted {
                 Ok((stream, _)) => stream,
                 Err(err) => {
                     tracing::warn!("accepting a connection: {err}");
@@ -49,7 +57,7 @@ pub fn bounded(
             }
         }
     });
-    ReceiverStream::new(rx)
+    (ReceiverStream::new(rx), acceptor)
 }
 
 /// One accepted connection under the limit.

@@ -352,7 +352,11 @@ mod tests {
             rollout.act_bytes_down,
         );
         assert!(requests > 0 && (rollout.events() as u64) < 40 * 3 * 3);
-        (rollout.act_requests, rollout.act_bytes_up, rollout.act_bytes_down) = (0, 0, 7);
+        (
+            rollout.act_requests,
+            rollout.act_bytes_up,
+            rollout.act_bytes_down,
+        ) = (0, 0, 7);
         let counts = Counts::of(&rollout, TriggerMode::Learned);
         assert_eq!(
             (counts.act_requests, counts.bytes_up, counts.bytes_down),

@@ -41,6 +41,8 @@ pub struct LearnerServer {
     scheduler: std::thread::JoinHandle<()>,
     stop_serving: oneshot::Sender<()>,
     server: tokio::task::JoinHandle<Result<(), tonic::transport::Error>>,
+    /// Owns the listening socket.
+    acceptor: tokio::task::JoinHandle<()>,
 }
 
 impl LearnerServer {
@@ -68,7 +70,7 @@ impl LearnerServer {
             .await
             .with_context(|| format!("cannot listen on {listen}"))?;
         let addr = listener.local_addr()?;
-        let incoming =
+        let (incoming, acceptor) =
             crate::listener::bounded(listener, serve.max_connections, serve.handshake_timeout);
         let (stop_serving, stopped) = oneshot::channel::<()>();
         let (router, health) = service::router(hub.clone(), auth, serve.open_health)?;
@@ -101,6 +103,7 @@ impl LearnerServer {
             scheduler,
             stop_serving,
             server,
+            acceptor,
         })
     }
 
@@ -130,6 +133,9 @@ impl LearnerServer {
         if tokio::time::timeout(grace, &mut server).await.is_err() {
             server.abort();
         }
+        // The port is free when `stop` returns: a learner can listen on it again at once.
+        self.acceptor.abort();
+        let _ = self.acceptor.await;
         Ok(())
     }
 }
