@@ -273,7 +273,8 @@ pub struct EnvDefaults {
 
 impl EnvDefaults {
     /// Budgets that learn within minutes here; the learning rates and penalties the sweeps found
-    /// (docs/RESULTS.md; `simple_reference` takes `simple_spread`'s until it has its own sweep);
+    /// (docs/RESULTS.md: on `simple_spread` at 10M steps, 0.08 is the penalty that keeps the
+    /// trigger rate at or under 0.3, 0.04 does not; on `simple_reference` 0.06 gives about 0.15);
     /// thresholds of about one step's typical observation change; evaluations long enough for a
     /// standard error of the mean return of about 0.1 per agent.
     pub fn of(env: &EnvConfig) -> Self {
@@ -296,7 +297,7 @@ impl EnvDefaults {
                 total_env_steps: 3_000_000,
                 eval_episodes: 2000,
                 lr: 2e-3,
-                penalty: 0.06,
+                penalty: 0.08,
                 threshold: 0.2,
             },
             EnvConfig::SimpleReference(_) => Self {
@@ -709,7 +710,7 @@ mod tests {
         let config =
             ExperimentConfig::load("[env]\nname = \"simple_spread\"\n", &[]).expect("valid");
         assert_eq!(config.trigger.mode, TriggerMode::Learned);
-        assert_eq!(config.trigger.penalty, Some(0.06));
+        assert_eq!(config.trigger.penalty, Some(0.08));
         assert_eq!(config.train.lr, Some(2e-3));
         assert_eq!(config.train.eval_episodes, Some(2000));
         assert_eq!(
