@@ -222,7 +222,10 @@ fn main() -> ExitCode {
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(err) => {
-            eprintln!("etmapg: error: {err:#}");
+            eprintln!(
+                "etmapg: error: {}",
+                etmapg_common::process::printable(&format!("{err:#}"))
+            );
             ExitCode::from(2)
         }
     }

@@ -173,6 +173,16 @@ fn replay_refuses_bad_input_naming_the_field() {
         message.contains("params") && message.contains("n_agent"),
         "{message}"
     );
+    // An environment name with a carriage return and an escape sequence cannot forge a line.
+    let message = refused(&with(spread_doc(), "/env", json!("x\r\u{1b}[2Ketmapg: ok")));
+    assert!(
+        !message.contains('\r') && !message.contains('\u{1b}'),
+        "{message:?}"
+    );
+    assert!(message.contains("x\\u{d}\\u{1b}[2Ketmapg: ok"), "{message}");
+    // And a replay of 10,000 agents is refused before anything is allocated for them.
+    let message = refused(&with(spread_doc(), "/params/n_agents", json!(10_000)));
+    assert!(message.contains("n_agents"), "{message}");
 }
 
 #[test]

@@ -20,3 +20,31 @@ pub fn init_logging() {
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
 }
+
+/// `text` safe to print on a terminal: control characters other than newline and tab (a raw CR
+/// or ESC from a config or a peer could overwrite or forge lines) are shown escaped, `\u{1b}`.
+pub fn printable(text: &str) -> String {
+    let mut out = String::with_capacity(text.len());
+    for c in text.chars() {
+        if c.is_control() && c != '\n' && c != '\t' {
+            out.push_str(&format!("\\u{{{:x}}}", c as u32));
+        } else {
+            out.push(c);
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn control_characters_are_shown_not_obeyed() {
+        let forged = "env.name: unknown \"x\r\u{1b}[2Ketmapg: ok\"\nnext line\tand a tab";
+        assert_eq!(
+            printable(forged),
+            "env.name: unknown \"x\\u{d}\\u{1b}[2Ketmapg: ok\"\nnext line\tand a tab"
+        );
+    }
+}

@@ -33,7 +33,10 @@ fn main() -> ExitCode {
     match run(args) {
         Ok(()) => ExitCode::SUCCESS,
         Err(err) => {
-            eprintln!("actor: error: {err:#}");
+            eprintln!(
+                "actor: error: {}",
+                etmapg_common::process::printable(&format!("{err:#}"))
+            );
             ExitCode::from(2)
         }
     }

@@ -65,7 +65,10 @@ fn main() -> ExitCode {
     match runtime.block_on(serve(args)) {
         Ok(()) => ExitCode::SUCCESS,
         Err(err) => {
-            eprintln!("learner: error: {err:#}");
+            eprintln!(
+                "learner: error: {}",
+                etmapg_common::process::printable(&format!("{err:#}"))
+            );
             ExitCode::from(2)
         }
     }
