@@ -148,16 +148,6 @@ pub enum HubError {
     Internal(String),
 }
 
-impl From<HubError> for tonic::Status {
-    fn from(err: HubError) -> Self {
-        match err {
-            HubError::Invalid(why) => tonic::Status::invalid_argument(why),
-            HubError::Exhausted(why) => tonic::Status::resource_exhausted(why),
-            HubError::Internal(why) => tonic::Status::internal(why),
-        }
-    }
-}
-
 /// Events buffered per experiment for its watchers: one slower than this skips rows (never the
 /// end).
 const WATCH_BUFFER: usize = 64;

@@ -20,8 +20,9 @@ use tokio_stream::{Stream, StreamExt};
 use tonic::service::interceptor::InterceptedService;
 use tonic::transport::server::Router;
 use tonic::{Request, Response, Status, Streaming};
+use tonic_types::{ErrorDetails, StatusExt};
 
-use crate::hub::{CancelError, Hub};
+use crate::hub::{CancelError, Hub, HubError};
 
 /// The largest message the learner decodes (one rollout part, or one Act request).
 pub const MAX_MESSAGE_BYTES: usize = 16 << 20;
@@ -103,15 +104,13 @@ impl ExperimentService for Experiments {
             0 => 100,
             n @ 1..=1000 => n as usize,
             n => {
-                return Err(Status::invalid_argument(format!(
-                    "page_size: at most 1000, got {n}"
-                )));
+                return Err(invalid(format!("page_size: at most 1000, got {n}")));
             }
         };
         // A page token is the id of the last experiment of the page before.
         let after = request.page_token;
         if !after.is_empty() && self.0.get(&after).is_none() {
-            return Err(Status::invalid_argument(format!(
+            return Err(invalid(format!(
                 "page_token: {after:?} is not a token of this learner"
             )));
         }
@@ -299,7 +298,7 @@ impl ActorService for Actors {
                 }
                 if claimed != values {
                     count(&run, |c| c.rollouts_rejected += 1);
-                    return Err(Status::invalid_argument(format!(
+                    return Err(invalid(format!(
                         "shape: expected {} steps x {} instances x {} agents x {} obs, got {} x {} x {} x {}",
                         expected.steps,
                         expected.num_envs,
@@ -318,24 +317,22 @@ impl ActorService for Actors {
             // The assembler refuses a part of another session or rollout, too.
             if let Err(why) = assembler.push(part) {
                 count(run, |c| c.rollouts_rejected += 1);
-                return Err(Status::invalid_argument(why));
+                return Err(invalid(why));
             }
         }
         let Some(run) = active else {
-            return Err(Status::invalid_argument("an upload with no parts"));
+            return Err(invalid("an upload with no parts"));
         };
         let session = assembler.session_id();
         let seq = assembler.rollout_seq();
         let Some(rollout) = assembler.finish() else {
             count(&run, |c| c.uploads_incomplete += 1);
-            return Err(Status::invalid_argument(
-                "the upload ended before the rollout's last part",
-            ));
+            return Err(invalid("the upload ended before the rollout's last part"));
         };
         if let Err(why) = rollout.validate(&shape.expect("set with the run")) {
             count(&run, |c| c.rollouts_rejected += 1);
             tracing::warn!(session_id = session, "rejected a rollout: {why}");
-            return Err(Status::invalid_argument(why));
+            return Err(invalid(why));
         }
         if run.ended.load(Ordering::SeqCst) || run.touch(session).is_none() {
             return Err(unknown_session(session));
@@ -344,7 +341,7 @@ impl ActorService for Actors {
         if let Err(why) = run.take_seq(session, seq, newest) {
             count(&run, |c| c.rollouts_rejected += 1);
             tracing::warn!(session_id = session, "rejected a rollout: {why}");
-            return Err(Status::invalid_argument(why));
+            return Err(invalid(why));
         }
         let env_steps = rollout.env_steps() as u64;
         let ack = run.submit(rollout);
@@ -409,7 +406,7 @@ pub fn act(hub: &Hub, session: u64, request: &ActRequest) -> Result<ActResponse,
         .touch(session)
         .ok_or_else(|| unknown_session(session))?;
     if let Some(&env) = request.envs.iter().find(|&&e| e as usize >= num_envs) {
-        return Err(Status::invalid_argument(format!(
+        return Err(invalid(format!(
             "envs: instance {env} out of range 0..{num_envs}"
         )));
     }
@@ -427,4 +424,37 @@ pub fn act(hub: &Hub, session: u64, request: &ActRequest) -> Result<ActResponse,
     drop(policy);
     active.counters_lock().decisions_served += response.actions.len() as u64;
     Ok(response)
+}
+
+/// INVALID_ARGUMENT for what the caller sent. `why` starts with the path of the field at fault
+/// (`train.lr: ...`, `obs[5]: ...`, the convention of every validation here): the message says it
+/// as it is, and the field also travels as a `google.rpc.BadRequest` violation, for clients that
+/// read details.
+pub(crate) fn invalid(why: impl Into<String>) -> Status {
+    let why = why.into();
+    let field = why
+        .split_once(": ")
+        .map(|(field, _)| field)
+        .filter(|f| !f.is_empty() && !f.contains(char::is_whitespace));
+    match field {
+        Some(field) => {
+            let description = why[field.len() + 2..].to_string();
+            Status::with_error_details(
+                tonic::Code::InvalidArgument,
+                why.clone(),
+                ErrorDetails::with_bad_request_violation(field, description),
+            )
+        }
+        None => Status::invalid_argument(why),
+    }
+}
+
+impl From<HubError> for Status {
+    fn from(err: HubError) -> Self {
+        match err {
+            HubError::Invalid(why) => invalid(why),
+            HubError::Exhausted(why) => Status::resource_exhausted(why),
+            HubError::Internal(why) => Status::internal(why),
+        }
+    }
 }

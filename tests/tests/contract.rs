@@ -485,3 +485,81 @@ async fn count_closed(streams: Vec<tokio::net::TcpStream>) -> usize {
     }
     count
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn refusals_name_the_field_as_a_bad_request_violation() {
+    use tonic_types::StatusExt;
+    let data = temp_dir("contract-details");
+    let learner = start(&data, "127.0.0.1:0", Some(TOKEN)).await;
+    let url = learner.url();
+    let mut client = experiments(&url, Some(TOKEN));
+    let submit = |config_toml: &str| proto::SubmitRequest {
+        config_toml: config_toml.into(),
+        seeds: vec![],
+    };
+    let err = client
+        .submit(submit(
+            "[env]\nname = \"matrix_game\"\n[train]\nlr = -1.0\n",
+        ))
+        .await
+        .expect_err("invalid");
+    assert_eq!(err.code(), Code::InvalidArgument);
+    let violations = err
+        .get_details_bad_request()
+        .expect("a BadRequest")
+        .field_violations;
+    assert_eq!(violations.len(), 1);
+    assert_eq!(violations[0].field, "train.lr");
+    assert!(
+        err.message().starts_with("train.lr: ") && err.message().ends_with("(line 4)"),
+        "{}",
+        err.message()
+    );
+    assert_eq!(
+        format!("train.lr: {}", violations[0].description),
+        err.message()
+    );
+    // A document that is not TOML has no field to name: the message says where instead.
+    let err = client
+        .submit(submit("[env\n"))
+        .await
+        .expect_err("malformed");
+    assert_eq!(err.code(), Code::InvalidArgument);
+    assert!(err.get_details_bad_request().is_none());
+    assert!(err.message().contains("line 1"), "{}", err.message());
+    // An upload's field, down to the index.
+    let id = submit_and_open(&url).await;
+    let assignment = register(&url, 4).await;
+    let mut rollout = rollout_for(&assignment);
+    rollout.reward[3] = f32::INFINITY;
+    let err = actor_client(&url, Some(TOKEN))
+        .upload_trajectories(tokio_stream::iter(rollout_parts(
+            &rollout,
+            assignment.session_id,
+            0,
+            64,
+        )))
+        .await
+        .expect_err("non-finite");
+    let violations = err
+        .get_details_bad_request()
+        .expect("a BadRequest")
+        .field_violations;
+    assert_eq!(violations[0].field, "reward[3]", "{}", err.message());
+    experiments(&url, Some(TOKEN))
+        .cancel(proto::ExperimentRef { id })
+        .await
+        .expect("cancel");
+    learner.stop(Duration::from_secs(5)).await.expect("stop");
+    std::fs::remove_dir_all(&data).ok();
+}
+
+/// A short experiment, open to actors, with none serving it yet.
+async fn submit_and_open(url: &str) -> String {
+    let id = submit(url, &config_text(4), &[]).await;
+    wait_until(url, &id, Duration::from_secs(30), "running", |e| {
+        e.state() == proto::ExperimentState::Running
+    })
+    .await;
+    id
+}
