@@ -10,12 +10,12 @@ use etmapg_common::config::ExperimentConfig;
 use etmapg_common::policy::ConstantPolicy;
 use etmapg_common::proto::{
     self, actor_service_client::ActorServiceClient,
-    experiment_service_client::ExperimentServiceClient,
+    experiment_service_client::ExperimentServiceClient, policy_service_client::PolicyServiceClient,
 };
 use etmapg_common::transport::{ClientAuth, connect};
 use etmapg_common::worker::RolloutWorker;
 use etmapg_learner::hub::HubOptions;
-use etmapg_learner::server::LearnerServer;
+use etmapg_learner::server::{LearnerServer, ServeOptions};
 
 pub const TOKEN: &str = "s3cret-token-for-tests";
 
@@ -43,14 +43,31 @@ pub fn temp_dir(name: &str) -> PathBuf {
 }
 
 pub async fn start(data: &Path, addr: &str, token: Option<&str>) -> LearnerServer {
+    start_serving(data, addr, token, ServeOptions::default()).await
+}
+
+/// [`start`], served as `serve` says.
+pub async fn start_serving(
+    data: &Path,
+    addr: &str,
+    token: Option<&str>,
+    serve: ServeOptions,
+) -> LearnerServer {
     let options = HubOptions {
         data: Some(data.to_path_buf()),
         session_timeout: Duration::from_secs(2),
         ..HubOptions::default()
     };
-    LearnerServer::start(options, addr.parse().expect("an address"), token)
+    LearnerServer::serve(options, addr.parse().expect("an address"), token, serve)
         .await
         .expect("the learner starts")
+}
+
+pub fn policy_client(url: &str, token: Option<&str>) -> PolicyServiceClient<Authed> {
+    PolicyServiceClient::with_interceptor(
+        connect(url).expect("url"),
+        ClientAuth::new(token).expect("token"),
+    )
 }
 
 pub fn spawn_actor(
@@ -189,6 +206,16 @@ pub async fn submit(url: &str, text: &str, seeds: &[u64]) -> String {
         .expect("submit")
         .into_inner()
         .id
+}
+
+/// Submits `text` and waits until its run is open to actors (none is serving it yet).
+pub async fn submit_open(url: &str, text: &str) -> String {
+    let id = submit(url, text, &[]).await;
+    wait_until(url, &id, Duration::from_secs(60), "running", |e| {
+        e.state() == proto::ExperimentState::Running
+    })
+    .await;
+    id
 }
 
 pub fn metrics_column(dir: &Path, name: &str) -> Vec<f64> {

@@ -9,6 +9,7 @@ use std::time::{Duration, Instant};
 use etmapg_common::config::ExperimentConfig;
 use etmapg_common::proto;
 use etmapg_common::wire::rollout_parts;
+use etmapg_learner::server::ServeOptions;
 use etmapg_tests::*;
 use tonic::Code;
 
@@ -121,11 +122,7 @@ async fn uploads_too_late_or_too_large_are_refused_with_the_documented_codes() {
     };
 
     // The run opens, and waits for actors: the by-hand uploads come while it runs.
-    let id = submit(&url, &config_text(12), &[]).await;
-    wait_until(&url, &id, Duration::from_secs(60), "running", |e| {
-        e.state() == proto::ExperimentState::Running
-    })
-    .await;
+    let id = submit_open(&url, &config_text(12)).await;
     let assignment = register(&url, 4).await;
     let session = assignment.session_id;
     let rollout = rollout_for(&assignment);
@@ -170,11 +167,7 @@ async fn refusals_count_the_moment_they_happen_and_act_takes_one_decision_per_ag
     let learner = start(&data, "127.0.0.1:0", Some(TOKEN)).await;
     let url = learner.url();
     // No actor: the run is open, and nothing updates.
-    let id = submit(&url, &config_text(4), &[]).await;
-    wait_until(&url, &id, Duration::from_secs(30), "running", |e| {
-        e.state() == proto::ExperimentState::Running
-    })
-    .await;
+    let id = submit_open(&url, &config_text(4)).await;
     let assignment = register(&url, 4).await;
     let rollout = rollout_for(&assignment);
     let err = actor_client(&url, Some(TOKEN))
@@ -223,10 +216,7 @@ async fn refusals_count_the_moment_they_happen_and_act_takes_one_decision_per_ag
         agents: vec![0, 0, 0],
         obs: vec![0.0; 3 * obs_dim],
     };
-    let mut policy = proto::policy_service_client::PolicyServiceClient::with_interceptor(
-        etmapg_common::transport::connect(&url).expect("url"),
-        etmapg_common::transport::ClientAuth::new(Some(TOKEN)).expect("token"),
-    );
+    let mut policy = policy_client(&url, Some(TOKEN));
     let mut answers = policy
         .act(tokio_stream::iter(vec![request]))
         .await
@@ -297,21 +287,11 @@ async fn watch_metrics_tells_each_change_of_state_once() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn open_health_answers_probes_without_the_token_and_nothing_else_does() {
     let data = temp_dir("contract-health");
-    let options = etmapg_learner::hub::HubOptions {
-        data: Some(data.clone()),
-        ..etmapg_learner::hub::HubOptions::default()
+    let serve = ServeOptions {
+        open_health: true,
+        ..Default::default()
     };
-    let learner = etmapg_learner::server::LearnerServer::serve(
-        options,
-        "127.0.0.1:0".parse().expect("an address"),
-        Some(TOKEN),
-        etmapg_learner::server::ServeOptions {
-            open_health: true,
-            ..Default::default()
-        },
-    )
-    .await
-    .expect("the learner starts");
+    let learner = start_serving(&data, "127.0.0.1:0", Some(TOKEN), serve).await;
     let url = learner.url();
     let mut health = tonic_health::pb::health_client::HealthClient::new(
         etmapg_common::transport::connect(&url).expect("url"),
@@ -393,22 +373,12 @@ async fn list_pages_through_every_experiment_in_order() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn idle_and_excess_connections_are_closed_and_health_still_answers() {
     let data = temp_dir("contract-connections");
-    let options = etmapg_learner::hub::HubOptions {
-        data: Some(data.clone()),
-        ..etmapg_learner::hub::HubOptions::default()
+    let serve = ServeOptions {
+        max_connections: 40,
+        handshake_timeout: Duration::from_millis(2000),
+        ..Default::default()
     };
-    let learner = etmapg_learner::server::LearnerServer::serve(
-        options,
-        "127.0.0.1:0".parse().expect("an address"),
-        Some(TOKEN),
-        etmapg_learner::server::ServeOptions {
-            max_connections: 40,
-            handshake_timeout: Duration::from_millis(2000),
-            ..Default::default()
-        },
-    )
-    .await
-    .expect("the learner starts");
+    let learner = start_serving(&data, "127.0.0.1:0", Some(TOKEN), serve).await;
     let url = learner.url();
     let health = || async {
         let mut client = tonic_health::pb::health_client::HealthClient::with_interceptor(
@@ -528,7 +498,7 @@ async fn refusals_name_the_field_as_a_bad_request_violation() {
     assert!(err.get_details_bad_request().is_none());
     assert!(err.message().contains("line 1"), "{}", err.message());
     // An upload's field, down to the index.
-    let id = submit_and_open(&url).await;
+    let id = submit_open(&url, &config_text(4)).await;
     let assignment = register(&url, 4).await;
     let mut rollout = rollout_for(&assignment);
     rollout.reward[3] = f32::INFINITY;
@@ -552,14 +522,4 @@ async fn refusals_name_the_field_as_a_bad_request_violation() {
         .expect("cancel");
     learner.stop(Duration::from_secs(5)).await.expect("stop");
     std::fs::remove_dir_all(&data).ok();
-}
-
-/// A short experiment, open to actors, with none serving it yet.
-async fn submit_and_open(url: &str) -> String {
-    let id = submit(url, &config_text(4), &[]).await;
-    wait_until(url, &id, Duration::from_secs(30), "running", |e| {
-        e.state() == proto::ExperimentState::Running
-    })
-    .await;
-    id
 }

@@ -9,7 +9,7 @@ use std::time::Duration;
 
 use etmapg::train::{Quiet, train};
 use etmapg_common::config::ExperimentConfig;
-use etmapg_common::proto::{self, policy_service_client::PolicyServiceClient};
+use etmapg_common::proto;
 use etmapg_common::transport::{ClientAuth, connect};
 use etmapg_common::wire::rollout_parts;
 use etmapg_tests::*;
@@ -407,10 +407,7 @@ async fn bad_tokens_and_malformed_requests_are_refused_and_the_learner_keeps_ser
     assert_eq!(err.code(), Code::ResourceExhausted);
 
     // Act: an unknown session, an agent out of range, an instance beyond the session's.
-    let mut policy = PolicyServiceClient::with_interceptor(
-        connect(&url).expect("url"),
-        ClientAuth::new(Some(TOKEN)).expect("token"),
-    );
+    let mut policy = policy_client(&url, Some(TOKEN));
     let bad = [
         (12345, vec![0], vec![0], Code::FailedPrecondition),
         (session, vec![0], vec![7], Code::InvalidArgument),
