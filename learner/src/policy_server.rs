@@ -94,10 +94,14 @@ impl PolicyServer {
                 "envs: instance index {env} out of range 0..{MAX_ENVS_PER_SESSION}"
             ));
         }
-        // One decision per agent per step.
+        // One decision per agent per step. The worker lists its entries by instance, then agent:
+        // strictly increasing pairs cannot repeat, and need no set.
+        let pair = |e: usize| (request.envs[e], request.agents[e]);
+        if (1..rows).all(|e| pair(e - 1) < pair(e)) {
+            return Ok(());
+        }
         let mut seen = std::collections::HashSet::with_capacity(rows);
-        if let Some(entry) = (0..rows).find(|&e| !seen.insert((request.envs[e], request.agents[e])))
-        {
+        if let Some(entry) = (0..rows).find(|&e| !seen.insert(pair(e))) {
             return Err(format!(
                 "agents[{entry}]: agent {} of instance {} is listed twice",
                 request.agents[entry], request.envs[entry]
@@ -108,6 +112,15 @@ impl PolicyServer {
 
     pub fn act(&mut self, session: u64, request: &ActRequest) -> anyhow::Result<ActResponse> {
         self.check(request).map_err(anyhow::Error::msg)?;
+        self.act_checked(session, request)
+    }
+
+    /// [`Self::act`] for a request that [`Self::check`] passed.
+    pub fn act_checked(
+        &mut self,
+        session: u64,
+        request: &ActRequest,
+    ) -> anyhow::Result<ActResponse> {
         let EnvSpec {
             n_agents, obs_dim, ..
         } = self.env_spec;

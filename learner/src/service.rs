@@ -417,7 +417,7 @@ pub fn act(hub: &Hub, session: u64, request: &ActRequest) -> Result<ActResponse,
     }
     policy.check(request).map_err(Status::invalid_argument)?;
     // The request is well-formed: a failure from here on is the learner's own.
-    let response = policy.act(session, request).map_err(|err| {
+    let response = policy.act_checked(session, request).map_err(|err| {
         tracing::error!(session_id = session, "Act failed: {err:#}");
         Status::internal(format!("sampling actions: {err:#}"))
     })?;
