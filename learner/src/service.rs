@@ -415,7 +415,7 @@ pub fn act(hub: &Hub, session: u64, request: &ActRequest) -> Result<ActResponse,
     if active.ended.load(Ordering::SeqCst) {
         return Err(unknown_session(session));
     }
-    policy.check(request).map_err(Status::invalid_argument)?;
+    policy.check(request).map_err(invalid)?;
     // The request is well-formed: a failure from here on is the learner's own.
     let response = policy.act_checked(session, request).map_err(|err| {
         tracing::error!(session_id = session, "Act failed: {err:#}");
