@@ -34,7 +34,7 @@ fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
 }
 
 /// What a failed call says to a person.
-fn explain(status: tonic::Status) -> anyhow::Error {
+pub fn explain(status: tonic::Status) -> anyhow::Error {
     match status.code() {
         tonic::Code::Unavailable => {
             anyhow::anyhow!("the learner is not reachable: {}", status.message())
@@ -46,7 +46,7 @@ fn explain(status: tonic::Status) -> anyhow::Error {
     }
 }
 
-async fn unary<T>(
+pub async fn unary<T>(
     call: impl std::future::Future<Output = Result<tonic::Response<T>, tonic::Status>>,
 ) -> anyhow::Result<T> {
     match tokio::time::timeout(DEADLINE, call).await {

@@ -8,5 +8,6 @@ pub mod client;
 pub mod eval;
 pub mod params;
 pub mod plot;
+pub mod remote_sweep;
 pub mod sweep;
 pub mod train;

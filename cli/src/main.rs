@@ -48,8 +48,15 @@ enum Command {
         /// The sweep file (TOML; see the README).
         file: PathBuf,
         /// Runs trained at the same time, each in its own process.
-        #[arg(long, default_value_t = 1)]
+        #[arg(long, default_value_t = 1, conflicts_with = "learner")]
         jobs: usize,
+        /// Train on this running learner instead: every unfinished run is submitted as an
+        /// experiment, and followed to its end (the learner's actors train them in turn).
+        #[arg(long)]
+        learner: Option<String>,
+        /// The learner's token (with --learner).
+        #[arg(long, env = "ETMAPG_TOKEN", hide_env_values = true)]
+        token: Option<String>,
         /// The sweep's directory (default: runs/sweeps/NAME).
         #[arg(long)]
         out: Option<PathBuf>,
@@ -274,6 +281,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Sweep {
             file,
             jobs,
+            learner,
+            token,
             out,
             report_only,
             record,
@@ -302,24 +311,34 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     .progress_chars("=> "),
                 );
                 bar.set_position(done as u64);
-                let exe = std::env::current_exe().context("locating the etmapg binary")?;
-                let trained = sweep.train(&exe, jobs, &|run, result| {
-                    bar.inc(1);
-                    let what = format!("{}/{}/seed{}", run.variant, run.point.label, run.seed);
-                    let line = match result {
-                        Ok(s) => format!(
-                            "{what}: return {:.3} +- {:.3}, trigger rate {:.3}",
-                            s.eval_return_mean, s.eval_return_se, s.eval_trigger_rate
-                        ),
-                        Err(err) => format!("{what}: failed: {err:#}"),
+                let progress =
+                    |run: &etmapg::sweep::Run,
+                     result: &anyhow::Result<etmapg_learner::run::Summary>| {
+                        bar.inc(1);
+                        let what = format!("{}/{}/seed{}", run.variant, run.point.label, run.seed);
+                        let line = match result {
+                            Ok(s) => format!(
+                                "{what}: return {:.3} +- {:.3}, trigger rate {:.3}",
+                                s.eval_return_mean, s.eval_return_se, s.eval_trigger_rate
+                            ),
+                            Err(err) => format!("{what}: failed: {err:#}"),
+                        };
+                        // Without a terminal the bar is hidden, and so would its lines be.
+                        if bar.is_hidden() {
+                            eprintln!("{line}");
+                        } else {
+                            bar.println(line);
+                        }
                     };
-                    // Without a terminal the bar is hidden, and so would its lines be.
-                    if bar.is_hidden() {
-                        eprintln!("{line}");
-                    } else {
-                        bar.println(line);
+                let trained = match &learner {
+                    Some(url) => {
+                        etmapg::remote_sweep::train(&sweep, url, token.as_deref(), &progress)
                     }
-                });
+                    None => {
+                        let exe = std::env::current_exe().context("locating the etmapg binary")?;
+                        sweep.train(&exe, jobs, &progress)
+                    }
+                };
                 bar.finish();
                 // The finished runs are reported even when others failed.
                 println!("{}", sweep.report()?);

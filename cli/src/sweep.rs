@@ -335,7 +335,7 @@ impl Sweep {
     }
 
     /// Writes the record of a finished run (nothing without records or when it exists).
-    fn record(&self, run: &Run) -> anyhow::Result<()> {
+    pub(crate) fn record(&self, run: &Run) -> anyhow::Result<()> {
         let Some(dir) = self.record_dir(run) else {
             return Ok(());
         };

@@ -23,7 +23,8 @@ use crate::run_output::{MetricsRow, RunOutput};
 /// How a run ended.
 #[derive(Debug)]
 pub enum Outcome {
-    Finished,
+    /// The run finished; its summary.json holds this.
+    Finished(Box<Summary>),
     Cancelled,
     /// The learner is shutting down; the run checkpointed and resumes on restart.
     Shutdown,
@@ -289,7 +290,7 @@ fn drive_run(
     .context("writing eval_trace.json")?;
     out.finish(&summary)?;
     hub.report(id, progress(&learner, last_return, &totals), None);
-    Ok(Outcome::Finished)
+    Ok(Outcome::Finished(Box::new(summary)))
 }
 
 /// Waits until the first waiting batch is full and takes it; `None` on cancellation or

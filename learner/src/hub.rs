@@ -97,6 +97,9 @@ pub struct ExperimentRecord {
     /// Sessions opened for the current run so far: session `k` steps environments seeded from
     /// stream `10 + k` of the run's seed, so that no two sessions repeat the same episodes.
     pub sessions_opened: u64,
+    /// The summary of each finished run, in seed order, as JSON text.
+    #[serde(default)]
+    pub summaries: Vec<String>,
 }
 
 /// The live counters of an experiment's current run.
@@ -302,6 +305,7 @@ impl Hub {
             run_dirs,
             error: String::new(),
             sessions_opened: 0,
+            summaries: Vec::new(),
         };
         if let Err(err) = self.persist(&record) {
             return Err(HubError::Internal(format!(
@@ -395,10 +399,7 @@ impl Hub {
     }
 
     /// Events of experiment `id` from now on, with the experiment as it is now.
-    pub fn watch(
-        &self,
-        id: &str,
-    ) -> Option<(proto::Experiment, broadcast::Receiver<proto::WatchEvent>)> {
+    pub fn watch(&self, id: &str) -> Option<Watch> {
         let inner = self.lock();
         let entry = inner.experiments.get(id)?;
         // An ended experiment has no channel: its watchers get it as it is, and the end.
@@ -406,7 +407,16 @@ impl Hub {
             Some(events) => events.subscribe(),
             None => broadcast::channel(1).1,
         };
-        Some((entry.to_wire(inner.active.as_deref()), events))
+        let record = &entry.record;
+        Some(Watch {
+            now: entry.to_wire(inner.active.as_deref()),
+            run: record.run,
+            metrics: record
+                .run_dirs
+                .get(record.run as usize)
+                .map(|dir| dir.join("metrics.csv")),
+            events,
+        })
     }
 
     /// Stops the scheduler: the run in progress checkpoints and stays `running`, to be resumed
@@ -498,7 +508,11 @@ impl Hub {
             let cancelled = entry.record.state == State::Cancelled;
             match outcome {
                 _ if cancelled => {}
-                crate::driver::Outcome::Finished => {
+                crate::driver::Outcome::Finished(summary) => {
+                    entry
+                        .record
+                        .summaries
+                        .push(serde_json::to_string(&summary).expect("a summary serialises"));
                     if (run as usize) + 1 < entry.record.seeds.len() {
                         entry.record.run = run + 1;
                         entry.record.sessions_opened = 0;
@@ -605,6 +619,15 @@ impl Hub {
     }
 }
 
+/// A watcher's start: the experiment now, where its current run's rows so far are, and the
+/// events from the moment `now` was taken (so a row can be both in the file and in `events`).
+pub struct Watch {
+    pub now: proto::Experiment,
+    pub run: u32,
+    pub metrics: Option<PathBuf>,
+    pub events: broadcast::Receiver<proto::WatchEvent>,
+}
+
 /// Why a cancellation was refused.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum CancelError {
@@ -679,6 +702,7 @@ impl Entry {
             sessions,
             error: r.error.clone(),
             run_dirs: r.run_dirs.iter().map(|d| d.display().to_string()).collect(),
+            summaries: r.summaries.clone(),
         }
     }
 
@@ -695,38 +719,51 @@ impl Entry {
     }
 }
 
+/// Builds `$ty` from `$r` field by field: the columns a metrics row and its wire form share,
+/// named once for both directions.
+macro_rules! metrics_fields {
+    ($r:expr, $($ty:ident)::+ { $($extra:ident),* }) => {
+        $($ty)::+ {
+            $($extra,)*
+            update: $r.update,
+            env_steps: $r.env_steps,
+            episode_return: $r.episode_return,
+            penalised_return: $r.penalised_return,
+            episodes: $r.episodes,
+            trigger_rate: $r.trigger_rate,
+            policy_calls: $r.policy_calls,
+            act_requests: $r.act_requests,
+            messages: $r.messages,
+            bytes_up: $r.bytes_up,
+            bytes_down: $r.bytes_down,
+            inter_event_mean: $r.inter_event_mean,
+            inter_event_min: $r.inter_event_min,
+            inter_event_max: $r.inter_event_max,
+            policy_loss: $r.policy_loss,
+            value_loss: $r.value_loss,
+            action_entropy: $r.action_entropy,
+            trigger_entropy: $r.trigger_entropy,
+            approx_kl: $r.approx_kl,
+            clipfrac: $r.clipfrac,
+            explained_variance: $r.explained_variance,
+            grad_norm: $r.grad_norm,
+            value_grad_norm: $r.value_grad_norm,
+            lr: $r.lr,
+            policy_lag: $r.policy_lag,
+            policy_version: $r.policy_version,
+            env_steps_per_s: $r.env_steps_per_s,
+            wall_s: $r.wall_s,
+        }
+    };
+}
+
 pub fn metrics_to_wire(run: u32, r: &MetricsRow) -> proto::MetricsRow {
-    proto::MetricsRow {
-        run,
-        update: r.update,
-        env_steps: r.env_steps,
-        episode_return: r.episode_return,
-        penalised_return: r.penalised_return,
-        episodes: r.episodes,
-        trigger_rate: r.trigger_rate,
-        policy_calls: r.policy_calls,
-        act_requests: r.act_requests,
-        messages: r.messages,
-        bytes_up: r.bytes_up,
-        bytes_down: r.bytes_down,
-        inter_event_mean: r.inter_event_mean,
-        inter_event_min: r.inter_event_min,
-        inter_event_max: r.inter_event_max,
-        policy_loss: r.policy_loss,
-        value_loss: r.value_loss,
-        action_entropy: r.action_entropy,
-        trigger_entropy: r.trigger_entropy,
-        approx_kl: r.approx_kl,
-        clipfrac: r.clipfrac,
-        explained_variance: r.explained_variance,
-        grad_norm: r.grad_norm,
-        value_grad_norm: r.value_grad_norm,
-        lr: r.lr,
-        policy_lag: r.policy_lag,
-        policy_version: r.policy_version,
-        env_steps_per_s: r.env_steps_per_s,
-        wall_s: r.wall_s,
-    }
+    metrics_fields!(r, proto::MetricsRow { run })
+}
+
+/// A wire metrics row as a row of `metrics.csv` (its `run` is the file's).
+pub fn metrics_from_wire(r: &proto::MetricsRow) -> MetricsRow {
+    metrics_fields!(r, MetricsRow {})
 }
 
 /// An actor's session on the active run.
@@ -959,7 +996,9 @@ mod tests {
         // Cancelling one makes room, and drops its watchers' channel.
         hub.cancel(&ids[0]).expect("cancel");
         assert!(hub.lock().experiments[&ids[0]].events.is_none());
-        let (now, mut events) = hub.watch(&ids[0]).expect("known");
+        let Watch {
+            now, mut events, ..
+        } = hub.watch(&ids[0]).expect("known");
         assert_eq!(now.state(), proto::ExperimentState::Cancelled);
         assert!(events.try_recv().is_err());
         hub.submit(text, &[], None).expect("room again");

@@ -96,12 +96,24 @@ pub const METRICS_COLUMNS: [&str; 28] = [
 pub fn read_metrics(path: &Path) -> anyhow::Result<Vec<MetricsRow>> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    parse_metrics(&text).with_context(|| format!("reading {}", path.display()))
+}
+
+/// A whole `metrics.csv` of `rows`: the header, then a line per row.
+pub fn metrics_csv(rows: &[MetricsRow]) -> String {
+    let mut text = METRICS_COLUMNS.join(",");
+    text.push('\n');
+    for row in rows {
+        text.push_str(&row.fields().join(","));
+        text.push('\n');
+    }
+    text
+}
+
+/// The rows of a `metrics.csv`'s text, by its header (see [`read_metrics`]).
+pub fn parse_metrics(text: &str) -> anyhow::Result<Vec<MetricsRow>> {
     let mut lines = text.lines();
-    let header: Vec<&str> = lines
-        .next()
-        .with_context(|| format!("{} is empty", path.display()))?
-        .split(',')
-        .collect();
+    let header: Vec<&str> = lines.next().context("no header")?.split(',').collect();
     let positions: Vec<Option<usize>> = METRICS_COLUMNS
         .iter()
         .map(|name| header.iter().position(|h| h == name))
@@ -113,8 +125,8 @@ pub fn read_metrics(path: &Path) -> anyhow::Result<Vec<MetricsRow>> {
             .iter()
             .map(|p| p.and_then(|i| fields.get(i).copied()).unwrap_or(""))
             .collect();
-        let row = MetricsRow::parse(&ordered.join(","))
-            .with_context(|| format!("{} line {}", path.display(), n + 2))?;
+        let row =
+            MetricsRow::parse(&ordered.join(",")).with_context(|| format!("line {}", n + 2))?;
         rows.push(row);
     }
     Ok(rows)
@@ -279,14 +291,7 @@ impl RunOutput {
             }
         }
         let tmp = dir.join(".metrics.csv.tmp");
-        {
-            let mut out = BufWriter::new(File::create(&tmp).context("rewriting metrics.csv")?);
-            writeln!(out, "{}", METRICS_COLUMNS.join(","))?;
-            for row in &rows {
-                writeln!(out, "{}", row.fields().join(","))?;
-            }
-            out.flush()?;
-        }
+        std::fs::write(&tmp, metrics_csv(&rows)).context("rewriting metrics.csv")?;
         std::fs::rename(&tmp, &metrics_path).context("replacing metrics.csv")?;
         let metrics = BufWriter::new(
             std::fs::OpenOptions::new()

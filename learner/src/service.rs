@@ -22,7 +22,8 @@ use tonic::transport::server::Router;
 use tonic::{Request, Response, Status, Streaming};
 use tonic_types::{ErrorDetails, StatusExt};
 
-use crate::hub::{CancelError, Hub, HubError};
+use crate::hub::{CancelError, Hub, HubError, Watch, metrics_to_wire};
+use crate::run_output::{MetricsRow, parse_metrics};
 
 /// The largest message the learner decodes (one rollout part, or one Act request).
 pub const MAX_MESSAGE_BYTES: usize = 16 << 20;
@@ -143,7 +144,12 @@ impl ExperimentService for Experiments {
         request: Request<proto::ExperimentRef>,
     ) -> Result<Response<Self::WatchMetricsStream>, Status> {
         let id = request.into_inner().id;
-        let (now, mut events) = self
+        let Watch {
+            now,
+            run,
+            metrics,
+            mut events,
+        } = self
             .0
             .watch(&id)
             .ok_or_else(|| Status::not_found(format!("no experiment {id}")))?;
@@ -161,7 +167,28 @@ impl ExperimentService for Experiments {
             let first = proto::WatchEvent {
                 event: Some(proto::watch_event::Event::Experiment(now)),
             };
-            if tx.send(Ok(first)).await.is_err() || over {
+            if tx.send(Ok(first)).await.is_err() {
+                return;
+            }
+            // The rows so far, from the run's metrics.csv (none before its first update).
+            let logged = match metrics {
+                Some(path) => tokio::task::spawn_blocking(move || logged_rows(&path))
+                    .await
+                    .unwrap_or_default(),
+                None => Vec::new(),
+            };
+            let replayed = logged.last().map(|row| (run, row.update));
+            for row in &logged {
+                let event = proto::WatchEvent {
+                    event: Some(proto::watch_event::Event::Metrics(metrics_to_wire(
+                        run, row,
+                    ))),
+                };
+                if tx.send(Ok(event)).await.is_err() {
+                    return;
+                }
+            }
+            if over {
                 return;
             }
             loop {
@@ -171,6 +198,12 @@ impl ExperimentService for Experiments {
                             &event.event,
                             Some(proto::watch_event::Event::Experiment(e)) if ended(e)
                         );
+                        // A row logged while the file was read came both ways: sent once.
+                        if let Some(proto::watch_event::Event::Metrics(row)) = &event.event
+                            && replayed.is_some_and(|seen| (row.run, row.update) <= seen)
+                        {
+                            continue;
+                        }
                         if tx.send(Ok(event)).await.is_err() || last {
                             return;
                         }
@@ -183,6 +216,19 @@ impl ExperimentService for Experiments {
         });
         Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
     }
+}
+
+/// The whole rows of a run's metrics.csv: none before the file exists, and a last line still
+/// being written is left to the live stream.
+fn logged_rows(path: &std::path::Path) -> Vec<MetricsRow> {
+    let Ok(text) = std::fs::read_to_string(path) else {
+        return Vec::new();
+    };
+    let whole = &text[..text.rfind('\n').map_or(0, |end| end + 1)];
+    parse_metrics(whole).unwrap_or_else(|err| {
+        tracing::warn!("replaying {}: {err:#}", path.display());
+        Vec::new()
+    })
 }
 
 struct Actors(Arc<Hub>);

@@ -523,3 +523,71 @@ async fn refusals_name_the_field_as_a_bad_request_violation() {
     learner.stop(Duration::from_secs(5)).await.expect("stop");
     std::fs::remove_dir_all(&data).ok();
 }
+
+/// Every event a watch of `id` sends until the stream ends.
+async fn watch_all(url: &str, id: &str) -> Vec<proto::watch_event::Event> {
+    let mut stream = experiments(url, Some(TOKEN))
+        .watch_metrics(proto::ExperimentRef { id: id.into() })
+        .await
+        .expect("watch")
+        .into_inner();
+    let mut events = Vec::new();
+    while let Some(event) = stream.message().await.expect("the stream holds") {
+        events.extend(event.event);
+    }
+    events
+}
+
+fn updates_of(events: &[proto::watch_event::Event]) -> Vec<u64> {
+    events
+        .iter()
+        .filter_map(|e| match e {
+            proto::watch_event::Event::Metrics(row) => Some(row.update),
+            _ => None,
+        })
+        .collect()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_late_watcher_sees_the_whole_run_once_and_a_finished_one_its_rows_and_summary() {
+    let data = temp_dir("contract-replay");
+    let learner = start(&data, "127.0.0.1:0", Some(TOKEN)).await;
+    let url = learner.url();
+    let id = submit(&url, &config_text(8), &[]).await;
+    let (control, _, actor) = spawn_actor(&url, Some(TOKEN), "only", 0);
+    // Joins after the run's third update.
+    wait_until(&url, &id, Duration::from_secs(60), "3 updates", |e| {
+        e.updates >= 3
+    })
+    .await;
+    let late = watch_all(&url, &id).await;
+    control.stop.store(true, Ordering::SeqCst);
+    actor.await.expect("join").expect("the actor ends cleanly");
+    assert_eq!(
+        updates_of(&late),
+        (1..=8).collect::<Vec<_>>(),
+        "every update once, in order, from the first"
+    );
+
+    let after = watch_all(&url, &id).await;
+    let proto::watch_event::Event::Experiment(e) = &after[0] else {
+        panic!("the experiment first, got {:?}", after[0]);
+    };
+    assert!(is_done(e));
+    assert_eq!(updates_of(&after), (1..=8).collect::<Vec<_>>());
+    // The rows are the run's metrics.csv, and the summary its summary.json.
+    let run_dir = PathBuf::from(&e.run_dirs[0]);
+    let returns: Vec<f64> = after
+        .iter()
+        .filter_map(|e| match e {
+            proto::watch_event::Event::Metrics(row) => Some(row.episode_return),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(returns, metrics_column(&run_dir, "episode_return"));
+    assert_eq!(e.summaries.len(), 1, "one summary per finished run");
+    let sent: serde_json::Value = serde_json::from_str(&e.summaries[0]).expect("JSON");
+    assert_eq!(sent, summary(&run_dir));
+    learner.stop(Duration::from_secs(5)).await.expect("stop");
+    std::fs::remove_dir_all(&data).ok();
+}

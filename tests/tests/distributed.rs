@@ -441,3 +441,79 @@ async fn bad_tokens_and_malformed_requests_are_refused_and_the_learner_keeps_ser
     learner.stop(Duration::from_secs(5)).await.expect("stop");
     std::fs::remove_dir_all(&data).ok();
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_sweep_trains_on_a_running_learner_and_resumes_without_submitting_twice() {
+    let data = temp_dir("remote-sweep");
+    std::fs::create_dir_all(&data).expect("dir");
+    std::fs::write(data.join("base.toml"), config_text(4)).expect("config");
+    let file: etmapg::sweep::SweepFile = toml::from_str(
+        "name = \"remote\"\nseeds = [3, 4]\n[[variant]]\nname = \"et\"\nconfig = \"base.toml\"\n",
+    )
+    .expect("a sweep file");
+    let sweep = etmapg::sweep::Sweep::new(file, &data, Some(data.join("sweep"))).expect("sweep");
+    let learner = start(&data.join("learner"), "127.0.0.1:0", Some(TOKEN)).await;
+    let url = learner.url();
+
+    // An earlier sweep submitted seed 4's run and stopped: its directory names the experiment.
+    let seed4 = &sweep.runs[1];
+    let config = ExperimentConfig::load(&config_text(4), &seed4.overrides).expect("config");
+    let earlier = submit(&url, &config.to_toml(), &[4]).await;
+    std::fs::create_dir_all(&seed4.dir).expect("dir");
+    std::fs::write(
+        seed4.dir.join("experiment.json"),
+        serde_json::json!({ "learner": url, "id": earlier }).to_string(),
+    )
+    .expect("experiment.json");
+
+    let (control, _, actor) = spawn_actor(&url, Some(TOKEN), "only", 0);
+    let finished = std::sync::Mutex::new(Vec::new());
+    let (u, s) = (url.clone(), &sweep);
+    tokio::task::block_in_place(|| {
+        etmapg::remote_sweep::train(s, &u, Some(TOKEN), &|run, result| {
+            let summary = result.as_ref().expect("the run finishes");
+            finished.lock().unwrap().push((run.seed, summary.seed));
+        })
+    })
+    .expect("the sweep trains");
+    assert_eq!(finished.into_inner().unwrap().len(), 2);
+
+    let listed = experiments(&url, Some(TOKEN))
+        .list(proto::ListRequest::default())
+        .await
+        .expect("list")
+        .into_inner()
+        .experiments;
+    assert_eq!(
+        listed.len(),
+        2,
+        "seed 4's experiment was followed, not submitted again"
+    );
+    assert!(listed.iter().any(|e| e.id == earlier));
+    for run in &sweep.runs {
+        // The sweep's run directory holds what the learner's holds, sent over the wire.
+        let e = listed
+            .iter()
+            .find(|e| e.seeds == vec![run.seed])
+            .expect("an experiment per run");
+        let learner_dir = PathBuf::from(&e.run_dirs[0]);
+        assert_eq!(
+            metrics_without_timing(&run.dir),
+            metrics_without_timing(&learner_dir)
+        );
+        assert_eq!(metrics_without_timing(&run.dir).len(), 4);
+        assert_eq!(summary(&run.dir), summary(&learner_dir));
+        assert!(sweep.finished(run));
+    }
+    // Run again, it has nothing to do.
+    tokio::task::block_in_place(|| {
+        etmapg::remote_sweep::train(&sweep, &url, Some(TOKEN), &|_, _| {
+            panic!("nothing is left to train")
+        })
+    })
+    .expect("the sweep is finished");
+    control.stop.store(true, Ordering::SeqCst);
+    actor.await.expect("join").expect("the actor ends cleanly");
+    learner.stop(Duration::from_secs(5)).await.expect("stop");
+    std::fs::remove_dir_all(&data).ok();
+}
