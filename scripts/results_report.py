@@ -142,45 +142,91 @@ def section(name):
     return stats, sweep_file
 
 
-def targets_simple_spread(stats):
-    """The learning issue's simple_spread targets, from the sweep's points."""
-    ippo = [(ret, rate, key) for key, (ret, rate) in stats.items() if key[0] == "ippo"]
-    if not ippo:
-        return
-    best_ippo = max(ippo, key=lambda x: x[0][0])
-    base = best_ippo[0][0]
-    print("### simple_spread against the targets (10M env steps, same update for every method)")
-    print()
-    print(f"The best IPPO: `{best_ippo[2][1]}`, {fmt(base)}. Within 5% means a return of at least {fmt(base - 0.05 * abs(base))}.")
-    print()
-    print("| target | met | measured |")
-    print("|---|---|---|")
+# The learning targets (10M env steps on the MPE tasks, the sweeps' budgets elsewhere), per
+# sweep: (variant, what it is measured against, how). "within5" is a return within 5% of the best
+# point of the other variant; "atleast" is a return at least the other's, both at rate <= 0.3.
+RATE_CAP = 0.3
+TARGETS = {
+    "simple_spread": [("et_ippo", "ippo", "within5"), ("aet_ippo", "et_ippo", "atleast")],
+    "simple_reference": [("aet_ippo", "ippo", "within5"), ("et_ippo", "ippo", "within5")],
+    "single_integrator": [(f"{mode}{algo}", algo, "within5")
+                          for algo in ("ippo", "mappo", "ia2c") for mode in ("et_", "aet_")],
+    "matrix_game": [("et_ippo", "ippo", "within5"), ("aet_ippo", "ippo", "within5")],
+}
+LABELS = {"ippo": "IPPO", "mappo": "MAPPO", "ia2c": "IA2C"}
 
-    def best_at(variant, cap):
-        points = [(ret, rate, key) for key, (ret, rate) in stats.items() if key[0] == variant and rate[0] <= cap]
+
+def label(variant):
+    mode, _, algo = variant.rpartition("_")
+    return f"{mode.upper()}-{LABELS[algo]}" if mode else LABELS[variant]
+
+
+def targets(name, stats):
+    """The sweep's learning targets, met or not, from its points."""
+    wanted = TARGETS.get(name, [])
+
+    def best(variant, cap=None):
+        points = [(ret, rate, key) for key, (ret, rate) in stats.items()
+                  if key[0] == variant and (cap is None or rate[0] <= cap)]
         return max(points, key=lambda x: x[0][0]) if points else None
 
-    et = best_at("et_ippo", 0.3)
-    aet = best_at("aet_ippo", 0.3)
-    if et:
-        ok = et[0][0] >= base - 0.05 * abs(base)
-        print(f"| ET-IPPO within 5% of the best IPPO at trigger rate <= 0.3 | {'yes' if ok else 'no'} "
-              f"| {fmt(et[0][0])} at rate {fmt(et[1][0])} (`{et[2][1]}`), {fmt(100 * (et[0][0] - base) / abs(base), 1)}% |")
-    else:
-        print("| ET-IPPO within 5% of the best IPPO at trigger rate <= 0.3 | no | no ET-IPPO point at rate <= 0.3 |")
-    for variant, label in [("et_ippo", "ET-IPPO"), ("aet_ippo", "AET-IPPO")]:
-        near = best_at(variant, 0.4)
-        if near:
-            gap = 100 * (near[0][0] - base) / abs(base)
-            print(f"| (context) {label}'s best at trigger rate <= 0.4 | - | {fmt(near[0][0])} at rate "
-                  f"{fmt(near[1][0])} (`{near[2][1]}`), {fmt(gap, 1)}% |")
-    if aet and et:
-        ok = aet[0][0] >= et[0][0]
-        print(f"| AET-IPPO at least as good as ET-IPPO at <= 0.3 | {'yes' if ok else 'no'} "
-              f"| {fmt(aet[0][0])} at rate {fmt(aet[1][0])} (`{aet[2][1]}`) |")
-    elif et:
-        print("| AET-IPPO at least as good as ET-IPPO at <= 0.3 | no | no AET-IPPO point at rate <= 0.3 yet |")
+    rows = [(v, other, how) for v, other, how in wanted if best(v) and best(other)]
+    if not rows:
+        return
+    print(f"### {name} against the targets (same update for every method)")
     print()
+    print(f"Each triggered variant's best point at trigger rate <= {RATE_CAP} against the best point of")
+    print("what it is compared with; a miss also shows the variant's best point at any rate.")
+    print()
+    print("| target | met | measured | against |")
+    print("|---|---|---|---|")
+    for variant, other, how in rows:
+        ref = best(other, None if how == "within5" else RATE_CAP) or best(other)
+        base = ref[0][0]
+        got = best(variant, RATE_CAP)
+        if how == "within5":
+            goal = f"{label(variant)} within 5% of the best {label(other)} at rate <= {RATE_CAP}"
+            bar = base - 0.05 * abs(base)
+        else:
+            goal = f"{label(variant)} at least as good as {label(other)} at rate <= {RATE_CAP}"
+            bar = base
+        against = f"{fmt(base)} at rate {fmt(ref[1][0])} (`{ref[2][1]}`)"
+        if got is None:
+            print(f"| {goal} | no | no point at rate <= {RATE_CAP} | {against} |")
+        else:
+            ok = got[0][0] >= bar
+            gap = 100 * (got[0][0] - base) / abs(base)
+            print(f"| {goal} | {'yes' if ok else 'no'} | {fmt(got[0][0])} +- {fmt(got[0][1])} at rate "
+                  f"{fmt(got[1][0])} (`{got[2][1]}`), {fmt(gap, 1)}% | {against} |")
+            if ok:
+                continue
+        anywhere = best(variant)
+        gap = 100 * (anywhere[0][0] - base) / abs(base)
+        print(f"| (context) {label(variant)}'s best at any rate | - | {fmt(anywhere[0][0])} at rate "
+              f"{fmt(anywhere[1][0])} (`{anywhere[2][1]}`), {fmt(gap, 1)}% | {against} |")
+    print()
+    tried = TRIED.get(name)
+    if tried:
+        print(tried)
+        print()
+
+
+# What was tried where a target is missed (runs outside the sweeps, with their commands).
+TRIED = {
+    "simple_spread": """What was tried for the misses, besides the sweep's learning rates and penalties: a
+penalty warm-up (`etmapg train configs/simple_spread/et_ippo.toml --set trigger.penalty=P --set
+trigger.penalty_warmup=0.3 --set train.seed=0`): P = 0.04 gave -9.250 at rate 0.412 and P = 0.08
+-9.876 at 0.272, within about one standard error of the same seed without warm-up (-9.394 at
+0.353, -9.958 at 0.267). What the runs show: at penalty 0.04 the learned policy's penalised return
+(-9.58) is below the penalised return IPPO's always-deciding policy would have (-9.25), so the
+trigger drops events early, while the action head is still poor, and does not win them back. On
+this task every agent already observes the others, so AET's message adds little and its attention
+is one more thing to learn at the same budget (its seeds also vary more).""",
+    "single_integrator": """IA2C takes one gradient step per batch, and at IPPO's penalty (0.005) its trigger
+barely holds (the `penalty=0.005` rows); from 0.02, now the integrator's IA2C default, the
+trigger holds and the targets are met.""",
+
+}
 
 
 def main():
@@ -195,8 +241,8 @@ def main():
     names = sorted(p.stem for p in SWEEPS.glob("*.toml"))
     for name in names:
         result = section(name)
-        if result and name == "simple_spread":
-            targets_simple_spread(result[0])
+        if result:
+            targets(name, result[0])
     print("## Earlier results")
     print()
     print("`results/history/` keeps the records of the earlier update (before the time-limit, value")

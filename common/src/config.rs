@@ -265,16 +265,21 @@ impl Default for TrainConfig {
 pub struct EnvDefaults {
     pub total_env_steps: u64,
     pub eval_episodes: usize,
-    /// PPO's learning rate (IA2C's is 5e-4 everywhere).
+    /// PPO's learning rate and penalty.
     pub lr: f64,
     pub penalty: f64,
+    /// IA2C's: one gradient step per batch takes a larger penalty for its trigger to hold.
+    /// Tuned on the integrator only; elsewhere lr 5e-4 and PPO's penalty.
+    pub ia2c_lr: f64,
+    pub ia2c_penalty: f64,
     pub threshold: f64,
 }
 
 impl EnvDefaults {
     /// Budgets that learn within minutes here; the learning rates and penalties the sweeps found
     /// (docs/RESULTS.md: on `simple_spread` at 10M steps, 0.08 is the penalty that keeps the
-    /// trigger rate at or under 0.3, 0.04 does not; on `simple_reference` 0.06 gives about 0.15);
+    /// trigger rate at or under 0.3, 0.04 does not; on `simple_reference` 0.06 gives about 0.15;
+    /// on the integrator IA2C's trigger holds from 0.02, at PPO's 0.005 it stays near rate 1);
     /// thresholds of about one step's typical observation change; evaluations long enough for a
     /// standard error of the mean return of about 0.1 per agent.
     pub fn of(env: &EnvConfig) -> Self {
@@ -284,6 +289,8 @@ impl EnvDefaults {
                 eval_episodes: 200,
                 lr: 1e-3,
                 penalty: 0.005,
+                ia2c_lr: 1e-3,
+                ia2c_penalty: 0.02,
                 threshold: 0.02,
             },
             EnvConfig::MatrixGame(_) => Self {
@@ -291,6 +298,8 @@ impl EnvDefaults {
                 eval_episodes: 200,
                 lr: 2.5e-4,
                 penalty: 0.2,
+                ia2c_lr: 5e-4,
+                ia2c_penalty: 0.2,
                 threshold: 0.5,
             },
             EnvConfig::SimpleSpread(_) => Self {
@@ -298,6 +307,8 @@ impl EnvDefaults {
                 eval_episodes: 2000,
                 lr: 2e-3,
                 penalty: 0.08,
+                ia2c_lr: 5e-4,
+                ia2c_penalty: 0.08,
                 threshold: 0.2,
             },
             EnvConfig::SimpleReference(_) => Self {
@@ -305,6 +316,8 @@ impl EnvDefaults {
                 eval_episodes: 2000,
                 lr: 2e-3,
                 penalty: 0.06,
+                ia2c_lr: 5e-4,
+                ia2c_penalty: 0.06,
                 threshold: 0.2,
             },
         }
@@ -386,7 +399,11 @@ impl ExperimentConfig {
     pub fn resolved(mut self) -> Self {
         let defaults = EnvDefaults::of(&self.env);
         let ia2c = self.algo.name == AlgoName::Ia2c;
-        self.trigger.penalty.get_or_insert(defaults.penalty);
+        self.trigger.penalty.get_or_insert(if ia2c {
+            defaults.ia2c_penalty
+        } else {
+            defaults.penalty
+        });
         self.trigger.threshold.get_or_insert(defaults.threshold);
         let train = &mut self.train;
         train
@@ -397,7 +414,7 @@ impl ExperimentConfig {
         train.minibatches.get_or_insert(if ia2c { 1 } else { 4 });
         train
             .lr
-            .get_or_insert(if ia2c { 5e-4 } else { defaults.lr });
+            .get_or_insert(if ia2c { defaults.ia2c_lr } else { defaults.lr });
         self
     }
 
@@ -718,6 +735,15 @@ mod tests {
             (Some(4), Some(4))
         );
         assert!(config.algo.value_norm && config.algo.clip_separately);
+        let a2c = ExperimentConfig::load(
+            "[env]\nname = \"single_integrator\"\n[algo]\nname = \"ia2c\"\n",
+            &[],
+        )
+        .expect("valid");
+        assert_eq!(
+            (a2c.trigger.penalty, a2c.train.lr, a2c.train.epochs),
+            (Some(0.02), Some(1e-3), Some(1))
+        );
         assert_eq!(config.batch_env_steps(), 2048);
         assert_eq!(config.num_updates(), 3_000_000 / 2048);
         // The written config is complete and loads back to itself.
