@@ -9,7 +9,7 @@
 //! concurrent writers.
 
 use std::collections::{BTreeMap, HashMap};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
@@ -178,18 +178,34 @@ impl Hub {
         if let Some(data) = &options.data {
             let dir = data.join("experiments");
             std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+            check_writable(&dir)?;
             for entry in std::fs::read_dir(&dir)? {
-                let path = entry?.path().join("experiment.json");
+                let experiment_dir = entry?.path();
+                let path = experiment_dir.join("experiment.json");
                 if !path.exists() {
                     continue;
                 }
-                let record: ExperimentRecord = serde_json::from_slice(&std::fs::read(&path)?)
-                    .with_context(|| format!("reading {}", path.display()))?;
-                if let Some(n) = record
-                    .id
-                    .strip_prefix("exp-")
-                    .and_then(|n| n.parse::<u64>().ok())
+                // Ids count on past every directory, readable or not, so that none is reused.
+                let number = |id: &str| id.strip_prefix("exp-").and_then(|n| n.parse::<u64>().ok());
+                if let Some(n) = experiment_dir
+                    .file_name()
+                    .and_then(|name| number(name.to_str()?))
                 {
+                    next_id = next_id.max(n + 1);
+                }
+                // A record that does not read (damaged by hand or by the disk) is left where it
+                // is and skipped: no experiment can keep the learner from starting.
+                let record = match std::fs::read(&path)
+                    .map_err(anyhow::Error::from)
+                    .and_then(|text| Ok(serde_json::from_slice::<ExperimentRecord>(&text)?))
+                {
+                    Ok(record) => record,
+                    Err(err) => {
+                        tracing::error!("skipping {}: {err:#}", path.display());
+                        continue;
+                    }
+                };
+                if let Some(n) = number(&record.id) {
                     next_id = next_id.max(n + 1);
                 }
                 let mut entry = Entry::new(record);
@@ -325,6 +341,19 @@ impl Hub {
             .map(|d| d.join("experiments").join(id))
     }
 
+    /// [`Hub::persist`] for a change of state already made in memory: a failure to store it
+    /// (a disk that filled or went read-only since the start) is logged, and the learner goes
+    /// on; after a restart the experiment is as its last stored record says.
+    fn persist_or_log(&self, record: &ExperimentRecord) {
+        if let Err(err) = self.persist(record) {
+            tracing::error!(
+                experiment = %record.id,
+                "cannot store the experiment's {} state: {err:#}",
+                record.state.name()
+            );
+        }
+    }
+
     fn persist(&self, record: &ExperimentRecord) -> anyhow::Result<()> {
         let Some(dir) = self.experiment_dir(&record.id) else {
             return Ok(());
@@ -387,7 +416,7 @@ impl Hub {
             run.cancel.store(true, Ordering::SeqCst);
         }
         entry.record.state = State::Cancelled;
-        let _ = self.persist(&entry.record);
+        self.persist_or_log(&entry.record);
         let wire = entry.to_wire(active.as_deref());
         entry.broadcast_state(active.as_deref());
         drop(inner);
@@ -465,7 +494,7 @@ impl Hub {
             .expect("the active run's experiment is known");
         let index = entry.record.sessions_opened;
         entry.record.sessions_opened += 1;
-        let _ = self.persist(&entry.record);
+        self.persist_or_log(&entry.record);
         let num_envs = if num_envs == 0 {
             run.config.train.num_envs as u32
         } else {
@@ -528,7 +557,7 @@ impl Hub {
                     entry.record.error = format!("{err:#}");
                 }
             }
-            let _ = self.persist(&entry.record);
+            self.persist_or_log(&entry.record);
             // Watchers hear of the end here (a cancel told them already); of the next seed's
             // run when it opens.
             if entry.record.state.ended() && !cancelled {
@@ -593,7 +622,7 @@ impl Hub {
         inner.active = Some(run);
         if entry.record.state != State::Running {
             entry.record.state = State::Running;
-            let _ = self.persist(&entry.record);
+            self.persist_or_log(&entry.record);
         }
         entry.broadcast_state(inner.active.as_deref());
         true
@@ -626,6 +655,15 @@ pub struct Watch {
     pub run: u32,
     pub metrics: Option<PathBuf>,
     pub events: broadcast::Receiver<proto::WatchEvent>,
+}
+
+/// Refuses a data directory the learner cannot write: it could store neither experiments nor
+/// checkpoints, and every run would fail on its first checkpoint.
+fn check_writable(dir: &Path) -> anyhow::Result<()> {
+    let probe = dir.join(".write-probe");
+    std::fs::write(&probe, b"")
+        .and_then(|()| std::fs::remove_file(&probe))
+        .with_context(|| format!("the data directory {} is not writable", dir.display()))
 }
 
 /// Why a cancellation was refused.
@@ -1002,6 +1040,75 @@ mod tests {
         assert_eq!(now.state(), proto::ExperimentState::Cancelled);
         assert!(events.try_recv().is_err());
         hub.submit(text, &[], None).expect("room again");
+    }
+
+    #[test]
+    fn a_damaged_record_is_skipped_and_its_id_never_reused() {
+        let data = std::env::temp_dir().join(format!("etmapg-hub-damaged-{}", std::process::id()));
+        std::fs::remove_dir_all(&data).ok();
+        let options = HubOptions {
+            data: Some(data.clone()),
+            ..HubOptions::default()
+        };
+        let text = "[env]\nname = \"matrix_game\"\n";
+        let (kept, damaged) = {
+            let hub = Hub::open(options.clone()).expect("hub");
+            let kept = hub.submit(text, &[], None).expect("submit");
+            (kept, hub.submit(text, &[], None).expect("submit"))
+        };
+        let record = data
+            .join("experiments")
+            .join(&damaged)
+            .join("experiment.json");
+        std::fs::write(&record, b"{\"id\": \"exp-0").expect("damage");
+        let hub = Hub::open(options).expect("the learner starts");
+        assert!(hub.get(&kept).is_some());
+        assert!(hub.get(&damaged).is_none(), "the damaged record is skipped");
+        let next = hub.submit(text, &[], None).expect("submit");
+        assert!(next > damaged, "{next} comes after {damaged}");
+        assert_eq!(
+            std::fs::read(&record).expect("left in place"),
+            b"{\"id\": \"exp-0"
+        );
+        std::fs::remove_dir_all(&data).ok();
+    }
+
+    #[test]
+    fn a_data_directory_that_cannot_be_written_is_refused_at_the_start() {
+        let data = std::env::temp_dir().join(format!("etmapg-hub-ro-{}", std::process::id()));
+        let experiments = data.join("experiments");
+        std::fs::create_dir_all(&experiments).expect("dir");
+        // Read-only even for root: the immutable flag (where the file system has it), else the
+        // permission bits.
+        let immutable = std::process::Command::new("chattr")
+            .arg("+i")
+            .arg(&experiments)
+            .status()
+            .is_ok_and(|s| s.success());
+        if !immutable {
+            use std::os::unix::fs::PermissionsExt;
+            std::fs::set_permissions(&experiments, std::fs::Permissions::from_mode(0o555))
+                .expect("chmod");
+        }
+        let denied = std::fs::write(experiments.join("try"), b"").is_err();
+        let opened = Hub::open(HubOptions {
+            data: Some(data.clone()),
+            ..HubOptions::default()
+        });
+        if immutable {
+            std::process::Command::new("chattr")
+                .arg("-i")
+                .arg(&experiments)
+                .status()
+                .expect("chattr");
+        }
+        std::fs::remove_dir_all(&data).ok();
+        if !denied {
+            eprintln!("this machine lets the test write into a read-only directory: not checked");
+            return;
+        }
+        let err = opened.err().expect("refused");
+        assert!(format!("{err:#}").contains("is not writable"), "{err:#}");
     }
 
     #[test]

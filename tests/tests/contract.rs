@@ -591,3 +591,64 @@ async fn a_late_watcher_sees_the_whole_run_once_and_a_finished_one_its_rows_and_
     learner.stop(Duration::from_secs(5)).await.expect("stop");
     std::fs::remove_dir_all(&data).ok();
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn streams_that_are_never_read_hold_up_neither_health_nor_training() {
+    let data = temp_dir("contract-unread");
+    let learner = start(&data, "127.0.0.1:0", Some(TOKEN)).await;
+    let url = learner.url();
+    let id = submit_open(&url, &config_text(12)).await;
+    // Weights streams of sessions that never read them, each on its own connection (so that no
+    // connection's flow-control window is shared with the real actor's), and metrics streams
+    // of the experiment that are never read either.
+    let mut unread_weights = Vec::new();
+    for _ in 0..8 {
+        let assignment = register(&url, 1).await;
+        let stream = actor_client(&url, Some(TOKEN))
+            .watch_weights(proto::WatchWeightsRequest {
+                session_id: assignment.session_id,
+            })
+            .await
+            .expect("watch weights")
+            .into_inner();
+        unread_weights.push(stream);
+    }
+    let mut unread_metrics = Vec::new();
+    for _ in 0..20 {
+        let stream = experiments(&url, Some(TOKEN))
+            .watch_metrics(proto::ExperimentRef { id: id.clone() })
+            .await
+            .expect("watch metrics")
+            .into_inner();
+        unread_metrics.push(stream);
+    }
+    let (control, _, actor) = spawn_actor(&url, Some(TOKEN), "only", 0);
+    let mut health = tonic_health::pb::health_client::HealthClient::with_interceptor(
+        etmapg_common::transport::connect(&url).expect("url"),
+        etmapg_common::transport::ClientAuth::new(Some(TOKEN)).expect("token"),
+    );
+    let started = Instant::now();
+    loop {
+        tokio::time::timeout(
+            Duration::from_secs(1),
+            health.check(tonic_health::pb::HealthCheckRequest::default()),
+        )
+        .await
+        .expect("health within 1 s")
+        .expect("serving");
+        if is_done(&get(&url, &id).await) {
+            break;
+        }
+        assert!(
+            started.elapsed() < Duration::from_secs(60),
+            "the experiment did not finish beside the unread streams"
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    assert_eq!(get(&url, &id).await.updates, 12);
+    control.stop.store(true, Ordering::SeqCst);
+    actor.await.expect("join").expect("the actor ends cleanly");
+    drop((unread_weights, unread_metrics));
+    learner.stop(Duration::from_secs(5)).await.expect("stop");
+    std::fs::remove_dir_all(&data).ok();
+}
