@@ -163,6 +163,7 @@ pub fn status_json(e: &proto::Experiment) -> Value {
             "rollouts_rejected": a.rollouts_rejected,
             "uploads_incomplete": a.uploads_incomplete,
             "decisions_served": a.decisions_served,
+            "sessions_expired": a.sessions_expired,
             "per_agent_step": {
                 "policy_calls": per(a.policy_calls),
                 "messages": per(a.messages),
@@ -180,7 +181,8 @@ pub fn status_text(e: &proto::Experiment) -> String {
         "{}  {}  run {}/{} (seed {})\n  env steps {}/{}  updates {}  policy version {}\n  \
          latest return {:.3}  trigger rate {:.3}  actor sessions {}\n  \
          policy calls {}  Act requests {}  messages {}  bytes up {}  down {}\n  \
-         rollouts accepted {}  stale {}  rejected {}  incomplete uploads {}  max policy lag {}",
+         rollouts accepted {}  stale {}  rejected {}  incomplete uploads {}  max policy lag {}\n  \
+         sessions expired {}",
         e.id,
         state_name(e),
         e.run + 1,
@@ -203,6 +205,7 @@ pub fn status_text(e: &proto::Experiment) -> String {
         a.rollouts_rejected,
         a.uploads_incomplete,
         a.max_policy_lag,
+        a.sessions_expired,
     );
     if !e.error.is_empty() {
         text.push_str(&format!("\n  error: {}", e.error));

@@ -723,6 +723,7 @@ impl Entry {
             accounting.rollouts_rejected = live.rollouts_rejected;
             accounting.uploads_incomplete = live.uploads_incomplete;
             accounting.decisions_served = live.decisions_served;
+            accounting.sessions_expired = live.sessions_expired;
         }
         proto::Experiment {
             id: r.id.clone(),
@@ -999,6 +1000,7 @@ impl ActiveRun {
             .filter(|(_, s)| s.last_seen.elapsed() > timeout)
             .map(|(&id, _)| id)
             .collect();
+        self.counters_lock().sessions_expired += expired.len() as u64;
         for id in expired {
             self.close_session(id);
             tracing::warn!(session_id = id, "actor session expired");

@@ -652,3 +652,27 @@ async fn streams_that_are_never_read_hold_up_neither_health_nor_training() {
     learner.stop(Duration::from_secs(5)).await.expect("stop");
     std::fs::remove_dir_all(&data).ok();
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_session_that_falls_silent_is_closed_counted_and_refused() {
+    let data = temp_dir("contract-expired");
+    let learner = start(&data, "127.0.0.1:0", Some(TOKEN)).await;
+    let url = learner.url();
+    let id = submit_open(&url, &config_text(2)).await;
+    let assignment = register(&url, 1).await;
+    // The tests' session timeout is 2 s.
+    let e = wait_until(&url, &id, Duration::from_secs(10), "expired", |e| {
+        e.accounting.is_some_and(|a| a.sessions_expired > 0)
+    })
+    .await;
+    assert_eq!(e.accounting.expect("accounting").sessions_expired, 1);
+    let refused = actor_client(&url, Some(TOKEN))
+        .watch_weights(proto::WatchWeightsRequest {
+            session_id: assignment.session_id,
+        })
+        .await
+        .expect_err("the session is closed");
+    assert_eq!(refused.code(), Code::FailedPrecondition);
+    learner.stop(Duration::from_secs(5)).await.expect("stop");
+    std::fs::remove_dir_all(&data).ok();
+}
