@@ -26,6 +26,8 @@ use tokio_stream::wrappers::ReceiverStream;
 use tonic::service::interceptor::InterceptedService;
 use tonic::transport::Channel;
 
+use crate::error::ActorError;
+
 type Authed = InterceptedService<Channel, ClientAuth>;
 
 /// A policy server in the actor's own process: the embedded mode passes the learner's Act
@@ -136,7 +138,7 @@ impl Actor {
     }
 
     /// Runs the actor on a new thread.
-    pub fn spawn(self) -> std::thread::JoinHandle<anyhow::Result<()>> {
+    pub fn spawn(self) -> std::thread::JoinHandle<Result<(), ActorError>> {
         std::thread::Builder::new()
             .name(format!("actor {}", self.options.name))
             .spawn(move || self.run())
@@ -153,11 +155,12 @@ impl Actor {
 
     /// Serves experiments until stopped, on the calling thread (which must not be driving an
     /// async runtime).
-    pub fn run(self) -> anyhow::Result<()> {
+    pub fn run(self) -> Result<(), ActorError> {
         let runtime = tokio::runtime::Builder::new_current_thread()
             .enable_all()
             .build()
-            .context("starting the actor's runtime")?;
+            .context("starting the actor's runtime")
+            .map_err(ActorError::Start)?;
         let Actor {
             make_channel,
             auth,
@@ -167,7 +170,7 @@ impl Actor {
         } = self;
         // Entered for the actor's lifetime: deadlines (timers) are made outside `block_on`.
         let _entered = runtime.enter();
-        let channel = make_channel()?;
+        let channel = make_channel().map_err(ActorError::Start)?;
         let mut actor = Connected {
             runtime: &runtime,
             actors: ActorServiceClient::with_interceptor(channel.clone(), auth.clone())
@@ -195,7 +198,7 @@ struct Connected<'a> {
 }
 
 impl Connected<'_> {
-    fn serve(&mut self) -> anyhow::Result<()> {
+    fn serve(&mut self) -> Result<(), ActorError> {
         let mut backoff = self.options.backoff_min;
         while !self.control.halted() {
             let request = proto::RegisterRequest {
@@ -207,10 +210,15 @@ impl Connected<'_> {
             let assignment = match self.runtime.block_on(register) {
                 Ok(Ok(response)) => response.into_inner(),
                 Ok(Err(status)) if status.code() == tonic::Code::InvalidArgument => {
-                    anyhow::bail!("the learner refused this actor: {}", status.message());
+                    return Err(ActorError::refused("this actor", &status));
                 }
-                Ok(Err(status)) if status.code() == tonic::Code::Unauthenticated => {
-                    anyhow::bail!("the learner refused the token: {}", status.message());
+                Ok(Err(status))
+                    if matches!(
+                        status.code(),
+                        tonic::Code::Unauthenticated | tonic::Code::PermissionDenied
+                    ) =>
+                {
+                    return Err(ActorError::refused("the token", &status));
                 }
                 failed => {
                     let why = match failed {
@@ -242,12 +250,13 @@ impl Connected<'_> {
             match self.session(assignment) {
                 Ok(SessionEnd::Closed) => tracing::info!(session, "session closed"),
                 Ok(SessionEnd::Halted) => break,
-                Err(err) => {
+                Err(ActorError::Lost(err)) => {
                     tracing::warn!(session, "session lost: {err:#}; registering again");
                     self.stats.reconnects.fetch_add(1, Ordering::Relaxed);
                     self.pause(backoff);
                     backoff = (backoff * 2).min(self.options.backoff_max);
                 }
+                Err(err) => return Err(err),
             }
         }
         Ok(())
@@ -264,9 +273,9 @@ impl Connected<'_> {
         }
     }
 
-    fn session(&mut self, assignment: proto::Assignment) -> anyhow::Result<SessionEnd> {
+    fn session(&mut self, assignment: proto::Assignment) -> Result<SessionEnd, ActorError> {
         let config = ExperimentConfig::load(&assignment.config_toml, &[])
-            .map_err(|e| anyhow::anyhow!("the assigned config: {e}"))?;
+            .map_err(|e| ActorError::Incompatible(anyhow::anyhow!("the assigned config: {e}")))?;
         let session = assignment.session_id;
         let runtime = self.runtime;
         let options = self.options.clone();
@@ -277,7 +286,9 @@ impl Connected<'_> {
         });
         let mut stream = runtime
             .block_on(tokio::time::timeout(timeout, watch))
-            .context("watching weights: no answer within the deadline")??
+            .context("watching weights: no answer within the deadline")
+            .map_err(ActorError::Lost)?
+            .map_err(ActorError::lost)?
             .into_inner();
         let (weights_tx, mut weights_rx) = watch::channel(WeightsState::Waiting);
         let weights_task = runtime.spawn(async move {
@@ -285,7 +296,7 @@ impl Connected<'_> {
                 let state = match stream.message().await {
                     Ok(Some(weights)) => match weights_from_wire(&weights) {
                         Ok((version, weights)) => WeightsState::Ready(version, Arc::new(weights)),
-                        Err(why) => WeightsState::Failed(format!("malformed weights: {why}")),
+                        Err(why) => WeightsState::Malformed(why.to_string()),
                     },
                     Ok(None) => WeightsState::Ended,
                     Err(status) if status.code() == tonic::Code::FailedPrecondition => {
@@ -310,7 +321,7 @@ impl Connected<'_> {
         assignment: &proto::Assignment,
         weights_rx: &mut watch::Receiver<WeightsState>,
         options: &ActorOptions,
-    ) -> anyhow::Result<SessionEnd> {
+    ) -> Result<SessionEnd, ActorError> {
         let runtime = self.runtime;
         let session = assignment.session_id;
         let mut remote;
@@ -330,7 +341,9 @@ impl Connected<'_> {
                 let open = self.policy.act(ReceiverStream::new(request_rx));
                 let responses = runtime
                     .block_on(tokio::time::timeout(options.rpc_timeout, open))
-                    .context("opening the Act stream: no answer within the deadline")??
+                    .context("opening the Act stream: no answer within the deadline")
+                    .map_err(ActorError::Lost)?
+                    .map_err(ActorError::lost)?
                     .into_inner();
                 remote = RemotePolicy {
                     runtime,
@@ -344,7 +357,8 @@ impl Connected<'_> {
                 &mut remote
             }
         };
-        let mut worker = RolloutWorker::new(config, assignment.num_envs as usize, assignment.seed)?;
+        let mut worker = RolloutWorker::new(config, assignment.num_envs as usize, assignment.seed)
+            .map_err(ActorError::Incompatible)?;
         let mut installed = None;
         let mut required = 0;
         let rollout_len = assignment.rollout_len as usize;
@@ -362,14 +376,16 @@ impl Connected<'_> {
                 None => return Ok(SessionEnd::Closed),
             };
             if installed != Some(version) {
-                worker.set_weights(version, &weights)?;
+                worker
+                    .set_weights(version, &weights)
+                    .map_err(ActorError::Incompatible)?;
                 installed = Some(version);
             }
             let rollout = match worker.collect(rollout_len, policy.as_client()) {
                 Ok(rollout) => rollout,
                 Err(_) if control.halted() => return Ok(SessionEnd::Halted),
                 Err(_) if policy.closed() => return Ok(SessionEnd::Closed),
-                Err(err) => return Err(err),
+                Err(err) => return Err(ActorError::Lost(err)),
             };
             if control.halted() {
                 return Ok(SessionEnd::Halted);
@@ -382,8 +398,20 @@ impl Connected<'_> {
                 Ok(Err(status)) if status.code() == tonic::Code::FailedPrecondition => {
                     return Ok(SessionEnd::Closed);
                 }
-                Ok(Err(status)) => anyhow::bail!("uploading a rollout: {}", status.message()),
-                Err(_) => anyhow::bail!("uploading a rollout: no ack within the deadline"),
+                Ok(Err(status)) if status.code() == tonic::Code::InvalidArgument => {
+                    return Err(ActorError::refused("a rollout", &status));
+                }
+                Ok(Err(status)) => {
+                    return Err(ActorError::Lost(anyhow::anyhow!(
+                        "uploading a rollout: {}",
+                        status.message()
+                    )));
+                }
+                Err(_) => {
+                    return Err(ActorError::Lost(anyhow::anyhow!(
+                        "uploading a rollout: no ack within the deadline"
+                    )));
+                }
             };
             if ack.session_ended {
                 return Ok(SessionEnd::Closed);
@@ -407,6 +435,9 @@ enum WeightsState {
     Waiting,
     Ready(u64, Arc<Weights>),
     Ended,
+    /// Weights this actor cannot install.
+    Malformed(String),
+    /// The stream broke.
     Failed(String),
 }
 
@@ -415,7 +446,8 @@ async fn wait_for_version(
     rx: &mut watch::Receiver<WeightsState>,
     version: u64,
     timeout: Duration,
-) -> anyhow::Result<Option<(u64, Arc<Weights>)>> {
+) -> Result<Option<(u64, Arc<Weights>)>, ActorError> {
+    let lost = |why: String| ActorError::Lost(anyhow::anyhow!(why));
     let wait = async {
         loop {
             match &*rx.borrow_and_update() {
@@ -423,17 +455,28 @@ async fn wait_for_version(
                     return Ok(Some((*v, weights.clone())));
                 }
                 WeightsState::Ended => return Ok(None),
-                WeightsState::Failed(why) => anyhow::bail!("the weights stream failed: {why}"),
+                WeightsState::Malformed(why) => {
+                    return Err(ActorError::Incompatible(anyhow::anyhow!(
+                        "malformed weights: {why}"
+                    )));
+                }
+                WeightsState::Failed(why) => {
+                    return Err(lost(format!("the weights stream failed: {why}")));
+                }
                 _ => {}
             }
             if rx.changed().await.is_err() {
-                anyhow::bail!("the weights stream stopped");
+                return Err(lost("the weights stream stopped".into()));
             }
         }
     };
     tokio::time::timeout(timeout, wait)
         .await
-        .unwrap_or_else(|_| anyhow::bail!("no policy version {version} within {timeout:?}"))
+        .unwrap_or_else(|_| {
+            Err(lost(format!(
+                "no policy version {version} within {timeout:?}"
+            )))
+        })
 }
 
 /// The policy server over the Act stream, called from the rollout thread.

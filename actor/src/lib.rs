@@ -4,6 +4,8 @@
 //! trigger fired, and uploads the rollouts the learner trains on.
 
 pub mod client;
+pub mod error;
 
 pub use client::{Actor, ActorControl, ActorOptions, ActorStats, LocalAct};
+pub use error::ActorError;
 pub use etmapg_common::worker::RolloutWorker;

@@ -92,7 +92,8 @@ pub fn spawn_actor(
     let joined = tokio::task::spawn_blocking(move || {
         thread
             .join()
-            .unwrap_or_else(|_| Err(anyhow::anyhow!("the actor panicked")))
+            .map_err(|_| anyhow::anyhow!("the actor panicked"))
+            .and_then(|ended| ended.map_err(anyhow::Error::from))
     });
     let task = ActorTask {
         control: control.clone(),

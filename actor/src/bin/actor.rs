@@ -82,6 +82,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         tracing::info!("stopping after the rollout in progress");
         control.stop.store(true, Ordering::SeqCst);
     }
-    work.join()
-        .map_err(|_| anyhow::anyhow!("the actor thread panicked"))?
+    Ok(work
+        .join()
+        .map_err(|_| anyhow::anyhow!("the actor thread panicked"))??)
 }
