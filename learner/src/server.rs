@@ -64,6 +64,18 @@ impl LearnerServer {
         token: Option<&str>,
         serve: ServeOptions,
     ) -> anyhow::Result<Self> {
+        Self::serve_scheduled(options, listen, token, serve, |hub| hub.run_scheduler()).await
+    }
+
+    /// [`Self::serve`] with `schedule` as the scheduler thread's work (the learner's is
+    /// [`Hub::run_scheduler`]; a test passes one that fails).
+    pub async fn serve_scheduled(
+        options: HubOptions,
+        listen: SocketAddr,
+        token: Option<&str>,
+        serve: ServeOptions,
+        schedule: impl FnOnce(&Arc<Hub>) + Send + 'static,
+    ) -> anyhow::Result<Self> {
         let auth = Auth::new(token)?;
         let hub = Hub::open(options)?;
         let listener = TcpListener::bind(listen)
@@ -83,9 +95,8 @@ impl LearnerServer {
             std::thread::Builder::new()
                 .name("scheduler".into())
                 .spawn(move || {
-                    let ended = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                        hub.run_scheduler()
-                    }));
+                    let ended =
+                        std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| schedule(&hub)));
                     if !hub.is_shutting_down() {
                         tracing::error!("the scheduler stopped: no experiment will run");
                         runtime.block_on(

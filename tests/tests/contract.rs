@@ -676,3 +676,45 @@ async fn a_session_that_falls_silent_is_closed_counted_and_refused() {
     learner.stop(Duration::from_secs(5)).await.expect("stop");
     std::fs::remove_dir_all(&data).ok();
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn health_says_not_serving_once_the_scheduler_is_gone() {
+    let data = temp_dir("contract-scheduler-gone");
+    let options = etmapg_learner::hub::HubOptions {
+        data: Some(data.clone()),
+        ..Default::default()
+    };
+    let learner = etmapg_learner::server::LearnerServer::serve_scheduled(
+        options,
+        "127.0.0.1:0".parse().expect("addr"),
+        Some(TOKEN),
+        ServeOptions::default(),
+        |_| panic!("the scheduler fails"),
+    )
+    .await
+    .expect("the learner starts");
+    let mut health = tonic_health::pb::health_client::HealthClient::with_interceptor(
+        etmapg_common::transport::connect(&learner.url()).expect("url"),
+        etmapg_common::transport::ClientAuth::new(Some(TOKEN)).expect("token"),
+    );
+    let started = Instant::now();
+    loop {
+        let status = health
+            .check(tonic_health::pb::HealthCheckRequest::default())
+            .await
+            .expect("health answers")
+            .into_inner()
+            .status();
+        if status == tonic_health::pb::health_check_response::ServingStatus::NotServing {
+            break;
+        }
+        assert!(
+            started.elapsed() < Duration::from_secs(5),
+            "still {status:?} with no scheduler"
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    let stopped = learner.stop(Duration::from_secs(5)).await;
+    assert!(stopped.is_err(), "stop reports the scheduler's panic");
+    std::fs::remove_dir_all(&data).ok();
+}
