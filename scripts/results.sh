@@ -5,8 +5,8 @@
 #
 # SWEEPs are names of files in configs/sweeps/ (default: all of them). Each sweep trains into
 # runs/sweeps/<name>/ (checkpoints, full metrics, plots, logs: not committed) and leaves each
-# finished run's record (resolved config.toml, summary.json, metrics.csv thinned to 500 rows
-# with the last 10 updates whole) under results/<name>/, which is committed, together with the
+# finished run's record (resolved config.toml, summary.json, eval_trace.json, metrics.csv thinned
+# to 500 rows with the last 10 updates whole) under results/<name>/, which is committed, with the
 # sweep's tables and chart (sweep.md, sweep.csv, pareto.svg). A run whose record exists is not
 # trained again, so the script resumes where it stopped. N runs go in parallel (default 2).
 # --report-only trains nothing: it rebuilds the sweep tables and docs/RESULTS.md from the records.

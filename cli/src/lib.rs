@@ -9,5 +9,6 @@ pub mod eval;
 pub mod params;
 pub mod plot;
 pub mod remote_sweep;
+pub mod report;
 pub mod sweep;
 pub mod train;

@@ -105,6 +105,19 @@ enum Command {
         #[arg(long)]
         seed_mean: bool,
     },
+    /// The paper's kinds of figure and a table from finished runs (run directories or sweep
+    /// records): return with a band over seeds, events of an evaluation episode, inter-event
+    /// times, the integrators' states and V, return against trigger rate; index.md and
+    /// index.html.
+    Report {
+        /// Run directories (each with config.toml, summary.json, metrics.csv and, for the event
+        /// figures, eval_trace.json); the seeds of one configuration share a parent directory.
+        #[arg(required = true)]
+        runs: Vec<PathBuf>,
+        /// Where to write the figures and the index.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Measure speed.
     Bench {
         #[command(subcommand)]
@@ -382,6 +395,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             };
             std::fs::write(&out, chart.to_svg())
                 .with_context(|| format!("cannot write {}", out.display()))?;
+        }
+        Command::Report { runs, out } => {
+            let written = etmapg::report::report(&runs, &out)?;
+            eprintln!("wrote {} files into {}", written.len(), out.display());
         }
         Command::Bench {
             target:

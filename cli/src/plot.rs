@@ -63,6 +63,7 @@ pub fn chart(runs: &[&Path], metric: &str, title: &str) -> anyhow::Result<Chart>
                 label,
                 points: read_metric(run, metric)?,
                 markers: false,
+                band: Vec::new(),
             })
         })
         .collect::<anyhow::Result<_>>()?;
@@ -117,6 +118,7 @@ pub fn seed_mean_chart(runs: &[&Path], metric: &str, title: &str) -> anyhow::Res
                 label,
                 points,
                 markers: false,
+                band: Vec::new(),
             }
         })
         .collect();

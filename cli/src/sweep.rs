@@ -347,6 +347,11 @@ impl Sweep {
         let metrics = std::fs::read_to_string(run.dir.join("metrics.csv"))
             .with_context(|| format!("reading {}/metrics.csv", run.dir.display()))?;
         std::fs::write(dir.join("metrics.csv"), thin_metrics(&metrics))?;
+        // The evaluation's first episodes step by step, for the report's event figures.
+        let trace = run.dir.join("eval_trace.json");
+        if trace.exists() {
+            std::fs::copy(&trace, dir.join("eval_trace.json"))?;
+        }
         // The summary last: its presence says the record is whole.
         std::fs::copy(run.dir.join("summary.json"), dir.join("summary.json"))?;
         Ok(())
@@ -758,6 +763,7 @@ pub fn pareto_chart(rows: &[Aggregate]) -> Chart {
                 label: row.variant.clone(),
                 points: vec![point],
                 markers: true,
+                band: Vec::new(),
             }),
         }
     }
@@ -771,6 +777,7 @@ pub fn pareto_chart(rows: &[Aggregate]) -> Chart {
         label: "Pareto front".into(),
         points: front,
         markers: false,
+        band: Vec::new(),
     });
     Chart {
         title: "Return against trigger rate".into(),

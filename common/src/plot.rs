@@ -39,6 +39,9 @@ pub struct Series {
     pub points: Vec<(f64, f64)>,
     /// Draw each point as a marker and no line (a scatter).
     pub markers: bool,
+    /// `(x, low, high)`: a shaded band drawn under the line (e.g. +- one standard deviation
+    /// over seeds); empty for none.
+    pub band: Vec<(f64, f64, f64)>,
 }
 
 /// A line chart: one or more series over a shared x axis.
@@ -56,8 +59,17 @@ impl Chart {
         let runs: Vec<Vec<&[(f64, f64)]>> =
             self.series.iter().map(|s| finite_runs(&s.points)).collect();
         let finite = || runs.iter().flatten().flat_map(|run| run.iter());
+        let band = || {
+            self.series
+                .iter()
+                .flat_map(|s| s.band.iter())
+                .filter(|b| b.0.is_finite() && b.1.is_finite() && b.2.is_finite())
+        };
         let x_axis = Axis::new(range(finite().map(|p| p.0)).unwrap_or((0.0, 1.0)));
-        let y_axis = Axis::new(range(finite().map(|p| p.1)).unwrap_or((0.0, 1.0)));
+        let y_axis = Axis::new(
+            range(finite().map(|p| p.1).chain(band().flat_map(|b| [b.1, b.2])))
+                .unwrap_or((0.0, 1.0)),
+        );
         let area = Layout::new(self, &y_axis);
         let (centre_x, centre_y) = area.pixel(0.5, 0.5);
 
@@ -80,6 +92,28 @@ impl Chart {
             area.right - area.left,
             area.bottom - area.top
         ));
+        for (index, series) in self.series.iter().enumerate() {
+            let edge =
+                |b: &&(f64, f64, f64), y: f64| area.pixel(x_axis.fraction(b.0), y_axis.fraction(y));
+            let finite: Vec<&(f64, f64, f64)> = series
+                .band
+                .iter()
+                .filter(|b| b.0.is_finite() && b.1.is_finite() && b.2.is_finite())
+                .collect();
+            if finite.len() >= 2 {
+                let outline: Vec<String> = finite
+                    .iter()
+                    .map(|b| edge(b, b.2))
+                    .chain(finite.iter().rev().map(|b| edge(b, b.1)))
+                    .map(|(x, y)| format!("{x:.2},{y:.2}"))
+                    .collect();
+                svg.push(&format!(
+                    r#"<polygon points="{}" fill="{}" fill-opacity="0.18" stroke="none"/>"#,
+                    outline.join(" "),
+                    colour(index)
+                ));
+            }
+        }
         for (index, series_runs) in runs.iter().enumerate() {
             for run in series_runs {
                 let pixels: Vec<(f64, f64)> = run
@@ -391,6 +425,7 @@ mod tests {
             label: label.to_string(),
             points: points.to_vec(),
             markers: false,
+            band: Vec::new(),
         }
     }
 

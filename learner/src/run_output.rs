@@ -341,6 +341,7 @@ impl RunOutput {
                 .map(|r| (r.env_steps as f64, value(r)))
                 .collect(),
             markers: false,
+            band: Vec::new(),
         };
         let returns = Chart {
             title: "Return per agent".into(),
