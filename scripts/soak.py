@@ -32,6 +32,8 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "scripts"))
+import machine  # noqa: E402
 TOKEN = "soak-token-0123456789"
 SESSION_TIMEOUT = 3.0
 
@@ -183,6 +185,7 @@ class Soak:
         self.learner.send_signal(signal.SIGTERM)
         self.learner.wait(timeout=30)
         report["work_dir"] = str(self.work)
+        report["machine"] = machine.describe()
         return report
 
     def await_checkpoint_in_progress(self, id, limit):
