@@ -138,6 +138,17 @@ def section(name):
     print()
     for line in curves(name, groups, best):
         print(line)
+    traced = [ROOT / r["dir"] for runs in groups.values() for r in runs
+              if (ROOT / r["dir"] / "eval_trace.json").exists()]
+    if traced:
+        report = ROOT / "docs" / "report" / name
+        exe = ROOT / "target" / "release" / "etmapg"
+        subprocess.run([str(exe), "report", *map(str, traced), "--out", str(report)], check=True,
+                       stderr=subprocess.DEVNULL)
+        print()
+        print(f"Every point's events of an evaluation episode, inter-event times"
+              f"{', states and V' if name == 'single_integrator' else ''} and return bands over seeds: "
+              f"[`etmapg report`](report/{name}/index.md).")
         print()
     return stats, sweep_file
 
