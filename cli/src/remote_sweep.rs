@@ -19,7 +19,7 @@ use etmapg_learner::run_output::{MetricsRow, metrics_csv};
 use serde::{Deserialize, Serialize};
 
 use crate::client;
-use crate::sweep::{Run, Sweep};
+use crate::sweep::{Run, Sweep, none_failed};
 
 /// How long the learner may stay unreachable while a run is followed before the sweep gives up
 /// (a learner restarting resumes its experiments; the sweep waits for it).
@@ -42,13 +42,10 @@ pub fn train(
     token: Option<&str>,
     progress: &dyn Fn(&Run, &anyhow::Result<Summary>),
 ) -> anyhow::Result<()> {
-    for run in &sweep.runs {
-        sweep.record(run)?;
-    }
     let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()?;
-    let pending: Vec<&Run> = sweep.runs.iter().filter(|r| !sweep.finished(r)).collect();
+    let pending = sweep.pending()?;
     // Everything is queued first, so that the learner trains the runs back to back.
     let mut followed = Vec::new();
     for run in pending {
@@ -65,13 +62,7 @@ pub fn train(
             failures.push(format!("{} ({id}): {err:#}", run.dir.display()));
         }
     }
-    anyhow::ensure!(
-        failures.is_empty(),
-        "{} run(s) failed:\n{}",
-        failures.len(),
-        failures.join("\n")
-    );
-    Ok(())
+    none_failed(failures)
 }
 
 /// The experiment that trains `run`: the one its directory names, if this learner still has it

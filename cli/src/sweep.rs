@@ -371,11 +371,7 @@ impl Sweep {
         jobs: usize,
         progress: &(dyn Fn(&Run, &anyhow::Result<Summary>) + Sync),
     ) -> anyhow::Result<()> {
-        for run in &self.runs {
-            self.record(run)?;
-        }
-        let pending: Vec<&Run> = self.runs.iter().filter(|r| !self.finished(r)).collect();
-        let queue = Mutex::new(pending.into_iter());
+        let queue = Mutex::new(self.pending()?.into_iter());
         let failures = Mutex::new(Vec::new());
         std::thread::scope(|scope| {
             for _ in 0..jobs.max(1) {
@@ -395,14 +391,16 @@ impl Sweep {
                 });
             }
         });
-        let failures = failures.into_inner().expect("failures lock");
-        anyhow::ensure!(
-            failures.is_empty(),
-            "{} run(s) failed:\n{}",
-            failures.len(),
-            failures.join("\n")
-        );
-        Ok(())
+        none_failed(failures.into_inner().expect("failures lock"))
+    }
+
+    /// The runs still to train, after recording the finished ones (a run finished outside the
+    /// sweep's last pass may not have its record yet).
+    pub(crate) fn pending(&self) -> anyhow::Result<Vec<&Run>> {
+        for run in &self.runs {
+            self.record(run)?;
+        }
+        Ok(self.runs.iter().filter(|r| !self.finished(r)).collect())
     }
 
     /// The finished runs' results.
@@ -458,6 +456,17 @@ impl Sweep {
         std::fs::write(dir.join("pareto.svg"), pareto_chart(&rows).to_svg())?;
         Ok(markdown)
     }
+}
+
+/// Ok when no run failed, else every failure, one per line.
+pub(crate) fn none_failed(failures: Vec<String>) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        failures.is_empty(),
+        "{} run(s) failed:\n{}",
+        failures.len(),
+        failures.join("\n")
+    );
+    Ok(())
 }
 
 /// The points of `variant`: every combination of the sweep's and the variant's grid values,

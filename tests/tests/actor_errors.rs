@@ -24,18 +24,22 @@ fn actor(url: &str, token: &str) -> Actor {
     )
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn an_actor_with_a_refused_token_ends_with_the_reason() {
-    let data = temp_dir("actor-token");
-    let learner = start(&data, "127.0.0.1:0", Some(TOKEN)).await;
-    let actor = actor(&learner.url(), "a-wrong-token-for-tests");
-    let ended = tokio::time::timeout(
+/// Runs `actor` until it ends by itself (within 20 s) and returns how it ended.
+async fn run_to_end(actor: Actor) -> Result<(), ActorError> {
+    tokio::time::timeout(
         Duration::from_secs(20),
         tokio::task::spawn_blocking(move || actor.run()),
     )
     .await
     .expect("the actor ends by itself")
-    .expect("join");
+    .expect("join")
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_actor_with_a_refused_token_ends_with_the_reason() {
+    let data = temp_dir("actor-token");
+    let learner = start(&data, "127.0.0.1:0", Some(TOKEN)).await;
+    let ended = run_to_end(actor(&learner.url(), "a-wrong-token-for-tests")).await;
     match ended {
         Err(ActorError::Refused { what, code, .. }) => {
             assert_eq!((what, code), ("the token", tonic::Code::Unauthenticated));
@@ -104,14 +108,7 @@ async fn an_assignment_this_build_cannot_run_ends_the_actor_after_one_registrati
             ))
             .serve_with_incoming(tokio_stream::wrappers::TcpListenerStream::new(listener)),
     );
-    let actor = actor(&url, TOKEN);
-    let ended = tokio::time::timeout(
-        Duration::from_secs(20),
-        tokio::task::spawn_blocking(move || actor.run()),
-    )
-    .await
-    .expect("the actor ends by itself")
-    .expect("join");
+    let ended = run_to_end(actor(&url, TOKEN)).await;
     match ended {
         Err(ActorError::Incompatible(err)) => {
             assert!(
