@@ -12,14 +12,15 @@ use anyhow::Context;
 use etmapg_common::config::ExperimentConfig;
 use etmapg_common::model::Weights;
 use etmapg_common::policy::{ActRequest, ActResponse, PolicyClient};
-use etmapg_common::proto::{
-    self, actor_service_client::ActorServiceClient, policy_service_client::PolicyServiceClient,
-};
-use etmapg_common::transport::ClientAuth;
-use etmapg_common::wire::{
+use etmapg_common::worker::RolloutWorker;
+use etmapg_proto::transport::ClientAuth;
+use etmapg_proto::wire::{
     act_request_to_wire, act_response_from_wire, rollout_parts, weights_from_wire,
 };
-use etmapg_common::worker::RolloutWorker;
+use etmapg_proto::{
+    self as proto, actor_service_client::ActorServiceClient,
+    policy_service_client::PolicyServiceClient,
+};
 use tokio::runtime::Runtime;
 use tokio::sync::{mpsc, watch};
 use tokio_stream::wrappers::ReceiverStream;

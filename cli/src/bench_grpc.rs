@@ -14,15 +14,16 @@ use std::time::{Duration, Instant};
 use anyhow::Context;
 use etmapg_common::config::ExperimentConfig;
 use etmapg_common::policy::ConstantPolicy;
-use etmapg_common::proto::{
-    self, actor_service_client::ActorServiceClient, policy_service_client::PolicyServiceClient,
-};
 use etmapg_common::rng::Rng;
-use etmapg_common::transport::{ClientAuth, connect};
-use etmapg_common::wire::rollout_parts;
 use etmapg_common::worker::RolloutWorker;
 use etmapg_learner::hub::HubOptions;
 use etmapg_learner::server::LearnerServer;
+use etmapg_proto::transport::{ClientAuth, connect};
+use etmapg_proto::wire::rollout_parts;
+use etmapg_proto::{
+    self as proto, actor_service_client::ActorServiceClient,
+    policy_service_client::PolicyServiceClient,
+};
 use serde::Serialize;
 
 #[derive(Debug, Clone, Serialize)]

@@ -5,10 +5,10 @@ use std::time::Duration;
 
 use anyhow::Context;
 use etmapg_common::config::ExperimentConfig;
-use etmapg_common::proto::{
-    self, experiment_service_client::ExperimentServiceClient, watch_event::Event,
+use etmapg_proto::transport::{ClientAuth, connect};
+use etmapg_proto::{
+    self as proto, experiment_service_client::ExperimentServiceClient, watch_event::Event,
 };
-use etmapg_common::transport::{ClientAuth, connect};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::{Value, json};
 use tonic::service::interceptor::InterceptedService;

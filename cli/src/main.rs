@@ -530,7 +530,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let e = client::watch(&learner.learner, learner.token.as_deref(), &id)?;
             println!("{}", client::status_text(&e));
             anyhow::ensure!(
-                e.state() == etmapg_common::proto::ExperimentState::Done,
+                e.state() == etmapg_proto::ExperimentState::Done,
                 "experiment {id} ended {}",
                 client::state_name(&e)
             );

@@ -12,10 +12,10 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use etmapg_common::config::ExperimentConfig;
-use etmapg_common::proto::{self, ExperimentState, watch_event::Event};
 use etmapg_learner::hub::metrics_from_wire;
 use etmapg_learner::run::Summary;
 use etmapg_learner::run_output::{MetricsRow, metrics_csv};
+use etmapg_proto::{self as proto, ExperimentState, watch_event::Event};
 use serde::{Deserialize, Serialize};
 
 use crate::client;

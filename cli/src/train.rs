@@ -11,13 +11,13 @@ use std::path::Path;
 use anyhow::Context;
 use etmapg_actor::{Actor, ActorOptions, LocalAct};
 use etmapg_common::config::ExperimentConfig;
-use etmapg_common::proto::{
-    self, experiment_service_client::ExperimentServiceClient, watch_event::Event,
-};
-use etmapg_common::transport::{Auth, ClientAuth, in_process};
 use etmapg_learner::hub::{Hub, HubOptions};
 pub use etmapg_learner::run::Summary;
 use etmapg_learner::service;
+use etmapg_proto::transport::{Auth, ClientAuth, in_process};
+use etmapg_proto::{
+    self as proto, experiment_service_client::ExperimentServiceClient, watch_event::Event,
+};
 use indicatif::{ProgressBar, ProgressStyle};
 
 /// What a caller wants to see while training runs.

@@ -1,9 +1,11 @@
-//! Shared foundation of etmapg: the multi-agent environments that actors step, the seeded random
-//! number generator every component draws from, and the episode replay used to check the
-//! environments against their references.
+//! The core of etmapg, with no async runtime and no gRPC: the multi-agent environments (`env`),
+//! the two-head model (`model`), the config (`config`), the rollout and its worker that steps the
+//! environments and applies the trigger rule (`trajectory`, `worker`, `policy`), the seeded random
+//! number generator every component draws from (`rng`), the episode replay that checks the
+//! environments against their references, and the SVG plots.
 //!
-//! Both the actor (which steps the environments) and the learner (which needs their shapes) depend
-//! on this crate; it depends on neither.
+//! The wire contract and the transports build on this crate in `etmapg_proto`; the actor and the
+//! learner build on both.
 
 pub mod config;
 pub mod env;
@@ -16,17 +18,6 @@ pub mod replay;
 pub mod rng;
 pub mod simd;
 pub mod trajectory;
-pub mod transport;
-pub mod wire;
 pub mod worker;
 
 pub use error::FieldError;
-
-/// The wire contract, generated from `proto/etmapg.proto`.
-#[allow(clippy::all, clippy::pedantic, missing_docs)]
-pub mod proto {
-    tonic::include_proto!("etmapg.v1");
-
-    /// The encoded file descriptor set, for gRPC server reflection.
-    pub const FILE_DESCRIPTOR_SET: &[u8] = tonic::include_file_descriptor_set!("etmapg_descriptor");
-}

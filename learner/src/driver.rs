@@ -9,9 +9,9 @@ use std::time::{Duration, Instant};
 use anyhow::Context;
 use etmapg_common::config::ExperimentConfig;
 use etmapg_common::model::TRIGGER_PATH;
-use etmapg_common::proto;
 use etmapg_common::trajectory::Rollout;
-use etmapg_common::wire::weights_to_wire;
+use etmapg_proto as proto;
+use etmapg_proto::wire::weights_to_wire;
 use tokio::sync::watch;
 
 use crate::Learner;

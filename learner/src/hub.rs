@@ -17,8 +17,8 @@ use std::time::{Duration, Instant};
 use anyhow::Context;
 use etmapg_common::config::ExperimentConfig;
 use etmapg_common::env::EnvSpec;
-use etmapg_common::proto;
 use etmapg_common::trajectory::{Rollout, RolloutShape};
+use etmapg_proto as proto;
 use serde::{Deserialize, Serialize};
 use tokio::sync::{broadcast, watch};
 

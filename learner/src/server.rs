@@ -6,7 +6,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::Context;
-use etmapg_common::transport::Auth;
+use etmapg_proto::transport::Auth;
 use tokio::net::TcpListener;
 use tokio::sync::oneshot;
 

@@ -8,12 +8,12 @@ use std::sync::atomic::Ordering;
 use std::time::Duration;
 
 use etmapg_common::policy::{ActRequest, ActResponse};
-use etmapg_common::proto::{
-    self, actor_service_server::ActorService, experiment_service_server::ExperimentService,
-    policy_service_server::PolicyService,
+use etmapg_proto::transport::Auth;
+use etmapg_proto::wire::{RolloutAssembler, act_request_from_wire, act_response_to_wire};
+use etmapg_proto::{
+    self as proto, actor_service_server::ActorService,
+    experiment_service_server::ExperimentService, policy_service_server::PolicyService,
 };
-use etmapg_common::transport::Auth;
-use etmapg_common::wire::{RolloutAssembler, act_request_from_wire, act_response_to_wire};
 use tokio::sync::{broadcast, mpsc};
 use tokio_stream::wrappers::ReceiverStream;
 use tokio_stream::{Stream, StreamExt};

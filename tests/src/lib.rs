@@ -8,14 +8,14 @@ use std::time::{Duration, Instant};
 use etmapg_actor::{Actor, ActorControl, ActorOptions, ActorStats};
 use etmapg_common::config::ExperimentConfig;
 use etmapg_common::policy::ConstantPolicy;
-use etmapg_common::proto::{
-    self, actor_service_client::ActorServiceClient,
-    experiment_service_client::ExperimentServiceClient, policy_service_client::PolicyServiceClient,
-};
-use etmapg_common::transport::{ClientAuth, connect};
 use etmapg_common::worker::RolloutWorker;
 use etmapg_learner::hub::HubOptions;
 use etmapg_learner::server::{LearnerServer, ServeOptions};
+use etmapg_proto::transport::{ClientAuth, connect};
+use etmapg_proto::{
+    self as proto, actor_service_client::ActorServiceClient,
+    experiment_service_client::ExperimentServiceClient, policy_service_client::PolicyServiceClient,
+};
 
 pub const TOKEN: &str = "s3cret-token-for-tests";
 

@@ -6,8 +6,8 @@ use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::Duration;
 
 use etmapg_actor::{Actor, ActorError, ActorOptions};
-use etmapg_common::proto::{self, actor_service_server::ActorService};
-use etmapg_common::transport::{ClientAuth, connect};
+use etmapg_proto::transport::{ClientAuth, connect};
+use etmapg_proto::{self as proto, actor_service_server::ActorService};
 use etmapg_tests::*;
 use tonic::{Request, Response, Status, Streaming};
 

@@ -7,9 +7,9 @@ use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 use etmapg_common::config::ExperimentConfig;
-use etmapg_common::proto;
-use etmapg_common::wire::rollout_parts;
 use etmapg_learner::server::ServeOptions;
+use etmapg_proto as proto;
+use etmapg_proto::wire::rollout_parts;
 use etmapg_tests::*;
 use tonic::Code;
 
@@ -294,7 +294,7 @@ async fn open_health_answers_probes_without_the_token_and_nothing_else_does() {
     let learner = start_serving(&data, "127.0.0.1:0", Some(TOKEN), serve).await;
     let url = learner.url();
     let mut health = tonic_health::pb::health_client::HealthClient::new(
-        etmapg_common::transport::connect(&url).expect("url"),
+        etmapg_proto::transport::connect(&url).expect("url"),
     );
     let status = health
         .check(tonic_health::pb::HealthCheckRequest::default())
@@ -382,8 +382,8 @@ async fn idle_and_excess_connections_are_closed_and_health_still_answers() {
     let url = learner.url();
     let health = || async {
         let mut client = tonic_health::pb::health_client::HealthClient::with_interceptor(
-            etmapg_common::transport::connect(&url).expect("url"),
-            etmapg_common::transport::ClientAuth::new(Some(TOKEN)).expect("token"),
+            etmapg_proto::transport::connect(&url).expect("url"),
+            etmapg_proto::transport::ClientAuth::new(Some(TOKEN)).expect("token"),
         );
         tokio::time::timeout(
             Duration::from_secs(1),
@@ -624,8 +624,8 @@ async fn streams_that_are_never_read_hold_up_neither_health_nor_training() {
     }
     let (control, _, actor) = spawn_actor(&url, Some(TOKEN), "only", 0);
     let mut health = tonic_health::pb::health_client::HealthClient::with_interceptor(
-        etmapg_common::transport::connect(&url).expect("url"),
-        etmapg_common::transport::ClientAuth::new(Some(TOKEN)).expect("token"),
+        etmapg_proto::transport::connect(&url).expect("url"),
+        etmapg_proto::transport::ClientAuth::new(Some(TOKEN)).expect("token"),
     );
     let started = Instant::now();
     loop {
@@ -694,8 +694,8 @@ async fn health_says_not_serving_once_the_scheduler_is_gone() {
     .await
     .expect("the learner starts");
     let mut health = tonic_health::pb::health_client::HealthClient::with_interceptor(
-        etmapg_common::transport::connect(&learner.url()).expect("url"),
-        etmapg_common::transport::ClientAuth::new(Some(TOKEN)).expect("token"),
+        etmapg_proto::transport::connect(&learner.url()).expect("url"),
+        etmapg_proto::transport::ClientAuth::new(Some(TOKEN)).expect("token"),
     );
     let started = Instant::now();
     loop {

@@ -5,12 +5,12 @@
 
 use etmapg_common::config::ExperimentConfig;
 use etmapg_common::policy::{ActRequest, ConstantPolicy};
-use etmapg_common::proto;
 use etmapg_common::replay::replay_json;
 use etmapg_common::trajectory::RolloutShape;
-use etmapg_common::wire::{RolloutAssembler, rollout_parts};
 use etmapg_common::worker::RolloutWorker;
 use etmapg_learner::policy_server::PolicyServer;
+use etmapg_proto as proto;
+use etmapg_proto::wire::{RolloutAssembler, rollout_parts};
 use proptest::prelude::*;
 
 /// `n` cases a property, the failures reported (and shrunk) but not stored in the tree.

@@ -9,9 +9,9 @@ use std::time::Duration;
 
 use etmapg::train::{Quiet, train};
 use etmapg_common::config::ExperimentConfig;
-use etmapg_common::proto;
-use etmapg_common::transport::{ClientAuth, connect};
-use etmapg_common::wire::rollout_parts;
+use etmapg_proto as proto;
+use etmapg_proto::transport::{ClientAuth, connect};
+use etmapg_proto::wire::rollout_parts;
 use etmapg_tests::*;
 use tonic::Code;
 
@@ -384,7 +384,7 @@ async fn bad_tokens_and_malformed_requests_are_refused_and_the_learner_keeps_ser
     wrong_action.action[0] = 99;
     let err = upload(wrong_action, session).await.expect_err("action");
     assert!(err.message().contains("action[0]"), "{}", err.message());
-    let mut short = etmapg_common::wire::rollout_parts(&good, session, 0, 64);
+    let mut short = etmapg_proto::wire::rollout_parts(&good, session, 0, 64);
     short[0].reward.pop();
     let err = uploader
         .clone()
@@ -396,7 +396,7 @@ async fn bad_tokens_and_malformed_requests_are_refused_and_the_learner_keeps_ser
         .await
         .expect_err("unknown session");
     assert_eq!(err.code(), Code::FailedPrecondition);
-    let mut huge = etmapg_common::wire::rollout_parts(&good, session, 0, 64);
+    let mut huge = etmapg_proto::wire::rollout_parts(&good, session, 0, 64);
     huge[0].total_steps = u32::MAX;
     huge[0].num_envs = 1 << 20;
     let err = uploader

@@ -6,7 +6,7 @@ use std::sync::atomic::Ordering;
 
 use clap::Parser;
 use etmapg_actor::{Actor, ActorOptions};
-use etmapg_common::transport::{ClientAuth, connect};
+use etmapg_proto::transport::{ClientAuth, connect};
 
 /// The etmapg rollout actor.
 #[derive(Parser)]

@@ -7,9 +7,9 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use clap::Parser;
-use etmapg_common::transport::{ClientAuth, connect};
 use etmapg_learner::hub::HubOptions;
 use etmapg_learner::server::{LearnerServer, ServeOptions};
+use etmapg_proto::transport::{ClientAuth, connect};
 
 /// The etmapg learner: experiments, policy server and PPO / A2C updates over gRPC.
 #[derive(Parser)]
@@ -76,7 +76,7 @@ fn main() -> ExitCode {
 
 async fn serve(args: Args) -> anyhow::Result<()> {
     if let Some(token) = &args.token {
-        etmapg_common::transport::check_token(token)
+        etmapg_proto::transport::check_token(token)
             .map_err(|why| anyhow::anyhow!("--token (or ETMAPG_TOKEN): {why}"))?;
     }
     anyhow::ensure!(

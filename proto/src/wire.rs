@@ -1,10 +1,10 @@
 //! Between the in-memory types and the wire: rollouts cut into `RolloutPart`s and put back
 //! together, weights as named little-endian tensors, Act requests and responses.
 
-use crate::model::Weights;
-use crate::policy::{ActRequest, ActResponse};
-use crate::proto;
-use crate::trajectory::{AgentsState, EpisodeStats, Rollout};
+use crate as proto;
+use etmapg_common::model::Weights;
+use etmapg_common::policy::{ActRequest, ActResponse};
+use etmapg_common::trajectory::{AgentsState, EpisodeStats, Rollout};
 
 /// Cuts `rollout` into parts of at most `max_steps` consecutive steps. Episodes, gaps and Act
 /// counts travel in the last part, with the bootstrap state (a reader adds them up over all
@@ -383,9 +383,9 @@ pub fn act_response_from_wire(response: proto::ActResponse) -> ActResponse {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::ExperimentConfig;
-    use crate::policy::ConstantPolicy;
-    use crate::worker::RolloutWorker;
+    use etmapg_common::config::ExperimentConfig;
+    use etmapg_common::policy::ConstantPolicy;
+    use etmapg_common::worker::RolloutWorker;
 
     fn rollout(config: &str, steps: usize) -> Rollout {
         let config = ExperimentConfig::load(config, &[]).expect("config");
