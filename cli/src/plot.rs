@@ -3,48 +3,25 @@
 
 use std::path::Path;
 
-use anyhow::Context;
 use etmapg_common::plot::{Chart, Series};
+use etmapg_learner::metrics::{METRICS_COLUMNS, read_metrics};
 
-/// The `(env_steps, metric)` points of a run's `metrics.csv`; empty fields are skipped.
+/// The `(env_steps, metric)` points of a run's `metrics.csv`; updates where the metric has no
+/// value (an empty field) are skipped.
 pub fn read_metric(run: &Path, metric: &str) -> anyhow::Result<Vec<(f64, f64)>> {
-    let path = run.join("metrics.csv");
-    let text = std::fs::read_to_string(&path)
-        .with_context(|| format!("cannot read {}", path.display()))?;
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines
-        .next()
-        .with_context(|| format!("{} is empty", path.display()))?
-        .split(',')
-        .collect();
-    let column = |name: &str| {
-        header.iter().position(|h| *h == name).with_context(|| {
-            format!(
-                "{} has no column `{name}` (it has {})",
-                path.display(),
-                header.join(", ")
-            )
+    anyhow::ensure!(
+        METRICS_COLUMNS.contains(&metric),
+        "metrics.csv has no column `{metric}` (its columns: {})",
+        METRICS_COLUMNS.join(", ")
+    );
+    let rows = read_metrics(&run.join("metrics.csv"))?;
+    Ok(rows
+        .iter()
+        .filter_map(|row| {
+            let y = row.value(metric)?;
+            y.is_finite().then_some((row.env_steps as f64, y))
         })
-    };
-    let (x, y) = (column("env_steps")?, column(metric)?);
-    let mut points = Vec::new();
-    for (number, line) in lines.enumerate() {
-        let fields: Vec<&str> = line.split(',').collect();
-        let parse = |i: usize| -> anyhow::Result<Option<f64>> {
-            match fields.get(i).copied() {
-                None => anyhow::bail!("{} line {}: too few fields", path.display(), number + 2),
-                Some("") => Ok(None),
-                Some(v) => v
-                    .parse()
-                    .map(Some)
-                    .with_context(|| format!("{} line {}: `{v}`", path.display(), number + 2)),
-            }
-        };
-        if let (Some(x), Some(y)) = (parse(x)?, parse(y)?) {
-            points.push((x, y));
-        }
-    }
-    Ok(points)
+        .collect())
 }
 
 /// A chart of `metric` for every run, each labelled by the last three parts of its path.

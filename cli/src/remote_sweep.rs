@@ -12,9 +12,8 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use etmapg_common::config::ExperimentConfig;
-use etmapg_learner::hub::metrics_from_wire;
+use etmapg_learner::metrics::{MetricsRow, metrics_csv};
 use etmapg_learner::run::Summary;
-use etmapg_learner::run_output::{MetricsRow, metrics_csv};
 use etmapg_proto::{self as proto, ExperimentState, watch_event::Event};
 use serde::{Deserialize, Serialize};
 
@@ -172,7 +171,7 @@ async fn watch_once(url: &str, token: Option<&str>, id: &str) -> Result<Watched,
         match events.message().await {
             Ok(Some(event)) => match event.event {
                 Some(Event::Experiment(e)) => last = Some(e),
-                Some(Event::Metrics(row)) => rows.push(metrics_from_wire(&row)),
+                Some(Event::Metrics(row)) => rows.push(MetricsRow::from_wire(&row)),
                 None => {}
             },
             Ok(None) => break,

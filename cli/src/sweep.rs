@@ -38,8 +38,8 @@ use anyhow::Context;
 use etmapg_common::config::ExperimentConfig;
 use etmapg_common::plot::{Chart, Series};
 use etmapg_common::rng::Rng;
+use etmapg_learner::metrics::read_metrics;
 use etmapg_learner::run::Summary;
-use etmapg_learner::run_output::read_metrics;
 use serde::Deserialize;
 
 /// The sweep file.
@@ -421,7 +421,7 @@ impl Sweep {
             )
             .with_context(|| format!("parsing {}", path.display()))?;
             let rows = read_metrics(&dir.join("metrics.csv"))?;
-            let mean = |value: fn(&etmapg_learner::run_output::MetricsRow) -> f64, tail: usize| {
+            let mean = |value: fn(&etmapg_learner::metrics::MetricsRow) -> f64, tail: usize| {
                 let values: Vec<f64> = rows[rows.len().saturating_sub(tail)..]
                     .iter()
                     .map(value)

@@ -16,9 +16,10 @@ use tokio::sync::watch;
 
 use crate::Learner;
 use crate::hub::{ActiveRun, BatchState, Hub, Progress};
+use crate::metrics::MetricsRow;
 use crate::policy_server::PolicyServer;
 use crate::run::{Counts, GapStats, Summary, final_evaluation};
-use crate::run_output::{MetricsRow, RunOutput};
+use crate::run_output::RunOutput;
 
 /// How a run ended.
 #[derive(Debug)]

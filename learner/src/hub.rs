@@ -22,8 +22,8 @@ use etmapg_proto as proto;
 use serde::{Deserialize, Serialize};
 use tokio::sync::{broadcast, watch};
 
+use crate::metrics::MetricsRow;
 use crate::policy_server::PolicyServer;
-use crate::run_output::MetricsRow;
 
 /// How a hub runs.
 #[derive(Debug, Clone)]
@@ -640,9 +640,7 @@ impl Hub {
             && let Some(events) = &entry.events
         {
             let _ = events.send(proto::WatchEvent {
-                event: Some(proto::watch_event::Event::Metrics(metrics_to_wire(
-                    run, row,
-                ))),
+                event: Some(proto::watch_event::Event::Metrics(row.to_wire(run))),
             });
         }
     }
@@ -756,53 +754,6 @@ impl Entry {
             self.events = None;
         }
     }
-}
-
-/// Builds `$ty` from `$r` field by field: the columns a metrics row and its wire form share,
-/// named once for both directions.
-macro_rules! metrics_fields {
-    ($r:expr, $($ty:ident)::+ { $($extra:ident),* }) => {
-        $($ty)::+ {
-            $($extra,)*
-            update: $r.update,
-            env_steps: $r.env_steps,
-            episode_return: $r.episode_return,
-            penalised_return: $r.penalised_return,
-            episodes: $r.episodes,
-            trigger_rate: $r.trigger_rate,
-            policy_calls: $r.policy_calls,
-            act_requests: $r.act_requests,
-            messages: $r.messages,
-            bytes_up: $r.bytes_up,
-            bytes_down: $r.bytes_down,
-            inter_event_mean: $r.inter_event_mean,
-            inter_event_min: $r.inter_event_min,
-            inter_event_max: $r.inter_event_max,
-            policy_loss: $r.policy_loss,
-            value_loss: $r.value_loss,
-            action_entropy: $r.action_entropy,
-            trigger_entropy: $r.trigger_entropy,
-            approx_kl: $r.approx_kl,
-            clipfrac: $r.clipfrac,
-            explained_variance: $r.explained_variance,
-            grad_norm: $r.grad_norm,
-            value_grad_norm: $r.value_grad_norm,
-            lr: $r.lr,
-            policy_lag: $r.policy_lag,
-            policy_version: $r.policy_version,
-            env_steps_per_s: $r.env_steps_per_s,
-            wall_s: $r.wall_s,
-        }
-    };
-}
-
-pub fn metrics_to_wire(run: u32, r: &MetricsRow) -> proto::MetricsRow {
-    metrics_fields!(r, proto::MetricsRow { run })
-}
-
-/// A wire metrics row as a row of `metrics.csv` (its `run` is the file's).
-pub fn metrics_from_wire(r: &proto::MetricsRow) -> MetricsRow {
-    metrics_fields!(r, MetricsRow {})
 }
 
 /// An actor's session on the active run.

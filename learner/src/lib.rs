@@ -8,6 +8,7 @@ pub mod driver;
 pub mod hub;
 pub mod learner;
 pub mod listener;
+pub mod metrics;
 pub mod optim;
 pub mod policy_server;
 pub mod run;

@@ -22,8 +22,8 @@ use tonic::transport::server::Router;
 use tonic::{Request, Response, Status, Streaming};
 use tonic_types::{ErrorDetails, StatusExt};
 
-use crate::hub::{CancelError, Hub, HubError, Watch, metrics_to_wire};
-use crate::run_output::{MetricsRow, parse_metrics};
+use crate::hub::{CancelError, Hub, HubError, Watch};
+use crate::metrics::{MetricsRow, parse_metrics};
 
 /// The largest message the learner decodes (one rollout part, or one Act request).
 pub const MAX_MESSAGE_BYTES: usize = 16 << 20;
@@ -180,9 +180,7 @@ impl ExperimentService for Experiments {
             let replayed = logged.last().map(|row| (run, row.update));
             for row in &logged {
                 let event = proto::WatchEvent {
-                    event: Some(proto::watch_event::Event::Metrics(metrics_to_wire(
-                        run, row,
-                    ))),
+                    event: Some(proto::watch_event::Event::Metrics(row.to_wire(run))),
                 };
                 if tx.send(Ok(event)).await.is_err() {
                     return;

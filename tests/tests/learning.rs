@@ -4,7 +4,7 @@
 
 use etmapg::train::{Quiet, Summary, train};
 use etmapg_common::config::ExperimentConfig;
-use etmapg_learner::run_output::{MetricsRow, read_metrics};
+use etmapg_learner::metrics::{MetricsRow, read_metrics};
 
 fn train_config(path: &str, overrides: &[&str]) -> Summary {
     train_config_rows(path, overrides).0
