@@ -112,14 +112,7 @@ pub fn cancel(url: &str, token: Option<&str>, id: &str) -> anyhow::Result<proto:
 }
 
 pub fn state_name(experiment: &proto::Experiment) -> &'static str {
-    match experiment.state() {
-        proto::ExperimentState::Unspecified => "unknown",
-        proto::ExperimentState::Queued => "queued",
-        proto::ExperimentState::Running => "running",
-        proto::ExperimentState::Done => "done",
-        proto::ExperimentState::Failed => "failed",
-        proto::ExperimentState::Cancelled => "cancelled",
-    }
+    experiment.state().name()
 }
 
 fn number(x: f64) -> Value {

@@ -73,13 +73,7 @@ impl State {
     }
 
     pub fn name(self) -> &'static str {
-        match self {
-            State::Queued => "queued",
-            State::Running => "running",
-            State::Done => "done",
-            State::Failed => "failed",
-            State::Cancelled => "cancelled",
-        }
+        self.to_wire().name()
     }
 }
 
@@ -970,6 +964,24 @@ impl ActiveRun {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_state_has_one_name_in_experiment_json_on_the_wire_and_in_print() {
+        let states = [
+            (State::Queued, "queued"),
+            (State::Running, "running"),
+            (State::Done, "done"),
+            (State::Failed, "failed"),
+            (State::Cancelled, "cancelled"),
+        ];
+        for (state, name) in states {
+            assert_eq!(state.name(), name);
+            assert_eq!(
+                serde_json::to_string(&state).expect("json"),
+                format!("\"{name}\"")
+            );
+        }
+    }
 
     #[test]
     fn a_hub_holds_a_bounded_number_of_pending_experiments_and_forgets_ended_watchers() {

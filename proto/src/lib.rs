@@ -15,5 +15,19 @@ mod generated {
 }
 pub use generated::*;
 
+impl ExperimentState {
+    /// The state's name as people read it (`etmapg status`, logs, `experiment.json`).
+    pub fn name(self) -> &'static str {
+        match self {
+            ExperimentState::Unspecified => "unknown",
+            ExperimentState::Queued => "queued",
+            ExperimentState::Running => "running",
+            ExperimentState::Done => "done",
+            ExperimentState::Failed => "failed",
+            ExperimentState::Cancelled => "cancelled",
+        }
+    }
+}
+
 /// The encoded file descriptor set, for gRPC server reflection.
 pub const FILE_DESCRIPTOR_SET: &[u8] = tonic::include_file_descriptor_set!("etmapg_descriptor");
