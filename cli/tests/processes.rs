@@ -8,44 +8,20 @@ use std::time::{Duration, Instant};
 
 const TOKEN: &str = "process-token-for-tests";
 
-/// The workspace's binaries, built if needed (CI builds them before the tests).
+/// A binary of this package, built by cargo for its integration tests.
 fn bin(name: &str) -> PathBuf {
-    static BUILD: std::sync::Once = std::sync::Once::new();
-    BUILD.call_once(|| {
-        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-        let status = Command::new(cargo)
-            .args([
-                "build",
-                "--bins",
-                "-p",
-                "etmapg-learner",
-                "-p",
-                "etmapg-actor",
-                "-p",
-                "etmapg",
-            ])
-            .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
-            .status()
-            .expect("cargo runs");
-        assert!(status.success(), "building the binaries");
-    });
-    let exe = std::env::current_exe().expect("the test binary's path");
-    // target/<profile>/deps/<test> -> target/<profile>/<name>
-    let dir = exe.parent().and_then(Path::parent).expect("target dir");
-    dir.join(name)
+    PathBuf::from(match name {
+        "learner" => env!("CARGO_BIN_EXE_learner"),
+        "actor" => env!("CARGO_BIN_EXE_actor"),
+        "etmapg" => env!("CARGO_BIN_EXE_etmapg"),
+        other => panic!("no binary {other}"),
+    })
 }
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .expect("bind")
-        .local_addr()
-        .expect("addr")
-        .port()
-}
-
-fn learner(port: u16, data: &Path, log: &Path) -> Child {
+/// A learner process serving on `listen` (port 0: one the system picks).
+fn learner(listen: &str, data: &Path, log: &Path) -> Child {
     Command::new(bin("learner"))
-        .args(["--listen", &format!("127.0.0.1:{port}"), "--data"])
+        .args(["--listen", listen, "--data"])
         .arg(data)
         .args(["--session-timeout", "3"])
         .env("ETMAPG_TOKEN", TOKEN)
@@ -53,6 +29,25 @@ fn learner(port: u16, data: &Path, log: &Path) -> Child {
         .stderr(std::fs::File::create(log).expect("log"))
         .spawn()
         .expect("the learner starts")
+}
+
+/// The address a learner started by [`learner`] serves on, from its `listening on ADDR` line.
+fn bound_address(log: &Path) -> String {
+    let started = Instant::now();
+    loop {
+        let text = std::fs::read_to_string(log).unwrap_or_default();
+        if let Some(addr) = text
+            .lines()
+            .find_map(|line| line.strip_prefix("learner: listening on "))
+        {
+            return addr.trim().to_string();
+        }
+        assert!(
+            started.elapsed() < Duration::from_secs(30),
+            "the learner never said where it listens: {text}"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
 }
 
 fn actor(url: &str, name: &str, log: &Path) -> Child {
@@ -144,8 +139,6 @@ fn learner_actors_and_client_as_processes_survive_a_killed_actor_and_a_learner_r
     std::fs::remove_dir_all(&base).ok();
     std::fs::create_dir_all(&base).expect("temp dir");
     let data = base.join("data");
-    let port = free_port();
-    let url = format!("http://127.0.0.1:{port}");
 
     // Beyond loopback without a token, the learner refuses to start.
     let refused = Command::new(bin("learner"))
@@ -172,7 +165,10 @@ fn learner_actors_and_client_as_processes_survive_a_killed_actor_and_a_learner_r
         assert!(stderr.contains(why), "{token:?}: {stderr}");
     }
 
-    let mut server = learner(port, &data, &base.join("learner1.log"));
+    let log = base.join("learner1.log");
+    let mut server = learner("127.0.0.1:0", &data, &log);
+    let addr = bound_address(&log);
+    let url = format!("http://{addr}");
     wait_healthy(&url);
     let wrong = Command::new(bin("learner"))
         .args(["--health", &url, "--token", "wrong"])
@@ -247,7 +243,8 @@ fn learner_actors_and_client_as_processes_survive_a_killed_actor_and_a_learner_r
     let kept = std::fs::read_to_string(run_dir.join("metrics.csv")).expect("metrics");
 
     std::thread::sleep(Duration::from_secs(1));
-    let mut server = learner(port, &data, &base.join("learner2.log"));
+    // Restarted where the actors look for it, as an orchestrator restarts a learner.
+    let mut server = learner(&addr, &data, &base.join("learner2.log"));
     wait_healthy(&url);
     let resumed = wait_for(&url, &id, "resumed", |s| s["state"] == "running");
     assert!(resumed["updates"].as_u64() >= Some(checkpointed));
