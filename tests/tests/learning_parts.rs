@@ -471,3 +471,32 @@ fn the_same_seed_gives_the_same_metrics() {
     }
     std::fs::remove_dir_all(base).ok();
 }
+
+#[test]
+fn an_a2c_update_logs_the_kl_its_step_moved_the_policy() {
+    let config = config("simple_spread", "learned", "ia2c");
+    let (mut learner, rollout) = rollout_of(&config);
+    let batch = batch_of(&config, &learner, &rollout);
+    let stats = learner.update(&rollout).expect("update");
+    // The KL recomputed here from the policy after the step, over the samples whose action or
+    // trigger was sampled: mean of (r - 1) - ln r with r = pi_new / pi_old.
+    let groups: Vec<u32> = (0..batch.groups as u32).collect();
+    let rows = batch.rows_of(&groups);
+    let after = policy_terms(learner.model(), &batch, &groups, &rows).expect("terms");
+    let logp = after.logp.to_vec1::<f32>().expect("logp");
+    let mask = batch.masks.rows(&rows).policy;
+    let (mut kl, mut count) = (0.0f64, 0.0f64);
+    for ((new, old), m) in logp.iter().zip(&batch.old_logp).zip(&mask) {
+        let log_ratio = f64::from(new - old);
+        kl += f64::from(*m) * (log_ratio.exp() - 1.0 - log_ratio);
+        count += f64::from(*m);
+    }
+    let kl = kl / count;
+    assert!(kl > 1e-7, "the step moved the policy: {kl}");
+    assert!(
+        (stats.losses.approx_kl - kl).abs() <= 1e-6 * kl.max(1e-3),
+        "logged {} against {kl}",
+        stats.losses.approx_kl
+    );
+    assert_eq!(stats.losses.clipfrac, 0.0);
+}

@@ -6,7 +6,7 @@ use candle::{Device, Tensor, Var};
 use etmapg_common::config::AlgoConfig;
 use etmapg_common::model::PolicyModel;
 
-use super::ppo::{Loss, LossWeights, Targets, value_loss};
+use super::ppo::{Loss, LossWeights, Targets, ratio_stats, value_loss};
 use super::{Batch, LossStats, masked_mean, normalize_masked, policy_terms};
 use crate::optim::{Adam, Clip};
 
@@ -67,9 +67,27 @@ pub fn update(
     let loss = loss(model, batch, targets, config)?;
     let grads = loss.total.backward()?;
     let norms = adam.step(vars, &grads, step.lr, &step.clip)?;
-    let mut stats = loss.stats(config.clip_coef, norms[0])?;
+    let mut stats = loss.parts()?;
+    stats.grad_norm = norms[0];
     stats.value_grad_norm = norms.get(1).copied().unwrap_or(0.0);
-    // There is no ratio in A2C; on-policy, the ratio of the single step is 1 anyway.
+    // How far the step moved the policy: before it, the policy is the one that sampled the batch
+    // (a ratio of 1, a KL of 0 by construction), so the KL is measured after it, on the same
+    // samples. Nothing is clipped in A2C: its clip fraction is 0.
+    let groups: Vec<u32> = (0..batch.groups as u32).collect();
+    let rows = batch.rows_of(&groups);
+    let after = policy_terms(model, batch, &groups, &rows)?;
+    let log_ratio: Vec<f32> = after
+        .logp
+        .to_vec1::<f32>()?
+        .iter()
+        .zip(&batch.old_logp)
+        .map(|(new, old)| new - old)
+        .collect();
+    (stats.approx_kl, _) = ratio_stats(
+        &log_ratio,
+        &batch.masks.rows(&rows).policy,
+        config.clip_coef,
+    );
     stats.clipfrac = 0.0;
     Ok(stats)
 }
