@@ -22,6 +22,7 @@ use etmapg_proto as proto;
 use serde::{Deserialize, Serialize};
 use tokio::sync::{broadcast, watch};
 
+use crate::error::LearnerError;
 use crate::metrics::MetricsRow;
 use crate::policy_server::PolicyServer;
 
@@ -131,18 +132,6 @@ pub struct Hub {
     wake: Condvar,
     shutdown: AtomicBool,
     next_session: AtomicU64,
-}
-
-/// Why the hub refused a request, in the classes the API tells apart: what the caller sent
-/// (naming the field), a limit reached, or a failure of the learner's own.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-pub enum HubError {
-    #[error("{0}")]
-    Invalid(String),
-    #[error("{0}")]
-    Exhausted(String),
-    #[error("{0}")]
-    Internal(String),
 }
 
 /// Events buffered per experiment for its watchers: one slower than this skips rows (never the
@@ -259,9 +248,9 @@ impl Hub {
         config_toml: &str,
         seeds: &[u64],
         run_dirs: Option<Vec<PathBuf>>,
-    ) -> Result<String, HubError> {
+    ) -> Result<String, LearnerError> {
         let config = ExperimentConfig::load(config_toml, &[])
-            .map_err(|e| HubError::Invalid(e.to_string()))?;
+            .map_err(|e| LearnerError::Invalid(e.to_string()))?;
         let seeds = if seeds.is_empty() {
             vec![config.train.seed]
         } else {
@@ -269,10 +258,12 @@ impl Hub {
         };
         let mut seen = std::collections::HashSet::new();
         if let Some(dup) = seeds.iter().find(|s| !seen.insert(**s)) {
-            return Err(HubError::Invalid(format!("seeds: {dup} is listed twice")));
+            return Err(LearnerError::Invalid(format!(
+                "seeds: {dup} is listed twice"
+            )));
         }
         if seeds.len() > 1000 {
-            return Err(HubError::Invalid("seeds: at most 1000".into()));
+            return Err(LearnerError::Invalid("seeds: at most 1000".into()));
         }
         let mut inner = self.lock();
         let pending = inner
@@ -281,7 +272,7 @@ impl Hub {
             .filter(|e| !e.record.state.ended())
             .count();
         if pending >= MAX_PENDING_EXPERIMENTS {
-            return Err(HubError::Exhausted(format!(
+            return Err(LearnerError::Exhausted(format!(
                 "{pending} experiments are queued or running, the most this learner holds: wait for some to end or cancel them"
             )));
         }
@@ -290,7 +281,7 @@ impl Hub {
         let run_dirs = match run_dirs {
             Some(dirs) if dirs.len() == seeds.len() => dirs,
             Some(_) => {
-                return Err(HubError::Invalid(
+                return Err(LearnerError::Invalid(
                     "one run directory per seed is needed".into(),
                 ));
             }
@@ -318,7 +309,7 @@ impl Hub {
             summaries: Vec::new(),
         };
         if let Err(err) = self.persist(&record) {
-            return Err(HubError::Internal(format!(
+            return Err(LearnerError::Internal(format!(
                 "cannot store the experiment: {err:#}"
             )));
         }
@@ -396,12 +387,18 @@ impl Hub {
     }
 
     /// Cancels a queued or running experiment; `Err` says why not.
-    pub fn cancel(&self, id: &str) -> Result<proto::Experiment, CancelError> {
+    pub fn cancel(&self, id: &str) -> Result<proto::Experiment, LearnerError> {
         let mut inner = self.lock();
         let active = inner.active.clone();
-        let entry = inner.experiments.get_mut(id).ok_or(CancelError::NotFound)?;
+        let entry = inner
+            .experiments
+            .get_mut(id)
+            .ok_or_else(|| LearnerError::NoExperiment(id.to_string()))?;
         if entry.record.state.ended() {
-            return Err(CancelError::Ended(entry.record.state));
+            return Err(LearnerError::Ended {
+                id: id.to_string(),
+                state: entry.record.state.name(),
+            });
         }
         // The experiment is cancelled from now on, in its record too: a learner restarted before
         // the run in progress has stopped does not resume it. That run stops after its update in
@@ -468,9 +465,9 @@ impl Hub {
         &self,
         name: &str,
         num_envs: u32,
-    ) -> Result<Option<proto::Assignment>, HubError> {
+    ) -> Result<Option<proto::Assignment>, LearnerError> {
         if num_envs > self.options.max_envs_per_session {
-            return Err(HubError::Invalid(format!(
+            return Err(LearnerError::Invalid(format!(
                 "num_envs: at most {} per actor, got {num_envs}",
                 self.options.max_envs_per_session
             )));
@@ -656,13 +653,6 @@ fn check_writable(dir: &Path) -> anyhow::Result<()> {
     std::fs::write(&probe, b"")
         .and_then(|()| std::fs::remove_file(&probe))
         .with_context(|| format!("the data directory {} is not writable", dir.display()))
-}
-
-/// Why a cancellation was refused.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum CancelError {
-    NotFound,
-    Ended(State),
 }
 
 impl Entry {
@@ -991,7 +981,7 @@ mod tests {
             .map(|_| hub.submit(text, &[], None).expect("room"))
             .collect();
         let err = hub.submit(text, &[], None).expect_err("full");
-        assert!(matches!(err, HubError::Exhausted(_)), "{err:?}");
+        assert!(matches!(err, LearnerError::Exhausted(_)), "{err:?}");
         assert_eq!(
             tonic::Status::from(err).code(),
             tonic::Code::ResourceExhausted

@@ -5,6 +5,7 @@
 pub mod algo;
 pub mod checkpoint;
 pub mod driver;
+pub mod error;
 pub mod hub;
 pub mod learner;
 pub mod listener;

@@ -20,9 +20,9 @@ use tokio_stream::{Stream, StreamExt};
 use tonic::service::interceptor::InterceptedService;
 use tonic::transport::server::Router;
 use tonic::{Request, Response, Status, Streaming};
-use tonic_types::{ErrorDetails, StatusExt};
 
-use crate::hub::{CancelError, Hub, HubError, Watch};
+use crate::error::LearnerError;
+use crate::hub::{Hub, Watch};
 use crate::metrics::{MetricsRow, parse_metrics};
 
 /// The largest message the learner decodes (one rollout part, or one Act request).
@@ -90,10 +90,8 @@ impl ExperimentService for Experiments {
         request: Request<proto::ExperimentRef>,
     ) -> Result<Response<proto::Experiment>, Status> {
         let id = request.into_inner().id;
-        self.0
-            .get(&id)
-            .map(Response::new)
-            .ok_or_else(|| Status::not_found(format!("no experiment {id}")))
+        let experiment = self.0.get(&id).ok_or(LearnerError::NoExperiment(id))?;
+        Ok(Response::new(experiment))
     }
 
     async fn list(
@@ -105,15 +103,18 @@ impl ExperimentService for Experiments {
             0 => 100,
             n @ 1..=1000 => n as usize,
             n => {
-                return Err(invalid(format!("page_size: at most 1000, got {n}")));
+                return Err(
+                    LearnerError::invalid(format!("page_size: at most 1000, got {n}")).into(),
+                );
             }
         };
         // A page token is the id of the last experiment of the page before.
         let after = request.page_token;
         if !after.is_empty() && self.0.get(&after).is_none() {
-            return Err(invalid(format!(
+            return Err(LearnerError::invalid(format!(
                 "page_token: {after:?} is not a token of this learner"
-            )));
+            ))
+            .into());
         }
         let (experiments, next) = self.0.list(&after, size);
         Ok(Response::new(proto::ListResponse {
@@ -127,14 +128,7 @@ impl ExperimentService for Experiments {
         request: Request<proto::ExperimentRef>,
     ) -> Result<Response<proto::Experiment>, Status> {
         let id = request.into_inner().id;
-        match self.0.cancel(&id) {
-            Ok(experiment) => Ok(Response::new(experiment)),
-            Err(CancelError::NotFound) => Err(Status::not_found(format!("no experiment {id}"))),
-            Err(CancelError::Ended(state)) => Err(Status::failed_precondition(format!(
-                "experiment {id} has already ended ({})",
-                state.name()
-            ))),
-        }
+        Ok(Response::new(self.0.cancel(&id)?))
     }
 
     type WatchMetricsStream = Stream_<proto::WatchEvent>;
@@ -149,10 +143,7 @@ impl ExperimentService for Experiments {
             run,
             metrics,
             mut events,
-        } = self
-            .0
-            .watch(&id)
-            .ok_or_else(|| Status::not_found(format!("no experiment {id}")))?;
+        } = self.0.watch(&id).ok_or(LearnerError::NoExperiment(id))?;
         let (tx, rx) = mpsc::channel(64);
         tokio::spawn(async move {
             let ended = |e: &proto::Experiment| {
@@ -257,7 +248,7 @@ impl ActorService for Actors {
             .0
             .active()
             .filter(|a| a.touch(session).is_some())
-            .ok_or_else(|| unknown_session(session))?;
+            .ok_or(LearnerError::NoSession(session))?;
         let mut weights = active.weights.subscribe();
         let (tx, rx) = mpsc::channel(2);
         tokio::spawn(async move {
@@ -303,10 +294,11 @@ impl ActorService for Actors {
                         if let Some(run) = &run {
                             count(run, |c| c.rollouts_rejected += 1);
                         }
-                        return Err(Status::resource_exhausted(format!(
+                        return Err(LearnerError::Exhausted(format!(
                             "a rollout part over the {MAX_MESSAGE_BYTES}-byte limit: {}",
                             status.message()
-                        )));
+                        ))
+                        .into());
                     }
                     if let Some(run) = &run {
                         count(run, |c| c.uploads_incomplete += 1);
@@ -319,11 +311,11 @@ impl ActorService for Actors {
                 let session = part.session_id;
                 let run = self.0.active().filter(|a| !a.ended.load(Ordering::SeqCst));
                 let Some(run) = run else {
-                    return Err(unknown_session(session));
+                    return Err(LearnerError::NoSession(session).into());
                 };
                 let Some(num_envs) = run.touch(session) else {
                     count(&run, |c| c.rollouts_rejected += 1);
-                    return Err(unknown_session(session));
+                    return Err(LearnerError::NoSession(session).into());
                 };
                 let expected = run.rollout_shape(num_envs);
                 let values = expected.steps
@@ -336,13 +328,13 @@ impl ActorService for Actors {
                     * part.obs_dim.max(1) as usize;
                 if claimed > MAX_ROLLOUT_VALUES {
                     count(&run, |c| c.rollouts_rejected += 1);
-                    return Err(Status::resource_exhausted(format!(
+                    return Err(LearnerError::Exhausted(format!(
                         "a rollout of {claimed} values is larger than the {MAX_ROLLOUT_VALUES} accepted"
-                    )));
+                    )).into());
                 }
                 if claimed != values {
                     count(&run, |c| c.rollouts_rejected += 1);
-                    return Err(invalid(format!(
+                    return Err(LearnerError::invalid(format!(
                         "shape: expected {} steps x {} instances x {} agents x {} obs, got {} x {} x {} x {}",
                         expected.steps,
                         expected.num_envs,
@@ -352,7 +344,7 @@ impl ActorService for Actors {
                         part.num_envs,
                         part.n_agents,
                         part.obs_dim
-                    )));
+                    )).into());
                 }
                 shape = Some(expected);
                 active = Some(run);
@@ -361,31 +353,33 @@ impl ActorService for Actors {
             // The assembler refuses a part of another session or rollout, too.
             if let Err(why) = assembler.push(part) {
                 count(run, |c| c.rollouts_rejected += 1);
-                return Err(invalid(why));
+                return Err(LearnerError::invalid(why).into());
             }
         }
         let Some(run) = active else {
-            return Err(invalid("an upload with no parts"));
+            return Err(LearnerError::invalid("an upload with no parts").into());
         };
         let session = assembler.session_id();
         let seq = assembler.rollout_seq();
         let Some(rollout) = assembler.finish() else {
             count(&run, |c| c.uploads_incomplete += 1);
-            return Err(invalid("the upload ended before the rollout's last part"));
+            return Err(
+                LearnerError::invalid("the upload ended before the rollout's last part").into(),
+            );
         };
         if let Err(why) = rollout.validate(&shape.expect("set with the run")) {
             count(&run, |c| c.rollouts_rejected += 1);
             tracing::warn!(session_id = session, "rejected a rollout: {why}");
-            return Err(invalid(why));
+            return Err(LearnerError::invalid(why).into());
         }
         if run.ended.load(Ordering::SeqCst) || run.touch(session).is_none() {
-            return Err(unknown_session(session));
+            return Err(LearnerError::NoSession(session).into());
         }
         let newest = rollout.policy_version.iter().copied().max().unwrap_or(0);
         if let Err(why) = run.take_seq(session, seq, newest) {
             count(&run, |c| c.rollouts_rejected += 1);
             tracing::warn!(session_id = session, "rejected a rollout: {why}");
-            return Err(invalid(why));
+            return Err(LearnerError::invalid(why).into());
         }
         let env_steps = rollout.env_steps() as u64;
         let ack = run.submit(rollout);
@@ -401,12 +395,6 @@ impl ActorService for Actors {
 
 fn count(run: &crate::hub::ActiveRun, f: impl FnOnce(&mut proto::Accounting)) {
     f(&mut run.counters_lock());
-}
-
-fn unknown_session(session: u64) -> Status {
-    Status::failed_precondition(format!(
-        "session {session} is not open (the run ended or the session expired): register again"
-    ))
 }
 
 struct Policy(Arc<Hub>);
@@ -445,60 +433,28 @@ pub fn act(hub: &Hub, session: u64, request: &ActRequest) -> Result<ActResponse,
     let active = hub
         .active()
         .filter(|a| !a.ended.load(Ordering::SeqCst))
-        .ok_or_else(|| unknown_session(session))?;
+        .ok_or(LearnerError::NoSession(session))?;
     let num_envs = active
         .touch(session)
-        .ok_or_else(|| unknown_session(session))?;
+        .ok_or(LearnerError::NoSession(session))?;
     if let Some(&env) = request.envs.iter().find(|&&e| e as usize >= num_envs) {
-        return Err(invalid(format!(
+        return Err(LearnerError::invalid(format!(
             "envs: instance {env} out of range 0..{num_envs}"
-        )));
+        ))
+        .into());
     }
     let mut policy = active.policy.lock().unwrap_or_else(|p| p.into_inner());
     // Checked again under the lock: once the run has ended, nothing more is sampled.
     if active.ended.load(Ordering::SeqCst) {
-        return Err(unknown_session(session));
+        return Err(LearnerError::NoSession(session).into());
     }
-    policy.check(request).map_err(invalid)?;
+    policy.check(request).map_err(LearnerError::Invalid)?;
     // The request is well-formed: a failure from here on is the learner's own.
     let response = policy.act_checked(session, request).map_err(|err| {
         tracing::error!(session_id = session, "Act failed: {err:#}");
-        Status::internal(format!("sampling actions: {err:#}"))
+        LearnerError::Internal(format!("sampling actions: {err:#}"))
     })?;
     drop(policy);
     active.counters_lock().decisions_served += response.actions.len() as u64;
     Ok(response)
-}
-
-/// INVALID_ARGUMENT for what the caller sent. `why` starts with the path of the field at fault
-/// (`train.lr: ...`, `obs[5]: ...`, the convention of every validation here): the message says it
-/// as it is, and the field also travels as a `google.rpc.BadRequest` violation, for clients that
-/// read details.
-pub(crate) fn invalid(why: impl Into<String>) -> Status {
-    let why = why.into();
-    let field = why
-        .split_once(": ")
-        .map(|(field, _)| field)
-        .filter(|f| !f.is_empty() && !f.contains(char::is_whitespace));
-    match field {
-        Some(field) => {
-            let description = why[field.len() + 2..].to_string();
-            Status::with_error_details(
-                tonic::Code::InvalidArgument,
-                why.clone(),
-                ErrorDetails::with_bad_request_violation(field, description),
-            )
-        }
-        None => Status::invalid_argument(why),
-    }
-}
-
-impl From<HubError> for Status {
-    fn from(err: HubError) -> Self {
-        match err {
-            HubError::Invalid(why) => invalid(why),
-            HubError::Exhausted(why) => Status::resource_exhausted(why),
-            HubError::Internal(why) => Status::internal(why),
-        }
-    }
 }
