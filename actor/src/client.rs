@@ -4,8 +4,9 @@
 //! the learner goes away the actor backs off and registers again, as a new session (a rollout in
 //! progress is abandoned, never merged into the next session's).
 
+use std::future::Future;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 
 use anyhow::Context;
@@ -80,18 +81,72 @@ impl Default for ActorOptions {
     }
 }
 
-/// Switches from outside: `stop` ends the actor after the rollout in progress (it is not
-/// uploaded); `kill` abandons everything at once, as if the process died.
-#[derive(Debug, Clone, Default)]
-pub struct ActorControl {
-    pub stop: Arc<AtomicBool>,
-    pub kill: Arc<AtomicBool>,
+/// Switches from outside, shared by every clone: [`ActorControl::stop`] ends the actor after the
+/// rollout in progress (it is not uploaded), [`ActorControl::kill`] abandons everything at once,
+/// as if the process died. A wait of the actor's (a backoff, a registration, new weights) ends
+/// the moment either is set.
+#[derive(Debug, Clone)]
+pub struct ActorControl(Arc<watch::Sender<Halt>>);
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+enum Halt {
+    Run,
+    Stop,
+    Kill,
+}
+
+impl Default for ActorControl {
+    fn default() -> Self {
+        Self(Arc::new(watch::channel(Halt::Run).0))
+    }
 }
 
 impl ActorControl {
-    fn halted(&self) -> bool {
-        self.stop.load(Ordering::SeqCst) || self.kill.load(Ordering::SeqCst)
+    /// Ends the actor after the rollout in progress.
+    pub fn stop(&self) {
+        self.0.send_if_modified(|halt| {
+            let first = *halt == Halt::Run;
+            if first {
+                *halt = Halt::Stop;
+            }
+            first
+        });
     }
+
+    /// Ends the actor at once, mid-rollout.
+    pub fn kill(&self) {
+        self.0.send_replace(Halt::Kill);
+    }
+
+    fn halted(&self) -> bool {
+        *self.0.borrow() != Halt::Run
+    }
+
+    fn killed(&self) -> bool {
+        *self.0.borrow() == Halt::Kill
+    }
+
+    /// Resolves once the actor is stopped or killed.
+    async fn until_halted(&self) {
+        let mut halt = self.0.subscribe();
+        // The sender lives as long as `self`: the wait ends only by a halt.
+        let _ = halt.wait_for(|h| *h != Halt::Run).await;
+    }
+}
+
+/// `work` on the actor's runtime, or `None` if the actor is halted first.
+fn unless_halted<F: Future>(
+    runtime: &Runtime,
+    control: &ActorControl,
+    work: F,
+) -> Option<F::Output> {
+    runtime.block_on(async {
+        tokio::select! {
+            biased;
+            () = control.until_halted() => None,
+            out = work => Some(out),
+        }
+    })
 }
 
 /// What an actor did, for logs and tests.
@@ -208,7 +263,10 @@ impl Connected<'_> {
             };
             let register =
                 tokio::time::timeout(self.options.rpc_timeout, self.actors.register(request));
-            let assignment = match self.runtime.block_on(register) {
+            let Some(registered) = unless_halted(self.runtime, &self.control, register) else {
+                break;
+            };
+            let assignment = match registered {
                 Ok(Ok(response)) => response.into_inner(),
                 Ok(Err(status)) if status.code() == tonic::Code::InvalidArgument => {
                     return Err(ActorError::refused("this actor", &status));
@@ -265,13 +323,7 @@ impl Connected<'_> {
 
     /// Sleeps for `duration`, waking early when halted.
     fn pause(&self, duration: Duration) {
-        let step = Duration::from_millis(50);
-        let mut left = duration;
-        while !left.is_zero() && !self.control.halted() {
-            let nap = left.min(step);
-            std::thread::sleep(nap);
-            left -= nap;
-        }
+        unless_halted(self.runtime, &self.control, tokio::time::sleep(duration));
     }
 
     fn session(&mut self, assignment: proto::Assignment) -> Result<SessionEnd, ActorError> {
@@ -285,8 +337,12 @@ impl Connected<'_> {
         let watch = self.actors.watch_weights(proto::WatchWeightsRequest {
             session_id: session,
         });
-        let mut stream = runtime
-            .block_on(tokio::time::timeout(timeout, watch))
+        let Some(opened) =
+            unless_halted(runtime, &self.control, tokio::time::timeout(timeout, watch))
+        else {
+            return Ok(SessionEnd::Halted);
+        };
+        let mut stream = opened
             .context("watching weights: no answer within the deadline")
             .map_err(ActorError::Lost)?
             .map_err(ActorError::lost)?
@@ -340,8 +396,11 @@ impl Connected<'_> {
             None => {
                 let (request_tx, request_rx) = mpsc::channel(1);
                 let open = self.policy.act(ReceiverStream::new(request_rx));
-                let responses = runtime
-                    .block_on(tokio::time::timeout(options.rpc_timeout, open))
+                let open = tokio::time::timeout(options.rpc_timeout, open);
+                let Some(opened) = unless_halted(runtime, &self.control, open) else {
+                    return Ok(SessionEnd::Halted);
+                };
+                let responses = opened
                     .context("opening the Act stream: no answer within the deadline")
                     .map_err(ActorError::Lost)?
                     .map_err(ActorError::lost)?
@@ -372,9 +431,10 @@ impl Connected<'_> {
                 return Ok(SessionEnd::Halted);
             }
             let wait = wait_for_version(weights_rx, required, options.weights_timeout);
-            let (version, weights) = match runtime.block_on(wait)? {
-                Some(ready) => ready,
-                None => return Ok(SessionEnd::Closed),
+            let (version, weights) = match unless_halted(runtime, &control, wait).transpose()? {
+                None => return Ok(SessionEnd::Halted),
+                Some(Some(ready)) => ready,
+                Some(None) => return Ok(SessionEnd::Closed),
             };
             if installed != Some(version) {
                 worker
@@ -494,7 +554,7 @@ struct RemotePolicy<'a> {
 
 impl PolicyClient for RemotePolicy<'_> {
     fn act(&mut self, request: &ActRequest) -> anyhow::Result<ActResponse> {
-        anyhow::ensure!(!self.control.kill.load(Ordering::SeqCst), "killed");
+        anyhow::ensure!(!self.control.killed(), "killed");
         let wire = act_request_to_wire(self.session, request);
         let (requests, responses, timeout) = (&self.requests, &mut self.responses, self.timeout);
         let answer = self.runtime.block_on(async move {
@@ -546,7 +606,7 @@ struct InProcessPolicy {
 
 impl PolicyClient for InProcessPolicy {
     fn act(&mut self, request: &ActRequest) -> anyhow::Result<ActResponse> {
-        anyhow::ensure!(!self.control.kill.load(Ordering::SeqCst), "killed");
+        anyhow::ensure!(!self.control.killed(), "killed");
         (self.act.0)(self.session, request).map_err(|status| {
             self.closed = status.code() == tonic::Code::FailedPrecondition;
             anyhow::anyhow!("Act: {}", status.message())

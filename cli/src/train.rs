@@ -138,9 +138,7 @@ async fn embedded(
         }
     }
     progress.finish();
-    control
-        .stop
-        .store(true, std::sync::atomic::Ordering::SeqCst);
+    control.stop();
     let actor_result = tokio::task::spawn_blocking(move || actor.join())
         .await?
         .map_err(|_| anyhow::anyhow!("the actor thread panicked"))?;

@@ -123,9 +123,7 @@ impl Future for ActorTask {
 
 impl Drop for ActorTask {
     fn drop(&mut self) {
-        self.control
-            .kill
-            .store(true, std::sync::atomic::Ordering::SeqCst);
+        self.control.kill();
     }
 }
 

@@ -3,7 +3,6 @@
 //! too large is what the learner does.
 
 use std::path::PathBuf;
-use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 use etmapg_common::config::ExperimentConfig;
@@ -53,7 +52,7 @@ async fn a_running_experiment_takes_actors_at_once_and_says_what_it_will_train()
 
     let (control, _, actor) = spawn_actor(&url, Some(TOKEN), "worker", 0);
     let e = wait_until(&url, &id, Duration::from_secs(120), "done", is_done).await;
-    control.stop.store(true, Ordering::SeqCst);
+    control.stop();
     actor.await.expect("join").expect("actor");
     assert_eq!((e.updates, e.env_steps), (3, 768));
     learner.stop(Duration::from_secs(5)).await.expect("stop");
@@ -96,7 +95,7 @@ async fn cancel_answers_the_cancelled_experiment_once_and_the_queue_goes_on() {
 
     // The next experiment trains, served by the same actor; the cancelled run stopped early.
     wait_until(&url, &next, Duration::from_secs(120), "done", is_done).await;
-    control.stop.store(true, Ordering::SeqCst);
+    control.stop();
     actor.await.expect("join").expect("actor");
     let cancelled = get(&url, &long).await;
     assert_eq!(cancelled.state(), proto::ExperimentState::Cancelled);
@@ -155,7 +154,7 @@ async fn uploads_too_late_or_too_large_are_refused_with_the_documented_codes() {
         .expect_err("no run");
     assert_eq!(err.code(), Code::FailedPrecondition, "{err:?}");
 
-    control.stop.store(true, Ordering::SeqCst);
+    control.stop();
     actor.await.expect("join").expect("actor");
     learner.stop(Duration::from_secs(5)).await.expect("stop");
     std::fs::remove_dir_all(&data).ok();
@@ -272,7 +271,7 @@ async fn watch_metrics_tells_each_change_of_state_once() {
             proto::watch_event::Event::Metrics(m) => rows.push((m.run, m.update)),
         }
     }
-    control.stop.store(true, Ordering::SeqCst);
+    control.stop();
     actor.await.expect("join").expect("actor");
     use proto::ExperimentState::{Done, Queued, Running};
     assert_eq!(
@@ -561,7 +560,7 @@ async fn a_late_watcher_sees_the_whole_run_once_and_a_finished_one_its_rows_and_
     })
     .await;
     let late = watch_all(&url, &id).await;
-    control.stop.store(true, Ordering::SeqCst);
+    control.stop();
     actor.await.expect("join").expect("the actor ends cleanly");
     assert_eq!(
         updates_of(&late),
@@ -646,7 +645,7 @@ async fn streams_that_are_never_read_hold_up_neither_health_nor_training() {
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
     assert_eq!(get(&url, &id).await.updates, 12);
-    control.stop.store(true, Ordering::SeqCst);
+    control.stop();
     actor.await.expect("join").expect("the actor ends cleanly");
     drop((unread_weights, unread_metrics));
     learner.stop(Duration::from_secs(5)).await.expect("stop");

@@ -33,7 +33,7 @@ async fn one_actor_over_tcp_reproduces_the_embedded_run() {
     let id = submit(&url, &text, &[]).await;
     let (control, _, actor) = spawn_actor(&url, Some(TOKEN), "only", 0);
     let e = wait_until(&url, &id, Duration::from_secs(120), "done", is_done).await;
-    control.stop.store(true, Ordering::SeqCst);
+    control.stop();
     actor.await.expect("join").expect("the actor ends cleanly");
 
     let run_dir = PathBuf::from(&e.run_dirs[0]);
@@ -78,7 +78,7 @@ async fn two_actors_complete_an_experiment_and_every_decision_is_a_policy_call()
     assert_eq!(seen.state(), proto::ExperimentState::Running);
     let e = wait_until(&url, &id, Duration::from_secs(180), "done", is_done).await;
     for c in [&c1, &c2] {
-        c.stop.store(true, Ordering::SeqCst);
+        c.stop();
     }
     a1.await.expect("join").expect("actor one");
     a2.await.expect("join").expect("actor two");
@@ -163,7 +163,7 @@ async fn a_killed_actor_and_a_cut_upload_never_reach_an_update() {
     .await;
 
     // Kill one actor mid-rollout: its rollout in progress is abandoned.
-    victim.kill.store(true, Ordering::SeqCst);
+    victim.kill();
     dead.await
         .expect("join")
         .expect("a killed actor just stops");
@@ -180,7 +180,7 @@ async fn a_killed_actor_and_a_cut_upload_never_reach_an_update() {
     assert_eq!(cut.code(), Code::InvalidArgument, "{cut:?}");
 
     let e = wait_until(&url, &id, Duration::from_secs(180), "done", is_done).await;
-    survivor.stop.store(true, Ordering::SeqCst);
+    survivor.stop();
     alive.await.expect("join").expect("survivor");
     let a = e.accounting.expect("accounting");
     assert_eq!(a.uploads_incomplete, 1);
@@ -245,7 +245,7 @@ async fn a_restarted_learner_resumes_from_its_checkpoint_and_actors_reconnect() 
         is_done,
     )
     .await;
-    control.stop.store(true, Ordering::SeqCst);
+    control.stop();
     actor.await.expect("join").expect("actor");
     assert!(
         stats.sessions.load(Ordering::SeqCst) >= 2,
@@ -432,7 +432,7 @@ async fn bad_tokens_and_malformed_requests_are_refused_and_the_learner_keeps_ser
 
     // Through all of it the experiment went on, and no bad rollout reached an update.
     let e = wait_until(&url, &id, Duration::from_secs(180), "done", is_done).await;
-    control.stop.store(true, Ordering::SeqCst);
+    control.stop();
     actor.await.expect("join").expect("actor");
     let a = e.accounting.expect("accounting");
     assert_eq!(a.rollouts_rejected, 5, "{a:?}");
@@ -512,7 +512,7 @@ async fn a_sweep_trains_on_a_running_learner_and_resumes_without_submitting_twic
         })
     })
     .expect("the sweep is finished");
-    control.stop.store(true, Ordering::SeqCst);
+    control.stop();
     actor.await.expect("join").expect("the actor ends cleanly");
     learner.stop(Duration::from_secs(5)).await.expect("stop");
     std::fs::remove_dir_all(&data).ok();

@@ -2,7 +2,6 @@
 //! only for triggered agents. See `actor --help`.
 
 use std::process::ExitCode;
-use std::sync::atomic::Ordering;
 
 use clap::Parser;
 use etmapg_actor::{Actor, ActorOptions};
@@ -59,28 +58,29 @@ fn run(args: Args) -> anyhow::Result<()> {
         },
     );
     let control = actor.control();
-    let work = actor.spawn();
     // The main thread waits for a signal, or for the actor to stop by itself.
+    let (done_tx, done) = tokio::sync::oneshot::channel::<()>();
+    let work = std::thread::Builder::new()
+        .name("actor".into())
+        .spawn(move || {
+            let ended = actor.run();
+            let _ = done_tx.send(());
+            ended
+        })?;
     let signals = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()?;
-    let stopped = signals.block_on(async {
+    let signalled = signals.block_on(async {
         let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
-        loop {
-            tokio::select! {
-                _ = term.recv() => return anyhow::Ok(false),
-                _ = tokio::signal::ctrl_c() => return anyhow::Ok(false),
-                _ = tokio::time::sleep(std::time::Duration::from_millis(100)) => {
-                    if work.is_finished() {
-                        return anyhow::Ok(true);
-                    }
-                }
-            }
+        tokio::select! {
+            _ = term.recv() => anyhow::Ok(true),
+            _ = tokio::signal::ctrl_c() => anyhow::Ok(true),
+            _ = done => anyhow::Ok(false),
         }
     })?;
-    if !stopped {
+    if signalled {
         tracing::info!("stopping after the rollout in progress");
-        control.stop.store(true, Ordering::SeqCst);
+        control.stop();
     }
     Ok(work
         .join()
