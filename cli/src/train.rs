@@ -13,7 +13,7 @@ use etmapg_actor::{Actor, ActorOptions, LocalAct};
 use etmapg_common::config::ExperimentConfig;
 use etmapg_learner::hub::{Hub, HubOptions};
 pub use etmapg_learner::run::Summary;
-use etmapg_learner::service;
+use etmapg_learner::{driver, service};
 use etmapg_proto::transport::{Auth, ClientAuth, in_process};
 use etmapg_proto::{
     self as proto, experiment_service_client::ExperimentServiceClient, watch_event::Event,
@@ -98,7 +98,7 @@ async fn embedded(
     );
     let scheduler = {
         let hub = hub.clone();
-        std::thread::spawn(move || hub.run_scheduler())
+        std::thread::spawn(move || driver::run_scheduler(&hub))
     };
     let id = hub
         .submit(

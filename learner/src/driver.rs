@@ -1,9 +1,9 @@
-//! Drives one run of an experiment: publishes weights, waits for a full batch of rollouts from
+//! The scheduler's loop, and the driver of one run of an experiment: publishes weights, waits for a full batch of rollouts from
 //! the actor sessions, updates, logs, checkpoints, and at the end evaluates the final policy and
 //! writes `summary.json`. The same code runs the embedded `etmapg train` and the learner service.
 
+use std::sync::Arc;
 use std::sync::atomic::Ordering;
-use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
@@ -12,24 +12,22 @@ use etmapg_common::model::TRIGGER_PATH;
 use etmapg_common::trajectory::Rollout;
 use etmapg_proto as proto;
 use etmapg_proto::wire::weights_to_wire;
-use tokio::sync::watch;
 
 use crate::Learner;
-use crate::hub::{ActiveRun, BatchState, Hub, Progress};
+use crate::active_run::ActiveRun;
+use crate::hub::{Hub, Outcome, Progress};
 use crate::metrics::MetricsRow;
 use crate::policy_server::PolicyServer;
 use crate::run::{Counts, GapStats, Summary, final_evaluation};
 use crate::run_output::RunOutput;
 
-/// How a run ended.
-#[derive(Debug)]
-pub enum Outcome {
-    /// The run finished; its summary.json holds this.
-    Finished(Box<Summary>),
-    Cancelled,
-    /// The learner is shutting down; the run checkpointed and resumes on restart.
-    Shutdown,
-    Failed(anyhow::Error),
+/// Runs experiments until shutdown, one run after another: the scheduler's loop, on a thread of
+/// its own. The hub says which run is next and records how each ended.
+pub fn run_scheduler(hub: &Arc<Hub>) {
+    while let Some((id, run)) = hub.next_runnable() {
+        let outcome = drive(hub, &id, run);
+        hub.end_run(&id, run, outcome);
+    }
 }
 
 /// Runs run `run` of experiment `id` to its end.
@@ -92,23 +90,8 @@ fn drive_run(
         let _ = std::fs::remove_file(dir.join("metrics.csv"));
         (Learner::new(&config)?, RunOutput::create(&dir, &config)?)
     };
-    let env_spec = learner.env_spec().clone();
-    let active = Arc::new(ActiveRun {
-        experiment_id: id.to_string(),
-        run,
-        seed,
-        config_toml: config.to_toml(),
-        env_spec: env_spec.clone(),
-        policy: Mutex::new(PolicyServer::new(&config, &env_spec, seed)?),
-        weights: watch::channel(None).0,
-        sessions: Mutex::default(),
-        batch: Mutex::new(BatchState::default()),
-        batch_ready: std::sync::Condvar::new(),
-        cancel: std::sync::atomic::AtomicBool::new(false),
-        ended: std::sync::atomic::AtomicBool::new(false),
-        counters: Mutex::default(),
-        config: config.clone(),
-    });
+    let policy = PolicyServer::new(&config, learner.env_spec(), seed)?;
+    let active = Arc::new(ActiveRun::new(id, run, seed, &config, policy));
     *active_slot = Some(active.clone());
     publish(&learner, &active)?;
 
@@ -128,7 +111,7 @@ fn drive_run(
     }
     {
         let mut counters = active.counters_lock();
-        counters.agent_steps = learner.env_steps() * env_spec.n_agents as u64;
+        counters.agent_steps = learner.env_steps() * active.env_spec.n_agents as u64;
         counters.max_policy_lag = out.rows().iter().map(|r| r.policy_lag).max().unwrap_or(0);
     }
     let progress = |learner: &Learner, last: (f64, f64, f64), totals: &Counts| {

@@ -2,6 +2,7 @@
 //! PPO / A2C updates with the trigger penalty (`algo`), and the learner that turns rollouts into
 //! new, versioned weights.
 
+pub mod active_run;
 pub mod algo;
 pub mod checkpoint;
 pub mod driver;

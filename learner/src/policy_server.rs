@@ -28,6 +28,11 @@ pub struct PolicyServer {
 }
 
 impl PolicyServer {
+    /// The shapes of the environment the policy acts in.
+    pub fn env_spec(&self) -> &EnvSpec {
+        &self.env_spec
+    }
+
     pub fn new(config: &ExperimentConfig, env_spec: &EnvSpec, seed: u64) -> anyhow::Result<Self> {
         let spec = ModelSpec::new(config, env_spec);
         Ok(Self {

@@ -64,11 +64,11 @@ impl LearnerServer {
         token: Option<&str>,
         serve: ServeOptions,
     ) -> anyhow::Result<Self> {
-        Self::serve_scheduled(options, listen, token, serve, |hub| hub.run_scheduler()).await
+        Self::serve_scheduled(options, listen, token, serve, crate::driver::run_scheduler).await
     }
 
     /// [`Self::serve`] with `schedule` as the scheduler thread's work (the learner's is
-    /// [`Hub::run_scheduler`]; a test passes one that fails).
+    /// [`crate::driver::run_scheduler`]; a test passes one that fails).
     pub async fn serve_scheduled(
         options: HubOptions,
         listen: SocketAddr,

@@ -279,7 +279,7 @@ impl ActorService for Actors {
     ) -> Result<Response<proto::UploadAck>, Status> {
         let mut parts = request.into_inner();
         let mut assembler = RolloutAssembler::default();
-        let mut active: Option<Arc<crate::hub::ActiveRun>> = None;
+        let mut active: Option<Arc<crate::active_run::ActiveRun>> = None;
         let mut shape = None;
         loop {
             let part = match parts.next().await {
@@ -393,7 +393,7 @@ impl ActorService for Actors {
     }
 }
 
-fn count(run: &crate::hub::ActiveRun, f: impl FnOnce(&mut proto::Accounting)) {
+fn count(run: &crate::active_run::ActiveRun, f: impl FnOnce(&mut proto::Accounting)) {
     f(&mut run.counters_lock());
 }
 
