@@ -71,7 +71,8 @@ fn replay_prints_the_golden_episode_with_exactly_round_tripping_floats() {
     let text = String::from_utf8(from_file.stdout).expect("utf-8 JSON");
     assert_eq!(text.lines().count(), 1, "one JSON document");
     let out: Value = serde_json::from_str(&text).expect("stdout is JSON");
-    // mpe.md §8 golden values, compared after a round trip through the printed text.
+    // The golden values of mpe2 1.1.1 (as in common/tests/mpe_golden.rs), compared after a round
+    // trip through the printed text.
     assert_eq!(
         out["steps"][0]["rewards"],
         json!([
