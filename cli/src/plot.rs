@@ -113,7 +113,8 @@ mod tests {
 
     #[test]
     fn reads_a_column_against_env_steps_and_skips_empty_fields() {
-        let dir = std::env::temp_dir().join(format!("etmapg-plot-{}", std::process::id()));
+        let dir_tmp = tempfile::tempdir().expect("a temporary directory");
+        let dir = dir_tmp.path().to_path_buf();
         std::fs::create_dir_all(&dir).expect("temp dir");
         std::fs::write(
             dir.join("metrics.csv"),
@@ -150,6 +151,5 @@ mod tests {
             "{}",
             mean.series[0].label
         );
-        std::fs::remove_dir_all(dir).ok();
     }
 }

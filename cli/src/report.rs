@@ -533,8 +533,8 @@ mod tests {
 
     #[test]
     fn a_report_of_two_seeds_has_their_table_row_and_the_events_of_their_trace() {
-        let base = std::env::temp_dir().join(format!("etmapg-report-{}", std::process::id()));
-        std::fs::remove_dir_all(&base).ok();
+        let base_tmp = tempfile::tempdir().expect("a temporary directory");
+        let base = base_tmp.path().to_path_buf();
         let mut dirs = Vec::new();
         for seed in [0, 1] {
             let config = ExperimentConfig::load(
@@ -607,6 +607,5 @@ mod tests {
         let html = std::fs::read_to_string(out.join("index.html")).unwrap();
         assert_eq!(html.matches("<img ").count(), 6);
         assert!(html.contains("<td><code>et_ippo/default</code></td><td>2</td>"));
-        std::fs::remove_dir_all(&base).ok();
     }
 }

@@ -806,7 +806,8 @@ mod tests {
 
     #[test]
     fn a_grid_and_seeds_expand_into_labelled_runs_with_their_overrides() {
-        let dir = tempdir();
+        let dir_tmp = tempdir();
+        let dir = dir_tmp.path().to_path_buf();
         std::fs::write(dir.join("base.toml"), "[env]\nname = \"matrix_game\"\n").expect("write");
         let file = sweep_file(
             r#"
@@ -839,12 +840,12 @@ mod tests {
             ]
         );
         assert_eq!(last.dir, dir.join("out/a/lr=0.005_penalty=0.1/seed3"));
-        std::fs::remove_dir_all(dir).ok();
     }
 
     #[test]
     fn random_draws_are_seeded_and_inside_their_ranges() {
-        let dir = tempdir();
+        let dir_tmp = tempdir();
+        let dir = dir_tmp.path().to_path_buf();
         std::fs::write(dir.join("base.toml"), "[env]\nname = \"matrix_game\"\n").expect("write");
         let text = r#"
             name = "r"
@@ -874,12 +875,12 @@ mod tests {
             hidden.insert(point[0].1.as_integer().expect("hidden is an integer"));
         }
         assert_eq!(hidden, [32, 64].into_iter().collect());
-        std::fs::remove_dir_all(dir).ok();
     }
 
     #[test]
     fn a_bad_sweep_names_what_is_wrong() {
-        let dir = tempdir();
+        let dir_tmp = tempdir();
+        let dir = dir_tmp.path().to_path_buf();
         std::fs::write(dir.join("base.toml"), "[env]\nname = \"matrix_game\"\n").expect("write");
         let err = |text: &str| {
             Sweep::new(sweep_file(text), &dir, None)
@@ -904,7 +905,6 @@ mod tests {
             err("name = \"x\"\n[[variant]]\nname = \"a\"\nconfig = \"missing.toml\"\n")
                 .contains("cannot read")
         );
-        std::fs::remove_dir_all(dir).ok();
     }
 
     #[test]
@@ -974,15 +974,7 @@ mod tests {
         assert_eq!(mean_se(&[4.0]), (4.0, 0.0));
     }
 
-    fn tempdir() -> PathBuf {
-        use std::sync::atomic::{AtomicU32, Ordering};
-        static COUNT: AtomicU32 = AtomicU32::new(0);
-        let dir = std::env::temp_dir().join(format!(
-            "etmapg-sweep-{}-{}",
-            std::process::id(),
-            COUNT.fetch_add(1, Ordering::SeqCst)
-        ));
-        std::fs::create_dir_all(&dir).expect("temp dir");
-        dir
+    fn tempdir() -> tempfile::TempDir {
+        tempfile::tempdir().expect("a temporary directory")
     }
 }

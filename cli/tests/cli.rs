@@ -55,7 +55,8 @@ fn with(mut doc: Value, pointer: &str, value: Value) -> String {
 
 #[test]
 fn replay_prints_the_golden_episode_with_exactly_round_tripping_floats() {
-    let dir = std::env::temp_dir().join(format!("etmapg-cli-{}", std::process::id()));
+    let dir_tmp = tempfile::tempdir().expect("a temporary directory");
+    let dir = dir_tmp.path().to_path_buf();
     std::fs::create_dir_all(&dir).expect("temp dir");
     let file = dir.join("spread.json");
     std::fs::write(&file, spread_doc().to_string()).expect("write the document");
@@ -94,7 +95,6 @@ fn replay_prints_the_golden_episode_with_exactly_round_tripping_floats() {
     // back to the same float32.
     assert_eq!(out["initial_obs"][1][2], json!(0.2));
     assert_eq!(out["initial_obs"][0].as_array().map(Vec::len), Some(18));
-    std::fs::remove_dir_all(dir).ok();
 }
 
 #[test]
@@ -251,8 +251,8 @@ fn bench_env_reports_its_rates_as_the_last_line() {
 
 #[test]
 fn train_writes_the_run_directory_and_refuses_bad_configs() {
-    let dir = std::env::temp_dir().join(format!("etmapg-cli-train-{}", std::process::id()));
-    std::fs::remove_dir_all(&dir).ok();
+    let dir_tmp = tempfile::tempdir().expect("a temporary directory");
+    let dir = dir_tmp.path().to_path_buf();
     std::fs::create_dir_all(&dir).expect("temp dir");
     let config = dir.join("game.toml");
     std::fs::write(&config, "[env]\nname = \"matrix_game\"\n").expect("write config");
@@ -428,7 +428,6 @@ fn train_writes_the_run_directory_and_refuses_bad_configs() {
         );
         assert!(!dir.join("bad").exists());
     }
-    std::fs::remove_dir_all(dir).ok();
 }
 
 #[test]

@@ -135,8 +135,8 @@ fn wait_healthy(url: &str) {
 
 #[test]
 fn learner_actors_and_client_as_processes_survive_a_killed_actor_and_a_learner_restart() {
-    let base = std::env::temp_dir().join(format!("etmapg-proc-{}", std::process::id()));
-    std::fs::remove_dir_all(&base).ok();
+    let base_tmp = tempfile::tempdir().expect("a temporary directory");
+    let base = base_tmp.path().to_path_buf();
     std::fs::create_dir_all(&base).expect("temp dir");
     let data = base.join("data");
 
@@ -285,5 +285,4 @@ fn learner_actors_and_client_as_processes_survive_a_killed_actor_and_a_learner_r
         "an actor exits 0 on SIGTERM"
     );
     assert!(terminate(&mut server).success());
-    std::fs::remove_dir_all(&base).ok();
 }

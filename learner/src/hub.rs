@@ -798,8 +798,8 @@ mod tests {
 
     #[test]
     fn a_damaged_record_is_skipped_and_its_id_never_reused() {
-        let data = std::env::temp_dir().join(format!("etmapg-hub-damaged-{}", std::process::id()));
-        std::fs::remove_dir_all(&data).ok();
+        let data_tmp = tempfile::tempdir().expect("a temporary directory");
+        let data = data_tmp.path().to_path_buf();
         let options = HubOptions {
             data: Some(data.clone()),
             ..HubOptions::default()
@@ -824,12 +824,12 @@ mod tests {
             std::fs::read(&record).expect("left in place"),
             b"{\"id\": \"exp-0"
         );
-        std::fs::remove_dir_all(&data).ok();
     }
 
     #[test]
     fn a_data_directory_that_cannot_be_written_is_refused_at_the_start() {
-        let data = std::env::temp_dir().join(format!("etmapg-hub-ro-{}", std::process::id()));
+        let data_tmp = tempfile::tempdir().expect("a temporary directory");
+        let data = data_tmp.path().to_path_buf();
         let experiments = data.join("experiments");
         std::fs::create_dir_all(&experiments).expect("dir");
         // Read-only even for root: the immutable flag (where the file system has it), else the
@@ -856,7 +856,6 @@ mod tests {
                 .status()
                 .expect("chattr");
         }
-        std::fs::remove_dir_all(&data).ok();
         if !denied {
             eprintln!("this machine lets the test write into a read-only directory: not checked");
             return;
@@ -867,7 +866,8 @@ mod tests {
 
     #[test]
     fn learners_started_in_the_same_second_open_different_sessions() {
-        let data = std::env::temp_dir().join(format!("etmapg-hub-ids-{}", std::process::id()));
+        let data_tmp = tempfile::tempdir().expect("a temporary directory");
+        let data = data_tmp.path().to_path_buf();
         let options = HubOptions {
             data: Some(data.clone()),
             ..HubOptions::default()
@@ -883,7 +883,6 @@ mod tests {
                 assert!(a.abs_diff(*b) >= 1 << 20, "{a} and {b} would meet");
             }
         }
-        std::fs::remove_dir_all(data).ok();
     }
 
     #[test]

@@ -2,7 +2,7 @@
 //! in-process), clients of its services, actors, hand-made rollouts, and readers of what runs
 //! write. This crate has no code of its own beyond these helpers.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::{Duration, Instant};
 
 use etmapg_actor::{Actor, ActorControl, ActorOptions, ActorStats};
@@ -36,10 +36,12 @@ pub fn config_text(updates: u64) -> String {
     config.to_toml()
 }
 
-pub fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("etmapg-dist-{}-{name}", std::process::id()));
-    std::fs::remove_dir_all(&dir).ok();
-    dir
+/// A fresh directory for a test, removed when it is dropped (also when the test fails).
+pub fn temp_dir(name: &str) -> tempfile::TempDir {
+    tempfile::Builder::new()
+        .prefix(&format!("etmapg-{name}-"))
+        .tempdir()
+        .expect("a temporary directory")
 }
 
 pub async fn start(data: &Path, addr: &str, token: Option<&str>) -> LearnerServer {

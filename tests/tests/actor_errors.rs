@@ -37,7 +37,8 @@ async fn run_to_end(actor: Actor) -> Result<(), ActorError> {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_actor_with_a_refused_token_ends_with_the_reason() {
-    let data = temp_dir("actor-token");
+    let scratch = temp_dir("actor-token");
+    let data = scratch.path().to_path_buf();
     let learner = start(&data, "127.0.0.1:0", Some(TOKEN)).await;
     let ended = run_to_end(actor(&learner.url(), "a-wrong-token-for-tests")).await;
     match ended {
@@ -47,7 +48,6 @@ async fn an_actor_with_a_refused_token_ends_with_the_reason() {
         other => panic!("refused, got {other:?}"),
     }
     learner.stop(Duration::from_secs(5)).await.expect("stop");
-    std::fs::remove_dir_all(&data).ok();
 }
 
 /// A learner of another version, as far as the actor can tell: it assigns a config this build

@@ -24,7 +24,8 @@ fn config_with_total(total_env_steps: u64) -> String {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_running_experiment_takes_actors_at_once_and_says_what_it_will_train() {
-    let data = temp_dir("contract-running");
+    let scratch = temp_dir("contract-running");
+    let data = scratch.path().to_path_buf();
     let learner = start(&data, "127.0.0.1:0", Some(TOKEN)).await;
     let url = learner.url();
     // 1000 env steps in batches of 8 instances x 32 steps: 3 whole batches.
@@ -56,12 +57,12 @@ async fn a_running_experiment_takes_actors_at_once_and_says_what_it_will_train()
     actor.await.expect("join").expect("actor");
     assert_eq!((e.updates, e.env_steps), (3, 768));
     learner.stop(Duration::from_secs(5)).await.expect("stop");
-    std::fs::remove_dir_all(&data).ok();
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn cancel_answers_the_cancelled_experiment_once_and_the_queue_goes_on() {
-    let data = temp_dir("contract-cancel");
+    let scratch = temp_dir("contract-cancel");
+    let data = scratch.path().to_path_buf();
     let learner = start(&data, "127.0.0.1:0", Some(TOKEN)).await;
     let url = learner.url();
     let long = submit(&url, &config_text(100_000), &[]).await;
@@ -106,12 +107,12 @@ async fn cancel_answers_the_cancelled_experiment_once_and_the_queue_goes_on() {
         rows.len()
     );
     learner.stop(Duration::from_secs(5)).await.expect("stop");
-    std::fs::remove_dir_all(&data).ok();
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn uploads_too_late_or_too_large_are_refused_with_the_documented_codes() {
-    let data = temp_dir("contract-uploads");
+    let scratch = temp_dir("contract-uploads");
+    let data = scratch.path().to_path_buf();
     let learner = start(&data, "127.0.0.1:0", Some(TOKEN)).await;
     let url = learner.url();
     let uploader = actor_client(&url, Some(TOKEN));
@@ -157,12 +158,12 @@ async fn uploads_too_late_or_too_large_are_refused_with_the_documented_codes() {
     control.stop();
     actor.await.expect("join").expect("actor");
     learner.stop(Duration::from_secs(5)).await.expect("stop");
-    std::fs::remove_dir_all(&data).ok();
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn refusals_count_the_moment_they_happen_and_act_takes_one_decision_per_agent() {
-    let data = temp_dir("contract-refusals");
+    let scratch = temp_dir("contract-refusals");
+    let data = scratch.path().to_path_buf();
     let learner = start(&data, "127.0.0.1:0", Some(TOKEN)).await;
     let url = learner.url();
     // No actor: the run is open, and nothing updates.
@@ -238,12 +239,12 @@ async fn refusals_count_the_moment_they_happen_and_act_takes_one_decision_per_ag
         0
     );
     learner.stop(Duration::from_secs(5)).await.expect("stop");
-    std::fs::remove_dir_all(&data).ok();
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn watch_metrics_tells_each_change_of_state_once() {
-    let data = temp_dir("contract-watch");
+    let scratch = temp_dir("contract-watch");
+    let data = scratch.path().to_path_buf();
     let learner = start(&data, "127.0.0.1:0", Some(TOKEN)).await;
     let url = learner.url();
     // Watched from before its first run opens: queued first.
@@ -280,12 +281,12 @@ async fn watch_metrics_tells_each_change_of_state_once() {
     );
     assert_eq!(rows, vec![(0, 1), (0, 2), (0, 3), (1, 1), (1, 2), (1, 3)]);
     learner.stop(Duration::from_secs(5)).await.expect("stop");
-    std::fs::remove_dir_all(&data).ok();
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn open_health_answers_probes_without_the_token_and_nothing_else_does() {
-    let data = temp_dir("contract-health");
+    let scratch = temp_dir("contract-health");
+    let data = scratch.path().to_path_buf();
     let serve = ServeOptions {
         open_health: true,
         ..Default::default()
@@ -310,12 +311,12 @@ async fn open_health_answers_probes_without_the_token_and_nothing_else_does() {
         .expect_err("the rest needs the token");
     assert_eq!(err.code(), Code::Unauthenticated);
     learner.stop(Duration::from_secs(5)).await.expect("stop");
-    std::fs::remove_dir_all(&data).ok();
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn list_pages_through_every_experiment_in_order() {
-    let data = temp_dir("contract-list");
+    let scratch = temp_dir("contract-list");
+    let data = scratch.path().to_path_buf();
     let learner = start(&data, "127.0.0.1:0", Some(TOKEN)).await;
     let url = learner.url();
     let mut ids = Vec::new();
@@ -366,12 +367,12 @@ async fn list_pages_through_every_experiment_in_order() {
         assert_eq!(err.code(), Code::InvalidArgument, "{err:?}");
     }
     learner.stop(Duration::from_secs(5)).await.expect("stop");
-    std::fs::remove_dir_all(&data).ok();
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn idle_and_excess_connections_are_closed_and_health_still_answers() {
-    let data = temp_dir("contract-connections");
+    let scratch = temp_dir("contract-connections");
+    let data = scratch.path().to_path_buf();
     let serve = ServeOptions {
         max_connections: 40,
         handshake_timeout: Duration::from_millis(2000),
@@ -424,7 +425,6 @@ async fn idle_and_excess_connections_are_closed_and_health_still_answers() {
     }
     health().await;
     learner.stop(Duration::from_secs(5)).await.expect("stop");
-    std::fs::remove_dir_all(&data).ok();
 }
 
 /// Whether the peer closed `stream`: reading it (past what the learner sent, its HTTP/2
@@ -458,7 +458,8 @@ async fn count_closed(streams: Vec<tokio::net::TcpStream>) -> usize {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn refusals_name_the_field_as_a_bad_request_violation() {
     use tonic_types::StatusExt;
-    let data = temp_dir("contract-details");
+    let scratch = temp_dir("contract-details");
+    let data = scratch.path().to_path_buf();
     let learner = start(&data, "127.0.0.1:0", Some(TOKEN)).await;
     let url = learner.url();
     let mut client = experiments(&url, Some(TOKEN));
@@ -520,7 +521,6 @@ async fn refusals_name_the_field_as_a_bad_request_violation() {
         .await
         .expect("cancel");
     learner.stop(Duration::from_secs(5)).await.expect("stop");
-    std::fs::remove_dir_all(&data).ok();
 }
 
 /// Every event a watch of `id` sends until the stream ends.
@@ -549,7 +549,8 @@ fn updates_of(events: &[proto::watch_event::Event]) -> Vec<u64> {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_late_watcher_sees_the_whole_run_once_and_a_finished_one_its_rows_and_summary() {
-    let data = temp_dir("contract-replay");
+    let scratch = temp_dir("contract-replay");
+    let data = scratch.path().to_path_buf();
     let learner = start(&data, "127.0.0.1:0", Some(TOKEN)).await;
     let url = learner.url();
     let id = submit(&url, &config_text(8), &[]).await;
@@ -588,12 +589,12 @@ async fn a_late_watcher_sees_the_whole_run_once_and_a_finished_one_its_rows_and_
     let sent: serde_json::Value = serde_json::from_str(&e.summaries[0]).expect("JSON");
     assert_eq!(sent, summary(&run_dir));
     learner.stop(Duration::from_secs(5)).await.expect("stop");
-    std::fs::remove_dir_all(&data).ok();
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn streams_that_are_never_read_hold_up_neither_health_nor_training() {
-    let data = temp_dir("contract-unread");
+    let scratch = temp_dir("contract-unread");
+    let data = scratch.path().to_path_buf();
     let learner = start(&data, "127.0.0.1:0", Some(TOKEN)).await;
     let url = learner.url();
     let id = submit_open(&url, &config_text(12)).await;
@@ -649,12 +650,12 @@ async fn streams_that_are_never_read_hold_up_neither_health_nor_training() {
     actor.await.expect("join").expect("the actor ends cleanly");
     drop((unread_weights, unread_metrics));
     learner.stop(Duration::from_secs(5)).await.expect("stop");
-    std::fs::remove_dir_all(&data).ok();
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_session_that_falls_silent_is_closed_counted_and_refused() {
-    let data = temp_dir("contract-expired");
+    let scratch = temp_dir("contract-expired");
+    let data = scratch.path().to_path_buf();
     let learner = start(&data, "127.0.0.1:0", Some(TOKEN)).await;
     let url = learner.url();
     let id = submit_open(&url, &config_text(2)).await;
@@ -673,12 +674,12 @@ async fn a_session_that_falls_silent_is_closed_counted_and_refused() {
         .expect_err("the session is closed");
     assert_eq!(refused.code(), Code::FailedPrecondition);
     learner.stop(Duration::from_secs(5)).await.expect("stop");
-    std::fs::remove_dir_all(&data).ok();
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn health_says_not_serving_once_the_scheduler_is_gone() {
-    let data = temp_dir("contract-scheduler-gone");
+    let scratch = temp_dir("contract-scheduler-gone");
+    let data = scratch.path().to_path_buf();
     let options = etmapg_learner::hub::HubOptions {
         data: Some(data.clone()),
         ..Default::default()
@@ -715,5 +716,4 @@ async fn health_says_not_serving_once_the_scheduler_is_gone() {
     }
     let stopped = learner.stop(Duration::from_secs(5)).await;
     assert!(stopped.is_err(), "stop reports the scheduler's panic");
-    std::fs::remove_dir_all(&data).ok();
 }

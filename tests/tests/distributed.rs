@@ -17,7 +17,8 @@ use tonic::Code;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn one_actor_over_tcp_reproduces_the_embedded_run() {
-    let data = temp_dir("embedded-equal");
+    let scratch = temp_dir("embedded-equal");
+    let data = scratch.path().to_path_buf();
     let text = config_text(6);
     let config = ExperimentConfig::load(&text, &[]).expect("config");
     let embedded_dir = data.join("embedded");
@@ -60,12 +61,12 @@ async fn one_actor_over_tcp_reproduces_the_embedded_run() {
         assert_eq!(a[key], b[key], "summary.json {key}");
     }
     learner.stop(Duration::from_secs(5)).await.expect("stop");
-    std::fs::remove_dir_all(&data).ok();
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn two_actors_complete_an_experiment_and_every_decision_is_a_policy_call() {
-    let data = temp_dir("two-actors");
+    let scratch = temp_dir("two-actors");
+    let data = scratch.path().to_path_buf();
     let learner = start(&data, "127.0.0.1:0", Some(TOKEN)).await;
     let url = learner.url();
     let id = submit(&url, &config_text(10), &[7, 8]).await;
@@ -146,12 +147,12 @@ async fn two_actors_complete_an_experiment_and_every_decision_is_a_policy_call()
         .sum();
     assert_eq!(sent, first_run as u64 + a.act_requests);
     learner.stop(Duration::from_secs(5)).await.expect("stop");
-    std::fs::remove_dir_all(&data).ok();
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_killed_actor_and_a_cut_upload_never_reach_an_update() {
-    let data = temp_dir("kill");
+    let scratch = temp_dir("kill");
+    let data = scratch.path().to_path_buf();
     let learner = start(&data, "127.0.0.1:0", Some(TOKEN)).await;
     let url = learner.url();
     let id = submit(&url, &config_text(14), &[]).await;
@@ -194,12 +195,12 @@ async fn a_killed_actor_and_a_cut_upload_never_reach_an_update() {
     assert_eq!(a.agent_steps, 14 * 256 * 2);
     assert!(a.decisions_served >= a.policy_calls);
     learner.stop(Duration::from_secs(5)).await.expect("stop");
-    std::fs::remove_dir_all(&data).ok();
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_restarted_learner_resumes_from_its_checkpoint_and_actors_reconnect() {
-    let data = temp_dir("restart");
+    let scratch = temp_dir("restart");
+    let data = scratch.path().to_path_buf();
     let learner = start(&data, "127.0.0.1:0", Some(TOKEN)).await;
     let addr = learner.addr().to_string();
     let url = learner.url();
@@ -264,12 +265,12 @@ async fn a_restarted_learner_resumes_from_its_checkpoint_and_actors_reconnect() 
     assert!(e.updates == 16 && e.env_steps == 16 * 256);
     assert!(run_dir.join("summary.json").exists());
     learner.stop(Duration::from_secs(5)).await.expect("stop");
-    std::fs::remove_dir_all(&data).ok();
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn bad_tokens_and_malformed_requests_are_refused_and_the_learner_keeps_serving() {
-    let data = temp_dir("refusals");
+    let scratch = temp_dir("refusals");
+    let data = scratch.path().to_path_buf();
     let learner = start(&data, "127.0.0.1:0", Some(TOKEN)).await;
     let url = learner.url();
 
@@ -439,12 +440,12 @@ async fn bad_tokens_and_malformed_requests_are_refused_and_the_learner_keeps_ser
     let steps = metrics_column(&PathBuf::from(&e.run_dirs[0]), "env_steps");
     assert_eq!(steps.last().copied(), Some(10.0 * 256.0));
     learner.stop(Duration::from_secs(5)).await.expect("stop");
-    std::fs::remove_dir_all(&data).ok();
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_sweep_trains_on_a_running_learner_and_resumes_without_submitting_twice() {
-    let data = temp_dir("remote-sweep");
+    let scratch = temp_dir("remote-sweep");
+    let data = scratch.path().to_path_buf();
     std::fs::create_dir_all(&data).expect("dir");
     std::fs::write(data.join("base.toml"), config_text(4)).expect("config");
     let file: etmapg::sweep::SweepFile = toml::from_str(
@@ -515,5 +516,4 @@ async fn a_sweep_trains_on_a_running_learner_and_resumes_without_submitting_twic
     control.stop();
     actor.await.expect("join").expect("the actor ends cleanly");
     learner.stop(Duration::from_secs(5)).await.expect("stop");
-    std::fs::remove_dir_all(&data).ok();
 }

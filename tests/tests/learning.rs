@@ -17,15 +17,10 @@ fn train_config_rows(path: &str, overrides: &[&str]) -> (Summary, Vec<MetricsRow
         std::fs::read_to_string(format!("{root}/{path}")).expect("the example config exists");
     let overrides: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
     let config = ExperimentConfig::load(&text, &overrides).expect("the example config is valid");
-    let out = std::env::temp_dir().join(format!(
-        "etmapg-learn-{}-{}",
-        std::process::id(),
-        path.replace('/', "_")
-    ));
-    std::fs::remove_dir_all(&out).ok();
+    let out_tmp = tempfile::tempdir().expect("a temporary directory");
+    let out = out_tmp.path().to_path_buf();
     let summary = train(&config, &out, &mut Quiet).expect("training runs");
     let rows = read_metrics(&out.join("metrics.csv")).expect("metrics");
-    std::fs::remove_dir_all(&out).ok();
     (summary, rows)
 }
 

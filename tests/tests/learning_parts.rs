@@ -351,7 +351,8 @@ fn a_minibatch_gradient_split_over_threads_adds_up_to_the_whole() {
 
 #[test]
 fn a_checkpointed_learner_resumes_exactly() {
-    let dir = std::env::temp_dir().join(format!("etmapg-ckpt-{}", std::process::id()));
+    let dir_tmp = tempfile::tempdir().expect("a temporary directory");
+    let dir = dir_tmp.path().to_path_buf();
     let config = config("simple_spread", "attention", "mappo");
     let (mut original, first) = rollout_of(&config);
     original.update(&first).expect("update");
@@ -373,13 +374,12 @@ fn a_checkpointed_learner_resumes_exactly() {
         restored.weights(&[]).expect("weights"),
         original.weights(&[]).expect("weights")
     );
-    std::fs::remove_dir_all(dir).ok();
 }
 
 #[test]
 fn a_crash_while_checkpointing_leaves_the_previous_checkpoint_whole() {
-    let dir = std::env::temp_dir().join(format!("etmapg-torn-{}", std::process::id()));
-    std::fs::remove_dir_all(&dir).ok();
+    let dir_tmp = tempfile::tempdir().expect("a temporary directory");
+    let dir = dir_tmp.path().to_path_buf();
     let config = config("simple_spread", "learned", "ippo");
     let (mut learner, first) = rollout_of(&config);
     learner.update(&first).expect("update");
@@ -423,12 +423,12 @@ fn a_crash_while_checkpointing_leaves_the_previous_checkpoint_whole() {
             "state.json"
         ]
     );
-    std::fs::remove_dir_all(dir).ok();
 }
 
 #[test]
 fn the_same_seed_gives_the_same_metrics() {
-    let base = std::env::temp_dir().join(format!("etmapg-seed-{}", std::process::id()));
+    let base_tmp = tempfile::tempdir().expect("a temporary directory");
+    let base = base_tmp.path().to_path_buf();
     let read = |dir: &std::path::Path| -> Vec<Vec<String>> {
         let text = std::fs::read_to_string(dir.join("metrics.csv")).expect("metrics.csv");
         let mut lines = text.lines();
@@ -469,7 +469,6 @@ fn the_same_seed_gives_the_same_metrics() {
             "{env}/{mode}: another seed gives another run"
         );
     }
-    std::fs::remove_dir_all(base).ok();
 }
 
 #[test]
