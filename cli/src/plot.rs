@@ -3,8 +3,8 @@
 
 use std::path::Path;
 
-use etmapg_common::plot::{Chart, Series};
 use etmapg_learner::metrics::{METRICS_COLUMNS, read_metrics};
+use etmapg_learner::plot::{Chart, Series};
 
 /// The `(env_steps, metric)` points of a run's `metrics.csv`; updates where the metric has no
 /// value (an empty field) are skipped.

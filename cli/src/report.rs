@@ -22,8 +22,8 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use etmapg_common::config::ExperimentConfig;
-use etmapg_common::plot::{Chart, Series};
 use etmapg_learner::metrics::{MetricsRow, read_metrics};
+use etmapg_learner::plot::{Chart, Series};
 use etmapg_learner::run::Summary;
 use serde::Deserialize;
 

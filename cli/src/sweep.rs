@@ -36,9 +36,9 @@ use std::sync::Mutex;
 
 use anyhow::Context;
 use etmapg_common::config::ExperimentConfig;
-use etmapg_common::plot::{Chart, Series};
 use etmapg_common::rng::Rng;
 use etmapg_learner::metrics::read_metrics;
+use etmapg_learner::plot::{Chart, Series};
 use etmapg_learner::run::Summary;
 use serde::Deserialize;
 

@@ -2,7 +2,7 @@
 //! the two-head model (`model`), the config (`config`), the rollout and its worker that steps the
 //! environments and applies the trigger rule (`trajectory`, `worker`, `policy`), the seeded random
 //! number generator every component draws from (`rng`), the episode replay that checks the
-//! environments against their references, and the SVG plots.
+//! environments against their references.
 //!
 //! The wire contract and the transports build on this crate in `etmapg_proto`; the actor and the
 //! learner build on both.
@@ -11,7 +11,6 @@ pub mod config;
 pub mod env;
 pub mod error;
 pub mod model;
-pub mod plot;
 pub mod policy;
 pub mod process;
 pub mod replay;

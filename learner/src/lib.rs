@@ -12,6 +12,7 @@ pub mod learner;
 pub mod listener;
 pub mod metrics;
 pub mod optim;
+pub mod plot;
 pub mod policy_server;
 pub mod run;
 pub mod run_output;

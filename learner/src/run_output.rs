@@ -7,9 +7,9 @@ use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
+use crate::plot::{Chart, Series};
 use anyhow::Context;
 use etmapg_common::config::ExperimentConfig;
-use etmapg_common::plot::{Chart, Series};
 use serde::Serialize;
 
 use crate::metrics::{MetricsRow, metrics_csv, metrics_header};

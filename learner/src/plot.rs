@@ -1,5 +1,6 @@
-//! Dependency-free SVG line charts, used to write training plots (return and trigger rate over
-//! environment steps) that open in any browser or image viewer.
+//! Dependency-free SVG line charts, next to their users: a run's plots (return and trigger rate
+//! over environment steps, `run_output`) and the command line's plots, sweep charts and reports.
+//! They open in any browser or image viewer.
 //!
 //! A [`Chart`] holds one or more [`Series`] over a shared x axis; [`Chart::to_svg`] lays out a
 //! title, axes with "nice" ticks, grid lines, axis labels, a legend (when there is more than one
