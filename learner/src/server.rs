@@ -34,6 +34,30 @@ impl Default for ServeOptions {
     }
 }
 
+/// A socket listening on `listen` (port 0 picks a free port; `local_addr` tells which).
+pub async fn bind(listen: SocketAddr) -> anyhow::Result<TcpListener> {
+    TcpListener::bind(listen)
+        .await
+        .with_context(|| format!("cannot listen on {listen}"))
+}
+
+/// A learner served on `listener` until `shutdown` resolves; then the run in progress
+/// checkpoints (it resumes when a learner opens the same data directory again) and open streams
+/// get `grace` to end.
+pub async fn run(
+    listener: TcpListener,
+    options: HubOptions,
+    token: Option<&str>,
+    serve: ServeOptions,
+    shutdown: impl std::future::Future<Output = ()>,
+    grace: Duration,
+) -> anyhow::Result<()> {
+    let server = LearnerServer::serve_on(listener, options, token, serve).await?;
+    shutdown.await;
+    tracing::info!("shutting down: checkpointing the run in progress");
+    server.stop(grace).await
+}
+
 /// A running learner.
 pub struct LearnerServer {
     addr: SocketAddr,
@@ -64,23 +88,37 @@ impl LearnerServer {
         token: Option<&str>,
         serve: ServeOptions,
     ) -> anyhow::Result<Self> {
-        Self::serve_scheduled(options, listen, token, serve, crate::driver::run_scheduler).await
+        Self::serve_on(bind(listen).await?, options, token, serve).await
     }
 
-    /// [`Self::serve`] with `schedule` as the scheduler thread's work (the learner's is
+    /// [`Self::serve`] on a socket already bound.
+    pub async fn serve_on(
+        listener: TcpListener,
+        options: HubOptions,
+        token: Option<&str>,
+        serve: ServeOptions,
+    ) -> anyhow::Result<Self> {
+        Self::serve_scheduled(
+            listener,
+            options,
+            token,
+            serve,
+            crate::driver::run_scheduler,
+        )
+        .await
+    }
+
+    /// [`Self::serve_on`] with `schedule` as the scheduler thread's work (the learner's is
     /// [`crate::driver::run_scheduler`]; a test passes one that fails).
     pub async fn serve_scheduled(
+        listener: TcpListener,
         options: HubOptions,
-        listen: SocketAddr,
         token: Option<&str>,
         serve: ServeOptions,
         schedule: impl FnOnce(&Arc<Hub>) + Send + 'static,
     ) -> anyhow::Result<Self> {
         let auth = Auth::new(token)?;
         let hub = Hub::open(options)?;
-        let listener = TcpListener::bind(listen)
-            .await
-            .with_context(|| format!("cannot listen on {listen}"))?;
         let addr = listener.local_addr()?;
         let (incoming, acceptor) =
             crate::listener::bounded(listener, serve.max_connections, serve.handshake_timeout);

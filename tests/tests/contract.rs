@@ -684,9 +684,12 @@ async fn health_says_not_serving_once_the_scheduler_is_gone() {
         data: Some(data.clone()),
         ..Default::default()
     };
+    let listener = etmapg_learner::server::bind("127.0.0.1:0".parse().expect("addr"))
+        .await
+        .expect("a port");
     let learner = etmapg_learner::server::LearnerServer::serve_scheduled(
+        listener,
         options,
-        "127.0.0.1:0".parse().expect("addr"),
         Some(TOKEN),
         ServeOptions::default(),
         |_| panic!("the scheduler fails"),
@@ -716,4 +719,57 @@ async fn health_says_not_serving_once_the_scheduler_is_gone() {
     }
     let stopped = learner.stop(Duration::from_secs(5)).await;
     assert!(stopped.is_err(), "stop reports the scheduler's panic");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_learner_run_on_a_bound_socket_serves_until_its_shutdown_resolves() {
+    let scratch = temp_dir("contract-run");
+    let listener = etmapg_learner::server::bind("127.0.0.1:0".parse().expect("addr"))
+        .await
+        .expect("a port");
+    let addr = listener.local_addr().expect("the bound address");
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    let options = etmapg_learner::hub::HubOptions {
+        data: Some(scratch.path().to_path_buf()),
+        ..Default::default()
+    };
+    let learner = tokio::spawn(async move {
+        etmapg_learner::server::run(
+            listener,
+            options,
+            Some(TOKEN),
+            ServeOptions::default(),
+            async {
+                let _ = stopped.await;
+            },
+            Duration::from_secs(5),
+        )
+        .await
+    });
+    let url = format!("http://{addr}");
+    let id = experiments(&url, Some(TOKEN))
+        .submit(proto::SubmitRequest {
+            config_toml: config_text(1),
+            seeds: vec![],
+        })
+        .await
+        .expect("the learner serves")
+        .into_inner()
+        .id;
+    assert!(id.starts_with("exp-"), "{id}");
+    stop.send(()).expect("the learner waits");
+    learner
+        .await
+        .expect("the learner's task")
+        .expect("it stops cleanly");
+    // Stopped: the port is free again and the experiment was stored.
+    std::net::TcpListener::bind(addr).expect("the port is free once run returns");
+    assert!(
+        scratch
+            .path()
+            .join("experiments")
+            .join(&id)
+            .join("experiment.json")
+            .exists()
+    );
 }

@@ -8,7 +8,7 @@ use std::time::Duration;
 
 use clap::Parser;
 use etmapg_learner::hub::HubOptions;
-use etmapg_learner::server::{LearnerServer, ServeOptions};
+use etmapg_learner::server::{self, ServeOptions};
 use etmapg_proto::transport::{ClientAuth, connect};
 
 /// The etmapg learner: experiments, policy server and PPO / A2C updates over gRPC.
@@ -99,12 +99,13 @@ async fn serve(args: Args) -> anyhow::Result<()> {
         max_connections: args.max_connections,
         ..ServeOptions::default()
     };
-    let server = LearnerServer::serve(options, args.listen, args.token.as_deref(), serve).await?;
-    tracing::info!(data = %args.data.display(), "listening on {}", server.addr());
-    eprintln!("learner: listening on {}", server.addr());
-    shutdown_signal().await;
-    tracing::info!("shutting down: checkpointing the run in progress");
-    server.stop(Duration::from_secs(5)).await?;
+    let listener = server::bind(args.listen).await?;
+    let addr = listener.local_addr()?;
+    tracing::info!(data = %args.data.display(), "listening on {addr}");
+    eprintln!("learner: listening on {addr}");
+    let token = args.token.as_deref();
+    let grace = Duration::from_secs(5);
+    server::run(listener, options, token, serve, shutdown_signal(), grace).await?;
     tracing::info!("stopped");
     Ok(())
 }
