@@ -124,6 +124,10 @@ def section(name):
     print(f"{fmt(statistics.mean(r['eval_return_se'] for r in rows), 2)} ({int(rows[0]['eval_episodes'])} episodes). "
           "Trigger rate: events / agent-steps, forced first-step events included. KL and clip fraction:")
     print("means over all updates.")
+    if any(config_of(r)["algo"]["name"] == "ia2c" and r["approx_kl_mean"] < 1e-9 for r in rows):
+        print("IA2C's records here were trained when its KL was measured before its one gradient step, where")
+        print("the policy is still the one that sampled the batch: their KL reads 0 by construction. IA2C now")
+        print("measures it after the step; a retrained record shows how far each step moved the policy.")
     print()
     print(f"![{name}: return against trigger rate](../results/{name}/pareto.svg)")
     print()
