@@ -19,6 +19,8 @@
 //! name = "et_ippo"
 //! config = "../simple_spread/et_ippo.toml"
 //! set = { "trigger.penalty" = 0.02 }
+//! seeds = [0, 1, 2, 3, 4]          # this variant's seeds instead of the sweep's
+//!                                  # (a variant may be named again with other points and seeds)
 //!
 //! [grid]                             # every combination of these values
 //! "train.lr" = [2e-3, 5e-3]
@@ -75,6 +77,16 @@ pub struct Variant {
     /// This variant's own grid, crossed with the sweep's.
     #[serde(default)]
     pub grid: BTreeMap<String, Vec<toml::Value>>,
+    /// This variant's seeds instead of the sweep's. A name may come back in another `[[variant]]`
+    /// with other points (and seeds): more seeds for a chosen point without retraining the rest.
+    pub seeds: Option<Vec<u64>>,
+}
+
+impl Variant {
+    /// The seeds of this variant's runs.
+    pub fn seeds<'a>(&'a self, file: &'a SweepFile) -> &'a [u64] {
+        self.seeds.as_deref().unwrap_or(&file.seeds)
+    }
 }
 
 /// `samples` draws from `space`, from a generator seeded with `seed`.
@@ -240,17 +252,24 @@ impl Sweep {
         );
         anyhow::ensure!(!file.variants.is_empty(), "variant: at least one is needed");
         anyhow::ensure!(!file.seeds.is_empty(), "seeds: at least one is needed");
-        let mut names = std::collections::BTreeSet::new();
+        let mut points = Vec::new();
+        let mut labels = std::collections::BTreeSet::new();
         for variant in &file.variants {
             anyhow::ensure!(
-                names.insert(variant.name.as_str()),
-                "variant {:?} is named twice",
+                !variant.seeds(&file).is_empty(),
+                "variant {}: seeds: at least one is needed",
                 variant.name
             );
-        }
-        let mut points = Vec::new();
-        for variant in &file.variants {
-            points.push((variant.name.clone(), variant_points(&file, variant)?));
+            let variant_points = variant_points(&file, variant)?;
+            for point in &variant_points {
+                anyhow::ensure!(
+                    labels.insert((variant.name.clone(), point.label.clone())),
+                    "variant {:?} has point {} twice",
+                    variant.name,
+                    point.label
+                );
+            }
+            points.push((variant.name.clone(), variant_points));
         }
         let out = out.unwrap_or_else(|| PathBuf::from("runs/sweeps").join(&file.name));
         let as_set = |map: &BTreeMap<String, toml::Value>| -> Vec<String> {
@@ -259,15 +278,11 @@ impl Sweep {
                 .collect()
         };
         let mut runs = Vec::new();
-        for variant in &file.variants {
+        for (variant, (_, variant_points)) in file.variants.iter().zip(&points) {
             let config = base.join(&variant.config);
             let text = std::fs::read_to_string(&config).with_context(|| {
                 format!("variant {}: cannot read {}", variant.name, config.display())
             })?;
-            let (_, variant_points) = points
-                .iter()
-                .find(|(name, _)| *name == variant.name)
-                .expect("every variant has its points");
             for point in variant_points {
                 let mut overrides = as_set(&file.set);
                 overrides.extend(as_set(&variant.set));
@@ -277,7 +292,7 @@ impl Sweep {
                         .iter()
                         .map(|(k, v)| format!("{k}={}", toml_text(v))),
                 );
-                for &seed in &file.seeds {
+                for &seed in variant.seeds(&file) {
                     let mut overrides = overrides.clone();
                     overrides.push(format!("train.seed={seed}"));
                     // Every run's config must load before anything trains.
@@ -685,7 +700,7 @@ fn aggregate(
     results: &[RunResult],
 ) -> Vec<Aggregate> {
     let mut rows = Vec::new();
-    for (variant, points) in points {
+    for ((variant, points), entry) in points.iter().zip(&file.variants) {
         for point in points {
             let runs: Vec<&RunResult> = results
                 .iter()
@@ -700,7 +715,7 @@ fn aggregate(
                 variant: variant.clone(),
                 point: point.label.clone(),
                 seeds: runs.len(),
-                seeds_wanted: file.seeds.len(),
+                seeds_wanted: entry.seeds(file).len(),
                 eval_return: mean_se(&of(|r| r.summary.eval_return_mean)),
                 trigger_rate: mean_se(&of(|r| r.summary.eval_trigger_rate)),
                 explained_variance: mean(|r| r.explained_variance),
@@ -840,6 +855,54 @@ mod tests {
             ]
         );
         assert_eq!(last.dir, dir.join("out/a/lr=0.005_penalty=0.1/seed3"));
+    }
+
+    #[test]
+    fn a_variant_named_twice_gives_its_chosen_point_more_seeds_and_a_repeated_point_is_refused() {
+        let dir_tmp = tempdir();
+        let dir = dir_tmp.path().to_path_buf();
+        std::fs::write(dir.join("base.toml"), "[env]\nname = \"matrix_game\"\n").expect("write");
+        let text = r#"
+            name = "t"
+            seeds = [0, 1]
+            [[variant]]
+            name = "a"
+            config = "base.toml"
+            grid = { "train.lr" = [0.001] }
+            seeds = [0, 1, 2]
+            [[variant]]
+            name = "a"
+            config = "base.toml"
+            grid = { "train.lr" = [0.005] }
+            "#;
+        let sweep = Sweep::new(sweep_file(text), &dir, Some(dir.join("out"))).expect("sweep");
+        let dirs: Vec<String> = sweep
+            .runs
+            .iter()
+            .map(|r| {
+                r.dir
+                    .strip_prefix(dir.join("out"))
+                    .expect("under out")
+                    .display()
+                    .to_string()
+            })
+            .collect();
+        assert_eq!(
+            dirs,
+            [
+                "a/lr=0.001/seed0",
+                "a/lr=0.001/seed1",
+                "a/lr=0.001/seed2",
+                "a/lr=0.005/seed0",
+                "a/lr=0.005/seed1",
+            ]
+        );
+        let twice = text.replace("[0.005]", "[0.001]");
+        let err = Sweep::new(sweep_file(&twice), &dir, None).expect_err("the same point twice");
+        assert!(
+            err.to_string().contains("has point lr=0.001 twice"),
+            "{err}"
+        );
     }
 
     #[test]
