@@ -305,13 +305,18 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 sweep = sweep.with_records(record);
             }
             let done = sweep.runs.iter().filter(|r| sweep.finished(r)).count();
+            let variants: std::collections::BTreeSet<&str> = sweep
+                .file
+                .variants
+                .iter()
+                .map(|v| v.name.as_str())
+                .collect();
             eprintln!(
-                "sweep {}: {} runs ({} variants, {} points in all, x {} seeds), {done} finished, in {}",
+                "sweep {}: {} runs ({} variants, {} points in all, with their seeds), {done} finished, in {}",
                 sweep.file.name,
                 sweep.runs.len(),
-                sweep.file.variants.len(),
+                variants.len(),
                 sweep.points.iter().map(|(_, p)| p.len()).sum::<usize>(),
-                sweep.file.seeds.len(),
                 sweep.out.display()
             );
             if !report_only {
