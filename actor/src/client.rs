@@ -15,9 +15,7 @@ use etmapg_common::model::Weights;
 use etmapg_common::policy::{ActRequest, ActResponse, PolicyClient};
 use etmapg_common::worker::RolloutWorker;
 use etmapg_proto::transport::ClientAuth;
-use etmapg_proto::wire::{
-    act_request_to_wire, act_response_from_wire, rollout_parts, weights_from_wire,
-};
+use etmapg_proto::wire::{act_request_to_wire, rollout_parts, weights_from_wire};
 use etmapg_proto::{
     self as proto, actor_service_client::ActorServiceClient,
     policy_service_client::PolicyServiceClient,
@@ -568,7 +566,7 @@ impl PolicyClient for RemotePolicy<'_> {
             .await
         });
         match answer {
-            Ok(Ok(Some(response))) => Ok(act_response_from_wire(response)),
+            Ok(Ok(Some(response))) => Ok(response.into()),
             Ok(Ok(None)) => anyhow::bail!("the Act stream ended"),
             Ok(Err(status)) => {
                 self.closed = status.code() == tonic::Code::FailedPrecondition;

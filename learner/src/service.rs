@@ -9,7 +9,7 @@ use std::time::Duration;
 
 use etmapg_common::policy::{ActRequest, ActResponse};
 use etmapg_proto::transport::Auth;
-use etmapg_proto::wire::{RolloutAssembler, act_request_from_wire, act_response_to_wire};
+use etmapg_proto::wire::RolloutAssembler;
 use etmapg_proto::{
     self as proto, actor_service_server::ActorService,
     experiment_service_server::ExperimentService, policy_service_server::PolicyService,
@@ -424,7 +424,7 @@ impl PolicyService for Policy {
 
 fn answer(hub: &Hub, request: proto::ActRequest) -> Result<proto::ActResponse, Status> {
     let session = request.session_id;
-    act(hub, session, &act_request_from_wire(request)).map(act_response_to_wire)
+    act(hub, session, &request.into()).map(proto::ActResponse::from)
 }
 
 /// The policy server's answer to one Act request of `session`: what `PolicyService.Act` does

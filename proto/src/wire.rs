@@ -356,27 +356,34 @@ pub fn act_request_to_wire(session_id: u64, request: &ActRequest) -> proto::ActR
     }
 }
 
-pub fn act_request_from_wire(request: proto::ActRequest) -> ActRequest {
-    ActRequest {
-        envs: request.envs,
-        agents: request.agents,
-        obs: request.obs,
+/// The request without its session (which the policy server takes apart).
+impl From<proto::ActRequest> for ActRequest {
+    fn from(request: proto::ActRequest) -> Self {
+        ActRequest {
+            envs: request.envs,
+            agents: request.agents,
+            obs: request.obs,
+        }
     }
 }
 
-pub fn act_response_to_wire(response: ActResponse) -> proto::ActResponse {
-    proto::ActResponse {
-        actions: response.actions,
-        logps: response.logps,
-        policy_version: response.policy_version,
+impl From<ActResponse> for proto::ActResponse {
+    fn from(response: ActResponse) -> Self {
+        proto::ActResponse {
+            actions: response.actions,
+            logps: response.logps,
+            policy_version: response.policy_version,
+        }
     }
 }
 
-pub fn act_response_from_wire(response: proto::ActResponse) -> ActResponse {
-    ActResponse {
-        actions: response.actions,
-        logps: response.logps,
-        policy_version: response.policy_version,
+impl From<proto::ActResponse> for ActResponse {
+    fn from(response: proto::ActResponse) -> Self {
+        ActResponse {
+            actions: response.actions,
+            logps: response.logps,
+            policy_version: response.policy_version,
+        }
     }
 }
 
@@ -511,5 +518,28 @@ mod tests {
         let mut nan = wire;
         nan.tensors[0].data[..4].copy_from_slice(&f32::NAN.to_le_bytes());
         assert!(weights_from_wire(&nan).is_err());
+    }
+
+    #[test]
+    fn act_requests_and_responses_cross_the_wire_unchanged() {
+        let request = ActRequest {
+            envs: vec![0, 3],
+            agents: vec![2, 1],
+            obs: vec![0.5, -1.25, 3.0, 0.0],
+        };
+        let wire = act_request_to_wire(9, &request);
+        assert_eq!(
+            (wire.session_id, &wire.envs, &wire.agents),
+            (9, &vec![0, 3], &vec![2, 1])
+        );
+        assert_eq!(ActRequest::from(wire), request);
+        let response = ActResponse {
+            actions: vec![4, 0],
+            logps: vec![-0.25, -1.5],
+            policy_version: 17,
+        };
+        let wire = proto::ActResponse::from(response.clone());
+        assert_eq!((&wire.actions, wire.policy_version), (&vec![4, 0], 17));
+        assert_eq!(ActResponse::from(wire), response);
     }
 }
