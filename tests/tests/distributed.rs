@@ -72,17 +72,18 @@ async fn two_actors_complete_an_experiment_and_every_decision_is_a_policy_call()
     let id = submit(&url, &config_text(10), &[7, 8]).await;
     let (c1, s1, a1) = spawn_actor(&url, Some(TOKEN), "one", 4);
     let (c2, s2, a2) = spawn_actor(&url, Some(TOKEN), "two", 4);
-    let seen = wait_until(&url, &id, Duration::from_secs(60), "both serving", |e| {
-        e.sessions == 2
-    })
-    .await;
-    assert_eq!(seen.state(), proto::ExperimentState::Running);
     let e = wait_until(&url, &id, Duration::from_secs(180), "done", is_done).await;
     for c in [&c1, &c2] {
         c.stop();
     }
     a1.await.expect("join").expect("actor one");
     a2.await.expect("join").expect("actor two");
+    // Both served (the runs are short enough to end between two polls of the state, so this is
+    // read from the actors rather than from a moment with two sessions open).
+    for stats in [&s1, &s2] {
+        assert!(stats.sessions.load(Ordering::SeqCst) >= 1);
+        assert!(stats.rollouts_uploaded.load(Ordering::SeqCst) >= 1);
+    }
 
     // Both seeds ran, each into its own directory with the layout of `etmapg train`.
     assert_eq!(e.run_dirs.len(), 2);
@@ -115,15 +116,14 @@ async fn two_actors_complete_an_experiment_and_every_decision_is_a_policy_call()
     let a = e.accounting.expect("accounting");
     assert_eq!(a.agent_steps, 10 * 256 * 2);
     assert_eq!(a.rollouts_accepted, 20);
-    assert_eq!(
-        a.rollouts_rejected + a.rollouts_stale + a.uploads_incomplete,
-        0
-    );
-    // Decisions of rollouts in flight when a run's last batch filled are served but never
-    // trained on: a few rollouts per actor (each is 4 x 32 x 2 agent-steps).
+    assert_eq!(a.rollouts_rejected + a.uploads_incomplete, 0, "{a:?}");
+    // A rollout comes stale when one actor is much slower than the other (on a busy machine the
+    // other can fill two batches while it collects one): dropped and counted, not refused.
+    // Decisions of stale rollouts, and of rollouts in flight when a run's last batch filled, are
+    // served but never trained on: a few rollouts per actor (each is 4 x 32 x 2 agent-steps).
     assert!(a.policy_calls <= a.decisions_served);
     assert!(
-        a.decisions_served <= a.policy_calls + 2 * (2 * 4 * 32 * 2),
+        a.decisions_served <= a.policy_calls + (2 * 2 + a.rollouts_stale) * (4 * 32 * 2),
         "{a:?}"
     );
     let rows_calls: u64 = metrics_column(&PathBuf::from(&e.run_dirs[1]), "policy_calls")
