@@ -9,7 +9,7 @@ use std::time::Duration;
 
 use etmapg_common::policy::{ActRequest, ActResponse};
 use etmapg_proto::transport::Auth;
-use etmapg_proto::wire::RolloutAssembler;
+use etmapg_proto::wire::{RolloutAssembler, values_in};
 use etmapg_proto::{
     self as proto, actor_service_server::ActorService,
     experiment_service_server::ExperimentService, policy_service_server::PolicyService,
@@ -322,14 +322,12 @@ impl ActorService for Actors {
                     * expected.num_envs
                     * expected.n_agents
                     * expected.obs_dim.max(1);
-                let claimed = part.total_steps as usize
-                    * part.num_envs as usize
-                    * part.n_agents as usize
-                    * part.obs_dim.max(1) as usize;
+                let claimed = values_in(&part).unwrap_or(usize::MAX);
                 if claimed > MAX_ROLLOUT_VALUES {
                     count(&run, |c| c.rollouts_rejected += 1);
                     return Err(LearnerError::Exhausted(format!(
-                        "a rollout of {claimed} values is larger than the {MAX_ROLLOUT_VALUES} accepted"
+                        "a rollout of {} x {} x {} x {} values is larger than the {MAX_ROLLOUT_VALUES} accepted",
+                        part.total_steps, part.num_envs, part.n_agents, part.obs_dim.max(1)
                     )).into());
                 }
                 if claimed != values {

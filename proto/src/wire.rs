@@ -79,6 +79,19 @@ pub fn rollout_parts(
     parts
 }
 
+/// The observation values of the whole rollout a part declares (`total_steps x num_envs x
+/// n_agents x obs_dim`, at least one per agent-step); `None` if the count overflows.
+pub fn values_in(part: &proto::RolloutPart) -> Option<usize> {
+    [
+        part.total_steps,
+        part.num_envs,
+        part.n_agents,
+        part.obs_dim.max(1),
+    ]
+    .iter()
+    .try_fold(1usize, |n, &d| n.checked_mul(d as usize))
+}
+
 /// Puts a rollout back together from its parts, in order. Shapes and values are checked later
 /// by [`Rollout::validate`]; this checks only that the parts fit together.
 #[derive(Debug, Default)]
@@ -99,6 +112,13 @@ impl RolloutAssembler {
             None => {
                 if part.t0 != 0 {
                     return Err(format!("the first part starts at step {}", part.t0));
+                }
+                // Every count below is at most this product: once it fits, none overflows.
+                if values_in(&part).is_none() {
+                    return Err(format!(
+                        "shape: {} steps x {} instances x {} agents x {} obs is too large to count",
+                        part.total_steps, part.num_envs, part.n_agents, part.obs_dim
+                    ));
                 }
                 self.session_id = part.session_id;
                 self.rollout_seq = part.rollout_seq;
@@ -541,5 +561,31 @@ mod tests {
         let wire = proto::ActResponse::from(response.clone());
         assert_eq!((&wire.actions, wire.policy_version), (&vec![4, 0], 17));
         assert_eq!(ActResponse::from(wire), response);
+    }
+
+    #[test]
+    fn a_part_declaring_a_shape_too_large_to_count_is_an_error_not_a_panic() {
+        let part = proto::RolloutPart {
+            total_steps: u32::MAX,
+            num_envs: u32::MAX,
+            n_agents: u32::MAX,
+            obs_dim: u32::MAX,
+            steps: 1,
+            policy_version: vec![0],
+            ..Default::default()
+        };
+        assert_eq!(values_in(&part), None);
+        let err = RolloutAssembler::default()
+            .push(part)
+            .expect_err("too large to count");
+        assert!(err.starts_with("shape: "), "{err}");
+        let small = proto::RolloutPart {
+            total_steps: 3,
+            num_envs: 2,
+            n_agents: 4,
+            obs_dim: 0,
+            ..Default::default()
+        };
+        assert_eq!(values_in(&small), Some(24));
     }
 }

@@ -13,12 +13,21 @@ use etmapg_proto as proto;
 use etmapg_proto::wire::{RolloutAssembler, rollout_parts};
 use proptest::prelude::*;
 
-/// `n` cases a property, the failures reported (and shrunk) but not stored in the tree.
+/// `n` cases a property, the failures reported (and shrunk) but not stored in the tree. The
+/// cases are drawn from a fixed seed, so that every run checks the same ones; set
+/// `PROPTEST_RNG_SEED` to another number to explore others.
 fn cases(n: u32) -> ProptestConfig {
+    let default = ProptestConfig::default();
+    let rng_seed = if std::env::var_os("PROPTEST_RNG_SEED").is_some() {
+        default.rng_seed
+    } else {
+        proptest::test_runner::RngSeed::Fixed(0x5eed)
+    };
     ProptestConfig {
         cases: n,
         failure_persistence: None,
-        ..ProptestConfig::default()
+        rng_seed,
+        ..default
     }
 }
 
