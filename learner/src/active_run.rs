@@ -230,6 +230,17 @@ impl ActiveRun {
         }
     }
 
+    /// How long until the next open session has been silent for `timeout` (`timeout` when none
+    /// is open).
+    pub fn until_next_expiry(&self, timeout: Duration) -> Duration {
+        self.sessions_lock()
+            .values()
+            .map(|s| timeout.saturating_sub(s.last_seen.elapsed()))
+            .min()
+            .unwrap_or(timeout)
+            .max(Duration::from_millis(1))
+    }
+
     /// Closes sessions silent for longer than `timeout`, and their message boards.
     pub fn reap(&self, timeout: Duration) {
         let expired: Vec<u64> = self

@@ -4,7 +4,7 @@
 
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use anyhow::Context;
 use etmapg_common::config::ExperimentConfig;
@@ -278,12 +278,14 @@ fn drive_run(
 }
 
 /// Waits until the first waiting batch is full and takes it; `None` on cancellation or
-/// shutdown. Silent sessions are closed while waiting.
+/// shutdown (both wake the wait). Silent sessions are closed while waiting: the wait ends, at
+/// the latest, when the next session would expire.
 fn wait_for_batch(hub: &Hub, active: &ActiveRun) -> Option<Vec<Rollout>> {
     let needed = active.config.batch_env_steps();
     let timeout = hub.options().session_timeout;
-    let mut batch = active.batch_lock();
     loop {
+        let wait = active.until_next_expiry(timeout);
+        let mut batch = active.batch_lock();
         if active.cancel.load(Ordering::SeqCst) || hub.is_shutting_down() {
             return None;
         }
@@ -291,14 +293,12 @@ fn wait_for_batch(hub: &Hub, active: &ActiveRun) -> Option<Vec<Rollout>> {
             batch.updating = true;
             return Some(rollouts);
         }
-        batch = active
+        let (batch, _) = active
             .batch_ready
-            .wait_timeout(batch, Duration::from_millis(200))
-            .unwrap_or_else(|p| p.into_inner())
-            .0;
+            .wait_timeout(batch, wait)
+            .unwrap_or_else(|p| p.into_inner());
         drop(batch);
         active.reap(timeout);
-        batch = active.batch_lock();
     }
 }
 

@@ -590,11 +590,8 @@ impl Hub {
             if let Some(pick) = pick {
                 return Some(pick);
             }
-            inner = self
-                .wake
-                .wait_timeout(inner, Duration::from_millis(500))
-                .unwrap_or_else(|p| p.into_inner())
-                .0;
+            // Woken by a submission, a cancellation or the shutdown.
+            inner = self.wake.wait(inner).unwrap_or_else(|p| p.into_inner());
         }
     }
 
