@@ -142,12 +142,12 @@ def section(name):
     print()
     for line in curves(name, groups, best):
         print(line)
-    traced = [ROOT / r["dir"] for runs in groups.values() for r in runs
-              if (ROOT / r["dir"] / "eval_trace.json").exists()]
-    if traced:
+    dirs = [ROOT / r["dir"] for runs in groups.values() for r in runs]
+    # Records older than the evaluation traces still give their return curves and table rows.
+    if any((d / "eval_trace.json").exists() for d in dirs):
         report = ROOT / "docs" / "report" / name
         exe = ROOT / "target" / "release" / "etmapg"
-        subprocess.run([str(exe), "report", *map(str, traced), "--out", str(report)], check=True,
+        subprocess.run([str(exe), "report", *map(str, dirs), "--out", str(report)], check=True,
                        stderr=subprocess.DEVNULL)
         print()
         print(f"Every point's events of an evaluation episode, inter-event times"

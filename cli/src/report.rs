@@ -276,7 +276,11 @@ fn return_chart(env: &str, groups: &[&Group]) -> Chart {
                 })
                 .collect();
             Series {
-                label: format!("{} ({seeds} seeds)", group.label),
+                label: format!(
+                    "{} ({seeds} seed{})",
+                    group.label,
+                    if seeds == 1 { "" } else { "s" }
+                ),
                 points: stats.iter().map(|&(x, m, _)| (x, m)).collect(),
                 markers: false,
                 band: stats.iter().map(|&(x, m, s)| (x, m - s, m + s)).collect(),

@@ -29,7 +29,10 @@ const PALETTE: [&str; 8] = [
 const START: &str = r#"text-anchor="start""#;
 const MIDDLE: &str = r#"text-anchor="middle""#;
 const END: &str = r#"text-anchor="end""#;
-const TITLE: &str = r#"text-anchor="middle" font-size="16" font-weight="bold""#;
+/// The title's font size, unless a long title needs a smaller one to fit the width.
+const TITLE_SIZE: f64 = 16.0;
+/// Estimated advance of one character of bold text, in units of its font size.
+const BOLD_ADVANCE: f64 = 0.62;
 
 /// One line of a chart.
 #[derive(Debug, Clone, PartialEq)]
@@ -75,7 +78,11 @@ impl Chart {
         let (centre_x, centre_y) = area.pixel(0.5, 0.5);
 
         let mut svg = Svg::new();
-        svg.text((WIDTH / 2.0, 26.0), TITLE, &self.title);
+        let title = format!(
+            r#"text-anchor="middle" font-size="{:.1}" font-weight="bold""#,
+            title_size(&self.title)
+        );
+        svg.text((WIDTH / 2.0, 26.0), &title, &self.title);
         for (&tick, label) in x_axis.ticks.iter().zip(&x_axis.labels) {
             let (x, _) = area.pixel(x_axis.fraction(tick), 0.0);
             svg.grid_line((x, area.top), (x, area.bottom));
@@ -305,6 +312,15 @@ impl Layout {
             self.bottom - fy * (self.bottom - self.top),
         )
     }
+}
+
+/// The title's font size: [`TITLE_SIZE`], or less for a title that would not fit inside the
+/// chart's width with a margin of 12 px each side (never below 9 px).
+fn title_size(title: &str) -> f64 {
+    let chars = title.chars().count().max(1) as f64;
+    TITLE_SIZE
+        .min((WIDTH - 24.0) / (BOLD_ADVANCE * chars))
+        .max(9.0)
 }
 
 /// Estimated width in pixels of `s` in the 12 px font.
@@ -630,6 +646,25 @@ mod tests {
         // is 720 - 24 = 696, the top 40 (no legend) and the bottom 420 - 56 = 364.
         assert_eq!(lines[0], [(57.0, 364.0), (696.0, 40.0)]);
         assert!(svg.contains("<rect x=\"57.00\" y=\"40.00\" width=\"639.00\" height=\"324.00\""));
+    }
+
+    #[test]
+    fn a_title_too_long_for_the_width_is_set_smaller_to_fit() {
+        let mut c = chart(vec![series("a", &[(0.0, 1.0), (1.0, 2.0)])]);
+        c.title = "Return".to_string();
+        assert!(
+            c.to_svg()
+                .contains(r#"font-size="16.0" font-weight="bold">Return<"#)
+        );
+        // 100 characters at 16 px would be 100 x 0.62 x 16 = 992 px, wider than 720: set at
+        // (720 - 24) / (0.62 x 100) = 11.2 px, which is 696 px wide.
+        c.title = "x".repeat(100);
+        assert!(
+            c.to_svg()
+                .contains(r#"font-size="11.2" font-weight="bold""#)
+        );
+        // A title can shrink only so far.
+        assert_eq!(title_size(&"x".repeat(1000)), 9.0);
     }
 
     #[test]
