@@ -154,7 +154,7 @@ def section(name):
               f"{', states and V' if name == 'single_integrator' else ''} and return bands over seeds: "
               f"[`etmapg report`](report/{name}/index.md).")
         print()
-    return stats, sweep_file
+    return stats, sweep_file, groups
 
 
 # The learning targets (10M env steps on the MPE tasks, the sweeps' budgets elsewhere), per
@@ -176,8 +176,22 @@ def label(variant):
     return f"{mode.upper()}-{LABELS[algo]}" if mode else LABELS[variant]
 
 
-def targets(name, stats):
-    """The sweep's learning targets, met or not, from its points."""
+def matched(groups, a, b):
+    """Points a and b over the seeds both have: (return of a, rate of a, return of b, rate of b,
+    the seeds), each return a (mean, standard error) pair; every seed of either when they share
+    none."""
+    seeds_a = {int(r["seed"]) for r in groups[a]}
+    seeds_b = {int(r["seed"]) for r in groups[b]}
+    common = seeds_a & seeds_b or seeds_a | seeds_b
+    pick = lambda key: [r for r in groups[key] if int(r["seed"]) in common]
+    ret = lambda key: mean_se([r["eval_return_mean"] for r in pick(key)])
+    rate = lambda key: statistics.mean(r["eval_trigger_rate"] for r in pick(key))
+    return ret(a), rate(a), ret(b), rate(b), sorted(common)
+
+
+def targets(name, stats, groups):
+    """The sweep's learning targets, met or not, from its points: each comparison over the seeds
+    both points have, so that methods are compared on the same seeds."""
     wanted = TARGETS.get(name, [])
 
     def best(variant, cap=None):
@@ -191,34 +205,41 @@ def targets(name, stats):
     print(f"### {name} against the targets (same update for every method)")
     print()
     print(f"Each triggered variant's best point at trigger rate <= {RATE_CAP} against the best point of")
-    print("what it is compared with; a miss also shows the variant's best point at any rate.")
+    print("what it is compared with, both over the seeds they share (a point with more seeds than the")
+    print("other enters with those only); a miss also shows the variant's best point at any rate.")
     print()
     print("| target | met | measured | against |")
     print("|---|---|---|---|")
     for variant, other, how in rows:
         ref = best(other, None if how == "within5" else RATE_CAP) or best(other)
-        base = ref[0][0]
         got = best(variant, RATE_CAP)
         if how == "within5":
             goal = f"{label(variant)} within 5% of the best {label(other)} at rate <= {RATE_CAP}"
-            bar = base - 0.05 * abs(base)
         else:
             goal = f"{label(variant)} at least as good as {label(other)} at rate <= {RATE_CAP}"
-            bar = base
-        against = f"{fmt(base)} at rate {fmt(ref[1][0])} (`{ref[2][1]}`)"
+
+        def compare(point):
+            """The row's measured and against cells, and whether the goal is met."""
+            ret, rate, ref_ret, ref_rate, seeds = matched(groups, point[2], ref[2])
+            base = ref_ret[0]
+            bar = base - 0.05 * abs(base) if how == "within5" else base
+            gap = 100 * (ret[0] - base) / abs(base)
+            on = f"seeds {','.join(map(str, seeds))}"
+            measured = (f"{fmt(ret[0])} +- {fmt(ret[1])} at rate {fmt(rate)} (`{point[2][1]}`), "
+                        f"{fmt(gap, 1)}%")
+            against = f"{fmt(base)} +- {fmt(ref_ret[1])} at rate {fmt(ref_rate)} (`{ref[2][1]}`), {on}"
+            return measured, against, ret[0] >= bar
+
         if got is None:
+            _, against, _ = compare(ref)
             print(f"| {goal} | no | no point at rate <= {RATE_CAP} | {against} |")
         else:
-            ok = got[0][0] >= bar
-            gap = 100 * (got[0][0] - base) / abs(base)
-            print(f"| {goal} | {'yes' if ok else 'no'} | {fmt(got[0][0])} +- {fmt(got[0][1])} at rate "
-                  f"{fmt(got[1][0])} (`{got[2][1]}`), {fmt(gap, 1)}% | {against} |")
+            measured, against, ok = compare(got)
+            print(f"| {goal} | {'yes' if ok else 'no'} | {measured} | {against} |")
             if ok:
                 continue
-        anywhere = best(variant)
-        gap = 100 * (anywhere[0][0] - base) / abs(base)
-        print(f"| (context) {label(variant)}'s best at any rate | - | {fmt(anywhere[0][0])} at rate "
-              f"{fmt(anywhere[1][0])} (`{anywhere[2][1]}`), {fmt(gap, 1)}% | {against} |")
+        measured, against, _ = compare(best(variant))
+        print(f"| (context) {label(variant)}'s best at any rate | - | {measured} | {against} |")
     print()
     tried = TRIED.get(name)
     if tried:
@@ -257,7 +278,7 @@ def main():
     for name in names:
         result = section(name)
         if result:
-            targets(name, result[0])
+            targets(name, result[0], result[2])
     print("## Earlier results")
     print()
     print("`results/history/` keeps the records of the earlier update (before the time-limit, value")
