@@ -219,19 +219,12 @@ pub async fn submit_open(url: &str, text: &str) -> String {
     id
 }
 
+/// Column `name` of a run's `metrics.csv`, a value per update.
 pub fn metrics_column(dir: &Path, name: &str) -> Vec<f64> {
-    let text = std::fs::read_to_string(dir.join("metrics.csv")).expect("metrics.csv");
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().expect("header").split(',').collect();
-    let at = header.iter().position(|h| *h == name).expect("a column");
-    lines
-        .map(|l| {
-            l.split(',')
-                .nth(at)
-                .expect("field")
-                .parse()
-                .unwrap_or(f64::NAN)
-        })
+    etmapg_learner::metrics::read_metrics(&dir.join("metrics.csv"))
+        .expect("metrics.csv")
+        .iter()
+        .map(|row| row.value(name).expect("a column of metrics.csv"))
         .collect()
 }
 
