@@ -21,6 +21,11 @@ impl FieldError {
         }
     }
 
+    /// An error about the input as a whole, naming no field.
+    pub fn whole(message: impl Into<String>) -> Self {
+        Self::new("", message)
+    }
+
     /// The same error, reported for a field nested under `prefix`.
     pub fn under(mut self, prefix: &str) -> Self {
         self.field = if self.field.is_empty() {

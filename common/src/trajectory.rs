@@ -2,6 +2,8 @@
 //! `num_envs` instances of `n_agents` agents, time-major and flat (`[t][env][agent]`), with the
 //! raw quantities the learner needs to rebuild every network input with the current parameters.
 
+use crate::error::FieldError;
+
 /// A rollout chunk.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Rollout {
@@ -192,7 +194,7 @@ impl Rollout {
     /// array of the right length, finite observations and rewards, log-probabilities in
     /// `(-inf, 0]`, actions in range, finals at valid steps and instances. The error names the
     /// first offending field.
-    pub fn validate(&self, shape: &RolloutShape) -> Result<(), String> {
+    pub fn validate(&self, shape: &RolloutShape) -> Result<(), FieldError> {
         let RolloutShape {
             steps,
             num_envs,
@@ -210,7 +212,7 @@ impl Rollout {
         ];
         for (name, got, want) in dims {
             if got != want {
-                return Err(format!("{name}: expected {want}, got {got}"));
+                return Err(FieldError::new(name, format!("expected {want}, got {got}")));
             }
         }
         let lanes = steps * num_envs * n_agents;
@@ -244,7 +246,10 @@ impl Rollout {
         ];
         for (name, got, want) in lengths {
             if got != want {
-                return Err(format!("{name}: expected {want} values, got {got}"));
+                return Err(FieldError::new(
+                    name,
+                    format!("expected {want} values, got {got}"),
+                ));
             }
         }
         let finite = [
@@ -256,7 +261,7 @@ impl Rollout {
         ];
         for (name, values) in finite {
             if let Some(i) = values.iter().position(|v| !v.is_finite()) {
-                return Err(format!("{name}[{i}]: not finite"));
+                return Err(FieldError::new(format!("{name}[{i}]"), "not finite"));
             }
         }
         for (name, values) in [
@@ -264,7 +269,10 @@ impl Rollout {
             ("action_logp", &self.action_logp),
         ] {
             if let Some(i) = values.iter().position(|v| !v.is_finite() || *v > 0.0) {
-                return Err(format!("{name}[{i}]: not a log-probability"));
+                return Err(FieldError::new(
+                    format!("{name}[{i}]"),
+                    "not a log-probability",
+                ));
             }
         }
         if let Some(i) = self
@@ -272,17 +280,24 @@ impl Rollout {
             .iter()
             .position(|&s| s as usize >= max_steps)
         {
-            return Err(format!(
-                "episode_step[{i}]: beyond the episode length {max_steps}"
+            return Err(FieldError::new(
+                format!("episode_step[{i}]"),
+                format!("beyond the episode length {max_steps}"),
             ));
         }
         let action_ok = |a: &u32| (*a as usize) < n_actions;
         if let Some(i) = self.action.iter().position(|a| !action_ok(a)) {
-            return Err(format!("action[{i}]: out of range 0..{n_actions}"));
+            return Err(FieldError::new(
+                format!("action[{i}]"),
+                format!("out of range 0..{n_actions}"),
+            ));
         }
         for (name, held) in [("held", &self.held), ("next.held", &self.next.held)] {
             if let Some(i) = held.iter().position(|h| h.is_some_and(|a| !action_ok(&a))) {
-                return Err(format!("{name}[{i}]: out of range 0..{n_actions}"));
+                return Err(FieldError::new(
+                    format!("{name}[{i}]"),
+                    format!("out of range 0..{n_actions}"),
+                ));
             }
         }
         if let Some(i) = self
@@ -291,28 +306,37 @@ impl Rollout {
             .zip(&self.event)
             .position(|(f, e)| *f && !e)
         {
-            return Err(format!("forced[{i}]: a forced step must be an event"));
+            return Err(FieldError::new(
+                format!("forced[{i}]"),
+                "a forced step must be an event",
+            ));
         }
         for (i, f) in self.finals.iter().enumerate() {
             if f.step >= steps || f.env >= num_envs {
-                return Err(format!("finals[{i}]: step or instance out of range"));
+                return Err(FieldError::new(
+                    format!("finals[{i}]"),
+                    "step or instance out of range",
+                ));
             }
             if f.obs.len() != n_agents * obs_dim
                 || f.held.len() != n_agents
                 || f.since_event.len() != n_agents
                 || f.obs.iter().any(|v| !v.is_finite())
             {
-                return Err(format!("finals[{i}]: malformed state"));
+                return Err(FieldError::new(format!("finals[{i}]"), "malformed state"));
             }
             if !self.truncated[f.step * num_envs + f.env] {
-                return Err(format!("finals[{i}]: its step did not truncate"));
+                return Err(FieldError::new(
+                    format!("finals[{i}]"),
+                    "its step did not truncate",
+                ));
             }
         }
         let truncations = self.truncated.iter().filter(|&&t| t).count();
         if self.finals.len() != truncations {
-            return Err(format!(
-                "finals: {} states for {truncations} truncations",
-                self.finals.len()
+            return Err(FieldError::new(
+                "finals",
+                format!("{} states for {truncations} truncations", self.finals.len()),
             ));
         }
         for (i, e) in self.episodes.iter().enumerate() {
@@ -320,7 +344,7 @@ impl Rollout {
                 && e.penalised_events.is_finite()
                 && e.trigger_rate.is_finite())
             {
-                return Err(format!("episodes[{i}]: not finite"));
+                return Err(FieldError::new(format!("episodes[{i}]"), "not finite"));
             }
         }
         Ok(())

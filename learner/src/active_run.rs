@@ -8,6 +8,7 @@ use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
+use etmapg_common::FieldError;
 use etmapg_common::config::ExperimentConfig;
 use etmapg_common::env::EnvSpec;
 use etmapg_common::trajectory::{Rollout, RolloutShape};
@@ -134,33 +135,40 @@ impl ActiveRun {
     /// Takes rollout `seq` of session `id`, sampled with policy versions up to `newest`, if it
     /// is the session's next and no version is newer than the one published; `Err` says why
     /// not (the session's count does not move then).
-    pub fn take_seq(&self, id: u64, seq: u64, newest: u64) -> Result<(), String> {
+    pub fn take_seq(&self, id: u64, seq: u64, newest: u64) -> Result<(), FieldError> {
         let published = self
             .weights
             .borrow()
             .as_ref()
             .map_or(0, |w| w.policy_version);
         if newest > published {
-            return Err(format!(
-                "policy_version: {newest} is newer than the learner's {published}"
+            return Err(FieldError::new(
+                "policy_version",
+                format!("{newest} is newer than the learner's {published}"),
             ));
         }
         let mut sessions = self.sessions_lock();
         let session = sessions
             .get_mut(&id)
-            .ok_or_else(|| format!("session {id} is not open"))?;
+            .ok_or_else(|| FieldError::whole(format!("session {id} is not open")))?;
         match seq.cmp(&session.next_seq) {
             std::cmp::Ordering::Equal => {
                 session.next_seq += 1;
                 Ok(())
             }
-            std::cmp::Ordering::Less => Err(format!(
-                "rollout_seq: rollout {seq} of session {id} was taken already (next is {})",
-                session.next_seq
+            std::cmp::Ordering::Less => Err(FieldError::new(
+                "rollout_seq",
+                format!(
+                    "rollout {seq} of session {id} was taken already (next is {})",
+                    session.next_seq
+                ),
             )),
-            std::cmp::Ordering::Greater => Err(format!(
-                "rollout_seq: expected rollout {} of session {id}, got {seq}",
-                session.next_seq
+            std::cmp::Ordering::Greater => Err(FieldError::new(
+                "rollout_seq",
+                format!(
+                    "expected rollout {} of session {id}, got {seq}",
+                    session.next_seq
+                ),
             )),
         }
     }

@@ -2,15 +2,16 @@
 //! learner's services send is a [`LearnerError`], and its code is chosen in
 //! `impl From<LearnerError> for Status` below.
 
+use etmapg_common::FieldError;
 use tonic::Status;
 use tonic_types::{ErrorDetails, StatusExt};
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum LearnerError {
-    /// What the caller sent is malformed (INVALID_ARGUMENT). The message starts with the path of
-    /// the field at fault (`train.lr: ...`, `obs[5]: ...`) where there is one.
+    /// What the caller sent is malformed (INVALID_ARGUMENT), naming the field at fault
+    /// (`train.lr`, `obs[5]`) where there is one.
     #[error("{0}")]
-    Invalid(String),
+    Invalid(FieldError),
     /// No experiment of this id (NOT_FOUND).
     #[error("no experiment {0}")]
     NoExperiment(String),
@@ -31,8 +32,15 @@ pub enum LearnerError {
 }
 
 impl LearnerError {
-    pub fn invalid(why: impl Into<String>) -> Self {
-        Self::Invalid(why.into())
+    /// INVALID_ARGUMENT about `field` (empty: the request as a whole).
+    pub fn invalid(field: impl Into<String>, message: impl Into<String>) -> Self {
+        Self::Invalid(FieldError::new(field, message))
+    }
+}
+
+impl From<FieldError> for LearnerError {
+    fn from(err: FieldError) -> Self {
+        Self::Invalid(err)
     }
 }
 
@@ -40,7 +48,7 @@ impl From<LearnerError> for Status {
     fn from(err: LearnerError) -> Self {
         let message = err.to_string();
         match err {
-            LearnerError::Invalid(why) => invalid_argument(why),
+            LearnerError::Invalid(err) => invalid_argument(err),
             LearnerError::NoExperiment(_) => Status::not_found(message),
             LearnerError::Ended { .. } | LearnerError::NoSession(_) => {
                 Status::failed_precondition(message)
@@ -51,24 +59,18 @@ impl From<LearnerError> for Status {
     }
 }
 
-/// INVALID_ARGUMENT with the message as it is; the field at its start (`field: what is wrong`)
-/// also travels as a `google.rpc.BadRequest` violation, for clients that read details.
-fn invalid_argument(why: String) -> Status {
-    let field = why
-        .split_once(": ")
-        .map(|(field, _)| field)
-        .filter(|f| !f.is_empty() && !f.contains(char::is_whitespace));
-    match field {
-        Some(field) => {
-            let description = why[field.len() + 2..].to_string();
-            Status::with_error_details(
-                tonic::Code::InvalidArgument,
-                why.clone(),
-                ErrorDetails::with_bad_request_violation(field, description),
-            )
-        }
-        None => Status::invalid_argument(why),
+/// INVALID_ARGUMENT with the message `field: what is wrong`; the field also travels as a
+/// `google.rpc.BadRequest` violation, for clients that read details.
+fn invalid_argument(err: FieldError) -> Status {
+    let message = err.to_string();
+    if err.field.is_empty() {
+        return Status::invalid_argument(message);
     }
+    Status::with_error_details(
+        tonic::Code::InvalidArgument,
+        message,
+        ErrorDetails::with_bad_request_violation(err.field, err.message),
+    )
 }
 
 #[cfg(test)]
@@ -79,7 +81,7 @@ mod tests {
     fn each_error_has_its_code_and_an_invalid_field_travels_as_a_violation() {
         let cases = [
             (
-                LearnerError::invalid("train.lr: must be positive"),
+                LearnerError::invalid("train.lr", "must be positive"),
                 tonic::Code::InvalidArgument,
             ),
             (
@@ -106,7 +108,7 @@ mod tests {
             assert_eq!(status.code(), code, "{message}");
             assert_eq!(status.message(), message);
         }
-        let status = Status::from(LearnerError::invalid("train.lr: must be positive"));
+        let status = Status::from(LearnerError::invalid("train.lr", "must be positive"));
         let violations = status.get_details_bad_request().expect("a BadRequest");
         assert_eq!(violations.field_violations[0].field, "train.lr");
         assert_eq!(
@@ -114,7 +116,7 @@ mod tests {
             "must be positive"
         );
         // A message without a field carries no violation.
-        let status = Status::from(LearnerError::invalid("an upload with no parts"));
+        let status = Status::from(LearnerError::invalid("", "an upload with no parts"));
         assert!(status.get_details_bad_request().is_none());
         assert_eq!(
             LearnerError::Ended {

@@ -260,8 +260,7 @@ impl Hub {
         seeds: &[u64],
         run_dirs: Option<Vec<PathBuf>>,
     ) -> Result<String, LearnerError> {
-        let config = ExperimentConfig::load(config_toml, &[])
-            .map_err(|e| LearnerError::Invalid(e.to_string()))?;
+        let config = ExperimentConfig::load(config_toml, &[]).map_err(LearnerError::from)?;
         let seeds = if seeds.is_empty() {
             vec![config.train.seed]
         } else {
@@ -269,12 +268,13 @@ impl Hub {
         };
         let mut seen = std::collections::HashSet::new();
         if let Some(dup) = seeds.iter().find(|s| !seen.insert(**s)) {
-            return Err(LearnerError::Invalid(format!(
-                "seeds: {dup} is listed twice"
-            )));
+            return Err(LearnerError::invalid(
+                "seeds",
+                format!("{dup} is listed twice"),
+            ));
         }
         if seeds.len() > 1000 {
-            return Err(LearnerError::Invalid("seeds: at most 1000".into()));
+            return Err(LearnerError::invalid("seeds", "at most 1000"));
         }
         let mut inner = self.lock();
         let pending = inner
@@ -292,8 +292,9 @@ impl Hub {
         let run_dirs = match run_dirs {
             Some(dirs) if dirs.len() == seeds.len() => dirs,
             Some(_) => {
-                return Err(LearnerError::Invalid(
-                    "one run directory per seed is needed".into(),
+                return Err(LearnerError::invalid(
+                    "",
+                    "one run directory per seed is needed",
                 ));
             }
             None => {
@@ -478,10 +479,13 @@ impl Hub {
         num_envs: u32,
     ) -> Result<Option<proto::Assignment>, LearnerError> {
         if num_envs > self.options.max_envs_per_session {
-            return Err(LearnerError::Invalid(format!(
-                "num_envs: at most {} per actor, got {num_envs}",
-                self.options.max_envs_per_session
-            )));
+            return Err(LearnerError::invalid(
+                "num_envs",
+                format!(
+                    "at most {} per actor, got {num_envs}",
+                    self.options.max_envs_per_session
+                ),
+            ));
         }
         let mut inner = self.lock();
         let Some(run) = inner.active.clone() else {

@@ -7,6 +7,7 @@ use std::collections::HashMap;
 
 use anyhow::Context;
 use candle::{Device, Tensor};
+use etmapg_common::FieldError;
 use etmapg_common::config::{ExperimentConfig, TriggerMode};
 use etmapg_common::env::EnvSpec;
 use etmapg_common::model::sample::categorical;
@@ -66,37 +67,45 @@ impl PolicyServer {
     /// Actions for every entry of `request`, from actor `session`.
     /// What is wrong with `request`, if anything: what the caller sent, as opposed to what can
     /// fail inside [`Self::act`].
-    pub fn check(&self, request: &ActRequest) -> Result<(), String> {
+    pub fn check(&self, request: &ActRequest) -> Result<(), FieldError> {
         let EnvSpec {
             n_agents, obs_dim, ..
         } = self.env_spec;
         let rows = request.len();
         if rows == 0 {
-            return Err("an Act request with no triggered agent".into());
+            return Err(FieldError::whole("an Act request with no triggered agent"));
         }
         if request.agents.len() != rows {
-            return Err(format!(
-                "agents: {} agent indices for {rows} entries",
-                request.agents.len()
+            return Err(FieldError::new(
+                "agents",
+                format!("{} agent indices for {rows} entries", request.agents.len()),
             ));
         }
         if request.obs.len() != rows * obs_dim {
-            return Err(format!(
-                "obs: {} observation values for {rows} entries of {obs_dim}",
-                request.obs.len()
+            return Err(FieldError::new(
+                "obs",
+                format!(
+                    "{} observation values for {rows} entries of {obs_dim}",
+                    request.obs.len()
+                ),
             ));
         }
         if let Some(at) = request.obs.iter().position(|v| !v.is_finite()) {
-            return Err(format!("obs[{at}]: non-finite observation"));
+            return Err(FieldError::new(
+                format!("obs[{at}]"),
+                "non-finite observation",
+            ));
         }
         if let Some(&agent) = request.agents.iter().find(|&&a| a as usize >= n_agents) {
-            return Err(format!(
-                "agents: agent index {agent} out of range 0..{n_agents}"
+            return Err(FieldError::new(
+                "agents",
+                format!("agent index {agent} out of range 0..{n_agents}"),
             ));
         }
         if let Some(&env) = request.envs.iter().find(|&&e| e >= MAX_ENVS_PER_SESSION) {
-            return Err(format!(
-                "envs: instance index {env} out of range 0..{MAX_ENVS_PER_SESSION}"
+            return Err(FieldError::new(
+                "envs",
+                format!("instance index {env} out of range 0..{MAX_ENVS_PER_SESSION}"),
             ));
         }
         // One decision per agent per step. The worker lists its entries by instance, then agent:
@@ -107,16 +116,19 @@ impl PolicyServer {
         }
         let mut seen = std::collections::HashSet::with_capacity(rows);
         if let Some(entry) = (0..rows).find(|&e| !seen.insert(pair(e))) {
-            return Err(format!(
-                "agents[{entry}]: agent {} of instance {} is listed twice",
-                request.agents[entry], request.envs[entry]
+            return Err(FieldError::new(
+                format!("agents[{entry}]"),
+                format!(
+                    "agent {} of instance {} is listed twice",
+                    request.agents[entry], request.envs[entry]
+                ),
             ));
         }
         Ok(())
     }
 
     pub fn act(&mut self, session: u64, request: &ActRequest) -> anyhow::Result<ActResponse> {
-        self.check(request).map_err(anyhow::Error::msg)?;
+        self.check(request)?;
         self.act_checked(session, request)
     }
 

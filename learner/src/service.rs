@@ -104,16 +104,17 @@ impl ExperimentService for Experiments {
             n @ 1..=1000 => n as usize,
             n => {
                 return Err(
-                    LearnerError::invalid(format!("page_size: at most 1000, got {n}")).into(),
+                    LearnerError::invalid("page_size", format!("at most 1000, got {n}")).into(),
                 );
             }
         };
         // A page token is the id of the last experiment of the page before.
         let after = request.page_token;
         if !after.is_empty() && self.0.get(&after).is_none() {
-            return Err(LearnerError::invalid(format!(
-                "page_token: {after:?} is not a token of this learner"
-            ))
+            return Err(LearnerError::invalid(
+                "page_token",
+                format!("{after:?} is not a token of this learner"),
+            )
             .into());
         }
         let (experiments, next) = self.0.list(&after, size);
@@ -332,8 +333,8 @@ impl ActorService for Actors {
                 }
                 if claimed != values {
                     count(&run, |c| c.rollouts_rejected += 1);
-                    return Err(LearnerError::invalid(format!(
-                        "shape: expected {} steps x {} instances x {} agents x {} obs, got {} x {} x {} x {}",
+                    return Err(LearnerError::invalid("shape", format!(
+                        "expected {} steps x {} instances x {} agents x {} obs, got {} x {} x {} x {}",
                         expected.steps,
                         expected.num_envs,
                         expected.n_agents,
@@ -351,24 +352,26 @@ impl ActorService for Actors {
             // The assembler refuses a part of another session or rollout, too.
             if let Err(why) = assembler.push(part) {
                 count(run, |c| c.rollouts_rejected += 1);
-                return Err(LearnerError::invalid(why).into());
+                return Err(LearnerError::from(why).into());
             }
         }
         let Some(run) = active else {
-            return Err(LearnerError::invalid("an upload with no parts").into());
+            return Err(LearnerError::invalid("", "an upload with no parts").into());
         };
         let session = assembler.session_id();
         let seq = assembler.rollout_seq();
         let Some(rollout) = assembler.finish() else {
             count(&run, |c| c.uploads_incomplete += 1);
-            return Err(
-                LearnerError::invalid("the upload ended before the rollout's last part").into(),
-            );
+            return Err(LearnerError::invalid(
+                "",
+                "the upload ended before the rollout's last part",
+            )
+            .into());
         };
         if let Err(why) = rollout.validate(&shape.expect("set with the run")) {
             count(&run, |c| c.rollouts_rejected += 1);
             tracing::warn!(session_id = session, "rejected a rollout: {why}");
-            return Err(LearnerError::invalid(why).into());
+            return Err(LearnerError::from(why).into());
         }
         if run.ended.load(Ordering::SeqCst) || run.touch(session).is_none() {
             return Err(LearnerError::NoSession(session).into());
@@ -377,7 +380,7 @@ impl ActorService for Actors {
         if let Err(why) = run.take_seq(session, seq, newest) {
             count(&run, |c| c.rollouts_rejected += 1);
             tracing::warn!(session_id = session, "rejected a rollout: {why}");
-            return Err(LearnerError::invalid(why).into());
+            return Err(LearnerError::from(why).into());
         }
         let env_steps = rollout.env_steps() as u64;
         let ack = run.submit(rollout);
@@ -436,9 +439,10 @@ pub fn act(hub: &Hub, session: u64, request: &ActRequest) -> Result<ActResponse,
         .touch(session)
         .ok_or(LearnerError::NoSession(session))?;
     if let Some(&env) = request.envs.iter().find(|&&e| e as usize >= num_envs) {
-        return Err(LearnerError::invalid(format!(
-            "envs: instance {env} out of range 0..{num_envs}"
-        ))
+        return Err(LearnerError::invalid(
+            "envs",
+            format!("instance {env} out of range 0..{num_envs}"),
+        )
         .into());
     }
     let mut policy = active.policy.lock().unwrap_or_else(|p| p.into_inner());

@@ -2,6 +2,7 @@
 //! together, weights as named little-endian tensors, Act requests and responses.
 
 use crate as proto;
+use etmapg_common::FieldError;
 use etmapg_common::model::Weights;
 use etmapg_common::policy::{ActRequest, ActResponse};
 use etmapg_common::trajectory::{AgentsState, EpisodeStats, Rollout};
@@ -104,20 +105,26 @@ pub struct RolloutAssembler {
 
 impl RolloutAssembler {
     /// Adds the next part; an error says why it does not continue the rollout.
-    pub fn push(&mut self, part: proto::RolloutPart) -> Result<(), String> {
+    pub fn push(&mut self, part: proto::RolloutPart) -> Result<(), FieldError> {
         if self.done {
-            return Err("a part after the last one".into());
+            return Err(FieldError::whole("a part after the last one"));
         }
         let rollout = match &mut self.rollout {
             None => {
                 if part.t0 != 0 {
-                    return Err(format!("the first part starts at step {}", part.t0));
+                    return Err(FieldError::whole(format!(
+                        "the first part starts at step {}",
+                        part.t0
+                    )));
                 }
                 // Every count below is at most this product: once it fits, none overflows.
                 if values_in(&part).is_none() {
-                    return Err(format!(
-                        "shape: {} steps x {} instances x {} agents x {} obs is too large to count",
-                        part.total_steps, part.num_envs, part.n_agents, part.obs_dim
+                    return Err(FieldError::new(
+                        "shape",
+                        format!(
+                            "{} steps x {} instances x {} agents x {} obs is too large to count",
+                            part.total_steps, part.num_envs, part.n_agents, part.obs_dim
+                        ),
                     ));
                 }
                 self.session_id = part.session_id;
@@ -143,16 +150,19 @@ impl RolloutAssembler {
             && part.policy_version.len() == part.steps as usize
             && received + part.steps as usize <= rollout.steps;
         if !fits {
-            return Err(format!(
+            return Err(FieldError::whole(format!(
                 "part at step {} does not continue the rollout (received {received} steps)",
                 part.t0
-            ));
+            )));
         }
         // Each part holds exactly its own steps, so that an upload can never buffer more than
         // its declared shape; the whole rollout's values are checked by `Rollout::validate`.
         let steps = part.steps as usize;
         if steps == 0 && !part.last {
-            return Err(format!("part at step {}: no steps", part.t0));
+            return Err(FieldError::whole(format!(
+                "part at step {}: no steps",
+                part.t0
+            )));
         }
         let per_env = steps * rollout.num_envs;
         let lanes = per_env * rollout.n_agents;
@@ -173,17 +183,23 @@ impl RolloutAssembler {
         ];
         for (name, got, want) in lengths {
             if got != want {
-                return Err(format!(
-                    "{name}: the part at step {} of {steps} steps needs {want} values, got {got}",
-                    part.t0
+                return Err(FieldError::new(
+                    name,
+                    format!(
+                        "the part at step {} of {steps} steps needs {want} values, got {got}",
+                        part.t0
+                    ),
                 ));
             }
         }
         if !part.board_obs.is_empty() && part.board_obs.len() != obs {
-            return Err(format!(
-                "board_obs: the part at step {} needs {obs} values or none, got {}",
-                part.t0,
-                part.board_obs.len()
+            return Err(FieldError::new(
+                "board_obs",
+                format!(
+                    "the part at step {} needs {obs} values or none, got {}",
+                    part.t0,
+                    part.board_obs.len()
+                ),
             ));
         }
         // A rollout has at most one episode end and one truncation state per instance-step, and
@@ -208,9 +224,12 @@ impl RolloutAssembler {
         ];
         for (name, got, most) in bounded {
             if got > most {
-                return Err(format!(
-                    "{name}: a rollout of {} steps x {} instances holds at most {most}, got {got}",
-                    rollout.steps, rollout.num_envs
+                return Err(FieldError::new(
+                    name,
+                    format!(
+                        "a rollout of {} steps x {} instances holds at most {most}, got {got}",
+                        rollout.steps, rollout.num_envs
+                    ),
                 ));
             }
         }
@@ -247,17 +266,17 @@ impl RolloutAssembler {
         rollout.act_bytes_down += part.act_bytes_down;
         if part.last {
             if rollout.policy_version.len() != rollout.steps {
-                return Err(format!(
+                return Err(FieldError::whole(format!(
                     "the last part ends at step {} of {}",
                     rollout.policy_version.len(),
                     rollout.steps
-                ));
+                )));
             }
             rollout.next = part
                 .next
                 .as_ref()
                 .map(state_from_wire)
-                .ok_or("the last part has no bootstrap state")?;
+                .ok_or_else(|| FieldError::whole("the last part has no bootstrap state"))?;
             self.done = true;
         }
         Ok(())
@@ -461,7 +480,7 @@ mod tests {
         let mut skipped = RolloutAssembler::default();
         skipped.push(parts[0].clone()).expect("fits");
         let err = skipped.push(parts[2].clone()).expect_err("a gap");
-        assert!(err.contains("does not continue"), "{err}");
+        assert!(err.to_string().contains("does not continue"), "{err}");
 
         let mut late = RolloutAssembler::default();
         assert!(late.push(parts[1].clone()).is_err());
@@ -501,7 +520,7 @@ mod tests {
         let err = RolloutAssembler::default()
             .push(long)
             .expect_err("too long");
-        assert!(err.starts_with("obs:"), "{err}");
+        assert!(err.to_string().starts_with("obs:"), "{err}");
         // A part of no steps cannot stand in for the rest.
         let mut empty = parts[1].clone();
         empty.steps = 0;
@@ -509,14 +528,14 @@ mod tests {
         let mut assembler = RolloutAssembler::default();
         assembler.push(parts[0].clone()).expect("fits");
         let err = assembler.push(empty).expect_err("empty");
-        assert!(err.contains("no steps"), "{err}");
+        assert!(err.to_string().contains("no steps"), "{err}");
         // More episode ends than the rollout's instance-steps.
         let mut crowded = parts[0].clone();
         crowded.episodes = vec![proto::EpisodeStats::default(); 10 * 3 + 1];
         let err = RolloutAssembler::default()
             .push(crowded)
             .expect_err("crowded");
-        assert!(err.starts_with("episodes:"), "{err}");
+        assert!(err.to_string().starts_with("episodes:"), "{err}");
     }
 
     #[test]
@@ -578,7 +597,7 @@ mod tests {
         let err = RolloutAssembler::default()
             .push(part)
             .expect_err("too large to count");
-        assert!(err.starts_with("shape: "), "{err}");
+        assert!(err.to_string().starts_with("shape: "), "{err}");
         let small = proto::RolloutPart {
             total_steps: 3,
             num_envs: 2,
