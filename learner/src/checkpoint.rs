@@ -18,7 +18,7 @@ use etmapg_common::config::ExperimentConfig;
 use etmapg_common::rng::Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::learner::Learner;
+use crate::Learner;
 use crate::value_norm::ValueNorm;
 
 /// The sidecar.

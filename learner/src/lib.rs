@@ -1,6 +1,16 @@
-//! The learner side of etmapg: the policy server that samples actions for triggered agents, the
-//! PPO / A2C updates with the trigger penalty (`algo`), and the learner that turns rollouts into
-//! new, versioned weights.
+//! The learner side of etmapg, in the order a rollout travels through it:
+//!
+//! - `server` starts a learner on a socket (`server::run`) and `service` answers its gRPC calls;
+//!   every refusal is a `error::LearnerError`, turned into a status in one place.
+//! - `hub` holds the experiments (queued, running, ended; persisted as `experiment.json`) and
+//!   their watchers; `active_run` the run in progress: its actor sessions, the rollouts waiting
+//!   in batches, the `policy_server` that samples actions for triggered agents, and the weights
+//!   actors pull.
+//! - `driver` runs the scheduler loop and one run: it waits for a full batch, has the [`Learner`]
+//!   update on it (the PPO / A2C updates with the trigger penalty are in `algo`, the optimiser
+//!   in `optim`, value normalisation in `value_norm`), publishes the new weights, and logs,
+//!   checkpoints (`checkpoint`) and evaluates (`run`) through `run_output`.
+//! - `metrics` declares the row of `metrics.csv` once; `plot` draws the SVG charts.
 
 pub mod active_run;
 pub mod algo;
@@ -8,7 +18,7 @@ pub mod checkpoint;
 pub mod driver;
 pub mod error;
 pub mod hub;
-pub mod learner;
+mod learner;
 pub mod listener;
 pub mod metrics;
 pub mod optim;
