@@ -1,6 +1,10 @@
-//! The `etmapg` command line: the user's entry point to the environments, and later to training
-//! and the experiment service. The binary (`src/main.rs`) only parses flags and calls these
-//! functions.
+//! The binaries of etmapg and what they run. `src/main.rs` is `etmapg`, which only parses flags
+//! and calls these modules: `train` (the embedded trainer: the learner's services and one actor
+//! in one process), `client` (submit, status, watch, list, cancel), `sweep` and `remote_sweep`
+//! (hyperparameter searches, here or on a learner), `report` and `plot` (figures from run
+//! directories), `eval` (a checkpoint evaluated again), `bench` and `bench_grpc` (speed).
+//! `src/bin/learner.rs` and `src/bin/actor.rs` are the two processes of a distributed run, thin
+//! over `etmapg_learner::server::run` and `etmapg_actor::Actor`.
 
 pub mod bench;
 pub mod bench_grpc;
