@@ -247,6 +247,122 @@ def targets(name, stats, groups):
         print()
 
 
+def chosen(groups, variant, cap=None):
+    """The point of `variant` with the best mean return (at trigger rate <= cap if given)."""
+    def mean(key, field):
+        return statistics.mean(r[field] for r in groups[key])
+    keys = [k for k in groups if k[0] == variant
+            and (cap is None or mean(k, "eval_trigger_rate") <= cap)]
+    return max(keys, key=lambda k: mean(k, "eval_return_mean")) if keys else None
+
+
+def claims(all_groups):
+    """The paper's claims beside what the records here measure, each number from the records."""
+    mean = lambda groups, key, field: statistics.mean(r[field] for r in groups[key])
+    rows = []
+
+    def fewer(name, variants, base, field):
+        groups = all_groups.get(name)
+        if not groups or not chosen(groups, base):
+            return None
+        ref = chosen(groups, base)
+        out = []
+        for v in variants:
+            key = chosen(groups, v, RATE_CAP)
+            if key:
+                cut = 100 * (1 - mean(groups, key, field) / mean(groups, ref, field))
+                out.append((label(v), cut))
+        return out
+
+    def gaps(name, variants, base):
+        groups = all_groups.get(name)
+        if not groups or not chosen(groups, base):
+            return None
+        ref = chosen(groups, base)
+        out = []
+        for v in variants:
+            key = chosen(groups, v, RATE_CAP)
+            if key:
+                ret, rate, ref_ret, _, seeds = matched(groups, key, ref)
+                out.append((label(v), 100 * (ret[0] - ref_ret[0]) / abs(ref_ret[0]), rate, seeds))
+        return out
+
+    def listing(items, unit):
+        return "; ".join(f"{who} {fmt(x, 1)}{unit}" for who, x in items)
+
+    def gap_listing(items):
+        return "; ".join(f"{who} {fmt(g, 1)}% at rate {fmt(rate)} (seeds {','.join(map(str, seeds))})"
+                         for who, g, rate, seeds in items)
+
+    trig = ["et_ippo", "aet_ippo"]
+    events = fewer("single_integrator", trig, "ippo", "eval_trigger_rate")
+    if events:
+        worst = min(x for _, x in events)
+        rows.append(("Integrator: ET-MAPG and AET-MAPG reduce triggering events by at least 60%",
+                     f"{listing(events, '%')} fewer decisions than IPPO in evaluation",
+                     "holds, by more" if worst > 60 else "does not hold"))
+    g = gaps("single_integrator", trig, "ippo")
+    if g:
+        rows.append(("Integrator: both match IPPO's performance", gap_listing(g),
+                     "holds" if all(abs(x) < 1 for _, x, _, _ in g) else "does not hold"))
+    g = gaps("matrix_game", trig, "ippo")
+    if g:
+        rows.append(("Matrix game: comparable to IPPO, slightly lower", gap_listing(g),
+                     "holds" if all(-5 < x <= 0.5 for _, x, _, _ in g) else "does not hold"))
+    for name in ("simple_reference", "simple_spread"):
+        g = gaps(name, trig, "ippo")
+        if g:
+            by = dict((who, x) for who, x, _, _ in g)
+            et, aet = by.get("ET-IPPO"), by.get("AET-IPPO")
+            holds = et is not None and aet is not None and et > -5 and aet > -5 and aet >= et
+            short = [who for who, x in by.items() if x <= -5]
+            verdict = ("holds" if holds else
+                       f"does not hold for {' and '.join(short)} (more than 5% below IPPO)"
+                       + ("" if len(short) == len(by) else "; holds for the other")
+                       if short else "partly: both within 5% of IPPO, AET-IPPO not above ET-IPPO")
+            rows.append((f"`{name}`: ET-MAPG slightly below IPPO, AET-MAPG matches it and is the most "
+                         "resource-efficient", gap_listing(g), verdict))
+    saved = []
+    for name, groups in all_groups.items():
+        for variant in sorted({k[0] for k in groups}):
+            if "_" not in variant:
+                continue
+            base = variant.rpartition("_")[2]
+            if not chosen(groups, base):
+                continue
+            key = chosen(groups, variant, RATE_CAP)
+            if key:
+                cut = 100 * (1 - mean(groups, key, "policy_calls_per_agent_step")
+                             / mean(groups, chosen(groups, base), "policy_calls_per_agent_step"))
+                saved.append((f"{label(variant)} on `{name}`", cut))
+    if saved:
+        low, high = min(saved, key=lambda x: x[1]), max(saved, key=lambda x: x[1])
+        rows.append(("Computation (policy evaluations) cut by up to 50%",
+                     f"policy-server calls per agent-step in training, each triggered method's best "
+                     f"point at rate <= {RATE_CAP}: from {fmt(low[1], 1)}% fewer ({low[0]}) to "
+                     f"{fmt(high[1], 1)}% fewer ({high[0]})",
+                     "holds, by more" if low[1] > 50 else "holds for some: " +
+                     ", ".join(w for w, x in saved if x < 50) + " save less than 50%"))
+    ia2c = fewer("single_integrator", ["et_ia2c", "aet_ia2c"], "ia2c", "eval_trigger_rate")
+    if ia2c:
+        rows.append(("IA2C ablation: over 50% reduction in communication (decisions)",
+                     f"{listing(ia2c, '%')} fewer decisions than IA2C in evaluation",
+                     "holds, by more" if min(x for _, x in ia2c) > 50 else "does not hold"))
+    if not rows:
+        return
+    print("## The paper's claims against these records")
+    print()
+    print("Each claim of the paper beside what the records here measure: the triggered methods at")
+    print(f"their best point at trigger rate <= {RATE_CAP}, the baseline at its best point, returns")
+    print("compared on the seeds both have. Where the project does better or worse, the verdict says so.")
+    print()
+    print("| the paper says | measured here | verdict |")
+    print("|---|---|---|")
+    for claim, measured, verdict in rows:
+        print(f"| {claim} | {measured} | {verdict} |")
+    print()
+
+
 # What was tried where a target is missed (runs outside the sweeps, with their commands).
 TRIED = {
     "simple_spread": """What was tried for the misses, besides the sweep's learning rates and penalties: a
@@ -258,6 +374,11 @@ trigger.penalty_warmup=0.3 --set train.seed=0`): P = 0.04 gave -9.250 at rate 0.
 trigger drops events early, while the action head is still poor, and does not win them back. On
 this task every agent already observes the others, so AET's message adds little and its attention
 is one more thing to learn at the same budget (its seeds also vary more).""",
+    "simple_reference": """AET-IPPO's penalty 0.08 meets the target on seeds 0-2 (2.7% below IPPO) and misses it at
+5 seeds by a fraction of a point (5.2% below, at rate 0.141): IPPO's seeds 3 and 4 (-16.656,
+-16.091) came out better than its first three, AET-IPPO's (-17.690, -18.069) did not. Penalty 0.04
+returns more than IPPO but decides at rate 0.402, above the cap. Next: the penalty between them,
+0.06, at 5 seeds (in the sweep file, not yet trained).""",
     "single_integrator": """IA2C takes one gradient step per batch, and at IPPO's penalty (0.005) its trigger
 barely holds (the `penalty=0.005` rows); from 0.02, now the integrator's IA2C default, the
 trigger holds and the targets are met.""",
@@ -275,10 +396,13 @@ def main():
     print("against the rest. A record reproduces bit for bit with the code of the commit that added it.")
     print()
     names = sorted(p.stem for p in SWEEPS.glob("*.toml"))
+    all_groups = {}
     for name in names:
         result = section(name)
         if result:
             targets(name, result[0], result[2])
+            all_groups[name] = result[2]
+    claims(all_groups)
     print("## Earlier results")
     print()
     print("`results/history/` keeps the records of the earlier update (before the time-limit, value")
