@@ -335,7 +335,7 @@ fn gaps_chart(env: &str, groups: &[&Group]) -> Chart {
 
 /// Each group's mean return against its mean trigger rate.
 fn tradeoff_chart(env: &str, groups: &[&Group]) -> Chart {
-    let series = groups
+    let mut series: Vec<Series> = groups
         .iter()
         .map(|group| {
             let rate = mean_std(
@@ -360,6 +360,20 @@ fn tradeoff_chart(env: &str, groups: &[&Group]) -> Chart {
             }
         })
         .collect();
+    // The groups that no other beats on both axes, joined by a line from the lowest rate up.
+    let points: Vec<(f64, f64)> = series.iter().map(|s| s.points[0]).collect();
+    let mut front: Vec<(f64, f64)> = points
+        .iter()
+        .zip(crate::sweep::pareto_front(&points))
+        .filter_map(|(&p, on)| on.then_some(p))
+        .collect();
+    front.sort_by(|a, b| a.0.total_cmp(&b.0));
+    series.push(Series {
+        label: "Pareto front".into(),
+        points: front,
+        markers: false,
+        band: Vec::new(),
+    });
     Chart {
         title: format!("{env}: return against trigger rate (group means)"),
         x_label: "trigger rate (events / agent-step)".into(),
@@ -596,6 +610,10 @@ mod tests {
             .sum();
         let svg = std::fs::read_to_string(out.join("single_integrator__events_0.svg")).unwrap();
         assert_eq!(svg.matches("<circle").count() as u64, events);
+        // One group: it is its own Pareto front, a line of one point, named in the legend.
+        let tradeoff =
+            std::fs::read_to_string(out.join("single_integrator__tradeoff.svg")).unwrap();
+        assert!(tradeoff.contains(">Pareto front</text>"), "{tradeoff}");
         for name in [
             "return",
             "gaps",

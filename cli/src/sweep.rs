@@ -734,15 +734,26 @@ fn aggregate(
 fn mark_pareto(rows: &mut [Aggregate]) {
     let points: Vec<(f64, f64)> = rows
         .iter()
-        .map(|r| (r.eval_return.0, r.trigger_rate.0))
+        .map(|r| (r.trigger_rate.0, r.eval_return.0))
         .collect();
-    for (i, row) in rows.iter_mut().enumerate() {
-        let (ret, rate) = points[i];
-        row.pareto = !points
-            .iter()
-            .enumerate()
-            .any(|(j, &(r, t))| j != i && r >= ret && t <= rate && (r > ret || t < rate));
+    for (row, front) in rows.iter_mut().zip(pareto_front(&points)) {
+        row.pareto = front;
     }
+}
+
+/// For each `(trigger rate, return)` point, whether no other point beats it on both (a lower or
+/// equal rate with a higher or equal return, better on at least one).
+pub fn pareto_front(points: &[(f64, f64)]) -> Vec<bool> {
+    points
+        .iter()
+        .enumerate()
+        .map(|(i, &(rate, ret))| {
+            !points
+                .iter()
+                .enumerate()
+                .any(|(j, &(t, r))| j != i && r >= ret && t <= rate && (r > ret || t < rate))
+        })
+        .collect()
 }
 
 fn table_markdown(name: &str, rows: &[Aggregate]) -> String {
@@ -972,6 +983,12 @@ mod tests {
 
     #[test]
     fn the_pareto_front_keeps_what_nothing_beats_on_both_axes() {
+        // (rate, return): (0.2, 6) beats (0.3, 5.5); (0.1, 5) beats (0.1, 4); the first two are
+        // each better on one axis.
+        assert_eq!(
+            pareto_front(&[(0.1, 5.0), (0.2, 6.0), (0.3, 5.5), (0.1, 4.0)]),
+            [true, true, false, false]
+        );
         let row = |variant: &str, ret: f64, rate: f64| Aggregate {
             variant: variant.into(),
             point: String::new(),
