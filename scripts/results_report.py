@@ -261,27 +261,29 @@ def claims(all_groups):
     mean = lambda groups, key, field: statistics.mean(r[field] for r in groups[key])
     rows = []
 
-    def fewer(name, variants, base, field):
+    def pairs(name, variants, base):
+        """(groups, each triggered variant's chosen point, the baseline's best), or None."""
         groups = all_groups.get(name)
-        if not groups or not chosen(groups, base):
+        ref = chosen(groups, base) if groups else None
+        if ref is None:
             return None
-        ref = chosen(groups, base)
-        out = []
-        for v in variants:
-            key = chosen(groups, v, RATE_CAP)
-            if key:
-                cut = 100 * (1 - mean(groups, key, field) / mean(groups, ref, field))
-                out.append((label(v), cut))
-        return out
+        return groups, [(v, chosen(groups, v, RATE_CAP)) for v in variants], ref
+
+    def fewer(name, variants, base, field):
+        found = pairs(name, variants, base)
+        if found is None:
+            return None
+        groups, keys, ref = found
+        return [(label(v), 100 * (1 - mean(groups, key, field) / mean(groups, ref, field)))
+                for v, key in keys if key]
 
     def gaps(name, variants, base):
-        groups = all_groups.get(name)
-        if not groups or not chosen(groups, base):
+        found = pairs(name, variants, base)
+        if found is None:
             return None
-        ref = chosen(groups, base)
+        groups, keys, ref = found
         out = []
-        for v in variants:
-            key = chosen(groups, v, RATE_CAP)
+        for v, key in keys:
             if key:
                 ret, rate, ref_ret, _, seeds = matched(groups, key, ref)
                 out.append((label(v), 100 * (ret[0] - ref_ret[0]) / abs(ref_ret[0]), rate, seeds))

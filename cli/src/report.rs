@@ -362,18 +362,7 @@ fn tradeoff_chart(env: &str, groups: &[&Group]) -> Chart {
         .collect();
     // The groups that no other beats on both axes, joined by a line from the lowest rate up.
     let points: Vec<(f64, f64)> = series.iter().map(|s| s.points[0]).collect();
-    let mut front: Vec<(f64, f64)> = points
-        .iter()
-        .zip(crate::sweep::pareto_front(&points))
-        .filter_map(|(&p, on)| on.then_some(p))
-        .collect();
-    front.sort_by(|a, b| a.0.total_cmp(&b.0));
-    series.push(Series {
-        label: "Pareto front".into(),
-        points: front,
-        markers: false,
-        band: Vec::new(),
-    });
+    series.push(crate::sweep::front_series(&points));
     Chart {
         title: format!("{env}: return against trigger rate (group means)"),
         x_label: "trigger rate (events / agent-step)".into(),

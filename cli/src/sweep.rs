@@ -741,6 +741,22 @@ fn mark_pareto(rows: &mut [Aggregate]) {
     }
 }
 
+/// The Pareto front of `(trigger rate, return)` points as a line, from the lowest rate up.
+pub fn front_series(points: &[(f64, f64)]) -> Series {
+    let mut front: Vec<(f64, f64)> = points
+        .iter()
+        .zip(pareto_front(points))
+        .filter_map(|(&p, on)| on.then_some(p))
+        .collect();
+    front.sort_by(|a, b| a.0.total_cmp(&b.0));
+    Series {
+        label: "Pareto front".into(),
+        points: front,
+        markers: false,
+        band: Vec::new(),
+    }
+}
+
 /// For each `(trigger rate, return)` point, whether no other point beats it on both (a lower or
 /// equal rate with a higher or equal return, better on at least one).
 pub fn pareto_front(points: &[(f64, f64)]) -> Vec<bool> {
@@ -802,18 +818,11 @@ pub fn pareto_chart(rows: &[Aggregate]) -> Chart {
             }),
         }
     }
-    let mut front: Vec<(f64, f64)> = rows
+    let points: Vec<(f64, f64)> = rows
         .iter()
-        .filter(|r| r.pareto)
         .map(|r| (r.trigger_rate.0, r.eval_return.0))
         .collect();
-    front.sort_by(|a, b| a.0.total_cmp(&b.0));
-    series.push(Series {
-        label: "Pareto front".into(),
-        points: front,
-        markers: false,
-        band: Vec::new(),
-    });
+    series.push(front_series(&points));
     Chart {
         title: "Return against trigger rate".into(),
         x_label: "trigger rate (events per agent-step)".into(),
