@@ -171,7 +171,9 @@ pub fn replay(input: ReplayInput) -> Result<ReplayOutput, FieldError> {
     let mut rng = Rng::new(input.seed);
     let mut steps = Vec::with_capacity(joint_actions.len());
     for (k, actions) in joint_actions.iter().enumerate() {
-        let truncated = env.step(actions, &mut rng, &mut obs, &mut rewards);
+        env.step(actions, &mut rng, &mut obs, &mut rewards);
+        // The replayed episode starts at step 0, so the time limit falls as in a vectorised run.
+        let truncated = k + 1 == spec.max_steps;
         let (agent_pos, agent_vel, x) = match env.snapshot() {
             Snapshot::Particles {
                 agent_pos,
@@ -284,9 +286,7 @@ fn initial_env(config: &EnvConfig, state: Value) -> Result<Box<dyn Env>, FieldEr
         }
         EnvConfig::MatrixGame(c) => {
             let NoState {} = from_json_value(state)?;
-            let mut game = c.build();
-            game.set_state();
-            Ok(Box::new(game))
+            Ok(Box::new(c.build()))
         }
     }
 }

@@ -30,8 +30,7 @@ pub struct RolloutWorker {
     since_event: Vec<u32>,
     /// AET: the observation behind every board entry.
     board_obs: Vec<f32>,
-    /// Per instance: steps into the episode, events in it.
-    episode_step: Vec<u32>,
+    /// Per instance: the events of its current episode.
     episode_events: Vec<u32>,
     /// Per agent: the episode's sum of environment reward and its penalised events.
     env_return: Vec<f64>,
@@ -64,7 +63,6 @@ impl RolloutWorker {
             } else {
                 Vec::new()
             },
-            episode_step: vec![0; num_envs],
             episode_events: vec![0; num_envs],
             env_return: vec![0.0; agents],
             penalised_events: vec![0.0; agents],
@@ -126,10 +124,12 @@ impl RolloutWorker {
         let mut trigger_logp = vec![0f32; agents];
         let mut action_logp = vec![0f32; agents];
         let mut obs = vec![0f32; agents * obs_dim];
+        let mut episode_step = vec![0usize; num_envs];
         for t in 0..steps {
             obs.copy_from_slice(self.envs.obs());
+            episode_step.copy_from_slice(self.envs.episode_steps());
             for (a, f) in forced.iter_mut().enumerate() {
-                *f = self.episode_step[a / n_agents] == 0;
+                *f = episode_step[a / n_agents] == 0;
             }
             for a in 0..agents {
                 if forced[a] {
@@ -199,7 +199,7 @@ impl RolloutWorker {
             rollout.policy_version.push(version);
 
             self.envs.step(&self.actions);
-            self.record_step(t, &obs, &event, &forced, &mut rollout);
+            self.record_step(t, &episode_step, &obs, &event, &forced, &mut rollout);
         }
         rollout.next = AgentsState {
             step: steps,
@@ -278,10 +278,12 @@ impl RolloutWorker {
             .to_vec1::<f32>()?)
     }
 
-    /// Books the step's rewards and advances every agent's trigger state and episode.
+    /// Books the step's rewards and advances every agent's trigger state and episode;
+    /// `episode_step` is each instance's step into its episode before this step.
     fn record_step(
         &mut self,
         t: usize,
+        episode_step: &[usize],
         obs: &[f32],
         event: &[bool],
         forced: &[bool],
@@ -308,17 +310,16 @@ impl RolloutWorker {
                 self.since_event[a] += 1;
             }
         }
-        for env in 0..self.envs.num_envs() {
+        for (env, &episode_step) in episode_step.iter().enumerate() {
             let range = env * n_agents..(env + 1) * n_agents;
             self.episode_events[env] += event[range.clone()].iter().filter(|&&e| e).count() as u32;
-            self.episode_step[env] += 1;
             let truncated = self.envs.truncated()[env];
             rollout.truncated.push(truncated);
-            rollout.episode_step.push(self.episode_step[env] - 1);
+            rollout.episode_step.push(episode_step as u32);
             if !truncated {
                 continue;
             }
-            let length = self.episode_step[env];
+            let length = episode_step as u32 + 1;
             let mean = |values: &[f64]| values.iter().sum::<f64>() / n_agents as f64;
             rollout.episodes.push(EpisodeStats {
                 env_return: mean(&self.env_return[range.clone()]),
@@ -336,7 +337,6 @@ impl RolloutWorker {
                 held: self.held[range.clone()].to_vec(),
                 since_event: self.since_event[range.clone()].to_vec(),
             });
-            self.episode_step[env] = 0;
             self.episode_events[env] = 0;
             self.env_return[range.clone()].fill(0.0);
             self.penalised_events[range.clone()].fill(0.0);

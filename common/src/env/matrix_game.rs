@@ -68,7 +68,6 @@ impl MatrixGameConfig {
                 max_steps: self.max_cycles,
             },
             payoff: self.payoff(),
-            steps: 0,
         }
     }
 }
@@ -78,14 +77,6 @@ impl MatrixGameConfig {
 pub struct MatrixGame {
     spec: EnvSpec,
     payoff: [[f64; 3]; 3],
-    steps: usize,
-}
-
-impl MatrixGame {
-    /// Starts a new episode (the game has no other state).
-    pub fn set_state(&mut self) {
-        self.steps = 0;
-    }
 }
 
 impl Env for MatrixGame {
@@ -94,22 +85,13 @@ impl Env for MatrixGame {
     }
 
     fn reset(&mut self, _rng: &mut Rng, obs: &mut [f32]) {
-        self.steps = 0;
         self.write_obs(obs);
     }
 
-    fn step(
-        &mut self,
-        actions: &[u32],
-        _rng: &mut Rng,
-        obs: &mut [f32],
-        rewards: &mut [f64],
-    ) -> bool {
+    fn step(&mut self, actions: &[u32], _rng: &mut Rng, obs: &mut [f32], rewards: &mut [f64]) {
         let payoff = self.payoff[actions[0] as usize][actions[1] as usize];
         rewards.fill(payoff);
-        self.steps += 1;
         self.write_obs(obs);
-        self.steps >= self.spec.max_steps
     }
 
     /// The observation is the constant 1: agents do not see the step count.
@@ -121,10 +103,6 @@ impl Env for MatrixGame {
         state.fill(1.0);
     }
 
-    fn steps(&self) -> usize {
-        self.steps
-    }
-
     fn snapshot(&self) -> Snapshot {
         Snapshot::Stateless
     }
@@ -134,37 +112,37 @@ impl Env for MatrixGame {
 mod tests {
     use super::*;
 
-    fn play(config: &MatrixGameConfig, joint: [u32; 2], steps: usize) -> (f64, bool) {
+    fn play(config: &MatrixGameConfig, joint: [u32; 2], steps: usize) -> f64 {
         let mut game = config.build();
         let mut rng = Rng::new(0);
         let mut obs = [0f32; 2];
         let mut rewards = [0f64; 2];
         game.reset(&mut rng, &mut obs);
         assert_eq!(obs, [1.0, 1.0]);
-        let (mut total, mut truncated) = (0.0, false);
+        let mut total = 0.0;
         for _ in 0..steps {
-            truncated = game.step(&joint, &mut rng, &mut obs, &mut rewards);
+            game.step(&joint, &mut rng, &mut obs, &mut rewards);
             assert_eq!(rewards[0], rewards[1]);
             total += rewards[0];
         }
-        (total, truncated)
+        total
     }
 
     #[test]
     fn penalty_game_returns_match_the_spec() {
         let config = MatrixGameConfig::default();
         // Optimal: 10 x 25 = 250 per agent; safe equilibrium: 2 x 25 = 50; miscoordination: l.
-        assert_eq!(play(&config, [0, 2], 25), (250.0, true));
-        assert_eq!(play(&config, [2, 0], 25), (250.0, true));
-        assert_eq!(play(&config, [1, 1], 25), (50.0, true));
-        assert_eq!(play(&config, [0, 0], 1), (-100.0, false));
-        assert_eq!(play(&config, [2, 2], 1), (-100.0, false));
-        assert_eq!(play(&config, [0, 1], 24), (0.0, false));
+        assert_eq!(play(&config, [0, 2], 25), 250.0);
+        assert_eq!(play(&config, [2, 0], 25), 250.0);
+        assert_eq!(play(&config, [1, 1], 25), 50.0);
+        assert_eq!(play(&config, [0, 0], 1), -100.0);
+        assert_eq!(play(&config, [2, 2], 1), -100.0);
+        assert_eq!(play(&config, [0, 1], 24), 0.0);
         let mild = MatrixGameConfig {
             penalty: -5.0,
             ..Default::default()
         };
-        assert_eq!(play(&mild, [2, 2], 1), (-5.0, false));
+        assert_eq!(play(&mild, [2, 2], 1), -5.0);
     }
 
     #[test]
@@ -177,7 +155,7 @@ mod tests {
         for row in 0..3 {
             for column in 0..3 {
                 assert_eq!(
-                    play(&config, [row, column], 1).0,
+                    play(&config, [row, column], 1),
                     expected[row as usize][column as usize]
                 );
             }

@@ -36,7 +36,7 @@ pub struct EnvSpec {
     pub state_dim: usize,
     /// Number of discrete actions of every agent.
     pub n_actions: usize,
-    /// Episode length: the step that reaches it is truncated.
+    /// Episode length: [`VecEnv`] truncates the step that reaches it.
     pub max_steps: usize,
 }
 
@@ -64,15 +64,10 @@ pub trait Env: Send {
     /// Starts a new episode from a random initial state and writes every agent's observation.
     fn reset(&mut self, rng: &mut Rng, obs: &mut [f32]);
 
-    /// Applies one joint action (every action in `0..n_actions`), writes the observations and
-    /// rewards of the resulting state and returns whether the episode is truncated.
-    fn step(
-        &mut self,
-        actions: &[u32],
-        rng: &mut Rng,
-        obs: &mut [f32],
-        rewards: &mut [f64],
-    ) -> bool;
+    /// Applies one joint action (every action in `0..n_actions`) and writes the observations and
+    /// rewards of the resulting state. An environment does not count its steps: the episode
+    /// length (`spec().max_steps`) is applied by [`VecEnv`], the one place that truncates.
+    fn step(&mut self, actions: &[u32], rng: &mut Rng, obs: &mut [f32], rewards: &mut [f64]);
 
     /// Writes every agent's observation of the current state.
     fn write_obs(&self, obs: &mut [f32]);
@@ -81,9 +76,6 @@ pub trait Env: Send {
     /// state is a function of the joint observation, so a final observation kept after an
     /// automatic reset still yields its state.
     fn write_state(&self, joint_obs: &[f32], state: &mut [f32]);
-
-    /// Steps taken in the current episode.
-    fn steps(&self) -> usize;
 
     /// The physical state, for replays.
     fn snapshot(&self) -> Snapshot;

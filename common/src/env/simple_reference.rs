@@ -66,7 +66,6 @@ impl SimpleReferenceConfig {
             world: Particles::new(N_AGENTS, N_LANDMARKS, AGENT_SIZE, false),
             goals: [0; N_AGENTS],
             symbols: [None; N_AGENTS],
-            steps: 0,
         }
     }
 }
@@ -81,7 +80,6 @@ pub struct SimpleReference {
     goals: [usize; N_AGENTS],
     /// The symbol each agent said at the last step (none at reset).
     symbols: [Option<usize>; N_AGENTS],
-    steps: usize,
 }
 
 impl SimpleReference {
@@ -96,7 +94,6 @@ impl SimpleReference {
         self.world.set(agent_pos, agent_vel, landmark_pos);
         self.goals = goals;
         self.symbols = [None; N_AGENTS];
-        self.steps = 0;
     }
 
     fn write_rewards(&self, rewards: &mut [f64]) {
@@ -125,25 +122,16 @@ impl Env for SimpleReference {
         }
         self.world.randomize(rng);
         self.symbols = [None; N_AGENTS];
-        self.steps = 0;
         self.write_obs(obs);
     }
 
-    fn step(
-        &mut self,
-        actions: &[u32],
-        _rng: &mut Rng,
-        obs: &mut [f32],
-        rewards: &mut [f64],
-    ) -> bool {
+    fn step(&mut self, actions: &[u32], _rng: &mut Rng, obs: &mut [f32], rewards: &mut [f64]) {
         self.world.step(actions);
         for (symbol, &action) in self.symbols.iter_mut().zip(actions) {
             *symbol = Some(action as usize / 5);
         }
-        self.steps += 1;
         self.write_obs(obs);
         self.write_rewards(rewards);
-        self.steps >= self.spec.max_steps
     }
 
     fn write_obs(&self, obs: &mut [f32]) {
@@ -170,10 +158,6 @@ impl Env for SimpleReference {
 
     fn write_state(&self, joint_obs: &[f32], state: &mut [f32]) {
         state.copy_from_slice(joint_obs);
-    }
-
-    fn steps(&self) -> usize {
-        self.steps
     }
 
     fn snapshot(&self) -> Snapshot {

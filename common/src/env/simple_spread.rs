@@ -58,7 +58,6 @@ impl SimpleSpreadConfig {
             local_ratio: self.local_ratio,
             world: Particles::new(n, n, AGENT_SIZE, true),
             overlaps: vec![0; n],
-            steps: 0,
         }
     }
 }
@@ -71,7 +70,6 @@ pub struct SimpleSpread {
     world: Particles,
     /// Scratch: how many other agents each agent overlaps.
     overlaps: Vec<u32>,
-    steps: usize,
 }
 
 impl SimpleSpread {
@@ -83,7 +81,6 @@ impl SimpleSpread {
         landmark_pos: &[[f64; 2]],
     ) {
         self.world.set(agent_pos, agent_vel, landmark_pos);
-        self.steps = 0;
     }
 
     fn write_rewards(&mut self, rewards: &mut [f64]) {
@@ -116,22 +113,13 @@ impl Env for SimpleSpread {
 
     fn reset(&mut self, rng: &mut Rng, obs: &mut [f32]) {
         self.world.randomize(rng);
-        self.steps = 0;
         self.write_obs(obs);
     }
 
-    fn step(
-        &mut self,
-        actions: &[u32],
-        _rng: &mut Rng,
-        obs: &mut [f32],
-        rewards: &mut [f64],
-    ) -> bool {
+    fn step(&mut self, actions: &[u32], _rng: &mut Rng, obs: &mut [f32], rewards: &mut [f64]) {
         self.world.step(actions);
-        self.steps += 1;
         self.write_obs(obs);
         self.write_rewards(rewards);
-        self.steps >= self.spec.max_steps
     }
 
     /// Agent i sees `[vel_i, pos_i, landmarks - pos_i, other agents - pos_i, other agents' comm]`;
@@ -165,10 +153,6 @@ impl Env for SimpleSpread {
 
     fn write_state(&self, joint_obs: &[f32], state: &mut [f32]) {
         state.copy_from_slice(joint_obs);
-    }
-
-    fn steps(&self) -> usize {
-        self.steps
     }
 
     fn snapshot(&self) -> Snapshot {

@@ -80,7 +80,6 @@ impl SingleIntegratorConfig {
             config: self.clone(),
             x: vec![0.0; self.n_agents],
             next_x: vec![0.0; self.n_agents],
-            steps: 0,
         }
     }
 }
@@ -93,14 +92,12 @@ pub struct SingleIntegrator {
     x: Vec<f64>,
     /// Scratch for the simultaneous update.
     next_x: Vec<f64>,
-    steps: usize,
 }
 
 impl SingleIntegrator {
     /// Places the chain in a given state at step 0 (`n_agents` values).
     pub fn set_state(&mut self, x: &[f64]) {
         self.x.copy_from_slice(x);
-        self.steps = 0;
     }
 }
 
@@ -114,19 +111,12 @@ impl Env for SingleIntegrator {
         for x in &mut self.x {
             *x = x0 + rng.uniform(-d, d);
         }
-        self.steps = 0;
         self.write_obs(obs);
     }
 
     /// `x_i(k+1) = x_i + Ts (u_i + c (x_{i-1} - x_i)) + w_i` (no coupling for agent 0), rewarded by
     /// `local_i = |x_i(k)| - |x_i(k+1)| - beta |u_i| Ts` mixed with the team's mean.
-    fn step(
-        &mut self,
-        actions: &[u32],
-        rng: &mut Rng,
-        obs: &mut [f32],
-        rewards: &mut [f64],
-    ) -> bool {
+    fn step(&mut self, actions: &[u32], rng: &mut Rng, obs: &mut [f32], rewards: &mut [f64]) {
         let SingleIntegratorConfig {
             ts,
             c,
@@ -151,9 +141,7 @@ impl Env for SingleIntegrator {
         for reward in rewards.iter_mut() {
             *reward = local_ratio * *reward + (1.0 - local_ratio) * team;
         }
-        self.steps += 1;
         self.write_obs(obs);
-        self.steps >= self.spec.max_steps
     }
 
     fn write_obs(&self, obs: &mut [f32]) {
@@ -178,10 +166,6 @@ impl Env for SingleIntegrator {
         for (s, agent_obs) in state.iter_mut().zip(joint_obs.chunks_exact(OBS_DIM)) {
             *s = agent_obs[0];
         }
-    }
-
-    fn steps(&self) -> usize {
-        self.steps
     }
 
     fn snapshot(&self) -> Snapshot {
@@ -214,8 +198,7 @@ mod tests {
         env.set_state(&[10.0, 4.0]);
         let mut obs = [0f32; 6];
         let mut rewards = [0f64; 2];
-        let truncated = env.step(&[0, 7], &mut Rng::new(0), &mut obs, &mut rewards);
-        assert!(!truncated);
+        env.step(&[0, 7], &mut Rng::new(0), &mut obs, &mut rewards);
         let Snapshot::Integrator { x } = env.snapshot() else {
             panic!("integrator snapshot")
         };
@@ -233,15 +216,14 @@ mod tests {
     }
 
     #[test]
-    fn zero_action_without_noise_holds_still_and_truncates_at_the_episode_length() {
+    fn zero_action_without_noise_holds_still() {
         let mut env = noiseless(3, 0.0);
         env.set_state(&[1.0, -2.0, 3.0]);
         let mut obs = [0f32; 9];
         let mut rewards = [0f64; 3];
         let mut rng = Rng::new(0);
-        for step in 1..=100 {
-            let truncated = env.step(&[5, 5, 5], &mut rng, &mut obs, &mut rewards);
-            assert_eq!(truncated, step == 100);
+        for _ in 0..100 {
+            env.step(&[5, 5, 5], &mut rng, &mut obs, &mut rewards);
             assert_eq!(rewards, [0.0; 3]);
         }
         assert_eq!(

@@ -1,8 +1,10 @@
 //! Many environment instances stepped together through flat, preallocated buffers: the form the
 //! actors run. A step takes `num_envs * n_agents` actions and fills the observation, reward and
-//! truncation buffers in place; no step allocates. An instance whose episode is truncated is
-//! reset at once: its row of `obs` holds the new episode's first observation and its row of
-//! `final_obs` the last observation of the episode that ended (for value bootstrapping).
+//! truncation buffers in place; no step allocates. The wrapper holds the time limit: it counts
+//! each instance's steps and truncates the one that reaches the spec's `max_steps` (the
+//! environments themselves never end an episode). A truncated instance is reset at once: its row
+//! of `obs` holds the new episode's first observation and its row of `final_obs` the last
+//! observation of the episode that ended (for value bootstrapping).
 
 use super::{Env, EnvConfig, EnvSpec};
 use crate::error::FieldError;
@@ -25,6 +27,9 @@ pub trait VecEnvironment: Send {
     fn truncated(&self) -> &[bool];
     /// The final observations of the instances truncated at the last step (other rows are stale).
     fn final_obs(&self) -> &[f32];
+    /// Steps taken in each instance's current episode: 0 right after a reset, and the time
+    /// limit truncates the step that brings it to the spec's `max_steps`.
+    fn episode_steps(&self) -> &[usize];
     /// Global states of a joint-observation buffer shaped like `obs`, into `num_envs * state_dim`.
     fn write_states(&self, joint_obs: &[f32], states: &mut [f32]);
 }
@@ -38,6 +43,8 @@ pub struct VecEnv<E: Env> {
     final_obs: Vec<f32>,
     rewards: Vec<f64>,
     truncated: Vec<bool>,
+    /// Steps taken in each instance's current episode.
+    episode_steps: Vec<usize>,
 }
 
 impl<E: Env> VecEnv<E> {
@@ -56,6 +63,7 @@ impl<E: Env> VecEnv<E> {
             final_obs: vec![0.0; obs_len],
             rewards: vec![0.0; num_envs * spec.n_agents],
             truncated: vec![false; num_envs],
+            episode_steps: vec![0; num_envs],
             envs,
             spec,
         };
@@ -85,11 +93,13 @@ impl<E: Env> VecEnvironment for VecEnv<E> {
         }
         self.rewards.fill(0.0);
         self.truncated.fill(false);
+        self.episode_steps.fill(0);
     }
 
     fn step(&mut self, actions: &[u32]) {
         let n = self.spec.n_agents;
         let obs_len = n * self.spec.obs_dim;
+        let max_steps = self.spec.max_steps;
         assert_eq!(
             actions.len(),
             self.envs.len() * n,
@@ -104,10 +114,14 @@ impl<E: Env> VecEnvironment for VecEnv<E> {
             .zip(self.final_obs.chunks_exact_mut(obs_len))
             .zip(self.rewards.chunks_exact_mut(n))
             .zip(actions.chunks_exact(n))
-            .zip(&mut self.truncated);
-        for ((((((env, rng), obs), final_obs), rewards), actions), truncated) in rows {
-            *truncated = env.step(actions, rng, obs, rewards);
+            .zip(&mut self.truncated)
+            .zip(&mut self.episode_steps);
+        for (((((((env, rng), obs), final_obs), rewards), actions), truncated), steps) in rows {
+            env.step(actions, rng, obs, rewards);
+            *steps += 1;
+            *truncated = *steps >= max_steps;
             if *truncated {
+                *steps = 0;
                 final_obs.copy_from_slice(obs);
                 env.reset(rng, obs);
             }
@@ -128,6 +142,10 @@ impl<E: Env> VecEnvironment for VecEnv<E> {
 
     fn final_obs(&self) -> &[f32] {
         &self.final_obs
+    }
+
+    fn episode_steps(&self) -> &[usize] {
+        &self.episode_steps
     }
 
     fn write_states(&self, joint_obs: &[f32], states: &mut [f32]) {
@@ -181,11 +199,13 @@ mod tests {
         single.reset(&mut rng, &mut obs);
         assert_eq!(&vec_env.obs()[2 * 54..3 * 54], &obs[..]);
         let actions: Vec<u32> = (0..12).map(|i| i % 5).collect();
-        for step in 1..=3 {
+        // Two episodes: the time limit falls at every third step, and again after the reset.
+        for step in 1..=6 {
             vec_env.step(&actions);
-            let truncated = single.step(&actions[6..9], &mut rng, &mut obs, &mut rewards);
-            assert_eq!(truncated, step == 3);
-            assert_eq!(vec_env.truncated(), &[step == 3; 4]);
+            single.step(&actions[6..9], &mut rng, &mut obs, &mut rewards);
+            let truncated = step % 3 == 0;
+            assert_eq!(vec_env.truncated(), &[truncated; 4]);
+            assert_eq!(vec_env.episode_steps(), &[step % 3; 4]);
             assert_eq!(&vec_env.rewards()[6..9], &rewards[..]);
             if truncated {
                 assert_eq!(&vec_env.final_obs()[2 * 54..3 * 54], &obs[..]);
