@@ -4,56 +4,131 @@
 
 use crate::error::FieldError;
 
-/// A rollout chunk.
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct Rollout {
-    pub steps: usize,
-    pub num_envs: usize,
-    pub n_agents: usize,
-    pub obs_dim: usize,
-    /// Observation before the step's decision, `[t][env][agent][obs_dim]`.
-    pub obs: Vec<f32>,
-    /// Observation at the agent's last event before this step (equal to `obs` at forced events).
-    pub event_obs: Vec<f32>,
-    /// Held action before the decision (`None` at the first step of an episode).
-    pub held: Vec<Option<u32>>,
-    /// Steps since the last event, before the decision (0 at the first step of an episode).
-    pub since_event: Vec<u32>,
-    /// Whether the agent decided again at this step (forced events included).
-    pub event: Vec<bool>,
-    /// Whether the event was forced (first step of an episode).
-    pub forced: Vec<bool>,
-    /// The action applied: the new one at events, the held one otherwise.
-    pub action: Vec<u32>,
-    /// Behaviour log-probability of the trigger decision (0 where none was sampled).
-    pub trigger_logp: Vec<f32>,
-    /// Behaviour log-probability of the new action (0 where there was no event).
-    pub action_logp: Vec<f32>,
-    /// Environment reward (no penalty).
-    pub reward: Vec<f32>,
-    /// Per `[t][env]`: whether the episode was truncated by this step.
-    pub truncated: Vec<bool>,
-    /// Per `[t][env]`: the step's index in its episode (0 at the first step).
-    pub episode_step: Vec<u32>,
-    /// The state after each truncating step, for bootstrapping.
-    pub finals: Vec<AgentsState>,
-    /// The state after the last step, for bootstrapping.
-    pub next: AgentsState,
-    /// AET: the observation each board entry came from, after the step's events,
-    /// `[t][env][agent][obs_dim]`; empty in other modes.
-    pub board_obs: Vec<f32>,
-    /// Policy version of each step's decisions, `[t]`.
-    pub policy_version: Vec<u64>,
-    /// Episodes that ended within the rollout.
-    pub episodes: Vec<EpisodeStats>,
-    /// Gaps between consecutive events of an agent within an episode, in steps.
-    pub inter_event_steps: Vec<u32>,
-    /// Act requests sent (one per actor step with at least one event).
-    pub act_requests: u64,
-    /// Payload bytes of those requests and of their responses.
-    pub act_bytes_up: u64,
-    pub act_bytes_down: u64,
+/// How many values a per-step array of a rollout holds at each step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Width {
+    /// An observation per agent: `num_envs * n_agents * obs_dim`.
+    Obs,
+    /// A value per agent: `num_envs * n_agents`.
+    Agent,
+    /// A value per instance: `num_envs`.
+    Instance,
+    /// AET's message board: like [`Width::Obs`] in the `attention` mode, and empty in the others.
+    Board,
 }
+
+impl Width {
+    /// The values one step holds; `boards` says whether a [`Width::Board`] array is present.
+    pub fn per_step(self, num_envs: usize, n_agents: usize, obs_dim: usize, boards: bool) -> usize {
+        match self {
+            Width::Obs => num_envs * n_agents * obs_dim,
+            Width::Agent => num_envs * n_agents,
+            Width::Instance => num_envs,
+            Width::Board if boards => num_envs * n_agents * obs_dim,
+            Width::Board => 0,
+        }
+    }
+}
+
+/// Calls `$callback!` with the rollout's per-step arrays, the one list of them: each with its
+/// doc, name, element type and [`Width`], time-major and flat (`[t][env][agent]...`). The
+/// [`Rollout`] struct, its joining and validation here, and the wire conversions in the proto
+/// crate are all made from it, so an array added here reaches every one of them (and a
+/// `RolloutPart` without it does not build).
+#[macro_export]
+macro_rules! with_step_arrays {
+    ($callback:ident) => {
+        $callback! {
+            /// Observation before the step's decision, `[t][env][agent][obs_dim]`.
+            obs: f32, Obs;
+            /// Observation at the agent's last event before this step (equal to `obs` at forced
+            /// events).
+            event_obs: f32, Obs;
+            /// Held action before the decision (`None` at the first step of an episode).
+            held: Option<u32>, Agent;
+            /// Steps since the last event, before the decision (0 at the first step of an
+            /// episode).
+            since_event: u32, Agent;
+            /// Whether the agent decided again at this step (forced events included).
+            event: bool, Agent;
+            /// Whether the event was forced (first step of an episode).
+            forced: bool, Agent;
+            /// The action applied: the new one at events, the held one otherwise.
+            action: u32, Agent;
+            /// Behaviour log-probability of the trigger decision (0 where none was sampled).
+            trigger_logp: f32, Agent;
+            /// Behaviour log-probability of the new action (0 where there was no event).
+            action_logp: f32, Agent;
+            /// Environment reward (no penalty).
+            reward: f32, Agent;
+            /// Per `[t][env]`: whether the episode was truncated by this step.
+            truncated: bool, Instance;
+            /// Per `[t][env]`: the step's index in its episode (0 at the first step).
+            episode_step: u32, Instance;
+            /// AET: the observation each board entry came from, after the step's events,
+            /// `[t][env][agent][obs_dim]`; empty in other modes.
+            board_obs: f32, Board;
+        }
+    };
+}
+
+macro_rules! rollout_struct {
+    ($( $(#[doc = $doc:literal])* $name:ident: $ty:ty, $width:ident; )*) => {
+        /// A rollout chunk.
+        #[derive(Debug, Clone, Default, PartialEq)]
+        pub struct Rollout {
+            pub steps: usize,
+            pub num_envs: usize,
+            pub n_agents: usize,
+            pub obs_dim: usize,
+            $( $(#[doc = $doc])* pub $name: Vec<$ty>, )*
+            /// Policy version of each step's decisions, `[t]`.
+            pub policy_version: Vec<u64>,
+            /// The state after each truncating step, for bootstrapping.
+            pub finals: Vec<AgentsState>,
+            /// The state after the last step, for bootstrapping.
+            pub next: AgentsState,
+            /// Episodes that ended within the rollout.
+            pub episodes: Vec<EpisodeStats>,
+            /// Gaps between consecutive events of an agent within an episode, in steps.
+            pub inter_event_steps: Vec<u32>,
+            /// Act requests sent (one per actor step with at least one event).
+            pub act_requests: u64,
+            /// Payload bytes of those requests and of their responses.
+            pub act_bytes_up: u64,
+            pub act_bytes_down: u64,
+        }
+
+        impl Rollout {
+            /// Every per-step array's name, length and width.
+            pub fn step_arrays(&self) -> Vec<(&'static str, usize, Width)> {
+                vec![$((stringify!($name), self.$name.len(), Width::$width)),*]
+            }
+
+            /// Joins the per-step arrays of `parts` along the instance axis, step by step.
+            fn join_step_arrays(&mut self, parts: &[Rollout]) {
+                fn join<T: Clone>(
+                    parts: &[Rollout],
+                    steps: usize,
+                    field: fn(&Rollout) -> &[T],
+                ) -> Vec<T> {
+                    let mut out = Vec::with_capacity(parts.iter().map(|p| field(p).len()).sum());
+                    for t in 0..steps {
+                        for part in parts {
+                            let values = field(part);
+                            let per_step = values.len() / steps;
+                            out.extend_from_slice(&values[t * per_step..(t + 1) * per_step]);
+                        }
+                    }
+                    out
+                }
+                $( self.$name = join(parts, self.steps, |p| &p.$name); )*
+            }
+        }
+    };
+}
+
+with_step_arrays!(rollout_struct);
 
 /// What the critic needs of every agent of one instance at a point in time.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -139,30 +214,7 @@ impl Rollout {
             obs_dim,
             ..Rollout::default()
         };
-        fn join<T: Clone>(parts: &[Rollout], steps: usize, field: fn(&Rollout) -> &[T]) -> Vec<T> {
-            let mut out = Vec::with_capacity(parts.iter().map(|p| field(p).len()).sum());
-            for t in 0..steps {
-                for part in parts {
-                    let values = field(part);
-                    let per_step = values.len() / steps;
-                    out.extend_from_slice(&values[t * per_step..(t + 1) * per_step]);
-                }
-            }
-            out
-        }
-        out.obs = join(&parts, steps, |p| &p.obs);
-        out.event_obs = join(&parts, steps, |p| &p.event_obs);
-        out.held = join(&parts, steps, |p| &p.held);
-        out.since_event = join(&parts, steps, |p| &p.since_event);
-        out.event = join(&parts, steps, |p| &p.event);
-        out.forced = join(&parts, steps, |p| &p.forced);
-        out.action = join(&parts, steps, |p| &p.action);
-        out.trigger_logp = join(&parts, steps, |p| &p.trigger_logp);
-        out.action_logp = join(&parts, steps, |p| &p.action_logp);
-        out.reward = join(&parts, steps, |p| &p.reward);
-        out.truncated = join(&parts, steps, |p| &p.truncated);
-        out.episode_step = join(&parts, steps, |p| &p.episode_step);
-        out.board_obs = join(&parts, steps, |p| &p.board_obs);
+        out.join_step_arrays(&parts);
         out.policy_version = (0..steps)
             .map(|t| parts.iter().map(|p| p.policy_version[t]).min().unwrap_or(0))
             .collect();
@@ -215,22 +267,14 @@ impl Rollout {
                 return Err(FieldError::new(name, format!("expected {want}, got {got}")));
             }
         }
-        let lanes = steps * num_envs * n_agents;
-        let board_len = if boards { lanes * obs_dim } else { 0 };
-        let lengths = [
-            ("obs", self.obs.len(), lanes * obs_dim),
-            ("event_obs", self.event_obs.len(), lanes * obs_dim),
-            ("held", self.held.len(), lanes),
-            ("since_event", self.since_event.len(), lanes),
-            ("event", self.event.len(), lanes),
-            ("forced", self.forced.len(), lanes),
-            ("action", self.action.len(), lanes),
-            ("trigger_logp", self.trigger_logp.len(), lanes),
-            ("action_logp", self.action_logp.len(), lanes),
-            ("reward", self.reward.len(), lanes),
-            ("truncated", self.truncated.len(), steps * num_envs),
-            ("episode_step", self.episode_step.len(), steps * num_envs),
-            ("board_obs", self.board_obs.len(), board_len),
+        let step_arrays = self.step_arrays().into_iter().map(|(name, got, width)| {
+            (
+                name,
+                got,
+                steps * width.per_step(num_envs, n_agents, obs_dim, boards),
+            )
+        });
+        let lengths = step_arrays.chain([
             ("policy_version", self.policy_version.len(), steps),
             (
                 "next.obs",
@@ -243,7 +287,7 @@ impl Rollout {
                 self.next.since_event.len(),
                 num_envs * n_agents,
             ),
-        ];
+        ]);
         for (name, got, want) in lengths {
             if got != want {
                 return Err(FieldError::new(

@@ -5,7 +5,74 @@ use crate as proto;
 use etmapg_common::FieldError;
 use etmapg_common::model::Weights;
 use etmapg_common::policy::{ActRequest, ActResponse};
-use etmapg_common::trajectory::{AgentsState, EpisodeStats, Rollout};
+use etmapg_common::trajectory::{AgentsState, EpisodeStats, Rollout, Width};
+
+/// A value of a rollout's per-step array and its form in a `RolloutPart`.
+trait StepValue: Copy {
+    type Wire: Copy;
+    fn to_wire(self) -> Self::Wire;
+    fn from_wire(wire: Self::Wire) -> Self;
+}
+
+macro_rules! same_on_the_wire {
+    ($($ty:ty),*) => {$(
+        impl StepValue for $ty {
+            type Wire = $ty;
+            fn to_wire(self) -> $ty {
+                self
+            }
+            fn from_wire(wire: $ty) -> $ty {
+                wire
+            }
+        }
+    )*};
+}
+
+same_on_the_wire!(f32, u32, bool);
+
+/// A held action travels as `sint32`, -1 for none.
+impl StepValue for Option<u32> {
+    type Wire = i32;
+    fn to_wire(self) -> i32 {
+        self.map_or(-1, |a| a as i32)
+    }
+    fn from_wire(wire: i32) -> Self {
+        u32::try_from(wire).ok()
+    }
+}
+
+fn to_wire<T: StepValue>(values: &[T]) -> Vec<T::Wire> {
+    values.iter().map(|&v| v.to_wire()).collect()
+}
+
+fn extend_from_wire<T: StepValue>(values: &mut Vec<T>, wire: &[T::Wire]) {
+    values.extend(wire.iter().map(|&w| T::from_wire(w)));
+}
+
+macro_rules! wire_step_arrays {
+    ($( $(#[doc = $doc:literal])* $name:ident: $ty:ty, $width:ident; )*) => {
+        /// Copies steps `t0..t1` of every per-step array of `rollout` into `part`.
+        fn slice_step_arrays(rollout: &Rollout, t0: usize, t1: usize, part: &mut proto::RolloutPart) {
+            let boards = !rollout.board_obs.is_empty();
+            $(
+                let per = Width::$width.per_step(rollout.num_envs, rollout.n_agents, rollout.obs_dim, boards);
+                part.$name = to_wire(&rollout.$name[t0 * per..t1 * per]);
+            )*
+        }
+
+        /// Every per-step array of `part`: its name, length and width.
+        fn part_step_arrays(part: &proto::RolloutPart) -> Vec<(&'static str, usize, Width)> {
+            vec![$((stringify!($name), part.$name.len(), Width::$width)),*]
+        }
+
+        /// Appends the per-step arrays of `part` to those of `rollout`.
+        fn extend_step_arrays(rollout: &mut Rollout, part: &proto::RolloutPart) {
+            $( extend_from_wire(&mut rollout.$name, &part.$name); )*
+        }
+    };
+}
+
+etmapg_common::with_step_arrays!(wire_step_arrays);
 
 /// Cuts `rollout` into parts of at most `max_steps` consecutive steps. Episodes, gaps and Act
 /// counts travel in the last part, with the bootstrap state (a reader adds them up over all
@@ -18,15 +85,11 @@ pub fn rollout_parts(
 ) -> Vec<proto::RolloutPart> {
     let steps = rollout.steps;
     let max_steps = max_steps.max(1);
-    let lanes = rollout.num_envs * rollout.n_agents;
     let mut parts = Vec::new();
     let mut t0 = 0;
     while t0 < steps || (steps == 0 && parts.is_empty()) {
         let t1 = (t0 + max_steps).min(steps);
         let last = t1 == steps;
-        let per = |width: usize| t0 * width..t1 * width;
-        let agents = per(lanes);
-        let obs = per(lanes * rollout.obs_dim);
         let mut part = proto::RolloutPart {
             session_id,
             rollout_seq,
@@ -36,26 +99,6 @@ pub fn rollout_parts(
             num_envs: rollout.num_envs as u32,
             n_agents: rollout.n_agents as u32,
             obs_dim: rollout.obs_dim as u32,
-            obs: rollout.obs[obs.clone()].to_vec(),
-            event_obs: rollout.event_obs[obs.clone()].to_vec(),
-            held: rollout.held[agents.clone()]
-                .iter()
-                .map(|h| h.map_or(-1, |a| a as i32))
-                .collect(),
-            since_event: rollout.since_event[agents.clone()].to_vec(),
-            event: rollout.event[agents.clone()].to_vec(),
-            forced: rollout.forced[agents.clone()].to_vec(),
-            action: rollout.action[agents.clone()].to_vec(),
-            trigger_logp: rollout.trigger_logp[agents.clone()].to_vec(),
-            action_logp: rollout.action_logp[agents.clone()].to_vec(),
-            reward: rollout.reward[agents].to_vec(),
-            truncated: rollout.truncated[per(rollout.num_envs)].to_vec(),
-            episode_step: rollout.episode_step[per(rollout.num_envs)].to_vec(),
-            board_obs: if rollout.board_obs.is_empty() {
-                Vec::new()
-            } else {
-                rollout.board_obs[obs].to_vec()
-            },
             policy_version: rollout.policy_version[t0..t1].to_vec(),
             finals: rollout
                 .finals
@@ -66,6 +109,7 @@ pub fn rollout_parts(
             last,
             ..Default::default()
         };
+        slice_step_arrays(rollout, t0, t1, &mut part);
         if last {
             part.episodes = rollout.episodes.iter().map(episode_to_wire).collect();
             part.inter_event_steps = rollout.inter_event_steps.clone();
@@ -164,25 +208,19 @@ impl RolloutAssembler {
                 part.t0
             )));
         }
-        let per_env = steps * rollout.num_envs;
-        let lanes = per_env * rollout.n_agents;
-        let obs = lanes * rollout.obs_dim;
-        let lengths = [
-            ("obs", part.obs.len(), obs),
-            ("event_obs", part.event_obs.len(), obs),
-            ("held", part.held.len(), lanes),
-            ("since_event", part.since_event.len(), lanes),
-            ("event", part.event.len(), lanes),
-            ("forced", part.forced.len(), lanes),
-            ("action", part.action.len(), lanes),
-            ("trigger_logp", part.trigger_logp.len(), lanes),
-            ("action_logp", part.action_logp.len(), lanes),
-            ("reward", part.reward.len(), lanes),
-            ("truncated", part.truncated.len(), per_env),
-            ("episode_step", part.episode_step.len(), per_env),
-        ];
-        for (name, got, want) in lengths {
-            if got != want {
+        let (num_envs, n_agents, obs_dim) = (rollout.num_envs, rollout.n_agents, rollout.obs_dim);
+        for (name, got, width) in part_step_arrays(&part) {
+            let want = steps * width.per_step(num_envs, n_agents, obs_dim, true);
+            if width == Width::Board && got != want && got != 0 {
+                return Err(FieldError::new(
+                    name,
+                    format!(
+                        "the part at step {} needs {want} values or none, got {got}",
+                        part.t0
+                    ),
+                ));
+            }
+            if width != Width::Board && got != want {
                 return Err(FieldError::new(
                     name,
                     format!(
@@ -191,16 +229,6 @@ impl RolloutAssembler {
                     ),
                 ));
             }
-        }
-        if !part.board_obs.is_empty() && part.board_obs.len() != obs {
-            return Err(FieldError::new(
-                "board_obs",
-                format!(
-                    "the part at step {} needs {obs} values or none, got {}",
-                    part.t0,
-                    part.board_obs.len()
-                ),
-            ));
         }
         // A rollout has at most one episode end and one truncation state per instance-step, and
         // one inter-event gap per agent-step, whichever parts carry them.
@@ -233,21 +261,7 @@ impl RolloutAssembler {
                 ));
             }
         }
-        rollout.obs.extend_from_slice(&part.obs);
-        rollout.event_obs.extend_from_slice(&part.event_obs);
-        rollout
-            .held
-            .extend(part.held.iter().map(|&h| u32::try_from(h).ok()));
-        rollout.since_event.extend_from_slice(&part.since_event);
-        rollout.event.extend_from_slice(&part.event);
-        rollout.forced.extend_from_slice(&part.forced);
-        rollout.action.extend_from_slice(&part.action);
-        rollout.trigger_logp.extend_from_slice(&part.trigger_logp);
-        rollout.action_logp.extend_from_slice(&part.action_logp);
-        rollout.reward.extend_from_slice(&part.reward);
-        rollout.truncated.extend_from_slice(&part.truncated);
-        rollout.episode_step.extend_from_slice(&part.episode_step);
-        rollout.board_obs.extend_from_slice(&part.board_obs);
+        extend_step_arrays(rollout, &part);
         rollout
             .policy_version
             .extend_from_slice(&part.policy_version);
