@@ -1,30 +1,24 @@
-//! The experiment hub: the queue of experiments (persisted under the data directory), their
-//! watchers, and which run is in progress ([`ActiveRun`], with its actor sessions and batches).
-//! The scheduler loop (`driver::run_scheduler`) takes runs from here and records how they
-//! ended; the gRPC services (`service`) are thin adapters over this.
-//!
-//! The queue is plain files, `DIR/experiments/<id>/experiment.json` beside the experiment's run
-//! directories: a record is written under a temporary name and renamed, so a crash leaves either
-//! the old or the new record; the files can be read and copied with ordinary tools; and there is
-//! no C library to build. One learner owns a data directory, so nothing needs a database's
-//! concurrent writers.
+//! The experiment hub: the queue of experiments in memory (each stored by [`Store`] as it
+//! changes), their watchers, and which run is in progress ([`ActiveRun`], with its actor
+//! sessions and batches). The scheduler loop (`driver::run_scheduler`) takes runs from here and
+//! records how they ended; the gRPC services (`service`) are thin adapters over this.
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
-use anyhow::Context;
 use etmapg_common::config::ExperimentConfig;
 use etmapg_proto as proto;
-use serde::{Deserialize, Serialize};
 use tokio::sync::broadcast;
 
 use crate::active_run::{ActiveRun, Session};
 use crate::error::LearnerError;
 use crate::metrics::MetricsRow;
 use crate::run::Summary;
+use crate::store::Store;
+pub use crate::store::{ExperimentRecord, State};
 
 /// How a hub runs.
 #[derive(Debug, Clone)]
@@ -45,56 +39,6 @@ impl Default for HubOptions {
             max_envs_per_session: etmapg_common::config::MAX_NUM_ENVS as u32,
         }
     }
-}
-
-/// An experiment's lifecycle.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum State {
-    Queued,
-    Running,
-    Done,
-    Failed,
-    Cancelled,
-}
-
-impl State {
-    pub fn ended(self) -> bool {
-        matches!(self, State::Done | State::Failed | State::Cancelled)
-    }
-
-    pub fn to_wire(self) -> proto::ExperimentState {
-        match self {
-            State::Queued => proto::ExperimentState::Queued,
-            State::Running => proto::ExperimentState::Running,
-            State::Done => proto::ExperimentState::Done,
-            State::Failed => proto::ExperimentState::Failed,
-            State::Cancelled => proto::ExperimentState::Cancelled,
-        }
-    }
-
-    pub fn name(self) -> &'static str {
-        self.to_wire().name()
-    }
-}
-
-/// What persists of an experiment (`experiment.json`).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct ExperimentRecord {
-    pub id: String,
-    pub state: State,
-    pub config_toml: String,
-    pub seeds: Vec<u64>,
-    /// Index into `seeds` of the run in progress, or of the last one.
-    pub run: u32,
-    pub run_dirs: Vec<PathBuf>,
-    pub error: String,
-    /// Sessions opened for the current run so far: session `k` steps environments seeded from
-    /// stream `10 + k` of the run's seed, so that no two sessions repeat the same episodes.
-    pub sessions_opened: u64,
-    /// The summary of each finished run, in seed order, as JSON text.
-    #[serde(default)]
-    pub summaries: Vec<String>,
 }
 
 /// How a run ended.
@@ -136,8 +80,7 @@ struct Inner {
 /// The experiments of one learner.
 pub struct Hub {
     options: HubOptions,
-    /// In-memory hubs: where runs without a directory of their own go.
-    scratch: Option<PathBuf>,
+    store: Store,
     inner: Mutex<Inner>,
     /// Signalled when an experiment is queued, cancelled, or the hub shuts down.
     wake: Condvar,
@@ -152,60 +95,16 @@ const WATCH_BUFFER: usize = 64;
 /// The most experiments a learner holds queued or running at once.
 pub const MAX_PENDING_EXPERIMENTS: usize = 1000;
 
-/// Tells the scratch directories of the hubs of one process apart.
-static SCRATCH: AtomicU64 = AtomicU64::new(0);
-
-impl Drop for Hub {
-    fn drop(&mut self) {
-        if let Some(scratch) = &self.scratch {
-            let _ = std::fs::remove_dir_all(scratch);
-        }
-    }
-}
-
 impl Hub {
     /// A hub over `options.data`, reloading the experiments it holds. Experiments that were
     /// running when the learner stopped are resumed from their last checkpoint.
     pub fn open(options: HubOptions) -> anyhow::Result<Arc<Self>> {
+        let (store, records, next_id) = Store::open(options.data.as_deref())?;
         let mut experiments = BTreeMap::new();
-        let mut next_id = 1;
-        if let Some(data) = &options.data {
-            let dir = data.join("experiments");
-            std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-            check_writable(&dir)?;
-            for entry in std::fs::read_dir(&dir)? {
-                let experiment_dir = entry?.path();
-                let path = experiment_dir.join("experiment.json");
-                if !path.exists() {
-                    continue;
-                }
-                // Ids count on past every directory, readable or not, so that none is reused.
-                let number = |id: &str| id.strip_prefix("exp-").and_then(|n| n.parse::<u64>().ok());
-                if let Some(n) = experiment_dir
-                    .file_name()
-                    .and_then(|name| number(name.to_str()?))
-                {
-                    next_id = next_id.max(n + 1);
-                }
-                // A record that does not read (damaged by hand or by the disk) is left where it
-                // is and skipped: no experiment can keep the learner from starting.
-                let record = match std::fs::read(&path)
-                    .map_err(anyhow::Error::from)
-                    .and_then(|text| Ok(serde_json::from_slice::<ExperimentRecord>(&text)?))
-                {
-                    Ok(record) => record,
-                    Err(err) => {
-                        tracing::error!("skipping {}: {err:#}", path.display());
-                        continue;
-                    }
-                };
-                if let Some(n) = number(&record.id) {
-                    next_id = next_id.max(n + 1);
-                }
-                let mut entry = Entry::new(record);
-                entry.restore_progress();
-                experiments.insert(entry.record.id.clone(), entry);
-            }
+        for record in records {
+            let mut entry = Entry::new(record);
+            entry.restore_progress();
+            experiments.insert(entry.record.id.clone(), entry);
         }
         // Session ids are unique across restarts of a learner, so a stale actor's old session is
         // never mistaken for a new one: each learner counts from a random start of its own (the
@@ -218,19 +117,9 @@ impl Hub {
                 .finish();
             random >> 21
         };
-        // Without a data directory, runs submitted without their own directories go into a
-        // scratch directory the hub owns and removes when it is dropped.
-        let scratch = match &options.data {
-            Some(_) => None,
-            None => Some(std::env::temp_dir().join(format!(
-                "etmapg-hub-{}-{}",
-                std::process::id(),
-                SCRATCH.fetch_add(1, Ordering::SeqCst)
-            ))),
-        };
         Ok(Arc::new(Self {
             options,
-            scratch,
+            store,
             inner: Mutex::new(Inner {
                 experiments,
                 active: None,
@@ -298,11 +187,7 @@ impl Hub {
                 ));
             }
             None => {
-                let base = match (self.experiment_dir(&id), &self.scratch) {
-                    (Some(dir), _) => dir,
-                    (None, Some(scratch)) => scratch.join(&id),
-                    (None, None) => unreachable!("a hub has a data or a scratch directory"),
-                };
+                let base = self.store.runs_dir(&id);
                 seeds
                     .iter()
                     .map(|s| base.join(format!("seed{s}")))
@@ -320,7 +205,7 @@ impl Hub {
             sessions_opened: 0,
             summaries: Vec::new(),
         };
-        if let Err(err) = self.persist(&record) {
+        if let Err(err) = self.store.persist(&record) {
             return Err(LearnerError::Internal(format!(
                 "cannot store the experiment: {err:#}"
             )));
@@ -329,37 +214,6 @@ impl Hub {
         drop(inner);
         self.wake.notify_all();
         Ok(id)
-    }
-
-    fn experiment_dir(&self, id: &str) -> Option<PathBuf> {
-        self.options
-            .data
-            .as_ref()
-            .map(|d| d.join("experiments").join(id))
-    }
-
-    /// [`Hub::persist`] for a change of state already made in memory: a failure to store it
-    /// (a disk that filled or went read-only since the start) is logged, and the learner goes
-    /// on; after a restart the experiment is as its last stored record says.
-    fn persist_or_log(&self, record: &ExperimentRecord) {
-        if let Err(err) = self.persist(record) {
-            tracing::error!(
-                experiment = %record.id,
-                "cannot store the experiment's {} state: {err:#}",
-                record.state.name()
-            );
-        }
-    }
-
-    fn persist(&self, record: &ExperimentRecord) -> anyhow::Result<()> {
-        let Some(dir) = self.experiment_dir(&record.id) else {
-            return Ok(());
-        };
-        std::fs::create_dir_all(&dir)?;
-        let tmp = dir.join(".experiment.json.tmp");
-        std::fs::write(&tmp, serde_json::to_vec_pretty(record)?)?;
-        std::fs::rename(&tmp, dir.join("experiment.json"))?;
-        Ok(())
     }
 
     /// The experiment as the API shows it.
@@ -419,7 +273,7 @@ impl Hub {
             run.cancel.store(true, Ordering::SeqCst);
         }
         entry.record.state = State::Cancelled;
-        self.persist_or_log(&entry.record);
+        self.store.persist_or_log(&entry.record);
         let wire = entry.to_wire(active.as_deref());
         entry.broadcast_state(active.as_deref());
         drop(inner);
@@ -500,7 +354,7 @@ impl Hub {
             .expect("the active run's experiment is known");
         let index = entry.record.sessions_opened;
         entry.record.sessions_opened += 1;
-        self.persist_or_log(&entry.record);
+        self.store.persist_or_log(&entry.record);
         let num_envs = if num_envs == 0 {
             run.config.train.num_envs as u32
         } else {
@@ -563,7 +417,7 @@ impl Hub {
                 entry.record.error = format!("{err:#}");
             }
         }
-        self.persist_or_log(&entry.record);
+        self.store.persist_or_log(&entry.record);
         // Watchers hear of the end here (a cancel told them already); of the next seed's run
         // when it opens.
         if entry.record.state.ended() && !cancelled {
@@ -624,7 +478,7 @@ impl Hub {
         inner.active = Some(run);
         if entry.record.state != State::Running {
             entry.record.state = State::Running;
-            self.persist_or_log(&entry.record);
+            self.store.persist_or_log(&entry.record);
         }
         entry.broadcast_state(inner.active.as_deref());
         true
@@ -655,15 +509,6 @@ pub struct Watch {
     pub run: u32,
     pub metrics: Option<PathBuf>,
     pub events: broadcast::Receiver<proto::WatchEvent>,
-}
-
-/// Refuses a data directory the learner cannot write: it could store neither experiments nor
-/// checkpoints, and every run would fail on its first checkpoint.
-fn check_writable(dir: &Path) -> anyhow::Result<()> {
-    let probe = dir.join(".write-probe");
-    std::fs::write(&probe, b"")
-        .and_then(|()| std::fs::remove_file(&probe))
-        .with_context(|| format!("the data directory {} is not writable", dir.display()))
 }
 
 impl Entry {
@@ -754,24 +599,6 @@ impl Entry {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn a_state_has_one_name_in_experiment_json_on_the_wire_and_in_print() {
-        let states = [
-            (State::Queued, "queued"),
-            (State::Running, "running"),
-            (State::Done, "done"),
-            (State::Failed, "failed"),
-            (State::Cancelled, "cancelled"),
-        ];
-        for (state, name) in states {
-            assert_eq!(state.name(), name);
-            assert_eq!(
-                serde_json::to_string(&state).expect("json"),
-                format!("\"{name}\"")
-            );
-        }
-    }
 
     #[test]
     fn a_hub_holds_a_bounded_number_of_pending_experiments_and_forgets_ended_watchers() {

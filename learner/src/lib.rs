@@ -2,8 +2,8 @@
 //!
 //! - `server` starts a learner on a socket (`server::run`) and `service` answers its gRPC calls;
 //!   every refusal is a `error::LearnerError`, turned into a status in one place.
-//! - `hub` holds the experiments (queued, running, ended; persisted as `experiment.json`) and
-//!   their watchers; `active_run` the run in progress: its actor sessions, the rollouts waiting
+//! - `hub` holds the experiments (queued, running, ended) and their watchers, and `store` keeps
+//!   each one's `experiment.json` on disk; `active_run` the run in progress: its actor sessions, the rollouts waiting
 //!   in batches, the `policy_server` that samples actions for triggered agents, and the weights
 //!   actors pull.
 //! - `driver` runs the scheduler loop and one run: it waits for a full batch, has the [`Learner`]
@@ -28,6 +28,7 @@ pub mod run;
 pub mod run_output;
 pub mod server;
 pub mod service;
+mod store;
 pub mod value_norm;
 
 pub use learner::{Learner, UpdateStats};
