@@ -51,7 +51,7 @@ pub fn eval_run(
     let mut config: ExperimentConfig = learner.config().clone();
     if let Some(episodes) = episodes {
         anyhow::ensure!(episodes > 0, "--episodes: at least 1");
-        config.train.eval_episodes = Some(episodes);
+        config.train.eval_episodes = episodes;
     }
     if let Some(seed) = seed {
         config.train.seed = seed;
@@ -62,7 +62,7 @@ pub fn eval_run(
         run: run.display().to_string(),
         policy_version: learner.policy_version(),
         seed,
-        eval_episodes: config.eval_episodes(),
+        eval_episodes: config.train.eval_episodes,
         eval_return_mean: evaluation.return_mean,
         eval_return_std: evaluation.return_std,
         eval_return_se: evaluation.return_se,

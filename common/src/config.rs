@@ -1,29 +1,44 @@
 //! The experiment config: what `etmapg train CONFIG.toml` reads and what the experiment service
 //! accepts as TOML text. Every field has a documented default (docs/ALGORITHM.md, the
-//! JaxMARL IPPO MPE baseline) and some defaults depend on the environment; [`ExperimentConfig::load`]
-//! parses, applies `--set` overrides, fills those defaults and validates, so that the written
-//! `config.toml` of a run is complete. An unknown key or an invalid value is a [`FieldError`]
-//! naming it (`train.lr`, `trigger.mode`, ...).
+//! JaxMARL IPPO MPE baseline) and some defaults depend on the environment or the algorithm.
+//!
+//! Two layers: the file as written ([`ConfigFile`], where those fields may be left out) and the
+//! resolved [`ExperimentConfig`], whose every field is a plain value. [`ExperimentConfig::load`]
+//! parses, applies `--set` overrides, fills the defaults ([`ConfigFile::resolve`], with
+//! [`EnvDefaults`]) and validates, so that the written `config.toml` of a run is complete. An
+//! unknown key or an invalid value is a [`FieldError`] naming it (`train.lr`, `trigger.mode`, ...).
 
 use serde::{Deserialize, Serialize};
 
 use crate::env::EnvConfig;
 use crate::error::FieldError;
 
-/// A whole experiment.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+/// A whole experiment, resolved: every default filled in.
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct ExperimentConfig {
     /// The environment: `name` plus its parameters.
+    pub env: EnvConfig,
+    pub algo: AlgoConfig,
+    pub trigger: TriggerConfig,
+    pub model: ModelConfig,
+    pub train: TrainConfig,
+}
+
+/// An experiment as a config file writes it: the sections and fields it leaves out take their
+/// defaults, and the fields whose default depends on the environment or the algorithm are
+/// `None` until [`ConfigFile::resolve`].
+#[derive(Debug, Clone, Default, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ConfigFile {
     pub env: EnvConfig,
     #[serde(default)]
     pub algo: AlgoConfig,
     #[serde(default)]
-    pub trigger: TriggerConfig,
+    pub trigger: TriggerFile,
     #[serde(default)]
     pub model: ModelConfig,
     #[serde(default)]
-    pub train: TrainConfig,
+    pub train: TrainFile,
 }
 
 /// The policy-gradient algorithm.
@@ -143,16 +158,15 @@ impl TriggerMode {
 }
 
 /// The event trigger.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct TriggerConfig {
     /// always | learned | attention | threshold.
     pub mode: TriggerMode,
     /// Penalty Psi subtracted from the learning reward at every sampled event (default: per
-    /// environment, see `EnvDefaults`).
-    pub penalty: Option<f64>,
+    /// environment and algorithm, see [`EnvDefaults`]).
+    pub penalty: f64,
     /// `threshold` mode's sigma on `||o(k) - o(t_j)||` (default: per environment).
-    pub threshold: Option<f64>,
+    pub threshold: f64,
     /// Cap A of the age input `min(k - t_j, A) / A`.
     pub age_cap: u32,
     /// Fraction of `train.total_env_steps` over which the learner ramps the penalty linearly from
@@ -160,7 +174,18 @@ pub struct TriggerConfig {
     pub penalty_warmup: f64,
 }
 
-impl Default for TriggerConfig {
+/// `[trigger]` as a file writes it ([`TriggerConfig`] documents the fields).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TriggerFile {
+    pub mode: TriggerMode,
+    pub penalty: Option<f64>,
+    pub threshold: Option<f64>,
+    pub age_cap: u32,
+    pub penalty_warmup: f64,
+}
+
+impl Default for TriggerFile {
     fn default() -> Self {
         Self {
             mode: TriggerMode::Learned,
@@ -209,26 +234,25 @@ impl Default for ModelConfig {
 }
 
 /// The training run.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct TrainConfig {
     /// Environment steps to train for, summed over instances (default: per environment).
-    pub total_env_steps: Option<u64>,
+    pub total_env_steps: u64,
     /// Environment instances stepped together.
     pub num_envs: usize,
     /// Steps per instance per update.
     pub rollout_len: usize,
     /// Passes over each batch (default 4; IA2C 1).
-    pub epochs: Option<usize>,
+    pub epochs: usize,
     /// Minibatches per pass (default 4; IA2C 1).
-    pub minibatches: Option<usize>,
+    pub minibatches: usize,
     /// Adam learning rate (default 2.5e-4; IA2C 5e-4).
-    pub lr: Option<f64>,
+    pub lr: f64,
     /// Seed of every random number generator of the run.
     pub seed: u64,
     /// Episodes of the final evaluation (default: per environment, enough for a standard error
     /// of the mean return of about 0.1 per agent or less).
-    pub eval_episodes: Option<usize>,
+    pub eval_episodes: usize,
     /// Write a checkpoint every this many updates (0: only at the end).
     pub checkpoint_every: usize,
     /// Distributed runs: the largest policy lag (learner version minus the version a decision
@@ -237,12 +261,30 @@ pub struct TrainConfig {
     /// corrects for the lag. A single synchronous actor always has lag 0.
     pub max_policy_lag: u64,
     /// Threads that compute each PPO minibatch's gradient (IPPO, MAPPO; IA2C's one step uses one
-    /// thread), each on an equal share of its environment steps, summed in a fixed order. The result depends on this number (float
-    /// summation order), never on the machine; 1 reproduces the single-threaded update exactly.
+    /// thread), each on an equal share of its environment steps, summed in a fixed order. The
+    /// result depends on this number (float summation order), never on the machine; 1
+    /// reproduces the single-threaded update exactly.
     pub update_threads: usize,
 }
 
-impl Default for TrainConfig {
+/// `[train]` as a file writes it ([`TrainConfig`] documents the fields).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainFile {
+    pub total_env_steps: Option<u64>,
+    pub num_envs: usize,
+    pub rollout_len: usize,
+    pub epochs: Option<usize>,
+    pub minibatches: Option<usize>,
+    pub lr: Option<f64>,
+    pub seed: u64,
+    pub eval_episodes: Option<usize>,
+    pub checkpoint_every: usize,
+    pub max_policy_lag: u64,
+    pub update_threads: usize,
+}
+
+impl Default for TrainFile {
     fn default() -> Self {
         Self {
             total_env_steps: None,
@@ -347,6 +389,72 @@ pub struct RunSizes {
     pub batch_bytes: u64,
 }
 
+impl ConfigFile {
+    /// The config with every environment- and algorithm-dependent default filled in: the
+    /// environment's [`EnvDefaults`], and for IA2C one epoch of one minibatch.
+    pub fn resolve(self) -> ExperimentConfig {
+        let defaults = EnvDefaults::of(&self.env);
+        let ia2c = self.algo.name == AlgoName::Ia2c;
+        let TriggerFile {
+            mode,
+            penalty,
+            threshold,
+            age_cap,
+            penalty_warmup,
+        } = self.trigger;
+        let TrainFile {
+            total_env_steps,
+            num_envs,
+            rollout_len,
+            epochs,
+            minibatches,
+            lr,
+            seed,
+            eval_episodes,
+            checkpoint_every,
+            max_policy_lag,
+            update_threads,
+        } = self.train;
+        let (ppo_passes, default_lr, default_penalty) = if ia2c {
+            (1, defaults.ia2c_lr, defaults.ia2c_penalty)
+        } else {
+            (4, defaults.lr, defaults.penalty)
+        };
+        ExperimentConfig {
+            env: self.env,
+            algo: self.algo,
+            trigger: TriggerConfig {
+                mode,
+                penalty: penalty.unwrap_or(default_penalty),
+                threshold: threshold.unwrap_or(defaults.threshold),
+                age_cap,
+                penalty_warmup,
+            },
+            model: self.model,
+            train: TrainConfig {
+                total_env_steps: total_env_steps.unwrap_or(defaults.total_env_steps),
+                num_envs,
+                rollout_len,
+                epochs: epochs.unwrap_or(ppo_passes),
+                minibatches: minibatches.unwrap_or(ppo_passes),
+                lr: lr.unwrap_or(default_lr),
+                seed,
+                eval_episodes: eval_episodes.unwrap_or(defaults.eval_episodes),
+                checkpoint_every,
+                max_policy_lag,
+                update_threads,
+            },
+        }
+    }
+}
+
+impl Default for ExperimentConfig {
+    /// The defaults of every field, on the default environment.
+    fn default() -> Self {
+        ConfigFile::default().resolve()
+    }
+}
+
 impl ExperimentConfig {
     /// Parses TOML text, applies `overrides` (`KEY=VALUE` with a dotted key, the value in TOML
     /// syntax or a bare string), fills the environment-dependent defaults and validates.
@@ -375,7 +483,7 @@ impl ExperimentConfig {
         for pair in overrides {
             apply_override(&mut table, pair)?;
         }
-        let config: ExperimentConfig = serde_path_to_error::deserialize(toml::Value::Table(table))
+        let file: ConfigFile = serde_path_to_error::deserialize(toml::Value::Table(table))
             .map_err(|err| {
                 let path = err.path().to_string();
                 let field = if path == "." { String::new() } else { path };
@@ -390,32 +498,9 @@ impl ExperimentConfig {
                     _ => FieldError::new(field, message.trim()),
                 }
             })?;
-        let config = config.resolved();
+        let config = file.resolve();
         config.validate()?;
         Ok(config)
-    }
-
-    /// The same config with every environment- and algorithm-dependent default filled in.
-    pub fn resolved(mut self) -> Self {
-        let defaults = EnvDefaults::of(&self.env);
-        let ia2c = self.algo.name == AlgoName::Ia2c;
-        self.trigger.penalty.get_or_insert(if ia2c {
-            defaults.ia2c_penalty
-        } else {
-            defaults.penalty
-        });
-        self.trigger.threshold.get_or_insert(defaults.threshold);
-        let train = &mut self.train;
-        train
-            .total_env_steps
-            .get_or_insert(defaults.total_env_steps);
-        train.eval_episodes.get_or_insert(defaults.eval_episodes);
-        train.epochs.get_or_insert(if ia2c { 1 } else { 4 });
-        train.minibatches.get_or_insert(if ia2c { 1 } else { 4 });
-        train
-            .lr
-            .get_or_insert(if ia2c { defaults.ia2c_lr } else { defaults.lr });
-        self
     }
 
     /// Checks every range and every relation between fields of a resolved config.
@@ -436,10 +521,10 @@ impl ExperimentConfig {
             ));
         }
         let t = &self.trigger;
-        in_range("trigger.penalty", t.penalty.unwrap_or(0.0), 0.0, 1e6, true)?;
+        in_range("trigger.penalty", t.penalty, 0.0, 1e6, true)?;
         in_range(
             "trigger.threshold",
-            t.threshold.unwrap_or(0.0),
+            t.threshold,
             0.0,
             1e6,
             true,
@@ -484,8 +569,7 @@ impl ExperimentConfig {
             ));
         }
         self.sizes()?;
-        let epochs = r.epochs.unwrap_or(1);
-        let minibatches = r.minibatches.unwrap_or(1);
+        let (epochs, minibatches) = (r.epochs, r.minibatches);
         if epochs == 0 {
             return Err(FieldError::new("train.epochs", "must be at least 1"));
         }
@@ -509,7 +593,7 @@ impl ExperimentConfig {
                 ),
             ));
         }
-        in_range("train.lr", r.lr.unwrap_or(1e-3), 0.0, 1.0, false)?;
+        in_range("train.lr", r.lr, 0.0, 1.0, false)?;
         let minibatch_steps = batch / minibatches;
         if r.update_threads == 0 || r.update_threads > 64 || r.update_threads > minibatch_steps {
             return Err(FieldError::new(
@@ -520,7 +604,7 @@ impl ExperimentConfig {
                 ),
             ));
         }
-        let total = r.total_env_steps.unwrap_or(0);
+        let total = r.total_env_steps;
         if total < batch as u64 {
             return Err(FieldError::new(
                 "train.total_env_steps",
@@ -535,12 +619,10 @@ impl ExperimentConfig {
                 format!("must be at most {MAX_TOTAL_ENV_STEPS}, got {total}"),
             ));
         }
-        if let Some(episodes) = r.eval_episodes
-            && !(1..=MAX_EVAL_EPISODES).contains(&episodes)
-        {
+        if !(1..=MAX_EVAL_EPISODES).contains(&r.eval_episodes) {
             return Err(FieldError::new(
                 "train.eval_episodes",
-                format!("must be in 1..={MAX_EVAL_EPISODES}, got {episodes}"),
+                format!("must be in 1..={MAX_EVAL_EPISODES}, got {}", r.eval_episodes),
             ));
         }
         Ok(())
@@ -597,13 +679,6 @@ impl ExperimentConfig {
         })
     }
 
-    /// Episodes of the final evaluation.
-    pub fn eval_episodes(&self) -> usize {
-        self.train
-            .eval_episodes
-            .unwrap_or_else(|| EnvDefaults::of(&self.env).eval_episodes)
-    }
-
     /// Environment steps per update: `num_envs * rollout_len`.
     pub fn batch_env_steps(&self) -> usize {
         self.train.num_envs * self.train.rollout_len
@@ -611,14 +686,14 @@ impl ExperimentConfig {
 
     /// Number of updates: whole batches within `total_env_steps`.
     pub fn num_updates(&self) -> u64 {
-        self.train.total_env_steps.unwrap_or(0) / self.batch_env_steps() as u64
+        self.train.total_env_steps / self.batch_env_steps() as u64
     }
 
     /// The trigger penalty the learner applies after `env_steps` env steps: Psi, ramped linearly
     /// from 0 over the first `trigger.penalty_warmup` of `train.total_env_steps`.
     pub fn penalty_at(&self, env_steps: u64) -> f64 {
-        let psi = self.trigger.penalty.unwrap_or(0.0);
-        let warmup = self.trigger.penalty_warmup * self.train.total_env_steps.unwrap_or(0) as f64;
+        let psi = self.trigger.penalty;
+        let warmup = self.trigger.penalty_warmup * self.train.total_env_steps as f64;
         if warmup > 0.0 {
             psi * (env_steps as f64 / warmup).min(1.0)
         } else {
@@ -727,12 +802,12 @@ mod tests {
         let config =
             ExperimentConfig::load("[env]\nname = \"simple_spread\"\n", &[]).expect("valid");
         assert_eq!(config.trigger.mode, TriggerMode::Learned);
-        assert_eq!(config.trigger.penalty, Some(0.08));
-        assert_eq!(config.train.lr, Some(2e-3));
-        assert_eq!(config.train.eval_episodes, Some(2000));
+        assert_eq!(config.trigger.penalty, 0.08);
+        assert_eq!(config.train.lr, 2e-3);
+        assert_eq!(config.train.eval_episodes, 2000);
         assert_eq!(
             (config.train.epochs, config.train.minibatches),
-            (Some(4), Some(4))
+            (4, 4)
         );
         assert!(config.algo.value_norm && config.algo.clip_separately);
         let a2c = ExperimentConfig::load(
@@ -742,7 +817,7 @@ mod tests {
         .expect("valid");
         assert_eq!(
             (a2c.trigger.penalty, a2c.train.lr, a2c.train.epochs),
-            (Some(0.02), Some(1e-3), Some(1))
+            (0.02, 1e-3, 1)
         );
         assert_eq!(config.batch_env_steps(), 2048);
         assert_eq!(config.num_updates(), 3_000_000 / 2048);
@@ -762,7 +837,7 @@ mod tests {
             ],
         )
         .expect("valid");
-        assert_eq!(config.train.lr, Some(1e-3));
+        assert_eq!(config.train.lr, 1e-3);
         assert_eq!(config.algo.name, AlgoName::Mappo);
         assert!(
             matches!(&config.env, EnvConfig::MatrixGame(g) if g.game == crate::env::matrix_game::Game::Climbing)

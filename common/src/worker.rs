@@ -53,7 +53,7 @@ impl RolloutWorker {
         let obs_len = agents * env_spec.obs_dim;
         Ok(Self {
             mode: config.trigger.mode,
-            threshold: config.trigger.threshold.unwrap_or(0.0) as f32,
+            threshold: config.trigger.threshold as f32,
             rng: Rng::stream(seed, 2),
             held: vec![None; agents],
             event_obs: vec![0.0; obs_len],

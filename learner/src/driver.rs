@@ -245,7 +245,7 @@ fn drive_run(
         algo: format!("{:?}", config.algo.name).to_lowercase(),
         trigger_mode: format!("{:?}", config.trigger.mode).to_lowercase(),
         seed,
-        eval_episodes: config.eval_episodes(),
+        eval_episodes: config.train.eval_episodes,
         eval_return_mean: evaluation.return_mean,
         eval_return_std: evaluation.return_std,
         eval_return_se: evaluation.return_se,

@@ -166,11 +166,7 @@ impl Learner {
             None => (returns.clone(), critic_out),
         };
         let num_updates = self.config.num_updates().max(1) as f64;
-        let base_lr = self
-            .config
-            .train
-            .lr
-            .context("a resolved config has train.lr")?;
+        let base_lr = self.config.train.lr;
         let lr = if algo.anneal_lr {
             base_lr * (1.0 - self.updates as f64 / num_updates).max(0.0)
         } else {
@@ -190,16 +186,8 @@ impl Learner {
             AlgoName::Ippo | AlgoName::Mappo => {
                 let step = PpoStep {
                     config: algo,
-                    epochs: self
-                        .config
-                        .train
-                        .epochs
-                        .context("a resolved config has epochs")?,
-                    minibatches: self
-                        .config
-                        .train
-                        .minibatches
-                        .context("a resolved config has minibatches")?,
+                    epochs: self.config.train.epochs,
+                    minibatches: self.config.train.minibatches,
                     lr,
                     threads: self.config.train.update_threads,
                     clip,

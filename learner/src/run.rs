@@ -246,7 +246,7 @@ pub fn evaluate(
     server: &mut PolicyServer,
     learner: &Learner,
 ) -> anyhow::Result<Evaluation> {
-    let wanted = config.eval_episodes();
+    let wanted = config.train.eval_episodes;
     let width = config.train.num_envs.clamp(1, wanted.max(1));
     let weights = learner.weights(&TRIGGER_PATH)?;
     let worker_for = |num_envs: usize, stream: u64| -> anyhow::Result<RolloutWorker> {

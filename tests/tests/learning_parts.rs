@@ -58,7 +58,7 @@ fn batch_of(config: &ExperimentConfig, learner: &Learner, rollout: &Rollout) -> 
         rollout,
         learner.model().spec(),
         env.as_ref(),
-        config.trigger.penalty.unwrap_or(0.0) as f32,
+        config.trigger.penalty as f32,
     )
     .expect("batch")
 }
@@ -454,7 +454,7 @@ fn the_same_seed_gives_the_same_metrics() {
         for (i, seed) in [3, 3, 4].iter().enumerate() {
             let mut config = config(env, mode, "ippo");
             config.train.seed = *seed;
-            config.train.total_env_steps = Some(128 * 3);
+            config.train.total_env_steps = 128 * 3;
             let dir = base.join(format!("{env}-{i}"));
             let summary = train(&config, &dir, &mut Quiet).expect("train");
             runs.push((read(&dir), summary.eval_return_mean));
