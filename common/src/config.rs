@@ -522,13 +522,7 @@ impl ExperimentConfig {
         }
         let t = &self.trigger;
         in_range("trigger.penalty", t.penalty, 0.0, 1e6, true)?;
-        in_range(
-            "trigger.threshold",
-            t.threshold,
-            0.0,
-            1e6,
-            true,
-        )?;
+        in_range("trigger.threshold", t.threshold, 0.0, 1e6, true)?;
         in_range("trigger.penalty_warmup", t.penalty_warmup, 0.0, 1.0, true)?;
         if t.age_cap == 0 {
             return Err(FieldError::new("trigger.age_cap", "must be at least 1"));
@@ -622,7 +616,10 @@ impl ExperimentConfig {
         if !(1..=MAX_EVAL_EPISODES).contains(&r.eval_episodes) {
             return Err(FieldError::new(
                 "train.eval_episodes",
-                format!("must be in 1..={MAX_EVAL_EPISODES}, got {}", r.eval_episodes),
+                format!(
+                    "must be in 1..={MAX_EVAL_EPISODES}, got {}",
+                    r.eval_episodes
+                ),
             ));
         }
         Ok(())
@@ -805,10 +802,7 @@ mod tests {
         assert_eq!(config.trigger.penalty, 0.08);
         assert_eq!(config.train.lr, 2e-3);
         assert_eq!(config.train.eval_episodes, 2000);
-        assert_eq!(
-            (config.train.epochs, config.train.minibatches),
-            (4, 4)
-        );
+        assert_eq!((config.train.epochs, config.train.minibatches), (4, 4));
         assert!(config.algo.value_norm && config.algo.clip_separately);
         let a2c = ExperimentConfig::load(
             "[env]\nname = \"single_integrator\"\n[algo]\nname = \"ia2c\"\n",
