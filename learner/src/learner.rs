@@ -6,7 +6,7 @@ use anyhow::Context;
 use candle::Var;
 use etmapg_common::config::{AlgoName, ExperimentConfig};
 use etmapg_common::env::{Env, EnvSpec};
-use etmapg_common::model::{ModelSpec, PolicyModel, Weights};
+use etmapg_common::model::{ModelSpec, Part, PolicyModel, Weights};
 use etmapg_common::rng::Rng;
 use etmapg_common::trajectory::Rollout;
 
@@ -59,7 +59,7 @@ impl Learner {
             var_names: named.iter().map(|(n, _)| n.clone()).collect(),
             clip_groups: named
                 .iter()
-                .map(|(n, _)| usize::from(PolicyModel::is_critic_var(n)))
+                .map(|(n, _)| usize::from(Part::of(n) == Some(Part::Critic)))
                 .collect(),
             vars: named.into_iter().map(|(_, v)| v).collect(),
             adam: Adam::new(&sizes),
@@ -100,9 +100,9 @@ impl Learner {
         self.env_steps
     }
 
-    /// The current weights of the variables under `prefixes` (all if empty).
-    pub fn weights(&self, prefixes: &[&str]) -> anyhow::Result<Weights> {
-        Ok(self.model.weights(prefixes)?)
+    /// The current weights of the variables of `parts` (all if empty).
+    pub fn weights(&self, parts: &[Part]) -> anyhow::Result<Weights> {
+        Ok(self.model.weights(parts)?)
     }
 
     /// One update on `rollout`; the policy version goes up by one.

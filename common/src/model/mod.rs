@@ -14,23 +14,38 @@
 //!   agent's state: between events the held action is what it applies), and with
 //!   `algo.time_limit = "terminal"` the time into the episode (the return left depends on it).
 //!
-//! Variables are named after the parts (`encoder.0.weight`, `trigger_head.1.bias`, ...), so a
-//! checkpoint shows the architecture; the actor needs only the trigger path (`encoder.*`,
-//! `trigger_head.*`), the policy server the action path. Shapes are given as `(rows, width)`.
+//! Each part is a file of its own, built the candle way from a `VarBuilder` narrowed to its name
+//! (`vars`: variables created on demand from the run's seeded stream) and used as a candle
+//! `Module`; the layers they are made of are in `layers`. Variables are named after the parts
+//! ([`Part`]: `encoder.0.weight`, `trigger_head.1.bias`, ...), so a checkpoint shows the
+//! architecture; the actor needs only the trigger path ([`TRIGGER_PATH`]), the policy server
+//! the action path. Shapes are given as `(rows, width)`.
 
+mod action_head;
+mod attention;
+mod critic;
+mod encoder;
 pub mod init;
 mod kernel;
+mod layers;
 pub mod ops;
 pub mod sample;
+mod trigger_head;
+pub mod vars;
 
 use std::collections::BTreeMap;
 
-use candle::{D, DType, Device, Tensor, Var};
+use candle::{Device, Module, Tensor, Var};
 use candle_nn::VarMap;
+
+use action_head::ActionHead;
+use attention::MessageAttention;
+use critic::Critic;
+use encoder::Encoder;
+use trigger_head::TriggerHead;
 
 use crate::config::{Activation, AlgoName, ExperimentConfig, TimeLimit, TriggerMode};
 use crate::env::EnvSpec;
-use crate::rng::Rng;
 
 /// Everything that fixes the network's shapes.
 #[derive(Debug, Clone, PartialEq)]
@@ -168,86 +183,57 @@ impl ModelSpec {
     }
 }
 
-/// `x W^T + b` over the last dimension of `x` (leading dimensions are flattened into rows).
-struct Affine {
-    weight: Tensor,
-    bias: Option<Tensor>,
+/// The parts of the network. Each part's variables live under its name (`encoder.0.weight`,
+/// `trigger_head.1.bias`, ...), so that a checkpoint shows the architecture and a share of the
+/// weights is asked for by part.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Part {
+    Encoder,
+    Attention,
+    ActionHead,
+    TriggerHead,
+    Critic,
 }
 
-impl Affine {
-    fn forward(&self, x: &Tensor) -> candle::Result<Tensor> {
-        self.forward_then(x, None)
-    }
+impl Part {
+    pub const ALL: [Part; 5] = [
+        Part::Encoder,
+        Part::Attention,
+        Part::ActionHead,
+        Part::TriggerHead,
+        Part::Critic,
+    ];
 
-    /// The layer and then `activation` if there is one. With a bias, a tanh or no activation is
-    /// one fused operation (`ops::dense`).
-    fn forward_then(&self, x: &Tensor, activation: Option<Activation>) -> candle::Result<Tensor> {
-        let mut dims = x.dims().to_vec();
-        let inputs = dims.pop().ok_or_else(|| {
-            candle::Error::Msg("an affine layer needs an input with a width".into())
-        })?;
-        let rows = x.elem_count() / inputs.max(1);
-        let x = x.reshape((rows, inputs))?;
-        let y = match (&self.bias, activation) {
-            (Some(bias), None | Some(Activation::Tanh)) => {
-                ops::dense(&x, &self.weight, bias, activation == Some(Activation::Tanh))?
-            }
-            (bias, activation) => {
-                let y = x.matmul(&self.weight.t()?)?;
-                let y = match bias {
-                    Some(bias) => ops::add_bias(&y, bias)?,
-                    None => y,
-                };
-                match activation {
-                    Some(Activation::Tanh) => ops::tanh_tensor(&y)?,
-                    Some(Activation::Relu) => y.relu()?,
-                    None => y,
-                }
-            }
-        };
-        dims.push(self.weight.dim(0)?);
-        y.reshape(dims)
-    }
-}
-
-/// Affine layers with the activation between them (and after the last one if `activate_last`).
-struct Mlp {
-    layers: Vec<Affine>,
-    activation: Activation,
-    activate_last: bool,
-}
-
-impl Mlp {
-    fn forward(&self, x: &Tensor) -> candle::Result<Tensor> {
-        let mut x = x.clone();
-        for (i, layer) in self.layers.iter().enumerate() {
-            let activated = self.activate_last || i + 1 < self.layers.len();
-            x = layer.forward_then(&x, activated.then_some(self.activation))?;
+    /// The name its variables are under.
+    pub fn name(self) -> &'static str {
+        match self {
+            Part::Encoder => "encoder",
+            Part::Attention => "attention",
+            Part::ActionHead => "action_head",
+            Part::TriggerHead => "trigger_head",
+            Part::Critic => "critic",
         }
-        Ok(x)
+    }
+
+    /// The part variable `name` belongs to.
+    pub fn of(name: &str) -> Option<Part> {
+        let (part, _) = name.split_once('.')?;
+        Part::ALL.into_iter().find(|p| p.name() == part)
     }
 }
 
-/// AET's message encoder and multi-head attention over the message board.
-struct MessageAttention {
-    message: Affine,
-    query: Affine,
-    key: Affine,
-    value: Affine,
-    output: Affine,
-    heads: usize,
-    activation: Activation,
-}
+/// The parts on the actor's trigger path: what it needs to decide when to ask for an action.
+pub const TRIGGER_PATH: [Part; 2] = [Part::Encoder, Part::TriggerHead];
 
 /// The whole model; its variables live in one `VarMap`.
 pub struct PolicyModel {
     spec: ModelSpec,
     varmap: VarMap,
-    encoder: Mlp,
-    action_head: Affine,
-    trigger_head: Option<Mlp>,
+    encoder: Encoder,
+    action_head: ActionHead,
+    trigger_head: Option<TriggerHead>,
     attention: Option<MessageAttention>,
-    critic: Mlp,
+    critic: Critic,
 }
 
 /// Named parameter values, the unit in which weights travel from the learner to actors and the
@@ -259,134 +245,28 @@ pub struct Weights {
 
 const SQRT_2: f64 = std::f64::consts::SQRT_2;
 
-/// Creates and registers the variables of one layer, initialised orthogonally.
-struct Builder<'a> {
-    varmap: &'a VarMap,
-    rng: Rng,
-}
-
-impl Builder<'_> {
-    fn linear(
-        &mut self,
-        name: &str,
-        inputs: usize,
-        outputs: usize,
-        gain: f64,
-    ) -> candle::Result<Affine> {
-        self.affine(name, inputs, outputs, gain, true)
-    }
-
-    fn affine(
-        &mut self,
-        name: &str,
-        inputs: usize,
-        outputs: usize,
-        gain: f64,
-        with_bias: bool,
-    ) -> candle::Result<Affine> {
-        let weight = init::orthogonal(outputs, inputs, gain, &mut self.rng);
-        let weight = Var::from_tensor(&Tensor::from_vec(weight, (outputs, inputs), &Device::Cpu)?)?;
-        let mut vars = self
-            .varmap
-            .data()
-            .lock()
-            .expect("the var map lock is never poisoned");
-        vars.insert(format!("{name}.weight"), weight.clone());
-        let bias = if with_bias {
-            let bias = Var::zeros(outputs, DType::F32, &Device::Cpu)?;
-            vars.insert(format!("{name}.bias"), bias.clone());
-            Some(bias.as_tensor().clone())
-        } else {
-            None
-        };
-        Ok(Affine {
-            weight: weight.as_tensor().clone(),
-            bias,
-        })
-    }
-
-    fn mlp(
-        &mut self,
-        name: &str,
-        widths: &[usize],
-        gains: &[f64],
-        activation: Activation,
-        activate_last: bool,
-    ) -> candle::Result<Mlp> {
-        let layers = widths
-            .windows(2)
-            .zip(gains)
-            .enumerate()
-            .map(|(i, (w, &gain))| self.linear(&format!("{name}.{i}"), w[0], w[1], gain))
-            .collect::<candle::Result<_>>()?;
-        Ok(Mlp {
-            layers,
-            activation,
-            activate_last,
-        })
-    }
-}
-
 impl PolicyModel {
     /// A freshly initialised model; the same spec and seed give the same weights.
     pub fn new(spec: ModelSpec, seed: u64) -> candle::Result<Self> {
         let varmap = VarMap::new();
-        let mut b = Builder {
-            varmap: &varmap,
-            rng: Rng::stream(seed, 0x1417),
-        };
-        let h = spec.hidden;
-        let act = spec.activation;
-        let encoder = b.mlp(
-            "encoder",
-            &[spec.actor_in(), h, h],
-            &[SQRT_2, SQRT_2],
-            act,
-            true,
-        )?;
-        let attention = if spec.mode == TriggerMode::Attention {
-            Some(MessageAttention {
-                message: b.linear("attention.message", spec.actor_in(), h, SQRT_2)?,
-                query: b.linear("attention.query", h, h, 1.0)?,
-                // A key bias adds the same q.b to every score of a query, which the softmax
-                // cancels: it could never learn, so there is none.
-                key: b.affine("attention.key", h, h, 1.0, false)?,
-                value: b.linear("attention.value", h, h, 1.0)?,
-                output: b.linear("attention.output", h, h, 1.0)?,
-                heads: spec.heads,
-                activation: act,
-            })
+        let vb = vars::model_vars(&varmap, seed);
+        // The parts draw their initial weights in this order.
+        let encoder = Encoder::new(&vb.pp(Part::Encoder.name()), &spec)?;
+        let attention = (spec.mode == TriggerMode::Attention)
+            .then(|| MessageAttention::new(&vb.pp(Part::Attention.name()), &spec))
+            .transpose()?;
+        let action_in = if attention.is_some() {
+            2 * spec.hidden
         } else {
-            None
+            spec.hidden
         };
-        let action_in = if attention.is_some() { 2 * h } else { h };
-        let action_head = b.linear("action_head", action_in, spec.n_actions, 0.01)?;
-        let trigger_head = if spec.mode.learns_trigger() {
-            let head = b.mlp(
-                "trigger_head",
-                &[h + spec.trigger_in(), h, 1],
-                &[SQRT_2, 0.01],
-                act,
-                false,
-            )?;
-            // The output weights are near zero, so the bias alone sets the initial firing
-            // probability: logit(trigger_init_rate).
-            let rate = spec.trigger_init_rate;
-            if let Some(bias) = head.layers.last().and_then(|l| l.bias.as_ref()) {
-                let logit = (rate / (1.0 - rate)).ln() as f32;
-                bias.slice_set(&Tensor::new(&[logit], &Device::Cpu)?, 0, 0)?;
-            }
-            Some(head)
-        } else {
-            None
-        };
-        let critic = b.mlp(
-            "critic",
-            &[spec.critic_in(), h, h, 1],
-            &[SQRT_2, SQRT_2, 1.0],
-            act,
-            false,
-        )?;
+        let action_head = ActionHead::new(&vb.pp(Part::ActionHead.name()), &spec, action_in)?;
+        let trigger_head = spec
+            .mode
+            .learns_trigger()
+            .then(|| TriggerHead::new(&vb.pp(Part::TriggerHead.name()), &spec))
+            .transpose()?;
+        let critic = Critic::new(&vb.pp(Part::Critic.name()), &spec)?;
         Ok(Self {
             spec,
             varmap,
@@ -434,10 +314,7 @@ impl PolicyModel {
 
     /// Messages of a board. `board_in: (boards, n_agents, actor_in) -> (boards, n_agents, hidden)`.
     pub fn messages(&self, board_in: &Tensor) -> candle::Result<Tensor> {
-        let attention = self.attention()?;
-        attention
-            .message
-            .forward_then(board_in, Some(attention.activation))
+        self.attention()?.messages(board_in)
     }
 
     /// The attention aggregates `b_i`: in each group, every query attends over that group's
@@ -445,27 +322,7 @@ impl PolicyModel {
     /// -> (groups, queries, hidden)`. Training passes the agents of an environment step as the
     /// queries of its board; the policy server one triggered agent per group.
     pub fn attend(&self, features: &Tensor, messages: &Tensor) -> candle::Result<Tensor> {
-        let attention = self.attention()?;
-        let (groups, queries, hidden) = features.dims3()?;
-        let n = messages.dim(1)?;
-        let heads = attention.heads;
-        let d = hidden / heads;
-        let split = |t: Tensor, len: usize| {
-            t.reshape((groups, len, heads, d))?
-                .transpose(1, 2)?
-                .contiguous()
-        };
-        let q = split(attention.query.forward(features)?, queries)?;
-        let k = split(attention.key.forward(messages)?, n)?;
-        let v = split(attention.value.forward(messages)?, n)?;
-        let scores = (q.matmul(&k.transpose(2, 3)?.contiguous()?)? / (d as f64).sqrt())?;
-        let weights = candle_nn::ops::softmax(&scores, D::Minus1)?;
-        let mixed = weights
-            .matmul(&v)?
-            .transpose(1, 2)?
-            .contiguous()?
-            .reshape((groups, queries, hidden))?;
-        attention.output.forward(&mixed)
+        self.attention()?.attend(features, messages)
     }
 
     /// Action logits. `features: (rows, hidden)`, `aggregate: (rows, hidden)` with AET
@@ -493,36 +350,7 @@ impl PolicyModel {
     /// layer (`W <- W scale`, `b <- b scale + shift`): what the value normaliser does when its
     /// statistics move, so that the critic's predictions in return units are kept.
     pub fn rescale_value_output(&self, scale: f64, shift: f64) -> candle::Result<()> {
-        let last = self
-            .critic
-            .layers
-            .last()
-            .ok_or_else(|| candle::Error::Msg("the critic has no layers".into()))?;
-        let weight = (&last.weight * scale)?;
-        let bias = last
-            .bias
-            .as_ref()
-            .ok_or_else(|| candle::Error::Msg("the critic's output layer has a bias".into()))?;
-        let bias = bias.affine(scale, shift)?;
-        let vars = self
-            .varmap
-            .data()
-            .lock()
-            .expect("the var map lock is never poisoned");
-        let layer = self.critic.layers.len() - 1;
-        for (name, value) in [("weight", weight), ("bias", bias)] {
-            let key = format!("critic.{layer}.{name}");
-            vars.get(&key)
-                .ok_or_else(|| candle::Error::Msg(format!("no variable named {key}")))?
-                .set(&value)?;
-        }
-        Ok(())
-    }
-
-    /// Whether a variable belongs to the critic (the rest is the policy: encoder, heads,
-    /// attention), for clipping their gradients apart.
-    pub fn is_critic_var(name: &str) -> bool {
-        name.starts_with("critic.")
+        self.critic.rescale_output(&self.varmap, scale, shift)
     }
 
     fn attention(&self) -> candle::Result<&MessageAttention> {
@@ -531,12 +359,11 @@ impl PolicyModel {
             .ok_or_else(|| candle::Error::Msg("only AET has message attention".into()))
     }
 
-    /// The current values of the variables whose names start with one of `prefixes` (all of
-    /// them if `prefixes` is empty).
-    pub fn weights(&self, prefixes: &[&str]) -> candle::Result<Weights> {
+    /// The current values of the variables of `parts` (all of them if `parts` is empty).
+    pub fn weights(&self, parts: &[Part]) -> candle::Result<Weights> {
         let mut tensors = BTreeMap::new();
         for (name, var) in self.named_vars() {
-            if prefixes.is_empty() || prefixes.iter().any(|p| name.starts_with(p)) {
+            if parts.is_empty() || Part::of(&name).is_some_and(|p| parts.contains(&p)) {
                 let values = var.as_tensor().flatten_all()?.to_vec1::<f32>()?;
                 tensors.insert(name, (var.dims().to_vec(), values));
             }
@@ -577,9 +404,6 @@ impl PolicyModel {
     }
 }
 
-/// The names of the variables on the actor's trigger path.
-pub const TRIGGER_PATH: [&str; 2] = ["encoder.", "trigger_head."];
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -607,8 +431,8 @@ mod tests {
             assert!((a - (b * 0.25 - 3.0)).abs() < 1e-5, "{b} -> {a}");
         }
         // The critic's output layer moved; nothing else did.
-        let weights = model.weights(&["encoder."]).expect("weights");
+        let weights = model.weights(&[Part::Encoder]).expect("weights");
         let fresh = PolicyModel::new(ModelSpec::new(&config, env.spec()), 3).expect("model");
-        assert_eq!(weights, fresh.weights(&["encoder."]).expect("weights"));
+        assert_eq!(weights, fresh.weights(&[Part::Encoder]).expect("weights"));
     }
 }

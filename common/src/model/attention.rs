@@ -1,0 +1,69 @@
+//! AET's communication: a message encoder over the observation (and id) an agent had at its last
+//! event, and multi-head scaled dot-product attention from each agent's encoder features over
+//! the board of every agent's latest message, whose aggregate `b_i` the action head reads.
+
+use candle::{D, Module, Result, Tensor};
+
+use super::layers::Affine;
+use super::vars::ModelVars;
+use super::{ModelSpec, SQRT_2};
+use crate::config::Activation;
+
+pub(crate) struct MessageAttention {
+    message: Affine,
+    query: Affine,
+    key: Affine,
+    value: Affine,
+    output: Affine,
+    heads: usize,
+    activation: Activation,
+}
+
+impl MessageAttention {
+    pub fn new(vb: &ModelVars, spec: &ModelSpec) -> Result<Self> {
+        let h = spec.hidden;
+        Ok(Self {
+            message: Affine::new(&vb.pp("message"), spec.actor_in(), h, SQRT_2, true)?,
+            query: Affine::new(&vb.pp("query"), h, h, 1.0, true)?,
+            // A key bias adds the same q.b to every score of a query, which the softmax cancels:
+            // it could never learn, so there is none.
+            key: Affine::new(&vb.pp("key"), h, h, 1.0, false)?,
+            value: Affine::new(&vb.pp("value"), h, h, 1.0, true)?,
+            output: Affine::new(&vb.pp("output"), h, h, 1.0, true)?,
+            heads: spec.heads,
+            activation: spec.activation,
+        })
+    }
+
+    /// Messages of a board. `board_in: (boards, n_agents, actor_in) -> (boards, n_agents,
+    /// hidden)`.
+    pub fn messages(&self, board_in: &Tensor) -> Result<Tensor> {
+        self.message.forward_then(board_in, Some(self.activation))
+    }
+
+    /// The aggregates: in each group, every query attends over that group's board.
+    /// `features: (groups, queries, hidden)`, `messages: (groups, n_agents, hidden) -> (groups,
+    /// queries, hidden)`.
+    pub fn attend(&self, features: &Tensor, messages: &Tensor) -> Result<Tensor> {
+        let (groups, queries, hidden) = features.dims3()?;
+        let n = messages.dim(1)?;
+        let heads = self.heads;
+        let d = hidden / heads;
+        let split = |t: Tensor, len: usize| {
+            t.reshape((groups, len, heads, d))?
+                .transpose(1, 2)?
+                .contiguous()
+        };
+        let q = split(self.query.forward(features)?, queries)?;
+        let k = split(self.key.forward(messages)?, n)?;
+        let v = split(self.value.forward(messages)?, n)?;
+        let scores = (q.matmul(&k.transpose(2, 3)?.contiguous()?)? / (d as f64).sqrt())?;
+        let weights = candle_nn::ops::softmax(&scores, D::Minus1)?;
+        let mixed = weights
+            .matmul(&v)?
+            .transpose(1, 2)?
+            .contiguous()?
+            .reshape((groups, queries, hidden))?;
+        self.output.forward(&mixed)
+    }
+}
