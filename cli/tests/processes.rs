@@ -286,3 +286,120 @@ fn learner_actors_and_client_as_processes_survive_a_killed_actor_and_a_learner_r
     );
     assert!(terminate(&mut server).success());
 }
+
+/// `GET /metrics` from `addr`, the body of the answer.
+fn scrape(addr: &str) -> String {
+    use std::io::{Read, Write};
+    let mut socket = std::net::TcpStream::connect(addr).expect("the metrics endpoint accepts");
+    socket
+        .write_all(b"GET /metrics HTTP/1.1\r\nHost: learner\r\n\r\n")
+        .expect("request");
+    let mut answer = String::new();
+    socket.read_to_string(&mut answer).expect("answer");
+    let (head, body) = answer.split_once("\r\n\r\n").expect("an HTTP answer");
+    assert!(head.starts_with("HTTP/1.1 200"), "{head}");
+    body.to_string()
+}
+
+#[test]
+fn a_learner_with_metrics_listen_serves_what_status_shows_in_prometheus_text() {
+    let base = tempfile::tempdir().expect("a temporary directory");
+    let log = base.path().join("learner.log");
+    let mut server = Command::new(bin("learner"))
+        .args(["--listen", "127.0.0.1:0", "--metrics-listen", "127.0.0.1:0"])
+        .args(["--log-format", "json", "--data"])
+        .arg(base.path().join("data"))
+        .env("ETMAPG_TOKEN", TOKEN)
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(&log).expect("log"))
+        .spawn()
+        .expect("the learner starts");
+    let url = format!("http://{}", bound_address(&log));
+    let text = std::fs::read_to_string(&log).expect("log");
+    let metrics = text
+        .lines()
+        .find_map(|line| line.strip_prefix("learner: metrics on "))
+        .expect("the learner says where its metrics are")
+        .trim()
+        .to_string();
+    // Every log line that is not one of the two plain announcements is a JSON object.
+    for line in text.lines().filter(|l| !l.starts_with("learner: ")) {
+        let event: serde_json::Value = serde_json::from_str(line).expect("a JSON log line");
+        assert!(
+            event["level"].is_string() && event["fields"].is_object(),
+            "{line}"
+        );
+    }
+    let mut worker = actor(&url, "steady", &base.path().join("actor.log"));
+    let config = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../configs/matrix_game/et_ippo.toml"
+    );
+    let out = etmapg(&[
+        "submit",
+        config,
+        "--learner",
+        &url,
+        "--seeds",
+        "5",
+        "--set",
+        "train.num_envs=4",
+        "--set",
+        "train.rollout_len=16",
+        "--set",
+        "train.total_env_steps=640",
+        "--set",
+        "train.eval_episodes=4",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let id = String::from_utf8(out.stdout)
+        .expect("UTF-8")
+        .lines()
+        .last()
+        .expect("id")
+        .to_string();
+    let done = wait_for(&url, &id, "the experiment ends", |s| s["state"] == "done");
+    let body = scrape(&metrics);
+    let value = |series: &str| -> f64 {
+        body.lines()
+            .find_map(|line| line.strip_prefix(series)?.strip_prefix(' '))
+            .unwrap_or_else(|| panic!("no {series} in\n{body}"))
+            .parse()
+            .expect("a number")
+    };
+    let labels = format!("{{experiment=\"{id}\",seed=\"5\"}}");
+    // 640 env steps in batches of 4 x 16: 10 updates.
+    assert_eq!(value(&format!("etmapg_env_steps{labels}")), 640.0);
+    assert_eq!(value(&format!("etmapg_updates{labels}")), 10.0);
+    let accounting = &done["accounting"];
+    for (series, field) in [
+        ("etmapg_policy_calls", "policy_calls"),
+        ("etmapg_act_requests", "act_requests"),
+        ("etmapg_rollouts_accepted", "rollouts_accepted"),
+        ("etmapg_agent_steps", "agent_steps"),
+    ] {
+        let shown = accounting[field].as_f64().expect("a count");
+        assert_eq!(value(&format!("{series}{labels}")), shown, "{series}");
+    }
+    let state = |s: &str| {
+        value(&format!(
+            "etmapg_experiment_state{{experiment=\"{id}\",state=\"{s}\"}}"
+        ))
+    };
+    assert_eq!((state("done"), state("running")), (1.0, 0.0));
+    // Every Act request the run used was answered, and timed.
+    assert!(
+        value("etmapg_act_latency_seconds_count")
+            >= accounting["act_requests"].as_f64().expect("a count")
+    );
+    assert!(
+        body.contains("etmapg_act_latency_seconds_bucket{le=\"+Inf\"}"),
+        "{body}"
+    );
+    terminate(&mut worker);
+    terminate(&mut server);
+}

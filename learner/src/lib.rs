@@ -10,7 +10,8 @@
 //!   update on it (the PPO / A2C updates with the trigger penalty are in `algo`, the optimiser
 //!   in `optim`, value normalisation in `value_norm`), publishes the new weights, and logs,
 //!   checkpoints (`checkpoint`) and evaluates (`run`) through `run_output`.
-//! - `metrics` declares the row of `metrics.csv` once; `plot` draws the SVG charts.
+//! - `metrics` declares the row of `metrics.csv` once; `plot` draws the SVG charts;
+//!   `telemetry` serves the live learner to Prometheus.
 
 pub mod active_run;
 pub mod algo;
@@ -29,6 +30,7 @@ pub mod run_output;
 pub mod server;
 pub mod service;
 mod store;
+pub mod telemetry;
 pub mod value_norm;
 
 pub use learner::{Learner, UpdateStats};

@@ -431,6 +431,7 @@ fn answer(hub: &Hub, request: proto::ActRequest) -> Result<proto::ActResponse, S
 /// The policy server's answer to one Act request of `session`: what `PolicyService.Act` does
 /// with each message, and what the embedded mode calls directly.
 pub fn act(hub: &Hub, session: u64, request: &ActRequest) -> Result<ActResponse, Status> {
+    let started = std::time::Instant::now();
     let active = hub
         .active()
         .filter(|a| !a.ended.load(Ordering::SeqCst))
@@ -458,5 +459,6 @@ pub fn act(hub: &Hub, session: u64, request: &ActRequest) -> Result<ActResponse,
     })?;
     drop(policy);
     active.counters_lock().decisions_served += response.actions.len() as u64;
+    crate::telemetry::record_act_latency(started.elapsed());
     Ok(response)
 }

@@ -7,8 +7,10 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use clap::Parser;
+use etmapg_common::process::LogFormat;
 use etmapg_learner::hub::HubOptions;
-use etmapg_learner::server::{self, ServeOptions};
+use etmapg_learner::server::{self, LearnerServer, ServeOptions};
+use etmapg_learner::telemetry;
 use etmapg_proto::transport::{ClientAuth, connect};
 
 /// The etmapg learner: experiments, policy server and PPO / A2C updates over gRPC.
@@ -39,6 +41,13 @@ struct Args {
     /// Seconds without an RPC after which an actor session is closed.
     #[arg(long, default_value_t = 30.0)]
     session_timeout: f64,
+    /// Also serve Prometheus metrics (`GET /metrics`, plain HTTP, no token) on this address:
+    /// per experiment and seed its progress, accounting and state, and the Act latency.
+    #[arg(long, value_name = "ADDR")]
+    metrics_listen: Option<SocketAddr>,
+    /// How log lines are written to standard error: `text`, or `json` (one object per line).
+    #[arg(long, default_value = "text", value_parser = |s: &str| s.parse::<LogFormat>())]
+    log_format: LogFormat,
     /// Instead of serving: check the health of the learner at this URL and exit 0 if it is
     /// serving, 1 if not.
     #[arg(long, value_name = "URL")]
@@ -48,7 +57,7 @@ struct Args {
 fn main() -> ExitCode {
     let args = Args::parse();
     etmapg_common::process::single_threaded_tensor_ops();
-    etmapg_common::process::init_logging();
+    etmapg_common::process::init_logging_as(args.log_format);
     let runtime = match tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()
@@ -100,12 +109,34 @@ async fn serve(args: Args) -> anyhow::Result<()> {
         ..ServeOptions::default()
     };
     let listener = server::bind(args.listen).await?;
+    let metrics = match args.metrics_listen {
+        Some(listen) => Some((telemetry::bind(listen).await?, telemetry::install()?)),
+        None => None,
+    };
     let addr = listener.local_addr()?;
+    let token = args.token.as_deref();
+    let server = LearnerServer::serve_on(listener, options, token, serve).await?;
     tracing::info!(data = %args.data.display(), "listening on {addr}");
     eprintln!("learner: listening on {addr}");
-    let token = args.token.as_deref();
-    let grace = Duration::from_secs(5);
-    server::run(listener, options, token, serve, shutdown_signal(), grace).await?;
+    let metrics = match metrics {
+        Some((listener, handle)) => {
+            let at = listener.local_addr()?;
+            tracing::info!("metrics on http://{at}/metrics");
+            eprintln!("learner: metrics on {at}");
+            Some(tokio::spawn(telemetry::serve(
+                listener,
+                server.hub().clone(),
+                handle,
+            )))
+        }
+        None => None,
+    };
+    shutdown_signal().await;
+    tracing::info!("shutting down: checkpointing the run in progress");
+    if let Some(task) = metrics {
+        task.abort();
+    }
+    server.stop(Duration::from_secs(5)).await?;
     tracing::info!("stopped");
     Ok(())
 }
