@@ -11,7 +11,7 @@ version: "3.8"
 services:
   learner:
     image: ${ETMAPG_LEARNER_IMAGE:-etmapg-learner:local}
-    command: ["--listen", "0.0.0.0:50051", "--data", "/data"]
+    command: ["--listen", "0.0.0.0:50051", "--data", "/data", "--metrics-listen", "0.0.0.0:9100"]
     # ETMAPG_TOKEN: the learner refuses a non-loopback address without it.
     env_file: ${ETMAPG_ENV_FILE:-etmapg.env}
     volumes:
@@ -20,6 +20,8 @@ services:
       # Loopback only: the host's own etmapg CLI reaches it; other machines do not. For actors
       # on other hosts set ETMAPG_BIND to this host's address on a trusted network.
       - "${ETMAPG_BIND:-127.0.0.1}:${ETMAPG_PORT:-50051}:50051"
+      # Prometheus text on GET /metrics (read-only, no token), for a scraper on this host.
+      - "127.0.0.1:${ETMAPG_METRICS_PORT:-9100}:9100"
     networks:
       - etmapg
     restart: unless-stopped

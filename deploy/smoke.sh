@@ -73,6 +73,8 @@ printf 'ETMAPG_TOKEN=%s\n' "$ETMAPG_TOKEN" >"$ETMAPG_ENV_FILE"
 ETMAPG_PORT=${SMOKE_PORT:-$(python3 -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')}
 export ETMAPG_PORT
 learner_url=http://127.0.0.1:$ETMAPG_PORT
+ETMAPG_METRICS_PORT=$(python3 -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
+export ETMAPG_METRICS_PORT
 
 ok() {
   echo "ok - $*"
@@ -231,6 +233,15 @@ for summary in "${summaries[@]}"; do
     fail "${summary#"$work_dir/results/"} is valid JSON"
 done
 ok "summary.json in the learner's volume (${#summaries[@]} seed(s)), valid JSON"
+
+done_series="etmapg_experiment_state{experiment=\"$experiment\",state=\"done\"} 1"
+python3 - "http://127.0.0.1:$ETMAPG_METRICS_PORT/metrics" "$done_series" <<'PY' ||
+import sys, urllib.request
+text = urllib.request.urlopen(sys.argv[1], timeout=10).read().decode()
+sys.exit(0 if sys.argv[2] in text.splitlines() else 1)
+PY
+  fail "the learner's /metrics shows $experiment done"
+ok "the learner's /metrics shows $experiment done"
 
 quietly compose stop -t 60 || fail "docker-compose stop"
 for container in "$learner_id" "${actor_ids[@]:1}"; do

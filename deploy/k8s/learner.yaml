@@ -21,6 +21,11 @@ spec:
       targetPort: grpc
       protocol: TCP
       appProtocol: grpc
+    - name: metrics
+      port: 9100
+      targetPort: metrics
+      protocol: TCP
+      appProtocol: http
 ---
 apiVersion: apps/v1
 kind: StatefulSet
@@ -58,7 +63,7 @@ spec:
         - name: learner
           image: etmapg-learner:local
           imagePullPolicy: IfNotPresent
-          args: ["--listen", "0.0.0.0:50051", "--data", "/data"]
+          args: ["--listen", "0.0.0.0:50051", "--data", "/data", "--metrics-listen", "0.0.0.0:9100"]
           env:
             - name: ETMAPG_TOKEN
               valueFrom:
@@ -68,6 +73,10 @@ spec:
           ports:
             - name: grpc
               containerPort: 50051
+              protocol: TCP
+            # Prometheus text on GET /metrics (read-only, no token).
+            - name: metrics
+              containerPort: 9100
               protocol: TCP
           # No shell in the image: the learner binary asks grpc.health.v1 itself, with the
           # token from its environment.

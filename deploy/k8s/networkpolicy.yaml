@@ -20,3 +20,6 @@ spec:
       ports:
         - port: 50051
           protocol: TCP
+        # The metrics endpoint, for a Prometheus running in this namespace.
+        - port: 9100
+          protocol: TCP
