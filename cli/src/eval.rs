@@ -1,6 +1,7 @@
 //! `etmapg eval RUN_DIR`: evaluates a run's final checkpoint again. With the run's own seed and
 //! episode count (the defaults) it repeats the final evaluation of `summary.json` exactly; with
-//! `--seed` and `--episodes` it draws other episodes.
+//! `--seed` and `--episodes` it draws other episodes, and `--set env.KEY=VALUE` evaluates the
+//! same policy on a changed environment (more agents, say) where the model's inputs allow it.
 
 use std::path::Path;
 
@@ -34,11 +35,13 @@ pub struct EvalReport {
 pub type Evaluated = (EvalReport, etmapg_learner::run::EvalTrace);
 
 /// Evaluates the checkpoint of `run` (`run/checkpoints`) on `episodes` episodes (default: the
-/// run's `train.eval_episodes`) seeded from `seed` (default: the run's `train.seed`).
+/// run's `train.eval_episodes`) seeded from `seed` (default: the run's `train.seed`), in the
+/// run's environment changed by `env_overrides` (`env.KEY=VALUE`; no other section may change).
 pub fn eval_run(
     run: &Path,
     episodes: Option<usize>,
     seed: Option<u64>,
+    env_overrides: &[String],
 ) -> anyhow::Result<Evaluated> {
     let checkpoints = run.join("checkpoints");
     anyhow::ensure!(
@@ -49,6 +52,15 @@ pub fn eval_run(
     let learner = Learner::load_checkpoint(&checkpoints)
         .with_context(|| format!("loading the checkpoint of {}", run.display()))?;
     let mut config: ExperimentConfig = learner.config().clone();
+    if !env_overrides.is_empty() {
+        if let Some(other) = env_overrides.iter().find(|o| !o.starts_with("env.")) {
+            anyhow::bail!(
+                "--set {other}: an evaluation changes only the environment (env.KEY=VALUE); the policy is the checkpoint's"
+            );
+        }
+        config = ExperimentConfig::load(&config.to_toml(), env_overrides)
+            .map_err(|err| anyhow::anyhow!("--set: {err}"))?;
+    }
     if let Some(episodes) = episodes {
         anyhow::ensure!(episodes > 0, "--episodes: at least 1");
         config.train.eval_episodes = episodes;
@@ -57,7 +69,18 @@ pub fn eval_run(
         config.train.seed = seed;
     }
     let seed = config.train.seed;
-    let evaluation = final_evaluation(&config, &learner)?;
+    let evaluation = final_evaluation(&config, &learner).map_err(|err| {
+        if env_overrides.is_empty() {
+            err
+        } else {
+            err.context(format!(
+                "the trained model does not fit the environment as --set {} changes it (an input \
+                 that grows with it: the observation, or the agent id one-hot unless the run had \
+                 model.agent_id = false)",
+                env_overrides.join(" --set ")
+            ))
+        }
+    })?;
     let report = EvalReport {
         run: run.display().to_string(),
         policy_version: learner.policy_version(),

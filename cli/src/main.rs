@@ -85,6 +85,10 @@ enum Command {
         /// Write the first episodes step by step (eval_trace.json's format) to this file.
         #[arg(long)]
         trace: Option<PathBuf>,
+        /// Evaluate in a changed environment, `env.KEY=VALUE` (repeatable), e.g. `--set
+        /// env.n_agents=5`: where the trained model's inputs do not grow with the change.
+        #[arg(long = "set", value_name = "env.KEY=VALUE")]
+        set: Vec<String>,
     },
     /// Draw one metric of several runs over environment steps as an SVG chart.
     Plot {
@@ -371,8 +375,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             seed,
             out,
             trace,
+            set,
         } => {
-            let (report, traced) = etmapg::eval::eval_run(&run, episodes, seed)?;
+            let (report, traced) = etmapg::eval::eval_run(&run, episodes, seed, &set)?;
             if let Some(path) = trace {
                 std::fs::write(&path, serde_json::to_vec(&traced)?)
                     .with_context(|| format!("writing {}", path.display()))?;

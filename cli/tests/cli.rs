@@ -499,3 +499,85 @@ fn bench_products_reports_each_product_of_each_layer() {
     assert!(!out.status.success() && out.stdout.is_empty());
     assert!(String::from_utf8_lossy(&out.stderr).contains("--layers"));
 }
+
+#[test]
+fn eval_runs_the_policy_in_a_changed_environment_where_the_model_allows() {
+    let dir = tempfile::tempdir().expect("a temporary directory");
+    let config = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../configs/single_integrator/et_ippo.toml"
+    );
+    let train = |name: &str, agent_id: &str| -> String {
+        let out = dir.path().join(name);
+        let output = etmapg(
+            &[
+                "train",
+                config,
+                "--set",
+                "train.total_env_steps=4096",
+                "--set",
+                "train.eval_episodes=3",
+                "--set",
+                &format!("model.agent_id={agent_id}"),
+                "--out",
+                out.to_str().expect("utf-8 path"),
+            ],
+            None,
+        );
+        assert!(
+            output.status.success(),
+            "{}",
+            String::from_utf8_lossy(&output.stderr)
+        );
+        out.display().to_string()
+    };
+    let eval = |run: &str, extra: &[&str]| -> Output {
+        let mut args = vec!["eval", run];
+        args.extend_from_slice(extra);
+        etmapg(&args, None)
+    };
+    let json = |output: Output| -> Value {
+        assert!(
+            output.status.success(),
+            "{}",
+            String::from_utf8_lossy(&output.stderr)
+        );
+        serde_json::from_slice(&output.stdout).expect("eval prints JSON")
+    };
+    // Without agent ids every input of the integrator's model is the agent's own and its two
+    // neighbours' states: the chain can grow. Setting what the run had changes nothing.
+    let shared = train("shared", "false");
+    let same = json(eval(&shared, &["--set", "env.n_agents=2"]));
+    assert_eq!(same, json(eval(&shared, &[])));
+    let trace = dir.path().join("five.json");
+    let five = json(eval(
+        &shared,
+        &[
+            "--set",
+            "env.n_agents=5",
+            "--trace",
+            trace.to_str().expect("utf-8 path"),
+        ],
+    ));
+    assert_eq!(five["eval_episodes"], json!(3));
+    let traced: Value =
+        serde_json::from_str(&std::fs::read_to_string(&trace).expect("trace")).expect("JSON");
+    let first = &traced["episodes"][0];
+    assert_eq!(
+        first["event"][0],
+        json!([1, 1, 1, 1, 1]),
+        "five agents, all forced at the start"
+    );
+    assert_eq!(first["x"][0].as_array().expect("x").len(), 5);
+    // With agent ids the critic and encoder inputs grow with N: refused, saying why.
+    let with_ids = train("ids", "true");
+    let refused = eval(&with_ids, &["--set", "env.n_agents=5"]);
+    assert!(!refused.status.success());
+    let why = String::from_utf8_lossy(&refused.stderr);
+    assert!(
+        why.contains("does not fit the environment") && why.contains("agent_id"),
+        "{why}"
+    );
+    let other = eval(&with_ids, &["--set", "train.lr=0.1"]);
+    assert!(String::from_utf8_lossy(&other.stderr).contains("changes only the environment"));
+}

@@ -226,13 +226,14 @@ pub struct Evaluation {
 
 /// The final evaluation of a run: [`evaluate`] on a policy server of its own, seeded from
 /// `train.seed`, so that nothing an actor did can change its random numbers. `etmapg eval`
-/// repeats it from the checkpoint.
+/// repeats it from the checkpoint, in `config`'s environment (the run's, or one changed).
 pub fn final_evaluation(
     config: &ExperimentConfig,
     learner: &Learner,
 ) -> anyhow::Result<Evaluation> {
     let seed = Rng::stream(config.train.seed, 12).next_u64();
-    let mut server = PolicyServer::new(config, learner.env_spec(), seed)?;
+    let env = config.env.build();
+    let mut server = PolicyServer::new(config, env.spec(), seed)?;
     server.set_weights(learner.policy_version(), &learner.weights(&[])?)?;
     evaluate(config, &mut server, learner)
 }
