@@ -2,7 +2,9 @@
 //! rollout with every network input recomputed from raw observations, the joint log-probability
 //! of what each agent did, and the entropies.
 //!
-//! - `ppo`: IPPO and MAPPO (clipped surrogate, several epochs over shuffled minibatches).
+//! - `update`: one update top to bottom ([`crate::Learner::update`]), PPO's epochs included.
+//! - `ppo`: the loss of a PPO minibatch for IPPO and MAPPO (clipped surrogate, value loss,
+//!   entropy bonuses).
 //! - `a2c`: IA2C (one gradient step per batch, no ratio).
 //!
 //! The joint log-probability of an agent's step (docs/ALGORITHM.md §3):
@@ -17,6 +19,7 @@
 pub mod a2c;
 pub mod gae;
 pub mod ppo;
+mod update;
 
 use candle::{D, Device, Tensor};
 use etmapg_common::config::TriggerMode;

@@ -9,10 +9,9 @@ use std::ops::Range;
 use candle::{Device, Tensor, Var};
 use etmapg_common::config::AlgoConfig;
 use etmapg_common::model::PolicyModel;
-use etmapg_common::rng::Rng;
 
 use super::{Batch, LossStats, PolicyTerms, RowMasks, masked_mean, normalize_masked, policy_terms};
-use crate::optim::{Adam, Clip, flat_gradients};
+use crate::optim::flat_gradients;
 
 /// Per-sample targets of an update.
 pub struct Targets<'a> {
@@ -21,18 +20,6 @@ pub struct Targets<'a> {
     pub returns: &'a [f32],
     /// The critic's outputs when the rollout was evaluated, same units.
     pub old_values: &'a [f32],
-}
-
-/// Everything one PPO update needs besides the model and its optimiser.
-pub struct PpoStep<'a> {
-    pub config: &'a AlgoConfig,
-    pub epochs: usize,
-    pub minibatches: usize,
-    pub lr: f64,
-    /// Threads per minibatch gradient (`train.update_threads`).
-    pub threads: usize,
-    /// The gradient clip (policy and critic groups).
-    pub clip: Clip<'a>,
 }
 
 /// The loss of one minibatch (or of a shard of it) and its parts.
@@ -114,42 +101,6 @@ pub fn value_loss(
         None => error,
     };
     error.mean_all()? * 0.5
-}
-
-/// Runs the PPO epochs; returns the statistics averaged over gradient steps.
-pub fn update(
-    model: &PolicyModel,
-    vars: &[Var],
-    adam: &mut Adam,
-    batch: &Batch,
-    targets: &Targets<'_>,
-    step: &PpoStep<'_>,
-    rng: &mut Rng,
-) -> candle::Result<LossStats> {
-    let mut order: Vec<u32> = (0..batch.groups as u32).collect();
-    let per_minibatch = (batch.groups / step.minibatches).max(1);
-    let mut total = LossStats::default();
-    let mut count = 0;
-    for _ in 0..step.epochs {
-        rng.shuffle(&mut order);
-        for groups in order.chunks(per_minibatch) {
-            let (grads, mut stats) = minibatch_gradient(
-                model,
-                vars,
-                batch,
-                targets,
-                step.config,
-                groups,
-                step.threads,
-            )?;
-            let norms = adam.step_flat(vars, grads, step.lr, &step.clip)?;
-            stats.grad_norm = norms[0];
-            stats.value_grad_norm = norms.get(1).copied().unwrap_or(0.0);
-            total.accumulate(&stats);
-            count += 1;
-        }
-    }
-    Ok(total.scaled(1.0 / f64::from(count.max(1))))
 }
 
 /// The PPO loss on the samples of environment steps `groups`.
