@@ -26,7 +26,6 @@ mod attention;
 mod critic;
 mod encoder;
 pub mod init;
-mod kernel;
 mod layers;
 pub mod ops;
 pub mod sample;

@@ -14,12 +14,13 @@
 //!   zeroes and adds a gradient buffer for every argument of every node; one node with three
 //!   arguments does that three times instead of six, and not at all for an input that needs no
 //!   gradient. It computes what the four nodes computed, in the same order: its matrix products
-//!   run in candle's `gemm` kernel or, where the processor has AVX-512, in `super::kernel`, which
+//!   run in candle's `gemm` kernel or, where the processor has AVX-512, in `kernel`, which
 //!   gives the same bits sixteen lanes wide.
+
+mod kernel;
 
 use candle::{CpuStorage, CustomOp1, CustomOp2, CustomOp3, Layout, Shape, Tensor};
 
-use super::kernel;
 use crate::simd::widest;
 
 /// `exp(-y)` for `y` in [0.8, 18], with a relative error below 2e-7: `y = n ln 2 - r`,
