@@ -4,18 +4,15 @@
 //! the learner goes away the actor backs off and registers again, as a new session (a rollout in
 //! progress is abandoned, never merged into the next session's).
 
-use std::future::Future;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 
 use anyhow::Context;
 use etmapg_common::config::ExperimentConfig;
-use etmapg_common::model::Weights;
-use etmapg_common::policy::{ActRequest, ActResponse, PolicyClient};
 use etmapg_common::worker::RolloutWorker;
 use etmapg_proto::transport::ClientAuth;
-use etmapg_proto::wire::{act_request_to_wire, rollout_parts, weights_from_wire};
+use etmapg_proto::wire::{rollout_parts, weights_from_wire};
 use etmapg_proto::{
     self as proto, actor_service_client::ActorServiceClient,
     policy_service_client::PolicyServiceClient,
@@ -26,23 +23,12 @@ use tokio_stream::wrappers::ReceiverStream;
 use tonic::service::interceptor::InterceptedService;
 use tonic::transport::Channel;
 
+use crate::control::{ActorControl, unless_halted};
 use crate::error::ActorError;
+use crate::policy::{InProcessPolicy, LocalAct, RemotePolicy, SessionPolicy};
+use crate::weights::{WeightsState, wait_for_version};
 
 type Authed = InterceptedService<Channel, ClientAuth>;
-
-/// A policy server in the actor's own process: the embedded mode passes the learner's Act
-/// handler (`learner::service::act`) so that its per-step requests skip HTTP/2 and protobuf;
-/// everything else still goes over the channel.
-#[derive(Clone)]
-pub struct LocalAct(pub Arc<LocalActFn>);
-
-type LocalActFn = dyn Fn(u64, &ActRequest) -> Result<ActResponse, tonic::Status> + Send + Sync;
-
-impl std::fmt::Debug for LocalAct {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str("LocalAct")
-    }
-}
 
 /// How an actor behaves.
 #[derive(Debug, Clone)]
@@ -77,74 +63,6 @@ impl Default for ActorOptions {
             local_act: None,
         }
     }
-}
-
-/// Switches from outside, shared by every clone: [`ActorControl::stop`] ends the actor after the
-/// rollout in progress (it is not uploaded), [`ActorControl::kill`] abandons everything at once,
-/// as if the process died. A wait of the actor's (a backoff, a registration, new weights) ends
-/// the moment either is set.
-#[derive(Debug, Clone)]
-pub struct ActorControl(Arc<watch::Sender<Halt>>);
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
-enum Halt {
-    Run,
-    Stop,
-    Kill,
-}
-
-impl Default for ActorControl {
-    fn default() -> Self {
-        Self(Arc::new(watch::channel(Halt::Run).0))
-    }
-}
-
-impl ActorControl {
-    /// Ends the actor after the rollout in progress.
-    pub fn stop(&self) {
-        self.0.send_if_modified(|halt| {
-            let first = *halt == Halt::Run;
-            if first {
-                *halt = Halt::Stop;
-            }
-            first
-        });
-    }
-
-    /// Ends the actor at once, mid-rollout.
-    pub fn kill(&self) {
-        self.0.send_replace(Halt::Kill);
-    }
-
-    fn halted(&self) -> bool {
-        *self.0.borrow() != Halt::Run
-    }
-
-    fn killed(&self) -> bool {
-        *self.0.borrow() == Halt::Kill
-    }
-
-    /// Resolves once the actor is stopped or killed.
-    async fn until_halted(&self) {
-        let mut halt = self.0.subscribe();
-        // The sender lives as long as `self`: the wait ends only by a halt.
-        let _ = halt.wait_for(|h| *h != Halt::Run).await;
-    }
-}
-
-/// `work` on the actor's runtime, or `None` if the actor is halted first.
-fn unless_halted<F: Future>(
-    runtime: &Runtime,
-    control: &ActorControl,
-    work: F,
-) -> Option<F::Output> {
-    runtime.block_on(async {
-        tokio::select! {
-            biased;
-            () = control.until_halted() => None,
-            out = work => Some(out),
-        }
-    })
 }
 
 /// What an actor did, for logs and tests.
@@ -486,138 +404,5 @@ impl Connected<'_> {
             required = ack.next_policy_version;
         }
         unreachable!("the loop returns")
-    }
-}
-
-#[derive(Clone)]
-enum WeightsState {
-    Waiting,
-    Ready(u64, Arc<Weights>),
-    Ended,
-    /// Weights this actor cannot install.
-    Malformed(String),
-    /// The stream broke.
-    Failed(String),
-}
-
-/// Waits until the pulled weights reach `version`; `None` when the run ended.
-async fn wait_for_version(
-    rx: &mut watch::Receiver<WeightsState>,
-    version: u64,
-    timeout: Duration,
-) -> Result<Option<(u64, Arc<Weights>)>, ActorError> {
-    let lost = |why: String| ActorError::Lost(anyhow::anyhow!(why));
-    let wait = async {
-        loop {
-            match &*rx.borrow_and_update() {
-                WeightsState::Ready(v, weights) if *v >= version => {
-                    return Ok(Some((*v, weights.clone())));
-                }
-                WeightsState::Ended => return Ok(None),
-                WeightsState::Malformed(why) => {
-                    return Err(ActorError::Incompatible(anyhow::anyhow!(
-                        "malformed weights: {why}"
-                    )));
-                }
-                WeightsState::Failed(why) => {
-                    return Err(lost(format!("the weights stream failed: {why}")));
-                }
-                _ => {}
-            }
-            if rx.changed().await.is_err() {
-                return Err(lost("the weights stream stopped".into()));
-            }
-        }
-    };
-    tokio::time::timeout(timeout, wait)
-        .await
-        .unwrap_or_else(|_| {
-            Err(lost(format!(
-                "no policy version {version} within {timeout:?}"
-            )))
-        })
-}
-
-/// The policy server over the Act stream, called from the rollout thread.
-struct RemotePolicy<'a> {
-    runtime: &'a Runtime,
-    session: u64,
-    requests: mpsc::Sender<proto::ActRequest>,
-    responses: tonic::Streaming<proto::ActResponse>,
-    timeout: Duration,
-    /// Set when the learner closed the session.
-    closed: bool,
-    control: ActorControl,
-}
-
-impl PolicyClient for RemotePolicy<'_> {
-    fn act(&mut self, request: &ActRequest) -> anyhow::Result<ActResponse> {
-        anyhow::ensure!(!self.control.killed(), "killed");
-        let wire = act_request_to_wire(self.session, request);
-        let (requests, responses, timeout) = (&self.requests, &mut self.responses, self.timeout);
-        let answer = self.runtime.block_on(async move {
-            tokio::time::timeout(timeout, async {
-                requests
-                    .send(wire)
-                    .await
-                    .map_err(|_| tonic::Status::unavailable("the Act stream closed"))?;
-                responses.message().await
-            })
-            .await
-        });
-        match answer {
-            Ok(Ok(Some(response))) => Ok(response.into()),
-            Ok(Ok(None)) => anyhow::bail!("the Act stream ended"),
-            Ok(Err(status)) => {
-                self.closed = status.code() == tonic::Code::FailedPrecondition;
-                anyhow::bail!("Act: {}", status.message())
-            }
-            Err(_) => anyhow::bail!("Act: no answer within {timeout:?}"),
-        }
-    }
-}
-
-/// A session's policy server: over the Act stream or in-process.
-trait SessionPolicy {
-    fn as_client(&mut self) -> &mut dyn PolicyClient;
-    /// Whether the learner closed the session.
-    fn closed(&self) -> bool;
-}
-
-impl SessionPolicy for RemotePolicy<'_> {
-    fn as_client(&mut self) -> &mut dyn PolicyClient {
-        self
-    }
-
-    fn closed(&self) -> bool {
-        self.closed
-    }
-}
-
-/// The learner's Act handler called directly (the embedded mode).
-struct InProcessPolicy {
-    act: LocalAct,
-    session: u64,
-    closed: bool,
-    control: ActorControl,
-}
-
-impl PolicyClient for InProcessPolicy {
-    fn act(&mut self, request: &ActRequest) -> anyhow::Result<ActResponse> {
-        anyhow::ensure!(!self.control.killed(), "killed");
-        (self.act.0)(self.session, request).map_err(|status| {
-            self.closed = status.code() == tonic::Code::FailedPrecondition;
-            anyhow::anyhow!("Act: {}", status.message())
-        })
-    }
-}
-
-impl SessionPolicy for InProcessPolicy {
-    fn as_client(&mut self) -> &mut dyn PolicyClient {
-        self
-    }
-
-    fn closed(&self) -> bool {
-        self.closed
     }
 }

@@ -1,0 +1,59 @@
+//! The trigger-path weights an actor pulls: the latest version its weights stream delivered,
+//! and waiting for the version a rollout must start from.
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use etmapg_common::model::Weights;
+use tokio::sync::watch;
+
+use crate::error::ActorError;
+
+#[derive(Clone)]
+pub(crate) enum WeightsState {
+    Waiting,
+    Ready(u64, Arc<Weights>),
+    Ended,
+    /// Weights this actor cannot install.
+    Malformed(String),
+    /// The stream broke.
+    Failed(String),
+}
+
+/// Waits until the pulled weights reach `version`; `None` when the run ended.
+pub(crate) async fn wait_for_version(
+    rx: &mut watch::Receiver<WeightsState>,
+    version: u64,
+    timeout: Duration,
+) -> Result<Option<(u64, Arc<Weights>)>, ActorError> {
+    let lost = |why: String| ActorError::Lost(anyhow::anyhow!(why));
+    let wait = async {
+        loop {
+            match &*rx.borrow_and_update() {
+                WeightsState::Ready(v, weights) if *v >= version => {
+                    return Ok(Some((*v, weights.clone())));
+                }
+                WeightsState::Ended => return Ok(None),
+                WeightsState::Malformed(why) => {
+                    return Err(ActorError::Incompatible(anyhow::anyhow!(
+                        "malformed weights: {why}"
+                    )));
+                }
+                WeightsState::Failed(why) => {
+                    return Err(lost(format!("the weights stream failed: {why}")));
+                }
+                _ => {}
+            }
+            if rx.changed().await.is_err() {
+                return Err(lost("the weights stream stopped".into()));
+            }
+        }
+    };
+    tokio::time::timeout(timeout, wait)
+        .await
+        .unwrap_or_else(|_| {
+            Err(lost(format!(
+                "no policy version {version} within {timeout:?}"
+            )))
+        })
+}
