@@ -376,11 +376,13 @@ trigger.penalty_warmup=0.3 --set train.seed=0`): P = 0.04 gave -9.250 at rate 0.
 trigger drops events early, while the action head is still poor, and does not win them back. On
 this task every agent already observes the others, so AET's message adds little and its attention
 is one more thing to learn at the same budget (its seeds also vary more).""",
-    "simple_reference": """AET-IPPO's penalty 0.08 meets the target on seeds 0-2 (2.7% below IPPO) and misses it at
-5 seeds by a fraction of a point (5.2% below, at rate 0.141): IPPO's seeds 3 and 4 (-16.656,
--16.091) came out better than its first three, AET-IPPO's (-17.690, -18.069) did not. Penalty 0.04
-returns more than IPPO but decides at rate 0.402, above the cap. Next: the penalty between them,
-0.06, at 5 seeds (in the sweep file, not yet trained).""",
+    "simple_reference": """AET-IPPO's three penalties trace its trade-off. Penalty 0.06 meets the target
+at 5 seeds (4.5% below IPPO, at rate 0.191). Penalty 0.08 decides least (rate 0.141) and lands
+5.2% below IPPO at 5 seeds, 2.7% on seeds 0-2: IPPO's seeds 3 and 4 (-16.656, -16.091) came out
+better than its first three, AET-IPPO's (-17.690, -18.069) did not. Penalty 0.04 returns more
+than IPPO but decides at rate 0.402, above the cap. At the same budget AET-IPPO does not do
+better than ET-IPPO here (-17.872 at rate 0.191 against -17.763 at 0.156), so the paper's claim
+that AET matches IPPO as the most resource-efficient method holds only in part.""",
     "single_integrator": """IA2C takes one gradient step per batch, and at IPPO's penalty (0.005) its trigger
 barely holds (the `penalty=0.005` rows); from 0.02, now the integrator's IA2C default, the
 trigger holds and the targets are met.""",
