@@ -48,6 +48,7 @@ pub fn chart(runs: &[&Path], metric: &str, title: &str) -> anyhow::Result<Chart>
         title: title.to_string(),
         x_label: "environment steps".into(),
         y_label: metric.replace('_', " "),
+        y_include: Vec::new(),
         series,
     })
 }
@@ -103,6 +104,7 @@ pub fn seed_mean_chart(runs: &[&Path], metric: &str, title: &str) -> anyhow::Res
         title: title.to_string(),
         x_label: "environment steps".into(),
         y_label: format!("{} (mean over seeds)", metric.replace('_', " ")),
+        y_include: Vec::new(),
         series,
     })
 }

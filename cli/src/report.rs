@@ -291,6 +291,7 @@ fn return_chart(env: &str, groups: &[&Group]) -> Chart {
         title: format!("{env}: return per agent, mean +- std over seeds"),
         x_label: "env steps".into(),
         y_label: "episode return per agent".into(),
+        y_include: Vec::new(),
         series,
     }
 }
@@ -329,6 +330,7 @@ fn gaps_chart(env: &str, groups: &[&Group]) -> Chart {
         title: format!("{env}: inter-event times in the final evaluations"),
         x_label: "steps between an agent's events".into(),
         y_label: "share of inter-event times".into(),
+        y_include: Vec::new(),
         series,
     }
 }
@@ -367,6 +369,7 @@ fn tradeoff_chart(env: &str, groups: &[&Group]) -> Chart {
         title: format!("{env}: return against trigger rate (group means)"),
         x_label: "trigger rate (events / agent-step)".into(),
         y_label: "episode return per agent".into(),
+        y_include: Vec::new(),
         series,
     }
 }
@@ -413,6 +416,8 @@ fn events_chart(env: &str, label: &str, run: &Run, episode: &TraceEpisode) -> Ch
         ),
         x_label: "step".into(),
         y_label: "agent (markers) / share deciding (line)".into(),
+        // The share runs from 0 to 1: its axis starts at 0 even when every agent decides.
+        y_include: vec![0.0],
         series,
     }
 }
@@ -437,6 +442,7 @@ fn states_chart(env: &str, label: &str, episode: &TraceEpisode) -> Chart {
         title: format!("{env} {label}: states of one evaluation episode"),
         x_label: "step".into(),
         y_label: "x_i".into(),
+        y_include: Vec::new(),
         series,
     }
 }
@@ -448,6 +454,7 @@ fn lyapunov_chart(env: &str, label: &str, episode: &TraceEpisode) -> Chart {
         title: format!("{env} {label}: V = x_0^2 of agent 0"),
         x_label: "step".into(),
         y_label: "V".into(),
+        y_include: Vec::new(),
         series: vec![Series {
             label: "V = x_0^2".into(),
             points: episode

@@ -827,6 +827,7 @@ pub fn pareto_chart(rows: &[Aggregate]) -> Chart {
         title: "Return against trigger rate".into(),
         x_label: "trigger rate (events per agent-step)".into(),
         y_label: "evaluation return per agent".into(),
+        y_include: Vec::new(),
         series,
     }
 }

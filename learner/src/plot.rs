@@ -54,6 +54,8 @@ pub struct Chart {
     pub title: String,
     pub x_label: String,
     pub y_label: String,
+    /// Values the y axis reaches at least (e.g. 0 for a share), whatever the data.
+    pub y_include: Vec<f64>,
     pub series: Vec<Series>,
 }
 
@@ -71,8 +73,13 @@ impl Chart {
         };
         let x_axis = Axis::new(range(finite().map(|p| p.0)).unwrap_or((0.0, 1.0)));
         let y_axis = Axis::new(
-            range(finite().map(|p| p.1).chain(band().flat_map(|b| [b.1, b.2])))
-                .unwrap_or((0.0, 1.0)),
+            range(
+                finite()
+                    .map(|p| p.1)
+                    .chain(band().flat_map(|b| [b.1, b.2]))
+                    .chain(self.y_include.iter().copied()),
+            )
+            .unwrap_or((0.0, 1.0)),
         );
         let area = Layout::new(self, &y_axis);
         let (centre_x, centre_y) = area.pixel(0.5, 0.5);
@@ -451,6 +458,7 @@ mod tests {
             title: "Return".to_string(),
             x_label: "environment steps".to_string(),
             y_label: "mean return".to_string(),
+            y_include: Vec::new(),
             series,
         }
     }
@@ -634,6 +642,40 @@ mod tests {
         // 0 is padded by 1 to -1..1: steps 0.1 and 0.2 give 21 and 11 ticks, 0.5 gives 5.
         let axis = Axis::new((0.0, 0.0));
         assert_eq!(axis.labels, ["-1", "-0.5", "0", "0.5", "1"]);
+    }
+
+    #[test]
+    fn the_y_axis_reaches_the_values_it_must_include() {
+        // Every point at 1 or 2 (an episode in which every agent decides): without the floor the
+        // axis would be 1..2 and the share line at 1 would lie on agent 0's markers at the
+        // bottom; with 0 included it runs 0..2 and the line at y = 1 is halfway up the plot area.
+        let mut c = chart(vec![
+            series("share", &[(0.0, 1.0), (10.0, 1.0)]),
+            series("agent 1", &[(0.0, 2.0), (10.0, 2.0)]),
+        ]);
+        let area = |svg: &str| -> (f64, f64) {
+            let rect = &svg[svg.find("<rect x=").expect("the plot area")..];
+            let attr = |name: &str| -> f64 {
+                let at = rect.find(&format!(" {name}=\"")).expect("attribute") + name.len() + 3;
+                rect[at..at + rect[at..].find('"').expect("quote")]
+                    .parse()
+                    .expect("number")
+            };
+            (attr("y"), attr("height"))
+        };
+        let svg = c.to_svg();
+        let (top, height) = area(&svg);
+        assert_eq!(
+            polylines(&svg)[0][0].1,
+            top + height,
+            "without a floor, 1 is the bottom"
+        );
+        c.y_include = vec![0.0];
+        let svg = c.to_svg();
+        let (top, height) = area(&svg);
+        let line = &polylines(&svg)[0];
+        assert!((line[0].1 - (top + height / 2.0)).abs() < 1e-9, "{line:?}");
+        assert!(svg.contains(">0</text>"), "a 0 tick");
     }
 
     #[test]

@@ -123,6 +123,7 @@ impl RunOutput {
             title: "Return per agent".into(),
             x_label: "environment steps".into(),
             y_label: "return".into(),
+            y_include: Vec::new(),
             series: vec![
                 series("environment return", |r| r.episode_return),
                 series("penalised return", |r| r.penalised_return),
@@ -132,6 +133,7 @@ impl RunOutput {
             title: "Trigger rate (events / agent-steps)".into(),
             x_label: "environment steps".into(),
             y_label: "trigger rate".into(),
+            y_include: Vec::new(),
             series: vec![series("trigger rate", |r| r.trigger_rate)],
         };
         std::fs::write(self.dir.join("return.svg"), returns.to_svg())
