@@ -5,8 +5,8 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use etmapg_common::policy::{ActRequest, ActResponse, PolicyClient};
-use etmapg_proto::wire::act_request_to_wire;
 use etmapg_proto as proto;
+use etmapg_proto::wire::act_request_to_wire;
 use tokio::runtime::Runtime;
 use tokio::sync::mpsc;
 
