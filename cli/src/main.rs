@@ -90,6 +90,23 @@ enum Command {
         #[arg(long = "set", value_name = "env.KEY=VALUE")]
         set: Vec<String>,
     },
+    /// Draw one evaluation episode of a run as an animated SVG (plays in a browser): the agents,
+    /// landmarks and trails, flashing at their events, with AET's messages; for the integrators
+    /// the states x_i(t) with their events.
+    Render {
+        /// The run directory: with checkpoints/ the episode is evaluated again (`--seed`);
+        /// without, its eval_trace.json is drawn.
+        run: PathBuf,
+        /// The SVG file to write.
+        #[arg(long)]
+        out: PathBuf,
+        /// Which of the first evaluation episodes (0 to 3).
+        #[arg(long, default_value_t = 0)]
+        episode: usize,
+        /// Seed of the evaluation (default: the run's train.seed, as in its final evaluation).
+        #[arg(long)]
+        seed: Option<u64>,
+    },
     /// Draw one metric of several runs over environment steps as an SVG chart.
     Plot {
         /// Run directories (each with a metrics.csv).
@@ -388,6 +405,22 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     .with_context(|| format!("writing {}", out.display()))?;
             }
             println!("{json}");
+        }
+        Command::Render {
+            run,
+            out,
+            episode,
+            seed,
+        } => {
+            let (trace, seed) = etmapg::render::trace_of(&run, episode, seed)?;
+            let caption = etmapg::render::Caption {
+                run: run.display().to_string(),
+                seed,
+                episode,
+            };
+            let svg = etmapg::render::render(&trace, &caption)?;
+            etmapg::render::write(&out, &svg)?;
+            println!("{}", out.display());
         }
         Command::Plot {
             runs,

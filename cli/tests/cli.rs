@@ -581,3 +581,125 @@ fn eval_runs_the_policy_in_a_changed_environment_where_the_model_allows() {
     let other = eval(&with_ids, &["--set", "train.lr=0.1"]);
     assert!(String::from_utf8_lossy(&other.stderr).contains("changes only the environment"));
 }
+
+#[test]
+fn render_draws_every_step_event_and_message_of_the_episode() {
+    let dir = tempfile::tempdir().expect("a temporary directory");
+    let train = |config: &str, name: &str| -> String {
+        let out = dir.path().join(name);
+        let config = format!("{}/../configs/{config}.toml", env!("CARGO_MANIFEST_DIR"));
+        let output = etmapg(
+            &[
+                "train",
+                &config,
+                "--set",
+                "train.total_env_steps=4096",
+                "--set",
+                "train.eval_episodes=4",
+                "--out",
+                out.to_str().expect("utf-8 path"),
+            ],
+            None,
+        );
+        assert!(
+            output.status.success(),
+            "{}",
+            String::from_utf8_lossy(&output.stderr)
+        );
+        out.display().to_string()
+    };
+    let path = |name: &str| dir.path().join(name).display().to_string();
+    // The episode the renderer draws, traced independently by `etmapg eval` with the same
+    // evaluation (one episode, the run's seed).
+    let episode_of = |run: &str| -> Value {
+        let trace = path("trace.json");
+        let output = etmapg(&["eval", run, "--episodes", "1", "--trace", &trace], None);
+        assert!(
+            output.status.success(),
+            "{}",
+            String::from_utf8_lossy(&output.stderr)
+        );
+        let trace: Value =
+            serde_json::from_str(&std::fs::read_to_string(&trace).expect("trace")).expect("JSON");
+        trace["episodes"][0].clone()
+    };
+    let render = |run: &str, out: &str| -> String {
+        let output = etmapg(&["render", run, "--out", out], None);
+        assert!(
+            output.status.success(),
+            "{}",
+            String::from_utf8_lossy(&output.stderr)
+        );
+        std::fs::read_to_string(out).expect("the SVG")
+    };
+    let elements = |svg: &str, class: &str| -> Vec<String> {
+        svg.split(&format!("class=\"{class}\""))
+            .skip(1)
+            .map(|rest| rest.split("</").next().unwrap_or_default().to_string())
+            .collect()
+    };
+    let opacity_frames = |element: &str| -> Vec<String> {
+        let animate = element
+            .split("<animate attributeName=\"opacity\" values=\"")
+            .nth(1)
+            .expect("an opacity animation");
+        animate
+            .split('"')
+            .next()
+            .unwrap_or_default()
+            .split(';')
+            .map(str::to_string)
+            .collect()
+    };
+
+    // AET on simple_spread: 25 frames, 3 agents, a flash at every event, N - 1 message lines
+    // per event.
+    let spread = train("simple_spread/aet_ippo", "spread");
+    let episode = episode_of(&spread);
+    let events: Vec<Vec<u64>> = serde_json::from_value(episode["event"].clone()).expect("events");
+    let svg = render(&spread, &path("spread.svg"));
+    assert!(svg.starts_with("<svg") && svg.trim_end().ends_with("</svg>"));
+    assert_eq!(elements(&svg, "step").len(), 25);
+    assert_eq!(elements(&svg, "agent").len(), 3);
+    assert_eq!(elements(&svg, "landmark").len(), 3);
+    let flashes = elements(&svg, "flash");
+    assert_eq!(flashes.len(), 3);
+    for (agent, flash) in flashes.iter().enumerate() {
+        let shown: Vec<u64> = opacity_frames(flash)
+            .iter()
+            .map(|v| u64::from(v == "1"))
+            .collect();
+        let decided: Vec<u64> = events.iter().map(|step| step[agent]).collect();
+        assert_eq!(shown, decided, "agent {agent}'s flashes are its events");
+    }
+    let total: u64 = events.iter().flatten().sum();
+    assert_eq!(
+        elements(&svg, "message").len() as u64,
+        total * 2,
+        "each event to 2 others"
+    );
+    let first = &episode["agent_pos"][0];
+    assert_eq!(first.as_array().expect("agents").len(), 3);
+
+    // The integrator: a state line per agent and a mark at each of its events.
+    let chain = train("single_integrator/et_ippo", "chain");
+    let events: Vec<Vec<u64>> =
+        serde_json::from_value(episode_of(&chain)["event"].clone()).expect("events");
+    let svg = render(&chain, &path("chain.svg"));
+    assert_eq!(elements(&svg, "state").len(), 2);
+    assert_eq!(elements(&svg, "step").len(), 100);
+    assert_eq!(
+        elements(&svg, "event").len() as u64,
+        events.iter().flatten().sum::<u64>()
+    );
+    assert!(
+        elements(&svg, "message").is_empty(),
+        "no messages outside AET"
+    );
+
+    let bad = etmapg(
+        &["render", &chain, "--out", &path("x.svg"), "--episode", "4"],
+        None,
+    );
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("--episode"));
+}

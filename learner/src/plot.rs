@@ -164,7 +164,7 @@ impl Chart {
 }
 
 /// The line colour of series number `index`.
-fn colour(index: usize) -> &'static str {
+pub fn colour(index: usize) -> &'static str {
     PALETTE[index % PALETTE.len()]
 }
 
@@ -423,7 +423,7 @@ impl Svg {
 /// `s` made safe for XML text and attribute values: the five special characters become entities
 /// and the control characters that XML 1.0 forbids (below U+0020 except tab, newline and carriage
 /// return) are dropped.
-fn escape(s: &str) -> String {
+pub fn escape(s: &str) -> String {
     let mut out = String::with_capacity(s.len());
     for c in s.chars() {
         match c {

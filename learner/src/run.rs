@@ -171,6 +171,13 @@ pub struct TracedEpisode {
     /// `single_integrator` only: each agent's state x before the step.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub x: Vec<Vec<f64>>,
+    /// The particle tasks only: each agent's position before the step, relative to the first
+    /// landmark (`ParticleLayout`: what the observations fix).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub agent_pos: Vec<Vec<[f32; 2]>>,
+    /// The particle tasks only: the landmarks' positions, relative to the first.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub landmark_pos: Vec<[f32; 2]>,
 }
 
 impl EvalTrace {
@@ -191,6 +198,14 @@ impl EvalTrace {
                         .collect()
                 }
                 let steps = rollout.steps;
+                let layouts: Vec<_> = (0..steps)
+                    .filter_map(|t| {
+                        let first = lane(t, 0) * d;
+                        config
+                            .env
+                            .particle_layout(&rollout.obs[first..first + n * d])
+                    })
+                    .collect();
                 TracedEpisode {
                     event: grid(steps, n, |t, i| u8::from(rollout.event[lane(t, i)])),
                     action: grid(steps, n, |t, i| rollout.action[lane(t, i)]),
@@ -201,6 +216,11 @@ impl EvalTrace {
                         }
                         None => Vec::new(),
                     },
+                    landmark_pos: layouts
+                        .first()
+                        .map(|l| l.landmarks.clone())
+                        .unwrap_or_default(),
+                    agent_pos: layouts.into_iter().map(|l| l.agents).collect(),
                 }
             })
             .collect();

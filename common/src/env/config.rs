@@ -7,6 +7,7 @@ use serde::{Deserialize, Serialize};
 use serde_json::{Map, Value};
 
 use super::matrix_game::MatrixGameConfig;
+use super::mpe::ParticleLayout;
 use super::simple_reference::SimpleReferenceConfig;
 use super::simple_spread::SimpleSpreadConfig;
 use super::single_integrator::SingleIntegratorConfig;
@@ -92,6 +93,31 @@ impl EnvConfig {
         self.build().spec().clone()
     }
 
+    /// For the particle tasks, the agents' and landmarks' positions in a joint observation,
+    /// relative to the first landmark ([`ParticleLayout`]); `None` for the others.
+    pub fn particle_layout(&self, joint_obs: &[f32]) -> Option<ParticleLayout> {
+        match self {
+            EnvConfig::SimpleSpread(c) => Some(ParticleLayout::from_offsets(
+                joint_obs,
+                c.build().spec().obs_dim,
+                c.n_agents,
+                c.n_agents,
+                4,
+            )),
+            EnvConfig::SimpleReference(_) => {
+                use super::simple_reference::{N_AGENTS, N_LANDMARKS, OBS_DIM};
+                Some(ParticleLayout::from_offsets(
+                    joint_obs,
+                    OBS_DIM,
+                    N_AGENTS,
+                    N_LANDMARKS,
+                    2,
+                ))
+            }
+            EnvConfig::SingleIntegrator(_) | EnvConfig::MatrixGame(_) => None,
+        }
+    }
+
     /// A new instance of the configured environment (its initial state is set by `reset`).
     pub fn build(&self) -> Box<dyn Env> {
         match self {
@@ -175,6 +201,60 @@ pub(crate) fn check_cycles(value: usize) -> Result<(), FieldError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_particle_layout_places_agents_and_landmarks_relative_to_the_first_landmark() {
+        use crate::env::simple_reference::SimpleReferenceConfig;
+        let agents = [[0.5, -0.25], [-1.0, 0.75], [0.125, 0.0]];
+        let landmarks = [[0.25, 0.5], [-0.5, -0.5], [1.0, 0.0]];
+        let relative = |p: [f64; 2]| [(p[0] - 0.25) as f32, (p[1] - 0.5) as f32];
+        let close = |a: &[[f32; 2]], b: &[[f32; 2]]| {
+            a.len() == b.len()
+                && a.iter()
+                    .zip(b)
+                    .all(|(p, q)| (p[0] - q[0]).abs() < 1e-6 && (p[1] - q[1]).abs() < 1e-6)
+        };
+        // simple_spread, 3 agents.
+        let config = SimpleSpreadConfig::default();
+        let mut spread = config.build();
+        spread.set_state(&agents, &[[0.0; 2]; 3], &landmarks);
+        let mut obs = vec![0f32; 3 * spread.spec().obs_dim];
+        spread.write_obs(&mut obs);
+        let layout = EnvConfig::SimpleSpread(config)
+            .particle_layout(&obs)
+            .expect("particles");
+        assert!(close(&layout.agents, &agents.map(relative)), "{layout:?}");
+        assert!(
+            close(&layout.landmarks, &landmarks.map(relative)),
+            "{layout:?}"
+        );
+        // simple_reference, 2 agents: its observations hold only landmark offsets.
+        let config = SimpleReferenceConfig::default();
+        let mut reference = config.build();
+        reference.set_state(&agents[..2], &[[0.0; 2]; 2], &landmarks, [1, 2]);
+        let mut obs = vec![0f32; 2 * reference.spec().obs_dim];
+        reference.write_obs(&mut obs);
+        let layout = EnvConfig::SimpleReference(config)
+            .particle_layout(&obs)
+            .expect("particles");
+        assert!(close(
+            &layout.agents,
+            &agents[..2]
+                .iter()
+                .copied()
+                .map(relative)
+                .collect::<Vec<_>>()
+        ));
+        assert!(
+            close(&layout.landmarks, &landmarks.map(relative)),
+            "{layout:?}"
+        );
+        assert!(
+            EnvConfig::MatrixGame(Default::default())
+                .particle_layout(&[1.0, 1.0])
+                .is_none()
+        );
+    }
     use serde_json::json;
 
     fn params(value: Value) -> Map<String, Value> {

@@ -255,3 +255,44 @@ mod tests {
         assert_eq!(world.agent_vel[0], [0.75 + 0.5, 1.5]);
     }
 }
+
+/// Where the agents and landmarks of one joint observation are, relative to the first landmark:
+/// what a picture of the particle tasks needs. `simple_reference`'s agents never observe their
+/// own position, only the landmarks' offsets from it, which fix every position up to the one
+/// translation this removes.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ParticleLayout {
+    pub agents: Vec<[f32; 2]>,
+    pub landmarks: Vec<[f32; 2]>,
+}
+
+impl ParticleLayout {
+    /// The layout of `joint_obs` (`n_agents` observations of `obs_dim` values) whose landmark
+    /// offsets `landmark - agent` start at value `offset` of each observation.
+    pub fn from_offsets(
+        joint_obs: &[f32],
+        obs_dim: usize,
+        n_agents: usize,
+        n_landmarks: usize,
+        offset: usize,
+    ) -> Self {
+        let to = |agent: usize, landmark: usize| {
+            let at = agent * obs_dim + offset + 2 * landmark;
+            [joint_obs[at], joint_obs[at + 1]]
+        };
+        let agents = (0..n_agents)
+            .map(|i| {
+                let [dx, dy] = to(i, 0);
+                [-dx, -dy]
+            })
+            .collect();
+        let [x0, y0] = to(0, 0);
+        let landmarks = (0..n_landmarks)
+            .map(|l| {
+                let [x, y] = to(0, l);
+                [x - x0, y - y0]
+            })
+            .collect();
+        Self { agents, landmarks }
+    }
+}
