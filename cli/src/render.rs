@@ -227,12 +227,12 @@ fn particles(
             }
         }
     }
-    for agent in 0..n {
+    for (agent, &start) in positions[0].iter().enumerate() {
         let at = |k: usize, axis: usize| {
             let (x, y) = pixel(positions[k][agent]);
             format!("{:.1}", if axis == 0 { x } else { y })
         };
-        let (x0, y0) = pixel(positions[0][agent]);
+        let (x0, y0) = pixel(start);
         let _ = write!(
             svg,
             r#"<circle class="flash" cx="{x0:.1}" cy="{y0:.1}" r="{:.1}" fill="none" stroke="{}" stroke-width="3" opacity="0">{}{}{}</circle>"#,
