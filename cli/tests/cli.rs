@@ -500,36 +500,41 @@ fn bench_products_reports_each_product_of_each_layer() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("--layers"));
 }
 
+/// `etmapg train` of `config` (a path under configs/, without `.toml`) for 4096 env steps with
+/// `extra` flags, into `dir/name`; the run directory.
+fn train_small(dir: &std::path::Path, config: &str, name: &str, extra: &[&str]) -> String {
+    let out = dir.join(name);
+    let config = format!("{}/../configs/{config}.toml", env!("CARGO_MANIFEST_DIR"));
+    let out_arg = out.display().to_string();
+    let mut args = vec![
+        "train",
+        config.as_str(),
+        "--set",
+        "train.total_env_steps=4096",
+        "--out",
+        out_arg.as_str(),
+    ];
+    args.extend_from_slice(extra);
+    let output = etmapg(&args, None);
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    out_arg
+}
+
 #[test]
 fn eval_runs_the_policy_in_a_changed_environment_where_the_model_allows() {
     let dir = tempfile::tempdir().expect("a temporary directory");
-    let config = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../configs/single_integrator/et_ippo.toml"
-    );
     let train = |name: &str, agent_id: &str| -> String {
-        let out = dir.path().join(name);
-        let output = etmapg(
-            &[
-                "train",
-                config,
-                "--set",
-                "train.total_env_steps=4096",
-                "--set",
-                "train.eval_episodes=3",
-                "--set",
-                &format!("model.agent_id={agent_id}"),
-                "--out",
-                out.to_str().expect("utf-8 path"),
-            ],
-            None,
-        );
-        assert!(
-            output.status.success(),
-            "{}",
-            String::from_utf8_lossy(&output.stderr)
-        );
-        out.display().to_string()
+        let agent_id = format!("model.agent_id={agent_id}");
+        train_small(
+            dir.path(),
+            "single_integrator/et_ippo",
+            name,
+            &["--set", "train.eval_episodes=3", "--set", &agent_id],
+        )
     };
     let eval = |run: &str, extra: &[&str]| -> Output {
         let mut args = vec!["eval", run];
@@ -586,27 +591,12 @@ fn eval_runs_the_policy_in_a_changed_environment_where_the_model_allows() {
 fn render_draws_every_step_event_and_message_of_the_episode() {
     let dir = tempfile::tempdir().expect("a temporary directory");
     let train = |config: &str, name: &str| -> String {
-        let out = dir.path().join(name);
-        let config = format!("{}/../configs/{config}.toml", env!("CARGO_MANIFEST_DIR"));
-        let output = etmapg(
-            &[
-                "train",
-                &config,
-                "--set",
-                "train.total_env_steps=4096",
-                "--set",
-                "train.eval_episodes=4",
-                "--out",
-                out.to_str().expect("utf-8 path"),
-            ],
-            None,
-        );
-        assert!(
-            output.status.success(),
-            "{}",
-            String::from_utf8_lossy(&output.stderr)
-        );
-        out.display().to_string()
+        train_small(
+            dir.path(),
+            config,
+            name,
+            &["--set", "train.eval_episodes=4"],
+        )
     };
     let path = |name: &str| dir.path().join(name).display().to_string();
     // The episode the renderer draws, traced independently by `etmapg eval` with the same

@@ -68,6 +68,27 @@ fn etmapg(args: &[&str]) -> Output {
         .expect("etmapg runs")
 }
 
+/// `etmapg submit` of `config` (a path under configs/) with `extra` flags; the experiment id.
+fn submit(url: &str, config: &str, extra: &[&str]) -> String {
+    let config = format!("{}/../configs/{config}", env!("CARGO_MANIFEST_DIR"));
+    let mut args = vec!["submit", config.as_str(), "--learner", url];
+    args.extend_from_slice(extra);
+    let out = etmapg(&args);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let id = String::from_utf8(out.stdout)
+        .expect("UTF-8")
+        .lines()
+        .last()
+        .expect("the id is the last line")
+        .to_string();
+    assert!(id.starts_with("exp-"), "{id}");
+    id
+}
+
 fn terminate(child: &mut Child) -> std::process::ExitStatus {
     let status = Command::new("kill")
         .args(["-TERM", &child.id().to_string()])
@@ -179,38 +200,22 @@ fn learner_actors_and_client_as_processes_survive_a_killed_actor_and_a_learner_r
 
     let mut doomed = actor(&url, "doomed", &base.join("actor1.log"));
     let mut steady = actor(&url, "steady", &base.join("actor2.log"));
-    let config = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../configs/matrix_game/et_ippo.toml"
-    );
-    let out = etmapg(&[
-        "submit",
-        config,
-        "--learner",
+    let id = submit(
         &url,
-        "--set",
-        "train.num_envs=8",
-        "--set",
-        "train.rollout_len=32",
-        "--set",
-        "train.total_env_steps=153600",
-        "--set",
-        "train.checkpoint_every=5",
-        "--set",
-        "train.eval_episodes=10",
-    ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+        "matrix_game/et_ippo.toml",
+        &[
+            "--set",
+            "train.num_envs=8",
+            "--set",
+            "train.rollout_len=32",
+            "--set",
+            "train.total_env_steps=153600",
+            "--set",
+            "train.checkpoint_every=5",
+            "--set",
+            "train.eval_episodes=10",
+        ],
     );
-    let id = String::from_utf8(out.stdout)
-        .expect("UTF-8")
-        .lines()
-        .last()
-        .expect("the id is the last line")
-        .to_string();
-    assert!(id.starts_with("exp-"), "{id}");
 
     let seen = wait_for(&url, &id, "two sessions", |s| s["sessions"] == 2);
     assert_eq!(seen["state"], "running");
@@ -331,37 +336,22 @@ fn a_learner_with_metrics_listen_serves_what_status_shows_in_prometheus_text() {
         );
     }
     let mut worker = actor(&url, "steady", &base.path().join("actor.log"));
-    let config = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../configs/matrix_game/et_ippo.toml"
-    );
-    let out = etmapg(&[
-        "submit",
-        config,
-        "--learner",
+    let id = submit(
         &url,
-        "--seeds",
-        "5",
-        "--set",
-        "train.num_envs=4",
-        "--set",
-        "train.rollout_len=16",
-        "--set",
-        "train.total_env_steps=640",
-        "--set",
-        "train.eval_episodes=4",
-    ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+        "matrix_game/et_ippo.toml",
+        &[
+            "--seeds",
+            "5",
+            "--set",
+            "train.num_envs=4",
+            "--set",
+            "train.rollout_len=16",
+            "--set",
+            "train.total_env_steps=640",
+            "--set",
+            "train.eval_episodes=4",
+        ],
     );
-    let id = String::from_utf8(out.stdout)
-        .expect("UTF-8")
-        .lines()
-        .last()
-        .expect("id")
-        .to_string();
     let done = wait_for(&url, &id, "the experiment ends", |s| s["state"] == "done");
     let body = scrape(&metrics);
     let value = |series: &str| -> f64 {
