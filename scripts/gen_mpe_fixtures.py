@@ -177,6 +177,12 @@ def build_cases(rng):
 
     cases += [reference_case(rng, 0.5, i % 2 == 0, i % 4 >= 2) for i in range(20)]
     cases += [reference_case(rng, lr, True, False) for lr in (0.0, 1.0, 0.3)]
+
+    # Larger teams: N = 6 and 10, close-packed at rest and spread out moving (drawn last, so the
+    # cases above keep their values).
+    for n_agents in (6, 10):
+        cases += [spread_case(rng, n_agents, 0.5, 25, 25, close, moving)
+                  for close, moving in ((True, False), (False, True))]
     return cases
 
 

@@ -59,10 +59,14 @@ fn every_reference_case_matches_bit_for_bit() {
     assert_eq!(fixtures.mpe2_version, "1.1.1");
     let mut counts = std::collections::BTreeMap::<String, usize>::new();
     let mut collisions_seen = 0;
+    let mut teams = std::collections::BTreeSet::new();
     for (index, case) in fixtures.cases.into_iter().enumerate() {
         let mut input: ReplayInput =
             serde_json::from_value(case.input).expect("a fixture case is a replay document");
         let env = input.env.clone();
+        if let Some(n) = input.params.get("n_agents").and_then(|n| n.as_u64()) {
+            teams.insert(n);
+        }
         input.seed = 0;
         let out = replay(input).unwrap_or_else(|err| panic!("case {index} ({env}): {err}"));
         assert_eq!(
@@ -103,6 +107,8 @@ fn every_reference_case_matches_bit_for_bit() {
         counts["simple_spread"] >= 20 && counts["simple_reference"] >= 20,
         "{counts:?}"
     );
+    // simple_spread's team sizes, up to the larger teams of 6 and 10 agents.
+    assert_eq!(teams.into_iter().collect::<Vec<_>>(), [1, 2, 3, 5, 6, 10]);
     assert!(
         collisions_seen > 20,
         "the fixtures exercise contact forces ({collisions_seen} steps)"
