@@ -29,6 +29,9 @@ pub struct EvalReport {
     pub inter_event_histogram: Vec<u64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub eval_final_abs_x_mean: Option<f64>,
+    /// The `--set env.KEY=VALUE` changes the evaluation ran under (none: the run's environment).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub env_overrides: Vec<String>,
 }
 
 /// [`eval_run`]'s report and the trace of its first episodes.
@@ -74,9 +77,9 @@ pub fn eval_run(
             err
         } else {
             err.context(format!(
-                "the trained model does not fit the environment as --set {} changes it (an input \
-                 that grows with it: the observation, or the agent id one-hot unless the run had \
-                 model.agent_id = false)",
+                "the trained policy does not fit the environment as --set {} changes it: one of \
+                 its inputs changes shape with it (the observation, or the agent id one-hot \
+                 unless the run had model.agent_id = false)",
                 env_overrides.join(" --set ")
             ))
         }
@@ -96,6 +99,7 @@ pub fn eval_run(
         inter_event_max: evaluation.gaps.max,
         inter_event_histogram: evaluation.gaps.histogram,
         eval_final_abs_x_mean: evaluation.final_abs_x_mean,
+        env_overrides: env_overrides.to_vec(),
     };
     Ok((report, evaluation.trace))
 }

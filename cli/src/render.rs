@@ -17,10 +17,13 @@ use etmapg_learner::plot::{colour, escape};
 use etmapg_learner::run::{EvalTrace, TRACED_EPISODES, TracedEpisode};
 
 const WIDTH: f64 = 640.0;
-const HEIGHT: f64 = 700.0;
-/// The drawing area below the title lines.
+/// The drawing area: below the title lines, above the legend.
 const TOP: f64 = 80.0;
+const AREA_BOTTOM: f64 = 660.0;
 const MARGIN: f64 = 40.0;
+/// Legend entries per row, and the height of a row.
+const LEGEND_PER_ROW: usize = 8;
+const LEGEND_ROW: f64 = 18.0;
 
 /// What the picture is of, for its title.
 pub struct Caption {
@@ -56,14 +59,16 @@ pub fn render(trace: &EvalTrace, caption: &Caption) -> anyhow::Result<String> {
         .sum::<f64>()
         / n.max(1) as f64;
     let frames = Frames::new(steps);
+    // The legend: a line for the marks, then the agents, LEGEND_PER_ROW to a row.
+    let height = AREA_BOTTOM + LEGEND_ROW * (2 + n.div_ceil(LEGEND_PER_ROW)) as f64 + 8.0;
     let mut svg = String::new();
     let _ = write!(
         svg,
-        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{WIDTH}" height="{HEIGHT}" viewBox="0 0 {WIDTH} {HEIGHT}" font-family="sans-serif">"#
+        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{WIDTH}" height="{height}" viewBox="0 0 {WIDTH} {height}" font-family="sans-serif">"#
     );
     let _ = write!(
         svg,
-        r#"<rect width="{WIDTH}" height="{HEIGHT}" fill="white"/>"#
+        r#"<rect width="{WIDTH}" height="{height}" fill="white"/>"#
     );
     let title = format!(
         "{} ({}): evaluation episode {} of {}, seed {}",
@@ -91,12 +96,14 @@ pub fn render(trace: &EvalTrace, caption: &Caption) -> anyhow::Result<String> {
         particles(&mut svg, trace, episode, &frames)?;
     } else if !episode.x.is_empty() {
         states(&mut svg, episode, &frames);
-    } else {
+    } else if trace.env == "simple_spread" || trace.env == "simple_reference" {
         anyhow::bail!(
-            "the trace of {} holds no positions or states to draw (a trace of the particle tasks \
-             written before positions were recorded: render from the run's checkpoint instead)",
+            "this trace of {} has no positions: it was written before traces recorded them; \
+             render a run directory that has its checkpoint, or train the run again",
             trace.env
         );
+    } else {
+        anyhow::bail!("{} has no state to draw, only its events", trace.env);
     }
     // The step counter: one text per step, shown in its own frame.
     for t in 0..steps {
@@ -165,9 +172,9 @@ fn particles(
     }
     let span = (hi[0] - lo[0]).max(hi[1] - lo[1]).max(0.5) as f64 * 1.1;
     let centre = [(lo[0] + hi[0]) as f64 / 2.0, (lo[1] + hi[1]) as f64 / 2.0];
-    let side = (WIDTH - 2.0 * MARGIN).min(HEIGHT - TOP - MARGIN);
+    let side = (WIDTH - 2.0 * MARGIN).min(AREA_BOTTOM - TOP);
     let scale = side / span;
-    let origin = (WIDTH / 2.0, TOP + (HEIGHT - TOP - MARGIN) / 2.0);
+    let origin = (WIDTH / 2.0, TOP + (AREA_BOTTOM - TOP) / 2.0);
     let pixel = |p: [f32; 2]| {
         (
             origin.0 + (f64::from(p[0]) - centre[0]) * scale,
@@ -282,7 +289,7 @@ fn states(svg: &mut String, episode: &TracedEpisode, frames: &Frames) {
         MARGIN + 30.0,
         WIDTH - MARGIN,
         TOP + 10.0,
-        HEIGHT - 2.0 * MARGIN,
+        AREA_BOTTOM - MARGIN,
     );
     let px = |t: f64| left + (right - left) * t / (steps.max(2) - 1) as f64;
     let py = |x: f64| bottom - (bottom - top) * (x - lo) / (hi - lo);
@@ -366,24 +373,23 @@ fn states(svg: &mut String, episode: &TracedEpisode, frames: &Frames) {
 }
 
 fn legend(svg: &mut String, n: usize, marks: &str) {
-    for agent in 0..n {
-        let x = MARGIN + 90.0 * agent as f64;
-        let _ = write!(
-            svg,
-            r#"<rect x="{x}" y="{:.1}" width="12" height="12" fill="{}"/><text x="{:.1}" y="{:.1}" font-size="12">agent {agent}</text>"#,
-            HEIGHT - 26.0,
-            colour(agent),
-            x + 16.0,
-            HEIGHT - 16.0
-        );
-    }
     let _ = write!(
         svg,
-        r##"<text x="{:.1}" y="{:.1}" text-anchor="end" font-size="11" fill="#555">{}</text>"##,
-        WIDTH - MARGIN,
-        HEIGHT - 16.0,
+        r##"<text x="{MARGIN}" y="{:.1}" font-size="11" fill="#555">{}</text>"##,
+        AREA_BOTTOM + LEGEND_ROW + 4.0,
         escape(marks)
     );
+    for agent in 0..n {
+        let x = MARGIN + 70.0 * (agent % LEGEND_PER_ROW) as f64;
+        let y = AREA_BOTTOM + LEGEND_ROW * (2 + agent / LEGEND_PER_ROW) as f64;
+        let _ = write!(
+            svg,
+            r#"<rect x="{x}" y="{:.1}" width="12" height="12" fill="{}"/><text x="{:.1}" y="{y:.1}" font-size="12">agent {agent}</text>"#,
+            y - 10.0,
+            colour(agent),
+            x + 16.0
+        );
+    }
 }
 
 /// The trace to draw episode `episode` of, and the seed of its evaluation: evaluated again from
@@ -395,7 +401,9 @@ pub fn trace_of(run: &Path, episode: usize, seed: Option<u64>) -> anyhow::Result
         TRACED_EPISODES - 1
     );
     if run.join("checkpoints").join("state.json").exists() {
-        let (report, trace) = crate::eval::eval_run(run, Some(episode + 1), seed, &[])?;
+        // The run's own evaluation (its episode count and, by default, its seed), so that the
+        // episodes drawn are those of its final evaluation and of its eval_trace.json.
+        let (report, trace) = crate::eval::eval_run(run, None, seed, &[])?;
         return Ok((trace, report.seed));
     }
     let path = run.join("eval_trace.json");
@@ -417,7 +425,7 @@ pub fn trace_of(run: &Path, episode: usize, seed: Option<u64>) -> anyhow::Result
         .ok()
         .and_then(|text| serde_json::from_slice::<serde_json::Value>(&text).ok())
         .and_then(|s| s["seed"].as_u64())
-        .unwrap_or_default();
+        .with_context(|| format!("{} has no seed (summary.json)", run.display()))?;
     Ok((trace, seed))
 }
 

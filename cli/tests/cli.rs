@@ -2,6 +2,7 @@
 //! bad input, and the reports of `bench env` and `bench products`.
 
 use std::io::Write;
+use std::path::Path;
 use std::process::{Command, Output, Stdio};
 
 use serde_json::{Value, json};
@@ -552,8 +553,14 @@ fn eval_runs_the_policy_in_a_changed_environment_where_the_model_allows() {
     // Without agent ids every input of the integrator's model is the agent's own and its two
     // neighbours' states: the chain can grow. Setting what the run had changes nothing.
     let shared = train("shared", "false");
-    let same = json(eval(&shared, &["--set", "env.n_agents=2"]));
-    assert_eq!(same, json(eval(&shared, &[])));
+    let mut same = json(eval(&shared, &["--set", "env.n_agents=2"]));
+    assert_eq!(same["env_overrides"], json!(["env.n_agents=2"]));
+    same.as_object_mut()
+        .expect("an object")
+        .remove("env_overrides");
+    let plain = json(eval(&shared, &[]));
+    assert!(plain.get("env_overrides").is_none(), "no changes, no field");
+    assert_eq!(same, plain);
     let trace = dir.path().join("five.json");
     let five = json(eval(
         &shared,
@@ -565,6 +572,7 @@ fn eval_runs_the_policy_in_a_changed_environment_where_the_model_allows() {
         ],
     ));
     assert_eq!(five["eval_episodes"], json!(3));
+    assert_eq!(five["env_overrides"], json!(["env.n_agents=5"]));
     let traced: Value =
         serde_json::from_str(&std::fs::read_to_string(&trace).expect("trace")).expect("JSON");
     let first = &traced["episodes"][0];
@@ -574,6 +582,20 @@ fn eval_runs_the_policy_in_a_changed_environment_where_the_model_allows() {
         "five agents, all forced at the start"
     );
     assert_eq!(first["x"][0].as_array().expect("x").len(), 5);
+    // A centralised critic (MAPPO) sees the global state, which grows with N; the evaluation
+    // does not use it, so only the policy's inputs decide.
+    let central = train_small(
+        dir.path(),
+        "single_integrator/et_mappo",
+        "central",
+        &[
+            "--set",
+            "train.eval_episodes=3",
+            "--set",
+            "model.agent_id=false",
+        ],
+    );
+    json(eval(&central, &["--set", "env.n_agents=5"]));
     // With agent ids the critic and encoder inputs grow with N: refused, saying why.
     let with_ids = train("ids", "true");
     let refused = eval(&with_ids, &["--set", "env.n_agents=5"]);
@@ -599,18 +621,11 @@ fn render_draws_every_step_event_and_message_of_the_episode() {
         )
     };
     let path = |name: &str| dir.path().join(name).display().to_string();
-    // The episode the renderer draws, traced independently by `etmapg eval` with the same
-    // evaluation (one episode, the run's seed).
+    // The episode the renderer draws (the final evaluation's first) as the training run's own
+    // eval_trace.json recorded it.
     let episode_of = |run: &str| -> Value {
-        let trace = path("trace.json");
-        let output = etmapg(&["eval", run, "--episodes", "1", "--trace", &trace], None);
-        assert!(
-            output.status.success(),
-            "{}",
-            String::from_utf8_lossy(&output.stderr)
-        );
-        let trace: Value =
-            serde_json::from_str(&std::fs::read_to_string(&trace).expect("trace")).expect("JSON");
+        let text = std::fs::read_to_string(Path::new(run).join("eval_trace.json")).expect("trace");
+        let trace: Value = serde_json::from_str(&text).expect("JSON");
         trace["episodes"][0].clone()
     };
     let render = |run: &str, out: &str| -> String {

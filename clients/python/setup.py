@@ -1,7 +1,8 @@
 """Builds the package with its gRPC stubs generated from the repository's proto/etmapg.proto.
 
 The stubs are not committed: they are made here, at build time, so they always match the proto
-of the checkout the package is installed from.
+of the checkout the package is installed from. Install it from the repository (`pip install
+./clients/python`); an editable install (`pip install -e`) does not run this step.
 """
 
 import os

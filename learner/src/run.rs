@@ -3,7 +3,7 @@
 
 use etmapg_common::config::{ExperimentConfig, TriggerMode};
 use etmapg_common::env::EnvConfig;
-use etmapg_common::model::TRIGGER_PATH;
+use etmapg_common::model::{POLICY_PATH, TRIGGER_PATH};
 use etmapg_common::policy::{ActRequest, ActResponse};
 use etmapg_common::rng::Rng;
 use etmapg_common::trajectory::Rollout;
@@ -254,7 +254,8 @@ pub fn final_evaluation(
     let seed = Rng::stream(config.train.seed, 12).next_u64();
     let env = config.env.build();
     let mut server = PolicyServer::new(config, env.spec(), seed)?;
-    server.set_weights(learner.policy_version(), &learner.weights(&[])?)?;
+    // The parts that act: the critic plays no part in an evaluation.
+    server.set_weights(learner.policy_version(), &learner.weights(&POLICY_PATH)?)?;
     evaluate(config, &mut server, learner)
 }
 

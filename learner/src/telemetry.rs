@@ -14,6 +14,7 @@ use etmapg_proto as proto;
 use metrics_exporter_prometheus::{
     Matcher, PrometheusBuilder, PrometheusHandle, PrometheusRecorder,
 };
+use metrics_util::MetricKindMask;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::TcpListener;
 
@@ -35,8 +36,14 @@ pub fn recorder() -> PrometheusRecorder {
     PrometheusBuilder::new()
         .set_buckets_for_metric(Matcher::Full(ACT_LATENCY.into()), &ACT_BUCKETS)
         .expect("the buckets are not empty")
+        // Every scrape sets the gauges of every experiment's current run; a series not set for
+        // this long (an experiment's earlier seed) is dropped.
+        .idle_timeout(MetricKindMask::GAUGE, Some(GAUGE_IDLE))
         .build_recorder()
 }
+
+/// How long a gauge no scrape has set stays exported.
+const GAUGE_IDLE: Duration = Duration::from_secs(60);
 
 /// Installs [`recorder`] for the whole process; the handle renders what it recorded.
 pub fn install() -> anyhow::Result<PrometheusHandle> {
@@ -193,20 +200,49 @@ pub fn scrape(hub: &Hub, handle: &PrometheusHandle) -> String {
     handle.render()
 }
 
+/// Scrapes answered at once; a connection over is closed as it is accepted.
+const MAX_SCRAPES: usize = 16;
+/// The longest a scrape may take, reading the request and writing the answer together.
+const SCRAPE_TIMEOUT: Duration = Duration::from_secs(10);
+/// The longest request read.
+const MAX_REQUEST: usize = 16 * 1024;
+
 /// Serves `GET /metrics` on `listener` until the task is dropped: plain HTTP/1.1, one request per
-/// connection, read-only and without the gRPC token (it shows progress, never configs or data).
+/// connection, at most [`MAX_SCRAPES`] at once, each within [`SCRAPE_TIMEOUT`]; read-only and
+/// without the gRPC token (it shows progress, never configs or data).
 pub async fn serve(listener: TcpListener, hub: Arc<Hub>, handle: PrometheusHandle) {
+    let places = Arc::new(tokio::sync::Semaphore::new(MAX_SCRAPES));
     loop {
-        let Ok((mut socket, peer)) = listener.accept().await else {
+        let (mut socket, peer) = match listener.accept().await {
+            Ok(accepted) => accepted,
+            Err(err) => {
+                // Out of descriptors, say: wait rather than spin.
+                tracing::warn!("metrics endpoint: accepting a connection: {err}");
+                tokio::time::sleep(Duration::from_millis(100)).await;
+                continue;
+            }
+        };
+        let Ok(place) = places.clone().try_acquire_owned() else {
+            tracing::warn!(%peer, "metrics endpoint: {MAX_SCRAPES} scrapes open, refused one");
             continue;
         };
         let (hub, handle) = (hub.clone(), handle.clone());
         tokio::spawn(async move {
-            if let Err(err) = answer(&mut socket, &hub, &handle).await {
-                tracing::debug!(%peer, "metrics request: {err}");
+            let _place = place;
+            match tokio::time::timeout(SCRAPE_TIMEOUT, answer(&mut socket, &hub, &handle)).await {
+                Ok(Ok(())) => {}
+                Ok(Err(err)) => tracing::debug!(%peer, "metrics request: {err}"),
+                Err(_) => tracing::debug!(%peer, "metrics request: no answer within the timeout"),
             }
         });
     }
+}
+
+/// Where the request's head ends (a blank line, CRLF or bare LF), if it has.
+fn head_end(request: &[u8]) -> Option<usize> {
+    let crlf = request.windows(4).position(|w| w == b"\r\n\r\n");
+    let lf = request.windows(2).position(|w| w == b"\n\n");
+    crlf.into_iter().chain(lf).min()
 }
 
 async fn answer(
@@ -216,23 +252,19 @@ async fn answer(
 ) -> std::io::Result<()> {
     let mut request = Vec::with_capacity(1024);
     let mut buf = [0u8; 1024];
-    let read = async {
-        while !request.windows(4).any(|w| w == b"\r\n\r\n") && request.len() < 16 * 1024 {
-            let n = socket.read(&mut buf).await?;
-            if n == 0 {
-                break;
-            }
-            request.extend_from_slice(&buf[..n]);
+    while head_end(&request).is_none() && request.len() < MAX_REQUEST {
+        let n = socket.read(&mut buf).await?;
+        if n == 0 {
+            break;
         }
-        std::io::Result::Ok(())
-    };
-    tokio::time::timeout(Duration::from_secs(5), read)
-        .await
-        .map_err(|_| std::io::Error::new(std::io::ErrorKind::TimedOut, "no request in 5 s"))??;
+        request.extend_from_slice(&buf[..n]);
+    }
     let line = request.split(|&b| b == b'\n').next().unwrap_or_default();
     let line = String::from_utf8_lossy(line);
     let mut parts = line.split_whitespace();
-    let (status, body) = match (parts.next(), parts.next()) {
+    let method = parts.next();
+    let path = parts.next().map(|p| p.split('?').next().unwrap_or(p));
+    let (status, body) = match (method, path) {
         (Some("GET"), Some("/metrics")) => ("200 OK", scrape(hub, handle)),
         (Some("GET"), Some(_)) => ("404 Not Found", "only /metrics is served\n".to_string()),
         _ => ("405 Method Not Allowed", "GET /metrics\n".to_string()),
@@ -255,6 +287,17 @@ pub async fn bind(listen: SocketAddr) -> anyhow::Result<TcpListener> {
 mod tests {
     use super::*;
     use crate::hub::HubOptions;
+
+    #[test]
+    fn a_request_head_ends_at_a_blank_line_of_either_kind() {
+        // "GET /metrics HTTP/1.1" is 21 bytes, CRLF 2, "Host: x" 7: the blank line starts at 30.
+        assert_eq!(
+            head_end(b"GET /metrics HTTP/1.1\r\nHost: x\r\n\r\n"),
+            Some(30)
+        );
+        assert_eq!(head_end(b"GET /metrics\n\n"), Some(12));
+        assert_eq!(head_end(b"GET /metrics HTTP/1.1\r\nHost: x\r\n"), None);
+    }
 
     #[test]
     fn a_scrape_shows_every_experiment_with_its_seed_state_and_counts() {

@@ -69,7 +69,14 @@ class Client:
     def __init__(self, address: str = "127.0.0.1:50051", token: Optional[str] = None,
                  timeout: float = 30.0):
         address = address.removeprefix("http://")
-        self._channel = grpc.insecure_channel(address)
+        # Keepalive pings, as etmapg's own clients send them, so that a stream across a broken
+        # network fails instead of waiting forever.
+        options = [
+            ("grpc.keepalive_time_ms", 30_000),
+            ("grpc.keepalive_timeout_ms", 20_000),
+            ("grpc.keepalive_permit_without_calls", 1),
+        ]
+        self._channel = grpc.insecure_channel(address, options=options)
         if token:
             auth = _BearerToken(token)
             self._channel = grpc.intercept_channel(self._channel, auth)
@@ -136,13 +143,17 @@ class Client:
                 yield event["metrics"]
 
     def wait(self, experiment_id: str) -> Dict:
-        """Follows the experiment to its end and returns it then."""
-        last = None
-        for event in self.watch(experiment_id):
-            last = event.get("experiment", last)
-        if last is None or last["state"] not in ENDED:
-            return self.status(experiment_id)
-        return last
+        """Follows the experiment to its end and returns it then (watching again if a stream
+        ends before the experiment does)."""
+        while True:
+            last = None
+            for event in self.watch(experiment_id):
+                last = event.get("experiment", last)
+            if last is not None and last["state"] in ENDED:
+                return last
+            now = self.status(experiment_id)
+            if now["state"] in ENDED:
+                return now
 
 
 class _BearerToken(grpc.UnaryUnaryClientInterceptor, grpc.UnaryStreamClientInterceptor):

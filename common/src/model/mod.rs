@@ -224,6 +224,14 @@ impl Part {
 /// The parts on the actor's trigger path: what it needs to decide when to ask for an action.
 pub const TRIGGER_PATH: [Part; 2] = [Part::Encoder, Part::TriggerHead];
 
+/// The parts that act (all but the critic): what a policy server needs.
+pub const POLICY_PATH: [Part; 4] = [
+    Part::Encoder,
+    Part::Attention,
+    Part::ActionHead,
+    Part::TriggerHead,
+];
+
 /// The whole model; its variables live in one `VarMap`.
 pub struct PolicyModel {
     spec: ModelSpec,
