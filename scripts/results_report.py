@@ -375,7 +375,10 @@ trigger.penalty_warmup=0.3 --set train.seed=0`): P = 0.04 gave -9.250 at rate 0.
 (-9.58) is below the penalised return IPPO's always-deciding policy would have (-9.25), so the
 trigger drops events early, while the action head is still poor, and does not win them back. On
 this task every agent already observes the others, so AET's message adds little and its attention
-is one more thing to learn at the same budget (its seeds also vary more).""",
+is one more thing to learn at the same budget (its seeds also vary more). The MAPPO ablation (5
+seeds each, the same update): MAPPO -8.269 +- 0.027, level with IPPO; ET-MAPPO -10.054 +- 0.105
+at rate 0.254, 21.6% below MAPPO. A centralised critic on the global state does not close the
+gap.""",
     "simple_reference": """AET-IPPO's three penalties trace its trade-off. Penalty 0.06 meets the target
 at 5 seeds (4.5% below IPPO, at rate 0.191). Penalty 0.08 decides least (rate 0.141) and lands
 5.2% below IPPO at 5 seeds, 2.7% on seeds 0-2: IPPO's seeds 3 and 4 (-16.656, -16.091) came out

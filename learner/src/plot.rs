@@ -21,9 +21,12 @@ const HEIGHT: f64 = 420.0;
 const MAX_TICKS: usize = 8;
 /// Estimated advance of one character of 12 px sans-serif text, for layout.
 const CHAR_WIDTH: f64 = 7.0;
-/// Line colours, cycled through by series index (Tableau 10 without its grey and olive).
-const PALETTE: [&str; 8] = [
+/// Line colours, cycled through by series index: Tableau 10 without its grey and olive first,
+/// then those two and two more, so that twelve series (a sweep's ten groups and its front) get
+/// colours of their own.
+const PALETTE: [&str; 12] = [
     "#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#17becf",
+    "#7f7f7f", "#bcbd22", "#393b79", "#e7969c",
 ];
 /// Text styles: anchored at the start, middle or end, and the title's.
 const START: &str = r#"text-anchor="start""#;
