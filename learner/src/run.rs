@@ -252,8 +252,7 @@ pub fn final_evaluation(
     learner: &Learner,
 ) -> anyhow::Result<Evaluation> {
     let seed = Rng::stream(config.train.seed, 12).next_u64();
-    let env = config.env.build();
-    let mut server = PolicyServer::new(config, env.spec(), seed)?;
+    let mut server = PolicyServer::new(config, &config.env.spec(), seed)?;
     // The parts that act: the critic plays no part in an evaluation.
     server.set_weights(learner.policy_version(), &learner.weights(&POLICY_PATH)?)?;
     evaluate(config, &mut server, learner)

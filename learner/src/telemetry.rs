@@ -6,7 +6,6 @@
 //! The text is made by `metrics-exporter-prometheus` from what `metrics` records. Without a
 //! recorder (the embedded trainer, the tests) the recording calls cost nothing.
 
-use std::net::SocketAddr;
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -276,11 +275,6 @@ async fn answer(
     socket.write_all(head.as_bytes()).await?;
     socket.write_all(body.as_bytes()).await?;
     socket.shutdown().await
-}
-
-/// Binds the metrics endpoint (port 0 picks a free port; `local_addr` tells which).
-pub async fn bind(listen: SocketAddr) -> anyhow::Result<TcpListener> {
-    crate::server::bind(listen).await
 }
 
 #[cfg(test)]

@@ -110,7 +110,7 @@ async fn serve(args: Args) -> anyhow::Result<()> {
     };
     let listener = server::bind(args.listen).await?;
     let metrics = match args.metrics_listen {
-        Some(listen) => Some((telemetry::bind(listen).await?, telemetry::install()?)),
+        Some(listen) => Some((server::bind(listen).await?, telemetry::install()?)),
         None => None,
     };
     let addr = listener.local_addr()?;

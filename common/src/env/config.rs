@@ -98,17 +98,12 @@ impl EnvConfig {
     pub fn particle_layout(&self, joint_obs: &[f32]) -> Option<ParticleLayout> {
         match self {
             EnvConfig::SimpleSpread(c) => Some(ParticleLayout::from_offsets(
-                joint_obs,
-                c.build().spec().obs_dim,
-                c.n_agents,
-                c.n_agents,
-                4,
+                joint_obs, c.n_agents, c.n_agents, 4,
             )),
             EnvConfig::SimpleReference(_) => {
-                use super::simple_reference::{N_AGENTS, N_LANDMARKS, OBS_DIM};
+                use super::simple_reference::{N_AGENTS, N_LANDMARKS};
                 Some(ParticleLayout::from_offsets(
                     joint_obs,
-                    OBS_DIM,
                     N_AGENTS,
                     N_LANDMARKS,
                     2,

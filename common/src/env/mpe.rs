@@ -267,15 +267,15 @@ pub struct ParticleLayout {
 }
 
 impl ParticleLayout {
-    /// The layout of `joint_obs` (`n_agents` observations of `obs_dim` values) whose landmark
+    /// The layout of `joint_obs` (`n_agents` observations of equal length) whose landmark
     /// offsets `landmark - agent` start at value `offset` of each observation.
     pub fn from_offsets(
         joint_obs: &[f32],
-        obs_dim: usize,
         n_agents: usize,
         n_landmarks: usize,
         offset: usize,
     ) -> Self {
+        let obs_dim = joint_obs.len() / n_agents.max(1);
         let to = |agent: usize, landmark: usize| {
             let at = agent * obs_dim + offset + 2 * landmark;
             [joint_obs[at], joint_obs[at + 1]]
