@@ -10,7 +10,7 @@ use std::time::Duration;
 
 use anyhow::Context;
 use etmapg_common::config::ExperimentConfig;
-use etmapg_common::worker::RolloutWorker;
+use etmapg_common::worker::{RolloutWorker, WorkerStore};
 use etmapg_proto::transport::ClientAuth;
 use etmapg_proto::wire::{rollout_parts, weights_from_wire};
 use etmapg_proto::{
@@ -48,6 +48,19 @@ pub struct ActorOptions {
     pub max_part_bytes: usize,
     /// Act in-process instead of over the channel's Act stream.
     pub local_act: Option<LocalAct>,
+    /// Keep the worker's state here after every rollout, and start a session's worker from the
+    /// state it holds (the embedded mode's checkpoints).
+    pub worker_store: Option<LocalStore>,
+}
+
+/// A [`WorkerStore`] in the actor's own process.
+#[derive(Clone)]
+pub struct LocalStore(pub Arc<dyn WorkerStore>);
+
+impl std::fmt::Debug for LocalStore {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("LocalStore")
+    }
 }
 
 impl Default for ActorOptions {
@@ -61,6 +74,7 @@ impl Default for ActorOptions {
             backoff_max: Duration::from_secs(5),
             max_part_bytes: 4 << 20,
             local_act: None,
+            worker_store: None,
         }
     }
 }
@@ -335,6 +349,13 @@ impl Connected<'_> {
         };
         let mut worker = RolloutWorker::new(config, assignment.num_envs as usize, assignment.seed)
             .map_err(ActorError::Incompatible)?;
+        let store = options.worker_store.as_ref().map(|store| &store.0);
+        if let Some(state) = store.and_then(|store| store.restore(session)) {
+            worker
+                .restore(&state)
+                .context("restoring the checkpoint's actor state")
+                .map_err(ActorError::Incompatible)?;
+        }
         let mut installed = None;
         let mut required = 0;
         let rollout_len = assignment.rollout_len as usize;
@@ -366,6 +387,9 @@ impl Connected<'_> {
             };
             if control.halted() {
                 return Ok(SessionEnd::Halted);
+            }
+            if let Some(store) = store {
+                store.save(session, &worker);
             }
             let act_requests = rollout.act_requests;
             let parts = rollout_parts(&rollout, session, seq, part_steps);

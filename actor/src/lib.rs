@@ -14,7 +14,7 @@ pub mod error;
 mod policy;
 mod weights;
 
-pub use client::{Actor, ActorOptions, ActorStats};
+pub use client::{Actor, ActorOptions, ActorStats, LocalStore};
 pub use control::ActorControl;
 pub use error::ActorError;
 pub use etmapg_common::worker::RolloutWorker;

@@ -11,7 +11,7 @@ use etmapg::bench::{bench_env, bench_products};
 use etmapg::client;
 use etmapg::params::parse_params;
 use etmapg::sweep::Sweep;
-use etmapg::train::{ProgressBarReport, train};
+use etmapg::train::{self, ProgressBarReport};
 use etmapg_common::config::ExperimentConfig;
 use etmapg_common::env::EnvConfig;
 use etmapg_common::replay::replay_json;
@@ -32,15 +32,21 @@ enum Command {
         file: String,
     },
     /// Train a config in-process (learner, policy server and actor in one process).
+    /// Ctrl-C writes a checkpoint and exits with status 130; `--resume` continues from it.
     Train {
         /// The experiment config (TOML).
-        config: PathBuf,
+        #[arg(required_unless_present = "resume")]
+        config: Option<PathBuf>,
         /// Override a config key, KEY=VALUE with a dotted key (repeatable), e.g. `--set train.seed=3`.
         #[arg(long = "set", value_name = "KEY=VALUE")]
         overrides: Vec<String>,
         /// The run directory (default: runs/ENV__MODE__ALGO__sSEED__UNIXTIME).
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Continue the interrupted run in this directory from its last checkpoint, with the
+        /// config it was started with: it ends with the same metrics as a run never stopped.
+        #[arg(long, value_name = "RUN_DIR", conflicts_with_all = ["config", "overrides", "out"])]
+        resume: Option<PathBuf>,
     },
     /// Run a hyperparameter sweep (grid and/or seeded random search over config keys, times
     /// seeds), resumable; writes sweep.csv, sweep.md and pareto.svg into its directory.
@@ -291,16 +297,44 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             config,
             overrides,
             out,
+            resume,
         } => {
-            let text = std::fs::read_to_string(&config)
-                .with_context(|| format!("cannot read {}", config.display()))?;
-            let config = ExperimentConfig::load(&text, &overrides)
-                .map_err(|err| anyhow::anyhow!("{}: {err}", config.display()))?;
-            let out = out.unwrap_or_else(|| default_run_dir(&config));
-            eprintln!("training into {}", out.display());
+            let resuming = resume.is_some();
+            let (config, out) = match (resume, config) {
+                (Some(dir), _) => (train::resume_config(&dir)?, dir),
+                (None, Some(path)) => {
+                    let text = std::fs::read_to_string(&path)
+                        .with_context(|| format!("cannot read {}", path.display()))?;
+                    let config = ExperimentConfig::load(&text, &overrides)
+                        .map_err(|err| anyhow::anyhow!("{}: {err}", path.display()))?;
+                    let out = out.unwrap_or_else(|| default_run_dir(&config));
+                    (config, out)
+                }
+                (None, None) => unreachable!("clap requires a config without --resume"),
+            };
+            let options = train::RunOptions {
+                resume: resuming,
+                ctrl_c: true,
+            };
+            let verb = if options.resume {
+                "resuming"
+            } else {
+                "training into"
+            };
+            eprintln!("{verb} {}", out.display());
             let mut progress =
                 ProgressBarReport::new(config.num_updates() * config.batch_env_steps() as u64);
-            let summary = train(&config, &out, &mut progress)?;
+            let summary = match train::run(&config, &out, &mut progress, &options)? {
+                train::Ended::Finished(summary) => *summary,
+                train::Ended::Interrupted { updates } => {
+                    eprintln!(
+                        "stopped after update {updates} of {}; continue with: etmapg train --resume {}",
+                        config.num_updates(),
+                        out.display()
+                    );
+                    std::process::exit(130);
+                }
+            };
             eprintln!(
                 "done: eval return {:.3} +- {:.3} (standard error, {} episodes), trigger rate {:.3}, {:.0} env steps/s; results in {}",
                 summary.eval_return_mean,

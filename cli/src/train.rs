@@ -5,12 +5,17 @@
 //! (`learner::service::act`, the function `PolicyService.Act` runs for each message), which
 //! skips HTTP/2 and protobuf where they would cost most. One synchronous actor stepping
 //! `train.num_envs` instances, so the same seed gives the same run.
+//!
+//! Every checkpoint also holds the actor's state after the rollout of its last update, so a run
+//! stopped by Ctrl-C (which checkpoints before exiting) or killed, and continued by
+//! [`resume`], logs the same metrics rows as one that was never stopped, timings aside.
 
 use std::path::Path;
 
 use anyhow::Context;
-use etmapg_actor::{Actor, ActorOptions, LocalAct};
+use etmapg_actor::{Actor, ActorOptions, LocalAct, LocalStore};
 use etmapg_common::config::ExperimentConfig;
+use etmapg_learner::active_run::ActiveRunStore;
 use etmapg_learner::hub::{Hub, HubOptions};
 pub use etmapg_learner::run::Summary;
 use etmapg_learner::{driver, service};
@@ -71,24 +76,78 @@ pub fn train(
     out: &Path,
     progress: &mut dyn Progress,
 ) -> anyhow::Result<Summary> {
+    match run(config, out, progress, &RunOptions::default())? {
+        Ended::Finished(summary) => Ok(*summary),
+        Ended::Interrupted { .. } => unreachable!("only Ctrl-C interrupts, and it is not caught"),
+    }
+}
+
+/// How [`run`] starts and stops.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct RunOptions {
+    /// Continue the run in `out` from its checkpoint (else `out` must not hold a run).
+    pub resume: bool,
+    /// On Ctrl-C, checkpoint and return [`Ended::Interrupted`] (a second Ctrl-C exits at once).
+    pub ctrl_c: bool,
+}
+
+/// How a run ended.
+#[derive(Debug)]
+pub enum Ended {
+    Finished(Box<Summary>),
+    /// Stopped by Ctrl-C after its checkpoint at `updates` updates.
+    Interrupted {
+        updates: u64,
+    },
+}
+
+/// The config of the unfinished run in `dir`, to pass to [`run`] with `resume` set.
+pub fn resume_config(dir: &Path) -> anyhow::Result<ExperimentConfig> {
+    let path = dir.join("config.toml");
+    let text = std::fs::read_to_string(&path)
+        .with_context(|| format!("{} holds no run to resume", dir.display()))?;
     anyhow::ensure!(
-        !out.join("metrics.csv").exists(),
-        "{} already holds a run (metrics.csv exists)",
-        out.display()
+        !dir.join("summary.json").exists(),
+        "{} is finished (summary.json exists): there is nothing to resume",
+        dir.display()
     );
+    anyhow::ensure!(
+        dir.join("checkpoints/state.json").exists(),
+        "{} has no checkpoint: it stopped before its first one (train.checkpoint_every \
+         updates); train it again",
+        dir.display()
+    );
+    ExperimentConfig::load(&text, &[]).map_err(|err| anyhow::anyhow!("{}: {err}", path.display()))
+}
+
+/// Trains `config` in-process into `out`, or continues the run there.
+pub fn run(
+    config: &ExperimentConfig,
+    out: &Path,
+    progress: &mut dyn Progress,
+    options: &RunOptions,
+) -> anyhow::Result<Ended> {
+    if !options.resume {
+        anyhow::ensure!(
+            !out.join("metrics.csv").exists(),
+            "{} already holds a run (metrics.csv exists)",
+            out.display()
+        );
+    }
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
         .build()
         .context("starting the runtime")?;
-    runtime.block_on(embedded(config, out, progress))
+    runtime.block_on(embedded(config, out, progress, options.ctrl_c))
 }
 
 async fn embedded(
     config: &ExperimentConfig,
     out: &Path,
     progress: &mut dyn Progress,
-) -> anyhow::Result<Summary> {
+    ctrl_c: bool,
+) -> anyhow::Result<Ended> {
     let hub = Hub::open(HubOptions::default())?;
     let transport = in_process();
     let server = tokio::spawn(
@@ -118,6 +177,7 @@ async fn embedded(
                 let hub = hub.clone();
                 std::sync::Arc::new(move |session, request| service::act(&hub, session, request))
             })),
+            worker_store: Some(LocalStore(std::sync::Arc::new(ActiveRunStore(hub.clone())))),
             ..ActorOptions::default()
         },
     );
@@ -130,14 +190,37 @@ async fn embedded(
         .await?
         .into_inner();
     let mut last = None;
-    while let Some(event) = events.message().await? {
-        match event.event {
-            Some(Event::Metrics(row)) => progress.update(&row),
-            Some(Event::Experiment(experiment)) => last = Some(experiment),
-            None => {}
+    let interrupt = async {
+        if ctrl_c {
+            let _ = tokio::signal::ctrl_c().await;
+        } else {
+            std::future::pending::<()>().await;
         }
-    }
+    };
+    tokio::pin!(interrupt);
+    let interrupted = loop {
+        tokio::select! {
+            event = events.message() => match event? {
+                Some(event) => match event.event {
+                    Some(Event::Metrics(row)) => progress.update(&row),
+                    Some(Event::Experiment(experiment)) => last = Some(experiment),
+                    None => {}
+                },
+                None => break false,
+            },
+            () = &mut interrupt => break true,
+        }
+    };
     progress.finish();
+    if interrupted {
+        eprintln!("interrupted: writing a checkpoint (Ctrl-C again quits without one)");
+        tokio::spawn(async {
+            let _ = tokio::signal::ctrl_c().await;
+            std::process::exit(130);
+        });
+        // The driver checkpoints the update it has done and the scheduler returns.
+        hub.shutdown();
+    }
     control.stop();
     let actor_result = tokio::task::spawn_blocking(move || actor.join())
         .await?
@@ -147,6 +230,16 @@ async fn embedded(
         .join()
         .map_err(|_| anyhow::anyhow!("the scheduler panicked"))?;
     server.abort();
+    if interrupted {
+        actor_result.context("the actor failed")?;
+        let sidecar = std::fs::read(out.join("checkpoints/state.json"))
+            .context("the interrupted run wrote no checkpoint")?;
+        let state: etmapg_learner::checkpoint::CheckpointState =
+            serde_json::from_slice(&sidecar).context("parsing the checkpoint")?;
+        return Ok(Ended::Interrupted {
+            updates: state.updates,
+        });
+    }
     let experiment = last.context("the learner sent no final state")?;
     match experiment.state() {
         proto::ExperimentState::Done => {}
@@ -155,5 +248,7 @@ async fn embedded(
     }
     actor_result.context("the actor failed")?;
     let summary = std::fs::read(out.join("summary.json")).context("reading summary.json")?;
-    serde_json::from_slice(&summary).context("parsing summary.json")
+    Ok(Ended::Finished(Box::new(
+        serde_json::from_slice(&summary).context("parsing summary.json")?,
+    )))
 }

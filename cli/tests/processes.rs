@@ -1,6 +1,7 @@
 //! The distributed scenario once more with the real `learner`, `actor` and `etmapg` binaries as
 //! separate processes on loopback: submit, kill an actor with SIGKILL, stop the learner with
-//! SIGTERM and start it again, and the experiment completes from its checkpoint.
+//! SIGTERM and start it again, and the experiment completes from its checkpoint; and the
+//! embedded `etmapg train` stopped by Ctrl-C or killed, then resumed.
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
@@ -392,4 +393,153 @@ fn a_learner_with_metrics_listen_serves_what_status_shows_in_prometheus_text() {
     );
     terminate(&mut worker);
     terminate(&mut server);
+}
+
+/// The metrics rows of `run`, without the columns that time the run.
+fn untimed_rows(run: &Path) -> Vec<Vec<String>> {
+    let text = std::fs::read_to_string(run.join("metrics.csv")).expect("metrics.csv");
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().expect("a header").split(',').collect();
+    let keep: Vec<bool> = header
+        .iter()
+        .map(|c| !matches!(*c, "wall_s" | "env_steps_per_s"))
+        .collect();
+    lines
+        .map(|line| {
+            line.split(',')
+                .zip(&keep)
+                .filter(|(_, keep)| **keep)
+                .map(|(cell, _)| cell.to_string())
+                .collect()
+        })
+        .collect()
+}
+
+/// `summary.json` of `run` without its timings.
+fn untimed_summary(run: &Path) -> serde_json::Value {
+    let text = std::fs::read(run.join("summary.json")).expect("summary.json");
+    let mut summary: serde_json::Value = serde_json::from_slice(&text).expect("JSON");
+    let fields = summary.as_object_mut().expect("an object");
+    fields.remove("wall_s").expect("wall_s");
+    fields.remove("env_steps_per_s").expect("env_steps_per_s");
+    summary
+}
+
+#[test]
+fn train_stopped_by_ctrl_c_or_killed_resumes_to_the_metrics_of_a_run_never_stopped() {
+    use std::os::unix::process::ExitStatusExt;
+    let base_tmp = tempfile::tempdir().expect("a temporary directory");
+    let base = base_tmp.path();
+    // AET on simple_spread (boards, sampled triggers and actions, episodes in progress) stopped
+    // by Ctrl-C; ET-IPPO on the matrix game killed outright, resumed from its last periodic
+    // checkpoint.
+    for (config, steps, signal) in [
+        ("simple_spread/aet_ippo.toml", 16_384, "INT"),
+        ("matrix_game/et_ippo.toml", 30_000, "KILL"),
+    ] {
+        let config = format!("{}/../configs/{config}", env!("CARGO_MANIFEST_DIR"));
+        let sets = [
+            format!("train.total_env_steps={steps}"),
+            "train.checkpoint_every=2".into(),
+            "train.eval_episodes=5".into(),
+        ];
+        let train = |out: &Path| {
+            let mut command = Command::new(bin("etmapg"));
+            command.arg("train").arg(&config).arg("--out").arg(out);
+            for set in &sets {
+                command.args(["--set", set]);
+            }
+            command
+        };
+        let whole = base.join(format!("whole-{signal}"));
+        let out = train(&whole).output().expect("etmapg train");
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+
+        let stopped = base.join(format!("stopped-{signal}"));
+        let child = train(&stopped)
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("etmapg train starts");
+        let started = Instant::now();
+        // The header and four rows: two checkpoints written.
+        while std::fs::read_to_string(stopped.join("metrics.csv")).map_or(0, |t| t.lines().count())
+            < 5
+        {
+            assert!(started.elapsed() < Duration::from_secs(120), "no rows");
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        let kill = Command::new("kill")
+            .args([format!("-{signal}"), child.id().to_string()])
+            .status()
+            .expect("kill runs");
+        assert!(kill.success());
+        let end = child.wait_with_output().expect("etmapg train ends");
+        let stderr = String::from_utf8_lossy(&end.stderr);
+        assert!(!stopped.join("summary.json").exists(), "{stderr}");
+        let sidecar: serde_json::Value = serde_json::from_slice(
+            &std::fs::read(stopped.join("checkpoints/state.json")).expect("a checkpoint"),
+        )
+        .expect("JSON");
+        let updates = sidecar["updates"].as_u64().expect("updates");
+        assert_eq!(
+            sidecar["actor_file"].as_str(),
+            Some(format!("actor-{updates}.json").as_str())
+        );
+        if signal == "INT" {
+            // Ctrl-C: the update in progress finishes and is checkpointed; exit status 130.
+            assert_eq!(end.status.code(), Some(130), "{stderr}");
+            assert!(
+                stderr.contains(&format!(
+                    "continue with: etmapg train --resume {}",
+                    stopped.display()
+                )),
+                "{stderr}"
+            );
+            assert_eq!(untimed_rows(&stopped).len() as u64, updates);
+        } else {
+            assert_eq!(end.status.signal(), Some(9));
+            assert_eq!(updates % 2, 0, "a periodic checkpoint");
+        }
+
+        let resumed = Command::new(bin("etmapg"))
+            .arg("train")
+            .arg("--resume")
+            .arg(&stopped)
+            .output()
+            .expect("etmapg train --resume");
+        assert!(
+            resumed.status.success(),
+            "{}",
+            String::from_utf8_lossy(&resumed.stderr)
+        );
+        let rows = untimed_rows(&whole);
+        assert!(rows.len() as u64 > updates, "{} rows", rows.len());
+        assert_eq!(untimed_rows(&stopped), rows, "{config}");
+        assert_eq!(
+            untimed_summary(&stopped),
+            untimed_summary(&whole),
+            "{config}"
+        );
+    }
+
+    // Nothing to resume in a finished run, or in a directory without a run.
+    for (dir, why) in [
+        (base.join("whole-INT"), "is finished"),
+        (base.join("nothing"), "holds no run to resume"),
+    ] {
+        let out = Command::new(bin("etmapg"))
+            .arg("train")
+            .arg("--resume")
+            .arg(&dir)
+            .output()
+            .expect("etmapg train --resume");
+        assert!(!out.status.success());
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(stderr.contains(why), "{stderr}");
+    }
 }

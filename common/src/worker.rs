@@ -5,6 +5,7 @@
 //! re-apply their held action, and everything the learner needs is recorded.
 
 use crate::config::{ExperimentConfig, TriggerMode};
+use crate::env::vec::VecEnvState;
 use crate::env::{EnvSpec, VecEnvironment, make_vec_env};
 use crate::model::sample::bernoulli_logit;
 use crate::model::{ModelSpec, PolicyModel, Weights};
@@ -13,6 +14,7 @@ use crate::rng::Rng;
 use crate::trajectory::{AgentsState, EpisodeStats, Rollout};
 use anyhow::Context;
 use candle::{Device, Tensor};
+use serde::{Deserialize, Serialize};
 
 /// One actor's environments and the trigger state of their agents.
 pub struct RolloutWorker {
@@ -37,6 +39,29 @@ pub struct RolloutWorker {
     penalised_events: Vec<f64>,
     request: ActRequest,
     actions: Vec<u32>,
+}
+
+/// A worker's state between rollouts: its environments and everything its agents carry from one
+/// step to the next (checkpoints; see [`RolloutWorker::state`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct WorkerState {
+    pub envs: VecEnvState,
+    pub rng: [u64; 4],
+    pub held: Vec<Option<u32>>,
+    pub event_obs: Vec<f32>,
+    pub since_event: Vec<u32>,
+    pub board_obs: Vec<f32>,
+    pub episode_events: Vec<u32>,
+    pub env_return: Vec<f64>,
+    pub penalised_events: Vec<f64>,
+}
+
+/// Where an actor keeps its worker's state for a process that checkpoints the actor with the
+/// learner (the embedded mode): the actor saves after each rollout it collects, before uploading
+/// it, and a new session's worker starts from what `restore` returns, if anything.
+pub trait WorkerStore: Send + Sync {
+    fn save(&self, session: u64, worker: &RolloutWorker);
+    fn restore(&self, session: u64) -> Option<WorkerState>;
 }
 
 impl RolloutWorker {
@@ -94,6 +119,54 @@ impl RolloutWorker {
             .load_weights(weights)
             .context("installing pulled weights")?;
         self.policy_version = version;
+        Ok(())
+    }
+
+    /// The state the next [`RolloutWorker::collect`] starts from (the weights aside, which are
+    /// pulled by version): a worker restored from it collects the same rollouts as this one.
+    pub fn state(&self) -> WorkerState {
+        WorkerState {
+            envs: self.envs.state(),
+            rng: self.rng.state(),
+            held: self.held.clone(),
+            event_obs: self.event_obs.clone(),
+            since_event: self.since_event.clone(),
+            board_obs: self.board_obs.clone(),
+            episode_events: self.episode_events.clone(),
+            env_return: self.env_return.clone(),
+            penalised_events: self.penalised_events.clone(),
+        }
+    }
+
+    /// Continues from `state`, which a worker of the same config and size returned.
+    pub fn restore(&mut self, state: &WorkerState) -> anyhow::Result<()> {
+        let fits = state.held.len() == self.held.len()
+            && state.event_obs.len() == self.event_obs.len()
+            && state.since_event.len() == self.since_event.len()
+            && state.board_obs.len() == self.board_obs.len()
+            && state.episode_events.len() == self.episode_events.len()
+            && state.env_return.len() == self.env_return.len()
+            && state.penalised_events.len() == self.penalised_events.len();
+        anyhow::ensure!(
+            fits,
+            "the stored worker state is of {} agents, this worker has {} (or another trigger mode)",
+            state.held.len(),
+            self.held.len()
+        );
+        let n_actions = self.env_spec.n_actions as u32;
+        anyhow::ensure!(
+            state.held.iter().flatten().all(|&a| a < n_actions),
+            "a stored held action is out of range 0..{n_actions}"
+        );
+        self.envs.restore(&state.envs).context("the environments")?;
+        self.rng = Rng::from_state(state.rng);
+        self.held.clone_from(&state.held);
+        self.event_obs.clone_from(&state.event_obs);
+        self.since_event.clone_from(&state.since_event);
+        self.board_obs.clone_from(&state.board_obs);
+        self.episode_events.clone_from(&state.episode_events);
+        self.env_return.clone_from(&state.env_return);
+        self.penalised_events.clone_from(&state.penalised_events);
         Ok(())
     }
 

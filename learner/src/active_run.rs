@@ -15,7 +15,10 @@ use etmapg_common::trajectory::{Rollout, RolloutShape};
 use etmapg_proto as proto;
 use tokio::sync::watch;
 
+use crate::checkpoint::ActorState;
+use crate::hub::Hub;
 use crate::policy_server::PolicyServer;
+use etmapg_common::worker::{RolloutWorker, WorkerState, WorkerStore};
 
 /// An actor's session on the active run.
 #[derive(Debug, Clone)]
@@ -82,6 +85,10 @@ pub struct ActiveRun {
     pub cancel: AtomicBool,
     pub ended: AtomicBool,
     pub counters: Mutex<proto::Accounting>,
+    /// The embedded mode's actor: its state after its latest rollout (taken by the driver with
+    /// the batch, for the checkpoints), and the state a resumed run's actor starts from.
+    pub actor_saved: Mutex<Option<ActorState>>,
+    pub actor_resume: Mutex<Option<ActorState>>,
 }
 
 impl ActiveRun {
@@ -108,20 +115,22 @@ impl ActiveRun {
             cancel: AtomicBool::new(false),
             ended: AtomicBool::new(false),
             counters: Mutex::default(),
+            actor_saved: Mutex::default(),
+            actor_resume: Mutex::default(),
             config: config.clone(),
         }
     }
 
     pub fn sessions_lock(&self) -> MutexGuard<'_, HashMap<u64, Session>> {
-        self.sessions.lock().unwrap_or_else(|p| p.into_inner())
+        lock(&self.sessions)
     }
 
     pub fn counters_lock(&self) -> MutexGuard<'_, proto::Accounting> {
-        self.counters.lock().unwrap_or_else(|p| p.into_inner())
+        lock(&self.counters)
     }
 
     pub fn batch_lock(&self) -> MutexGuard<'_, BatchState> {
-        self.batch.lock().unwrap_or_else(|p| p.into_inner())
+        lock(&self.batch)
     }
 
     /// Marks session `id` as alive; its instance count if it is open.
@@ -271,4 +280,38 @@ impl ActiveRun {
             .unwrap_or_else(|p| p.into_inner())
             .end_session(id);
     }
+}
+
+/// The embedded mode's [`WorkerStore`]: the actor's state goes into the active run, beside the
+/// policy server's for the same session, and a resumed run's actor gets the checkpoint's back.
+pub struct ActiveRunStore(pub Arc<Hub>);
+
+impl WorkerStore for ActiveRunStore {
+    fn save(&self, session: u64, worker: &RolloutWorker) {
+        let Some(active) = self.0.active() else {
+            return;
+        };
+        let policy = lock(&active.policy).session_state(session);
+        *lock(&active.actor_saved) = Some(ActorState {
+            policy_version: worker.policy_version(),
+            worker: worker.state(),
+            policy,
+        });
+    }
+
+    fn restore(&self, session: u64) -> Option<WorkerState> {
+        let active = self.0.active()?;
+        let state = lock(&active.actor_resume).take()?;
+        match lock(&active.policy).restore_session(session, &state.policy) {
+            Ok(()) => Some(state.worker),
+            Err(err) => {
+                tracing::warn!("the checkpoint's policy-server state does not fit: {err:#}");
+                None
+            }
+        }
+    }
+}
+
+fn lock<T>(mutex: &Mutex<T>) -> MutexGuard<'_, T> {
+    mutex.lock().unwrap_or_else(|p| p.into_inner())
 }

@@ -2,7 +2,11 @@
 //! PyTorch's `safetensors`), the optimiser's moments as safetensors
 //! (`optimizer-<updates>.safetensors`), and a JSON sidecar (`state.json`) naming them, with the
 //! config, policy version, step counters, the optimiser's step, the value normaliser and the
-//! minibatch generator's state, so that a learner resumes exactly where it stopped.
+//! minibatch generator's state, so that a learner resumes exactly where it stopped. In the
+//! embedded mode the sidecar also names `actor-<updates>.json`, the actor's state after the
+//! rollout of the checkpoint's last update (its environments, trigger state and sampling
+//! streams, and the policy server's for its session), so that `etmapg train --resume` continues
+//! with the same bits as a run that was never stopped.
 //!
 //! A checkpoint appears whole or not at all: the data files of a new checkpoint are written
 //! under names of their own, then the sidecar is replaced in one rename, and only then are the
@@ -19,7 +23,9 @@ use etmapg_common::rng::Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::Learner;
+use crate::policy_server::SessionState;
 use crate::value_norm::ValueNorm;
+use etmapg_common::worker::WorkerState;
 
 /// The sidecar.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -38,6 +44,18 @@ pub struct CheckpointState {
     pub model_file: String,
     #[serde(default = "format_2_optimizer")]
     pub optimizer_file: String,
+    /// The actor's state, where the checkpoint has it (the embedded mode).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub actor_file: Option<String>,
+}
+
+/// The one actor's state at a checkpoint, with the policy server's for its session.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ActorState {
+    /// The policy version the worker collected its last rollout with.
+    pub policy_version: u64,
+    pub worker: WorkerState,
+    pub policy: SessionState,
 }
 
 fn format_2_model() -> String {
@@ -53,12 +71,13 @@ fn format_2_optimizer() -> String {
 const FORMAT: u32 = 3;
 
 impl Learner {
-    /// Writes a checkpoint into `dir` (created if needed), whole or not at all (see the module's
-    /// documentation).
-    pub fn save_checkpoint(&self, dir: &Path) -> anyhow::Result<()> {
+    /// Writes a checkpoint into `dir` (created if needed), with the actor's state if given, whole
+    /// or not at all (see the module's documentation).
+    pub fn save_checkpoint(&self, dir: &Path, actor: Option<&ActorState>) -> anyhow::Result<()> {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         let model_file = format!("model-{}.safetensors", self.updates);
         let optimizer_file = format!("optimizer-{}.safetensors", self.updates);
+        let actor_file = actor.map(|_| format!("actor-{}.json", self.updates));
         let tmp = |name: &str| dir.join(format!(".{name}.tmp"));
         self.model
             .save(&tmp(&model_file))
@@ -77,6 +96,9 @@ impl Learner {
         }
         candle::safetensors::save(&moments, tmp(&optimizer_file))
             .context("writing the optimizer")?;
+        if let (Some(actor), Some(name)) = (actor, &actor_file) {
+            std::fs::write(tmp(name), serde_json::to_vec(actor)?).context("writing the actor")?;
+        }
         let state = CheckpointState {
             format: FORMAT,
             config_toml: self.config.to_toml(),
@@ -91,10 +113,14 @@ impl Learner {
             rng_state: self.rng.state(),
             model_file: model_file.clone(),
             optimizer_file: optimizer_file.clone(),
+            actor_file: actor_file.clone(),
         };
         std::fs::write(tmp("state.json"), serde_json::to_vec_pretty(&state)?)?;
         // Data first, durable, then the sidecar that makes them the checkpoint.
-        for name in [&model_file, &optimizer_file] {
+        for name in [&model_file, &optimizer_file]
+            .into_iter()
+            .chain(&actor_file)
+        {
             sync(&tmp(name))?;
             std::fs::rename(tmp(name), dir.join(name))
                 .with_context(|| format!("installing {name}"))?;
@@ -106,8 +132,13 @@ impl Learner {
         for entry in std::fs::read_dir(dir)? {
             let name = entry?.file_name();
             let name = name.to_string_lossy();
-            let data = name.ends_with(".safetensors") || name.ends_with(".tmp");
-            if data && name != model_file && name != optimizer_file {
+            let data = name.ends_with(".safetensors")
+                || name.ends_with(".tmp")
+                || (name.starts_with("actor-") && name.ends_with(".json"));
+            let named = name == model_file
+                || name == optimizer_file
+                || actor_file.as_deref() == Some(name.as_ref());
+            if data && !named {
                 let _ = std::fs::remove_file(dir.join(name.as_ref()));
             }
         }
@@ -116,11 +147,7 @@ impl Learner {
 
     /// A learner restored from a checkpoint written by [`Learner::save_checkpoint`].
     pub fn load_checkpoint(dir: &Path) -> anyhow::Result<Self> {
-        let state: CheckpointState = serde_json::from_slice(
-            &std::fs::read(dir.join("state.json"))
-                .with_context(|| format!("reading {}/state.json", dir.display()))?,
-        )
-        .context("parsing state.json")?;
+        let state = read_sidecar(dir)?;
         // Format 2 differs only in its fixed file names, which the defaults above supply.
         anyhow::ensure!(
             state.format == FORMAT || state.format == 2,
@@ -161,6 +188,25 @@ impl Learner {
         learner.env_steps = state.env_steps;
         Ok(learner)
     }
+}
+
+fn read_sidecar(dir: &Path) -> anyhow::Result<CheckpointState> {
+    serde_json::from_slice(
+        &std::fs::read(dir.join("state.json"))
+            .with_context(|| format!("reading {}/state.json", dir.display()))?,
+    )
+    .context("parsing state.json")
+}
+
+/// The actor's state of the checkpoint in `dir`, if it has one.
+pub fn load_actor_state(dir: &Path) -> anyhow::Result<Option<ActorState>> {
+    let Some(name) = read_sidecar(dir)?.actor_file else {
+        return Ok(None);
+    };
+    let bytes = std::fs::read(dir.join(&name)).with_context(|| format!("reading {name}"))?;
+    serde_json::from_slice(&bytes)
+        .with_context(|| format!("parsing {name}"))
+        .map(Some)
 }
 
 /// Flushes `path` to the disk, so that a rename after it never installs a file that a power

@@ -15,6 +15,7 @@ use etmapg_proto::wire::weights_to_wire;
 
 use crate::Learner;
 use crate::active_run::ActiveRun;
+use crate::checkpoint::{ActorState, load_actor_state};
 use crate::hub::{Hub, Outcome, Progress};
 use crate::metrics::MetricsRow;
 use crate::policy_server::PolicyServer;
@@ -75,13 +76,18 @@ fn drive_run(
     config.train.seed = seed;
     let dir = record.run_dirs[run as usize].clone();
     let checkpoints = dir.join("checkpoints");
+    // The actor's state at the checkpoint goes with every checkpoint written until the next
+    // batch brings a newer one.
+    let mut actor_state: Option<ActorState> = None;
     let (mut learner, mut out) = if checkpoints.join("state.json").exists() {
         let learner = Learner::load_checkpoint(&checkpoints).context("resuming the checkpoint")?;
         let out = RunOutput::resume(&dir, learner.updates())?;
+        actor_state = load_actor_state(&checkpoints).context("reading the actor's state")?;
         tracing::info!(
             experiment = id,
             run,
             updates = learner.updates(),
+            actor_state = actor_state.is_some(),
             "resuming"
         );
         (learner, out)
@@ -92,6 +98,10 @@ fn drive_run(
     };
     let policy = PolicyServer::new(&config, learner.env_spec(), seed)?;
     let active = Arc::new(ActiveRun::new(id, run, seed, &config, policy));
+    *active
+        .actor_resume
+        .lock()
+        .unwrap_or_else(|p| p.into_inner()) = actor_state.clone();
     *active_slot = Some(active.clone());
     publish(&learner, &active)?;
 
@@ -143,7 +153,7 @@ fn drive_run(
     while learner.updates() < num_updates {
         let Some(rollouts) = wait_for_batch(hub, &active) else {
             learner
-                .save_checkpoint(&checkpoints)
+                .save_checkpoint(&checkpoints, actor_state.as_ref())
                 .context("writing the checkpoint")?;
             return Ok(if active.cancel.load(Ordering::SeqCst) {
                 Outcome::Cancelled
@@ -151,6 +161,16 @@ fn drive_run(
                 Outcome::Shutdown
             });
         };
+        // Saved by the embedded actor after collecting the batch's one rollout and before
+        // uploading it, so nothing has changed it since.
+        let saved = active
+            .actor_saved
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .take();
+        actor_state = saved.filter(|saved| {
+            rollouts.len() == 1 && saved.policy_version == learner.policy_version()
+        });
         let accepted = rollouts.len() as u64;
         // Counted per actor's rollout: each sent its own Act requests.
         let mut counts = Counts::default();
@@ -229,12 +249,12 @@ fn drive_run(
         );
         if every > 0 && learner.updates() % every == 0 {
             learner
-                .save_checkpoint(&checkpoints)
+                .save_checkpoint(&checkpoints, actor_state.as_ref())
                 .context("writing a checkpoint")?;
         }
     }
     learner
-        .save_checkpoint(&checkpoints)
+        .save_checkpoint(&checkpoints, actor_state.as_ref())
         .context("writing the final checkpoint")?;
     let train_wall = wall_before + started.elapsed().as_secs_f64();
     end(hub, &active);

@@ -14,6 +14,7 @@ use etmapg_common::model::sample::categorical;
 use etmapg_common::model::{ModelSpec, PolicyModel, Weights};
 use etmapg_common::policy::{ActRequest, ActResponse, PolicyClient};
 use etmapg_common::rng::Rng;
+use serde::{Deserialize, Serialize};
 
 /// The largest instance index an actor may use (a bound on board memory per session).
 const MAX_ENVS_PER_SESSION: u32 = etmapg_common::config::MAX_NUM_ENVS as u32;
@@ -26,6 +27,14 @@ pub struct PolicyServer {
     env_spec: EnvSpec,
     /// AET message boards per actor session: `[env][agent][actor_in]` encoder inputs.
     boards: HashMap<u64, Vec<f32>>,
+}
+
+/// What the policy server holds for one session between its Act requests: the sampling stream
+/// and, in AET, the session's message boards (checkpoints of the embedded mode).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SessionState {
+    pub rng: [u64; 4],
+    pub board: Vec<f32>,
 }
 
 impl PolicyServer {
@@ -56,6 +65,32 @@ impl PolicyServer {
             .load_weights(weights)
             .context("installing weights in the policy server")?;
         self.policy_version = version;
+        Ok(())
+    }
+
+    /// The sampling stream and `session`'s boards.
+    pub fn session_state(&self, session: u64) -> SessionState {
+        SessionState {
+            rng: self.rng.state(),
+            board: self.boards.get(&session).cloned().unwrap_or_default(),
+        }
+    }
+
+    /// Continues `session` from `state` (the sampling stream is the server's, for all sessions).
+    pub fn restore_session(&mut self, session: u64, state: &SessionState) -> anyhow::Result<()> {
+        let width = self.model.spec().actor_in() * self.env_spec.n_agents;
+        let most = MAX_ENVS_PER_SESSION as usize * width;
+        anyhow::ensure!(
+            state.board.len().is_multiple_of(width) && state.board.len() <= most,
+            "a stored board of {} values is not whole boards of {width}",
+            state.board.len()
+        );
+        self.rng = Rng::from_state(state.rng);
+        if state.board.is_empty() {
+            self.boards.remove(&session);
+        } else {
+            self.boards.insert(session, state.board.clone());
+        }
         Ok(())
     }
 

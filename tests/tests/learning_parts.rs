@@ -6,11 +6,11 @@ use etmapg::train::{Quiet, train};
 use etmapg_common::config::ExperimentConfig;
 use etmapg_common::model::TRIGGER_PATH;
 use etmapg_common::trajectory::Rollout;
-use etmapg_common::worker::RolloutWorker;
+use etmapg_common::worker::{RolloutWorker, WorkerState};
 use etmapg_learner::algo::ppo::{Targets, minibatch_gradient, minibatch_loss};
 use etmapg_learner::algo::{Batch, NextValue, a2c, policy_terms};
 use etmapg_learner::optim::flat_gradients;
-use etmapg_learner::policy_server::LocalPolicy;
+use etmapg_learner::policy_server::{LocalPolicy, SessionState};
 use etmapg_learner::{Learner, PolicyServer};
 
 fn config(env: &str, mode: &str, algo: &str) -> ExperimentConfig {
@@ -356,7 +356,7 @@ fn a_checkpointed_learner_resumes_exactly() {
     let config = config("simple_spread", "attention", "mappo");
     let (mut original, first) = rollout_of(&config);
     original.update(&first).expect("update");
-    original.save_checkpoint(&dir).expect("save");
+    original.save_checkpoint(&dir, None).expect("save");
     let mut restored = Learner::load_checkpoint(&dir).expect("load");
     assert_eq!(restored.policy_version(), 1);
     assert_eq!(restored.env_steps(), original.env_steps());
@@ -377,20 +377,81 @@ fn a_checkpointed_learner_resumes_exactly() {
 }
 
 #[test]
+fn a_worker_and_policy_server_restored_from_their_saved_state_collect_the_same_rollouts() {
+    // Mid-episode (two fifths of it), then an episode's length more, across an episode's
+    // end: the environments, their streams, the held actions, the event
+    // observations, the AET boards and the sampling streams must all come back.
+    for (env, mode) in [
+        ("simple_spread", "attention"),
+        ("simple_reference", "attention"),
+        ("single_integrator", "learned"),
+        ("matrix_game", "threshold"),
+    ] {
+        let config = config(env, mode, "ippo");
+        let mut worker = RolloutWorker::new(&config, 3, 6).expect("worker");
+        let mut server = PolicyServer::new(&config, worker.env_spec(), 5).expect("server");
+        fn policy(server: &mut PolicyServer) -> LocalPolicy<'_> {
+            LocalPolicy { server, session: 1 }
+        }
+        let length = worker.env_spec().max_steps;
+        worker
+            .collect(length * 2 / 5, &mut policy(&mut server))
+            .expect("collect");
+        let saved = serde_json::to_string(&(worker.state(), server.session_state(1)))
+            .expect("the state serialises");
+        let expected = worker
+            .collect(length, &mut policy(&mut server))
+            .expect("collect");
+
+        // Another seed everywhere, and another session number: only the state makes them agree.
+        let (worker_state, session_state): (WorkerState, SessionState) =
+            serde_json::from_str(&saved).expect("the state parses");
+        let mut restored = RolloutWorker::new(&config, 3, 1234).expect("worker");
+        let mut restored_server =
+            PolicyServer::new(&config, restored.env_spec(), 99).expect("server");
+        restored.restore(&worker_state).expect("restore");
+        restored_server
+            .restore_session(7, &session_state)
+            .expect("restore");
+        let got = restored
+            .collect(
+                length,
+                &mut LocalPolicy {
+                    server: &mut restored_server,
+                    session: 7,
+                },
+            )
+            .expect("collect");
+        assert_eq!(got, expected, "{env} {mode}");
+        assert!(
+            !got.episodes.is_empty(),
+            "{env}: the rollout ends an episode"
+        );
+
+        // A state of another size is refused, naming what does not fit.
+        let mut other = RolloutWorker::new(&config, 2, 6).expect("worker");
+        let err = other
+            .restore(&worker_state)
+            .expect_err("three instances into two");
+        assert!(err.to_string().contains("agents"), "{err}");
+    }
+}
+
+#[test]
 fn a_crash_while_checkpointing_leaves_the_previous_checkpoint_whole() {
     let dir_tmp = tempfile::tempdir().expect("a temporary directory");
     let dir = dir_tmp.path().to_path_buf();
     let config = config("simple_spread", "learned", "ippo");
     let (mut learner, first) = rollout_of(&config);
     learner.update(&first).expect("update");
-    learner.save_checkpoint(&dir).expect("save");
+    learner.save_checkpoint(&dir, None).expect("save");
     let saved = learner.weights(&[]).expect("weights");
     // Update 2 is being checkpointed when the process dies: its model is in place, its
     // optimiser only half written, its sidecar not yet.
     let (_, second) = rollout_of(&config);
     learner.update(&second).expect("update");
     let scratch = dir.join("scratch");
-    learner.save_checkpoint(&scratch).expect("save");
+    learner.save_checkpoint(&scratch, None).expect("save");
     std::fs::copy(
         scratch.join("model-2.safetensors"),
         dir.join("model-2.safetensors"),
@@ -409,7 +470,7 @@ fn a_crash_while_checkpointing_leaves_the_previous_checkpoint_whole() {
     assert_eq!(restored.updates(), 1);
     assert_eq!(restored.weights(&[]).expect("weights"), saved);
     // Its next checkpoint sweeps away what the crash left.
-    restored.save_checkpoint(&dir).expect("save");
+    restored.save_checkpoint(&dir, None).expect("save");
     let mut left: Vec<String> = std::fs::read_dir(&dir)
         .expect("dir")
         .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())

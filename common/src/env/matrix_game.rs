@@ -6,7 +6,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::config::{check_cycles, check_range};
-use super::{Env, EnvSpec, Snapshot};
+use super::{Env, EnvSpec, EnvState, Snapshot};
 use crate::error::FieldError;
 use crate::rng::Rng;
 
@@ -105,6 +105,17 @@ impl Env for MatrixGame {
 
     fn snapshot(&self) -> Snapshot {
         Snapshot::Stateless
+    }
+
+    fn state(&self) -> EnvState {
+        EnvState::Stateless
+    }
+
+    fn restore(&mut self, state: &EnvState) -> anyhow::Result<()> {
+        match state {
+            EnvState::Stateless => Ok(()),
+            other => Err(other.mismatch(self.spec.name)),
+        }
     }
 }
 

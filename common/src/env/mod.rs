@@ -23,6 +23,7 @@ pub use config::EnvConfig;
 pub use vec::{VecEnv, VecEnvironment, make_vec_env};
 
 use crate::rng::Rng;
+use serde::{Deserialize, Serialize};
 
 /// The shapes of an environment, fixed for its lifetime.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -54,6 +55,31 @@ pub enum Snapshot {
     Stateless,
 }
 
+/// What carries over from one step of an instance to the next, in full: a checkpoint stores it
+/// so that a resumed run continues the episodes in progress exactly. Scratch buffers and caches
+/// derived from it are not part of it (they are rebuilt on restore).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum EnvState {
+    Particles(mpe::ParticleState),
+    /// `simple_reference`: the world, each agent's goal landmark and the symbol it said last.
+    Reference {
+        world: mpe::ParticleState,
+        goals: Vec<usize>,
+        symbols: Vec<Option<usize>>,
+    },
+    Integrator {
+        x: Vec<f64>,
+    },
+    Stateless,
+}
+
+impl EnvState {
+    /// The error for a state of another environment or size.
+    pub(crate) fn mismatch(&self, env: &str) -> anyhow::Error {
+        anyhow::anyhow!("the stored environment state does not fit a {env} instance")
+    }
+}
+
 /// One environment instance.
 ///
 /// Buffers are passed in by the caller and have exactly the spec's sizes: `obs` holds
@@ -79,4 +105,10 @@ pub trait Env: Send {
 
     /// The physical state, for replays.
     fn snapshot(&self) -> Snapshot;
+
+    /// The state between steps, for checkpoints.
+    fn state(&self) -> EnvState;
+
+    /// Continues from a state that [`Env::state`] of an instance of the same config returned.
+    fn restore(&mut self, state: &EnvState) -> anyhow::Result<()>;
 }

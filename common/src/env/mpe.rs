@@ -8,6 +8,7 @@
 //! step's contact forces and the collision term of the reward.
 
 use crate::rng::Rng;
+use serde::{Deserialize, Serialize};
 
 /// Integration time step.
 pub const DT: f64 = 0.1;
@@ -68,6 +69,14 @@ pub fn movement_force(movement: u32) -> [f64; 2] {
     }
 }
 
+/// A particle world's state between steps.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ParticleState {
+    pub agent_pos: Vec<[f64; 2]>,
+    pub agent_vel: Vec<[f64; 2]>,
+    pub landmark_pos: Vec<[f64; 2]>,
+}
+
 /// Agents and landmarks of one particle world.
 #[derive(Debug, Clone)]
 pub struct Particles {
@@ -126,6 +135,30 @@ impl Particles {
         self.agent_vel.copy_from_slice(agent_vel);
         self.landmark_pos.copy_from_slice(landmark_pos);
         self.refresh_pair_distances();
+    }
+
+    pub fn state(&self) -> ParticleState {
+        ParticleState {
+            agent_pos: self.agent_pos.clone(),
+            agent_vel: self.agent_vel.clone(),
+            landmark_pos: self.landmark_pos.clone(),
+        }
+    }
+
+    /// Places the world in `state`, which must have the world's sizes.
+    pub fn restore(&mut self, state: &ParticleState) -> anyhow::Result<()> {
+        anyhow::ensure!(
+            state.agent_pos.len() == self.agent_pos.len()
+                && state.agent_vel.len() == self.agent_vel.len()
+                && state.landmark_pos.len() == self.landmark_pos.len(),
+            "the stored world has {} agents and {} landmarks, this one {} and {}",
+            state.agent_pos.len(),
+            state.landmark_pos.len(),
+            self.agent_pos.len(),
+            self.landmark_pos.len()
+        );
+        self.set(&state.agent_pos, &state.agent_vel, &state.landmark_pos);
+        Ok(())
     }
 
     fn refresh_pair_distances(&mut self) {

@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 
 use super::config::{check_cycles, check_range};
 use super::mpe::{Particles, distance};
-use super::{Env, EnvSpec, Snapshot};
+use super::{Env, EnvSpec, EnvState, Snapshot};
 use crate::error::FieldError;
 use crate::rng::Rng;
 
@@ -165,5 +165,36 @@ impl Env for SimpleReference {
             agent_pos: self.world.agent_pos.clone(),
             agent_vel: self.world.agent_vel.clone(),
         }
+    }
+
+    fn state(&self) -> EnvState {
+        EnvState::Reference {
+            world: self.world.state(),
+            goals: self.goals.to_vec(),
+            symbols: self.symbols.to_vec(),
+        }
+    }
+
+    fn restore(&mut self, state: &EnvState) -> anyhow::Result<()> {
+        let EnvState::Reference {
+            world,
+            goals,
+            symbols,
+        } = state
+        else {
+            return Err(state.mismatch(self.spec.name));
+        };
+        anyhow::ensure!(
+            goals.len() == N_AGENTS
+                && symbols.len() == N_AGENTS
+                && goals.iter().all(|&g| g < N_LANDMARKS)
+                && symbols.iter().flatten().all(|&s| s < VOCABULARY),
+            "the stored goals and symbols do not fit {N_AGENTS} agents, {N_LANDMARKS} landmarks and \
+             {VOCABULARY} symbols"
+        );
+        self.world.restore(world)?;
+        self.goals.copy_from_slice(goals);
+        self.symbols.copy_from_slice(symbols);
+        Ok(())
     }
 }

@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 
 use super::config::{check_agents, check_cycles, check_range};
 use super::mpe::{Particles, squared_distance};
-use super::{Env, EnvSpec, Snapshot};
+use super::{Env, EnvSpec, EnvState, Snapshot};
 use crate::error::FieldError;
 use crate::rng::Rng;
 
@@ -159,6 +159,17 @@ impl Env for SimpleSpread {
         Snapshot::Particles {
             agent_pos: self.world.agent_pos.clone(),
             agent_vel: self.world.agent_vel.clone(),
+        }
+    }
+
+    fn state(&self) -> EnvState {
+        EnvState::Particles(self.world.state())
+    }
+
+    fn restore(&mut self, state: &EnvState) -> anyhow::Result<()> {
+        match state {
+            EnvState::Particles(world) => self.world.restore(world),
+            other => Err(other.mismatch(self.spec.name)),
         }
     }
 }

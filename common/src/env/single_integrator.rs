@@ -5,7 +5,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::config::{check_agents, check_cycles, check_positive, check_range};
-use super::{Env, EnvSpec, Snapshot};
+use super::{Env, EnvSpec, EnvState, Snapshot};
 use crate::error::FieldError;
 use crate::rng::Rng;
 
@@ -170,6 +170,20 @@ impl Env for SingleIntegrator {
 
     fn snapshot(&self) -> Snapshot {
         Snapshot::Integrator { x: self.x.clone() }
+    }
+
+    fn state(&self) -> EnvState {
+        EnvState::Integrator { x: self.x.clone() }
+    }
+
+    fn restore(&mut self, state: &EnvState) -> anyhow::Result<()> {
+        match state {
+            EnvState::Integrator { x } if x.len() == self.x.len() => {
+                self.x.copy_from_slice(x);
+                Ok(())
+            }
+            other => Err(other.mismatch(self.spec.name)),
+        }
     }
 }
 

@@ -6,9 +6,10 @@
 //! of `obs` holds the new episode's first observation and its row of `final_obs` the last
 //! observation of the episode that ended (for value bootstrapping).
 
-use super::{Env, EnvConfig, EnvSpec};
+use super::{Env, EnvConfig, EnvSpec, EnvState};
 use crate::error::FieldError;
 use crate::rng::Rng;
+use serde::{Deserialize, Serialize};
 
 /// The object-safe face of [`VecEnv`], so that training code can pick the environment at run time
 /// and pay one dynamic call per vectorised step.
@@ -32,6 +33,21 @@ pub trait VecEnvironment: Send {
     fn episode_steps(&self) -> &[usize];
     /// Global states of a joint-observation buffer shaped like `obs`, into `num_envs * state_dim`.
     fn write_states(&self, joint_obs: &[f32], states: &mut [f32]);
+    /// Every instance's state, random stream, step count and observation: what the next step
+    /// reads (checkpoints). The last step's rewards, truncations and final observations are not
+    /// part of it.
+    fn state(&self) -> VecEnvState;
+    /// Continues from a state [`VecEnvironment::state`] returned for the same config and size.
+    fn restore(&mut self, state: &VecEnvState) -> anyhow::Result<()>;
+}
+
+/// A [`VecEnvironment`]'s state between steps.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct VecEnvState {
+    pub envs: Vec<EnvState>,
+    pub rngs: Vec<[u64; 4]>,
+    pub episode_steps: Vec<usize>,
+    pub obs: Vec<f32>,
 }
 
 /// `num_envs` instances of one environment, each with its own random stream.
@@ -158,6 +174,45 @@ impl<E: Env> VecEnvironment for VecEnv<E> {
         {
             env.write_state(obs, state);
         }
+    }
+
+    fn state(&self) -> VecEnvState {
+        VecEnvState {
+            envs: self.envs.iter().map(Env::state).collect(),
+            rngs: self.rngs.iter().map(Rng::state).collect(),
+            episode_steps: self.episode_steps.clone(),
+            obs: self.obs.clone(),
+        }
+    }
+
+    fn restore(&mut self, state: &VecEnvState) -> anyhow::Result<()> {
+        let n = self.envs.len();
+        anyhow::ensure!(
+            state.envs.len() == n
+                && state.rngs.len() == n
+                && state.episode_steps.len() == n
+                && state.obs.len() == self.obs.len(),
+            "the stored state is of {} instances of {} observation values, this is {n} of {}",
+            state.envs.len(),
+            state.obs.len(),
+            self.obs.len()
+        );
+        anyhow::ensure!(
+            state.episode_steps.iter().all(|&s| s < self.spec.max_steps),
+            "a stored step count is past the episode length {}",
+            self.spec.max_steps
+        );
+        for (env, stored) in self.envs.iter_mut().zip(&state.envs) {
+            env.restore(stored)?;
+        }
+        for (rng, &stored) in self.rngs.iter_mut().zip(&state.rngs) {
+            *rng = Rng::from_state(stored);
+        }
+        self.episode_steps.copy_from_slice(&state.episode_steps);
+        self.obs.copy_from_slice(&state.obs);
+        self.rewards.fill(0.0);
+        self.truncated.fill(false);
+        Ok(())
     }
 }
 
