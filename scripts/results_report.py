@@ -3,14 +3,16 @@
 Each sweep in configs/sweeps/ has its records in results/<sweep>/: per run <variant>/<point>/seed<S>/
 with the resolved config.toml, summary.json and thinned metrics.csv, and the sweep's own tables
 (sweep.csv, one row per run; sweep.md; pareto.svg), written by `etmapg sweep --record`. Every
-number here comes from those files. Training curves are drawn into docs/results/ by `etmapg plot`
-(target/release/etmapg, which scripts/results.sh builds).
+number here comes from those files. Each sweep's table and figures are `etmapg report`'s (into
+docs/report/<sweep>/), the training curves `etmapg plot`'s (into docs/results/), both run from
+target/release/etmapg, which scripts/results.sh builds.
 
 Run (from the repository root):  python3 scripts/results_report.py > docs/RESULTS.md
 """
 
 import csv
 import math
+import shutil
 import statistics
 import subprocess
 import tomllib
@@ -86,6 +88,19 @@ def curves(name, groups, best):
     return out
 
 
+def report_table(index, env):
+    """The table of `env` in an `etmapg report` index.md."""
+    lines = index.read_text().splitlines()
+    start = lines.index(f"## {env}") + 1
+    table = []
+    for line in lines[start:]:
+        if line.startswith("|"):
+            table.append(line)
+        elif table:
+            break
+    return table
+
+
 def section(name):
     rows = load_runs(name)
     if not rows:
@@ -97,33 +112,31 @@ def section(name):
     print(f"Sweep file `configs/sweeps/{name}.toml`; records in `results/{name}/`. Rebuild with")
     print(f"`scripts/results.sh {name}` (trains what is missing) or `scripts/results.sh --report-only {name}`.")
     env = config_of(rows[0])["env"]["name"]
-    if env in ANCHORS:
-        print(f"Anchors: {ANCHORS[env]}.")
+    if name in ANCHORS:
+        print(f"Anchors: {ANCHORS[name]}.")
     print()
-    print("| variant | point | seeds | return | trigger rate | inter-event mean (min) | EV (last 10) | KL | clipfrac | training calls / agent-step | training msgs / agent-step |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
-    stats = {}
-    for (variant, point), runs in groups.items():
-        ret = mean_se([r["eval_return_mean"] for r in runs])
-        rate = mean_se([r["eval_trigger_rate"] for r in runs])
-        stats[(variant, point)] = (ret, rate)
-        gap = statistics.mean(r["inter_event_mean"] for r in runs)
-        gap_min = min(r.get("inter_event_min", math.nan) for r in runs)
-        ev = statistics.mean(r["explained_variance_last10"] for r in runs)
-        kl = statistics.mean(r["approx_kl_mean"] for r in runs)
-        clip = statistics.mean(r["clipfrac_mean"] for r in runs)
-        calls = statistics.mean(r["policy_calls_per_agent_step"] for r in runs)
-        msgs = statistics.mean(r["messages_per_agent_step"] for r in runs)
-        seeds = ",".join(str(int(r["seed"])) for r in runs)
-        pm = lambda pair: fmt(pair[0]) if len(runs) == 1 else f"{fmt(pair[0])} +- {fmt(pair[1])}"
-        print(f"| `{variant}` | `{point}` | {seeds} | {pm(ret)} | {pm(rate)} "
-              f"| {fmt(gap, 2)} ({gap_min:g}) | {fmt(ev, 2)} | {kl:.4f} | {fmt(clip)} | {fmt(calls)} | {fmt(msgs)} |")
+    stats = {key: (mean_se([r["eval_return_mean"] for r in runs]),
+                   mean_se([r["eval_trigger_rate"] for r in runs]))
+             for key, runs in groups.items()}
+    # The table is etmapg report's, with its figures: every point, in the sweep's order.
+    dirs = [ROOT / r["dir"] for runs in groups.values() for r in runs]
+    report = ROOT / "docs" / "report" / name
+    shutil.rmtree(report, ignore_errors=True)  # what the report writes, and nothing left over
+    exe = ROOT / "target" / "release" / "etmapg"
+    subprocess.run([str(exe), "report", *map(str, dirs), "--out", str(report)], check=True,
+                   stderr=subprocess.DEVNULL)
+    for line in report_table(report / "index.md", env):
+        print(line)
     print()
-    print("Return: the final evaluation's per-agent return (environment reward, no penalty), mean +-")
-    print("standard error over seeds (one seed: its value alone); each seed's own evaluation has a standard error of about")
-    print(f"{fmt(statistics.mean(r['eval_return_se'] for r in rows), 2)} ({int(rows[0]['eval_episodes'])} episodes). "
-          "Trigger rate: events / agent-steps, forced first-step events included. KL and clip fraction:")
-    print("means over all updates.")
+    print("From `etmapg report` (every point's figures: [docs/report/" + name + "](report/" + name
+          + "/index.md)). Return: the final evaluation's per-agent return (environment reward, no")
+    print("penalty), mean +- standard deviation over seeds; each seed's own evaluation has a standard error")
+    print(f"of about {fmt(statistics.mean(r['eval_return_se'] for r in rows), 2)} "
+          f"({int(rows[0]['eval_episodes'])} episodes). Trigger rate: events / agent-steps in the final")
+    print("evaluation, forced first-step events included; inter-event times from it too. Calls and messages")
+    print("per agent-step: in training. EV: the critic's explained variance, mean of the last 10 updates; KL")
+    print("and clip fraction: means over the record's updates. Standard errors over seeds and the Pareto")
+    print(f"front: the sweep's own table, [`results/{name}/sweep.md`](../results/{name}/sweep.md).")
     if any(config_of(r)["algo"]["name"] == "ia2c" and r["approx_kl_mean"] < 1e-9 for r in rows):
         print("IA2C's records here were trained when its KL was measured before its one gradient step, where")
         print("the policy is still the one that sampled the batch: their KL reads 0 by construction. IA2C now")
@@ -131,6 +144,12 @@ def section(name):
     print()
     print(f"![{name}: return against trigger rate](../results/{name}/pareto.svg)")
     print()
+    if name in SCALING:
+        print(SCALING[name])
+        print()
+        print(f"Every point's figures: [`etmapg report`](report/{name}/index.md).")
+        print()
+        return stats, sweep_file, groups
     best = {}
     for (variant, point), (ret, _) in stats.items():
         if variant not in best or ret[0] > stats[best[variant]][0][0]:
@@ -142,19 +161,21 @@ def section(name):
     print()
     for line in curves(name, groups, best):
         print(line)
-    dirs = [ROOT / r["dir"] for runs in groups.values() for r in runs]
-    # Records older than the evaluation traces still give their return curves and table rows.
-    if any((d / "eval_trace.json").exists() for d in dirs):
-        report = ROOT / "docs" / "report" / name
-        exe = ROOT / "target" / "release" / "etmapg"
-        subprocess.run([str(exe), "report", *map(str, dirs), "--out", str(report)], check=True,
-                       stderr=subprocess.DEVNULL)
-        print()
-        print(f"Every point's events of an evaluation episode, inter-event times"
-              f"{', states and V' if name == 'single_integrator' else ''} and return bands over seeds: "
-              f"[`etmapg report`](report/{name}/index.md).")
-        print()
+    print()
+    print(f"Events of an evaluation episode, inter-event times"
+          f"{', states and V' if name == 'single_integrator' else ''} and return bands over seeds for every"
+          f" point: [`etmapg report`](report/{name}/index.md).")
+    print()
     return stats, sweep_file, groups
+
+
+# Sweeps whose points are not alternatives of one method (a point's return is not comparable
+# with another's), with what their table shows: no best point, no targets.
+SCALING = {
+    "team_size": """The points differ in the number of agents, whose returns are not comparable (the team
+reward sums the distance over N landmarks, and collisions grow with N): compare methods within one
+N. One seed each, at half the N = 3 budget; the N = 3 rows are in the `simple_spread` sweep.""",
+}
 
 
 # The learning targets (10M env steps on the MPE tasks, the sweeps' budgets elsewhere), per
@@ -398,6 +419,10 @@ def main():
     print()
     print("Generated by `scripts/results.sh` (which trains the sweeps of `configs/sweeps/`) and")
     print("`scripts/results_report.py` (which writes this page) from the records under `results/`.")
+    print("`scripts/results.sh --report-only` rebuilds every table and figure here from the committed")
+    print("records without training: each sweep's table is `etmapg report`'s (its figures are in")
+    print("`docs/report/`), the curves are `etmapg plot`'s, and the targets and claims are worked out")
+    print("from the sweeps' `sweep.csv`.")
     print("Every method in a comparison runs the same update (epochs, minibatches, learning rate,")
     print("env steps); the tables show every point tried, so that the chosen configs can be checked")
     print("against the rest. A record reproduces bit for bit with the code of the commit that added it.")

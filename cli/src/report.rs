@@ -13,8 +13,9 @@
 //! - return against trigger rate over the groups;
 //!
 //! and writes `index.md` (the figures and a table: return, trigger rate, inter-event mean (min,
-//! max), calls and messages per agent-step, mean +- standard deviation over seeds) and
-//! `index.html`, which shows the same in a browser.
+//! max), calls and messages per agent-step and the critic's explained variance over the last
+//! updates, mean +- standard deviation over seeds, and the mean KL and clip fraction; groups in
+//! the order their first run was given) and `index.html`, which shows the same in a browser. docs/RESULTS.md quotes the table.
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -27,7 +28,7 @@ use etmapg_learner::plot::{Chart, Series};
 use etmapg_learner::run::Summary;
 use serde::Deserialize;
 
-use crate::sweep::mean_se;
+use crate::sweep::{Health, mean_se};
 
 /// Steps of the moving average of the event figure.
 const MOVING_AVERAGE: usize = 5;
@@ -111,20 +112,28 @@ fn mean_std(values: &[f64]) -> (f64, f64) {
 /// Writes the report of `runs` into `out`; returns the paths written.
 pub fn report(runs: &[PathBuf], out: &Path) -> anyhow::Result<Vec<PathBuf>> {
     anyhow::ensure!(!runs.is_empty(), "no runs given");
-    let mut envs: BTreeMap<String, BTreeMap<PathBuf, Group>> = BTreeMap::new();
+    // Per environment, the groups in the order their first run was given.
+    let mut envs: BTreeMap<String, Vec<(PathBuf, Group)>> = BTreeMap::new();
     for dir in runs {
         let run = load(dir)?;
         let env = run.config.env.name().to_string();
         let parent = dir.parent().unwrap_or(dir).to_path_buf();
-        envs.entry(env)
-            .or_default()
-            .entry(parent)
-            .or_insert_with(|| Group {
-                label: group_label(dir),
-                runs: Vec::new(),
-            })
-            .runs
-            .push(run);
+        let groups = envs.entry(env).or_default();
+        let at = match groups.iter().position(|(p, _)| *p == parent) {
+            Some(at) => at,
+            None => {
+                let label = group_label(dir);
+                groups.push((
+                    parent,
+                    Group {
+                        label,
+                        runs: Vec::new(),
+                    },
+                ));
+                groups.len() - 1
+            }
+        };
+        groups[at].1.runs.push(run);
     }
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let mut written = Vec::new();
@@ -137,7 +146,7 @@ pub fn report(runs: &[PathBuf], out: &Path) -> anyhow::Result<Vec<PathBuf>> {
         runs.len()
     );
     for (env, groups) in &envs {
-        let groups: Vec<&Group> = groups.values().collect();
+        let groups: Vec<&Group> = groups.iter().map(|(_, group)| group).collect();
         let _ = writeln!(index, "## {env}\n");
         index.push_str(&table(&groups));
         index.push('\n');
@@ -208,8 +217,8 @@ fn first_trace(group: &Group) -> Option<(&Run, &TraceEpisode)> {
 
 fn table(groups: &[&Group]) -> String {
     let mut text = String::from(
-        "| group | seeds | return | trigger rate | inter-event mean (min, max) | calls / agent-step | messages / agent-step |\n\
-         |---|---|---|---|---|---|---|\n",
+        "| group | seeds | return | trigger rate | inter-event mean (min, max) | calls / agent-step | messages / agent-step | EV (last 10) | KL | clipfrac |\n\
+         |---|---|---|---|---|---|---|---|---|---|\n",
     );
     for group in groups {
         let of = |f: &dyn Fn(&Run) -> f64| -> (f64, f64) {
@@ -233,9 +242,17 @@ fn table(groups: &[&Group]) -> String {
             .fold(f64::NEG_INFINITY, f64::max);
         let calls = of(&|r| r.summary.policy_calls as f64 / agent_steps(r));
         let messages = of(&|r| r.summary.messages as f64 / agent_steps(r));
+        let health: Vec<Health> = group.runs.iter().map(|r| Health::of(&r.rows)).collect();
+        let over = |f: fn(&Health) -> f64| health.iter().map(f).sum::<f64>() / health.len() as f64;
+        let ev = mean_std(
+            &health
+                .iter()
+                .map(|h| h.explained_variance)
+                .collect::<Vec<_>>(),
+        );
         let _ = writeln!(
             text,
-            "| `{}` | {} | {:.3} +- {:.3} | {:.3} +- {:.3} | {:.2} ({min}, {max}) | {:.3} +- {:.3} | {:.3} +- {:.3} |",
+            "| `{}` | {} | {:.3} +- {:.3} | {:.3} +- {:.3} | {:.2} ({min}, {max}) | {:.3} +- {:.3} | {:.3} +- {:.3} | {:.2} +- {:.2} | {:.4} | {:.3} |",
             group.label,
             group.runs.len(),
             ret.0,
@@ -246,7 +263,11 @@ fn table(groups: &[&Group]) -> String {
             calls.0,
             calls.1,
             messages.0,
-            messages.1
+            messages.1,
+            ev.0,
+            ev.1,
+            over(|h| h.approx_kl),
+            over(|h| h.clipfrac)
         );
     }
     text
@@ -591,6 +612,36 @@ mod tests {
         assert!(
             row.starts_with(&format!("| `et_ippo/default` | 2 | {mean:.3} +- ")),
             "{row}"
+        );
+        // Its learning health: 8 updates per run, all within the last 10; KL over every row.
+        let column = |d: &PathBuf, name: &str| -> Vec<f64> {
+            let text = std::fs::read_to_string(d.join("metrics.csv")).unwrap();
+            let mut lines = text.lines();
+            let at = lines
+                .next()
+                .unwrap()
+                .split(',')
+                .position(|c| c == name)
+                .unwrap();
+            lines
+                .map(|l| l.split(',').nth(at).unwrap().parse().unwrap())
+                .collect()
+        };
+        let per_run = |name: &str| -> f64 {
+            let means: Vec<f64> = dirs
+                .iter()
+                .map(|d| {
+                    let values = column(d, name);
+                    assert_eq!(values.len(), 8);
+                    values.iter().sum::<f64>() / 8.0
+                })
+                .collect();
+            (means[0] + means[1]) / 2.0
+        };
+        let (ev, kl) = (per_run("explained_variance"), per_run("approx_kl"));
+        assert!(
+            row.contains(&format!("| {ev:.2} +- ")) && row.contains(&format!("| {kl:.4} |")),
+            "{row}: EV {ev}, KL {kl}"
         );
 
         // One event figure for the group, its markers the events of seed 0's first episode.

@@ -39,7 +39,7 @@ use std::sync::Mutex;
 use anyhow::Context;
 use etmapg_common::config::ExperimentConfig;
 use etmapg_common::rng::Rng;
-use etmapg_learner::metrics::read_metrics;
+use etmapg_learner::metrics::{MetricsRow, read_metrics};
 use etmapg_learner::plot::{Chart, Series};
 use etmapg_learner::run::Summary;
 use serde::Deserialize;
@@ -435,21 +435,13 @@ impl Sweep {
                 &std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?,
             )
             .with_context(|| format!("parsing {}", path.display()))?;
-            let rows = read_metrics(&dir.join("metrics.csv"))?;
-            let mean = |value: fn(&etmapg_learner::metrics::MetricsRow) -> f64, tail: usize| {
-                let values: Vec<f64> = rows[rows.len().saturating_sub(tail)..]
-                    .iter()
-                    .map(value)
-                    .filter(|v| v.is_finite())
-                    .collect();
-                values.iter().sum::<f64>() / values.len().max(1) as f64
-            };
+            let health = Health::of(&read_metrics(&dir.join("metrics.csv"))?);
             let agent_steps = summary.env_steps as f64 * n_agents(&dir)? as f64;
             out.push(RunResult {
                 run: run.clone(),
-                explained_variance: mean(|r| r.explained_variance, 10),
-                approx_kl: mean(|r| r.approx_kl, usize::MAX),
-                clipfrac: mean(|r| r.clipfrac, usize::MAX),
+                explained_variance: health.explained_variance,
+                approx_kl: health.approx_kl,
+                clipfrac: health.clipfrac,
                 calls_per_agent_step: summary.policy_calls as f64 / agent_steps.max(1.0),
                 messages_per_agent_step: summary.messages as f64 / agent_steps.max(1.0),
                 summary,
@@ -559,6 +551,36 @@ fn variant_points(file: &SweepFile, variant: &Variant) -> anyhow::Result<Vec<Poi
 
 /// `metrics.csv` text with at most [`RECORD_ROWS`] rows: every k-th of the rows before the last
 /// [`RECORD_TAIL`], then those whole.
+/// How well a run learned, from its metrics rows (a record's thinned rows keep the last updates
+/// whole): the critic's explained variance over the last [`Health::LAST`] updates, approx KL and
+/// clip fraction over all rows; non-finite values are skipped.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Health {
+    pub explained_variance: f64,
+    pub approx_kl: f64,
+    pub clipfrac: f64,
+}
+
+impl Health {
+    pub const LAST: usize = 10;
+
+    pub fn of(rows: &[MetricsRow]) -> Self {
+        let mean = |value: fn(&MetricsRow) -> f64, tail: usize| {
+            let values: Vec<f64> = rows[rows.len().saturating_sub(tail)..]
+                .iter()
+                .map(value)
+                .filter(|v| v.is_finite())
+                .collect();
+            values.iter().sum::<f64>() / values.len().max(1) as f64
+        };
+        Self {
+            explained_variance: mean(|r| r.explained_variance, Self::LAST),
+            approx_kl: mean(|r| r.approx_kl, usize::MAX),
+            clipfrac: mean(|r| r.clipfrac, usize::MAX),
+        }
+    }
+}
+
 pub fn thin_metrics(text: &str) -> String {
     let mut lines = text.lines().filter(|l| !l.is_empty());
     let Some(header) = lines.next() else {
