@@ -18,17 +18,16 @@ use etmapg_proto::{
     policy_service_client::PolicyServiceClient,
 };
 use tokio::runtime::Runtime;
-use tokio::sync::{mpsc, watch};
-use tokio_stream::wrappers::ReceiverStream;
+use tokio::sync::watch;
 use tonic::service::interceptor::InterceptedService;
 use tonic::transport::Channel;
 
 use crate::control::{ActorControl, unless_halted};
 use crate::error::ActorError;
-use crate::policy::{InProcessPolicy, LocalAct, RemotePolicy, SessionPolicy};
+use crate::policy::{InProcessPolicy, LocalAct, RemotePolicy, SessionPolicy, open_act_stream};
 use crate::weights::{WeightsState, wait_for_version};
 
-type Authed = InterceptedService<Channel, ClientAuth>;
+pub(crate) type Authed = InterceptedService<Channel, ClientAuth>;
 
 /// How an actor behaves.
 #[derive(Debug, Clone)]
@@ -324,21 +323,20 @@ impl Connected<'_> {
                 &mut local
             }
             None => {
-                let (request_tx, request_rx) = mpsc::channel(1);
-                let open = self.policy.act(ReceiverStream::new(request_rx));
-                let open = tokio::time::timeout(options.rpc_timeout, open);
+                let mut client = self.policy.clone();
+                let open = tokio::time::timeout(options.rpc_timeout, open_act_stream(&mut client));
                 let Some(opened) = unless_halted(runtime, &self.control, open) else {
                     return Ok(SessionEnd::Halted);
                 };
-                let responses = opened
+                let (requests, responses) = opened
                     .context("opening the Act stream: no answer within the deadline")
                     .map_err(ActorError::Lost)?
-                    .map_err(ActorError::lost)?
-                    .into_inner();
+                    .map_err(ActorError::lost)?;
                 remote = RemotePolicy {
                     runtime,
+                    client,
                     session,
-                    requests: request_tx,
+                    requests,
                     responses,
                     timeout: options.rpc_timeout,
                     closed: false,

@@ -6,9 +6,13 @@ use std::time::Duration;
 
 use etmapg_common::policy::{ActRequest, ActResponse, PolicyClient};
 use etmapg_proto as proto;
+use etmapg_proto::policy_service_client::PolicyServiceClient;
 use etmapg_proto::wire::act_request_to_wire;
 use tokio::runtime::Runtime;
 use tokio::sync::mpsc;
+use tokio_stream::wrappers::ReceiverStream;
+
+use crate::client::Authed;
 
 use crate::control::ActorControl;
 
@@ -26,9 +30,12 @@ impl std::fmt::Debug for LocalAct {
     }
 }
 
-/// The policy server over the Act stream, called from the rollout thread.
+/// The policy server over the Act stream, called from the rollout thread. A request the learner
+/// refuses with RESOURCE_EXHAUSTED (its policy server's queue is full) is sent again on a new
+/// stream after a pause, until the deadline.
 pub(crate) struct RemotePolicy<'a> {
     pub(crate) runtime: &'a Runtime,
+    pub(crate) client: PolicyServiceClient<Authed>,
     pub(crate) session: u64,
     pub(crate) requests: mpsc::Sender<proto::ActRequest>,
     pub(crate) responses: tonic::Streaming<proto::ActResponse>,
@@ -38,18 +45,55 @@ pub(crate) struct RemotePolicy<'a> {
     pub(crate) control: ActorControl,
 }
 
+/// Opens an Act stream on `client`: its request sender and its answers.
+pub(crate) async fn open_act_stream(
+    client: &mut PolicyServiceClient<Authed>,
+) -> Result<
+    (
+        mpsc::Sender<proto::ActRequest>,
+        tonic::Streaming<proto::ActResponse>,
+    ),
+    tonic::Status,
+> {
+    let (requests, request_rx) = mpsc::channel(1);
+    let responses = client
+        .act(ReceiverStream::new(request_rx))
+        .await?
+        .into_inner();
+    Ok((requests, responses))
+}
+
+/// The first pause before a refused request is sent again; it doubles up to 1 s.
+const EXHAUSTED_PAUSE: Duration = Duration::from_millis(5);
+
 impl PolicyClient for RemotePolicy<'_> {
     fn act(&mut self, request: &ActRequest) -> anyhow::Result<ActResponse> {
         anyhow::ensure!(!self.control.killed(), "killed");
         let wire = act_request_to_wire(self.session, request);
-        let (requests, responses, timeout) = (&self.requests, &mut self.responses, self.timeout);
+        let timeout = self.timeout;
+        let Self {
+            client,
+            requests,
+            responses,
+            ..
+        } = self;
         let answer = self.runtime.block_on(async move {
             tokio::time::timeout(timeout, async {
-                requests
-                    .send(wire)
-                    .await
-                    .map_err(|_| tonic::Status::unavailable("the Act stream closed"))?;
-                responses.message().await
+                let mut pause = EXHAUSTED_PAUSE;
+                loop {
+                    requests
+                        .send(wire.clone())
+                        .await
+                        .map_err(|_| tonic::Status::unavailable("the Act stream closed"))?;
+                    match responses.message().await {
+                        Err(status) if status.code() == tonic::Code::ResourceExhausted => {
+                            tokio::time::sleep(pause).await;
+                            pause = (pause * 2).min(Duration::from_secs(1));
+                            (*requests, *responses) = open_act_stream(client).await?;
+                        }
+                        answer => return answer,
+                    }
+                }
             })
             .await
         });

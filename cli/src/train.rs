@@ -151,7 +151,7 @@ async fn embedded(
     let hub = Hub::open(HubOptions::default())?;
     let transport = in_process();
     let server = tokio::spawn(
-        service::router(hub.clone(), Auth::default(), false)?
+        service::router(hub.clone(), Auth::default(), false, 1)?
             .0
             .serve_with_incoming(transport.incoming),
     );

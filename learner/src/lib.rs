@@ -4,8 +4,9 @@
 //!   every refusal is a `error::LearnerError`, turned into a status in one place.
 //! - `hub` holds the experiments (queued, running, ended) and their watchers, and `store` keeps
 //!   each one's `experiment.json` on disk; `active_run` the run in progress: its actor sessions, the rollouts waiting
-//!   in batches, the `policy_server` that samples actions for triggered agents, and the weights
-//!   actors pull.
+//!   in batches, the `policy_server` that samples actions for triggered agents (for remote actors
+//!   on a thread of its own that batches their requests, `inference`), and the weights actors
+//!   pull.
 //! - `driver` runs the scheduler loop and one run: it waits for a full batch, has the [`Learner`]
 //!   update on it (the PPO / A2C updates with the trigger penalty are in `algo`, the optimiser
 //!   in `optim`, value normalisation in `value_norm`), publishes the new weights, and logs,
@@ -19,6 +20,7 @@ pub mod checkpoint;
 pub mod driver;
 pub mod error;
 pub mod hub;
+pub mod inference;
 mod learner;
 pub mod listener;
 pub mod metrics;

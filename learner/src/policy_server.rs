@@ -173,38 +173,62 @@ impl PolicyServer {
         session: u64,
         request: &ActRequest,
     ) -> anyhow::Result<ActResponse> {
+        Ok(self
+            .act_many(&[(session, request)])?
+            .pop()
+            .expect("one answer per request"))
+    }
+
+    /// Answers for several requests that [`Self::check`] passed, each of its own session, in one
+    /// forward pass over all their rows: the same answers, and the same draws of the sampling
+    /// stream, as answering them one after another in this order.
+    pub fn act_many(
+        &mut self,
+        requests: &[(u64, &ActRequest)],
+    ) -> anyhow::Result<Vec<ActResponse>> {
         let EnvSpec {
             n_agents, obs_dim, ..
         } = self.env_spec;
-        let rows = request.len();
+        let rows: usize = requests.iter().map(|(_, r)| r.len()).sum();
         let spec = self.model.spec().clone();
         let width = spec.actor_in();
         let mut actor_in = Vec::with_capacity(rows * width);
-        for (entry, &agent) in request.agents.iter().enumerate() {
-            spec.push_actor_input(
-                &mut actor_in,
-                &request.obs[entry * obs_dim..(entry + 1) * obs_dim],
-                agent as usize,
-            );
+        for (_, request) in requests {
+            for (entry, &agent) in request.agents.iter().enumerate() {
+                spec.push_actor_input(
+                    &mut actor_in,
+                    &request.obs[entry * obs_dim..(entry + 1) * obs_dim],
+                    agent as usize,
+                );
+            }
         }
         let features =
             self.model
                 .encode(&Tensor::from_slice(&actor_in, (rows, width), &Device::Cpu)?)?;
         let aggregate = if spec.mode == TriggerMode::Attention {
-            let board = self.boards.entry(session).or_default();
-            let needed = (*request.envs.iter().max().unwrap_or(&0) as usize + 1) * n_agents * width;
-            if board.len() < needed {
-                board.resize(needed, 0.0);
-            }
-            for (entry, (&env, &agent)) in request.envs.iter().zip(&request.agents).enumerate() {
-                let at = (env as usize * n_agents + agent as usize) * width;
-                board[at..at + width]
-                    .copy_from_slice(&actor_in[entry * width..(entry + 1) * width]);
-            }
+            // Each request's rows see its session's boards after its own entries are posted,
+            // and before a later request's are.
             let mut boards_in = Vec::with_capacity(rows * n_agents * width);
-            for &env in &request.envs {
-                let at = env as usize * n_agents * width;
-                boards_in.extend_from_slice(&board[at..at + n_agents * width]);
+            let mut first = 0;
+            for &(session, request) in requests {
+                let board = self.boards.entry(session).or_default();
+                let needed =
+                    (*request.envs.iter().max().unwrap_or(&0) as usize + 1) * n_agents * width;
+                if board.len() < needed {
+                    board.resize(needed, 0.0);
+                }
+                for (entry, (&env, &agent)) in request.envs.iter().zip(&request.agents).enumerate()
+                {
+                    let at = (env as usize * n_agents + agent as usize) * width;
+                    let row = first + entry;
+                    board[at..at + width]
+                        .copy_from_slice(&actor_in[row * width..(row + 1) * width]);
+                }
+                for &env in &request.envs {
+                    let at = env as usize * n_agents * width;
+                    boards_in.extend_from_slice(&board[at..at + n_agents * width]);
+                }
+                first += request.len();
             }
             let boards_in = Tensor::from_vec(boards_in, (rows, n_agents, width), &Device::Cpu)?;
             let messages = self.model.messages(&boards_in)?;
@@ -221,16 +245,21 @@ impl PolicyServer {
             .model
             .action_logits(&features, aggregate.as_ref())?
             .to_vec2::<f32>()?;
-        let mut response = ActResponse {
-            policy_version: self.policy_version,
-            ..ActResponse::default()
-        };
-        for row in &logits {
-            let (action, logp) = categorical(row, &mut self.rng);
-            response.actions.push(action);
-            response.logps.push(logp);
+        let mut logits = logits.iter();
+        let mut responses = Vec::with_capacity(requests.len());
+        for (_, request) in requests {
+            let mut response = ActResponse {
+                policy_version: self.policy_version,
+                ..ActResponse::default()
+            };
+            for row in logits.by_ref().take(request.len()) {
+                let (action, logp) = categorical(row, &mut self.rng);
+                response.actions.push(action);
+                response.logps.push(logp);
+            }
+            responses.push(response);
         }
-        Ok(response)
+        Ok(responses)
     }
 }
 
@@ -243,5 +272,62 @@ pub struct LocalPolicy<'a> {
 impl PolicyClient for LocalPolicy<'_> {
     fn act(&mut self, request: &ActRequest) -> anyhow::Result<ActResponse> {
         self.server.act(self.session, request)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A request of `entries` triggered agents of `n_agents`-agent instances, in order.
+    fn request(rng: &mut Rng, entries: usize, n_agents: usize, obs_dim: usize) -> ActRequest {
+        let pairs: Vec<u32> = (0..entries as u32).map(|e| e * 2).collect();
+        ActRequest {
+            envs: pairs.iter().map(|p| p / n_agents as u32).collect(),
+            agents: pairs.iter().map(|p| p % n_agents as u32).collect(),
+            obs: (0..entries * obs_dim)
+                .map(|_| rng.uniform(-1.0, 1.0) as f32)
+                .collect(),
+        }
+    }
+
+    #[test]
+    fn a_batch_of_requests_gets_the_answers_of_the_same_requests_one_by_one() {
+        for mode in ["attention", "learned"] {
+            let config = ExperimentConfig::load(
+                "[env]\nname = \"simple_spread\"\n",
+                &[format!("trigger.mode={mode}")],
+            )
+            .expect("a valid config");
+            let spec = config.env.spec();
+            let mut one_by_one = PolicyServer::new(&config, &spec, 9).expect("server");
+            let mut batched = PolicyServer::new(&config, &spec, 9).expect("server");
+            let mut rng = Rng::new(4);
+            // Three rounds, so that the AET boards carry over; session 2 twice in one batch.
+            for _ in 0..3 {
+                let requests: Vec<(u64, ActRequest)> = [(1, 5), (2, 1), (3, 24), (2, 7)]
+                    .into_iter()
+                    .map(|(session, entries)| {
+                        (
+                            session,
+                            request(&mut rng, entries, spec.n_agents, spec.obs_dim),
+                        )
+                    })
+                    .collect();
+                let expected: Vec<ActResponse> = requests
+                    .iter()
+                    .map(|(session, r)| one_by_one.act(*session, r).expect("act"))
+                    .collect();
+                let refs: Vec<(u64, &ActRequest)> = requests.iter().map(|(s, r)| (*s, r)).collect();
+                let got = batched.act_many(&refs).expect("act_many");
+                assert_eq!(got, expected, "{mode}");
+            }
+            for session in [1, 2, 3] {
+                assert_eq!(
+                    batched.session_state(session),
+                    one_by_one.session_state(session)
+                );
+            }
+        }
     }
 }

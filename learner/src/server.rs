@@ -22,6 +22,9 @@ pub struct ServeOptions {
     pub max_connections: usize,
     /// A connection that sends nothing for this long after it opened is closed.
     pub handshake_timeout: Duration,
+    /// Act requests waiting for the policy server's thread at most; one more is refused with
+    /// RESOURCE_EXHAUSTED.
+    pub act_queue: usize,
 }
 
 impl Default for ServeOptions {
@@ -30,6 +33,7 @@ impl Default for ServeOptions {
             open_health: false,
             max_connections: 512,
             handshake_timeout: Duration::from_secs(10),
+            act_queue: crate::inference::DEFAULT_QUEUE,
         }
     }
 }
@@ -123,7 +127,8 @@ impl LearnerServer {
         let (incoming, acceptor) =
             crate::listener::bounded(listener, serve.max_connections, serve.handshake_timeout);
         let (stop_serving, stopped) = oneshot::channel::<()>();
-        let (router, health) = service::router(hub.clone(), auth, serve.open_health)?;
+        let (router, health) =
+            service::router(hub.clone(), auth, serve.open_health, serve.act_queue)?;
         let server = tokio::spawn(router.serve_with_incoming_shutdown(incoming, async {
             let _ = stopped.await;
         }));

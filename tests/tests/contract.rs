@@ -3,6 +3,7 @@
 //! too large is what the learner does.
 
 use std::path::PathBuf;
+use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 use etmapg_common::config::ExperimentConfig;
@@ -238,6 +239,79 @@ async fn refusals_count_the_moment_they_happen_and_act_takes_one_decision_per_ag
             .decisions_served,
         0
     );
+    learner.stop(Duration::from_secs(5)).await.expect("stop");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn act_requests_beyond_the_policy_servers_queue_are_refused_with_resource_exhausted() {
+    let scratch = temp_dir("contract-act-queue");
+    let serve = ServeOptions {
+        act_queue: 1,
+        ..ServeOptions::default()
+    };
+    let learner = start_serving(scratch.path(), "127.0.0.1:0", Some(TOKEN), serve).await;
+    let url = learner.url();
+    let id = submit_open(&url, &config_text(4)).await;
+    let assignment = register(&url, 4).await;
+    let obs_dim = rollout_for(&assignment).obs_dim;
+    let request = proto::ActRequest {
+        session_id: assignment.session_id,
+        envs: vec![0, 1],
+        agents: vec![0, 1],
+        obs: vec![1.0; 2 * obs_dim],
+    };
+    let ask = |request: proto::ActRequest| {
+        let url = url.clone();
+        async move {
+            let mut answers = policy_client(&url, Some(TOKEN))
+                .act(tokio_stream::iter(vec![request]))
+                .await?
+                .into_inner();
+            answers.message().await
+        }
+    };
+    // The policy server's thread takes the first request and waits for the policy, held here;
+    // the second fills the queue of one; the third finds it full.
+    let active = learner.hub().active().expect("the run is active");
+    let (release, released) = std::sync::mpsc::channel::<()>();
+    let (locked, is_locked) = std::sync::mpsc::channel();
+    let holder = std::thread::spawn(move || {
+        let _held = active.policy.lock().expect("the policy");
+        locked.send(()).expect("the test waits");
+        let _ = released.recv();
+    });
+    is_locked.recv().expect("the policy is held");
+    let first = tokio::spawn(ask(request.clone()));
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let second = tokio::spawn(ask(request.clone()));
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let err = ask(request.clone()).await.expect_err("the queue is full");
+    assert_eq!(err.code(), Code::ResourceExhausted, "{err:?}");
+    assert!(
+        err.message().contains("1 requests waiting"),
+        "{}",
+        err.message()
+    );
+    // A real actor meets the same full queue: it sends its request again, on a new stream,
+    // until the queue has room, and trains the run in the session it has.
+    let (control, stats, actor) = spawn_actor(&url, Some(TOKEN), "patient", 8);
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    assert_eq!(stats.rollouts_uploaded.load(Ordering::Relaxed), 0);
+    release.send(()).expect("the holder waits");
+    holder.join().expect("the holder");
+    for answer in [first, second] {
+        let answer = answer.await.expect("the task").expect("an answer");
+        assert_eq!(answer.expect("a response").actions.len(), 2);
+    }
+    let done = wait_until(&url, &id, Duration::from_secs(60), "done", is_done).await;
+    control.stop();
+    actor.await.expect("the actor's task").expect("the actor");
+    assert_eq!(stats.sessions.load(Ordering::Relaxed), 1);
+    assert_eq!(stats.reconnects.load(Ordering::Relaxed), 0);
+    assert_eq!(stats.rollouts_uploaded.load(Ordering::Relaxed), 4);
+    let accounting = done.accounting.expect("accounting");
+    // The two requests by hand, and every decision of the actor's rollouts.
+    assert_eq!(accounting.decisions_served, 4 + accounting.policy_calls);
     learner.stop(Duration::from_secs(5)).await.expect("stop");
 }
 

@@ -38,6 +38,10 @@ struct Args {
     /// for 10 s is closed.
     #[arg(long, default_value_t = 512)]
     max_connections: usize,
+    /// Act requests waiting for the policy server at most (its thread answers every request
+    /// waiting in one forward pass); one more is refused with RESOURCE_EXHAUSTED.
+    #[arg(long, default_value_t = etmapg_learner::inference::DEFAULT_QUEUE)]
+    act_queue: usize,
     /// Seconds without an RPC after which an actor session is closed.
     #[arg(long, default_value_t = 30.0)]
     session_timeout: f64,
@@ -98,6 +102,7 @@ async fn serve(args: Args) -> anyhow::Result<()> {
         args.session_timeout.is_finite() && args.session_timeout > 0.0,
         "--session-timeout: must be a positive number of seconds"
     );
+    anyhow::ensure!(args.act_queue >= 1, "--act-queue: at least 1");
     let options = HubOptions {
         data: Some(args.data.clone()),
         session_timeout: Duration::from_secs_f64(args.session_timeout),
@@ -106,6 +111,7 @@ async fn serve(args: Args) -> anyhow::Result<()> {
     let serve = ServeOptions {
         open_health: args.open_health,
         max_connections: args.max_connections,
+        act_queue: args.act_queue,
         ..ServeOptions::default()
     };
     let listener = server::bind(args.listen).await?;

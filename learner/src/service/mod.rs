@@ -15,6 +15,7 @@ use tonic::service::interceptor::InterceptedService;
 use tonic::transport::server::Router;
 
 use crate::hub::Hub;
+use crate::inference::Inference;
 
 /// The largest message the learner decodes (one rollout part, or one Act request).
 pub const MAX_MESSAGE_BYTES: usize = 16 << 20;
@@ -24,12 +25,13 @@ pub const MAX_ROLLOUT_VALUES: usize = 64 << 20;
 type Stream_<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Send + 'static>>;
 
 /// All of the learner's services on one router, behind `auth`; with `open_health`, the health
-/// service answers without the token (for an orchestrator's probes). The reporter sets what
-/// health says.
+/// service answers without the token (for an orchestrator's probes). Act requests wait for the
+/// policy server's thread in a queue of `act_queue`. The reporter sets what health says.
 pub fn router(
     hub: Arc<Hub>,
     auth: Auth,
     open_health: bool,
+    act_queue: usize,
 ) -> anyhow::Result<(Router, tonic_health::server::HealthReporter)> {
     let (reporter, health) = tonic_health::server::health_reporter();
     let reflection = tonic_reflection::server::Builder::configure()
@@ -41,7 +43,8 @@ pub fn router(
             .max_decoding_message_size(MAX_MESSAGE_BYTES);
     let actors = proto::actor_service_server::ActorServiceServer::new(Actors(hub.clone()))
         .max_decoding_message_size(MAX_MESSAGE_BYTES);
-    let policy = proto::policy_service_server::PolicyServiceServer::new(Policy(hub))
+    let inference = Inference::start(act_queue)?;
+    let policy = proto::policy_service_server::PolicyServiceServer::new(Policy(hub, inference))
         .max_decoding_message_size(MAX_MESSAGE_BYTES);
     let health = InterceptedService::new(
         health,
@@ -70,3 +73,4 @@ use actors::Actors;
 use experiments::Experiments;
 use policy::Policy;
 pub use policy::act;
+pub(crate) use policy::session_run;

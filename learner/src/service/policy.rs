@@ -1,4 +1,5 @@
-//! `PolicyService.Act`: actions for triggered agents, answered inline on the stream.
+//! `PolicyService.Act`: actions for triggered agents. A stream's requests go, one at a time, to
+//! the policy server's thread (`crate::inference`), which batches the requests of all streams.
 
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
@@ -8,12 +9,14 @@ use etmapg_proto::{self as proto, policy_service_server::PolicyService};
 use tokio_stream::StreamExt;
 use tonic::{Request, Response, Status, Streaming};
 
+use crate::active_run::ActiveRun;
 use crate::error::LearnerError;
 use crate::hub::Hub;
+use crate::inference::Inference;
 
 use super::Stream_;
 
-pub(super) struct Policy(pub(super) Arc<Hub>);
+pub(super) struct Policy(pub(super) Arc<Hub>, pub(super) Inference);
 
 #[tonic::async_trait]
 impl PolicyService for Policy {
@@ -23,12 +26,21 @@ impl PolicyService for Policy {
         &self,
         request: Request<Streaming<proto::ActRequest>>,
     ) -> Result<Response<Self::ActStream>, Status> {
-        // Answered inline as the response stream is polled: no task or channel in between.
-        let hub = self.0.clone();
+        let (hub, inference) = (self.0.clone(), self.1.clone());
         let mut failed = false;
         let answers = request
             .into_inner()
-            .map(move |request| request.and_then(|request| answer(&hub, request)))
+            .then(move |request| {
+                let (hub, inference) = (hub.clone(), inference.clone());
+                async move {
+                    let request = request?;
+                    let session = request.session_id;
+                    inference
+                        .act(&hub, session, request.into())
+                        .await
+                        .map(proto::ActResponse::from)
+                }
+            })
             .take_while(move |answer| {
                 let go = !failed;
                 failed |= answer.is_err();
@@ -38,15 +50,13 @@ impl PolicyService for Policy {
     }
 }
 
-fn answer(hub: &Hub, request: proto::ActRequest) -> Result<proto::ActResponse, Status> {
-    let session = request.session_id;
-    act(hub, session, &request.into()).map(proto::ActResponse::from)
-}
-
-/// The policy server's answer to one Act request of `session`: what `PolicyService.Act` does
-/// with each message, and what the embedded mode calls directly.
-pub fn act(hub: &Hub, session: u64, request: &ActRequest) -> Result<ActResponse, Status> {
-    let started = std::time::Instant::now();
+/// The run whose session `session` is, if the session is open there and `request`'s instances
+/// are within its size: what is checked before a request is queued.
+pub(crate) fn session_run(
+    hub: &Hub,
+    session: u64,
+    request: &ActRequest,
+) -> Result<Arc<ActiveRun>, Status> {
     let active = hub
         .active()
         .filter(|a| !a.ended.load(Ordering::SeqCst))
@@ -61,6 +71,15 @@ pub fn act(hub: &Hub, session: u64, request: &ActRequest) -> Result<ActResponse,
         )
         .into());
     }
+    Ok(active)
+}
+
+/// The policy server's answer to one Act request of `session`, on the caller's thread: what the
+/// embedded mode calls directly. The policy server's thread makes the same checks and draws the
+/// same answer for a batch of one request.
+pub fn act(hub: &Hub, session: u64, request: &ActRequest) -> Result<ActResponse, Status> {
+    let started = std::time::Instant::now();
+    let active = session_run(hub, session, request)?;
     let mut policy = active.policy.lock().unwrap_or_else(|p| p.into_inner());
     // Checked again under the lock: once the run has ended, nothing more is sampled.
     if active.ended.load(Ordering::SeqCst) {
