@@ -323,9 +323,17 @@ fn wait_for_batch(hub: &Hub, active: &ActiveRun) -> Option<Vec<Rollout>> {
 }
 
 /// Installs the learner's weights in the policy server (all of them) and offers the trigger path
-/// to actors; the first waiting batch now trains this version.
+/// to actors; the first waiting batch now trains this version. The batch learns the version
+/// first: a rollout whose last steps the new weights answered can then never reach the learner
+/// before it knows the version (an upload is refused if it claims a version the learner has not
+/// published).
 fn publish(learner: &Learner, active: &ActiveRun) -> anyhow::Result<()> {
     let version = learner.policy_version();
+    {
+        let mut batch = active.batch_lock();
+        batch.version = version;
+        batch.updating = false;
+    }
     active
         .policy
         .lock()
@@ -333,8 +341,5 @@ fn publish(learner: &Learner, active: &ActiveRun) -> anyhow::Result<()> {
         .set_weights(version, &learner.weights(&[])?)?;
     let trigger: proto::Weights = weights_to_wire(version, &learner.weights(&TRIGGER_PATH)?);
     active.weights.send_replace(Some(Arc::new(trigger)));
-    let mut batch = active.batch_lock();
-    batch.version = version;
-    batch.updating = false;
     Ok(())
 }
