@@ -172,7 +172,43 @@ pub struct TriggerConfig {
     /// Fraction of `train.total_env_steps` over which the learner ramps the penalty linearly from
     /// 0 to Psi (0: the full penalty from the start).
     pub penalty_warmup: f64,
+    /// Whose messages an agent's attention sees in AET (`crate::comm`): `full` (everyone's),
+    /// `radius`, `nearest` or `chain`.
+    #[serde(skip_serializing_if = "CommGraph::is_full")]
+    pub comm_graph: CommGraph,
+    /// `radius`: the distance within which an agent hears another (default 0.5).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub comm_radius: Option<f64>,
+    /// `nearest`: how many of the nearest other agents an agent hears (default 2).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub comm_k: Option<usize>,
 }
+
+/// AET's communication graph: who hears whom at a step.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CommGraph {
+    /// Every agent hears every other (the paper's complete graph).
+    #[default]
+    Full,
+    /// An agent hears the agents within `trigger.comm_radius` of it at the step.
+    Radius,
+    /// An agent hears its `trigger.comm_k` nearest other agents at the step.
+    Nearest,
+    /// Agent i hears agents i - 1 and i + 1.
+    Chain,
+}
+
+impl CommGraph {
+    pub fn is_full(&self) -> bool {
+        *self == CommGraph::Full
+    }
+}
+
+/// `trigger.comm_radius` when the config names none.
+pub const DEFAULT_COMM_RADIUS: f64 = 0.5;
+/// `trigger.comm_k` when the config names none.
+pub const DEFAULT_COMM_K: usize = 2;
 
 /// `[trigger]` as a file writes it ([`TriggerConfig`] documents the fields).
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -183,6 +219,9 @@ pub struct TriggerFile {
     pub threshold: Option<f64>,
     pub age_cap: u32,
     pub penalty_warmup: f64,
+    pub comm_graph: CommGraph,
+    pub comm_radius: Option<f64>,
+    pub comm_k: Option<usize>,
 }
 
 impl Default for TriggerFile {
@@ -193,6 +232,9 @@ impl Default for TriggerFile {
             threshold: None,
             age_cap: 10,
             penalty_warmup: 0.0,
+            comm_graph: CommGraph::Full,
+            comm_radius: None,
+            comm_k: None,
         }
     }
 }
@@ -401,6 +443,9 @@ impl ConfigFile {
             threshold,
             age_cap,
             penalty_warmup,
+            comm_graph,
+            comm_radius,
+            comm_k,
         } = self.trigger;
         let TrainFile {
             total_env_steps,
@@ -429,6 +474,12 @@ impl ConfigFile {
                 threshold: threshold.unwrap_or(defaults.threshold),
                 age_cap,
                 penalty_warmup,
+                comm_graph,
+                // The graph's own parameter gets its default; a parameter of another graph stays
+                // as given, for validation to refuse.
+                comm_radius: comm_radius
+                    .or((comm_graph == CommGraph::Radius).then_some(DEFAULT_COMM_RADIUS)),
+                comm_k: comm_k.or((comm_graph == CommGraph::Nearest).then_some(DEFAULT_COMM_K)),
             },
             model: self.model,
             train: TrainConfig {
@@ -456,6 +507,55 @@ impl Default for ExperimentConfig {
 }
 
 impl ExperimentConfig {
+    /// The communication graph's fields: a graph other than `full` only in AET, its parameter
+    /// only with it, and a graph of distances only where agents observe each other's positions.
+    fn validate_comm(&self) -> Result<(), FieldError> {
+        let t = &self.trigger;
+        if !t.comm_graph.is_full() && t.mode != TriggerMode::Attention {
+            return Err(FieldError::new(
+                "trigger.comm_graph",
+                "only AET sends messages: a graph other than \"full\" needs trigger.mode = \"attention\"",
+            ));
+        }
+        if t.comm_radius.is_some() && t.comm_graph != CommGraph::Radius {
+            return Err(FieldError::new(
+                "trigger.comm_radius",
+                "only with trigger.comm_graph = \"radius\"",
+            ));
+        }
+        if t.comm_k.is_some() && t.comm_graph != CommGraph::Nearest {
+            return Err(FieldError::new(
+                "trigger.comm_k",
+                "only with trigger.comm_graph = \"nearest\"",
+            ));
+        }
+        if matches!(t.comm_graph, CommGraph::Radius | CommGraph::Nearest)
+            && self.env.other_agents_offset().is_none()
+        {
+            return Err(FieldError::new(
+                "trigger.comm_graph",
+                format!(
+                    "a graph of distances needs agents that observe each other's positions \
+                     (simple_spread), not {}: use \"full\" or \"chain\"",
+                    self.env.name()
+                ),
+            ));
+        }
+        if let Some(radius) = t.comm_radius {
+            in_range("trigger.comm_radius", radius, 0.0, 1e6, false)?;
+        }
+        if let Some(k) = t.comm_k {
+            let n = self.env.spec().n_agents;
+            if k == 0 || k >= n {
+                return Err(FieldError::new(
+                    "trigger.comm_k",
+                    format!("must be in 1..{n} (the other agents), got {k}"),
+                ));
+            }
+        }
+        Ok(())
+    }
+
     /// Parses TOML text, applies `overrides` (`KEY=VALUE` with a dotted key, the value in TOML
     /// syntax or a bare string), fills the environment-dependent defaults and validates.
     pub fn load(text: &str, overrides: &[String]) -> Result<Self, FieldError> {
@@ -527,6 +627,7 @@ impl ExperimentConfig {
         if t.age_cap == 0 {
             return Err(FieldError::new("trigger.age_cap", "must be at least 1"));
         }
+        self.validate_comm()?;
         let m = &self.model;
         if m.hidden == 0 || m.hidden > 4096 {
             return Err(FieldError::new(
@@ -851,6 +952,65 @@ mod tests {
         assert_eq!((at(0), at(500), at(900)), (0.0, 0.04, 0.04));
         assert!((at(100) - 0.008).abs() < 1e-15, "{}", at(100));
         assert!((at(250) - 0.02).abs() < 1e-15, "{}", at(250));
+    }
+
+    #[test]
+    fn a_communication_graph_is_only_for_aet_and_its_parameter_only_with_it() {
+        let aet = "[env]\nname = \"simple_spread\"\n[trigger]\nmode = \"attention\"\n";
+        let radius =
+            ExperimentConfig::load(&format!("{aet}comm_graph = \"radius\"\n"), &[]).expect("valid");
+        assert_eq!(radius.trigger.comm_radius, Some(DEFAULT_COMM_RADIUS));
+        assert_eq!(radius.trigger.comm_k, None);
+        // The resolved config names the graph and its parameter, and reads back the same.
+        let again = ExperimentConfig::load(&radius.to_toml(), &[]).expect("valid");
+        assert_eq!(again, radius);
+        // The complete graph writes nothing, so the configs written before it read the same.
+        assert!(!ExperimentConfig::default().to_toml().contains("comm"));
+        for (text, field, why) in [
+            (
+                "[env]\nname = \"simple_spread\"\n[trigger]\ncomm_graph = \"chain\"\n".to_string(),
+                "trigger.comm_graph",
+                "only AET sends messages",
+            ),
+            (
+                format!("{aet}comm_radius = 0.3\n"),
+                "trigger.comm_radius",
+                "only with trigger.comm_graph = \"radius\"",
+            ),
+            (
+                format!("{aet}comm_graph = \"radius\"\ncomm_k = 1\n"),
+                "trigger.comm_k",
+                "only with trigger.comm_graph = \"nearest\"",
+            ),
+            (
+                format!("{aet}comm_graph = \"radius\"\ncomm_radius = 0.0\n"),
+                "trigger.comm_radius",
+                "must be",
+            ),
+            (
+                format!("{aet}comm_graph = \"nearest\"\ncomm_k = 3\n"),
+                "trigger.comm_k",
+                "must be in 1..3",
+            ),
+            (
+                "[env]\nname = \"simple_reference\"\n[trigger]\nmode = \"attention\"\n\
+                 comm_graph = \"radius\"\n"
+                    .to_string(),
+                "trigger.comm_graph",
+                "observe each other's positions",
+            ),
+        ] {
+            let err = ExperimentConfig::load(&text, &[]).expect_err(&text);
+            assert_eq!(err.field, field, "{err}");
+            assert!(err.message.contains(why), "{err}");
+        }
+        // A chain needs no positions: any environment.
+        ExperimentConfig::load(
+            "[env]\nname = \"single_integrator\"\n[trigger]\nmode = \"attention\"\n\
+             comm_graph = \"chain\"\n",
+            &[],
+        )
+        .expect("valid");
     }
 
     #[test]

@@ -7,6 +7,7 @@
 //! The wire contract and the transports build on this crate in `etmapg_proto`; the actor and the
 //! learner build on both.
 
+pub mod comm;
 pub mod config;
 pub mod env;
 pub mod error;

@@ -148,6 +148,7 @@ fn drive_run(
 
     let num_updates = config.num_updates();
     let every = config.train.checkpoint_every as u64;
+    let comm = etmapg_common::comm::Neighbours::of(&config);
     let mut last_update_end = Instant::now();
     let wall_before = out.rows().last().map_or(0.0, |r| r.wall_s);
     while learner.updates() < num_updates {
@@ -175,7 +176,7 @@ fn drive_run(
         // Counted per actor's rollout: each sent its own Act requests.
         let mut counts = Counts::default();
         for rollout in &rollouts {
-            counts.add(&Counts::of(rollout, config.trigger.mode));
+            counts.add(&Counts::of(rollout, config.trigger.mode, comm.as_ref()));
         }
         let rollout = Rollout::concat_envs(rollouts);
         let stats = learner.update(&rollout)?;

@@ -232,10 +232,23 @@ impl PolicyServer {
             }
             let boards_in = Tensor::from_vec(boards_in, (rows, n_agents, width), &Device::Cpu)?;
             let messages = self.model.messages(&boards_in)?;
-            // Each triggered agent is the one query of its own board.
+            // Each triggered agent is the one query of its own board, masked by what it hears.
+            let mask = match &spec.comm {
+                Some(graph) => {
+                    let mut mask = Vec::with_capacity(rows * n_agents);
+                    for (_, request) in requests {
+                        for (entry, &agent) in request.agents.iter().enumerate() {
+                            let obs = &request.obs[entry * obs_dim..(entry + 1) * obs_dim];
+                            graph.push_mask(agent as usize, obs, &mut mask);
+                        }
+                    }
+                    Some(Tensor::from_vec(mask, (rows, 1, n_agents), &Device::Cpu)?)
+                }
+                None => None,
+            };
             Some(
                 self.model
-                    .attend(&features.unsqueeze(1)?, &messages)?
+                    .attend(&features.unsqueeze(1)?, &messages, mask.as_ref())?
                     .squeeze(1)?,
             )
         } else {

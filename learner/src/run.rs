@@ -1,6 +1,7 @@
 //! What a run measures besides the losses: the calls, messages and bytes of its rollouts, the
 //! inter-event times, the final evaluation of the trained policy, and `summary.json`.
 
+use etmapg_common::comm::Neighbours;
 use etmapg_common::config::{ExperimentConfig, TriggerMode};
 use etmapg_common::env::EnvConfig;
 use etmapg_common::model::{POLICY_PATH, TRIGGER_PATH};
@@ -79,8 +80,10 @@ pub struct Counts {
 impl Counts {
     /// The counts of one actor's rollout, from its events alone (what the actor reports of its
     /// own Act traffic is not needed): every event was one entry of an Act request, and the actor
-    /// sent one request per step with at least one event among its instances.
-    pub fn of(rollout: &Rollout, mode: TriggerMode) -> Self {
+    /// sent one request per step with at least one event among its instances. In AET every event
+    /// sends a message to each agent that hears the sender at that step: all the others on the
+    /// complete graph, those `comm` says otherwise.
+    pub fn of(rollout: &Rollout, mode: TriggerMode, comm: Option<&Neighbours>) -> Self {
         let events = rollout.events();
         let lanes = rollout.num_envs * rollout.n_agents;
         let act_requests = if lanes == 0 {
@@ -92,17 +95,30 @@ impl Counts {
                 .filter(|step| step.contains(&true))
                 .count()
         };
-        let recipients = rollout.n_agents.saturating_sub(1) as u64;
+        let messages = match (mode, comm) {
+            (TriggerMode::Attention, None) => {
+                events as u64 * rollout.n_agents.saturating_sub(1) as u64
+            }
+            (TriggerMode::Attention, Some(graph)) => {
+                let (n, obs_dim) = (rollout.n_agents, rollout.obs_dim);
+                let instance = n * obs_dim;
+                (0..rollout.event.len())
+                    .filter(|&s| rollout.event[s])
+                    .map(|s| {
+                        let first = s - s % n;
+                        let joint = &rollout.obs[first * obs_dim..first * obs_dim + instance];
+                        graph.receivers(s % n, joint)
+                    })
+                    .sum()
+            }
+            _ => 0,
+        };
         Self {
             policy_calls: events as u64,
             act_requests: act_requests as u64,
             bytes_up: ActRequest::payload_bytes_of(events, events * rollout.obs_dim),
             bytes_down: ActResponse::payload_bytes_of(events, act_requests),
-            messages: if mode == TriggerMode::Attention {
-                events as u64 * recipients
-            } else {
-                0
-            },
+            messages,
         }
     }
 
@@ -378,7 +394,7 @@ mod tests {
             rollout.act_bytes_up,
             rollout.act_bytes_down,
         ) = (0, 0, 7);
-        let counts = Counts::of(&rollout, TriggerMode::Learned);
+        let counts = Counts::of(&rollout, TriggerMode::Learned, None);
         assert_eq!(
             (counts.act_requests, counts.bytes_up, counts.bytes_down),
             (requests, up, down)

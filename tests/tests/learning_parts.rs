@@ -2,7 +2,7 @@
 //! held, event and forced-event steps, gradients reaching every parameter, exact resumption
 //! from a checkpoint, and reproducibility from the seed.
 
-use etmapg::train::{Quiet, train};
+use etmapg::train::{Quiet, Summary, train};
 use etmapg_common::config::ExperimentConfig;
 use etmapg_common::model::TRIGGER_PATH;
 use etmapg_common::trajectory::Rollout;
@@ -67,14 +67,20 @@ fn batch_of(config: &ExperimentConfig, learner: &Learner, rollout: &Rollout) -> 
 // One index walks a dozen parallel per-sample arrays; an iterator chain would hide that.
 #[allow(clippy::needless_range_loop)]
 fn joint_log_probability_of_held_event_and_forced_steps() {
-    for (env, mode) in [
-        ("simple_spread", "learned"),
-        ("simple_spread", "attention"),
-        ("single_integrator", "learned"),
-        ("simple_spread", "always"),
-        ("single_integrator", "threshold"),
+    // AET also on a graph of distances, whose masks the policy server and the learner build
+    // apart: they must agree for the ratio to be 1.
+    let radius = ["trigger.comm_graph=\"radius\"", "trigger.comm_radius=0.4"];
+    for (env, mode, extra) in [
+        ("simple_spread", "learned", &[][..]),
+        ("simple_spread", "attention", &[]),
+        ("simple_spread", "attention", &radius),
+        ("single_integrator", "learned", &[]),
+        ("simple_spread", "always", &[]),
+        ("single_integrator", "threshold", &[]),
     ] {
-        let config = config(env, mode, "ippo");
+        let extra: Vec<String> = extra.iter().map(|s| s.to_string()).collect();
+        let config = ExperimentConfig::load(&config(env, mode, "ippo").to_toml(), &extra)
+            .expect("a valid config");
         let (learner, rollout) = rollout_of(&config);
         let batch = batch_of(&config, &learner, &rollout);
         let groups: Vec<u32> = (0..batch.groups as u32).collect();
@@ -559,4 +565,103 @@ fn an_a2c_update_logs_the_kl_its_step_moved_the_policy() {
         stats.losses.approx_kl
     );
     assert_eq!(stats.losses.clipfrac, 0.0);
+}
+
+#[test]
+fn a_masked_attention_equals_attention_over_the_heard_entries_alone() {
+    use candle::{Device, Tensor};
+    let config = config("simple_spread", "attention", "ippo");
+    let learner = Learner::new(&config).expect("learner");
+    let model = learner.model();
+    let (n, h) = (3, config.model.hidden);
+    let mut rng = etmapg_common::rng::Rng::new(11);
+    let mut random =
+        |len: usize| -> Vec<f32> { (0..len).map(|_| rng.uniform(-1.0, 1.0) as f32).collect() };
+    let features = Tensor::from_vec(random(h), (1, 1, h), &Device::Cpu).expect("features");
+    let messages = Tensor::from_vec(random(n * h), (1, n, h), &Device::Cpu).expect("messages");
+    // The query hears entries 0 and 2, not 1.
+    let mask = Tensor::from_vec(
+        vec![0.0, etmapg_common::comm::MASKED, 0.0],
+        (1, 1, n),
+        &Device::Cpu,
+    )
+    .expect("mask");
+    let masked = model
+        .attend(&features, &messages, Some(&mask))
+        .expect("attend");
+    let heard = messages
+        .index_select(&Tensor::new(&[0u32, 2], &Device::Cpu).expect("index"), 1)
+        .expect("select");
+    let alone = model.attend(&features, &heard, None).expect("attend");
+    let (masked, alone) = (
+        masked.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
+        alone.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
+    );
+    for (a, b) in masked.iter().zip(&alone) {
+        assert!((a - b).abs() <= 1e-6, "{a} against {b}");
+    }
+    // And the entry left out mattered: without the mask the aggregate differs.
+    let open = model.attend(&features, &messages, None).expect("attend");
+    let open = open.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    assert!(open.iter().zip(&alone).any(|(a, b)| (a - b).abs() > 1e-4));
+}
+
+#[test]
+fn a_communication_graph_limits_the_messages_and_one_that_reaches_everyone_changes_nothing() {
+    let base_tmp = tempfile::tempdir().expect("a temporary directory");
+    let base = base_tmp.path().to_path_buf();
+    let run = |name: &str, sets: &[&str]| -> (Vec<Vec<String>>, Summary) {
+        let mut overrides: Vec<String> = [
+            "env.n_agents=4",
+            "trigger.mode=attention",
+            "train.num_envs=4",
+            "train.rollout_len=32",
+            "train.total_env_steps=384",
+            "train.eval_episodes=4",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        overrides.extend(sets.iter().map(|s| s.to_string()));
+        let config = ExperimentConfig::load("[env]\nname = \"simple_spread\"\n", &overrides)
+            .expect("config");
+        let dir = base.join(name);
+        let summary = train(&config, &dir, &mut Quiet).expect("train");
+        let text = std::fs::read_to_string(dir.join("metrics.csv")).expect("metrics.csv");
+        let rows = text
+            .lines()
+            .map(|l| l.split(',').map(str::to_string).collect::<Vec<_>>())
+            .map(|mut cells| {
+                // Without the timing columns, the last two.
+                cells.truncate(cells.len() - 2);
+                cells
+            })
+            .collect();
+        (rows, summary)
+    };
+    let (full_rows, full) = run("full", &[]);
+    // Every agent is within 100 of every other: the mask adds zeros, and nothing changes.
+    let (wide_rows, wide) = run(
+        "wide",
+        &["trigger.comm_graph=\"radius\"", "trigger.comm_radius=100.0"],
+    );
+    assert_eq!(wide_rows, full_rows);
+    assert_eq!(wide.messages, full.messages);
+    assert_eq!(
+        full.messages,
+        full.policy_calls * 3,
+        "every event reaches the 3 others"
+    );
+    // Within 0.3 far fewer hear each message. On the chain the two end agents have one
+    // listener and the middle two have two.
+    let (_, near) = run(
+        "near",
+        &["trigger.comm_graph=\"radius\"", "trigger.comm_radius=0.3"],
+    );
+    assert!(near.messages < near.policy_calls * 3 / 2, "{near:?}");
+    let (_, chain) = run("chain", &["trigger.comm_graph=\"chain\""]);
+    assert!(
+        chain.messages < chain.policy_calls * 2 && chain.messages > chain.policy_calls,
+        "{chain:?}"
+    );
 }

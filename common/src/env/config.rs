@@ -113,6 +113,19 @@ impl EnvConfig {
         }
     }
 
+    /// Where an agent's observation holds the other agents' positions relative to its own
+    /// (`[x, y]` of every other agent in index order), if it does: what a graph of distances
+    /// between agents reads.
+    pub fn other_agents_offset(&self) -> Option<usize> {
+        match self {
+            // [vel, pos, landmarks - pos, other agents - pos, comm]
+            EnvConfig::SimpleSpread(c) => Some(4 + 2 * c.n_agents),
+            EnvConfig::SimpleReference(_)
+            | EnvConfig::SingleIntegrator(_)
+            | EnvConfig::MatrixGame(_) => None,
+        }
+    }
+
     /// A new instance of the configured environment (its initial state is set by `reset`).
     pub fn build(&self) -> Box<dyn Env> {
         match self {

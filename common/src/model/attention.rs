@@ -41,10 +41,16 @@ impl MessageAttention {
         self.message.forward_then(board_in, Some(self.activation))
     }
 
-    /// The aggregates: in each group, every query attends over that group's board.
-    /// `features: (groups, queries, hidden)`, `messages: (groups, n_agents, hidden) -> (groups,
-    /// queries, hidden)`.
-    pub fn attend(&self, features: &Tensor, messages: &Tensor) -> Result<Tensor> {
+    /// The aggregates: in each group, every query attends over the entries of that group's
+    /// board its mask row leaves (all without a mask). `features: (groups, queries, hidden)`,
+    /// `messages: (groups, n_agents, hidden)`, `mask: (groups, queries, n_agents)` added to the
+    /// scores of every head `-> (groups, queries, hidden)`.
+    pub fn attend(
+        &self,
+        features: &Tensor,
+        messages: &Tensor,
+        mask: Option<&Tensor>,
+    ) -> Result<Tensor> {
         let (groups, queries, hidden) = features.dims3()?;
         let n = messages.dim(1)?;
         let heads = self.heads;
@@ -57,7 +63,10 @@ impl MessageAttention {
         let q = split(self.query.forward(features)?, queries)?;
         let k = split(self.key.forward(messages)?, n)?;
         let v = split(self.value.forward(messages)?, n)?;
-        let scores = (q.matmul(&k.transpose(2, 3)?.contiguous()?)? / (d as f64).sqrt())?;
+        let mut scores = (q.matmul(&k.transpose(2, 3)?.contiguous()?)? / (d as f64).sqrt())?;
+        if let Some(mask) = mask {
+            scores = scores.broadcast_add(&mask.unsqueeze(1)?)?;
+        }
         let weights = candle_nn::ops::softmax(&scores, D::Minus1)?;
         let mixed = weights
             .matmul(&v)?

@@ -43,6 +43,7 @@ use critic::Critic;
 use encoder::Encoder;
 use trigger_head::TriggerHead;
 
+use crate::comm::Neighbours;
 use crate::config::{Activation, AlgoName, ExperimentConfig, TimeLimit, TriggerMode};
 use crate::env::EnvSpec;
 
@@ -69,6 +70,8 @@ pub struct ModelSpec {
     pub max_steps: usize,
     /// The trigger head's firing probability at initialisation.
     pub trigger_init_rate: f64,
+    /// AET's communication graph where it is not the complete one.
+    pub comm: Option<Neighbours>,
 }
 
 impl ModelSpec {
@@ -88,6 +91,7 @@ impl ModelSpec {
             critic_time: config.algo.time_limit == TimeLimit::Terminal,
             max_steps: env.max_steps,
             trigger_init_rate: config.model.trigger_init_rate,
+            comm: Neighbours::of(config),
         }
     }
 
@@ -326,10 +330,17 @@ impl PolicyModel {
 
     /// The attention aggregates `b_i`: in each group, every query attends over that group's
     /// board. `features: (groups, queries, hidden)`, `messages: (groups, n_agents, hidden)
-    /// -> (groups, queries, hidden)`. Training passes the agents of an environment step as the
-    /// queries of its board; the policy server one triggered agent per group.
-    pub fn attend(&self, features: &Tensor, messages: &Tensor) -> candle::Result<Tensor> {
-        self.attention()?.attend(features, messages)
+    /// -> (groups, queries, hidden)`, `mask: (groups, queries, n_agents)` added to the scores
+    /// (0 or [`crate::comm::MASKED`]; none: every query hears every entry). Training passes the
+    /// agents of an environment step as the queries of its board; the policy server one
+    /// triggered agent per group.
+    pub fn attend(
+        &self,
+        features: &Tensor,
+        messages: &Tensor,
+        mask: Option<&Tensor>,
+    ) -> candle::Result<Tensor> {
+        self.attention()?.attend(features, messages, mask)
     }
 
     /// Action logits. `features: (rows, hidden)`, `aggregate: (rows, hidden)` with AET

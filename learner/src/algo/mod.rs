@@ -38,6 +38,9 @@ pub struct Batch {
     pub trigger_in: Option<Tensor>,
     /// AET: `(groups, n_agents, actor_in)`, the encoder inputs behind every board entry.
     pub board_in: Option<Tensor>,
+    /// AET on a graph other than the complete one: `(S, n_agents)`, each sample's mask over its
+    /// step's board (`etmapg_common::comm`).
+    pub board_mask: Option<Tensor>,
     /// `(S, critic_in)`.
     pub critic_in: Tensor,
     /// Critic inputs of the states after truncations and after the rollout, `(B, critic_in)`.
@@ -275,6 +278,20 @@ impl Batch {
             } else {
                 None
             },
+            board_mask: match &spec.comm {
+                Some(graph) if spec.mode == TriggerMode::Attention => {
+                    let mut mask = Vec::with_capacity(samples * n);
+                    for s in 0..samples {
+                        graph.push_mask(
+                            s % n,
+                            &rollout.obs[s * obs_dim..(s + 1) * obs_dim],
+                            &mut mask,
+                        );
+                    }
+                    Some(Tensor::from_vec(mask, (samples, n), device)?)
+                }
+                _ => None,
+            },
             critic_in: Tensor::from_vec(critic_in, (samples, spec.critic_in()), device)?,
             bootstrap_in: Tensor::from_vec(
                 bootstrap_in,
@@ -344,7 +361,15 @@ pub fn policy_terms(
             let (m, n, h) = messages.dims3()?;
             // The agents of an environment step are the queries of that step's board.
             let queries = features.reshape((m, n, h))?;
-            Some(model.attend(&queries, &messages)?.reshape((m * n, h))?)
+            let mask = match &batch.board_mask {
+                Some(mask) => Some(mask.index_select(&row_index, 0)?.reshape((m, n, n))?),
+                None => None,
+            };
+            Some(
+                model
+                    .attend(&queries, &messages, mask.as_ref())?
+                    .reshape((m * n, h))?,
+            )
         }
         None => None,
     };

@@ -1,0 +1,183 @@
+//! Who hears whom in AET: the communication graph of `trigger.comm_graph`, built at every step
+//! from what each agent observes. An agent's attention sees the board entries (the latest
+//! messages) of the agents it hears, and always its own; the others' entries are masked out of
+//! its attention scores, so they contribute nothing. The graph is read from the hearer's own
+//! observation at the step, which the policy server has when it answers and the learner has in
+//! the rollout, so both build the same mask. A message is counted once per agent that hears its
+//! sender at the step it is sent.
+
+use crate::config::{CommGraph, ExperimentConfig};
+
+/// What a masked attention score is set to: its softmax weight is exactly 0.
+pub const MASKED: f32 = -1e9;
+
+/// A graph other than the complete one.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Neighbours {
+    graph: CommGraph,
+    radius: f64,
+    k: usize,
+    n_agents: usize,
+    /// Where the other agents' relative positions start in an observation.
+    others_at: usize,
+}
+
+impl Neighbours {
+    /// The config's graph, `None` for the complete graph (no mask at all).
+    pub fn of(config: &ExperimentConfig) -> Option<Self> {
+        let graph = config.trigger.comm_graph;
+        if graph.is_full() {
+            return None;
+        }
+        Some(Self {
+            graph,
+            radius: config.trigger.comm_radius.unwrap_or(0.0),
+            k: config.trigger.comm_k.unwrap_or(0),
+            n_agents: config.env.spec().n_agents,
+            others_at: config.env.other_agents_offset().unwrap_or(0),
+        })
+    }
+
+    /// Whether agent `i`, observing `obs` at this step, hears each agent: `heard[j]` for every
+    /// `j` (`heard[i]` is set: an agent always sees its own latest message).
+    pub fn heard_by(&self, i: usize, obs: &[f32], heard: &mut [bool]) {
+        let n = self.n_agents;
+        debug_assert_eq!(heard.len(), n);
+        match self.graph {
+            CommGraph::Full => heard.fill(true),
+            CommGraph::Chain => {
+                for (j, h) in heard.iter_mut().enumerate() {
+                    *h = j.abs_diff(i) <= 1;
+                }
+            }
+            CommGraph::Radius | CommGraph::Nearest => {
+                // The other agents in index order, skipping i, with their squared distances.
+                let squared = |slot: usize| {
+                    let at = self.others_at + 2 * slot;
+                    let (dx, dy) = (f64::from(obs[at]), f64::from(obs[at + 1]));
+                    dx * dx + dy * dy
+                };
+                let other = |slot: usize| if slot < i { slot } else { slot + 1 };
+                heard.fill(false);
+                heard[i] = true;
+                if self.graph == CommGraph::Radius {
+                    let limit = self.radius * self.radius;
+                    for slot in 0..n - 1 {
+                        heard[other(slot)] = squared(slot) <= limit;
+                    }
+                } else {
+                    // The k nearest; ties go to the lower index.
+                    let mut slots: Vec<usize> = (0..n - 1).collect();
+                    slots.sort_by(|&a, &b| squared(a).total_cmp(&squared(b)).then(a.cmp(&b)));
+                    for &slot in slots.iter().take(self.k) {
+                        heard[other(slot)] = true;
+                    }
+                }
+            }
+        }
+    }
+
+    /// Appends agent `i`'s attention mask over the `n_agents` board entries: 0 where it hears,
+    /// [`MASKED`] where it does not.
+    pub fn push_mask(&self, i: usize, obs: &[f32], mask: &mut Vec<f32>) {
+        let mut heard = vec![false; self.n_agents];
+        self.heard_by(i, obs, &mut heard);
+        mask.extend(heard.iter().map(|&h| if h { 0.0 } else { MASKED }));
+    }
+
+    /// How many other agents hear agent `sender` at a step, from every agent's observation at
+    /// it (`joint_obs`, one instance's `n_agents` observations).
+    pub fn receivers(&self, sender: usize, joint_obs: &[f32]) -> u64 {
+        let n = self.n_agents;
+        let obs_dim = joint_obs.len() / n;
+        let mut heard = vec![false; n];
+        (0..n)
+            .filter(|&j| j != sender)
+            .filter(|&j| {
+                self.heard_by(j, &joint_obs[j * obs_dim..(j + 1) * obs_dim], &mut heard);
+                heard[sender]
+            })
+            .count() as u64
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A 4-agent simple_spread observation of agent `i` at `pos[i]`: only the other agents'
+    /// offsets matter here.
+    fn spread_obs(i: usize, pos: &[[f32; 2]]) -> Vec<f32> {
+        let n = pos.len();
+        let mut obs = vec![0.0; 4 + 2 * n + 4 * (n - 1)];
+        let mut at = 4 + 2 * n;
+        for (j, p) in pos.iter().enumerate() {
+            if j != i {
+                obs[at] = p[0] - pos[i][0];
+                obs[at + 1] = p[1] - pos[i][1];
+                at += 2;
+            }
+        }
+        obs
+    }
+
+    fn neighbours(graph: &str, extra: &str) -> Neighbours {
+        let text = format!(
+            "[env]\nname = \"simple_spread\"\nn_agents = 4\n[trigger]\nmode = \"attention\"\n\
+             comm_graph = \"{graph}\"\n{extra}"
+        );
+        Neighbours::of(&ExperimentConfig::load(&text, &[]).expect("a valid config"))
+            .expect("a graph")
+    }
+
+    // Agents on a line at x = 0, 0.3, 1.0, 1.2: distances 0.3, 0.7, 0.2, 1.0, 1.2, 0.9.
+    const POS: [[f32; 2]; 4] = [[0.0, 0.0], [0.3, 0.0], [1.0, 0.0], [1.2, 0.0]];
+
+    fn heard(n: &Neighbours, i: usize) -> Vec<bool> {
+        let mut heard = vec![false; 4];
+        n.heard_by(i, &spread_obs(i, &POS), &mut heard);
+        heard
+    }
+
+    #[test]
+    fn a_radius_hears_the_agents_within_it_and_itself() {
+        let n = neighbours("radius", "comm_radius = 0.5\n");
+        assert_eq!(heard(&n, 0), [true, true, false, false]);
+        assert_eq!(heard(&n, 1), [true, true, false, false]);
+        assert_eq!(heard(&n, 2), [false, false, true, true]);
+        assert_eq!(heard(&n, 3), [false, false, true, true]);
+        // Agent 1 is heard by agent 0 only; agent 2 by agent 3 only.
+        let joint: Vec<f32> = (0..4).flat_map(|i| spread_obs(i, &POS)).collect();
+        assert_eq!(n.receivers(1, &joint), 1);
+        assert_eq!(n.receivers(2, &joint), 1);
+        let mut mask = Vec::new();
+        n.push_mask(0, &spread_obs(0, &POS), &mut mask);
+        assert_eq!(mask, [0.0, 0.0, MASKED, MASKED]);
+    }
+
+    #[test]
+    fn nearest_hears_the_k_closest_and_is_not_symmetric() {
+        let n = neighbours("nearest", "comm_k = 1\n");
+        assert_eq!(heard(&n, 0), [true, true, false, false]);
+        assert_eq!(heard(&n, 1), [true, true, false, false]);
+        assert_eq!(heard(&n, 2), [false, false, true, true]);
+        assert_eq!(heard(&n, 3), [false, false, true, true]);
+        let n = neighbours("nearest", "comm_k = 2\n");
+        // Agent 1's two nearest: 0 (0.3) and 2 (0.7); agent 3's: 2 (0.2) and 1 (0.9).
+        assert_eq!(heard(&n, 1), [true, true, true, false]);
+        assert_eq!(heard(&n, 3), [false, true, true, true]);
+        let joint: Vec<f32> = (0..4).flat_map(|i| spread_obs(i, &POS)).collect();
+        // Agent 1 is among the two nearest of 0 (1, 2), of 2 (3, 1) and of 3 (2, 1).
+        assert_eq!(n.receivers(1, &joint), 3);
+    }
+
+    #[test]
+    fn a_chain_hears_its_index_neighbours() {
+        let n = neighbours("chain", "");
+        assert_eq!(heard(&n, 0), [true, true, false, false]);
+        assert_eq!(heard(&n, 2), [false, true, true, true]);
+        let joint: Vec<f32> = (0..4).flat_map(|i| spread_obs(i, &POS)).collect();
+        assert_eq!(n.receivers(0, &joint), 1);
+        assert_eq!(n.receivers(1, &joint), 2);
+    }
+}
