@@ -147,6 +147,9 @@ def section(name):
     if name in SCALING:
         print(SCALING[name])
         print()
+        for chart in sorted(report.glob(f"{env}__*__*.svg")):
+            print(f"![{name}: {chart.stem.split('__', 1)[1].replace('__', ': ')}](report/{name}/{chart.name})")
+            print()
         print(f"Every point's figures: [`etmapg report`](report/{name}/index.md).")
         print()
         return stats, sweep_file, groups
@@ -174,7 +177,13 @@ def section(name):
 SCALING = {
     "team_size": """The points differ in the number of agents, whose returns are not comparable (the team
 reward sums the distance over N landmarks, and collisions grow with N): compare methods within one
-N. One seed each, at half the N = 3 budget; the N = 3 rows are in the `simple_spread` sweep.""",
+N. One seed each, at half the N = 3 budget; the N = 3 rows are in the `simple_spread` sweep.
+Training env steps/s were measured with other trainings and builds sharing the machine's two
+cores: they show the trend, not the speed (docs/BENCHMARKS.md has the speed).""",
+    "comm_radius": """AET-IPPO with 6 agents on a graph of distances: an agent's attention sees the messages
+of the agents within the radius at the step, and a message counts once per agent that hears it.
+The complete graph at the same budget is `aet_ippo/n_agents=6` of the `team_size` sweep. One
+seed each. Training env steps/s as for `team_size`: measured on a shared machine.""",
 }
 
 

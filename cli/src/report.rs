@@ -11,6 +11,8 @@
 //! - for `single_integrator`: the states x_i(t) of an evaluation episode per group, and the
 //!   decay of V = x_0^2 of its first agent;
 //! - return against trigger rate over the groups;
+//! - where the groups of a variant sweep one numeric key (`variant/key=value`), the table's
+//!   return, trigger rate, messages per agent-step and training speed against the key;
 //!
 //! and writes `index.md` (the figures and a table: return, trigger rate, inter-event mean (min,
 //! max), calls and messages per agent-step and the critic's explained variance over the last
@@ -173,6 +175,9 @@ pub fn report(runs: &[PathBuf], out: &Path) -> anyhow::Result<Vec<PathBuf>> {
             tradeoff_chart(env, &groups),
             &mut index,
         )?;
+        for (key, metric, chart) in against_charts(env, &groups) {
+            figure(format!("{env}__{key}__{metric}.svg"), chart, &mut index)?;
+        }
         for (k, group) in groups.iter().enumerate() {
             let Some((run, episode)) = first_trace(group) else {
                 continue;
@@ -224,9 +229,6 @@ fn table(groups: &[&Group]) -> String {
         let of = |f: &dyn Fn(&Run) -> f64| -> (f64, f64) {
             mean_std(&group.runs.iter().map(f).collect::<Vec<_>>())
         };
-        let agent_steps = |r: &Run| {
-            (r.summary.env_steps as f64 * r.config.env.build().spec().n_agents as f64).max(1.0)
-        };
         let ret = of(&|r| r.summary.eval_return_mean);
         let rate = of(&|r| r.summary.eval_trigger_rate);
         let gap = of(&|r| r.summary.inter_event_mean);
@@ -240,8 +242,8 @@ fn table(groups: &[&Group]) -> String {
             .iter()
             .map(|r| r.summary.inter_event_max)
             .fold(f64::NEG_INFINITY, f64::max);
-        let calls = of(&|r| r.summary.policy_calls as f64 / agent_steps(r));
-        let messages = of(&|r| r.summary.messages as f64 / agent_steps(r));
+        let calls = of(&|r| per_agent_step(r, r.summary.policy_calls));
+        let messages = of(&|r| per_agent_step(r, r.summary.messages));
         let health: Vec<Health> = group.runs.iter().map(|r| Health::of(&r.rows)).collect();
         let over = |f: fn(&Health) -> f64| health.iter().map(f).sum::<f64>() / health.len() as f64;
         let ev = mean_std(
@@ -353,6 +355,117 @@ fn gaps_chart(env: &str, groups: &[&Group]) -> Chart {
         y_label: "share of inter-event times".into(),
         y_include: Vec::new(),
         series,
+    }
+}
+
+/// A group label `variant/key=value` with one numeric key: `(variant, key, value)`.
+fn swept(label: &str) -> Option<(&str, &str, f64)> {
+    let (variant, point) = label.rsplit_once('/')?;
+    let (key, value) = point.split_once('=')?;
+    if value.contains('=') {
+        return None;
+    }
+    Some((variant, key, value.parse().ok()?))
+}
+
+/// What the table shows, per group: the figures drawn against a swept key.
+const AGAINST: [(&str, &str); 4] = [
+    ("return", "episode return per agent"),
+    ("trigger_rate", "trigger rate (events / agent-step)"),
+    ("messages", "messages per agent-step"),
+    ("env_steps_per_s", "training env steps/s"),
+];
+
+/// For every key that groups of one variant sweep over two or more values (the group labels
+/// `variant/key=value`: `n_agents=6`, `comm_radius=0.5`), the table's return, trigger rate,
+/// messages per agent-step and training speed against the key, one line per variant, mean
+/// +- one standard deviation over seeds.
+fn against_charts(env: &str, groups: &[&Group]) -> Vec<(String, &'static str, Chart)> {
+    let mut keys: Vec<&str> = Vec::new();
+    for group in groups {
+        if let Some((_, key, _)) = swept(&group.label)
+            && !keys.contains(&key)
+        {
+            keys.push(key);
+        }
+    }
+    let mut charts = Vec::new();
+    for key in keys {
+        // Per variant, its groups on this key in the order of the key's values.
+        let mut variants: Vec<(&str, Vec<(f64, &Group)>)> = Vec::new();
+        for group in groups {
+            let Some((variant, k, value)) = swept(&group.label) else {
+                continue;
+            };
+            if k != key {
+                continue;
+            }
+            match variants.iter_mut().find(|(v, _)| *v == variant) {
+                Some((_, points)) => points.push((value, group)),
+                None => variants.push((variant, vec![(value, group)])),
+            }
+        }
+        if variants.iter().all(|(_, points)| points.len() < 2) {
+            continue;
+        }
+        for (metric, y_label) in AGAINST {
+            let series = variants
+                .iter_mut()
+                .map(|(variant, points)| {
+                    points.sort_by(|a, b| a.0.total_cmp(&b.0));
+                    let stats: Vec<(f64, (f64, f64))> = points
+                        .iter()
+                        .map(|(x, group)| {
+                            let values: Vec<f64> =
+                                group.runs.iter().map(|r| figure_of(metric, r)).collect();
+                            (*x, mean_std(&values))
+                        })
+                        .collect();
+                    Series {
+                        label: variant.to_string(),
+                        points: stats.iter().map(|(x, (m, _))| (*x, *m)).collect(),
+                        markers: stats.len() == 1,
+                        band: stats
+                            .iter()
+                            .map(|(x, (m, sd))| (*x, m - sd, m + sd))
+                            .collect(),
+                    }
+                })
+                .collect();
+            charts.push((
+                key.to_string(),
+                metric,
+                Chart {
+                    title: format!("{env}: {y_label} against {key}"),
+                    x_label: key.to_string(),
+                    y_label: y_label.into(),
+                    y_include: if metric == "return" {
+                        Vec::new()
+                    } else {
+                        vec![0.0]
+                    },
+                    series,
+                },
+            ));
+        }
+    }
+    charts
+}
+
+/// A training count of a run per agent-step.
+fn per_agent_step(run: &Run, count: u64) -> f64 {
+    let agent_steps = run.summary.env_steps as f64 * run.config.env.spec().n_agents as f64;
+    count as f64 / agent_steps.max(1.0)
+}
+
+/// One of [`AGAINST`]'s figures of a run.
+fn figure_of(metric: &str, run: &Run) -> f64 {
+    match metric {
+        "return" => run.summary.eval_return_mean,
+        "trigger_rate" => run.summary.eval_trigger_rate,
+        "messages" => per_agent_step(run, run.summary.messages),
+        "env_steps_per_s" => run.summary.env_steps_per_s,
+        other => unreachable!("no figure {other}"),
     }
 }
 
@@ -565,6 +678,70 @@ fn to_html(markdown: &str) -> String {
 mod tests {
     use super::*;
     use crate::train::{Quiet, train};
+
+    /// A finished run of `single_integrator` with only the summary figures the charts read.
+    fn run_with(ret: f64, rate: f64, messages: u64) -> Run {
+        let summary = format!(
+            r#"{{"env":"single_integrator","algo":"ippo","trigger_mode":"attention","seed":0,
+            "eval_episodes":8,"eval_return_mean":{ret},"eval_return_std":0.5,"eval_return_se":0.1,
+            "eval_penalised_return_mean":{ret},"eval_trigger_rate":{rate},"inter_event_mean":2.0,
+            "inter_event_min":1.0,"inter_event_max":5.0,"inter_event_histogram":[1],
+            "env_steps":1000,"updates":1,"policy_calls":10,"act_requests":10,
+            "messages":{messages},"bytes_up":80,"bytes_down":80,"wall_s":0.5,
+            "env_steps_per_s":2000.0}}"#
+        );
+        Run {
+            config: ExperimentConfig::load("[env]\nname = \"single_integrator\"\n", &[])
+                .expect("config"),
+            summary: serde_json::from_str(&summary).expect("summary"),
+            rows: Vec::new(),
+            trace: None,
+        }
+    }
+
+    #[test]
+    fn a_swept_key_gets_the_tables_figures_against_it_per_variant() {
+        assert_eq!(
+            swept("aet_ippo/comm_radius=0.5"),
+            Some(("aet_ippo", "comm_radius", 0.5))
+        );
+        assert_eq!(swept("ippo/lr=0.002_penalty=0.08"), None, "two keys");
+        assert_eq!(swept("ippo/default"), None);
+        let group = |label: &str, runs: Vec<Run>| Group {
+            label: label.into(),
+            runs,
+        };
+        // Given out of order: 1.0 before 0.5; two seeds at 0.5.
+        let groups = [
+            group("aet/r=1.0", vec![run_with(-5.0, 0.4, 6000)]),
+            group(
+                "aet/r=0.5",
+                vec![run_with(-7.0, 0.2, 1000), run_with(-9.0, 0.4, 3000)],
+            ),
+            group("ippo/default", vec![run_with(-4.0, 1.0, 0)]),
+        ];
+        let refs: Vec<&Group> = groups.iter().collect();
+        let charts = against_charts("single_integrator", &refs);
+        let names: Vec<(&str, &str)> = charts.iter().map(|(k, m, _)| (k.as_str(), *m)).collect();
+        assert_eq!(
+            names,
+            [
+                ("r", "return"),
+                ("r", "trigger_rate"),
+                ("r", "messages"),
+                ("r", "env_steps_per_s")
+            ]
+        );
+        // One line, for the one variant that sweeps r; the mean and its band over seeds.
+        let ret = &charts[0].2.series;
+        assert_eq!(ret.len(), 1);
+        assert_eq!(ret[0].label, "aet");
+        assert_eq!(ret[0].points, [(0.5, -8.0), (1.0, -5.0)]);
+        let sd = std::f64::consts::SQRT_2;
+        assert_eq!(ret[0].band[0], (0.5, -8.0 - sd, -8.0 + sd));
+        // 1000 env steps of 2 agents: 1000 and 3000 messages are 0.5 and 1.5 per agent-step.
+        assert_eq!(charts[2].2.series[0].points, [(0.5, 1.0), (1.0, 3.0)]);
+    }
 
     #[test]
     fn a_report_of_two_seeds_has_their_table_row_and_the_events_of_their_trace() {
