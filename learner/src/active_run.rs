@@ -142,14 +142,11 @@ impl ActiveRun {
     }
 
     /// Takes rollout `seq` of session `id`, sampled with policy versions up to `newest`, if it
-    /// is the session's next and no version is newer than the one published; `Err` says why
-    /// not (the session's count does not move then).
+    /// is the session's next and no version is newer than the learner's; `Err` says why not
+    /// (the session's count does not move then). The learner's version is the batch's, which
+    /// `driver::publish` sets before the policy server answers with it.
     pub fn take_seq(&self, id: u64, seq: u64, newest: u64) -> Result<(), FieldError> {
-        let published = self
-            .weights
-            .borrow()
-            .as_ref()
-            .map_or(0, |w| w.policy_version);
+        let published = self.batch_lock().version;
         if newest > published {
             return Err(FieldError::new(
                 "policy_version",
