@@ -301,7 +301,18 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         } => {
             let resuming = resume.is_some();
             let (config, out) = match (resume, config) {
-                (Some(dir), _) => (train::resume_config(&dir)?, dir),
+                (Some(dir), _) => {
+                    let config = train::resume_config(&dir)?;
+                    if !train::resumes_exactly(&dir)? {
+                        eprintln!(
+                            "warning: the checkpoint holds no actor state (it was written by the \
+                             learner service or an older etmapg): the run continues from the \
+                             learner's state with fresh environments, so its metrics will differ \
+                             from a run never stopped"
+                        );
+                    }
+                    (config, dir)
+                }
                 (None, Some(path)) => {
                     let text = std::fs::read_to_string(&path)
                         .with_context(|| format!("cannot read {}", path.display()))?;

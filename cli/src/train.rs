@@ -7,8 +7,9 @@
 //! `train.num_envs` instances, so the same seed gives the same run.
 //!
 //! Every checkpoint also holds the actor's state after the rollout of its last update, so a run
-//! stopped by Ctrl-C (which checkpoints before exiting) or killed, and continued by
-//! [`resume`], logs the same metrics rows as one that was never stopped, timings aside.
+//! stopped by Ctrl-C (which checkpoints before exiting) or killed, and continued by [`run`]
+//! with [`RunOptions::resume`] (its config from [`resume_config`]), logs the same metrics rows
+//! as one that was never stopped, timings aside.
 
 use std::path::Path;
 
@@ -118,6 +119,17 @@ pub fn resume_config(dir: &Path) -> anyhow::Result<ExperimentConfig> {
         dir.display()
     );
     ExperimentConfig::load(&text, &[]).map_err(|err| anyhow::anyhow!("{}: {err}", path.display()))
+}
+
+/// Whether the checkpoint of the run in `dir` holds its actor's state, so that resuming it
+/// gives the bits of a run never stopped (a checkpoint written by the learner service, or by
+/// etmapg before actor states were kept, does not).
+pub fn resumes_exactly(dir: &Path) -> anyhow::Result<bool> {
+    let sidecar =
+        std::fs::read(dir.join("checkpoints/state.json")).context("reading the checkpoint")?;
+    let state: etmapg_learner::checkpoint::CheckpointState =
+        serde_json::from_slice(&sidecar).context("parsing the checkpoint")?;
+    Ok(state.actor_file.is_some())
 }
 
 /// Trains `config` in-process into `out`, or continues the run there.
@@ -231,20 +243,27 @@ async fn embedded(
         .map_err(|_| anyhow::anyhow!("the scheduler panicked"))?;
     server.abort();
     if interrupted {
-        actor_result.context("the actor failed")?;
-        let sidecar = std::fs::read(out.join("checkpoints/state.json"))
-            .context("the interrupted run wrote no checkpoint")?;
-        let state: etmapg_learner::checkpoint::CheckpointState =
-            serde_json::from_slice(&sidecar).context("parsing the checkpoint")?;
-        return Ok(Ended::Interrupted {
-            updates: state.updates,
-        });
-    }
-    let experiment = last.context("the learner sent no final state")?;
-    match experiment.state() {
-        proto::ExperimentState::Done => {}
-        proto::ExperimentState::Failed => anyhow::bail!("training failed: {}", experiment.error),
-        state => anyhow::bail!("training ended as {state:?}"),
+        // A Ctrl-C that came as the run ended, or during its final evaluation (which the
+        // driver finishes), interrupted nothing: the summary is there.
+        if !out.join("summary.json").exists() {
+            actor_result.context("the actor failed")?;
+            let sidecar = std::fs::read(out.join("checkpoints/state.json"))
+                .context("the interrupted run wrote no checkpoint")?;
+            let state: etmapg_learner::checkpoint::CheckpointState =
+                serde_json::from_slice(&sidecar).context("parsing the checkpoint")?;
+            return Ok(Ended::Interrupted {
+                updates: state.updates,
+            });
+        }
+    } else {
+        let experiment = last.context("the learner sent no final state")?;
+        match experiment.state() {
+            proto::ExperimentState::Done => {}
+            proto::ExperimentState::Failed => {
+                anyhow::bail!("training failed: {}", experiment.error)
+            }
+            state => anyhow::bail!("training ended as {state:?}"),
+        }
     }
     actor_result.context("the actor failed")?;
     let summary = std::fs::read(out.join("summary.json")).context("reading summary.json")?;
