@@ -124,6 +124,13 @@ fn answer(active: &ActiveRun, jobs: Vec<Job>) {
     }
     let mut valid = Vec::with_capacity(jobs.len());
     for job in jobs {
+        // Closed while its request waited: no board is made for it again.
+        if active.touch(job.session).is_none() {
+            let _ = job
+                .reply
+                .send(Err(LearnerError::NoSession(job.session).into()));
+            continue;
+        }
         match policy.check(&job.request) {
             Ok(()) => valid.push(job),
             Err(err) => {
