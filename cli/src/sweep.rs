@@ -549,8 +549,6 @@ fn variant_points(file: &SweepFile, variant: &Variant) -> anyhow::Result<Vec<Poi
         .collect())
 }
 
-/// `metrics.csv` text with at most [`RECORD_ROWS`] rows: every k-th of the rows before the last
-/// [`RECORD_TAIL`], then those whole.
 /// How well a run learned, from its metrics rows (a record's thinned rows keep the last updates
 /// whole): the critic's explained variance over the last [`Health::LAST`] updates, approx KL and
 /// clip fraction over all rows; non-finite values are skipped.
@@ -581,6 +579,8 @@ impl Health {
     }
 }
 
+/// `metrics.csv` text with at most [`RECORD_ROWS`] rows: every k-th of the rows before the last
+/// [`RECORD_TAIL`], then those whole.
 pub fn thin_metrics(text: &str) -> String {
     let mut lines = text.lines().filter(|l| !l.is_empty());
     let Some(header) = lines.next() else {

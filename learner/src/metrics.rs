@@ -124,7 +124,8 @@ metrics_row! {
     policy_calls: u64,
     /// Act requests (actor steps with at least one event).
     act_requests: u64,
-    /// AET messages: events x (agents - 1).
+    /// AET messages: per event, the agents that hear its sender (all others on the complete
+    /// graph, `trigger.comm_graph` otherwise).
     messages: u64,
     /// Payload bytes of the Act requests and of their responses.
     bytes_up: u64,
