@@ -1,6 +1,6 @@
 """Benchmarks of the distributed mode, printed as markdown for docs/BENCHMARKS.md.
 
-1. Act round trips on loopback gRPC with 1, 2 and 4 concurrent actors (`etmapg bench act`).
+1. Act round trips on loopback gRPC with 1, 4 and 16 concurrent actors (`etmapg bench act`).
 2. The learner's trajectory ingest (`etmapg bench ingest`).
 3. The same simple_spread config trained embedded (`etmapg train`) and distributed (a `learner`
    process and one `actor` process on loopback): env steps/s side by side.
@@ -82,7 +82,7 @@ def main():
     print()
     print("| actors | requests | agents per request | Act round trip p50 (us) | p99 (us) | actions/s |")
     print("|---|---|---|---|---|---|")
-    for actors in (1, 2, 4):
+    for actors in (1, 4, 16):
         r = json.loads(run([f"{b}/etmapg", "bench", "act", "--actors", str(actors),
                             "--seconds", str(args.act_seconds)]))
         print(f"| {actors} | {r['requests']:,} | {r['agents_per_request']} | "

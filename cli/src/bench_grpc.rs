@@ -207,8 +207,12 @@ pub fn bench_ingest(rollouts: u64) -> anyhow::Result<IngestBenchReport> {
         policy_version: 0,
     };
     let rollout = worker.collect(a.rollout_len as usize, &mut zero)?;
-    let parts = rollout_parts(&rollout, a.session_id, 0, 128);
-    let bytes: u64 = parts
+    // Each upload is the session's next rollout (`rollout_seq` 0, 1, ...), encoded before the
+    // clock starts.
+    let uploads: Vec<_> = (0..rollouts)
+        .map(|seq| rollout_parts(&rollout, a.session_id, seq, 128))
+        .collect();
+    let bytes: u64 = uploads[0]
         .iter()
         .map(|p| prost::Message::encoded_len(p) as u64)
         .sum();
@@ -217,9 +221,9 @@ pub fn bench_ingest(rollouts: u64) -> anyhow::Result<IngestBenchReport> {
             ActorServiceClient::with_interceptor(connect(&url)?, ClientAuth::default())
                 .max_encoding_message_size(64 << 20);
         let started = Instant::now();
-        for _ in 0..rollouts {
+        for parts in uploads {
             let ack = client
-                .upload_trajectories(tokio_stream::iter(parts.clone()))
+                .upload_trajectories(tokio_stream::iter(parts))
                 .await?
                 .into_inner();
             anyhow::ensure!(

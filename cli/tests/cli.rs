@@ -251,6 +251,25 @@ fn bench_env_reports_its_rates_as_the_last_line() {
 }
 
 #[test]
+fn bench_ingest_uploads_each_rollout_as_the_sessions_next() {
+    let out = etmapg(&["bench", "ingest", "--rollouts", "3"], None);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let report: Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    assert_eq!(report["rollouts"], json!(3));
+    // 16 instances x 128 steps, every one taken.
+    assert_eq!(report["env_steps_per_rollout"], json!(2048));
+    let (rate, seconds) = (
+        report["env_steps_per_s"].as_f64().expect("a rate"),
+        report["seconds"].as_f64().expect("seconds"),
+    );
+    assert!((rate * seconds - 3.0 * 2048.0).abs() < 1e-6, "{report}");
+}
+
+#[test]
 fn train_writes_the_run_directory_and_refuses_bad_configs() {
     let dir_tmp = tempfile::tempdir().expect("a temporary directory");
     let dir = dir_tmp.path().to_path_buf();
