@@ -11,6 +11,7 @@ pub mod bench;
 pub mod bench_grpc;
 pub mod client;
 pub mod eval;
+pub mod flops;
 pub mod params;
 pub mod plot;
 pub mod remote_sweep;

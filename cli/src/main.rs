@@ -204,6 +204,19 @@ struct LearnerArgs {
 
 #[derive(Subcommand)]
 enum BenchTarget {
+    /// Train a config briefly and count the FLOPs of its training per env step (from the
+    /// model's weight matrices), the rate reached and its share of one core's peak; one JSON
+    /// object.
+    Flops {
+        /// The experiment config (TOML).
+        config: PathBuf,
+        /// Override a config key, KEY=VALUE (repeatable).
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        overrides: Vec<String>,
+        /// Env steps to train (replaces train.total_env_steps).
+        #[arg(long, default_value_t = 500_000)]
+        env_steps: u64,
+    },
     /// Time a dense layer's three matrix products (forward, input gradient, weight gradient) in
     /// gemm and in the model's sixteen-lane kernel, checking that both give the same bits; one
     /// JSON object per line.
@@ -561,6 +574,24 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             );
             let report =
                 etmapg::bench_grpc::bench_act(actors, agents, Duration::from_secs_f64(seconds))?;
+            println!("{}", serde_json::to_string(&report)?);
+        }
+        Command::Bench {
+            target:
+                BenchTarget::Flops {
+                    config,
+                    overrides,
+                    env_steps,
+                },
+        } => {
+            let text = std::fs::read_to_string(&config)
+                .with_context(|| format!("cannot read {}", config.display()))?;
+            let mut overrides = overrides;
+            overrides.push(format!("train.total_env_steps={env_steps}"));
+            let config = ExperimentConfig::load(&text, &overrides)
+                .map_err(|err| anyhow::anyhow!("{}: {err}", config.display()))?;
+            let dir = tempfile::tempdir().context("a scratch directory")?;
+            let report = etmapg::flops::bench_flops(&config, &dir.path().join("run"))?;
             println!("{}", serde_json::to_string(&report)?);
         }
         Command::Bench {

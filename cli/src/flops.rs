@@ -1,0 +1,210 @@
+//! `etmapg bench flops CONFIG`: the arithmetic a config's training does per env step, counted
+//! from the model's weight matrices, and the rate a short training of it reaches, as a share of
+//! one core's peak: how far the trainer is from what the machine could do.
+//!
+//! A dense layer of `in x out` weights costs `2 in out` FLOPs per row forward and twice that
+//! backward (the gradients of its input and of its weights). Per env step of `n` agents:
+//!
+//! - the rollout: the trigger path (encoder and trigger head) for every agent with a learned
+//!   trigger, and the policy server's forward pass (encoder, action head, and in AET the
+//!   messages, keys and values of the deciding agent's whole board, its query, output and
+//!   scores) for every event, at the training's trigger rate;
+//! - the update: the critic over every sample once before the epochs, then per epoch the forward
+//!   and backward pass of every part over every sample (AET: every board once per env step).
+//!
+//! Element-wise work (activations, softmax, the optimiser) is left out: it is a few percent of
+//! the products at these widths.
+
+use std::path::Path;
+
+use etmapg_common::config::{ExperimentConfig, TriggerMode};
+use etmapg_common::model::{ModelSpec, Part, PolicyModel};
+use serde::Serialize;
+
+use crate::train::{Quiet, train};
+
+#[derive(Debug, Clone, Serialize)]
+pub struct FlopReport {
+    pub env: String,
+    pub trigger_mode: String,
+    pub n_agents: usize,
+    pub epochs: usize,
+    pub env_steps: u64,
+    pub env_steps_per_s: f64,
+    /// Events per agent-step in training.
+    pub trigger_rate: f64,
+    pub rollout_flops_per_env_step: f64,
+    pub update_flops_per_env_step: f64,
+    pub flops_per_env_step: f64,
+    pub achieved_gflops_per_s: f64,
+    pub cpu_mhz: f64,
+    /// f32 lanes of the widest vector unit the CPU reports (16 with AVX-512, 8 with AVX2).
+    pub simd_lanes: usize,
+    /// `cpu_mhz x lanes x 2 (a fused multiply-add) x 2 (FMA units)`.
+    pub core_peak_gflops_per_s: f64,
+    pub share_of_core_peak: f64,
+}
+
+/// Multiply-adds per row of each part's weight matrices (`attention` split into what runs per
+/// board entry and per query).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+struct Macs {
+    encoder: f64,
+    action_head: f64,
+    trigger_head: f64,
+    critic: f64,
+    /// Message, key and value: per board entry.
+    per_entry: f64,
+    /// Query and output: per query; the scores and the mix add `2 n hidden`.
+    per_query: f64,
+}
+
+impl Macs {
+    fn of(model: &PolicyModel) -> Self {
+        let mut macs = Macs::default();
+        for (name, var) in model.named_vars() {
+            let dims = var.dims();
+            if !name.ends_with(".weight") || dims.len() != 2 {
+                continue;
+            }
+            let m = (dims[0] * dims[1]) as f64;
+            match Part::of(&name) {
+                Some(Part::Encoder) => macs.encoder += m,
+                Some(Part::ActionHead) => macs.action_head += m,
+                Some(Part::TriggerHead) => macs.trigger_head += m,
+                Some(Part::Critic) => macs.critic += m,
+                Some(Part::Attention)
+                    if ["message", "key", "value"]
+                        .iter()
+                        .any(|p| name.starts_with(&format!("attention.{p}."))) =>
+                {
+                    macs.per_entry += m
+                }
+                Some(Part::Attention) => macs.per_query += m,
+                None => {}
+            }
+        }
+        macs
+    }
+}
+
+/// The FLOPs per env step of the rollout and of the update, at trigger rate `rate`.
+fn flops_per_env_step(spec: &ModelSpec, macs: &Macs, epochs: usize, rate: f64) -> (f64, f64) {
+    let n = spec.n_agents as f64;
+    let aet = spec.mode == TriggerMode::Attention;
+    let attention_per_query = if aet {
+        macs.per_query + 2.0 * n * spec.hidden as f64
+    } else {
+        0.0
+    };
+    let learned = spec.mode.learns_trigger();
+    let trigger_path = if learned {
+        macs.encoder + macs.trigger_head
+    } else {
+        0.0
+    };
+    let server = macs.encoder
+        + macs.action_head
+        + attention_per_query
+        + if aet { n * macs.per_entry } else { 0.0 };
+    let rollout = 2.0 * (n * trigger_path + rate * n * server);
+    let forward = n
+        * (macs.encoder
+            + macs.action_head
+            + if learned { macs.trigger_head } else { 0.0 }
+            + macs.critic
+            + attention_per_query)
+        + if aet { n * macs.per_entry } else { 0.0 };
+    let update = 2.0 * n * macs.critic + epochs as f64 * 3.0 * 2.0 * forward;
+    (rollout, update)
+}
+
+/// The first `cpu MHz` and the widest vector flags of `/proc/cpuinfo`.
+fn cpu() -> (f64, usize) {
+    let text = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+    let mhz = text
+        .lines()
+        .find_map(|l| {
+            l.strip_prefix("cpu MHz")?
+                .split(':')
+                .nth(1)?
+                .trim()
+                .parse()
+                .ok()
+        })
+        .unwrap_or(f64::NAN);
+    let flags = text
+        .lines()
+        .find_map(|l| l.strip_prefix("flags"))
+        .unwrap_or_default();
+    let has = |flag: &str| flags.split_whitespace().any(|f| f == flag);
+    let lanes = if has("avx512f") {
+        16
+    } else if has("avx2") {
+        8
+    } else {
+        4
+    };
+    (mhz, lanes)
+}
+
+/// Trains `config` into `dir` (embedded, as `etmapg train`) and counts.
+pub fn bench_flops(config: &ExperimentConfig, dir: &Path) -> anyhow::Result<FlopReport> {
+    let summary = train(config, dir, &mut Quiet)?;
+    let spec = ModelSpec::new(config, &config.env.spec());
+    let model = PolicyModel::new(spec.clone(), config.train.seed)?;
+    let macs = Macs::of(&model);
+    let agent_steps = (summary.env_steps as f64 * spec.n_agents as f64).max(1.0);
+    let rate = summary.policy_calls as f64 / agent_steps;
+    let (rollout, update) = flops_per_env_step(&spec, &macs, config.train.epochs, rate);
+    let total = rollout + update;
+    let (mhz, lanes) = cpu();
+    let peak = mhz * 1e6 * lanes as f64 * 2.0 * 2.0 / 1e9;
+    let achieved = total * summary.env_steps_per_s / 1e9;
+    Ok(FlopReport {
+        env: summary.env.clone(),
+        trigger_mode: summary.trigger_mode.clone(),
+        n_agents: spec.n_agents,
+        epochs: config.train.epochs,
+        env_steps: summary.env_steps,
+        env_steps_per_s: summary.env_steps_per_s,
+        trigger_rate: rate,
+        rollout_flops_per_env_step: rollout,
+        update_flops_per_env_step: update,
+        flops_per_env_step: total,
+        achieved_gflops_per_s: achieved,
+        cpu_mhz: mhz,
+        simd_lanes: lanes,
+        core_peak_gflops_per_s: peak,
+        share_of_core_peak: achieved / peak,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ippo_on_simple_spread_counts_its_layers_by_hand() {
+        let config = ExperimentConfig::load(
+            "[env]\nname = \"simple_spread\"\n[trigger]\nmode = \"always\"\n",
+            &[],
+        )
+        .expect("config");
+        let spec = ModelSpec::new(&config, &config.env.spec());
+        let model = PolicyModel::new(spec.clone(), 0).expect("model");
+        let macs = Macs::of(&model);
+        // 18 observations + a 3-agent id = 21 inputs; 64 hidden; 5 actions; the critic sees
+        // the observation, the id and the time (`always`: no held action or age): 22 inputs.
+        assert_eq!(macs.encoder, (21 * 64 + 64 * 64) as f64);
+        assert_eq!(macs.action_head, (64 * 5) as f64);
+        assert_eq!(macs.critic, (22 * 64 + 64 * 64 + 64) as f64);
+        assert_eq!((macs.per_entry, macs.per_query), (0.0, 0.0));
+        // Always: no trigger path, every agent decides. Per env step, 3 agents:
+        //   rollout = 2 x 3 x (5440 + 320) = 34,560
+        //   update  = 2 x 3 x 5568 + 4 epochs x 6 x 3 x (5440 + 320 + 5568) = 849,024
+        let (rollout, update) = flops_per_env_step(&spec, &macs, 4, 1.0);
+        assert_eq!(rollout, 34_560.0);
+        assert_eq!(update, 2.0 * 3.0 * 5568.0 + 4.0 * 6.0 * 3.0 * 11_328.0);
+    }
+}
