@@ -177,7 +177,8 @@ def section(name):
 SCALING = {
     "team_size": """The points differ in the number of agents, whose returns are not comparable (the team
 reward sums the distance over N landmarks, and collisions grow with N): compare methods within one
-N. One seed each, at half the N = 3 budget; the N = 3 rows are in the `simple_spread` sweep.
+N. One seed each, at 5M env steps, half the `simple_spread` sweep's budget; N = 3 at 5M is part
+of this sweep (its points appear once trained).
 Training env steps/s were measured with other trainings and builds sharing the machine's two
 cores: they show the trend, not the speed (docs/BENCHMARKS.md has the speed).""",
     "comm_radius": """AET-IPPO with 6 agents on a graph of distances: an agent's attention sees the messages
