@@ -120,6 +120,7 @@ def section(name):
              for key, runs in groups.items()}
     # The table is etmapg report's, with its figures: every point, in the sweep's order.
     dirs = [ROOT / r["dir"] for runs in groups.values() for r in runs]
+    dirs += [d for d in (ROOT / p for p in ALSO_REPORTED.get(name, [])) if (d / "summary.json").exists()]
     report = ROOT / "docs" / "report" / name
     shutil.rmtree(report, ignore_errors=True)  # what the report writes, and nothing left over
     exe = ROOT / "target" / "release" / "etmapg"
@@ -142,17 +143,22 @@ def section(name):
         print("the policy is still the one that sampled the batch: their KL reads 0 by construction. IA2C now")
         print("measures it after the step; a retrained record shows how far each step moved the policy.")
     print()
-    print(f"![{name}: return against trigger rate](../results/{name}/pareto.svg)")
-    print()
     if name in SCALING:
+        # No trade-off chart: its points would mix what is not comparable.
         print(SCALING[name])
         print()
-        for chart in sorted(report.glob(f"{env}__*__*.svg")):
-            print(f"![{name}: {chart.stem.split('__', 1)[1].replace('__', ': ')}](report/{name}/{chart.name})")
+        metrics = ["return", "trigger_rate", "messages", "env_steps_per_s"]
+        charts = [c for c in report.glob(f"{env}__*__*.svg") if c.stem.rsplit("__", 1)[1] in metrics]
+        charts.sort(key=lambda c: (c.stem.split("__")[1], metrics.index(c.stem.rsplit("__", 1)[1])))
+        for chart in charts:
+            _, key, metric = chart.stem.split("__")
+            print(f"![{name}: {metric.replace('_', ' ')} against {key}](report/{name}/{chart.name})")
             print()
         print(f"Every point's figures: [`etmapg report`](report/{name}/index.md).")
         print()
         return stats, sweep_file, groups
+    print(f"![{name}: return against trigger rate](../results/{name}/pareto.svg)")
+    print()
     best = {}
     for (variant, point), (ret, _) in stats.items():
         if variant not in best or ret[0] > stats[best[variant]][0][0]:
@@ -183,8 +189,14 @@ Training env steps/s were measured with other trainings and builds sharing the m
 cores: they show the trend, not the speed (docs/BENCHMARKS.md has the speed).""",
     "comm_radius": """AET-IPPO with 6 agents on a graph of distances: an agent's attention sees the messages
 of the agents within the radius at the step, and a message counts once per agent that hears it.
-The complete graph at the same budget is `aet_ippo/n_agents=6` of the `team_size` sweep. One
-seed each. Training env steps/s as for `team_size`: measured on a shared machine.""",
+The complete graph at the same budget is the table's `aet_ippo/n_agents=6` row, from the
+`team_size` sweep. One seed each. Training env steps/s as for `team_size`: measured on a shared machine.""",
+}
+
+
+# Records of other sweeps that a sweep's table and figures show beside its own points.
+ALSO_REPORTED = {
+    "comm_radius": ["results/team_size/aet_ippo/n_agents=6/seed0"],
 }
 
 
@@ -437,7 +449,7 @@ def main():
     print("env steps); the tables show every point tried, so that the chosen configs can be checked")
     print("against the rest. A record reproduces bit for bit with the code of the commit that added it.")
     print()
-    names = sorted(p.stem for p in SWEEPS.glob("*.toml"))
+    names = sorted(p.stem for p in SWEEPS.glob("*.toml") if p.stem not in SCALING)
     all_groups = {}
     for name in names:
         result = section(name)
@@ -445,6 +457,15 @@ def main():
             targets(name, result[0], result[2])
             all_groups[name] = result[2]
     claims(all_groups)
+    if any((RESULTS / name / "sweep.csv").exists() for name in SCALING):
+        print("## Beyond the paper: larger teams, and communication over range-limited graphs")
+        print()
+        print("The paper tests at most three agents on a complete communication graph. These sweeps")
+        print("train `simple_spread` with more agents, and AET on graphs that follow the agents'")
+        print("positions (`trigger.comm_graph`, docs/ALGORITHM.md section 2).")
+        print()
+        for name in SCALING:
+            section(name)
     print("## Earlier results")
     print()
     print("`results/history/` keeps the records of the earlier update (before the time-limit, value")
