@@ -9,7 +9,6 @@
 //! answers one request the same way without the queue.
 
 use std::sync::Arc;
-use std::sync::atomic::Ordering;
 use std::sync::mpsc::{Receiver, SyncSender, TrySendError};
 use std::time::Instant;
 
@@ -20,7 +19,6 @@ use tonic::Status;
 use crate::active_run::ActiveRun;
 use crate::error::LearnerError;
 use crate::hub::Hub;
-use crate::policy_server::PolicyServer;
 
 /// Requests waiting at most, by default: one per actor of a large fleet.
 pub const DEFAULT_QUEUE: usize = 1024;
@@ -111,56 +109,15 @@ fn serve(jobs: &Receiver<Job>) {
 
 /// Answers `jobs`, all of run `active`, with one forward pass over those that are well-formed.
 fn answer(active: &ActiveRun, jobs: Vec<Job>) {
-    let mut policy = active.policy.lock().unwrap_or_else(|p| p.into_inner());
-    // Checked under the lock: once the run has ended, nothing more is sampled.
-    if active.ended.load(Ordering::SeqCst) {
-        drop(policy);
-        for job in jobs {
-            let _ = job
-                .reply
-                .send(Err(LearnerError::NoSession(job.session).into()));
-        }
-        return;
-    }
-    let mut valid = Vec::with_capacity(jobs.len());
-    for job in jobs {
-        // Closed while its request waited: no board is made for it again.
-        if active.touch(job.session).is_none() {
-            let _ = job
-                .reply
-                .send(Err(LearnerError::NoSession(job.session).into()));
-            continue;
-        }
-        match policy.check(&job.request) {
-            Ok(()) => valid.push(job),
-            Err(err) => {
-                let _ = job.reply.send(Err(LearnerError::Invalid(err).into()));
-            }
-        }
-    }
-    let answers = sample(&mut policy, &valid);
-    drop(policy);
-    let mut served = 0;
-    for (job, answer) in valid.into_iter().zip(answers) {
-        if let Ok(response) = &answer {
-            served += response.actions.len() as u64;
+    let answers = {
+        let requests: Vec<(u64, &ActRequest)> =
+            jobs.iter().map(|job| (job.session, &job.request)).collect();
+        crate::service::answer_all(active, &requests)
+    };
+    for (job, answer) in jobs.into_iter().zip(answers) {
+        if answer.is_ok() {
             crate::telemetry::record_act_latency(job.queued.elapsed());
         }
         let _ = job.reply.send(answer);
-    }
-    active.counters_lock().decisions_served += served;
-}
-
-/// Every job's answer from one forward pass; the learner's own failure fails them all.
-fn sample(policy: &mut PolicyServer, jobs: &[Job]) -> Vec<Result<ActResponse, Status>> {
-    let requests: Vec<(u64, &ActRequest)> =
-        jobs.iter().map(|job| (job.session, &job.request)).collect();
-    match policy.act_many(&requests) {
-        Ok(responses) => responses.into_iter().map(Ok).collect(),
-        Err(err) => {
-            tracing::error!("Act failed: {err:#}");
-            let status = LearnerError::Internal(format!("sampling actions: {err:#}"));
-            jobs.iter().map(|_| Err(status.clone().into())).collect()
-        }
     }
 }

@@ -73,4 +73,4 @@ use actors::Actors;
 use experiments::Experiments;
 use policy::Policy;
 pub use policy::act;
-pub(crate) use policy::session_run;
+pub(crate) use policy::{answer_all, session_run};

@@ -75,24 +75,71 @@ pub(crate) fn session_run(
 }
 
 /// The policy server's answer to one Act request of `session`, on the caller's thread: what the
-/// embedded mode calls directly. The policy server's thread makes the same checks and draws the
-/// same answer for a batch of one request.
+/// embedded mode calls directly. The policy server's thread answers its batches with the same
+/// [`answer_all`].
 pub fn act(hub: &Hub, session: u64, request: &ActRequest) -> Result<ActResponse, Status> {
     let started = std::time::Instant::now();
     let active = session_run(hub, session, request)?;
-    let mut policy = active.policy.lock().unwrap_or_else(|p| p.into_inner());
-    // Checked again under the lock: once the run has ended, nothing more is sampled.
-    if active.ended.load(Ordering::SeqCst) {
-        return Err(LearnerError::NoSession(session).into());
+    let answer = answer_all(&active, &[(session, request)])
+        .pop()
+        .expect("one answer per request");
+    if answer.is_ok() {
+        crate::telemetry::record_act_latency(started.elapsed());
     }
-    policy.check(request).map_err(LearnerError::Invalid)?;
-    // The request is well-formed: a failure from here on is the learner's own.
-    let response = policy.act_checked(session, request).map_err(|err| {
-        tracing::error!(session_id = session, "Act failed: {err:#}");
-        LearnerError::Internal(format!("sampling actions: {err:#}"))
-    })?;
+    answer
+}
+
+/// The answers to `requests` (each with its session) of run `active`, with its policy server
+/// held: a request whose session closed meanwhile, or that is malformed, is refused on its own;
+/// the others share one forward pass. Once the run has ended nothing more is sampled.
+pub(crate) fn answer_all(
+    active: &ActiveRun,
+    requests: &[(u64, &ActRequest)],
+) -> Vec<Result<ActResponse, Status>> {
+    let mut policy = active.policy.lock().unwrap_or_else(|p| p.into_inner());
+    let ended = active.ended.load(Ordering::SeqCst);
+    let mut answers: Vec<Option<Result<ActResponse, Status>>> = Vec::with_capacity(requests.len());
+    let mut sampled = Vec::with_capacity(requests.len());
+    for &(session, request) in requests {
+        // A closed session gets no board made again.
+        let refusal = if ended || active.touch(session).is_none() {
+            Some(LearnerError::NoSession(session))
+        } else {
+            policy.check(request).err().map(LearnerError::Invalid)
+        };
+        if refusal.is_none() {
+            sampled.push((session, request));
+        }
+        answers.push(refusal.map(|err| Err(err.into())));
+    }
+    // The requests are well-formed: a failure from here on is the learner's own.
+    let responses: Vec<Result<ActResponse, Status>> = if sampled.is_empty() {
+        Vec::new()
+    } else {
+        match policy.act_many(&sampled) {
+            Ok(responses) => responses.into_iter().map(Ok).collect(),
+            Err(err) => {
+                tracing::error!("Act failed: {err:#}");
+                let status = LearnerError::Internal(format!("sampling actions: {err:#}"));
+                sampled.iter().map(|_| Err(status.clone().into())).collect()
+            }
+        }
+    };
+    let mut responses = responses.into_iter();
     drop(policy);
-    active.counters_lock().decisions_served += response.actions.len() as u64;
-    crate::telemetry::record_act_latency(started.elapsed());
-    Ok(response)
+    let mut served = 0;
+    let answers: Vec<_> = answers
+        .into_iter()
+        .map(|answer| {
+            answer.unwrap_or_else(|| {
+                let response = responses.next().expect("one response per sampled request");
+                if let Ok(response) = &response {
+                    served += response.actions.len() as u64;
+                }
+                response
+            })
+        })
+        .collect();
+    active.counters_lock().decisions_served += served;
+    answers
 }
