@@ -38,41 +38,31 @@ impl Neighbours {
         })
     }
 
-    /// Whether agent `i`, observing `obs` at this step, hears each agent: `heard[j]` for every
-    /// `j` (`heard[i]` is set: an agent always sees its own latest message).
-    pub fn heard_by(&self, i: usize, obs: &[f32], heard: &mut [bool]) {
-        let n = self.n_agents;
-        debug_assert_eq!(heard.len(), n);
+    /// Whether agent `i`, observing `obs` at this step, hears agent `j` (an agent always sees
+    /// its own latest message). No allocation: this runs for every sample of every update.
+    pub fn hears(&self, i: usize, obs: &[f32], j: usize) -> bool {
+        if j == i {
+            return true;
+        }
+        // In the observation the other agents come in index order, skipping i.
+        let squared = |slot: usize| {
+            let at = self.others_at + 2 * slot;
+            let (dx, dy) = (f64::from(obs[at]), f64::from(obs[at + 1]));
+            dx * dx + dy * dy
+        };
+        let slot = if j < i { j } else { j - 1 };
         match self.graph {
-            CommGraph::Full => heard.fill(true),
-            CommGraph::Chain => {
-                for (j, h) in heard.iter_mut().enumerate() {
-                    *h = j.abs_diff(i) <= 1;
-                }
-            }
-            CommGraph::Radius | CommGraph::Nearest => {
-                // The other agents in index order, skipping i, with their squared distances.
-                let squared = |slot: usize| {
-                    let at = self.others_at + 2 * slot;
-                    let (dx, dy) = (f64::from(obs[at]), f64::from(obs[at + 1]));
-                    dx * dx + dy * dy
-                };
-                let other = |slot: usize| if slot < i { slot } else { slot + 1 };
-                heard.fill(false);
-                heard[i] = true;
-                if self.graph == CommGraph::Radius {
-                    let limit = self.radius * self.radius;
-                    for slot in 0..n - 1 {
-                        heard[other(slot)] = squared(slot) <= limit;
-                    }
-                } else {
-                    // The k nearest; ties go to the lower index.
-                    let mut slots: Vec<usize> = (0..n - 1).collect();
-                    slots.sort_by(|&a, &b| squared(a).total_cmp(&squared(b)).then(a.cmp(&b)));
-                    for &slot in slots.iter().take(self.k) {
-                        heard[other(slot)] = true;
-                    }
-                }
+            CommGraph::Full => true,
+            CommGraph::Chain => j.abs_diff(i) <= 1,
+            CommGraph::Radius => squared(slot) <= self.radius * self.radius,
+            CommGraph::Nearest => {
+                // One of the k nearest: fewer than k others come before it (ties go to the lower
+                // index).
+                let d = squared(slot);
+                let before = (0..self.n_agents - 1)
+                    .filter(|&t| squared(t).total_cmp(&d).then(t.cmp(&slot)).is_lt())
+                    .count();
+                before < self.k
             }
         }
     }
@@ -80,22 +70,16 @@ impl Neighbours {
     /// Appends agent `i`'s attention mask over the `n_agents` board entries: 0 where it hears,
     /// [`MASKED`] where it does not.
     pub fn push_mask(&self, i: usize, obs: &[f32], mask: &mut Vec<f32>) {
-        let mut heard = vec![false; self.n_agents];
-        self.heard_by(i, obs, &mut heard);
-        mask.extend(heard.iter().map(|&h| if h { 0.0 } else { MASKED }));
+        mask.extend((0..self.n_agents).map(|j| if self.hears(i, obs, j) { 0.0 } else { MASKED }));
     }
 
     /// How many other agents hear agent `sender` at a step, from every agent's observation at
     /// it (`joint_obs`, one instance's `n_agents` observations).
     pub fn receivers(&self, sender: usize, joint_obs: &[f32]) -> u64 {
-        let n = self.n_agents;
-        let obs_dim = joint_obs.len() / n;
-        let mut heard = vec![false; n];
-        (0..n)
-            .filter(|&j| j != sender)
+        let obs_dim = joint_obs.len() / self.n_agents;
+        (0..self.n_agents)
             .filter(|&j| {
-                self.heard_by(j, &joint_obs[j * obs_dim..(j + 1) * obs_dim], &mut heard);
-                heard[sender]
+                j != sender && self.hears(j, &joint_obs[j * obs_dim..(j + 1) * obs_dim], sender)
             })
             .count() as u64
     }
@@ -134,9 +118,7 @@ mod tests {
     const POS: [[f32; 2]; 4] = [[0.0, 0.0], [0.3, 0.0], [1.0, 0.0], [1.2, 0.0]];
 
     fn heard(n: &Neighbours, i: usize) -> Vec<bool> {
-        let mut heard = vec![false; 4];
-        n.heard_by(i, &spread_obs(i, &POS), &mut heard);
-        heard
+        (0..4).map(|j| n.hears(i, &spread_obs(i, &POS), j)).collect()
     }
 
     #[test]
