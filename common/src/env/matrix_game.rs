@@ -6,7 +6,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::config::{check_cycles, check_range};
-use super::{Env, EnvSpec, EnvState, Snapshot};
+use super::{Env, EnvSpec, EnvState};
 use crate::error::FieldError;
 use crate::rng::Rng;
 
@@ -101,10 +101,6 @@ impl Env for MatrixGame {
 
     fn write_state(&self, _joint_obs: &[f32], state: &mut [f32]) {
         state.fill(1.0);
-    }
-
-    fn snapshot(&self) -> Snapshot {
-        Snapshot::Stateless
     }
 
     fn state(&self) -> EnvState {

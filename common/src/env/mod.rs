@@ -103,8 +103,17 @@ pub trait Env: Send {
     /// automatic reset still yields its state.
     fn write_state(&self, joint_obs: &[f32], state: &mut [f32]);
 
-    /// The physical state, for replays.
-    fn snapshot(&self) -> Snapshot;
+    /// The physical state, for replays: what of [`Env::state`] a picture of the instance shows.
+    fn snapshot(&self) -> Snapshot {
+        match self.state() {
+            EnvState::Particles(world) | EnvState::Reference { world, .. } => Snapshot::Particles {
+                agent_pos: world.agent_pos,
+                agent_vel: world.agent_vel,
+            },
+            EnvState::Integrator { x } => Snapshot::Integrator { x },
+            EnvState::Stateless => Snapshot::Stateless,
+        }
+    }
 
     /// The state between steps, for checkpoints.
     fn state(&self) -> EnvState;

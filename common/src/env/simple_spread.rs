@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 
 use super::config::{check_agents, check_cycles, check_range};
 use super::mpe::{Particles, squared_distance};
-use super::{Env, EnvSpec, EnvState, Snapshot};
+use super::{Env, EnvSpec, EnvState};
 use crate::error::FieldError;
 use crate::rng::Rng;
 
@@ -153,13 +153,6 @@ impl Env for SimpleSpread {
 
     fn write_state(&self, joint_obs: &[f32], state: &mut [f32]) {
         state.copy_from_slice(joint_obs);
-    }
-
-    fn snapshot(&self) -> Snapshot {
-        Snapshot::Particles {
-            agent_pos: self.world.agent_pos.clone(),
-            agent_vel: self.world.agent_vel.clone(),
-        }
     }
 
     fn state(&self) -> EnvState {

@@ -5,7 +5,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::config::{check_agents, check_cycles, check_positive, check_range};
-use super::{Env, EnvSpec, EnvState, Snapshot};
+use super::{Env, EnvSpec, EnvState};
 use crate::error::FieldError;
 use crate::rng::Rng;
 
@@ -168,10 +168,6 @@ impl Env for SingleIntegrator {
         }
     }
 
-    fn snapshot(&self) -> Snapshot {
-        Snapshot::Integrator { x: self.x.clone() }
-    }
-
     fn state(&self) -> EnvState {
         EnvState::Integrator { x: self.x.clone() }
     }
@@ -190,6 +186,7 @@ impl Env for SingleIntegrator {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::env::Snapshot;
 
     fn noiseless(n_agents: usize, c: f64) -> SingleIntegrator {
         SingleIntegratorConfig {
