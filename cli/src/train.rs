@@ -17,6 +17,7 @@ use anyhow::Context;
 use etmapg_actor::{Actor, ActorOptions, LocalAct, LocalStore};
 use etmapg_common::config::ExperimentConfig;
 use etmapg_learner::active_run::ActiveRunStore;
+use etmapg_learner::checkpoint::read_sidecar;
 use etmapg_learner::hub::{Hub, HubOptions};
 pub use etmapg_learner::run::Summary;
 use etmapg_learner::{driver, service};
@@ -125,11 +126,7 @@ pub fn resume_config(dir: &Path) -> anyhow::Result<ExperimentConfig> {
 /// gives the bits of a run never stopped (a checkpoint written by the learner service, or by
 /// etmapg before actor states were kept, does not).
 pub fn resumes_exactly(dir: &Path) -> anyhow::Result<bool> {
-    let sidecar =
-        std::fs::read(dir.join("checkpoints/state.json")).context("reading the checkpoint")?;
-    let state: etmapg_learner::checkpoint::CheckpointState =
-        serde_json::from_slice(&sidecar).context("parsing the checkpoint")?;
-    Ok(state.actor_file.is_some())
+    Ok(read_sidecar(&dir.join("checkpoints"))?.actor_file.is_some())
 }
 
 /// Trains `config` in-process into `out`, or continues the run there.
@@ -163,6 +160,7 @@ async fn embedded(
     let hub = Hub::open(HubOptions::default())?;
     let transport = in_process();
     let server = tokio::spawn(
+        // The embedded actor's Acts call the handler directly: the queue stays empty.
         service::router(hub.clone(), Auth::default(), false, 1)?
             .0
             .serve_with_incoming(transport.incoming),
@@ -247,10 +245,8 @@ async fn embedded(
         // driver finishes), interrupted nothing: the summary is there.
         if !out.join("summary.json").exists() {
             actor_result.context("the actor failed")?;
-            let sidecar = std::fs::read(out.join("checkpoints/state.json"))
-                .context("the interrupted run wrote no checkpoint")?;
-            let state: etmapg_learner::checkpoint::CheckpointState =
-                serde_json::from_slice(&sidecar).context("parsing the checkpoint")?;
+            let state = read_sidecar(&out.join("checkpoints"))
+                .context("the interrupted run's checkpoint")?;
             return Ok(Ended::Interrupted {
                 updates: state.updates,
             });

@@ -190,7 +190,8 @@ impl Learner {
     }
 }
 
-fn read_sidecar(dir: &Path) -> anyhow::Result<CheckpointState> {
+/// The sidecar of the checkpoint in `dir`.
+pub fn read_sidecar(dir: &Path) -> anyhow::Result<CheckpointState> {
     serde_json::from_slice(
         &std::fs::read(dir.join("state.json"))
             .with_context(|| format!("reading {}/state.json", dir.display()))?,
