@@ -134,8 +134,8 @@ enum Command {
     },
     /// The paper's kinds of figure and a table from finished runs (run directories or sweep
     /// records): return with a band over seeds, events of an evaluation episode, inter-event
-    /// times, the integrators' states and V, return against trigger rate; index.md and
-    /// index.html.
+    /// times, the integrators' states and V, return against trigger rate, and the table's
+    /// figures against any numeric key a variant's groups sweep; index.md and index.html.
     Report {
         /// Run directories (each with config.toml, summary.json, metrics.csv and, for the event
         /// figures, eval_trace.json); the seeds of one configuration share a parent directory.
