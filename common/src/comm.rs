@@ -118,7 +118,9 @@ mod tests {
     const POS: [[f32; 2]; 4] = [[0.0, 0.0], [0.3, 0.0], [1.0, 0.0], [1.2, 0.0]];
 
     fn heard(n: &Neighbours, i: usize) -> Vec<bool> {
-        (0..4).map(|j| n.hears(i, &spread_obs(i, &POS), j)).collect()
+        (0..4)
+            .map(|j| n.hears(i, &spread_obs(i, &POS), j))
+            .collect()
     }
 
     #[test]
