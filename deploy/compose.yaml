@@ -11,7 +11,12 @@ version: "3.8"
 services:
   learner:
     image: ${ETMAPG_LEARNER_IMAGE:-etmapg-learner:local}
-    command: ["--listen", "0.0.0.0:50051", "--data", "/data", "--metrics-listen", "0.0.0.0:9100"]
+    # ETMAPG_MAX_CONCURRENT_RUNS: runs trained side by side (seeds of one experiment and runs of
+    # several), each with its own actors; ETMAPG_MAX_SESSIONS_PER_RUN caps the actors of one run
+    # (0: no cap; 1: every run is served by one actor, as when trained alone).
+    command: ["--listen", "0.0.0.0:50051", "--data", "/data", "--metrics-listen", "0.0.0.0:9100",
+              "--max-concurrent-runs", "${ETMAPG_MAX_CONCURRENT_RUNS:-1}",
+              "--max-sessions-per-run", "${ETMAPG_MAX_SESSIONS_PER_RUN:-0}"]
     # ETMAPG_TOKEN: the learner refuses a non-loopback address without it.
     env_file: ${ETMAPG_ENV_FILE:-etmapg.env}
     volumes:

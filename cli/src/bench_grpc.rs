@@ -72,7 +72,7 @@ async fn learner() -> anyhow::Result<(LearnerServer, String)> {
         .map_err(anyhow::Error::new)?;
     // Wait for the run to start.
     let started = Instant::now();
-    while server.hub().active().is_none() {
+    while server.hub().active_runs().is_empty() {
         anyhow::ensure!(
             started.elapsed() < Duration::from_secs(30),
             "the run did not start"

@@ -143,6 +143,15 @@ pub fn status_json(e: &proto::Experiment) -> Value {
         "sessions": e.sessions,
         "error": e.error,
         "run_dirs": e.run_dirs,
+        "runs": e.runs.iter().map(|r| json!({
+            "run": r.run,
+            "env_steps": r.env_steps,
+            "updates": r.updates,
+            "policy_version": r.policy_version,
+            "latest_return": number(r.latest_return),
+            "latest_trigger_rate": number(r.latest_trigger_rate),
+            "sessions": r.sessions,
+        })).collect::<Vec<_>>(),
         "accounting": {
             "policy_calls": a.policy_calls,
             "act_requests": a.act_requests,
@@ -200,6 +209,22 @@ pub fn status_text(e: &proto::Experiment) -> String {
         a.max_policy_lag,
         a.sessions_expired,
     );
+    // Beside run `run`, shown above, the other runs in progress, one line each.
+    for r in e.runs.iter().filter(|r| r.run != e.run) {
+        text.push_str(&format!(
+            "\n  run {}/{} (seed {})  env steps {}/{}  updates {}  latest return {:.3}  \
+             trigger rate {:.3}  actor sessions {}",
+            r.run + 1,
+            e.seeds.len(),
+            e.seeds.get(r.run as usize).copied().unwrap_or_default(),
+            r.env_steps,
+            e.total_env_steps,
+            r.updates,
+            r.latest_return,
+            r.latest_trigger_rate,
+            r.sessions,
+        ));
+    }
     if !e.error.is_empty() {
         text.push_str(&format!("\n  error: {}", e.error));
     }

@@ -1,4 +1,4 @@
-//! The run in progress, as the services and the driver share it: its actor sessions (opened at
+//! A run in progress, as the services and the driver share it: its actor sessions (opened at
 //! registration, kept alive by every RPC, closed when silent too long), the rollouts waiting in
 //! batches for the updates (with their staleness rule), the policy server, the weights actors
 //! pull, and the run's counters.
@@ -68,7 +68,7 @@ pub struct Ack {
     pub run_over: bool,
 }
 
-/// The run in progress: what the services need to answer actors.
+/// A run in progress: what the services need to answer actors.
 pub struct ActiveRun {
     pub experiment_id: String,
     pub run: u32,
@@ -134,6 +134,11 @@ impl ActiveRun {
     }
 
     /// Marks session `id` as alive; its instance count if it is open.
+    /// Whether session `id` is open on this run.
+    pub fn has_session(&self, id: u64) -> bool {
+        self.sessions_lock().contains_key(&id)
+    }
+
     pub fn touch(&self, id: u64) -> Option<usize> {
         let mut sessions = self.sessions_lock();
         let session = sessions.get_mut(&id)?;
@@ -285,7 +290,7 @@ pub struct ActiveRunStore(pub Arc<Hub>);
 
 impl WorkerStore for ActiveRunStore {
     fn save(&self, session: u64, worker: &RolloutWorker) {
-        let Some(active) = self.0.active() else {
+        let Some(active) = self.0.run_of(session) else {
             return;
         };
         let policy = lock(&active.policy).session_state(session);
@@ -297,7 +302,7 @@ impl WorkerStore for ActiveRunStore {
     }
 
     fn restore(&self, session: u64) -> Option<WorkerState> {
-        let active = self.0.active()?;
+        let active = self.0.run_of(session)?;
         let state = lock(&active.actor_resume).take()?;
         match lock(&active.policy).restore_session(session, &state.policy) {
             Ok(()) => Some(state.worker),

@@ -22,13 +22,28 @@ use crate::policy_server::PolicyServer;
 use crate::run::{Counts, GapStats, Summary, final_evaluation};
 use crate::run_output::RunOutput;
 
-/// Runs experiments until shutdown, one run after another: the scheduler's loop, on a thread of
-/// its own. The hub says which run is next and records how each ended.
+/// Runs experiments until shutdown: the scheduler's loop, on a thread of its own. The hub says
+/// which run is next (while fewer than `HubOptions::max_concurrent_runs` are in progress) and
+/// records how each ended; each run is driven on a thread of its own. On shutdown the loop
+/// returns once every run in progress has checkpointed.
 pub fn run_scheduler(hub: &Arc<Hub>) {
-    while let Some((id, run)) = hub.next_runnable() {
-        let outcome = drive(hub, &id, run);
-        hub.end_run(&id, run, outcome);
-    }
+    std::thread::scope(|scope| {
+        while let Some((id, run)) = hub.next_runnable() {
+            let spawned = std::thread::Builder::new()
+                .name(format!("run-{id}-{run}"))
+                .spawn_scoped(scope, {
+                    let id = id.clone();
+                    move || {
+                        let outcome = drive(hub, &id, run);
+                        hub.end_run(&id, run, outcome);
+                    }
+                });
+            if let Err(err) = spawned {
+                let err = anyhow::Error::from(err).context("starting the run's thread");
+                hub.end_run(&id, run, Outcome::Failed(err));
+            }
+        }
+    });
 }
 
 /// Runs run `run` of experiment `id` to its end.
@@ -59,7 +74,7 @@ fn end(hub: &Hub, active: &ActiveRun) {
     active.ended.store(true, Ordering::SeqCst);
     active.weights.send_replace(None);
     active.sessions_lock().clear();
-    hub.set_active(None);
+    hub.close_run(active);
 }
 
 fn drive_run(
@@ -133,7 +148,6 @@ fn drive_run(
         accounting.bytes_down = totals.bytes_down;
         Progress {
             env_steps: learner.env_steps(),
-            total_env_steps: config.num_updates() * config.batch_env_steps() as u64,
             updates: learner.updates(),
             policy_version: learner.policy_version(),
             latest_return: last.0,
@@ -141,7 +155,7 @@ fn drive_run(
             accounting,
         }
     };
-    hub.report(id, progress(&learner, last_return, &totals), None);
+    hub.report(id, run, progress(&learner, last_return, &totals), None);
     if !hub.open_run(active.clone()) {
         return Ok(Outcome::Cancelled);
     }
@@ -245,8 +259,9 @@ fn drive_run(
         out.log(row.clone())?;
         hub.report(
             id,
+            run,
             progress(&learner, last_return, &totals),
-            Some((run, &row)),
+            Some(&row),
         );
         if every > 0 && learner.updates() % every == 0 {
             learner
@@ -294,7 +309,7 @@ fn drive_run(
     )
     .context("writing eval_trace.json")?;
     out.finish(&summary)?;
-    hub.report(id, progress(&learner, last_return, &totals), None);
+    hub.report(id, run, progress(&learner, last_return, &totals), None);
     Ok(Outcome::Finished(Box::new(summary)))
 }
 

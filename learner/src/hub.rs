@@ -1,9 +1,10 @@
 //! The experiment hub: the queue of experiments in memory (each stored by [`Store`] as it
-//! changes), their watchers, and which run is in progress ([`ActiveRun`], with its actor
-//! sessions and batches). The scheduler loop (`driver::run_scheduler`) takes runs from here and
-//! records how they ended; the gRPC services (`service`) are thin adapters over this.
+//! changes), their watchers, and which runs are in progress ([`ActiveRun`], with its actor
+//! sessions and batches; up to [`HubOptions::max_concurrent_runs`] at once, seeds of one
+//! experiment and runs of several). The scheduler loop (`driver::run_scheduler`) takes runs from
+//! here and records how they ended; the gRPC services (`service`) are thin adapters over this.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
@@ -29,6 +30,14 @@ pub struct HubOptions {
     pub session_timeout: Duration,
     /// The most environment instances one actor session may step.
     pub max_envs_per_session: u32,
+    /// The most runs in progress at once (seeds of one experiment and runs of several), each
+    /// with its own actors, policy server and update threads (its config's
+    /// `train.update_threads`).
+    pub max_concurrent_runs: usize,
+    /// The most actor sessions one run takes (0: no limit). An actor registers with the open run
+    /// that has the fewest sessions, oldest first, among those below the limit, and idles when
+    /// every run is full; with 1, every run is served by one actor, as when run alone.
+    pub max_sessions_per_run: usize,
 }
 
 impl Default for HubOptions {
@@ -37,6 +46,8 @@ impl Default for HubOptions {
             data: None,
             session_timeout: Duration::from_secs(30),
             max_envs_per_session: etmapg_common::config::MAX_NUM_ENVS as u32,
+            max_concurrent_runs: 1,
+            max_sessions_per_run: 0,
         }
     }
 }
@@ -52,11 +63,10 @@ pub enum Outcome {
     Failed(anyhow::Error),
 }
 
-/// The live counters of an experiment's current run.
+/// The live counters of one run in progress.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Progress {
     pub env_steps: u64,
-    pub total_env_steps: u64,
     pub updates: u64,
     pub policy_version: u64,
     pub latest_return: f64,
@@ -66,15 +76,31 @@ pub struct Progress {
 
 struct Entry {
     record: ExperimentRecord,
-    progress: Progress,
+    /// Of every run that has reported, by run.
+    progress: BTreeMap<u32, Progress>,
+    /// The length of each run in env steps.
+    total_env_steps: u64,
     /// Watchers' channel, dropped once the experiment has ended (and told them).
     events: Option<broadcast::Sender<proto::WatchEvent>>,
 }
 
 struct Inner {
     experiments: BTreeMap<String, Entry>,
-    active: Option<Arc<ActiveRun>>,
+    /// The runs open to actors, in the order they opened.
+    active: Vec<Arc<ActiveRun>>,
+    /// The runs a driver has taken (experiment, run), open to actors or still being set up.
+    driving: BTreeSet<(String, u32)>,
     next_id: u64,
+}
+
+impl Inner {
+    /// The open runs of experiment `id`.
+    fn runs_of<'a>(&'a self, id: &'a str) -> impl Iterator<Item = &'a ActiveRun> + 'a {
+        self.active
+            .iter()
+            .filter(move |run| run.experiment_id == id)
+            .map(|run| &**run)
+    }
 }
 
 /// The experiments of one learner.
@@ -122,7 +148,8 @@ impl Hub {
             store,
             inner: Mutex::new(Inner {
                 experiments,
-                active: None,
+                active: Vec::new(),
+                driving: BTreeSet::new(),
                 next_id,
             }),
             wake: Condvar::new(),
@@ -194,17 +221,7 @@ impl Hub {
                     .collect()
             }
         };
-        let record = ExperimentRecord {
-            id: id.clone(),
-            state: State::Queued,
-            config_toml: config.to_toml(),
-            seeds,
-            run: 0,
-            run_dirs,
-            error: String::new(),
-            sessions_opened: 0,
-            summaries: Vec::new(),
-        };
+        let record = ExperimentRecord::new(id.clone(), config.to_toml(), seeds, run_dirs);
         if let Err(err) = self.store.persist(&record) {
             return Err(LearnerError::Internal(format!(
                 "cannot store the experiment: {err:#}"
@@ -219,10 +236,7 @@ impl Hub {
     /// The experiment as the API shows it.
     pub fn get(&self, id: &str) -> Option<proto::Experiment> {
         let inner = self.lock();
-        inner
-            .experiments
-            .get(id)
-            .map(|e| e.to_wire(inner.active.as_deref()))
+        inner.experiments.get(id).map(|e| e.to_wire(&inner))
     }
 
     /// A page of at most `size` experiments, oldest first, from the one after id `after` (the
@@ -243,7 +257,7 @@ impl Hub {
         let page: Vec<proto::Experiment> = rest
             .by_ref()
             .take(size)
-            .map(|e| e.to_wire(inner.active.as_deref()))
+            .map(|e| e.to_wire(&inner))
             .collect();
         let next = match (rest.next(), page.last()) {
             (Some(_), Some(last)) => Some(last.id.clone()),
@@ -255,30 +269,34 @@ impl Hub {
     /// Cancels a queued or running experiment; `Err` says why not.
     pub fn cancel(&self, id: &str) -> Result<proto::Experiment, LearnerError> {
         let mut inner = self.lock();
-        let active = inner.active.clone();
-        let entry = inner
+        let state = inner
             .experiments
-            .get_mut(id)
-            .ok_or_else(|| LearnerError::NoExperiment(id.to_string()))?;
-        if entry.record.state.ended() {
+            .get(id)
+            .ok_or_else(|| LearnerError::NoExperiment(id.to_string()))?
+            .record
+            .state;
+        if state.ended() {
             return Err(LearnerError::Ended {
                 id: id.to_string(),
-                state: entry.record.state.name(),
+                state: state.name(),
             });
         }
         // The experiment is cancelled from now on, in its record too: a learner restarted before
-        // the run in progress has stopped does not resume it. That run stops after its update in
-        // progress.
-        if let Some(run) = active.as_ref().filter(|run| run.experiment_id == id) {
+        // its runs in progress have stopped does not resume them. They stop after their updates
+        // in progress.
+        let runs: Vec<Arc<ActiveRun>> = inner
+            .active
+            .iter()
+            .filter(|run| run.experiment_id == id)
+            .cloned()
+            .collect();
+        for run in &runs {
             run.cancel.store(true, Ordering::SeqCst);
         }
-        entry.record.state = State::Cancelled;
-        self.store.persist_or_log(&entry.record);
-        let wire = entry.to_wire(active.as_deref());
-        entry.broadcast_state(active.as_deref());
+        let wire = Self::end_experiment(&mut inner, &self.store, id, State::Cancelled);
         drop(inner);
         self.wake.notify_all();
-        if let Some(run) = active {
+        for run in runs {
             run.batch_ready.notify_all();
         }
         Ok(wire)
@@ -293,24 +311,34 @@ impl Hub {
             Some(events) => events.subscribe(),
             None => broadcast::channel(1).1,
         };
+        let now = entry.to_wire(&inner);
         let record = &entry.record;
+        // The rows so far of every run in progress; of run `run` when none is (the last run of
+        // an ended experiment).
+        let runs: Vec<u32> = match now.runs.as_slice() {
+            [] => vec![record.run],
+            runs => runs.iter().map(|r| r.run).collect(),
+        };
+        let metrics = runs
+            .into_iter()
+            .filter_map(|run| {
+                let dir = record.run_dirs.get(run as usize)?;
+                Some((run, dir.join("metrics.csv")))
+            })
+            .collect();
         Some(Watch {
-            now: entry.to_wire(inner.active.as_deref()),
-            run: record.run,
-            metrics: record
-                .run_dirs
-                .get(record.run as usize)
-                .map(|dir| dir.join("metrics.csv")),
+            now,
+            metrics,
             events,
         })
     }
 
-    /// Stops the scheduler: the run in progress checkpoints and stays `running`, to be resumed
+    /// Stops the scheduler: the runs in progress checkpoint and stay `running`, to be resumed
     /// when a learner opens the data directory again.
     pub fn shutdown(&self) {
         self.shutdown.store(true, Ordering::SeqCst);
         let active = self.lock().active.clone();
-        if let Some(run) = active {
+        for run in active {
             run.batch_ready.notify_all();
         }
         self.wake.notify_all();
@@ -320,13 +348,34 @@ impl Hub {
         self.shutdown.load(Ordering::SeqCst)
     }
 
-    /// The run actors serve now, if any.
-    pub fn active(&self) -> Option<Arc<ActiveRun>> {
+    /// The runs open to actors now, in the order they opened.
+    pub fn active_runs(&self) -> Vec<Arc<ActiveRun>> {
         self.lock().active.clone()
     }
 
-    /// Opens a session on the active run for an actor stepping `num_envs` instances (0: the
-    /// config's `train.num_envs`). `None` when no run needs actors.
+    /// The open run on which session `session` is open, if any.
+    pub fn run_of(&self, session: u64) -> Option<Arc<ActiveRun>> {
+        let inner = self.lock();
+        inner
+            .active
+            .iter()
+            .find(|run| !run.ended.load(Ordering::SeqCst) && run.has_session(session))
+            .cloned()
+    }
+
+    /// The one open run, when exactly one is open: what an upload that failed before saying
+    /// its session is counted against.
+    pub fn sole_run(&self) -> Option<Arc<ActiveRun>> {
+        let inner = self.lock();
+        match inner.active.as_slice() {
+            [run] => Some(run.clone()),
+            _ => None,
+        }
+    }
+
+    /// Opens a session for an actor stepping `num_envs` instances (0: the config's
+    /// `train.num_envs`) on the open run with the fewest sessions, the oldest of those, among
+    /// the runs below [`HubOptions::max_sessions_per_run`]. `None` when no run takes actors.
     pub fn register(
         &self,
         name: &str,
@@ -342,18 +391,27 @@ impl Hub {
             ));
         }
         let mut inner = self.lock();
-        let Some(run) = inner.active.clone() else {
+        let limit = match self.options.max_sessions_per_run {
+            0 => usize::MAX,
+            n => n,
+        };
+        let Some(run) = inner
+            .active
+            .iter()
+            .filter(|run| !run.ended.load(Ordering::SeqCst))
+            .map(|run| (run.sessions_lock().len(), run))
+            .filter(|(sessions, _)| *sessions < limit)
+            .min_by_key(|(sessions, _)| *sessions)
+            .map(|(_, run)| run.clone())
+        else {
             return Ok(None);
         };
-        if run.ended.load(Ordering::SeqCst) {
-            return Ok(None);
-        }
         let entry = inner
             .experiments
             .get_mut(&run.experiment_id)
-            .expect("the active run's experiment is known");
-        let index = entry.record.sessions_opened;
-        entry.record.sessions_opened += 1;
+            .expect("an open run's experiment is known");
+        let index = entry.record.sessions[run.run as usize];
+        entry.record.sessions[run.run as usize] += 1;
         self.store.persist_or_log(&entry.record);
         let num_envs = if num_envs == 0 {
             run.config.train.num_envs as u32
@@ -386,69 +444,106 @@ impl Hub {
         }))
     }
 
-    /// Records how run `run` of experiment `id` ended, and closes it to actors: the next seed's
-    /// run is queued, or the experiment ends (done, cancelled or failed) and its watchers hear
-    /// of it. A shutdown leaves it `running`, to resume on restart.
+    /// Records how run `run` of experiment `id` ended, and closes it to actors: its summary is
+    /// kept, and once every run has finished the experiment is done (a failure ends it at once,
+    /// cancelling its other runs) and its watchers hear of it. A shutdown leaves it `running`, to
+    /// resume on restart.
     pub(crate) fn end_run(&self, id: &str, run: u32, outcome: Outcome) {
         let mut inner = self.lock();
-        inner.active = None;
+        inner
+            .active
+            .retain(|a| !(a.experiment_id == id && a.run == run));
+        inner.driving.remove(&(id.to_string(), run));
         let entry = inner.experiments.get_mut(id).expect("known experiment");
-        // A cancel during the run's last update already ended the experiment.
-        let cancelled = entry.record.state == State::Cancelled;
+        // A cancel (or another run's failure) during the run's last update already ended the
+        // experiment.
+        if entry.record.state.ended() {
+            drop(inner);
+            self.wake.notify_all();
+            return;
+        }
         match outcome {
-            _ if cancelled => {}
             Outcome::Finished(summary) => {
-                entry
-                    .record
-                    .summaries
-                    .push(serde_json::to_string(&summary).expect("a summary serialises"));
-                if (run as usize) + 1 < entry.record.seeds.len() {
-                    entry.record.run = run + 1;
-                    entry.record.sessions_opened = 0;
-                } else {
-                    entry.record.state = State::Done;
+                let record = &mut entry.record;
+                record.summaries[run as usize] =
+                    serde_json::to_string(&summary).expect("a summary serialises");
+                let unfinished = (0..record.seeds.len() as u32).find(|&r| !record.finished(r));
+                match unfinished {
+                    Some(next) => {
+                        record.run = next;
+                        self.store.persist_or_log(record);
+                    }
+                    None => {
+                        record.run = record.seeds.len() as u32 - 1;
+                        Self::end_experiment(&mut inner, &self.store, id, State::Done);
+                    }
                 }
             }
-            Outcome::Cancelled => entry.record.state = State::Cancelled,
+            Outcome::Cancelled => {
+                Self::end_experiment(&mut inner, &self.store, id, State::Cancelled);
+            }
             Outcome::Shutdown => {}
             Outcome::Failed(err) => {
-                tracing::error!(experiment = %id, "run failed: {err:#}");
-                entry.record.state = State::Failed;
+                tracing::error!(experiment = %id, run, "run failed: {err:#}");
                 entry.record.error = format!("{err:#}");
+                for other in inner.active.iter().filter(|a| a.experiment_id == id) {
+                    other.cancel.store(true, Ordering::SeqCst);
+                    other.batch_ready.notify_all();
+                }
+                Self::end_experiment(&mut inner, &self.store, id, State::Failed);
             }
         }
-        self.store.persist_or_log(&entry.record);
-        // Watchers hear of the end here (a cancel told them already); of the next seed's run
-        // when it opens.
-        if entry.record.state.ended() && !cancelled {
-            entry.broadcast_state(None);
-        }
+        drop(inner);
+        self.wake.notify_all();
     }
 
-    /// Waits for the next run to drive: a running experiment first (resumed), then the oldest
-    /// queued one. `None` on shutdown.
+    /// Ends experiment `id` as `state`, stores it and tells its watchers (who then hear no more).
+    fn end_experiment(
+        inner: &mut Inner,
+        store: &Store,
+        id: &str,
+        state: State,
+    ) -> proto::Experiment {
+        let entry = inner.experiments.get_mut(id).expect("known experiment");
+        entry.record.state = state;
+        store.persist_or_log(&entry.record);
+        let entry = &inner.experiments[id];
+        let wire = entry.to_wire(inner);
+        let entry = inner.experiments.get_mut(id).expect("known experiment");
+        entry.send(wire.clone());
+        wire
+    }
+
+    /// Waits for the next run to drive and takes it, while fewer than
+    /// [`HubOptions::max_concurrent_runs`] are taken: the unfinished runs of running
+    /// experiments first (resumed from their checkpoints, or the next seeds), then those of the
+    /// oldest queued one, in seed order. `None` on shutdown.
     pub(crate) fn next_runnable(&self) -> Option<(String, u32)> {
         let mut inner = self.lock();
         loop {
             if self.is_shutting_down() {
                 return None;
             }
-            let pick = inner
-                .experiments
-                .values()
-                .filter(|e| e.record.state == State::Running)
-                .chain(
-                    inner
-                        .experiments
-                        .values()
-                        .filter(|e| e.record.state == State::Queued),
-                )
-                .map(|e| (e.record.id.clone(), e.record.run))
-                .next();
-            if let Some(pick) = pick {
-                return Some(pick);
+            if inner.driving.len() < self.options.max_concurrent_runs.max(1) {
+                let untaken = |e: &&Entry| {
+                    (0..e.record.seeds.len() as u32)
+                        .find(|&r| {
+                            !e.record.finished(r)
+                                && !inner.driving.contains(&(e.record.id.clone(), r))
+                        })
+                        .map(|r| (e.record.id.clone(), r))
+                };
+                let experiments = || inner.experiments.values();
+                let pick = experiments()
+                    .filter(|e| e.record.state == State::Running)
+                    .chain(experiments().filter(|e| e.record.state == State::Queued))
+                    .find_map(|e| untaken(&e));
+                if let Some(pick) = pick {
+                    inner.driving.insert(pick.clone());
+                    return Some(pick);
+                }
             }
-            // Woken by a submission, a cancellation or the shutdown.
+            // Woken by a submission, a cancellation, a run's end or the shutdown.
             inner = self.wake.wait(inner).unwrap_or_else(|p| p.into_inner());
         }
     }
@@ -458,8 +553,9 @@ impl Hub {
         self.lock().experiments.get(id).map(|e| e.record.clone())
     }
 
-    pub(crate) fn set_active(&self, run: Option<Arc<ActiveRun>>) {
-        self.lock().active = run;
+    /// Closes `run` to actors (the driver's last step; [`Hub::end_run`] then records its end).
+    pub(crate) fn close_run(&self, run: &ActiveRun) {
+        self.lock().active.retain(|a| !std::ptr::eq(&**a, run));
     }
 
     /// Opens `run` to actors and marks its experiment running, at once: an experiment is
@@ -467,32 +563,34 @@ impl Hub {
     /// the run was being set up.
     pub(crate) fn open_run(&self, run: Arc<ActiveRun>) -> bool {
         let mut inner = self.lock();
-        let inner = &mut *inner;
-        let entry = inner
-            .experiments
-            .get_mut(&run.experiment_id)
-            .expect("the run's experiment is known");
-        if entry.record.state.ended() {
+        let id = run.experiment_id.clone();
+        if inner.experiments[&id].record.state.ended() {
             return false;
         }
-        inner.active = Some(run);
+        inner.active.push(run);
+        let entry = inner.experiments.get_mut(&id).expect("known experiment");
         if entry.record.state != State::Running {
             entry.record.state = State::Running;
             self.store.persist_or_log(&entry.record);
         }
-        entry.broadcast_state(inner.active.as_deref());
+        let wire = inner.experiments[&id].to_wire(&inner);
+        inner
+            .experiments
+            .get_mut(&id)
+            .expect("known experiment")
+            .send(wire);
         true
     }
 
-    /// Publishes the progress of the active run's experiment, with a metrics row if one was
+    /// Publishes the progress of run `run` of experiment `id`, with a metrics row if one was
     /// logged.
-    pub(crate) fn report(&self, id: &str, progress: Progress, row: Option<(u32, &MetricsRow)>) {
+    pub(crate) fn report(&self, id: &str, run: u32, progress: Progress, row: Option<&MetricsRow>) {
         let mut inner = self.lock();
         let Some(entry) = inner.experiments.get_mut(id) else {
             return;
         };
-        entry.progress = progress;
-        if let Some((run, row)) = row
+        entry.progress.insert(run, progress);
+        if let Some(row) = row
             && let Some(events) = &entry.events
         {
             let _ = events.send(proto::WatchEvent {
@@ -502,92 +600,126 @@ impl Hub {
     }
 }
 
-/// A watcher's start: the experiment now, where its current run's rows so far are, and the
-/// events from the moment `now` was taken (so a row can be both in the file and in `events`).
+/// A watcher's start: the experiment now, where the rows so far of its runs in progress are
+/// (run, `metrics.csv`), and the events from the moment `now` was taken (so a row can be both in
+/// a file and in `events`).
 pub struct Watch {
     pub now: proto::Experiment,
-    pub run: u32,
-    pub metrics: Option<PathBuf>,
+    pub metrics: Vec<(u32, PathBuf)>,
     pub events: broadcast::Receiver<proto::WatchEvent>,
 }
 
 impl Entry {
     fn new(record: ExperimentRecord) -> Self {
         let events = (!record.state.ended()).then(|| broadcast::channel(WATCH_BUFFER).0);
-        let total = ExperimentConfig::load(&record.config_toml, &[])
+        let total_env_steps = ExperimentConfig::load(&record.config_toml, &[])
             .map(|c| c.num_updates() * c.batch_env_steps() as u64)
             .unwrap_or(0);
         Self {
             record,
-            progress: Progress {
-                total_env_steps: total,
-                latest_return: f64::NAN,
-                latest_trigger_rate: f64::NAN,
-                ..Progress::default()
-            },
+            progress: BTreeMap::new(),
+            total_env_steps,
             events,
         }
     }
 
-    /// A run that was in progress shows its checkpoint's counters until its driver reports:
+    /// The counters of run `run`: as last reported, or those of a run not yet started.
+    fn progress_of(&self, run: u32) -> Progress {
+        self.progress.get(&run).cloned().unwrap_or(Progress {
+            latest_return: f64::NAN,
+            latest_trigger_rate: f64::NAN,
+            ..Progress::default()
+        })
+    }
+
+    /// Runs that were in progress show their checkpoints' counters until their drivers report:
     /// a restarted learner never shows a resumed run as starting from zero.
     fn restore_progress(&mut self) {
         if self.record.state != State::Running {
             return;
         }
-        let Some(dir) = self.record.run_dirs.get(self.record.run as usize) else {
-            return;
-        };
-        let Ok(text) = std::fs::read(dir.join("checkpoints").join("state.json")) else {
-            return;
-        };
-        if let Ok(state) = serde_json::from_slice::<crate::checkpoint::CheckpointState>(&text) {
-            self.progress.updates = state.updates;
-            self.progress.env_steps = state.env_steps;
-            self.progress.policy_version = state.policy_version;
+        for run in 0..self.record.seeds.len() as u32 {
+            if self.record.finished(run) {
+                continue;
+            }
+            let Some(dir) = self.record.run_dirs.get(run as usize) else {
+                continue;
+            };
+            let Ok(text) = std::fs::read(dir.join("checkpoints").join("state.json")) else {
+                continue;
+            };
+            if let Ok(state) = serde_json::from_slice::<crate::checkpoint::CheckpointState>(&text) {
+                let mut progress = self.progress_of(run);
+                progress.updates = state.updates;
+                progress.env_steps = state.env_steps;
+                progress.policy_version = state.policy_version;
+                self.progress.insert(run, progress);
+            }
         }
     }
 
-    fn to_wire(&self, active: Option<&ActiveRun>) -> proto::Experiment {
-        let r = &self.record;
-        let p = &self.progress;
-        let active = active.filter(|a| a.experiment_id == r.id);
-        let sessions = active.map_or(0, |a| a.sessions_lock().len() as u32);
+    /// Run `run` as the API shows it, with the live counters of `open` (the run, if open).
+    fn run_to_wire(&self, run: u32, open: Option<&ActiveRun>) -> proto::RunProgress {
+        let p = self.progress_of(run);
         // Refusals count the moment they happen, not at the next update's report.
         let mut accounting = p.accounting;
-        if let Some(run) = active {
-            let live = run.counters_lock();
+        if let Some(open) = open {
+            let live = open.counters_lock();
             accounting.rollouts_stale = live.rollouts_stale;
             accounting.rollouts_rejected = live.rollouts_rejected;
             accounting.uploads_incomplete = live.uploads_incomplete;
             accounting.decisions_served = live.decisions_served;
             accounting.sessions_expired = live.sessions_expired;
         }
+        proto::RunProgress {
+            run,
+            env_steps: p.env_steps,
+            updates: p.updates,
+            policy_version: p.policy_version,
+            latest_return: p.latest_return,
+            latest_trigger_rate: p.latest_trigger_rate,
+            accounting: Some(accounting),
+            sessions: open.map_or(0, |a| a.sessions_lock().len() as u32),
+        }
+    }
+
+    fn to_wire(&self, inner: &Inner) -> proto::Experiment {
+        let r = &self.record;
+        let open = |run: u32| inner.runs_of(&r.id).find(|a| a.run == run);
+        let runs: Vec<proto::RunProgress> = (0..r.seeds.len() as u32)
+            .filter(|&run| {
+                !r.finished(run) && (open(run).is_some() || self.progress.contains_key(&run))
+            })
+            .filter(|_| !r.state.ended())
+            .map(|run| self.run_to_wire(run, open(run)))
+            .collect();
+        let current = self.run_to_wire(r.run, open(r.run));
         proto::Experiment {
             id: r.id.clone(),
             state: r.state.to_wire() as i32,
             config_toml: r.config_toml.clone(),
             seeds: r.seeds.clone(),
             run: r.run,
-            env_steps: p.env_steps,
-            total_env_steps: p.total_env_steps,
-            updates: p.updates,
-            policy_version: p.policy_version,
-            latest_return: p.latest_return,
-            latest_trigger_rate: p.latest_trigger_rate,
-            accounting: Some(accounting),
-            sessions,
+            env_steps: current.env_steps,
+            total_env_steps: self.total_env_steps,
+            updates: current.updates,
+            policy_version: current.policy_version,
+            latest_return: current.latest_return,
+            latest_trigger_rate: current.latest_trigger_rate,
+            accounting: current.accounting,
+            sessions: runs.iter().map(|run| run.sessions).sum(),
             error: r.error.clone(),
             run_dirs: r.run_dirs.iter().map(|d| d.display().to_string()).collect(),
             summaries: r.summaries.clone(),
+            runs,
         }
     }
 
-    /// Tells watchers the experiment as it is now; after its end, drops their channel.
-    fn broadcast_state(&mut self, active: Option<&ActiveRun>) {
+    /// Tells watchers the experiment as `wire` shows it; after its end, drops their channel.
+    fn send(&mut self, wire: proto::Experiment) {
         if let Some(events) = &self.events {
             let _ = events.send(proto::WatchEvent {
-                event: Some(proto::watch_event::Event::Experiment(self.to_wire(active))),
+                event: Some(proto::watch_event::Event::Experiment(wire)),
             });
         }
         if self.record.state.ended() {

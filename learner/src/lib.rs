@@ -3,7 +3,7 @@
 //! - `server` starts a learner on a socket (`server::run`) and `service` answers its gRPC calls;
 //!   every refusal is a `error::LearnerError`, turned into a status in one place.
 //! - `hub` holds the experiments (queued, running, ended) and their watchers, and `store` keeps
-//!   each one's `experiment.json` on disk; `active_run` the run in progress: its actor sessions, the rollouts waiting
+//!   each one's `experiment.json` on disk; `active_run` a run in progress: its actor sessions, the rollouts waiting
 //!   in batches, the `policy_server` that samples actions for triggered agents (for remote actors
 //!   on a thread of its own that batches their requests, `inference`), and the weights actors
 //!   pull.

@@ -52,16 +52,64 @@ pub struct ExperimentRecord {
     pub state: State,
     pub config_toml: String,
     pub seeds: Vec<u64>,
-    /// Index into `seeds` of the run in progress, or of the last one.
+    /// Index into `seeds` of the lowest-numbered run not finished (the run in progress when runs
+    /// go one at a time), or of the last one.
     pub run: u32,
     pub run_dirs: Vec<PathBuf>,
     pub error: String,
-    /// Sessions opened for the current run so far: session `k` steps environments seeded from
-    /// stream `10 + k` of the run's seed, so that no two sessions repeat the same episodes.
-    pub sessions_opened: u64,
-    /// The summary of each finished run, in seed order, as JSON text.
+    /// Sessions opened for each run so far, in seed order: session `k` of a run steps
+    /// environments seeded from stream `10 + k` of the run's seed, so that no two sessions
+    /// repeat the same episodes.
+    #[serde(default)]
+    pub sessions: Vec<u64>,
+    /// The summary of each run in seed order, as JSON text; empty until that run finishes.
     #[serde(default)]
     pub summaries: Vec<String>,
+    /// Records written before runs could go side by side kept one count, of run `run`'s
+    /// sessions; read into `sessions` by [`ExperimentRecord::upgrade`].
+    #[serde(default, rename = "sessions_opened", skip_serializing)]
+    legacy_sessions_opened: u64,
+}
+
+impl ExperimentRecord {
+    /// A queued experiment's record.
+    pub fn new(id: String, config_toml: String, seeds: Vec<u64>, run_dirs: Vec<PathBuf>) -> Self {
+        let n = seeds.len();
+        Self {
+            id,
+            state: State::Queued,
+            config_toml,
+            seeds,
+            run: 0,
+            run_dirs,
+            error: String::new(),
+            sessions: vec![0; n],
+            summaries: vec![String::new(); n],
+            legacy_sessions_opened: 0,
+        }
+    }
+
+    /// Brings a record of an earlier learner to this one's layout: one session count and one
+    /// summary slot per seed (an earlier record listed only the finished runs' summaries, which
+    /// were always the first ones).
+    fn upgrade(&mut self) {
+        let n = self.seeds.len();
+        if self.sessions.len() != n {
+            self.sessions = vec![0; n];
+            if let Some(count) = self.sessions.get_mut(self.run as usize) {
+                *count = self.legacy_sessions_opened;
+            }
+        }
+        self.summaries.resize(n, String::new());
+        self.legacy_sessions_opened = 0;
+    }
+
+    /// Whether run `run` has finished.
+    pub fn finished(&self, run: u32) -> bool {
+        self.summaries
+            .get(run as usize)
+            .is_some_and(|s| !s.is_empty())
+    }
 }
 
 /// The records of one learner's experiments.
@@ -119,7 +167,7 @@ impl Store {
             {
                 next_id = next_id.max(n + 1);
             }
-            let record = match std::fs::read(&path)
+            let mut record = match std::fs::read(&path)
                 .map_err(anyhow::Error::from)
                 .and_then(|text| Ok(serde_json::from_slice::<ExperimentRecord>(&text)?))
             {
@@ -132,6 +180,7 @@ impl Store {
             if let Some(n) = number(&record.id) {
                 next_id = next_id.max(n + 1);
             }
+            record.upgrade();
             records.push(record);
         }
         let store = Self {
@@ -193,6 +242,32 @@ fn check_writable(dir: &Path) -> anyhow::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_record_of_an_earlier_learner_reads_with_a_count_and_a_slot_per_seed() {
+        // Written before runs went side by side: one session count, of run `run`, and the
+        // summaries of the finished runs only.
+        let old = r#"{"id": "exp-0003", "state": "running", "config_toml": "", "seeds": [1, 2, 3],
+            "run": 1, "run_dirs": ["a", "b", "c"], "error": "", "sessions_opened": 4,
+            "summaries": ["{}"]}"#;
+        let dir = tempfile::tempdir().expect("dir");
+        let at = dir.path().join("experiments/exp-0003");
+        std::fs::create_dir_all(&at).expect("mkdir");
+        std::fs::write(at.join("experiment.json"), old).expect("write");
+        let (_store, records, next_id) = Store::open(Some(dir.path())).expect("open");
+        assert_eq!(next_id, 4);
+        let record = &records[0];
+        assert_eq!(record.sessions, vec![0, 4, 0]);
+        assert_eq!(
+            record.summaries,
+            vec!["{}".to_string(), String::new(), String::new()]
+        );
+        assert!(record.finished(0) && !record.finished(1) && !record.finished(2));
+        // Stored again, it has the new layout only.
+        let text = serde_json::to_value(record).expect("json");
+        assert!(text.get("sessions_opened").is_none(), "{text}");
+        assert_eq!(text["sessions"], serde_json::json!([0, 4, 0]));
+    }
 
     #[test]
     fn a_state_has_one_name_in_experiment_json_on_the_wire_and_in_print() {

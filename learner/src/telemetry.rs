@@ -59,7 +59,8 @@ pub fn install() -> anyhow::Result<PrometheusHandle> {
 }
 
 /// Sets the gauges of every experiment of `hub` to what it shows now, labelled with the
-/// experiment's id and the seed of its current run.
+/// experiment's id and the seed of its run `run`, or of each of its runs in progress when several
+/// are.
 pub fn publish(hub: &Hub) {
     let (experiments, _) = hub.list("", usize::MAX);
     for e in &experiments {
@@ -68,6 +69,26 @@ pub fn publish(hub: &Hub) {
 }
 
 fn publish_experiment(e: &proto::Experiment) {
+    if e.runs.len() <= 1 {
+        return publish_run(e);
+    }
+    for r in &e.runs {
+        publish_run(&proto::Experiment {
+            run: r.run,
+            env_steps: r.env_steps,
+            updates: r.updates,
+            policy_version: r.policy_version,
+            latest_return: r.latest_return,
+            latest_trigger_rate: r.latest_trigger_rate,
+            accounting: r.accounting,
+            sessions: r.sessions,
+            ..e.clone()
+        });
+    }
+}
+
+/// The gauges of experiment `e` as its run `run`'s.
+fn publish_run(e: &proto::Experiment) {
     let seed = e
         .seeds
         .get(e.run as usize)

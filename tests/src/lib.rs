@@ -55,12 +55,32 @@ pub async fn start_serving(
     token: Option<&str>,
     serve: ServeOptions,
 ) -> LearnerServer {
-    let options = HubOptions {
+    start_with(data, addr, token, hub_options(data), serve).await
+}
+
+/// The hub options of the tests' learners: data in `data`, sessions closed after 2 s of silence.
+pub fn hub_options(data: &Path) -> HubOptions {
+    HubOptions {
         data: Some(data.to_path_buf()),
         session_timeout: Duration::from_secs(2),
         ..HubOptions::default()
-    };
-    LearnerServer::serve(options, addr.parse().expect("an address"), token, serve)
+    }
+}
+
+/// A learner with hub options `hub`, served as `serve` says.
+pub async fn start_with(
+    data: &Path,
+    addr: &str,
+    token: Option<&str>,
+    hub: HubOptions,
+    serve: ServeOptions,
+) -> LearnerServer {
+    assert_eq!(
+        hub.data.as_deref(),
+        Some(data),
+        "the learner's data directory"
+    );
+    LearnerServer::serve(hub, addr.parse().expect("an address"), token, serve)
         .await
         .expect("the learner starts")
 }

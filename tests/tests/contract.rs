@@ -272,7 +272,11 @@ async fn act_requests_beyond_the_policy_servers_queue_are_refused_with_resource_
     };
     // The policy server's thread takes the first request and waits for the policy, held here;
     // the second fills the queue of one; the third finds it full.
-    let active = learner.hub().active().expect("the run is active");
+    let active = learner
+        .hub()
+        .active_runs()
+        .pop()
+        .expect("the run is active");
     let (release, released) = std::sync::mpsc::channel::<()>();
     let (locked, is_locked) = std::sync::mpsc::channel();
     let holder = std::thread::spawn(move || {
@@ -659,7 +663,7 @@ async fn a_late_watcher_sees_the_whole_run_once_and_a_finished_one_its_rows_and_
         })
         .collect();
     assert_eq!(returns, metrics_column(&run_dir, "episode_return"));
-    assert_eq!(e.summaries.len(), 1, "one summary per finished run");
+    assert_eq!(e.summaries.len(), 1, "one summary per seed");
     let sent: serde_json::Value = serde_json::from_str(&e.summaries[0]).expect("JSON");
     assert_eq!(sent, summary(&run_dir));
     learner.stop(Duration::from_secs(5)).await.expect("stop");

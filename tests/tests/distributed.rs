@@ -1,5 +1,6 @@
 //! The distributed mode on real gRPC over loopback (port 0, in-process): a learner and actors
-//! complete experiments; one actor reproduces the embedded mode exactly; killed actors, cut
+//! complete experiments; one actor reproduces the embedded mode exactly, and so does each of
+//! several seeds trained side by side with an actor each; killed actors, cut
 //! uploads and a restarted learner lose nothing that was accepted or checkpointed; bad tokens and
 //! malformed requests are refused while the learner keeps serving.
 
@@ -146,6 +147,80 @@ async fn two_actors_complete_an_experiment_and_every_decision_is_a_policy_call()
         .iter()
         .sum();
     assert_eq!(sent, first_run as u64 + a.act_requests);
+    learner.stop(Duration::from_secs(5)).await.expect("stop");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn seeds_train_side_by_side_and_each_is_the_run_of_its_seed_alone() {
+    let scratch = temp_dir("concurrent-runs");
+    let data = scratch.path().to_path_buf();
+    let text = config_text(6);
+    let seeds = [3, 4, 5, 6];
+    // Each seed alone, in the embedded mode (one actor, which one actor over TCP reproduces).
+    let mut alone = Vec::new();
+    for seed in seeds {
+        let mut config = ExperimentConfig::load(&text, &[]).expect("config");
+        config.train.seed = seed;
+        let dir = data.join(format!("alone-{seed}"));
+        let out = dir.clone();
+        tokio::task::spawn_blocking(move || train(&config, &out, &mut Quiet))
+            .await
+            .expect("join")
+            .expect("embedded training");
+        alone.push(dir);
+    }
+
+    // All four at once on one learner, one actor per run.
+    let learner_data = data.join("learner");
+    let hub = etmapg_learner::hub::HubOptions {
+        max_concurrent_runs: 4,
+        max_sessions_per_run: 1,
+        ..hub_options(&learner_data)
+    };
+    let learner = start_with(
+        &learner_data,
+        "127.0.0.1:0",
+        Some(TOKEN),
+        hub,
+        Default::default(),
+    )
+    .await;
+    let url = learner.url();
+    let id = submit(&url, &text, &seeds).await;
+    let actors: Vec<_> = (0..4)
+        .map(|i| spawn_actor(&url, Some(TOKEN), &format!("actor-{i}"), 0))
+        .collect();
+    let most_runs = std::cell::Cell::new(0);
+    let most_sessions = std::cell::Cell::new(0);
+    let e = wait_until(&url, &id, Duration::from_secs(240), "done", |e| {
+        most_runs.set(most_runs.get().max(e.runs.len()));
+        let sessions = e.runs.iter().map(|r| r.sessions).max().unwrap_or(0);
+        most_sessions.set(most_sessions.get().max(sessions));
+        is_done(e)
+    })
+    .await;
+    for (control, _, actor) in actors {
+        control.stop();
+        actor.await.expect("join").expect("the actor ends cleanly");
+    }
+    assert!(
+        most_runs.get() >= 2,
+        "runs were in progress side by side (at most {} seen)",
+        most_runs.get()
+    );
+    assert_eq!(most_sessions.get(), 1, "one actor per run");
+    assert!(e.runs.is_empty(), "nothing in progress once done");
+    for (i, alone) in alone.iter().enumerate() {
+        let dir = PathBuf::from(&e.run_dirs[i]);
+        let rows = metrics_without_timing(&dir);
+        assert_eq!(rows.len(), 6, "seed {}: one row per update", seeds[i]);
+        assert_eq!(rows, metrics_without_timing(alone), "seed {}", seeds[i]);
+        let (a, b) = (summary(&dir), summary(alone));
+        assert_eq!(a["eval_return_mean"], b["eval_return_mean"]);
+        assert_eq!(a["policy_calls"], b["policy_calls"]);
+        let sent: serde_json::Value = serde_json::from_str(&e.summaries[i]).expect("JSON");
+        assert_eq!(sent, a, "the summary of run {i} is its summary.json");
+    }
     learner.stop(Duration::from_secs(5)).await.expect("stop");
 }
 

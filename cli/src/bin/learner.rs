@@ -45,6 +45,17 @@ struct Args {
     /// Seconds without an RPC after which an actor session is closed.
     #[arg(long, default_value_t = 30.0)]
     session_timeout: f64,
+    /// Runs in progress at once: seeds of one experiment and runs of several, each with its own
+    /// actors, policy server and update threads (its config's train.update_threads). A finished
+    /// run's place goes to the next: the unfinished runs of running experiments first, then the
+    /// oldest queued experiment's.
+    #[arg(long, default_value_t = HubOptions::default().max_concurrent_runs)]
+    max_concurrent_runs: usize,
+    /// Actor sessions one run takes at most (0: no limit). An actor registers with the open run
+    /// that has the fewest sessions and idles while every run is full; with 1, each run is served
+    /// by one actor and its numbers are those of the same seed trained alone with one actor.
+    #[arg(long, default_value_t = HubOptions::default().max_sessions_per_run)]
+    max_sessions_per_run: usize,
     /// Also serve Prometheus metrics (`GET /metrics`, plain HTTP, no token) on this address:
     /// per experiment and seed its progress, accounting and state, and the Act latency.
     #[arg(long, value_name = "ADDR")]
@@ -103,9 +114,15 @@ async fn serve(args: Args) -> anyhow::Result<()> {
         "--session-timeout: must be a positive number of seconds"
     );
     anyhow::ensure!(args.act_queue >= 1, "--act-queue: at least 1");
+    anyhow::ensure!(
+        args.max_concurrent_runs >= 1,
+        "--max-concurrent-runs: at least 1"
+    );
     let options = HubOptions {
         data: Some(args.data.clone()),
         session_timeout: Duration::from_secs_f64(args.session_timeout),
+        max_concurrent_runs: args.max_concurrent_runs,
+        max_sessions_per_run: args.max_sessions_per_run,
         ..HubOptions::default()
     };
     let serve = ServeOptions {

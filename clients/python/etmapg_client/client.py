@@ -44,13 +44,17 @@ def _fields(message) -> Dict:
 
 def experiment_dict(experiment) -> Dict:
     """An `Experiment` message as a dict: state as a name, accounting nested, lists as lists,
-    summaries parsed from their JSON text."""
+    summaries parsed from their JSON text (None for a run not finished), the runs in progress
+    as dicts with their accounting nested."""
     out = _fields(experiment)
     out["state"] = STATES.get(experiment.state, "unspecified")
     out["accounting"] = _fields(experiment.accounting)
     out["seeds"] = list(experiment.seeds)
     out["run_dirs"] = list(experiment.run_dirs)
-    out["summaries"] = [json.loads(text) for text in experiment.summaries]
+    out["summaries"] = [json.loads(text) if text else None for text in experiment.summaries]
+    out["runs"] = [
+        dict(_fields(run), accounting=_fields(run.accounting)) for run in experiment.runs
+    ]
     return out
 
 

@@ -37,6 +37,9 @@ def main():
         except EtmapgError as err:
             sys.exit(f"error: {err}")
     for seed, summary in zip(final["seeds"], final["summaries"]):
+        if summary is None:
+            print(f"seed {seed}: did not finish")
+            continue
         print(f"seed {seed}: evaluation return {summary['eval_return_mean']:.3f} "
               f"+- {summary['eval_return_se']:.3f}, trigger rate {summary['eval_trigger_rate']:.3f}")
     if final["state"] != "done":

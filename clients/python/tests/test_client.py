@@ -108,6 +108,7 @@ class AgainstALearner(unittest.TestCase):
                 self.assertAlmostEqual(row["episode_return"], written_return)
         # The summary is the run's summary.json, parsed.
         summary = final["summaries"][0]
+        self.assertEqual(final["runs"], [], "nothing in progress once done")
         self.assertEqual(summary["eval_episodes"], 5)
         self.assertEqual(summary["env_steps"], BATCH * UPDATES)
         # Every agent-step of the run was counted once.

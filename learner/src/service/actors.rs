@@ -42,7 +42,7 @@ impl ActorService for Actors {
         let session = request.into_inner().session_id;
         let active = self
             .0
-            .active()
+            .run_of(session)
             .filter(|a| a.touch(session).is_some())
             .ok_or(LearnerError::NoSession(session))?;
         let mut weights = active.weights.subscribe();
@@ -82,8 +82,9 @@ impl ActorService for Actors {
                 Some(Ok(part)) => part,
                 Some(Err(status)) => {
                     // Counted against the run in progress even when the first part is what
-                    // failed: such an upload can only have been meant for it.
-                    let run = active.clone().or_else(|| self.0.active());
+                    // failed, if only one is open: such an upload can only have been meant for
+                    // it.
+                    let run = active.clone().or_else(|| self.0.sole_run());
                     // The transport refuses a part over the size limit as OUT_OF_RANGE; the
                     // contract's name for a request too large is RESOURCE_EXHAUSTED.
                     if status.code() == tonic::Code::OutOfRange {
@@ -105,8 +106,7 @@ impl ActorService for Actors {
             };
             if active.is_none() {
                 let session = part.session_id;
-                let run = self.0.active().filter(|a| !a.ended.load(Ordering::SeqCst));
-                let Some(run) = run else {
+                let Some(run) = self.0.run_of(session).or_else(|| self.0.sole_run()) else {
                     return Err(LearnerError::NoSession(session).into());
                 };
                 let Some(num_envs) = run.touch(session) else {

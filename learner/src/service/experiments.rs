@@ -83,7 +83,6 @@ impl ExperimentService for Experiments {
         let id = request.into_inner().id;
         let Watch {
             now,
-            run,
             metrics,
             mut events,
         } = self.0.watch(&id).ok_or(LearnerError::NoExperiment(id))?;
@@ -104,20 +103,23 @@ impl ExperimentService for Experiments {
             if tx.send(Ok(first)).await.is_err() {
                 return;
             }
-            // The rows so far, from the run's metrics.csv (none before its first update).
-            let logged = match metrics {
-                Some(path) => tokio::task::spawn_blocking(move || logged_rows(&path))
+            // The rows so far, from each run's metrics.csv (none before its first update); per
+            // run, the last update sent.
+            let mut replayed = std::collections::BTreeMap::new();
+            for (run, path) in metrics {
+                let logged = tokio::task::spawn_blocking(move || logged_rows(&path))
                     .await
-                    .unwrap_or_default(),
-                None => Vec::new(),
-            };
-            let replayed = logged.last().map(|row| (run, row.update));
-            for row in &logged {
-                let event = proto::WatchEvent {
-                    event: Some(proto::watch_event::Event::Metrics(row.to_wire(run))),
-                };
-                if tx.send(Ok(event)).await.is_err() {
-                    return;
+                    .unwrap_or_default();
+                if let Some(last) = logged.last() {
+                    replayed.insert(run, last.update);
+                }
+                for row in &logged {
+                    let event = proto::WatchEvent {
+                        event: Some(proto::watch_event::Event::Metrics(row.to_wire(run))),
+                    };
+                    if tx.send(Ok(event)).await.is_err() {
+                        return;
+                    }
                 }
             }
             if over {
@@ -132,7 +134,9 @@ impl ExperimentService for Experiments {
                         );
                         // A row logged while the file was read came both ways: sent once.
                         if let Some(proto::watch_event::Event::Metrics(row)) = &event.event
-                            && replayed.is_some_and(|seen| (row.run, row.update) <= seen)
+                            && replayed
+                                .get(&row.run)
+                                .is_some_and(|&seen| row.update <= seen)
                         {
                             continue;
                         }

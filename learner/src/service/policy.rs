@@ -58,8 +58,7 @@ pub(crate) fn session_run(
     request: &ActRequest,
 ) -> Result<Arc<ActiveRun>, Status> {
     let active = hub
-        .active()
-        .filter(|a| !a.ended.load(Ordering::SeqCst))
+        .run_of(session)
         .ok_or(LearnerError::NoSession(session))?;
     let num_envs = active
         .touch(session)
