@@ -8,7 +8,8 @@
 # finished run's record (resolved config.toml, summary.json, eval_trace.json, metrics.csv thinned
 # to 500 rows with the last 10 updates whole) under results/<name>/, which is committed, with the
 # sweep's tables and chart (sweep.md, sweep.csv, pareto.svg). A run whose record exists is not
-# trained again, so the script resumes where it stopped. N runs go in parallel (default 2).
+# trained again and an unfinished one continues from its checkpoint, so the script resumes where it
+# stopped. N runs go in parallel (default 2).
 # --report-only trains nothing: it rebuilds the sweep tables and docs/RESULTS.md from the records.
 set -euo pipefail
 cd "$(dirname "$0")/.."

@@ -1,8 +1,9 @@
 //! `etmapg sweep SWEEP.toml`: a hyperparameter search. A sweep file names one or more variants
 //! (a base config and its overrides), a grid and/or a seeded random search over config keys,
 //! and the seeds; every (variant, point, seed) is one `etmapg train` run in its own process,
-//! `jobs` at a time. A run whose `summary.json` exists is not trained again, so a stopped sweep
-//! resumes where it stopped. At the end (and with `--report-only`) the sweep writes `sweep.csv`
+//! `jobs` at a time. A run whose `summary.json` exists is not trained again, and an unfinished
+//! one continues from its last checkpoint (when it has one with the actor's state and its config
+//! is unchanged; else it starts again), so a stopped sweep resumes where it stopped. At the end (and with `--report-only`) the sweep writes `sweep.csv`
 //! (one row per run), `sweep.md` (one row per variant and point, mean +- standard error over
 //! seeds) and `pareto.svg` (return against trigger rate, the Pareto front marked).
 //!
@@ -607,27 +608,50 @@ fn n_agents(dir: &Path) -> anyhow::Result<usize> {
     Ok(config.env.build().spec().n_agents)
 }
 
-/// Trains one run in its own process.
+/// Whether the unfinished run in `run.dir` continues from its checkpoint with the same bits as
+/// a run never stopped: it has a checkpoint with the actor's state (`etmapg train` writes one
+/// every `train.checkpoint_every` updates and on Ctrl-C), and its config is the one the sweep
+/// file gives the run now.
+fn resumes(run: &Run) -> bool {
+    let Ok(saved) = crate::train::resume_config(&run.dir) else {
+        return false;
+    };
+    let wanted = std::fs::read_to_string(&run.config)
+        .ok()
+        .and_then(|text| ExperimentConfig::load(&text, &run.overrides).ok());
+    wanted.is_some_and(|wanted| wanted.to_toml() == saved.to_toml())
+        && crate::train::resumes_exactly(&run.dir).unwrap_or(false)
+}
+
+/// Trains one run in its own process: continues it from its checkpoint when [`resumes`] says it
+/// can, else trains it from the start.
 fn train_one(exe: &Path, run: &Run) -> anyhow::Result<Summary> {
-    if run.dir.exists() {
+    let resume = resumes(run);
+    if run.dir.exists() && !resume {
         std::fs::remove_dir_all(&run.dir)
             .with_context(|| format!("removing the unfinished run {}", run.dir.display()))?;
     }
     let parent = run.dir.parent().context("a run directory has a parent")?;
     std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
     let log_path = run.dir.with_extension("log");
-    let log = std::fs::File::create(&log_path)
-        .with_context(|| format!("creating {}", log_path.display()))?;
+    let log = std::fs::OpenOptions::new()
+        .create(true)
+        .write(true)
+        .append(resume)
+        .truncate(!resume)
+        .open(&log_path)
+        .with_context(|| format!("opening {}", log_path.display()))?;
     let mut command = Command::new(exe);
-    command.arg("train").arg(&run.config);
-    for o in &run.overrides {
-        command.arg("--set").arg(o);
+    if resume {
+        command.arg("train").arg("--resume").arg(&run.dir);
+    } else {
+        command.arg("train").arg(&run.config);
+        for o in &run.overrides {
+            command.arg("--set").arg(o);
+        }
+        command.arg("--out").arg(&run.dir);
     }
-    command
-        .arg("--out")
-        .arg(&run.dir)
-        .stdout(log.try_clone()?)
-        .stderr(log);
+    command.stdout(log.try_clone()?).stderr(log);
     let status = command
         .status()
         .with_context(|| format!("starting {}", exe.display()))?;

@@ -543,3 +543,97 @@ fn train_stopped_by_ctrl_c_or_killed_resumes_to_the_metrics_of_a_run_never_stopp
         assert!(stderr.contains(why), "{stderr}");
     }
 }
+
+/// The process ids whose command line names `path` (read from /proc).
+fn processes_naming(path: &Path) -> Vec<u32> {
+    let needle = path.to_string_lossy().into_owned();
+    std::fs::read_dir("/proc")
+        .expect("/proc")
+        .filter_map(|entry| {
+            let entry = entry.ok()?;
+            let pid: u32 = entry.file_name().to_str()?.parse().ok()?;
+            let cmdline = std::fs::read(entry.path().join("cmdline")).ok()?;
+            let cmdline = String::from_utf8_lossy(&cmdline).replace('\0', " ");
+            cmdline.contains(&needle).then_some(pid)
+        })
+        .collect()
+}
+
+#[test]
+fn a_sweep_whose_training_was_killed_continues_it_from_its_checkpoint() {
+    let tmp = tempfile::tempdir().expect("a temporary directory");
+    let base = tmp.path();
+    let sweep_file = base.join("one.toml");
+    let config = format!(
+        "{}/../configs/matrix_game/et_ippo.toml",
+        env!("CARGO_MANIFEST_DIR")
+    );
+    std::fs::write(
+        &sweep_file,
+        format!(
+            "name = \"one\"\nseeds = [0]\nset = {{ \"train.total_env_steps\" = 30_000, \
+             \"train.checkpoint_every\" = 2, \"train.eval_episodes\" = 5 }}\n\n\
+             [[variant]]\nname = \"et\"\nconfig = \"{config}\"\n"
+        ),
+    )
+    .expect("the sweep file");
+    let sweep = |out: &Path| {
+        let mut command = Command::new(bin("etmapg"));
+        command.arg("sweep").arg(&sweep_file).arg("--out").arg(out);
+        command
+    };
+    let whole = base.join("whole");
+    let out = sweep(&whole).output().expect("etmapg sweep");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let run_of = |dir: &Path| dir.join("et/default/seed0");
+    assert!(run_of(&whole).join("summary.json").exists());
+
+    // The run's training process is killed after two checkpoints; the sweep reports it.
+    let stopped = base.join("stopped");
+    let child = sweep(&stopped)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("etmapg sweep starts");
+    let run = run_of(&stopped);
+    let started = Instant::now();
+    while std::fs::read_to_string(run.join("metrics.csv")).map_or(0, |t| t.lines().count()) < 5 {
+        assert!(started.elapsed() < Duration::from_secs(120), "no rows");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let training: Vec<u32> = processes_naming(&run)
+        .into_iter()
+        .filter(|&pid| pid != child.id())
+        .collect();
+    assert_eq!(training.len(), 1, "one training process: {training:?}");
+    let kill = Command::new("kill")
+        .args(["-KILL", &training[0].to_string()])
+        .status()
+        .expect("kill runs");
+    assert!(kill.success());
+    let end = child.wait_with_output().expect("etmapg sweep ends");
+    assert!(!end.status.success(), "the sweep says a run failed");
+    assert!(!run.join("summary.json").exists());
+    let sidecar: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(run.join("checkpoints/state.json")).expect("a checkpoint"),
+    )
+    .expect("JSON");
+    let updates = sidecar["updates"].as_u64().expect("updates");
+    assert!(updates >= 2, "{updates} updates checkpointed");
+
+    // Again: the run continues from that checkpoint (not from the start) to the same end.
+    let out = sweep(&stopped).output().expect("etmapg sweep");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let log = std::fs::read_to_string(run.with_extension("log")).expect("the run's log");
+    assert!(log.contains("resum"), "{log}");
+    assert_eq!(untimed_rows(&run), untimed_rows(&run_of(&whole)));
+    assert_eq!(untimed_summary(&run), untimed_summary(&run_of(&whole)));
+}
