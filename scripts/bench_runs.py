@@ -8,6 +8,9 @@
    actors share each run; side by side, one actor serves each, as when trained alone).
 2. Actor scaling: one simple_spread experiment on a learner with 1, 2, 4 and 8 actor processes
    of `--envs` instances each: the env steps/s the learner trained, from its summary.
+3. A capacity model of one learner, from its costs measured apart (`etmapg bench update`: the
+   update per env step; `etmapg bench ingest`; `etmapg bench act` at 4 actors) and the one-actor
+   run of 2., set beside the scaling runs and carried on to fleets larger than this machine.
 
 Usage: python3 scripts/bench_runs.py [--bin target/release] [--seeds 4] [--steps N]
        [--spread-steps N] [--envs K]
@@ -126,6 +129,7 @@ def main():
         print("| actor processes | env steps/s trained | vs 1 actor | policy lag max |")
         print("|---|---|---|---|")
         base = None
+        measured = {}
         for actors in (1, 2, 4, 8):
             spread_sets = [f"train.total_env_steps={args.spread_steps}",
                            "train.eval_episodes=20",
@@ -135,9 +139,89 @@ def main():
             with open(os.path.join(status["run_dirs"][0], "summary.json")) as f:
                 summary = json.load(f)
             rate = summary["env_steps_per_s"]
+            measured[actors] = rate
             base = base or rate
             print(f"| {actors} | {rate:,.0f} | {rate / base:.2f}x | "
                   f"{status['accounting']['max_policy_lag']} |")
+        print()
+        model(args, measured)
+
+
+def model(args, measured):
+    """The capacity of one learner from its costs measured apart, beside the scaling runs."""
+    env = dict(os.environ)
+
+    def update_cost(actors):
+        """`etmapg bench update` at the batch of `actors` actors."""
+        return json.loads(last_line(
+            [f"{args.bin}/etmapg", "bench", "update", "configs/simple_spread/ippo.toml",
+             "--set", f"train.num_envs={args.envs * actors}",
+             "--updates", str(max(10, 80 // actors))], env))
+
+    updates = {n: update_cost(n) for n in sorted(measured)}
+    ingest = json.loads(last_line([f"{args.bin}/etmapg", "bench", "ingest", "--rollouts", "200"],
+                                  env))
+    act = json.loads(last_line([f"{args.bin}/etmapg", "bench", "act", "--actors", "4",
+                                "--seconds", "5"], env))
+    decisions = updates[1]["decisions_per_env_step"]
+    c_ingest = 1e6 / ingest["env_steps_per_s"]
+    c_act = decisions * 1e6 / act["actions_per_s"]
+    # One actor alternates with the update: its own time per env step is what the one-actor run
+    # took beyond the update.
+    c_actor = 1e6 / measured[1] - updates[1]["update_us_per_env_step"]
+    r_actor = 1e6 / c_actor
+    print(f"Capacity model (`configs/simple_spread/ippo.toml`, {args.envs} instances per actor, "
+          f"batches of one rollout per actor): the learner's costs per env step, measured apart "
+          f"on one thread each:")
+    print()
+    print("| cost | us per env step | from |")
+    print("|---|---|---|")
+    for n, u in updates.items():
+        print(f"| update at {n} actor(s) ({u['batch_env_steps']:,}-step batches, with publishing) "
+              f"| {u['update_us_per_env_step']:.1f} | `etmapg bench update "
+              f"configs/simple_spread/ippo.toml --set train.num_envs={args.envs * n} --updates "
+              f"{u['updates']}` |")
+    print(f"| ingest (decode, validate, batch) | {c_ingest:.2f} | `etmapg bench ingest "
+          f"--rollouts 200`: {ingest['env_steps_per_s']:,.0f} env steps/s |")
+    print(f"| Act ({decisions:.0f} decisions per env step) | {c_act:.2f} | "
+          f"`etmapg bench act --actors 4 --seconds 5`: {act['actions_per_s']:,.0f} actions/s, "
+          f"p99 {act['round_trip_p99_us']:.0f} us |")
+    print(f"| one actor of {args.envs} instances (its stepping and Act round trips) | "
+          f"{c_actor:.1f} | the one-actor run above, less its update |")
+    print()
+    largest = max(updates)
+    ceiling = {n: 1e6 / u["update_us_per_env_step"] for n, u in updates.items()}
+    print(f"The model: the update runs on a thread of its own, the ingest and Act on others "
+          f"({c_ingest + c_act:.1f} us per env step, a fraction of a core), so a learner with a "
+          f"core to spare for them absorbs 1 / update env steps/s; one actor collects "
+          f"{r_actor:,.0f} env steps/s when the learner keeps up; n actors train at "
+          f"min(n x {r_actor:,.0f}, 1 / update) env steps/s (one actor alternates with the "
+          f"update, so its rate is the measurement the actor's cost was taken from). Past "
+          f"{largest} actors the update cost of {largest} is used.")
+    print()
+    cores = os.cpu_count()
+    print(f"On this machine the learner and every actor share {cores} cores, which bounds the "
+          f"rate by {cores} / (update + ingest + Act + actor) env steps/s, taking the actor's "
+          f"whole time as work (it is partly waiting for its Act answers, so the bound is low).")
+    print()
+    print(f"| actors | learner ceiling (1 / update) | model env steps/s | {cores}-core bound | "
+          "measured on this machine | measured / model |")
+    print("|---|---|---|---|---|---|")
+    for n in (1, 2, 4, 8, 16, 64, 256):
+        top = ceiling[min(n, largest)]
+        predicted = measured[1] if n == 1 else min(n * r_actor, top)
+        got = measured.get(n)
+        if got:
+            work = updates[n]["update_us_per_env_step"] + c_ingest + c_act + c_actor
+            row = f"| {n} | {top:,.0f} | {predicted:,.0f} | {cores * 1e6 / work:,.0f} | "
+            row += f"{got:,.0f} | {got / predicted:.2f} |"
+        else:
+            row = f"| {n} | {top:,.0f} | {predicted:,.0f} | | (beyond this machine) | |"
+        print(row)
+    serves = ceiling[largest] / r_actor
+    print()
+    print(f"One learner serves about {serves:.1f} actors of {args.envs} instances before its "
+          f"update is the bottleneck.")
 
 
 if __name__ == "__main__":

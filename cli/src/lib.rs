@@ -9,6 +9,7 @@
 
 pub mod bench;
 pub mod bench_grpc;
+pub mod bench_update;
 pub mod client;
 pub mod eval;
 pub mod flops;

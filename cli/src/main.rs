@@ -217,6 +217,19 @@ enum BenchTarget {
         #[arg(long, default_value_t = 500_000)]
         env_steps: u64,
     },
+    /// Time the learner's costs per env step apart: collecting a batch (environments, triggers,
+    /// the policy server in-process) and updating on it (with publishing the new weights), the
+    /// loop of `etmapg train` on one thread without its gRPC; one JSON object.
+    Update {
+        /// The experiment config (TOML).
+        config: PathBuf,
+        /// Override a config key, KEY=VALUE (repeatable).
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        overrides: Vec<String>,
+        /// Batches to collect and update on.
+        #[arg(long, default_value_t = 40)]
+        updates: u64,
+    },
     /// Time a dense layer's three matrix products (forward, input gradient, weight gradient) in
     /// gemm and in the model's sixteen-lane kernel, checking that both give the same bits; one
     /// JSON object per line.
@@ -592,6 +605,21 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 .map_err(|err| anyhow::anyhow!("{}: {err}", config.display()))?;
             let dir = tempfile::tempdir().context("a scratch directory")?;
             let report = etmapg::flops::bench_flops(&config, &dir.path().join("run"))?;
+            println!("{}", serde_json::to_string(&report)?);
+        }
+        Command::Bench {
+            target:
+                BenchTarget::Update {
+                    config,
+                    overrides,
+                    updates,
+                },
+        } => {
+            let text = std::fs::read_to_string(&config)
+                .with_context(|| format!("cannot read {}", config.display()))?;
+            let config = ExperimentConfig::load(&text, &overrides)
+                .map_err(|err| anyhow::anyhow!("{}: {err}", config.display()))?;
+            let report = etmapg::bench_update::bench_update(&config, updates)?;
             println!("{}", serde_json::to_string(&report)?);
         }
         Command::Bench {

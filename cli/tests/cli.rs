@@ -188,6 +188,44 @@ fn replay_refuses_bad_input_naming_the_field() {
 }
 
 #[test]
+fn bench_update_times_collection_and_update_of_whole_batches() {
+    let config = format!(
+        "{}/../configs/matrix_game/ippo.toml",
+        env!("CARGO_MANIFEST_DIR")
+    );
+    let out = etmapg(
+        &[
+            "bench",
+            "update",
+            &config,
+            "--set",
+            "train.num_envs=4",
+            "--set",
+            "train.rollout_len=16",
+            "--updates",
+            "3",
+        ],
+        None,
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8(out.stdout).expect("utf-8");
+    let report: Value =
+        serde_json::from_str(text.lines().last().expect("a last line")).expect("JSON");
+    assert_eq!(report["batch_env_steps"], 64, "4 instances x 16 steps");
+    assert_eq!(report["updates"], 3);
+    // IPPO decides at every step: both agents of the game, every env step.
+    assert_eq!(report["decisions_per_env_step"], 2.0);
+    let update_s = report["update_s"].as_f64().expect("update_s");
+    let per_step = report["update_us_per_env_step"].as_f64().expect("us");
+    assert!(update_s > 0.0);
+    assert!((per_step - update_s * 1e6 / (3.0 * 64.0)).abs() < 1e-6 * per_step);
+}
+
+#[test]
 fn bench_env_reports_its_rates_as_the_last_line() {
     let out = etmapg(
         &[
