@@ -6,11 +6,17 @@
 //! backward (the gradients of its input and of its weights). Per env step of `n` agents:
 //!
 //! - the rollout: the trigger path (encoder and trigger head) for every agent with a learned
-//!   trigger, and the policy server's forward pass (encoder, action head, and in AET the
-//!   messages, keys and values of the deciding agent's whole board, its query, output and
-//!   scores) for every event, at the training's trigger rate;
+//!   trigger, and the policy server's forward pass (encoder, action head, and in AET its query,
+//!   output, and the keys, values and scores of the board entries it hears) for every event, at
+//!   the training's trigger rate, and the messages of every board an event reads, once per
+//!   instance with an event at the step (`1 - (1 - rate)^n` of them, as if agents triggered
+//!   independently);
 //! - the update: the critic over every sample once before the epochs, then per epoch the forward
-//!   and backward pass of every part over every sample (AET: every board once per env step).
+//!   and backward pass of every part over every sample (AET: every board's messages once per env
+//!   step, and per agent the keys, values and scores of the entries it hears).
+//!
+//! An AET agent hears all `n` entries on the complete graph, and on another graph itself and, on
+//! average, as many others as a message reaches in the training (its messages per event).
 //!
 //! Element-wise work (activations, softmax, the optimiser) is left out: it is a few percent of
 //! the products at these widths.
@@ -53,8 +59,10 @@ struct Macs {
     action_head: f64,
     trigger_head: f64,
     critic: f64,
-    /// Message, key and value: per board entry.
-    per_entry: f64,
+    /// The message: per board entry.
+    message: f64,
+    /// Key and value: per entry a query reads.
+    key_value: f64,
     /// Query and output: per query; the scores and the mix add `2 n hidden`.
     per_query: f64,
 }
@@ -73,12 +81,15 @@ impl Macs {
                 Some(Part::ActionHead) => macs.action_head += m,
                 Some(Part::TriggerHead) => macs.trigger_head += m,
                 Some(Part::Critic) => macs.critic += m,
+                Some(Part::Attention) if name.starts_with("attention.message.") => {
+                    macs.message += m
+                }
                 Some(Part::Attention)
-                    if ["message", "key", "value"]
+                    if ["key", "value"]
                         .iter()
                         .any(|p| name.starts_with(&format!("attention.{p}."))) =>
                 {
-                    macs.per_entry += m
+                    macs.key_value += m
                 }
                 Some(Part::Attention) => macs.per_query += m,
                 None => {}
@@ -88,33 +99,39 @@ impl Macs {
     }
 }
 
-/// The FLOPs per env step of the rollout and of the update, at trigger rate `rate`.
-fn flops_per_env_step(spec: &ModelSpec, macs: &Macs, epochs: usize, rate: f64) -> (f64, f64) {
+/// The FLOPs per env step of the rollout and of the update, at trigger rate `rate`, each AET
+/// query reading `heard` board entries.
+fn flops_per_env_step(
+    spec: &ModelSpec,
+    macs: &Macs,
+    epochs: usize,
+    rate: f64,
+    heard: f64,
+) -> (f64, f64) {
     let n = spec.n_agents as f64;
     let aet = spec.mode == TriggerMode::Attention;
     let attention_per_query = if aet {
-        macs.per_query + 2.0 * n * spec.hidden as f64
+        macs.per_query + heard * (macs.key_value + 2.0 * spec.hidden as f64)
     } else {
         0.0
     };
+    let board = if aet { n * macs.message } else { 0.0 };
     let learned = spec.mode.learns_trigger();
     let trigger_path = if learned {
         macs.encoder + macs.trigger_head
     } else {
         0.0
     };
-    let server = macs.encoder
-        + macs.action_head
-        + attention_per_query
-        + if aet { n * macs.per_entry } else { 0.0 };
-    let rollout = 2.0 * (n * trigger_path + rate * n * server);
+    let server = macs.encoder + macs.action_head + attention_per_query;
+    let boards_read = 1.0 - (1.0 - rate).powf(n);
+    let rollout = 2.0 * (n * trigger_path + rate * n * server + boards_read * board);
     let forward = n
         * (macs.encoder
             + macs.action_head
             + if learned { macs.trigger_head } else { 0.0 }
             + macs.critic
             + attention_per_query)
-        + if aet { n * macs.per_entry } else { 0.0 };
+        + board;
     let update = 2.0 * n * macs.critic + epochs as f64 * 3.0 * 2.0 * forward;
     (rollout, update)
 }
@@ -156,7 +173,11 @@ pub fn bench_flops(config: &ExperimentConfig, dir: &Path) -> anyhow::Result<Flop
     let macs = Macs::of(&model);
     let agent_steps = (summary.env_steps as f64 * spec.n_agents as f64).max(1.0);
     let rate = summary.policy_calls as f64 / agent_steps;
-    let (rollout, update) = flops_per_env_step(&spec, &macs, config.train.epochs, rate);
+    let heard = match spec.comm {
+        None => spec.n_agents as f64,
+        Some(_) => 1.0 + summary.messages as f64 / (summary.policy_calls as f64).max(1.0),
+    };
+    let (rollout, update) = flops_per_env_step(&spec, &macs, config.train.epochs, rate, heard);
     let total = rollout + update;
     let (mhz, lanes) = cpu();
     let peak = mhz * 1e6 * lanes as f64 * 2.0 * 2.0 / 1e9;
@@ -199,12 +220,37 @@ mod tests {
         assert_eq!(macs.encoder, (21 * 64 + 64 * 64) as f64);
         assert_eq!(macs.action_head, (64 * 5) as f64);
         assert_eq!(macs.critic, (22 * 64 + 64 * 64 + 64) as f64);
-        assert_eq!((macs.per_entry, macs.per_query), (0.0, 0.0));
+        assert_eq!(
+            (macs.message, macs.key_value, macs.per_query),
+            (0.0, 0.0, 0.0)
+        );
         // Always: no trigger path, every agent decides. Per env step, 3 agents:
         //   rollout = 2 x 3 x (5440 + 320) = 34,560
         //   update  = 2 x 3 x 5568 + 4 epochs x 6 x 3 x (5440 + 320 + 5568) = 849,024
-        let (rollout, update) = flops_per_env_step(&spec, &macs, 4, 1.0);
+        let (rollout, update) = flops_per_env_step(&spec, &macs, 4, 1.0, 3.0);
         assert_eq!(rollout, 34_560.0);
         assert_eq!(update, 2.0 * 3.0 * 5568.0 + 4.0 * 6.0 * 3.0 * 11_328.0);
+    }
+
+    #[test]
+    fn an_aet_query_pays_for_the_entries_it_hears() {
+        let config = ExperimentConfig::load(
+            "[env]\nname = \"simple_spread\"\n[trigger]\nmode = \"attention\"\n",
+            &[],
+        )
+        .expect("config");
+        let spec = ModelSpec::new(&config, &config.env.spec());
+        let model = PolicyModel::new(spec.clone(), 0).expect("model");
+        let macs = Macs::of(&model);
+        // The message reads the encoder's 21 inputs; key and value are 64 x 64 each.
+        assert_eq!(macs.message, (21 * 64) as f64);
+        assert_eq!(macs.key_value, (2 * 64 * 64) as f64);
+        // One entry less per query: per event in the rollout, and per agent in every epoch's
+        // forward and backward pass, its key, value and two 64-wide score products.
+        let entry = macs.key_value + 2.0 * 64.0;
+        let (rollout3, update3) = flops_per_env_step(&spec, &macs, 4, 0.5, 3.0);
+        let (rollout2, update2) = flops_per_env_step(&spec, &macs, 4, 0.5, 2.0);
+        assert_eq!(rollout3 - rollout2, 2.0 * 0.5 * 3.0 * entry);
+        assert_eq!(update3 - update2, 4.0 * 6.0 * 3.0 * entry);
     }
 }

@@ -1,7 +1,7 @@
 //! Who hears whom in AET: the communication graph of `trigger.comm_graph`, built at every step
 //! from what each agent observes. An agent's attention sees the board entries (the latest
-//! messages) of the agents it hears, and always its own; the others' entries are masked out of
-//! its attention scores, so they contribute nothing. The graph is read from the hearer's own
+//! messages) of the agents it hears, and always its own, gathered ([`Gather`]); the others'
+//! entries are never read, so they contribute nothing and cost nothing. The graph is read from the hearer's own
 //! observation at the step, which the policy server has when it answers and the learner has in
 //! the rollout, so both build the same mask. A message is counted once per agent that hears its
 //! sender at the step it is sent.
@@ -67,10 +67,10 @@ impl Neighbours {
         }
     }
 
-    /// Appends agent `i`'s attention mask over the `n_agents` board entries: 0 where it hears,
-    /// [`MASKED`] where it does not.
-    pub fn push_mask(&self, i: usize, obs: &[f32], mask: &mut Vec<f32>) {
-        mask.extend((0..self.n_agents).map(|j| if self.hears(i, obs, j) { 0.0 } else { MASKED }));
+    /// Appends the agents that agent `i`, observing `obs`, hears at this step (itself included),
+    /// in index order.
+    pub fn push_heard(&self, i: usize, obs: &[f32], heard: &mut Vec<u32>) {
+        heard.extend((0..self.n_agents as u32).filter(|&j| self.hears(i, obs, j as usize)));
     }
 
     /// How many other agents hear agent `sender` at a step, from every agent's observation at
@@ -82,6 +82,57 @@ impl Neighbours {
                 j != sender && self.hears(j, &joint_obs[j * obs_dim..(j + 1) * obs_dim], sender)
             })
             .count() as u64
+    }
+}
+
+/// What each query of an attention reads on a graph other than the complete one. When every
+/// query hears fewer than all `n` agents, only the board entries it hears, gathered into a row of
+/// `width` (the longest list), a short list padded with its first entry under a [`MASKED`]
+/// score: the attention then costs what the graph's degree says, not the team's size. When some
+/// query hears all `n`, every query reads its whole board in entry order, the entries it does not
+/// hear masked: gathering would save nothing, and this is the complete graph's computation with
+/// a mask (with no entry masked, exactly the complete graph's).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Gather {
+    /// `queries x width` indices into the table of messages.
+    pub index: Vec<u32>,
+    /// `queries x width` scores added: 0 for an entry heard, [`MASKED`] for one not heard.
+    pub mask: Vec<f32>,
+    pub width: usize,
+}
+
+impl Gather {
+    /// The gather for `queries`, each the agents it hears (non-empty, in index order, below
+    /// `n`) and where its board's `n` entries start in the table of messages.
+    pub fn of(queries: &[(&[u32], u32)], n: usize) -> Self {
+        let longest = queries
+            .iter()
+            .map(|(heard, _)| heard.len())
+            .max()
+            .unwrap_or(0);
+        let width = if longest < n { longest } else { n };
+        let mut index = Vec::with_capacity(queries.len() * width);
+        let mut mask = Vec::with_capacity(queries.len() * width);
+        for &(heard, base) in queries {
+            if width < n {
+                index.extend(heard.iter().map(|j| base + j));
+                mask.extend(std::iter::repeat_n(0.0, heard.len()));
+                let pad = width - heard.len();
+                index.extend(std::iter::repeat_n(base + heard[0], pad));
+                mask.extend(std::iter::repeat_n(MASKED, pad));
+            } else {
+                index.extend((0..n as u32).map(|j| base + j));
+                let mut next = heard.iter().peekable();
+                mask.extend((0..n as u32).map(|j| {
+                    if next.next_if_eq(&&j).is_some() {
+                        0.0
+                    } else {
+                        MASKED
+                    }
+                }));
+            }
+        }
+        Self { index, mask, width }
     }
 }
 
@@ -134,9 +185,29 @@ mod tests {
         let joint: Vec<f32> = (0..4).flat_map(|i| spread_obs(i, &POS)).collect();
         assert_eq!(n.receivers(1, &joint), 1);
         assert_eq!(n.receivers(2, &joint), 1);
-        let mut mask = Vec::new();
-        n.push_mask(0, &spread_obs(0, &POS), &mut mask);
-        assert_eq!(mask, [0.0, 0.0, MASKED, MASKED]);
+        let mut heard = Vec::new();
+        n.push_heard(0, &spread_obs(0, &POS), &mut heard);
+        n.push_heard(2, &spread_obs(2, &POS), &mut heard);
+        assert_eq!(heard, [0, 1, 2, 3]);
+    }
+
+    #[test]
+    fn a_gather_pads_every_list_to_the_longest_with_masked_copies_of_its_first_entry() {
+        // Boards of 5 entries at 0, 5 and 10 of the table; nobody hears all 5.
+        let queries: [(&[u32], u32); 3] = [(&[0, 1], 0), (&[2], 5), (&[0, 2, 3], 10)];
+        let gather = Gather::of(&queries, 5);
+        assert_eq!(gather.width, 3);
+        assert_eq!(gather.index, [0, 1, 0, 7, 7, 7, 10, 12, 13]);
+        assert_eq!(
+            gather.mask,
+            [0.0, 0.0, MASKED, 0.0, MASKED, MASKED, 0.0, 0.0, 0.0]
+        );
+        // One query hears everyone: every query reads its whole board, masked.
+        let queries: [(&[u32], u32); 2] = [(&[0, 1, 2], 0), (&[1], 3)];
+        let gather = Gather::of(&queries, 3);
+        assert_eq!(gather.width, 3);
+        assert_eq!(gather.index, [0, 1, 2, 3, 4, 5]);
+        assert_eq!(gather.mask, [0.0, 0.0, 0.0, MASKED, 0.0, MASKED]);
     }
 
     #[test]

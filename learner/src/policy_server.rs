@@ -206,10 +206,11 @@ impl PolicyServer {
             self.model
                 .encode(&Tensor::from_slice(&actor_in, (rows, width), &Device::Cpu)?)?;
         let aggregate = if spec.mode == TriggerMode::Attention {
-            // Each request's rows see its session's boards after its own entries are posted,
-            // and before a later request's are.
-            let mut boards_in = Vec::with_capacity(rows * n_agents * width);
-            let mut first = 0;
+            // Each request's rows see their sessions' boards after the request's own entries are
+            // posted, and before a later request's are. A board read by several rows (the
+            // triggered agents of one instance) has its messages computed once.
+            let mut boards_in = Vec::new();
+            let mut board_of_row = Vec::with_capacity(rows);
             for &(session, request) in requests {
                 let board = self.boards.entry(session).or_default();
                 let needed =
@@ -217,6 +218,7 @@ impl PolicyServer {
                 if board.len() < needed {
                     board.resize(needed, 0.0);
                 }
+                let first = board_of_row.len();
                 for (entry, (&env, &agent)) in request.envs.iter().zip(&request.agents).enumerate()
                 {
                     let at = (env as usize * n_agents + agent as usize) * width;
@@ -224,31 +226,67 @@ impl PolicyServer {
                     board[at..at + width]
                         .copy_from_slice(&actor_in[row * width..(row + 1) * width]);
                 }
+                let boards_before = boards_in.len() / (n_agents * width);
+                let mut read: Vec<(u32, u32)> = Vec::new();
                 for &env in &request.envs {
-                    let at = env as usize * n_agents * width;
-                    boards_in.extend_from_slice(&board[at..at + n_agents * width]);
+                    let b = match read.iter().find(|(e, _)| *e == env) {
+                        Some(&(_, b)) => b,
+                        None => {
+                            let b = (boards_before + read.len()) as u32;
+                            let at = env as usize * n_agents * width;
+                            boards_in.extend_from_slice(&board[at..at + n_agents * width]);
+                            read.push((env, b));
+                            b
+                        }
+                    };
+                    board_of_row.push(b);
                 }
-                first += request.len();
             }
-            let boards_in = Tensor::from_vec(boards_in, (rows, n_agents, width), &Device::Cpu)?;
-            let messages = self.model.messages(&boards_in)?;
-            // Each triggered agent is the one query of its own board, masked by what it hears.
-            let mask = match &spec.comm {
+            let boards = boards_in.len() / (n_agents * width);
+            let boards_in = Tensor::from_vec(boards_in, (boards, n_agents, width), &Device::Cpu)?;
+            let hidden = spec.hidden;
+            let messages = self
+                .model
+                .messages(&boards_in)?
+                .reshape((boards * n_agents, hidden))?;
+            // Each triggered agent is the one query of its board's entries that it hears.
+            let (index, mask, heard) = match &spec.comm {
+                None => {
+                    let index: Vec<u32> = board_of_row
+                        .iter()
+                        .flat_map(|&b| (0..n_agents as u32).map(move |j| b * n_agents as u32 + j))
+                        .collect();
+                    (index, None, n_agents)
+                }
                 Some(graph) => {
-                    let mut mask = Vec::with_capacity(rows * n_agents);
+                    let mut heard = Vec::with_capacity(rows);
+                    let mut row = 0;
                     for (_, request) in requests {
                         for (entry, &agent) in request.agents.iter().enumerate() {
                             let obs = &request.obs[entry * obs_dim..(entry + 1) * obs_dim];
-                            graph.push_mask(agent as usize, obs, &mut mask);
+                            let mut list = Vec::new();
+                            graph.push_heard(agent as usize, obs, &mut list);
+                            heard.push((list, board_of_row[row] * n_agents as u32));
+                            row += 1;
                         }
                     }
-                    Some(Tensor::from_vec(mask, (rows, 1, n_agents), &Device::Cpu)?)
+                    let queries: Vec<(&[u32], u32)> = heard
+                        .iter()
+                        .map(|(list, base)| (list.as_slice(), *base))
+                        .collect();
+                    let gather = etmapg_common::comm::Gather::of(&queries, n_agents);
+                    let mask =
+                        Tensor::from_vec(gather.mask, (rows, 1, gather.width), &Device::Cpu)?;
+                    (gather.index, Some(mask), gather.width)
                 }
-                None => None,
             };
+            let index = Tensor::from_vec(index, rows * heard, &Device::Cpu)?;
+            let read = messages
+                .index_select(&index, 0)?
+                .reshape((rows, heard, hidden))?;
             Some(
                 self.model
-                    .attend(&features.unsqueeze(1)?, &messages, mask.as_ref())?
+                    .attend(&features.unsqueeze(1)?, &read, mask.as_ref())?
                     .squeeze(1)?,
             )
         } else {

@@ -22,6 +22,7 @@ pub mod ppo;
 mod update;
 
 use candle::{D, Device, Tensor};
+use etmapg_common::comm::Gather;
 use etmapg_common::config::TriggerMode;
 use etmapg_common::env::Env;
 use etmapg_common::model::{ModelSpec, PolicyModel};
@@ -38,9 +39,9 @@ pub struct Batch {
     pub trigger_in: Option<Tensor>,
     /// AET: `(groups, n_agents, actor_in)`, the encoder inputs behind every board entry.
     pub board_in: Option<Tensor>,
-    /// AET on a graph other than the complete one: `(S, n_agents)`, each sample's mask over its
-    /// step's board (`etmapg_common::comm`).
-    pub board_mask: Option<Tensor>,
+    /// AET on a graph other than the complete one: each sample's agents heard at its step
+    /// (`etmapg_common::comm`), sample `s`'s at `heard[starts[s]..starts[s + 1]]`.
+    pub board_heard: Option<Heard>,
     /// `(S, critic_in)`.
     pub critic_in: Tensor,
     /// Critic inputs of the states after truncations and after the rollout, `(B, critic_in)`.
@@ -278,17 +279,22 @@ impl Batch {
             } else {
                 None
             },
-            board_mask: match &spec.comm {
+            board_heard: match &spec.comm {
                 Some(graph) if spec.mode == TriggerMode::Attention => {
-                    let mut mask = Vec::with_capacity(samples * n);
+                    let mut heard = Heard {
+                        agents: Vec::with_capacity(samples * 2),
+                        starts: Vec::with_capacity(samples + 1),
+                    };
+                    heard.starts.push(0);
                     for s in 0..samples {
-                        graph.push_mask(
+                        graph.push_heard(
                             s % n,
                             &rollout.obs[s * obs_dim..(s + 1) * obs_dim],
-                            &mut mask,
+                            &mut heard.agents,
                         );
+                        heard.starts.push(heard.agents.len());
                     }
-                    Some(Tensor::from_vec(mask, (samples, n), device)?)
+                    Some(heard)
                 }
                 _ => None,
             },
@@ -318,6 +324,19 @@ impl Batch {
             .iter()
             .flat_map(|&g| (0..n).map(move |i| g * n + i))
             .collect()
+    }
+}
+
+/// The agents each sample heard at its step, in index order, flat.
+pub struct Heard {
+    pub agents: Vec<u32>,
+    /// `samples + 1` offsets into `agents`.
+    pub starts: Vec<usize>,
+}
+
+impl Heard {
+    fn of(&self, sample: u32) -> &[u32] {
+        &self.agents[self.starts[sample as usize]..self.starts[sample as usize + 1]]
     }
 }
 
@@ -359,17 +378,51 @@ pub fn policy_terms(
             let group_index = Tensor::from_slice(groups, groups.len(), device)?;
             let messages = model.messages(&board_in.index_select(&group_index, 0)?)?;
             let (m, n, h) = messages.dims3()?;
-            // The agents of an environment step are the queries of that step's board.
-            let queries = features.reshape((m, n, h))?;
-            let mask = match &batch.board_mask {
-                Some(mask) => Some(mask.index_select(&row_index, 0)?.reshape((m, n, n))?),
-                None => None,
-            };
-            Some(
-                model
-                    .attend(&queries, &messages, mask.as_ref())?
-                    .reshape((m * n, h))?,
-            )
+            match &batch.board_heard {
+                // The agents of an environment step are the queries of that step's board.
+                None => {
+                    let queries = features.reshape((m, n, h))?;
+                    Some(
+                        model
+                            .attend(&queries, &messages, None)?
+                            .reshape((m * n, h))?,
+                    )
+                }
+                // Each agent is the one query of the entries of its step's board it heard
+                // (`rows` come group by group, `n` per group); when some agent heard everyone,
+                // the step's agents are the queries of its whole board, masked.
+                Some(heard) => {
+                    let queries: Vec<(&[u32], u32)> = rows
+                        .iter()
+                        .enumerate()
+                        .map(|(q, &sample)| (heard.of(sample), (q / n * n) as u32))
+                        .collect();
+                    let gather = Gather::of(&queries, n);
+                    let width = gather.width;
+                    if width == n {
+                        let mask = Tensor::from_vec(gather.mask, (m, n, n), device)?;
+                        let queries = features.reshape((m, n, h))?;
+                        Some(
+                            model
+                                .attend(&queries, &messages, Some(&mask))?
+                                .reshape((m * n, h))?,
+                        )
+                    } else {
+                        let index = Tensor::from_vec(gather.index, m * n * width, device)?;
+                        let read = messages
+                            .reshape((m * n, h))?
+                            .index_select(&index, 0)?
+                            .reshape((m * n, width, h))?;
+                        let mask = Tensor::from_vec(gather.mask, (m * n, 1, width), device)?;
+                        let queries = features.reshape((m * n, 1, h))?;
+                        Some(
+                            model
+                                .attend(&queries, &read, Some(&mask))?
+                                .reshape((m * n, h))?,
+                        )
+                    }
+                }
+            }
         }
         None => None,
     };
