@@ -1,8 +1,10 @@
 """The cost of AET training as the team grows: `etmapg bench flops` of configs/simple_spread/
-aet_ippo.toml at N = 3, 6, 10 and 20 agents, on the complete graph and on a radius-0.5 graph,
-printed as a markdown table for docs/BENCHMARKS.md.
+aet_ippo.toml at N = 3, 6, 10 and 20 agents, on the complete graph, a radius-0.5 graph and the
+graph of each agent's 2 nearest,
+printed as a markdown table for docs/BENCHMARKS.md. With `--before DIR`, every point is trained
+by that directory's `etmapg` too, right after, and the table sets the two rates side by side.
 
-Usage: python3 scripts/bench_team_size.py [--env-steps N] [--bin target/release]
+Usage: python3 scripts/bench_team_size.py [--env-steps N] [--bin target/release] [--before DIR]
 """
 
 import argparse
@@ -15,31 +17,50 @@ from machine import describe
 GRAPHS = {
     "full": [],
     "radius 0.5": ["--set", 'trigger.comm_graph="radius"', "--set", "trigger.comm_radius=0.5"],
+    "nearest 2": ["--set", 'trigger.comm_graph="nearest"', "--set", "trigger.comm_k=2"],
 }
+
+
+def flops(bin_dir, n, sets, env_steps):
+    out = subprocess.run(
+        [f"{bin_dir}/etmapg", "bench", "flops", "configs/simple_spread/aet_ippo.toml",
+         "--set", f"env.n_agents={n}", "--set", "train.eval_episodes=1", *sets,
+         "--env-steps", str(env_steps)],
+        check=True, capture_output=True, text=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--env-steps", type=int, default=102_400)
     parser.add_argument("--bin", default="target/release")
+    parser.add_argument("--before", help="a directory with an earlier build's etmapg")
     args = parser.parse_args()
     print(describe())
     print()
-    print(f"Command: `python3 scripts/bench_team_size.py --env-steps {args.env_steps}`")
+    before = f" --before {args.before}" if args.before else ""
+    print(f"Command: `python3 scripts/bench_team_size.py --env-steps {args.env_steps}{before}`")
     print()
-    print("| agents | graph | trigger rate | FLOPs / env step | FLOPs / agent-step | env steps/s | agent steps/s |")
-    print("|---|---|---|---|---|---|---|")
+    header = ("| agents | graph | trigger rate | FLOPs / env step | FLOPs / agent-step | "
+              "env steps/s | agent steps/s | us / agent-step |")
+    rule = "|---|---|---|---|---|---|---|---|"
+    if args.before:
+        header += " before: env steps/s | this / before |"
+        rule += "---|---|"
+    print(header)
+    print(rule)
     for n in (3, 6, 10, 20):
         for graph, sets in GRAPHS.items():
-            out = subprocess.run(
-                [f"{args.bin}/etmapg", "bench", "flops", "configs/simple_spread/aet_ippo.toml",
-                 "--set", f"env.n_agents={n}", "--set", "train.eval_episodes=1", *sets,
-                 "--env-steps", str(args.env_steps)],
-                check=True, capture_output=True, text=True)
-            r = json.loads(out.stdout.strip().splitlines()[-1])
-            print(f"| {n} | {graph} | {r['trigger_rate']:.3f} | {r['flops_per_env_step']:,.0f} | "
-                  f"{r['flops_per_env_step'] / n:,.0f} | {r['env_steps_per_s']:,.0f} | "
-                  f"{r['env_steps_per_s'] * n:,.0f} |", flush=True)
+            r = flops(args.bin, n, sets, args.env_steps)
+            row = (f"| {n} | {graph} | {r['trigger_rate']:.3f} | {r['flops_per_env_step']:,.0f} | "
+                   f"{r['flops_per_env_step'] / n:,.0f} | {r['env_steps_per_s']:,.0f} | "
+                   f"{r['env_steps_per_s'] * n:,.0f} | "
+                   f"{1e6 / (r['env_steps_per_s'] * n):.1f} |")
+            if args.before:
+                b = flops(args.before, n, sets, args.env_steps)
+                row += (f" {b['env_steps_per_s']:,.0f} | "
+                        f"{r['env_steps_per_s'] / b['env_steps_per_s']:.2f}x |")
+            print(row, flush=True)
 
 
 if __name__ == "__main__":

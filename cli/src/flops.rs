@@ -7,16 +7,18 @@
 //!
 //! - the rollout: the trigger path (encoder and trigger head) for every agent with a learned
 //!   trigger, and the policy server's forward pass (encoder, action head, and in AET its query,
-//!   output, and the keys, values and scores of the board entries it hears) for every event, at
-//!   the training's trigger rate, and the messages of every board an event reads, once per
-//!   instance with an event at the step (`1 - (1 - rate)^n` of them, as if agents triggered
-//!   independently);
+//!   output and the scores of the entries it reads, and their keys and values unless gathered)
+//!   for every event, at the training's trigger rate, and the messages (gathered: also the keys
+//!   and values) of every board an event reads, once per instance with an event at the step
+//!   (`1 - (1 - rate)^n` of them, as if agents triggered independently);
 //! - the update: the critic over every sample once before the epochs, then per epoch the forward
-//!   and backward pass of every part over every sample (AET: every board's messages once per env
-//!   step, and per agent the keys, values and scores of the entries it hears).
+//!   and backward pass of every part over every sample (AET: every board's messages, keys and
+//!   values once per env step, and per agent the scores of the entries it reads).
 //!
-//! An AET agent hears all `n` entries on the complete graph, and on another graph itself and, on
-//! average, as many others as a message reaches in the training (its messages per event).
+//! An AET agent reads all `n` entries of its board on the complete graph; on another graph it
+//! hears itself and, on average, as many others as a message reaches in the training (its
+//! messages per event), and reads only those when the attention gathers them
+//! (`etmapg_common::comm::GATHER_BELOW`).
 //!
 //! Element-wise work (activations, softmax, the optimiser) is left out: it is a few percent of
 //! the products at these widths.
@@ -100,31 +102,48 @@ impl Macs {
 }
 
 /// The FLOPs per env step of the rollout and of the update, at trigger rate `rate`, each AET
-/// query reading `heard` board entries.
+/// query reading `heard` board entries (`gathered`: only those, with keys and values computed
+/// once per board entry; otherwise its whole board).
 fn flops_per_env_step(
     spec: &ModelSpec,
     macs: &Macs,
     epochs: usize,
     rate: f64,
     heard: f64,
+    gathered: bool,
 ) -> (f64, f64) {
     let n = spec.n_agents as f64;
     let aet = spec.mode == TriggerMode::Attention;
+    let h = spec.hidden as f64;
+    // Per query: its query and output, and the scores and mix of the entries it reads.
+    let read = if gathered { heard } else { n };
     let attention_per_query = if aet {
-        macs.per_query + heard * (macs.key_value + 2.0 * spec.hidden as f64)
+        macs.per_query + read * 2.0 * h
     } else {
         0.0
     };
-    let board = if aet { n * macs.message } else { 0.0 };
     let learned = spec.mode.learns_trigger();
     let trigger_path = if learned {
         macs.encoder + macs.trigger_head
     } else {
         0.0
     };
-    let server = macs.encoder + macs.action_head + attention_per_query;
+    // The policy server: each board an event reads has its messages computed once; the keys and
+    // values once per board entry when gathered, else once per entry each deciding agent reads.
+    let (board_read, per_event_entries) = match (aet, gathered) {
+        (false, _) => (0.0, 0.0),
+        (true, true) => (n * (macs.message + macs.key_value), 0.0),
+        (true, false) => (n * macs.message, n * macs.key_value),
+    };
+    let server = macs.encoder + macs.action_head + attention_per_query + per_event_entries;
     let boards_read = 1.0 - (1.0 - rate).powf(n);
-    let rollout = 2.0 * (n * trigger_path + rate * n * server + boards_read * board);
+    let rollout = 2.0 * (n * trigger_path + rate * n * server + boards_read * board_read);
+    // The update: every board's messages, keys and values once per env step.
+    let board = if aet {
+        n * (macs.message + macs.key_value)
+    } else {
+        0.0
+    };
     let forward = n
         * (macs.encoder
             + macs.action_head
@@ -173,11 +192,17 @@ pub fn bench_flops(config: &ExperimentConfig, dir: &Path) -> anyhow::Result<Flop
     let macs = Macs::of(&model);
     let agent_steps = (summary.env_steps as f64 * spec.n_agents as f64).max(1.0);
     let rate = summary.policy_calls as f64 / agent_steps;
-    let heard = match spec.comm {
-        None => spec.n_agents as f64,
-        Some(_) => 1.0 + summary.messages as f64 / (summary.policy_calls as f64).max(1.0),
+    // On a limited graph an agent hears itself and, on average, as many as a message reaches.
+    let (heard, gathered) = match spec.comm {
+        None => (spec.n_agents as f64, false),
+        Some(_) => {
+            let heard = 1.0 + summary.messages as f64 / (summary.policy_calls as f64).max(1.0);
+            let gathered = heard * etmapg_common::comm::GATHER_BELOW as f64 <= spec.n_agents as f64;
+            (heard, gathered)
+        }
     };
-    let (rollout, update) = flops_per_env_step(&spec, &macs, config.train.epochs, rate, heard);
+    let (rollout, update) =
+        flops_per_env_step(&spec, &macs, config.train.epochs, rate, heard, gathered);
     let total = rollout + update;
     let (mhz, lanes) = cpu();
     let peak = mhz * 1e6 * lanes as f64 * 2.0 * 2.0 / 1e9;
@@ -227,7 +252,7 @@ mod tests {
         // Always: no trigger path, every agent decides. Per env step, 3 agents:
         //   rollout = 2 x 3 x (5440 + 320) = 34,560
         //   update  = 2 x 3 x 5568 + 4 epochs x 6 x 3 x (5440 + 320 + 5568) = 849,024
-        let (rollout, update) = flops_per_env_step(&spec, &macs, 4, 1.0, 3.0);
+        let (rollout, update) = flops_per_env_step(&spec, &macs, 4, 1.0, 3.0, false);
         assert_eq!(rollout, 34_560.0);
         assert_eq!(update, 2.0 * 3.0 * 5568.0 + 4.0 * 6.0 * 3.0 * 11_328.0);
     }
@@ -245,11 +270,11 @@ mod tests {
         // The message reads the encoder's 21 inputs; key and value are 64 x 64 each.
         assert_eq!(macs.message, (21 * 64) as f64);
         assert_eq!(macs.key_value, (2 * 64 * 64) as f64);
-        // One entry less per query: per event in the rollout, and per agent in every epoch's
-        // forward and backward pass, its key, value and two 64-wide score products.
-        let entry = macs.key_value + 2.0 * 64.0;
-        let (rollout3, update3) = flops_per_env_step(&spec, &macs, 4, 0.5, 3.0);
-        let (rollout2, update2) = flops_per_env_step(&spec, &macs, 4, 0.5, 2.0);
+        // Gathered, one entry less per query: per event in the rollout, and per agent in every
+        // epoch's forward and backward pass, its two 64-wide score products.
+        let entry = 2.0 * 64.0;
+        let (rollout3, update3) = flops_per_env_step(&spec, &macs, 4, 0.5, 3.0, true);
+        let (rollout2, update2) = flops_per_env_step(&spec, &macs, 4, 0.5, 2.0, true);
         assert_eq!(rollout3 - rollout2, 2.0 * 0.5 * 3.0 * entry);
         assert_eq!(update3 - update2, 4.0 * 6.0 * 3.0 * entry);
     }

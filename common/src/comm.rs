@@ -11,6 +11,12 @@ use crate::config::{CommGraph, ExperimentConfig};
 /// What a masked attention score is set to: its softmax weight is exactly 0.
 pub const MASKED: f32 = -1e9;
 
+/// Gathered entries cost more per entry than a whole board (each query gets its own copies of
+/// the keys and values it reads, where a board shares them; its scores are element-wise products,
+/// not one matrix product), so an attention gathers only when every query hears at most
+/// `1 / GATHER_BELOW` of the team (docs/BENCHMARKS.md measures both).
+pub const GATHER_BELOW: usize = 4;
+
 /// A graph other than the complete one.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Neighbours {
@@ -86,12 +92,12 @@ impl Neighbours {
 }
 
 /// What each query of an attention reads on a graph other than the complete one. When every
-/// query hears fewer than all `n` agents, only the board entries it hears, gathered into a row of
-/// `width` (the longest list), a short list padded with its first entry under a [`MASKED`]
-/// score: the attention then costs what the graph's degree says, not the team's size. When some
-/// query hears all `n`, every query reads its whole board in entry order, the entries it does not
-/// hear masked: gathering would save nothing, and this is the complete graph's computation with
-/// a mask (with no entry masked, exactly the complete graph's).
+/// query hears at most `n / GATHER_BELOW` agents, only the board entries it hears, gathered into
+/// a row of `width` (the longest list), a short list padded with its first entry under a
+/// [`MASKED`] score: the attention then costs what the graph's degree says, not the team's size.
+/// Otherwise every query reads its whole board in entry order, the entries it does not hear
+/// masked: the complete graph's computation with a mask (with no entry masked, exactly the
+/// complete graph's).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Gather {
     /// `queries x width` indices into the table of messages.
@@ -110,7 +116,11 @@ impl Gather {
             .map(|(heard, _)| heard.len())
             .max()
             .unwrap_or(0);
-        let width = if longest < n { longest } else { n };
+        let width = if longest * GATHER_BELOW <= n {
+            longest
+        } else {
+            n
+        };
         let mut index = Vec::with_capacity(queries.len() * width);
         let mut mask = Vec::with_capacity(queries.len() * width);
         for &(heard, base) in queries {
@@ -193,21 +203,22 @@ mod tests {
 
     #[test]
     fn a_gather_pads_every_list_to_the_longest_with_masked_copies_of_its_first_entry() {
-        // Boards of 5 entries at 0, 5 and 10 of the table; nobody hears all 5.
-        let queries: [(&[u32], u32); 3] = [(&[0, 1], 0), (&[2], 5), (&[0, 2, 3], 10)];
-        let gather = Gather::of(&queries, 5);
+        // Boards of 12 entries at 0, 12 and 24 of the table; nobody hears more than 3 = 12 / 4.
+        let queries: [(&[u32], u32); 3] = [(&[0, 1], 0), (&[2], 12), (&[0, 2, 3], 24)];
+        let gather = Gather::of(&queries, 12);
         assert_eq!(gather.width, 3);
-        assert_eq!(gather.index, [0, 1, 0, 7, 7, 7, 10, 12, 13]);
+        assert_eq!(gather.index, [0, 1, 0, 14, 14, 14, 24, 26, 27]);
         assert_eq!(
             gather.mask,
             [0.0, 0.0, MASKED, 0.0, MASKED, MASKED, 0.0, 0.0, 0.0]
         );
-        // One query hears everyone: every query reads its whole board, masked.
-        let queries: [(&[u32], u32); 2] = [(&[0, 1, 2], 0), (&[1], 3)];
+        // A query hears more than a quarter of the team: every query reads its whole board,
+        // masked.
+        let queries: [(&[u32], u32); 2] = [(&[0, 2], 0), (&[1], 3)];
         let gather = Gather::of(&queries, 3);
         assert_eq!(gather.width, 3);
         assert_eq!(gather.index, [0, 1, 2, 3, 4, 5]);
-        assert_eq!(gather.mask, [0.0, 0.0, 0.0, MASKED, 0.0, MASKED]);
+        assert_eq!(gather.mask, [0.0, MASKED, 0.0, MASKED, 0.0, MASKED]);
     }
 
     #[test]

@@ -250,13 +250,22 @@ impl PolicyServer {
                 .messages(&boards_in)?
                 .reshape((boards * n_agents, hidden))?;
             // Each triggered agent is the one query of its board's entries that it hears.
-            let (index, mask, heard) = match &spec.comm {
+            let whole = |index: Vec<u32>, width: usize, mask: Option<Tensor>| {
+                let index = Tensor::from_vec(index, rows * width, &Device::Cpu)?;
+                let read = messages
+                    .index_select(&index, 0)?
+                    .reshape((rows, width, hidden))?;
+                self.model
+                    .attend(&features.unsqueeze(1)?, &read, mask.as_ref())?
+                    .squeeze(1)
+            };
+            Some(match &spec.comm {
                 None => {
                     let index: Vec<u32> = board_of_row
                         .iter()
                         .flat_map(|&b| (0..n_agents as u32).map(move |j| b * n_agents as u32 + j))
                         .collect();
-                    (index, None, n_agents)
+                    whole(index, n_agents, None)?
                 }
                 Some(graph) => {
                     let mut heard = Vec::with_capacity(rows);
@@ -275,20 +284,21 @@ impl PolicyServer {
                         .map(|(list, base)| (list.as_slice(), *base))
                         .collect();
                     let gather = etmapg_common::comm::Gather::of(&queries, n_agents);
-                    let mask =
-                        Tensor::from_vec(gather.mask, (rows, 1, gather.width), &Device::Cpu)?;
-                    (gather.index, Some(mask), gather.width)
+                    let width = gather.width;
+                    if width == n_agents {
+                        let mask = Tensor::from_vec(gather.mask, (rows, 1, width), &Device::Cpu)?;
+                        whole(gather.index, width, Some(mask))?
+                    } else {
+                        let index = Tensor::from_vec(gather.index, rows * width, &Device::Cpu)?;
+                        let (keys, values) = self.model.keys_values(&messages)?;
+                        let read =
+                            |t: &Tensor| t.index_select(&index, 0)?.reshape((rows, width, hidden));
+                        let mask = Tensor::from_vec(gather.mask, (rows, width), &Device::Cpu)?;
+                        self.model
+                            .attend_read(&features, &read(&keys)?, &read(&values)?, &mask)?
+                    }
                 }
-            };
-            let index = Tensor::from_vec(index, rows * heard, &Device::Cpu)?;
-            let read = messages
-                .index_select(&index, 0)?
-                .reshape((rows, heard, hidden))?;
-            Some(
-                self.model
-                    .attend(&features.unsqueeze(1)?, &read, mask.as_ref())?
-                    .squeeze(1)?,
-            )
+            })
         } else {
             None
         };

@@ -75,4 +75,45 @@ impl MessageAttention {
             .reshape((groups, queries, hidden))?;
         self.output.forward(&mixed)
     }
+
+    /// Keys and values of messages, `(rows, hidden)` each: computed once per board entry, for
+    /// [`Self::attend_read`] to gather.
+    pub fn keys_values(&self, messages: &Tensor) -> Result<(Tensor, Tensor)> {
+        Ok((self.key.forward(messages)?, self.value.forward(messages)?))
+    }
+
+    /// The aggregates of queries that each read their own `width` entries (gathered keys and
+    /// values): `features: (queries, hidden)`, `keys`, `values: (queries, width, hidden)`,
+    /// `mask: (queries, width)` added to the scores of every head `-> (queries, hidden)`. One
+    /// query per set of entries: the scores and the mix are element-wise products summed, not
+    /// matrix products (a batch of one-row products costs more than it computes).
+    pub fn attend_read(
+        &self,
+        features: &Tensor,
+        keys: &Tensor,
+        values: &Tensor,
+        mask: &Tensor,
+    ) -> Result<Tensor> {
+        let (queries, width, hidden) = keys.dims3()?;
+        let heads = self.heads;
+        let d = hidden / heads;
+        let q = self
+            .query
+            .forward(features)?
+            .reshape((queries, 1, heads, d))?;
+        let k = keys.reshape((queries, width, heads, d))?;
+        let v = values.reshape((queries, width, heads, d))?;
+        // (queries, width, heads) -> (queries, heads, width), the entries last for the softmax.
+        let scores = (q.broadcast_mul(&k)?.sum(D::Minus1)? / (d as f64).sqrt())?
+            .transpose(1, 2)?
+            .broadcast_add(&mask.unsqueeze(1)?)?;
+        let weights = candle_nn::ops::softmax(&scores, D::Minus1)?
+            .transpose(1, 2)?
+            .unsqueeze(3)?;
+        let mixed = weights
+            .broadcast_mul(&v)?
+            .sum(1)?
+            .reshape((queries, hidden))?;
+        self.output.forward(&mixed)
+    }
 }

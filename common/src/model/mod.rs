@@ -343,6 +343,25 @@ impl PolicyModel {
         self.attention()?.attend(features, messages, mask)
     }
 
+    /// Keys and values of messages `(rows, hidden)`, for [`Self::attend_read`] to gather.
+    pub fn keys_values(&self, messages: &Tensor) -> candle::Result<(Tensor, Tensor)> {
+        self.attention()?.keys_values(messages)
+    }
+
+    /// The attention aggregates of queries that each read their own gathered entries (a graph
+    /// other than the complete one, `crate::comm::Gather`): `features: (queries, hidden)`,
+    /// `keys`, `values: (queries, width, hidden)`, `mask: (queries, width)` `-> (queries,
+    /// hidden)`; the same function as [`Self::attend`] over those entries.
+    pub fn attend_read(
+        &self,
+        features: &Tensor,
+        keys: &Tensor,
+        values: &Tensor,
+        mask: &Tensor,
+    ) -> candle::Result<Tensor> {
+        self.attention()?.attend_read(features, keys, values, mask)
+    }
+
     /// Action logits. `features: (rows, hidden)`, `aggregate: (rows, hidden)` with AET
     /// `-> (rows, n_actions)`.
     pub fn action_logits(
@@ -452,5 +471,73 @@ mod tests {
         let weights = model.weights(&[Part::Encoder]).expect("weights");
         let fresh = PolicyModel::new(ModelSpec::new(&config, env.spec()), 3).expect("model");
         assert_eq!(weights, fresh.weights(&[Part::Encoder]).expect("weights"));
+    }
+
+    #[test]
+    fn attending_over_gathered_entries_is_attending_over_the_board_with_the_rest_masked() {
+        let config = ExperimentConfig::load(
+            "[env]\nname = \"simple_spread\"\nn_agents = 12\n[trigger]\nmode = \"attention\"\n",
+            &[],
+        )
+        .expect("a valid config");
+        let env = config.env.build();
+        let model = PolicyModel::new(ModelSpec::new(&config, env.spec()), 5).expect("model");
+        let (n, h) = (12, model.spec().hidden);
+        let fill = |len: usize, k: usize| -> Vec<f32> {
+            (0..len)
+                .map(|i| ((i * k) % 23) as f32 * 0.05 - 0.5)
+                .collect()
+        };
+        // Two queries over one board of 12 messages: the first hears 0, 2 and 3, the second 4.
+        let messages = Tensor::from_vec(fill(n * h, 7), (n, h), &Device::Cpu).expect("messages");
+        let features = Tensor::from_vec(fill(2 * h, 11), (2, h), &Device::Cpu).expect("features");
+        let heard: [&[usize]; 2] = [&[0, 2, 3], &[4]];
+        let masked = |list: &[usize]| -> Vec<f32> {
+            (0..n)
+                .map(|j| {
+                    if list.contains(&j) {
+                        0.0
+                    } else {
+                        crate::comm::MASKED
+                    }
+                })
+                .collect()
+        };
+        let mask: Vec<f32> = heard.iter().flat_map(|l| masked(l)).collect();
+        let board = Tensor::stack(&[&messages, &messages], 0).expect("boards");
+        let whole = model
+            .attend(
+                &features.unsqueeze(1).expect("queries"),
+                &board,
+                Some(&Tensor::from_vec(mask, (2, 1, n), &Device::Cpu).expect("mask")),
+            )
+            .and_then(|t| t.squeeze(1)?.to_vec2::<f32>())
+            .expect("attend");
+        // Gathered: the second query's one entry padded to three under the masked score.
+        let gather = crate::comm::Gather::of(&[(&[0, 2, 3], 0), (&[4], 0)], n);
+        assert_eq!(gather.width, 3);
+        let index = Tensor::from_vec(gather.index, 6, &Device::Cpu).expect("index");
+        let (keys, values) = model.keys_values(&messages).expect("keys and values");
+        let read = |t: &Tensor| t.index_select(&index, 0)?.reshape((2, 3, h));
+        let mask = Tensor::from_vec(gather.mask, (2, 3), &Device::Cpu).expect("mask");
+        let gathered = model
+            .attend_read(
+                &features,
+                &read(&keys).expect("keys"),
+                &read(&values).expect("values"),
+                &mask,
+            )
+            .and_then(|t| t.to_vec2::<f32>())
+            .expect("attend_read");
+        for (a, b) in whole.iter().flatten().zip(gathered.iter().flatten()) {
+            assert!((a - b).abs() < 1e-5, "{a} against {b}");
+        }
+        // Not trivially equal: the two queries, with their own features and entries, differ.
+        assert!(
+            whole[0]
+                .iter()
+                .zip(&whole[1])
+                .any(|(a, b)| (a - b).abs() > 1e-3)
+        );
     }
 }

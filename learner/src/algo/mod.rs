@@ -409,17 +409,11 @@ pub fn policy_terms(
                         )
                     } else {
                         let index = Tensor::from_vec(gather.index, m * n * width, device)?;
-                        let read = messages
-                            .reshape((m * n, h))?
-                            .index_select(&index, 0)?
-                            .reshape((m * n, width, h))?;
-                        let mask = Tensor::from_vec(gather.mask, (m * n, 1, width), device)?;
-                        let queries = features.reshape((m * n, 1, h))?;
-                        Some(
-                            model
-                                .attend(&queries, &read, Some(&mask))?
-                                .reshape((m * n, h))?,
-                        )
+                        let (keys, values) = model.keys_values(&messages.reshape((m * n, h))?)?;
+                        let read =
+                            |t: &Tensor| t.index_select(&index, 0)?.reshape((m * n, width, h));
+                        let mask = Tensor::from_vec(gather.mask, (m * n, width), device)?;
+                        Some(model.attend_read(&features, &read(&keys)?, &read(&values)?, &mask)?)
                     }
                 }
             }
