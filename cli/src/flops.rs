@@ -25,7 +25,7 @@
 
 use std::path::Path;
 
-use etmapg_common::config::{ExperimentConfig, TriggerMode};
+use etmapg_common::config::{CommGraph, ExperimentConfig, TriggerMode};
 use etmapg_common::model::{ModelSpec, Part, PolicyModel};
 use serde::Serialize;
 
@@ -193,12 +193,20 @@ pub fn bench_flops(config: &ExperimentConfig, dir: &Path) -> anyhow::Result<Flop
     let agent_steps = (summary.env_steps as f64 * spec.n_agents as f64).max(1.0);
     let rate = summary.policy_calls as f64 / agent_steps;
     // On a limited graph an agent hears itself and, on average, as many as a message reaches.
-    let (heard, gathered) = match spec.comm {
-        None => (spec.n_agents as f64, false),
-        Some(_) => {
+    // The attention gathers when the longest list of a batch is at most a quarter of the team:
+    // known in advance for the graphs of fixed degree; a radius graph's longest list is taken to
+    // exceed it (at these sizes some agent in a batch nearly always hears more).
+    let n = spec.n_agents;
+    let (heard, gathered) = match config.trigger.comm_graph {
+        CommGraph::Full => (n as f64, false),
+        graph => {
             let heard = 1.0 + summary.messages as f64 / (summary.policy_calls as f64).max(1.0);
-            let gathered = heard * etmapg_common::comm::GATHER_BELOW as f64 <= spec.n_agents as f64;
-            (heard, gathered)
+            let longest = match graph {
+                CommGraph::Nearest => config.trigger.comm_k.unwrap_or(0) + 1,
+                CommGraph::Chain => 3,
+                _ => n,
+            };
+            (heard, longest * etmapg_common::comm::GATHER_BELOW <= n)
         }
     };
     let (rollout, update) =
