@@ -187,34 +187,35 @@ fn replay_refuses_bad_input_naming_the_field() {
     assert!(message.contains("n_agents"), "{message}");
 }
 
-#[test]
-fn bench_update_times_collection_and_update_of_whole_batches() {
-    let config = format!(
-        "{}/../configs/matrix_game/ippo.toml",
-        env!("CARGO_MANIFEST_DIR")
-    );
-    let out = etmapg(
-        &[
-            "bench",
-            "update",
-            &config,
-            "--set",
-            "train.num_envs=4",
-            "--set",
-            "train.rollout_len=16",
-            "--updates",
-            "3",
-        ],
-        None,
-    );
+/// The JSON object `etmapg ARGS` prints as its last line, once it succeeded.
+fn last_json(args: &[&str]) -> Value {
+    let out = etmapg(args, None);
     assert!(
         out.status.success(),
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
     let text = String::from_utf8(out.stdout).expect("utf-8");
-    let report: Value =
-        serde_json::from_str(text.lines().last().expect("a last line")).expect("JSON");
+    serde_json::from_str(text.lines().last().expect("a last line")).expect("JSON")
+}
+
+#[test]
+fn bench_update_times_collection_and_update_of_whole_batches() {
+    let config = format!(
+        "{}/../configs/matrix_game/ippo.toml",
+        env!("CARGO_MANIFEST_DIR")
+    );
+    let report = last_json(&[
+        "bench",
+        "update",
+        &config,
+        "--set",
+        "train.num_envs=4",
+        "--set",
+        "train.rollout_len=16",
+        "--updates",
+        "3",
+    ]);
     assert_eq!(report["batch_env_steps"], 64, "4 instances x 16 steps");
     assert_eq!(report["updates"], 3);
     // IPPO decides at every step: both agents of the game, every env step.
@@ -227,27 +228,16 @@ fn bench_update_times_collection_and_update_of_whole_batches() {
 
 #[test]
 fn bench_env_reports_its_rates_as_the_last_line() {
-    let out = etmapg(
-        &[
-            "bench",
-            "env",
-            "--env",
-            "simple_spread",
-            "--envs",
-            "8",
-            "--seconds",
-            "0.2",
-        ],
-        None,
-    );
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let text = String::from_utf8(out.stdout).expect("utf-8");
-    let report: Value =
-        serde_json::from_str(text.lines().last().expect("a last line")).expect("JSON");
+    let report = last_json(&[
+        "bench",
+        "env",
+        "--env",
+        "simple_spread",
+        "--envs",
+        "8",
+        "--seconds",
+        "0.2",
+    ]);
     let env_rate = report["env_steps_per_s"].as_f64().expect("env_steps_per_s");
     let agent_rate = report["agent_steps_per_s"]
         .as_f64()
