@@ -3,7 +3,8 @@
 //! without its gRPC plumbing, on one thread: the worker collects a batch, answered by the policy
 //! server in-process, and the learner updates on it and publishes; the collection (environments,
 //! triggers and the policy server's forward passes) and the update (with the publication of the
-//! new weights) are timed separately.
+//! new weights) are timed separately. The updates are those of `etmapg train` with the same
+//! config (the report's last losses say so).
 
 use std::time::Instant;
 
@@ -33,6 +34,10 @@ pub struct UpdateBenchReport {
     pub update_env_steps_per_s: f64,
     /// Policy-server decisions per env step (the trigger rate times the agents).
     pub decisions_per_env_step: f64,
+    /// The last update's policy and value losses: `etmapg train`'s at update `updates` with the
+    /// same config.
+    pub last_policy_loss: f64,
+    pub last_value_loss: f64,
 }
 
 /// Collects and updates `updates` batches of `config`, timing both.
@@ -40,8 +45,9 @@ pub fn bench_update(config: &ExperimentConfig, updates: u64) -> anyhow::Result<U
     anyhow::ensure!((1..=10_000).contains(&updates), "--updates: 1..=10000");
     let seed = config.train.seed;
     let mut learner = Learner::new(config)?;
-    let mut server =
-        PolicyServer::new(config, learner.env_spec(), Rng::stream(seed, 1).next_u64())?;
+    // Seeded as the driver seeds a run's policy server and the hub a run's first session, so
+    // that these are the updates `etmapg train` makes.
+    let mut server = PolicyServer::new(config, learner.env_spec(), seed)?;
     let mut worker = RolloutWorker::new(
         config,
         config.train.num_envs,
@@ -59,6 +65,7 @@ pub fn bench_update(config: &ExperimentConfig, updates: u64) -> anyhow::Result<U
     let (mut collect_s, mut update_s) = (0.0, 0.0);
     let mut env_steps = 0u64;
     let mut decisions = 0u64;
+    let mut last = None;
     for _ in 0..updates {
         let started = Instant::now();
         let rollout = worker.collect(
@@ -73,11 +80,12 @@ pub fn bench_update(config: &ExperimentConfig, updates: u64) -> anyhow::Result<U
         env_steps += rollout.env_steps() as u64;
         decisions += rollout.event.iter().filter(|&&e| e).count() as u64;
         let started = Instant::now();
-        learner.update(&rollout)?;
+        last = Some(learner.update(&rollout)?.losses);
         publish(&learner, &mut server, &mut worker)?;
         update_s += started.elapsed().as_secs_f64();
     }
     let per_step = |s: f64| s * 1e6 / env_steps as f64;
+    let last = last.expect("at least one update");
     Ok(UpdateBenchReport {
         env: config.env.name().to_string(),
         trigger_mode: format!("{:?}", config.trigger.mode).to_lowercase(),
@@ -90,5 +98,7 @@ pub fn bench_update(config: &ExperimentConfig, updates: u64) -> anyhow::Result<U
         update_us_per_env_step: per_step(update_s),
         update_env_steps_per_s: env_steps as f64 / update_s,
         decisions_per_env_step: decisions as f64 / env_steps as f64,
+        last_policy_loss: last.policy_loss,
+        last_value_loss: last.value_loss,
     })
 }

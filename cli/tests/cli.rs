@@ -200,22 +200,20 @@ fn last_json(args: &[&str]) -> Value {
 }
 
 #[test]
-fn bench_update_times_collection_and_update_of_whole_batches() {
+fn bench_update_times_the_updates_that_train_makes() {
     let config = format!(
         "{}/../configs/matrix_game/ippo.toml",
         env!("CARGO_MANIFEST_DIR")
     );
-    let report = last_json(&[
-        "bench",
-        "update",
-        &config,
+    let sets = [
         "--set",
         "train.num_envs=4",
         "--set",
         "train.rollout_len=16",
-        "--updates",
-        "3",
-    ]);
+        "--set",
+        "train.total_env_steps=192",
+    ];
+    let report = last_json(&[&["bench", "update", &config, "--updates", "3"], &sets[..]].concat());
     assert_eq!(report["batch_env_steps"], 64, "4 instances x 16 steps");
     assert_eq!(report["updates"], 3);
     // IPPO decides at every step: both agents of the game, every env step.
@@ -224,6 +222,39 @@ fn bench_update_times_collection_and_update_of_whole_batches() {
     let per_step = report["update_us_per_env_step"].as_f64().expect("us");
     assert!(update_s > 0.0);
     assert!((per_step - update_s * 1e6 / (3.0 * 64.0)).abs() < 1e-6 * per_step);
+    // The same three updates as `etmapg train` makes with the config: its third row's losses.
+    let dir = tempfile::tempdir().expect("a temporary directory");
+    let out = dir.path().join("run");
+    let run = etmapg(
+        &[
+            &["train", &config, "--out", out.to_str().expect("utf-8")],
+            &sets[..],
+            &["--set", "train.eval_episodes=2"],
+        ]
+        .concat(),
+        None,
+    );
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let text = std::fs::read_to_string(out.join("metrics.csv")).expect("metrics.csv");
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().expect("a header").split(',').collect();
+    let row: Vec<&str> = lines.nth(2).expect("a third row").split(',').collect();
+    let column = |name: &str| -> f64 {
+        let at = header.iter().position(|c| *c == name).expect("a column");
+        row[at].parse().expect("a number")
+    };
+    assert_eq!(
+        report["last_policy_loss"].as_f64(),
+        Some(column("policy_loss"))
+    );
+    assert_eq!(
+        report["last_value_loss"].as_f64(),
+        Some(column("value_loss"))
+    );
 }
 
 #[test]
