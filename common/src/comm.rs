@@ -1,7 +1,8 @@
 //! Who hears whom in AET: the communication graph of `trigger.comm_graph`, built at every step
 //! from what each agent observes. An agent's attention sees the board entries (the latest
-//! messages) of the agents it hears, and always its own, gathered ([`Gather`]); the others'
-//! entries are never read, so they contribute nothing and cost nothing. The graph is read from the hearer's own
+//! messages) of the agents it hears, and always its own ([`Heard`]); the others' entries are
+//! masked out of its attention scores or, when it hears few, not gathered at all ([`Gather`]), so
+//! they contribute nothing. The graph is read from the hearer's own
 //! observation at the step, which the policy server has when it answers and the learner has in
 //! the rollout, so both build the same mask. A message is counted once per agent that hears its
 //! sender at the step it is sent.
@@ -88,6 +89,37 @@ impl Neighbours {
                 j != sender && self.hears(j, &joint_obs[j * obs_dim..(j + 1) * obs_dim], sender)
             })
             .count() as u64
+    }
+}
+
+/// The agents each of a sequence of hearers hears at its step, flat: hearer `k`'s at
+/// `agents[starts[k]..starts[k + 1]]`, one allocation for all of them.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Heard {
+    agents: Vec<u32>,
+    starts: Vec<usize>,
+}
+
+impl Heard {
+    /// Room for `hearers` hearers, each hearing a few.
+    pub fn with_capacity(hearers: usize) -> Self {
+        let mut starts = Vec::with_capacity(hearers + 1);
+        starts.push(0);
+        Self {
+            agents: Vec::with_capacity(hearers * 3),
+            starts,
+        }
+    }
+
+    /// Appends hearer `i` of `graph`, observing `obs`.
+    pub fn push(&mut self, graph: &Neighbours, i: usize, obs: &[f32]) {
+        graph.push_heard(i, obs, &mut self.agents);
+        self.starts.push(self.agents.len());
+    }
+
+    /// The agents hearer `k` hears, in index order.
+    pub fn of(&self, k: usize) -> &[u32] {
+        &self.agents[self.starts[k]..self.starts[k + 1]]
     }
 }
 

@@ -133,12 +133,12 @@ impl ActiveRun {
         lock(&self.batch)
     }
 
-    /// Marks session `id` as alive; its instance count if it is open.
     /// Whether session `id` is open on this run.
     pub fn has_session(&self, id: u64) -> bool {
         self.sessions_lock().contains_key(&id)
     }
 
+    /// Marks session `id` as alive; its instance count if it is open.
     pub fn touch(&self, id: u64) -> Option<usize> {
         let mut sessions = self.sessions_lock();
         let session = sessions.get_mut(&id)?;

@@ -316,7 +316,7 @@ impl Hub {
         // The rows so far of every run in progress; of run `run` when none is (the last run of
         // an ended experiment).
         let runs: Vec<u32> = match now.runs.as_slice() {
-            [] => vec![record.run],
+            [] => vec![record.run()],
             runs => runs.iter().map(|r| r.run).collect(),
         };
         let metrics = runs
@@ -450,9 +450,6 @@ impl Hub {
     /// resume on restart.
     pub(crate) fn end_run(&self, id: &str, run: u32, outcome: Outcome) {
         let mut inner = self.lock();
-        inner
-            .active
-            .retain(|a| !(a.experiment_id == id && a.run == run));
         inner.driving.remove(&(id.to_string(), run));
         let entry = inner.experiments.get_mut(id).expect("known experiment");
         // A cancel (or another run's failure) during the run's last update already ended the
@@ -467,16 +464,16 @@ impl Hub {
                 let record = &mut entry.record;
                 record.summaries[run as usize] =
                     serde_json::to_string(&summary).expect("a summary serialises");
-                let unfinished = (0..record.seeds.len() as u32).find(|&r| !record.finished(r));
-                match unfinished {
-                    Some(next) => {
-                        record.run = next;
-                        self.store.persist_or_log(record);
-                    }
-                    None => {
-                        record.run = record.seeds.len() as u32 - 1;
-                        Self::end_experiment(&mut inner, &self.store, id, State::Done);
-                    }
+                // What is shown is the runs not finished and, once all are, the last one
+                // (`ExperimentRecord::run`): the other finished runs' counters go.
+                let last = record.seeds.len() as u32 - 1;
+                entry
+                    .progress
+                    .retain(|&r, _| r == last || !entry.record.finished(r));
+                if (0..entry.record.seeds.len() as u32).all(|r| entry.record.finished(r)) {
+                    Self::end_experiment(&mut inner, &self.store, id, State::Done);
+                } else {
+                    self.store.persist_or_log(&entry.record);
                 }
             }
             Outcome::Cancelled => {
@@ -507,8 +504,13 @@ impl Hub {
         let entry = inner.experiments.get_mut(id).expect("known experiment");
         entry.record.state = state;
         store.persist_or_log(&entry.record);
-        let entry = &inner.experiments[id];
-        let wire = entry.to_wire(inner);
+        Self::send_state(inner, id)
+    }
+
+    /// Tells experiment `id`'s watchers the experiment as it is now (after its end they hear no
+    /// more), and returns it.
+    fn send_state(inner: &mut Inner, id: &str) -> proto::Experiment {
+        let wire = inner.experiments[id].to_wire(inner);
         let entry = inner.experiments.get_mut(id).expect("known experiment");
         entry.send(wire.clone());
         wire
@@ -553,7 +555,8 @@ impl Hub {
         self.lock().experiments.get(id).map(|e| e.record.clone())
     }
 
-    /// Closes `run` to actors (the driver's last step; [`Hub::end_run`] then records its end).
+    /// Closes `run` to actors (the driver's last step, for every run it set up; [`Hub::end_run`]
+    /// then records its end).
     pub(crate) fn close_run(&self, run: &ActiveRun) {
         self.lock().active.retain(|a| !std::ptr::eq(&**a, run));
     }
@@ -573,12 +576,7 @@ impl Hub {
             entry.record.state = State::Running;
             self.store.persist_or_log(&entry.record);
         }
-        let wire = inner.experiments[&id].to_wire(&inner);
-        inner
-            .experiments
-            .get_mut(&id)
-            .expect("known experiment")
-            .send(wire);
+        Self::send_state(&mut inner, &id);
         true
     }
 
@@ -693,13 +691,13 @@ impl Entry {
             .filter(|_| !r.state.ended())
             .map(|run| self.run_to_wire(run, open(run)))
             .collect();
-        let current = self.run_to_wire(r.run, open(r.run));
+        let current = self.run_to_wire(r.run(), open(r.run()));
         proto::Experiment {
             id: r.id.clone(),
             state: r.state.to_wire() as i32,
             config_toml: r.config_toml.clone(),
             seeds: r.seeds.clone(),
-            run: r.run,
+            run: r.run(),
             env_steps: current.env_steps,
             total_env_steps: self.total_env_steps,
             updates: current.updates,

@@ -94,8 +94,8 @@ fn serve(jobs: &Receiver<Job>) {
             rows += job.request.len();
             batch.push(job);
         }
-        // Requests of one run share a forward pass (only one run is active at a time, but a
-        // request queued just before a run ended may meet one of the next).
+        // Requests of one run share a forward pass (runs side by side each have their own policy
+        // server, and a request queued just before a run ended may meet one of the next).
         while !batch.is_empty() {
             let active = batch[0].active.clone();
             let (same, rest): (Vec<Job>, Vec<Job>) = batch

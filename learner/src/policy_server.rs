@@ -226,20 +226,16 @@ impl PolicyServer {
                     board[at..at + width]
                         .copy_from_slice(&actor_in[row * width..(row + 1) * width]);
                 }
-                let boards_before = boards_in.len() / (n_agents * width);
-                let mut read: Vec<(u32, u32)> = Vec::new();
+                // Per instance of the session, the board its rows read, once taken.
+                let mut taken = vec![u32::MAX; board.len() / (n_agents * width)];
                 for &env in &request.envs {
-                    let b = match read.iter().find(|(e, _)| *e == env) {
-                        Some(&(_, b)) => b,
-                        None => {
-                            let b = (boards_before + read.len()) as u32;
-                            let at = env as usize * n_agents * width;
-                            boards_in.extend_from_slice(&board[at..at + n_agents * width]);
-                            read.push((env, b));
-                            b
-                        }
-                    };
-                    board_of_row.push(b);
+                    let b = &mut taken[env as usize];
+                    if *b == u32::MAX {
+                        *b = (boards_in.len() / (n_agents * width)) as u32;
+                        let at = env as usize * n_agents * width;
+                        boards_in.extend_from_slice(&board[at..at + n_agents * width]);
+                    }
+                    board_of_row.push(*b);
                 }
             }
             let boards = boards_in.len() / (n_agents * width);
@@ -268,20 +264,17 @@ impl PolicyServer {
                     whole(index, n_agents, None)?
                 }
                 Some(graph) => {
-                    let mut heard = Vec::with_capacity(rows);
-                    let mut row = 0;
+                    let mut heard = etmapg_common::comm::Heard::with_capacity(rows);
                     for (_, request) in requests {
                         for (entry, &agent) in request.agents.iter().enumerate() {
                             let obs = &request.obs[entry * obs_dim..(entry + 1) * obs_dim];
-                            let mut list = Vec::new();
-                            graph.push_heard(agent as usize, obs, &mut list);
-                            heard.push((list, board_of_row[row] * n_agents as u32));
-                            row += 1;
+                            heard.push(graph, agent as usize, obs);
                         }
                     }
-                    let queries: Vec<(&[u32], u32)> = heard
+                    let queries: Vec<(&[u32], u32)> = board_of_row
                         .iter()
-                        .map(|(list, base)| (list.as_slice(), *base))
+                        .enumerate()
+                        .map(|(row, &b)| (heard.of(row), b * n_agents as u32))
                         .collect();
                     let gather = etmapg_common::comm::Gather::of(&queries, n_agents);
                     let width = gather.width;

@@ -52,9 +52,6 @@ pub struct ExperimentRecord {
     pub state: State,
     pub config_toml: String,
     pub seeds: Vec<u64>,
-    /// Index into `seeds` of the lowest-numbered run not finished (the run in progress when runs
-    /// go one at a time), or of the last one.
-    pub run: u32,
     pub run_dirs: Vec<PathBuf>,
     pub error: String,
     /// Sessions opened for each run so far, in seed order: session `k` of a run steps
@@ -65,8 +62,8 @@ pub struct ExperimentRecord {
     /// The summary of each run in seed order, as JSON text; empty until that run finishes.
     #[serde(default)]
     pub summaries: Vec<String>,
-    /// Records written before runs could go side by side kept one count, of run `run`'s
-    /// sessions; read into `sessions` by [`ExperimentRecord::upgrade`].
+    /// Records written before runs could go side by side kept one count, of the run in progress
+    /// (the first not finished); read into `sessions` by [`ExperimentRecord::upgrade`].
     #[serde(default, rename = "sessions_opened", skip_serializing)]
     legacy_sessions_opened: u64,
 }
@@ -80,7 +77,6 @@ impl ExperimentRecord {
             state: State::Queued,
             config_toml,
             seeds,
-            run: 0,
             run_dirs,
             error: String::new(),
             sessions: vec![0; n],
@@ -94,14 +90,24 @@ impl ExperimentRecord {
     /// were always the first ones).
     fn upgrade(&mut self) {
         let n = self.seeds.len();
+        self.summaries.resize(n, String::new());
         if self.sessions.len() != n {
             self.sessions = vec![0; n];
-            if let Some(count) = self.sessions.get_mut(self.run as usize) {
+            let run = self.run() as usize;
+            if let Some(count) = self.sessions.get_mut(run) {
                 *count = self.legacy_sessions_opened;
             }
         }
-        self.summaries.resize(n, String::new());
         self.legacy_sessions_opened = 0;
+    }
+
+    /// Index into `seeds` of the lowest-numbered run not finished (the run in progress when runs
+    /// go one at a time), or of the last one.
+    pub fn run(&self) -> u32 {
+        let n = self.seeds.len() as u32;
+        (0..n)
+            .find(|&r| !self.finished(r))
+            .unwrap_or(n.saturating_sub(1))
     }
 
     /// Whether run `run` has finished.

@@ -22,7 +22,7 @@ pub mod ppo;
 mod update;
 
 use candle::{D, Device, Tensor};
-use etmapg_common::comm::Gather;
+use etmapg_common::comm::{Gather, Heard};
 use etmapg_common::config::TriggerMode;
 use etmapg_common::env::Env;
 use etmapg_common::model::{ModelSpec, PolicyModel};
@@ -39,8 +39,8 @@ pub struct Batch {
     pub trigger_in: Option<Tensor>,
     /// AET: `(groups, n_agents, actor_in)`, the encoder inputs behind every board entry.
     pub board_in: Option<Tensor>,
-    /// AET on a graph other than the complete one: each sample's agents heard at its step
-    /// (`etmapg_common::comm`), sample `s`'s at `heard[starts[s]..starts[s + 1]]`.
+    /// AET on a graph other than the complete one: the agents each sample heard at its step
+    /// (`etmapg_common::comm`), by sample.
     pub board_heard: Option<Heard>,
     /// `(S, critic_in)`.
     pub critic_in: Tensor,
@@ -281,18 +281,9 @@ impl Batch {
             },
             board_heard: match &spec.comm {
                 Some(graph) if spec.mode == TriggerMode::Attention => {
-                    let mut heard = Heard {
-                        agents: Vec::with_capacity(samples * 2),
-                        starts: Vec::with_capacity(samples + 1),
-                    };
-                    heard.starts.push(0);
+                    let mut heard = Heard::with_capacity(samples);
                     for s in 0..samples {
-                        graph.push_heard(
-                            s % n,
-                            &rollout.obs[s * obs_dim..(s + 1) * obs_dim],
-                            &mut heard.agents,
-                        );
-                        heard.starts.push(heard.agents.len());
+                        heard.push(graph, s % n, &rollout.obs[s * obs_dim..(s + 1) * obs_dim]);
                     }
                     Some(heard)
                 }
@@ -324,19 +315,6 @@ impl Batch {
             .iter()
             .flat_map(|&g| (0..n).map(move |i| g * n + i))
             .collect()
-    }
-}
-
-/// The agents each sample heard at its step, in index order, flat.
-pub struct Heard {
-    pub agents: Vec<u32>,
-    /// `samples + 1` offsets into `agents`.
-    pub starts: Vec<usize>,
-}
-
-impl Heard {
-    fn of(&self, sample: u32) -> &[u32] {
-        &self.agents[self.starts[sample as usize]..self.starts[sample as usize + 1]]
     }
 }
 
@@ -395,7 +373,7 @@ pub fn policy_terms(
                     let queries: Vec<(&[u32], u32)> = rows
                         .iter()
                         .enumerate()
-                        .map(|(q, &sample)| (heard.of(sample), (q / n * n) as u32))
+                        .map(|(q, &sample)| (heard.of(sample as usize), (q / n * n) as u32))
                         .collect();
                     let gather = Gather::of(&queries, n);
                     let width = gather.width;
