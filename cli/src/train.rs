@@ -208,6 +208,10 @@ async fn embedded(
         }
     };
     tokio::pin!(interrupt);
+    let mut actor = tokio::task::spawn_blocking(move || actor.join());
+    // The actor serves until it is stopped: one that ends first failed (an error or a panic), and
+    // the run would wait for its rollouts forever.
+    let mut actor_ended = None;
     let interrupted = loop {
         tokio::select! {
             event = events.message() => match event? {
@@ -219,9 +223,23 @@ async fn embedded(
                 None => break false,
             },
             () = &mut interrupt => break true,
+            joined = &mut actor => {
+                actor_ended = Some(joined?);
+                break false;
+            }
         }
     };
     progress.finish();
+    if let Some(joined) = actor_ended {
+        hub.shutdown();
+        let _ = scheduler.join();
+        server.abort();
+        return match joined {
+            Err(_) => Err(anyhow::anyhow!("the actor thread panicked")),
+            Ok(Err(err)) => Err(anyhow::Error::new(err).context("the actor failed")),
+            Ok(Ok(())) => Err(anyhow::anyhow!("the actor stopped before the run finished")),
+        };
+    }
     if interrupted {
         eprintln!("interrupted: writing a checkpoint (Ctrl-C again quits without one)");
         tokio::spawn(async {
@@ -232,7 +250,7 @@ async fn embedded(
         hub.shutdown();
     }
     control.stop();
-    let actor_result = tokio::task::spawn_blocking(move || actor.join())
+    let actor_result = actor
         .await?
         .map_err(|_| anyhow::anyhow!("the actor thread panicked"))?;
     hub.shutdown();
