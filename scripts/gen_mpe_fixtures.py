@@ -27,18 +27,24 @@ REFERENCE_LANDMARKS = 3
 
 
 def make_env(env, params):
+    continuous = params.get("continuous_actions", False)
     if env == "simple_spread":
         return simple_spread_v3.parallel_env(
             N=params["n_agents"],
             local_ratio=params["local_ratio"],
             max_cycles=params["max_cycles"],
-            continuous_actions=False,
+            continuous_actions=continuous,
         )
     return simple_reference_v3.parallel_env(
         local_ratio=params["local_ratio"],
         max_cycles=params["max_cycles"],
-        continuous_actions=False,
+        continuous_actions=continuous,
     )
+
+
+def as_action(action):
+    """A fixture action as mpe2 takes it: an int, or a float32 array (a list in the fixture)."""
+    return np.array(action, dtype=np.float32) if isinstance(action, list) else action
 
 
 def floats(values):
@@ -67,7 +73,8 @@ def run_case(env, params, state, actions):
     names = penv.possible_agents
     expected = {"initial_obs": [floats(raw.observe(n)) for n in names], "steps": []}
     for acts in actions:
-        obs, rew, _term, trunc, _info = penv.step(dict(zip(names, acts, strict=True)))
+        step_actions = {n: as_action(a) for n, a in zip(names, acts, strict=True)}
+        obs, rew, _term, trunc, _info = penv.step(step_actions)
         assert len(set(trunc.values())) == 1, "agents disagree on truncation"
         expected["steps"].append(
             {
@@ -163,6 +170,25 @@ def reference_case(rng, local_ratio, close, moving):
     return make_case("simple_reference", params, state, actions)
 
 
+def continuous_actions(rng, n_steps, n_agents, dim):
+    """float32 action values, a fifth of them outside [0, 1] so that the clipping is exercised."""
+    values = rng.uniform(-0.25, 1.25, (n_steps, n_agents, dim)).astype(np.float32)
+    return [[floats(agent) for agent in step] for step in values]
+
+
+def continuous_spread_case(rng, n_agents, close, moving):
+    params = {"n_agents": n_agents, "local_ratio": 0.5, "max_cycles": 25, "continuous_actions": True}
+    state = draw_state(rng, n_agents, n_agents, close, moving)
+    return make_case("simple_spread", params, state, continuous_actions(rng, 25, n_agents, 5))
+
+
+def continuous_reference_case(rng, close, moving):
+    params = {"local_ratio": 0.5, "max_cycles": 25, "continuous_actions": True}
+    state = draw_state(rng, 2, REFERENCE_LANDMARKS, close, moving)
+    state["goals"] = rng.integers(0, REFERENCE_LANDMARKS, 2).tolist()
+    return make_case("simple_reference", params, state, continuous_actions(rng, 25, 2, 15))
+
+
 def build_cases(rng):
     # Episode i: close-packed agents when i is even, nonzero initial velocities when i % 4 >= 2.
     cases = [spread_case(rng, 3, 0.5, 25, 25, i % 2 == 0, i % 4 >= 2) for i in range(20)]
@@ -183,6 +209,12 @@ def build_cases(rng):
     for n_agents in (6, 10):
         cases += [spread_case(rng, n_agents, 0.5, 25, 25, close, moving)
                   for close, moving in ((True, False), (False, True))]
+
+    # Continuous actions (drawn after all the discrete cases): 3 and 6 agents of simple_spread and
+    # simple_reference, close-packed at rest and spread out moving.
+    for close, moving in ((True, False), (False, True)):
+        cases += [continuous_spread_case(rng, n_agents, close, moving) for n_agents in (3, 6)]
+        cases.append(continuous_reference_case(rng, close, moving))
     return cases
 
 

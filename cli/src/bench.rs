@@ -1,4 +1,5 @@
-//! `etmapg bench env`: how fast the vectorised environments step, with uniformly random actions.
+//! `etmapg bench env`: how fast the vectorised environments step, with uniformly random actions
+//! (continuous ones uniform in their range).
 //! Each thread steps its own share of the instances; an env step is one transition of one
 //! instance, an agent step one agent's part of it.
 //!
@@ -8,7 +9,7 @@
 use std::sync::Barrier;
 use std::time::{Duration, Instant};
 
-use etmapg_common::env::{EnvConfig, make_vec_env};
+use etmapg_common::env::{ActionSpace, Actions, EnvConfig, make_vec_env};
 use etmapg_common::model::ops::{LayerProduct, layer_product};
 use etmapg_common::rng::Rng;
 use serde::Serialize;
@@ -48,17 +49,28 @@ pub fn bench_env(
                 let barrier = &barrier;
                 scope.spawn(move || -> anyhow::Result<(u64, Duration)> {
                     let mut vec_env = make_vec_env(config, share, seed.wrapping_add(t as u64))?;
-                    let n_actions = spec.n_actions as u32;
                     let mut rng = Rng::stream(seed, 1_000_000 + t as u64);
-                    let mut actions = vec![0u32; share * spec.n_agents];
+                    let agents = share * spec.n_agents;
+                    let mut actions = vec![0u32; agents];
+                    let mut values = vec![0f32; agents * spec.actions.continuous_dim()];
                     barrier.wait();
                     let start = Instant::now();
                     let mut steps = 0u64;
                     while start.elapsed() < duration {
-                        for action in &mut actions {
-                            *action = rng.below(n_actions);
+                        match spec.actions {
+                            ActionSpace::Discrete { n } => {
+                                for action in &mut actions {
+                                    *action = rng.below(n as u32);
+                                }
+                                vec_env.step(Actions::Discrete(&actions));
+                            }
+                            ActionSpace::Continuous { low, high, .. } => {
+                                for value in &mut values {
+                                    *value = rng.uniform(f64::from(low), f64::from(high)) as f32;
+                                }
+                                vec_env.step(Actions::Continuous(&values));
+                            }
                         }
-                        vec_env.step(&actions);
                         steps += share as u64;
                     }
                     Ok((steps, start.elapsed()))

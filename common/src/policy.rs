@@ -14,10 +14,14 @@ pub struct ActRequest {
     pub obs: Vec<f32>,
 }
 
-/// The policy server's answer, entry by entry.
+/// The policy server's answer, entry by entry: a discrete action each, or with continuous
+/// actions `action_dim` values each.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct ActResponse {
+    /// Discrete actions (empty with continuous ones).
     pub actions: Vec<u32>,
+    /// Continuous actions, `[entry][action_dim]`, as sampled (empty with discrete ones).
+    pub values: Vec<f32>,
     /// Log-probability of each sampled action under the behaviour policy.
     pub logps: Vec<f32>,
     /// Version of the weights that sampled them.
@@ -52,15 +56,22 @@ impl ActRequest {
 }
 
 impl ActResponse {
-    /// Bytes of the response's payload: per entry a 4-byte action and log-probability, and the
-    /// 8-byte version.
+    /// Bytes of the response's payload: per entry a 4-byte log-probability and a 4-byte action
+    /// (or 4 bytes per value of a continuous one), and the 8-byte version.
     pub fn payload_bytes(&self) -> u64 {
-        Self::payload_bytes_of(self.actions.len(), 1)
+        let entries = self.logps.len();
+        let values_per_entry = if self.values.is_empty() {
+            1
+        } else {
+            self.values.len() / entries.max(1)
+        };
+        Self::payload_bytes_of(entries, values_per_entry, 1)
     }
 
-    /// The payload bytes of `responses` responses with `entries` actions in all.
-    pub fn payload_bytes_of(entries: usize, responses: usize) -> u64 {
-        (entries * 8 + responses * 8) as u64
+    /// The payload bytes of `responses` responses with `entries` actions in all, each of
+    /// `values_per_entry` 4-byte values (1 for a discrete action).
+    pub fn payload_bytes_of(entries: usize, values_per_entry: usize, responses: usize) -> u64 {
+        (entries * (4 + 4 * values_per_entry) + responses * 8) as u64
     }
 }
 
@@ -82,6 +93,7 @@ impl PolicyClient for ConstantPolicy {
     fn act(&mut self, request: &ActRequest) -> anyhow::Result<ActResponse> {
         Ok(ActResponse {
             actions: vec![self.action; request.len()],
+            values: Vec::new(),
             logps: vec![self.logp; request.len()],
             policy_version: self.policy_version,
         })

@@ -6,7 +6,8 @@
 //! environment's parameters by their config names (omitted ones default), `state` is
 //! environment-specific (`agent_pos`, `agent_vel`, `landmark_pos` and for `simple_reference`
 //! `goals` for the particle environments, `x` for `single_integrator`, `{}` for `matrix_game`),
-//! `actions` holds one list of per-agent actions per step, and the optional `seed` (default 0)
+//! `actions` holds one list of per-agent actions per step (an index, or with continuous actions
+//! a list of the action's values, which the environment clips), and the optional `seed` (default 0)
 //! seeds the only random part, the integrators' perturbation. Every invalid input is a
 //! [`FieldError`] naming the offending field.
 
@@ -16,7 +17,7 @@ use serde_json::{Map, Value};
 use crate::env::simple_reference::{
     N_AGENTS as REFERENCE_AGENTS, N_LANDMARKS as REFERENCE_LANDMARKS,
 };
-use crate::env::{Env, EnvConfig, Snapshot};
+use crate::env::{ActionSpace, Actions, Env, EnvConfig, Snapshot};
 use crate::error::{FieldError, from_json_value};
 use crate::rng::Rng;
 
@@ -32,10 +33,26 @@ pub struct ReplayInput {
     /// The initial state.
     pub state: Value,
     /// `actions[k][i]`: agent i's action at step k.
-    pub actions: Vec<Vec<i64>>,
+    pub actions: Vec<Vec<ReplayAction>>,
     /// Seed of the environment's own randomness.
     #[serde(default)]
     pub seed: u64,
+}
+
+/// One agent's action in a replay document.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(untagged)]
+pub enum ReplayAction {
+    /// A discrete action's index.
+    Index(i64),
+    /// A continuous action's values.
+    Values(Vec<f32>),
+}
+
+/// The joint actions of a replay, of the environment's kind.
+enum JointActions {
+    Discrete(Vec<Vec<u32>>),
+    Continuous(Vec<Vec<f32>>),
 }
 
 /// What a replay prints.
@@ -88,6 +105,71 @@ struct IntegratorState {
 #[serde(deny_unknown_fields)]
 struct NoState {}
 
+/// Checks every action against the environment's action space (an index in range, or a list of
+/// the space's length of finite values) and flattens each step's.
+fn joint_actions(
+    actions: &[Vec<ReplayAction>],
+    n_agents: usize,
+    space: ActionSpace,
+) -> Result<JointActions, FieldError> {
+    let mut discrete = Vec::new();
+    let mut continuous = Vec::new();
+    for (k, step_actions) in actions.iter().enumerate() {
+        if step_actions.len() != n_agents {
+            return Err(FieldError::new(
+                format!("actions[{k}]"),
+                format!(
+                    "expected {n_agents} actions (one per agent), got {}",
+                    step_actions.len()
+                ),
+            ));
+        }
+        let mut indices = Vec::new();
+        let mut values = Vec::new();
+        for (i, action) in step_actions.iter().enumerate() {
+            let field = format!("actions[{k}][{i}]");
+            match (space, action) {
+                (ActionSpace::Discrete { n }, ReplayAction::Index(a)) => {
+                    if *a < 0 || *a >= n as i64 {
+                        return Err(FieldError::new(
+                            field,
+                            format!("action {a} is out of range 0..{n}"),
+                        ));
+                    }
+                    indices.push(*a as u32);
+                }
+                (ActionSpace::Continuous { dim, .. }, ReplayAction::Values(v)) => {
+                    if v.len() != dim || v.iter().any(|x| !x.is_finite()) {
+                        return Err(FieldError::new(
+                            field,
+                            format!("expected {dim} finite values, got {v:?}"),
+                        ));
+                    }
+                    values.extend_from_slice(v);
+                }
+                (ActionSpace::Discrete { n }, ReplayAction::Values(_)) => {
+                    return Err(FieldError::new(
+                        field,
+                        format!("the environment's actions are discrete: an index in 0..{n}"),
+                    ));
+                }
+                (ActionSpace::Continuous { dim, .. }, ReplayAction::Index(_)) => {
+                    return Err(FieldError::new(
+                        field,
+                        format!("the environment's actions are continuous: a list of {dim} values"),
+                    ));
+                }
+            }
+        }
+        discrete.push(indices);
+        continuous.push(values);
+    }
+    Ok(match space {
+        ActionSpace::Discrete { .. } => JointActions::Discrete(discrete),
+        ActionSpace::Continuous { .. } => JointActions::Continuous(continuous),
+    })
+}
+
 /// Parses a replay document and runs it.
 pub fn replay_json(text: &str) -> Result<ReplayOutput, FieldError> {
     if !text.trim_start().starts_with('{') {
@@ -136,29 +218,7 @@ pub fn replay(input: ReplayInput) -> Result<ReplayOutput, FieldError> {
             ),
         ));
     }
-    let mut joint_actions = Vec::with_capacity(input.actions.len());
-    for (k, step_actions) in input.actions.iter().enumerate() {
-        if step_actions.len() != spec.n_agents {
-            return Err(FieldError::new(
-                format!("actions[{k}]"),
-                format!(
-                    "expected {} actions (one per agent), got {}",
-                    spec.n_agents,
-                    step_actions.len()
-                ),
-            ));
-        }
-        for (i, &action) in step_actions.iter().enumerate() {
-            if action < 0 || action >= spec.n_actions as i64 {
-                return Err(FieldError::new(
-                    format!("actions[{k}][{i}]"),
-                    format!("action {action} is out of range 0..{}", spec.n_actions),
-                ));
-            }
-        }
-        joint_actions.push(step_actions.iter().map(|&a| a as u32).collect::<Vec<u32>>());
-    }
-
+    let joint_actions = joint_actions(&input.actions, spec.n_agents, spec.actions)?;
     let per_agent = |flat: &[f32]| {
         flat.chunks_exact(spec.obs_dim)
             .map(<[f32]>::to_vec)
@@ -169,8 +229,13 @@ pub fn replay(input: ReplayInput) -> Result<ReplayOutput, FieldError> {
     env.write_obs(&mut obs);
     let initial_obs = per_agent(&obs);
     let mut rng = Rng::new(input.seed);
-    let mut steps = Vec::with_capacity(joint_actions.len());
-    for (k, actions) in joint_actions.iter().enumerate() {
+    let n_steps = input.actions.len();
+    let mut steps = Vec::with_capacity(n_steps);
+    for k in 0..n_steps {
+        let actions = match &joint_actions {
+            JointActions::Discrete(steps) => Actions::Discrete(&steps[k]),
+            JointActions::Continuous(steps) => Actions::Continuous(&steps[k]),
+        };
         env.step(actions, &mut rng, &mut obs, &mut rewards);
         // The replayed episode starts at step 0, so the time limit falls as in a vectorised run.
         let truncated = k + 1 == spec.max_steps;

@@ -103,6 +103,15 @@ impl Rng {
         (m >> 32) as u32
     }
 
+    /// A standard normal draw, by the Box-Muller transform of two uniform draws (the cosine
+    /// half; the sine half is not kept, so every draw takes two `next_u64`).
+    #[inline]
+    pub fn normal(&mut self) -> f64 {
+        // 1 - U is in (0, 1], so its logarithm is finite.
+        let radius = (-2.0 * (1.0 - self.next_f64()).ln()).sqrt();
+        radius * (std::f64::consts::TAU * self.next_f64()).cos()
+    }
+
     /// A Fisher-Yates shuffle of `items`.
     pub fn shuffle<T>(&mut self, items: &mut [T]) {
         for i in (1..items.len()).rev() {

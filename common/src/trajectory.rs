@@ -1,8 +1,20 @@
 //! What actors record and send to the learner: a rollout of `steps` consecutive steps of
 //! `num_envs` instances of `n_agents` agents, time-major and flat (`[t][env][agent]`), with the
 //! raw quantities the learner needs to rebuild every network input with the current parameters.
+//! A discrete action is an index (`action`, `held`); a continuous one `action_dim` values
+//! (`action_value`, `held_value`), as sampled, before the clipping into the environment's range.
 
+use crate::env::ActionSpace;
 use crate::error::FieldError;
+
+/// An agent's held action, as the trigger head and the critic read it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Held<'a> {
+    /// A discrete action (none at the first step of an episode).
+    Discrete(Option<u32>),
+    /// A continuous action's values as sampled (zeros at the first step of an episode).
+    Continuous(&'a [f32]),
+}
 
 /// How many values a per-step array of a rollout holds at each step.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -15,17 +27,39 @@ pub enum Width {
     Instance,
     /// AET's message board: like [`Width::Obs`] in the `attention` mode, and empty in the others.
     Board,
+    /// A discrete action per agent: like [`Width::Agent`] with discrete actions, and empty with
+    /// continuous ones.
+    Discrete,
+    /// A continuous action per agent, `num_envs * n_agents * action_dim` (empty with discrete
+    /// actions, whose `action_dim` is 0).
+    Continuous,
+}
+
+/// The sizes that fix every per-step array's width.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct StepDims {
+    pub num_envs: usize,
+    pub n_agents: usize,
+    pub obs_dim: usize,
+    /// Values of a continuous action, 0 for discrete actions.
+    pub action_dim: usize,
+    /// Whether a [`Width::Board`] array is present.
+    pub boards: bool,
 }
 
 impl Width {
-    /// The values one step holds; `boards` says whether a [`Width::Board`] array is present.
-    pub fn per_step(self, num_envs: usize, n_agents: usize, obs_dim: usize, boards: bool) -> usize {
+    /// The values one step holds.
+    pub fn per_step(self, dims: StepDims) -> usize {
+        let agents = dims.num_envs * dims.n_agents;
         match self {
-            Width::Obs => num_envs * n_agents * obs_dim,
-            Width::Agent => num_envs * n_agents,
-            Width::Instance => num_envs,
-            Width::Board if boards => num_envs * n_agents * obs_dim,
+            Width::Obs => agents * dims.obs_dim,
+            Width::Agent => agents,
+            Width::Instance => dims.num_envs,
+            Width::Board if dims.boards => agents * dims.obs_dim,
             Width::Board => 0,
+            Width::Discrete if dims.action_dim == 0 => agents,
+            Width::Discrete => 0,
+            Width::Continuous => agents * dims.action_dim,
         }
     }
 }
@@ -44,8 +78,12 @@ macro_rules! with_step_arrays {
             /// Observation at the agent's last event before this step (equal to `obs` at forced
             /// events).
             event_obs: f32, Obs;
-            /// Held action before the decision (`None` at the first step of an episode).
-            held: Option<u32>, Agent;
+            /// Held discrete action before the decision (`None` at the first step of an
+            /// episode).
+            held: Option<u32>, Discrete;
+            /// Held continuous action before the decision, `[t][env][agent][action_dim]` (zeros
+            /// at the first step of an episode).
+            held_value: f32, Continuous;
             /// Steps since the last event, before the decision (0 at the first step of an
             /// episode).
             since_event: u32, Agent;
@@ -53,8 +91,10 @@ macro_rules! with_step_arrays {
             event: bool, Agent;
             /// Whether the event was forced (first step of an episode).
             forced: bool, Agent;
-            /// The action applied: the new one at events, the held one otherwise.
-            action: u32, Agent;
+            /// The discrete action applied: the new one at events, the held one otherwise.
+            action: u32, Discrete;
+            /// The continuous action applied, as sampled, `[t][env][agent][action_dim]`.
+            action_value: f32, Continuous;
             /// Behaviour log-probability of the trigger decision (0 where none was sampled).
             trigger_logp: f32, Agent;
             /// Behaviour log-probability of the new action (0 where there was no event).
@@ -81,6 +121,8 @@ macro_rules! rollout_struct {
             pub num_envs: usize,
             pub n_agents: usize,
             pub obs_dim: usize,
+            /// Values of a continuous action, 0 for discrete actions.
+            pub action_dim: usize,
             $( $(#[doc = $doc])* pub $name: Vec<$ty>, )*
             /// Policy version of each step's decisions, `[t]`.
             pub policy_version: Vec<u64>,
@@ -139,10 +181,29 @@ pub struct AgentsState {
     pub env: usize,
     /// `[env][agent][obs_dim]` (one env for `finals`, all for `next`).
     pub obs: Vec<f32>,
-    /// Held action after the step.
+    /// Held discrete action after the step (empty with continuous actions).
     pub held: Vec<Option<u32>>,
+    /// Held continuous action after the step, `[agent][action_dim]` (empty with discrete ones).
+    pub held_value: Vec<f32>,
     /// Steps since the last event, as of the next decision.
     pub since_event: Vec<u32>,
+}
+
+impl AgentsState {
+    /// Agent `agent`'s held action.
+    pub fn held_of(&self, agent: usize) -> Held<'_> {
+        held_at(&self.held, &self.held_value, self.since_event.len(), agent)
+    }
+}
+
+/// Entry `i` of parallel held arrays: the discrete one, or `len` continuous rows.
+fn held_at<'a>(held: &[Option<u32>], values: &'a [f32], len: usize, i: usize) -> Held<'a> {
+    if values.is_empty() {
+        Held::Discrete(held[i])
+    } else {
+        let dim = values.len() / len;
+        Held::Continuous(&values[i * dim..(i + 1) * dim])
+    }
 }
 
 /// One finished episode.
@@ -176,6 +237,27 @@ impl Rollout {
         self.steps * self.num_envs
     }
 
+    /// The sizes of the per-step arrays.
+    pub fn step_dims(&self) -> StepDims {
+        StepDims {
+            num_envs: self.num_envs,
+            n_agents: self.n_agents,
+            obs_dim: self.obs_dim,
+            action_dim: self.action_dim,
+            boards: !self.board_obs.is_empty(),
+        }
+    }
+
+    /// Sample `s`'s (`[t][env][agent]`) held action before its decision.
+    pub fn held_of(&self, s: usize) -> Held<'_> {
+        held_at(&self.held, &self.held_value, self.event.len(), s)
+    }
+
+    /// Sample `s`'s continuous action (empty with discrete actions).
+    pub fn action_value_of(&self, s: usize) -> &[f32] {
+        &self.action_value[s * self.action_dim..(s + 1) * self.action_dim]
+    }
+
     /// Events (policy decisions) in the rollout, forced ones included.
     pub fn events(&self) -> usize {
         self.event.iter().filter(|&&e| e).count()
@@ -189,7 +271,7 @@ pub struct RolloutShape {
     pub num_envs: usize,
     pub n_agents: usize,
     pub obs_dim: usize,
-    pub n_actions: usize,
+    pub actions: ActionSpace,
     /// The episode length: every `episode_step` is below it.
     pub max_steps: usize,
     /// AET: whether `board_obs` must be present.
@@ -206,12 +288,14 @@ impl Rollout {
         }
         let first = &parts[0];
         let (steps, n_agents, obs_dim) = (first.steps, first.n_agents, first.obs_dim);
+        let action_dim = first.action_dim;
         let num_envs = parts.iter().map(|p| p.num_envs).sum();
         let mut out = Rollout {
             steps,
             num_envs,
             n_agents,
             obs_dim,
+            action_dim,
             ..Rollout::default()
         };
         out.join_step_arrays(&parts);
@@ -226,6 +310,7 @@ impl Rollout {
             }));
             out.next.obs.extend_from_slice(&part.next.obs);
             out.next.held.extend_from_slice(&part.next.held);
+            out.next.held_value.extend_from_slice(&part.next.held_value);
             out.next
                 .since_event
                 .extend_from_slice(&part.next.since_event);
@@ -244,36 +329,51 @@ impl Rollout {
 
     /// Checks that the rollout has `shape` and holds only values an actor can produce: every
     /// array of the right length, finite observations and rewards, log-probabilities in
-    /// `(-inf, 0]`, actions in range, finals at valid steps and instances. The error names the
-    /// first offending field.
+    /// `(-inf, 0]` (a continuous action's log-density only finite), actions in range (continuous
+    /// ones finite), finals at valid steps and instances. The error names the first offending
+    /// field.
     pub fn validate(&self, shape: &RolloutShape) -> Result<(), FieldError> {
         let RolloutShape {
             steps,
             num_envs,
             n_agents,
             obs_dim,
-            n_actions,
+            actions,
             max_steps,
             boards,
         } = *shape;
+        let action_dim = actions.continuous_dim();
+        let n_actions = actions.discrete_n();
         let dims = [
             ("steps", self.steps, steps),
             ("num_envs", self.num_envs, num_envs),
             ("n_agents", self.n_agents, n_agents),
             ("obs_dim", self.obs_dim, obs_dim),
+            ("action_dim", self.action_dim, action_dim),
         ];
         for (name, got, want) in dims {
             if got != want {
                 return Err(FieldError::new(name, format!("expected {want}, got {got}")));
             }
         }
-        let step_arrays = self.step_arrays().into_iter().map(|(name, got, width)| {
-            (
-                name,
-                got,
-                steps * width.per_step(num_envs, n_agents, obs_dim, boards),
-            )
-        });
+        let step_dims = StepDims {
+            num_envs,
+            n_agents,
+            obs_dim,
+            action_dim,
+            boards,
+        };
+        let step_arrays = self
+            .step_arrays()
+            .into_iter()
+            .map(|(name, got, width)| (name, got, steps * width.per_step(step_dims)));
+        // Held values per agent: one index, or `action_dim` values.
+        let (held_per_agent, values_per_agent) = if action_dim == 0 {
+            (1, 0)
+        } else {
+            (0, action_dim)
+        };
+        let agents = num_envs * n_agents;
         let lengths = step_arrays.chain([
             ("policy_version", self.policy_version.len(), steps),
             (
@@ -281,7 +381,12 @@ impl Rollout {
                 self.next.obs.len(),
                 num_envs * n_agents * obs_dim,
             ),
-            ("next.held", self.next.held.len(), num_envs * n_agents),
+            ("next.held", self.next.held.len(), agents * held_per_agent),
+            (
+                "next.held_value",
+                self.next.held_value.len(),
+                agents * values_per_agent,
+            ),
             (
                 "next.since_event",
                 self.next.since_event.len(),
@@ -302,17 +407,22 @@ impl Rollout {
             ("board_obs", &self.board_obs),
             ("reward", &self.reward),
             ("next.obs", &self.next.obs),
+            ("held_value", &self.held_value),
+            ("action_value", &self.action_value),
+            ("next.held_value", &self.next.held_value),
         ];
         for (name, values) in finite {
             if let Some(i) = values.iter().position(|v| !v.is_finite()) {
                 return Err(FieldError::new(format!("{name}[{i}]"), "not finite"));
             }
         }
-        for (name, values) in [
-            ("trigger_logp", &self.trigger_logp),
-            ("action_logp", &self.action_logp),
+        // A density can exceed 1: a continuous action's log-density need only be finite.
+        let action_logp_bound = if action_dim == 0 { 0.0 } else { f32::MAX };
+        for (name, values, bound) in [
+            ("trigger_logp", &self.trigger_logp, 0.0),
+            ("action_logp", &self.action_logp, action_logp_bound),
         ] {
-            if let Some(i) = values.iter().position(|v| !v.is_finite() || *v > 0.0) {
+            if let Some(i) = values.iter().position(|v| !v.is_finite() || *v > bound) {
                 return Err(FieldError::new(
                     format!("{name}[{i}]"),
                     "not a log-probability",
@@ -363,7 +473,9 @@ impl Rollout {
                 ));
             }
             if f.obs.len() != n_agents * obs_dim
-                || f.held.len() != n_agents
+                || f.held.len() != n_agents * held_per_agent
+                || f.held_value.len() != n_agents * values_per_agent
+                || f.held_value.iter().any(|v| !v.is_finite())
                 || f.since_event.len() != n_agents
                 || f.obs.iter().any(|v| !v.is_finite())
             {

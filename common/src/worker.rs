@@ -2,16 +2,18 @@
 //! environment. Each agent keeps its held action, the observation of its last event and the steps
 //! since; at every step the trigger decides (always, a learned head, or a threshold on the error),
 //! the triggered agents of all instances go to the policy server in one request, the others
-//! re-apply their held action, and everything the learner needs is recorded.
+//! re-apply their held action, and everything the learner needs is recorded. A continuous action
+//! is held as sampled and applied mapped into the environment's range
+//! ([`crate::env::ActionSpace::to_env`]).
 
 use crate::config::{ExperimentConfig, TriggerMode};
 use crate::env::vec::VecEnvState;
-use crate::env::{EnvSpec, VecEnvironment, make_vec_env};
+use crate::env::{ActionSpace, Actions, EnvSpec, VecEnvironment, make_vec_env};
 use crate::model::sample::bernoulli_logit;
 use crate::model::{ModelSpec, PolicyModel, Weights};
 use crate::policy::{ActRequest, PolicyClient};
 use crate::rng::Rng;
-use crate::trajectory::{AgentsState, EpisodeStats, Rollout};
+use crate::trajectory::{AgentsState, EpisodeStats, Held, Rollout};
 use anyhow::Context;
 use candle::{Device, Tensor};
 use serde::{Deserialize, Serialize};
@@ -25,9 +27,11 @@ pub struct RolloutWorker {
     mode: TriggerMode,
     threshold: f32,
     rng: Rng,
-    /// Per agent (`[env][agent]`): the held action, the observation at its last event, and the
-    /// steps since that event.
+    /// Per agent (`[env][agent]`): the held action (an index, or with continuous actions
+    /// `action_dim` values in `held_value`), the observation at its last event, and the steps
+    /// since that event.
     held: Vec<Option<u32>>,
+    held_value: Vec<f32>,
     event_obs: Vec<f32>,
     since_event: Vec<u32>,
     /// AET: the observation behind every board entry.
@@ -38,7 +42,9 @@ pub struct RolloutWorker {
     env_return: Vec<f64>,
     penalised_events: Vec<f64>,
     request: ActRequest,
+    /// The joint action applied at a step: indices, or values in the environment's range.
     actions: Vec<u32>,
+    action_values: Vec<f32>,
 }
 
 /// A worker's state between rollouts: its environments and everything its agents carry from one
@@ -48,6 +54,9 @@ pub struct WorkerState {
     pub envs: VecEnvState,
     pub rng: [u64; 4],
     pub held: Vec<Option<u32>>,
+    /// Held continuous actions (empty with discrete ones, and in states of earlier versions).
+    #[serde(default)]
+    pub held_value: Vec<f32>,
     pub event_obs: Vec<f32>,
     pub since_event: Vec<u32>,
     pub board_obs: Vec<f32>,
@@ -76,11 +85,18 @@ impl RolloutWorker {
             PolicyModel::new(spec, config.train.seed).context("building the trigger-path model")?;
         let agents = num_envs * env_spec.n_agents;
         let obs_len = agents * env_spec.obs_dim;
+        let action_dim = env_spec.actions.continuous_dim();
+        let discrete = action_dim == 0;
         Ok(Self {
             mode: config.trigger.mode,
             threshold: config.trigger.threshold as f32,
             rng: Rng::stream(seed, 2),
-            held: vec![None; agents],
+            held: if discrete {
+                vec![None; agents]
+            } else {
+                Vec::new()
+            },
+            held_value: vec![0.0; agents * action_dim],
             event_obs: vec![0.0; obs_len],
             since_event: vec![0; agents],
             board_obs: if config.trigger.mode == TriggerMode::Attention {
@@ -92,7 +108,12 @@ impl RolloutWorker {
             env_return: vec![0.0; agents],
             penalised_events: vec![0.0; agents],
             request: ActRequest::default(),
-            actions: vec![0; agents],
+            actions: if discrete {
+                vec![0; agents]
+            } else {
+                Vec::new()
+            },
+            action_values: vec![0.0; agents * action_dim],
             envs,
             env_spec,
             model,
@@ -129,6 +150,7 @@ impl RolloutWorker {
             envs: self.envs.state(),
             rng: self.rng.state(),
             held: self.held.clone(),
+            held_value: self.held_value.clone(),
             event_obs: self.event_obs.clone(),
             since_event: self.since_event.clone(),
             board_obs: self.board_obs.clone(),
@@ -141,6 +163,7 @@ impl RolloutWorker {
     /// Continues from `state`, which a worker of the same config and size returned.
     pub fn restore(&mut self, state: &WorkerState) -> anyhow::Result<()> {
         let fits = state.held.len() == self.held.len()
+            && state.held_value.len() == self.held_value.len()
             && state.event_obs.len() == self.event_obs.len()
             && state.since_event.len() == self.since_event.len()
             && state.board_obs.len() == self.board_obs.len()
@@ -149,18 +172,21 @@ impl RolloutWorker {
             && state.penalised_events.len() == self.penalised_events.len();
         anyhow::ensure!(
             fits,
-            "the stored worker state is of {} agents, this worker has {} (or another trigger mode)",
-            state.held.len(),
-            self.held.len()
+            "the stored worker state is of {} agents, this worker has {} (or another trigger mode \
+             or kind of actions)",
+            state.since_event.len(),
+            self.since_event.len()
         );
-        let n_actions = self.env_spec.n_actions as u32;
+        let n_actions = self.env_spec.actions.discrete_n() as u32;
         anyhow::ensure!(
-            state.held.iter().flatten().all(|&a| a < n_actions),
-            "a stored held action is out of range 0..{n_actions}"
+            state.held.iter().flatten().all(|&a| a < n_actions)
+                && state.held_value.iter().all(|v| v.is_finite()),
+            "a stored held action is out of range 0..{n_actions} (or not finite)"
         );
         self.envs.restore(&state.envs).context("the environments")?;
         self.rng = Rng::from_state(state.rng);
         self.held.clone_from(&state.held);
+        self.held_value.clone_from(&state.held_value);
         self.event_obs.clone_from(&state.event_obs);
         self.since_event.clone_from(&state.since_event);
         self.board_obs.clone_from(&state.board_obs);
@@ -181,11 +207,14 @@ impl RolloutWorker {
         } = self.env_spec;
         let num_envs = self.envs.num_envs();
         let agents = num_envs * n_agents;
+        let space = self.env_spec.actions;
+        let action_dim = space.continuous_dim();
         let mut rollout = Rollout {
             steps,
             num_envs,
             n_agents,
             obs_dim,
+            action_dim,
             ..Rollout::default()
         };
         let samples = steps * agents;
@@ -215,6 +244,7 @@ impl RolloutWorker {
             rollout.obs.extend_from_slice(&obs);
             rollout.event_obs.extend_from_slice(&self.event_obs);
             rollout.held.extend_from_slice(&self.held);
+            rollout.held_value.extend_from_slice(&self.held_value);
             rollout.since_event.extend_from_slice(&self.since_event);
             rollout.event.extend_from_slice(&event);
             rollout.forced.extend_from_slice(&forced);
@@ -234,27 +264,42 @@ impl RolloutWorker {
                 let response = policy
                     .act(&self.request)
                     .context("asking the policy server for actions")?;
+                let answered = if action_dim == 0 {
+                    response.actions.len() == self.request.len() && response.values.is_empty()
+                } else {
+                    response.values.len() == self.request.len() * action_dim
+                        && response.actions.is_empty()
+                };
                 anyhow::ensure!(
-                    response.actions.len() == self.request.len()
-                        && response.logps.len() == self.request.len(),
-                    "the policy server answered {} actions for {} agents",
+                    answered && response.logps.len() == self.request.len(),
+                    "the policy server answered {} actions ({} values) for {} agents",
                     response.actions.len(),
+                    response.values.len(),
                     self.request.len()
                 );
                 rollout.act_requests += 1;
                 rollout.act_bytes_up += self.request.payload_bytes();
                 rollout.act_bytes_down += response.payload_bytes();
                 version = response.policy_version;
-                for (entry, (&action, &logp)) in
-                    response.actions.iter().zip(&response.logps).enumerate()
-                {
+                for (entry, &logp) in response.logps.iter().enumerate() {
                     let a = self.request.envs[entry] as usize * n_agents
                         + self.request.agents[entry] as usize;
-                    anyhow::ensure!(
-                        (action as usize) < self.env_spec.n_actions,
-                        "action {action} out of range"
-                    );
-                    self.held[a] = Some(action);
+                    if action_dim == 0 {
+                        let action = response.actions[entry];
+                        anyhow::ensure!(
+                            (action as usize) < space.discrete_n(),
+                            "action {action} out of range"
+                        );
+                        self.held[a] = Some(action);
+                    } else {
+                        let values = &response.values[entry * action_dim..(entry + 1) * action_dim];
+                        anyhow::ensure!(
+                            values.iter().all(|v| v.is_finite()),
+                            "a non-finite action value"
+                        );
+                        self.held_value[a * action_dim..(a + 1) * action_dim]
+                            .copy_from_slice(values);
+                    }
                     action_logp[a] = logp;
                     if !self.board_obs.is_empty() {
                         self.board_obs[a * obs_dim..(a + 1) * obs_dim]
@@ -266,12 +311,19 @@ impl RolloutWorker {
                 *applied =
                     held.expect("every agent has acted by the end of its episode's first step");
             }
+            for (applied, &held) in self.action_values.iter_mut().zip(&self.held_value) {
+                *applied = space.to_env(held);
+            }
             rollout.action.extend_from_slice(&self.actions);
+            rollout.action_value.extend_from_slice(&self.held_value);
             rollout.action_logp.extend_from_slice(&action_logp);
             rollout.board_obs.extend_from_slice(&self.board_obs);
             rollout.policy_version.push(version);
 
-            self.envs.step(&self.actions);
+            self.envs.step(match space {
+                ActionSpace::Discrete { .. } => Actions::Discrete(&self.actions),
+                ActionSpace::Continuous { .. } => Actions::Continuous(&self.action_values),
+            });
             self.record_step(t, &episode_step, &obs, &event, &forced, &mut rollout);
         }
         rollout.next = AgentsState {
@@ -279,6 +331,7 @@ impl RolloutWorker {
             env: 0,
             obs: self.envs.obs().to_vec(),
             held: self.held.clone(),
+            held_value: self.held_value.clone(),
             since_event: self.since_event.clone(),
         };
         Ok(rollout)
@@ -328,7 +381,7 @@ impl RolloutWorker {
     fn trigger_logits(&self, obs: &[f32]) -> anyhow::Result<Vec<f32>> {
         let spec = self.model.spec();
         let (n_agents, obs_dim) = (self.env_spec.n_agents, self.env_spec.obs_dim);
-        let agents = self.held.len();
+        let agents = self.since_event.len();
         let mut actor_in = Vec::with_capacity(agents * spec.actor_in());
         let mut trigger_in = Vec::with_capacity(agents * spec.trigger_in());
         for a in 0..agents {
@@ -338,7 +391,7 @@ impl RolloutWorker {
                 &mut trigger_in,
                 &obs[range.clone()],
                 &self.event_obs[range],
-                self.held[a],
+                self.held_of(a),
                 self.since_event[a],
             );
         }
@@ -349,6 +402,16 @@ impl RolloutWorker {
             .model
             .trigger_logits(&features, &trigger_in)?
             .to_vec1::<f32>()?)
+    }
+
+    /// Agent `a`'s held action.
+    fn held_of(&self, a: usize) -> Held<'_> {
+        let dim = self.env_spec.actions.continuous_dim();
+        if dim == 0 {
+            Held::Discrete(self.held[a])
+        } else {
+            Held::Continuous(&self.held_value[a * dim..(a + 1) * dim])
+        }
     }
 
     /// Books the step's rewards and advances every agent's trigger state and episode;
@@ -365,6 +428,7 @@ impl RolloutWorker {
         let EnvSpec {
             n_agents, obs_dim, ..
         } = self.env_spec;
+        let action_dim = self.env_spec.actions.continuous_dim();
         for (a, &reward) in self.envs.rewards().iter().enumerate() {
             let reward = reward as f32;
             rollout.reward.push(reward);
@@ -407,13 +471,18 @@ impl RolloutWorker {
                 obs: self.envs.final_obs()
                     [env * n_agents * obs_dim..(env + 1) * n_agents * obs_dim]
                     .to_vec(),
-                held: self.held[range.clone()].to_vec(),
+                held: self.held.get(range.clone()).unwrap_or_default().to_vec(),
+                held_value: self.held_value[range.start * action_dim..range.end * action_dim]
+                    .to_vec(),
                 since_event: self.since_event[range.clone()].to_vec(),
             });
             self.episode_events[env] = 0;
             self.env_return[range.clone()].fill(0.0);
             self.penalised_events[range.clone()].fill(0.0);
-            self.held[range.clone()].fill(None);
+            if let Some(held) = self.held.get_mut(range.clone()) {
+                held.fill(None);
+            }
+            self.held_value[range.start * action_dim..range.end * action_dim].fill(0.0);
             self.since_event[range].fill(0);
         }
     }

@@ -90,3 +90,57 @@ fn simple_reference_golden_values() {
     assert_eq!(vel[1], [0.0, -0.125]);
     assert_eq!(step2.rewards, [-0.6556703005884215, -0.6670109017652641]);
 }
+
+#[test]
+fn continuous_actions_by_hand() {
+    // simple_reference with continuous actions, both agents at rest: agent 0 pushes right by
+    // 1 - 0 and up by 0.5 - 0 (u = 5 * [1, 0.5]), agent 1 left by its clipped 1.5 -> 1 against 0.25
+    // (u = 5 * [-0.75, 0]); velocity after a step is u * dt = u / 10. Each says 10 values, which
+    // the other observes clipped into [0, 1].
+    let said0 = [0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 1.5];
+    let said1 = [-0.5, 1.0, 0.25, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.75];
+    let mut a0 = vec![0.3, 0.0, 1.0, 0.0, 0.5];
+    a0.extend_from_slice(&said0);
+    let mut a1 = vec![0.0, 1.5, 0.25, 0.0, 0.0];
+    a1.extend_from_slice(&said1);
+    let out = replay(json!({
+        "env": "simple_reference",
+        "params": {"continuous_actions": true},
+        "state": {"agent_pos": [[0, 0], [0.3, -0.4]],
+                  "agent_vel": [[0, 0], [0, 0]],
+                  "landmark_pos": [[0.5, 0.5], [-0.5, -0.5], [0.9, -0.1]],
+                  "goals": [2, 0]},
+        "actions": [[a0, a1]]
+    }));
+    let step = &out.steps[0];
+    assert_eq!(
+        step.agent_vel.as_deref(),
+        Some(&[[0.5, 0.25], [-0.375, 0.0]][..])
+    );
+    let clipped = |v: &[f64]| -> Vec<f32> { v.iter().map(|&x| x.clamp(0.0, 1.0) as f32).collect() };
+    assert_eq!(step.obs[1][11..], clipped(&said0)[..]);
+    assert_eq!(step.obs[0][11..], clipped(&said1)[..]);
+    assert_eq!(step.obs[0][..2], [0.5, 0.25]);
+}
+
+#[test]
+fn a_continuous_integrator_moves_at_ten_times_its_action() {
+    // x = [10, 4], no coupling and no noise, a = [-1, 0.25] -> u = [-10, 2.5], Ts = 0.1:
+    // x' = [9, 4.25]; an action beyond 1 is clipped to 1.
+    let out = replay(json!({
+        "env": "single_integrator",
+        "params": {"continuous_actions": true, "w": 0.0},
+        "state": {"x": [10, 4]},
+        "actions": [[[-1.0], [0.25]], [[-3.0], [0.0]]]
+    }));
+    let x = out.steps[0].x.as_ref().expect("integrator state");
+    assert!(
+        (x[0] - 9.0).abs() < 1e-12 && (x[1] - 4.25).abs() < 1e-12,
+        "{x:?}"
+    );
+    let x = out.steps[1].x.as_ref().expect("integrator state");
+    assert!(
+        (x[0] - 8.0).abs() < 1e-12 && (x[1] - 4.25).abs() < 1e-12,
+        "{x:?}"
+    );
+}

@@ -191,7 +191,7 @@ impl ActiveRun {
             num_envs,
             n_agents: self.env_spec.n_agents,
             obs_dim: self.env_spec.obs_dim,
-            n_actions: self.env_spec.n_actions,
+            actions: self.env_spec.actions,
             max_steps: self.env_spec.max_steps,
             boards: self.config.trigger.mode == etmapg_common::config::TriggerMode::Attention,
         }

@@ -10,7 +10,7 @@ use candle::{Device, Tensor};
 use etmapg_common::FieldError;
 use etmapg_common::config::{ExperimentConfig, TriggerMode};
 use etmapg_common::env::EnvSpec;
-use etmapg_common::model::sample::categorical;
+use etmapg_common::model::sample::{categorical, gaussian};
 use etmapg_common::model::{ModelSpec, PolicyModel, Weights};
 use etmapg_common::policy::{ActRequest, ActResponse, PolicyClient};
 use etmapg_common::rng::Rng;
@@ -295,20 +295,31 @@ impl PolicyServer {
         } else {
             None
         };
-        let logits = self
+        // Logits, or a continuous action's means beside its log-std.
+        let head = self
             .model
             .action_logits(&features, aggregate.as_ref())?
             .to_vec2::<f32>()?;
-        let mut logits = logits.iter();
+        let log_std = match spec.actions.continuous_dim() {
+            0 => None,
+            _ => Some(self.model.action_log_std()?.to_vec1::<f32>()?),
+        };
+        let mut head = head.iter();
         let mut responses = Vec::with_capacity(requests.len());
         for (_, request) in requests {
             let mut response = ActResponse {
                 policy_version: self.policy_version,
                 ..ActResponse::default()
             };
-            for row in logits.by_ref().take(request.len()) {
-                let (action, logp) = categorical(row, &mut self.rng);
-                response.actions.push(action);
+            for row in head.by_ref().take(request.len()) {
+                let logp = match &log_std {
+                    None => {
+                        let (action, logp) = categorical(row, &mut self.rng);
+                        response.actions.push(action);
+                        logp
+                    }
+                    Some(log_std) => gaussian(row, log_std, &mut self.rng, &mut response.values),
+                };
                 response.logps.push(logp);
             }
             responses.push(response);

@@ -117,7 +117,11 @@ impl Counts {
             policy_calls: events as u64,
             act_requests: act_requests as u64,
             bytes_up: ActRequest::payload_bytes_of(events, events * rollout.obs_dim),
-            bytes_down: ActResponse::payload_bytes_of(events, act_requests),
+            bytes_down: ActResponse::payload_bytes_of(
+                events,
+                rollout.action_dim.max(1),
+                act_requests,
+            ),
             messages,
         }
     }
@@ -180,8 +184,13 @@ pub struct EvalTrace {
 pub struct TracedEpisode {
     /// 1 where the agent decided again (forced first-step events included).
     pub event: Vec<Vec<u8>>,
-    /// The action applied (held between events).
+    /// The discrete action applied (held between events); empty with continuous actions.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub action: Vec<Vec<u32>>,
+    /// The continuous action applied, in the environment's range, `[step][agent][value]`; empty
+    /// with discrete actions.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub action_value: Vec<Vec<Vec<f32>>>,
     /// The environment reward.
     pub reward: Vec<Vec<f32>>,
     /// `single_integrator` only: each agent's state x before the step.
@@ -200,6 +209,7 @@ impl EvalTrace {
     /// The first `episodes` instances of a round of whole episodes from fresh instances.
     fn of(config: &ExperimentConfig, rollout: &Rollout, episodes: usize) -> Self {
         let (n, d) = (rollout.n_agents, rollout.obs_dim);
+        let space = config.env.spec().actions;
         let x0 = match &config.env {
             EnvConfig::SingleIntegrator(c) => Some(c.x0),
             _ => None,
@@ -224,7 +234,19 @@ impl EvalTrace {
                     .collect();
                 TracedEpisode {
                     event: grid(steps, n, |t, i| u8::from(rollout.event[lane(t, i)])),
-                    action: grid(steps, n, |t, i| rollout.action[lane(t, i)]),
+                    action: if rollout.action_dim == 0 {
+                        grid(steps, n, |t, i| rollout.action[lane(t, i)])
+                    } else {
+                        Vec::new()
+                    },
+                    action_value: if rollout.action_dim == 0 {
+                        Vec::new()
+                    } else {
+                        grid(steps, n, |t, i| {
+                            let raw = rollout.action_value_of(lane(t, i));
+                            raw.iter().map(|&v| space.to_env(v)).collect()
+                        })
+                    },
                     reward: grid(steps, n, |t, i| rollout.reward[lane(t, i)]),
                     x: match x0 {
                         Some(x0) => {

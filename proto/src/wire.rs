@@ -5,7 +5,7 @@ use crate as proto;
 use etmapg_common::FieldError;
 use etmapg_common::model::Weights;
 use etmapg_common::policy::{ActRequest, ActResponse};
-use etmapg_common::trajectory::{AgentsState, EpisodeStats, Rollout, Width};
+use etmapg_common::trajectory::{AgentsState, EpisodeStats, Rollout, StepDims, Width};
 
 /// A value of a rollout's per-step array and its form in a `RolloutPart`.
 trait StepValue: Copy {
@@ -53,9 +53,9 @@ macro_rules! wire_step_arrays {
     ($( $(#[doc = $doc:literal])* $name:ident: $ty:ty, $width:ident; )*) => {
         /// Copies steps `t0..t1` of every per-step array of `rollout` into `part`.
         fn slice_step_arrays(rollout: &Rollout, t0: usize, t1: usize, part: &mut proto::RolloutPart) {
-            let boards = !rollout.board_obs.is_empty();
+            let dims = rollout.step_dims();
             $(
-                let per = Width::$width.per_step(rollout.num_envs, rollout.n_agents, rollout.obs_dim, boards);
+                let per = Width::$width.per_step(dims);
                 part.$name = to_wire(&rollout.$name[t0 * per..t1 * per]);
             )*
         }
@@ -99,6 +99,7 @@ pub fn rollout_parts(
             num_envs: rollout.num_envs as u32,
             n_agents: rollout.n_agents as u32,
             obs_dim: rollout.obs_dim as u32,
+            action_dim: rollout.action_dim as u32,
             policy_version: rollout.policy_version[t0..t1].to_vec(),
             finals: rollout
                 .finals
@@ -125,13 +126,14 @@ pub fn rollout_parts(
 }
 
 /// The observation values of the whole rollout a part declares (`total_steps x num_envs x
-/// n_agents x obs_dim`, at least one per agent-step); `None` if the count overflows.
+/// n_agents x obs_dim`, at least one per agent-step, and as many as its continuous action values
+/// if those are more); `None` if the count overflows.
 pub fn values_in(part: &proto::RolloutPart) -> Option<usize> {
     [
         part.total_steps,
         part.num_envs,
         part.n_agents,
-        part.obs_dim.max(1),
+        part.obs_dim.max(part.action_dim).max(1),
     ]
     .iter()
     .try_fold(1usize, |n, &d| n.checked_mul(d as usize))
@@ -178,6 +180,7 @@ impl RolloutAssembler {
                     num_envs: part.num_envs as usize,
                     n_agents: part.n_agents as usize,
                     obs_dim: part.obs_dim as usize,
+                    action_dim: part.action_dim as usize,
                     ..Rollout::default()
                 })
             }
@@ -191,6 +194,7 @@ impl RolloutAssembler {
             && part.num_envs as usize == rollout.num_envs
             && part.n_agents as usize == rollout.n_agents
             && part.obs_dim as usize == rollout.obs_dim
+            && part.action_dim as usize == rollout.action_dim
             && part.policy_version.len() == part.steps as usize
             && received + part.steps as usize <= rollout.steps;
         if !fits {
@@ -208,9 +212,12 @@ impl RolloutAssembler {
                 part.t0
             )));
         }
-        let (num_envs, n_agents, obs_dim) = (rollout.num_envs, rollout.n_agents, rollout.obs_dim);
+        let dims = StepDims {
+            boards: true,
+            ..rollout.step_dims()
+        };
         for (name, got, width) in part_step_arrays(&part) {
-            let want = steps * width.per_step(num_envs, n_agents, obs_dim, true);
+            let want = steps * width.per_step(dims);
             if width == Width::Board && got != want && got != 0 {
                 return Err(FieldError::new(
                     name,
@@ -325,6 +332,7 @@ fn state_to_wire(state: &AgentsState) -> proto::AgentsState {
             .iter()
             .map(|h| h.map_or(-1, |a| a as i32))
             .collect(),
+        held_value: state.held_value.clone(),
         since_event: state.since_event.clone(),
     }
 }
@@ -335,6 +343,7 @@ fn state_from_wire(state: &proto::AgentsState) -> AgentsState {
         env: state.env as usize,
         obs: state.obs.clone(),
         held: state.held.iter().map(|&h| u32::try_from(h).ok()).collect(),
+        held_value: state.held_value.clone(),
         since_event: state.since_event.clone(),
     }
 }
@@ -424,6 +433,7 @@ impl From<ActResponse> for proto::ActResponse {
     fn from(response: ActResponse) -> Self {
         proto::ActResponse {
             actions: response.actions,
+            values: response.values,
             logps: response.logps,
             policy_version: response.policy_version,
         }
@@ -434,6 +444,7 @@ impl From<proto::ActResponse> for ActResponse {
     fn from(response: proto::ActResponse) -> Self {
         ActResponse {
             actions: response.actions,
+            values: response.values,
             logps: response.logps,
             policy_version: response.policy_version,
         }
@@ -588,11 +599,22 @@ mod tests {
         assert_eq!(ActRequest::from(wire), request);
         let response = ActResponse {
             actions: vec![4, 0],
+            values: Vec::new(),
             logps: vec![-0.25, -1.5],
             policy_version: 17,
         };
         let wire = proto::ActResponse::from(response.clone());
         assert_eq!((&wire.actions, wire.policy_version), (&vec![4, 0], 17));
+        assert_eq!(ActResponse::from(wire), response);
+        // A continuous answer: two values per entry, no indices.
+        let response = ActResponse {
+            actions: Vec::new(),
+            values: vec![0.5, -2.0, 1.25, 0.0],
+            logps: vec![1.5, -0.75],
+            policy_version: 3,
+        };
+        let wire = proto::ActResponse::from(response.clone());
+        assert_eq!(wire.values, vec![0.5, -2.0, 1.25, 0.0]);
         assert_eq!(ActResponse::from(wire), response);
     }
 

@@ -179,7 +179,7 @@ fn upload() -> (Vec<proto::RolloutPart>, RolloutShape) {
         num_envs: 2,
         n_agents: spec.n_agents,
         obs_dim: spec.obs_dim,
-        n_actions: spec.n_actions,
+        actions: spec.actions,
         max_steps: spec.max_steps,
         boards: true,
     };

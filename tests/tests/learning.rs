@@ -80,3 +80,24 @@ fn event_triggered_ippo_beats_the_random_policy_on_simple_spread() {
     let ev = final_explained_variance(&rows);
     assert!(ev > 0.6, "explained variance {ev}");
 }
+
+#[test]
+fn event_triggered_ippo_with_continuous_velocities_stabilises_the_integrator_chain() {
+    // The same chain with a continuous velocity u = 10 a, a in [-1, 1]: from x = 10 +- 1 the
+    // agents must bring |x| below 0.5 within the episode; the initial policy, Gaussian around
+    // a = 0, returns -0.82 per agent (the first update's episodes of this run).
+    let summary = train_config(
+        "configs/single_integrator/et_ippo.toml",
+        &["env.continuous_actions=true"],
+    );
+    let final_abs_x = summary
+        .eval_final_abs_x_mean
+        .expect("the integrator reports its final state");
+    assert!(final_abs_x < 0.5, "final |x| {final_abs_x}");
+    assert!(
+        summary.eval_return_mean > 9.0,
+        "return {}",
+        summary.eval_return_mean
+    );
+    assert!(summary.eval_trigger_rate < 1.0);
+}

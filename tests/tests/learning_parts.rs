@@ -665,3 +665,85 @@ fn a_communication_graph_limits_the_messages_and_one_that_reaches_everyone_chang
         "{chain:?}"
     );
 }
+
+#[test]
+// One index walks several parallel per-sample arrays, as in the discrete test above.
+#[allow(clippy::needless_range_loop)]
+fn continuous_actions_are_held_between_events_and_their_density_is_recomputed() {
+    for (env, mode, algo) in [
+        ("simple_spread", "learned", "ippo"),
+        ("simple_reference", "attention", "mappo"),
+        ("single_integrator", "learned", "ia2c"),
+        ("single_integrator", "always", "ippo"),
+    ] {
+        let config = ExperimentConfig::load(
+            &config(env, mode, algo).to_toml(),
+            &["env.continuous_actions=true".into()],
+        )
+        .expect("a valid config");
+        let (learner, rollout) = rollout_of(&config);
+        let dim = config.env.spec().actions.continuous_dim();
+        assert!(dim > 0 && rollout.action.is_empty() && rollout.held.is_empty());
+        let batch = batch_of(&config, &learner, &rollout);
+        let groups: Vec<u32> = (0..batch.groups as u32).collect();
+        let rows = batch.rows_of(&groups);
+        let terms = policy_terms(learner.model(), &batch, &groups, &rows).expect("terms");
+        let logp = terms.logp.to_vec1::<f32>().expect("values");
+        // The policy starts with a standard deviation of 1 per value: the entropy of `dim`
+        // standard normals, dim * (1 + ln 2 pi) / 2, on every row.
+        let entropy = terms.action_entropy.to_vec1::<f32>().expect("entropy");
+        let want = dim as f64 * (1.0 + std::f64::consts::TAU.ln()) / 2.0;
+        assert!(entropy.iter().all(|&h| (f64::from(h) - want).abs() < 1e-5));
+        let mut held_steps = 0;
+        for s in 0..rollout.agent_steps() {
+            // The update's density (candle, float32) is the one the policy server sampled with
+            // (per value, float64): the ratio of the first epoch is 1.
+            assert!(
+                (logp[s] - batch.old_logp[s]).abs() < 1e-4,
+                "{env}/{mode} sample {s}: {} vs {}",
+                logp[s],
+                batch.old_logp[s]
+            );
+            let held = &rollout.held_value[s * dim..(s + 1) * dim];
+            if rollout.forced[s] {
+                assert!(
+                    held.iter().all(|&v| v == 0.0),
+                    "nothing held at a forced event"
+                );
+            } else if !rollout.event[s] {
+                assert_eq!(rollout.action_value_of(s), held, "{env}/{mode}: held");
+                assert_eq!(rollout.action_logp[s], 0.0);
+                held_steps += 1;
+            }
+        }
+        if mode != "always" {
+            assert!(held_steps > 0, "{env}/{mode}: held steps occur");
+        }
+        // Every parameter, the log standard deviation among them, is trained.
+        let advantages: Vec<f32> = (0..batch.samples())
+            .map(|i| if i % 3 == 0 { 1.0 } else { -0.5 })
+            .collect();
+        let returns = vec![1.0; batch.samples()];
+        let old_values = vec![0.0; batch.samples()];
+        let targets = Targets {
+            advantages: &advantages,
+            returns: &returns,
+            old_values: &old_values,
+        };
+        let loss = if algo == "ia2c" {
+            a2c::loss(learner.model(), &batch, &targets, &config.algo)
+        } else {
+            minibatch_loss(learner.model(), &batch, &targets, &config.algo, &groups)
+        }
+        .expect("loss");
+        let grads = loss.total.backward().expect("backward");
+        let named = learner.model().named_vars();
+        let (_, log_std) = named
+            .iter()
+            .find(|(name, _)| name == "action_head.log_std")
+            .expect("a continuous head has a log-std");
+        let grad = grads.get(log_std.as_tensor()).expect("a log-std gradient");
+        let values = grad.to_vec1::<f32>().expect("values");
+        assert!(values.iter().all(|g| g.is_finite()) && values.iter().any(|&g| g != 0.0));
+    }
+}

@@ -1,8 +1,9 @@
 //! Every case of `tests/fixtures/mpe_reference.json`, generated from Farama `mpe2` 1.1.1 by
 //! `scripts/gen_mpe_fixtures.py`, replayed and compared bit for bit: observations (float32),
-//! rewards, positions and velocities (float64) and truncation at every step.
+//! rewards, positions and velocities (float64) and truncation at every step, with discrete and
+//! with continuous actions.
 
-use etmapg_common::replay::{ReplayInput, replay};
+use etmapg_common::replay::{ReplayAction, ReplayInput, replay};
 use serde::Deserialize;
 
 #[derive(Deserialize)]
@@ -60,12 +61,27 @@ fn every_reference_case_matches_bit_for_bit() {
     let mut counts = std::collections::BTreeMap::<String, usize>::new();
     let mut collisions_seen = 0;
     let mut teams = std::collections::BTreeSet::new();
+    let mut continuous = std::collections::BTreeSet::new();
+    let mut clipped = 0;
     for (index, case) in fixtures.cases.into_iter().enumerate() {
         let mut input: ReplayInput =
             serde_json::from_value(case.input).expect("a fixture case is a replay document");
         let env = input.env.clone();
         if let Some(n) = input.params.get("n_agents").and_then(|n| n.as_u64()) {
             teams.insert(n);
+        }
+        if input.params.get("continuous_actions") == Some(&serde_json::Value::Bool(true)) {
+            continuous.insert(env.clone());
+            // Values outside [0, 1], which the reference clips, are among the actions.
+            clipped += input
+                .actions
+                .iter()
+                .flatten()
+                .filter(|a| match a {
+                    ReplayAction::Values(v) => v.iter().any(|x| !(0.0..=1.0).contains(x)),
+                    ReplayAction::Index(_) => false,
+                })
+                .count();
         }
         input.seed = 0;
         let out = replay(input).unwrap_or_else(|err| panic!("case {index} ({env}): {err}"));
@@ -109,6 +125,12 @@ fn every_reference_case_matches_bit_for_bit() {
     );
     // simple_spread's team sizes, up to the larger teams of 6 and 10 agents.
     assert_eq!(teams.into_iter().collect::<Vec<_>>(), [1, 2, 3, 5, 6, 10]);
+    // Both particle tasks in their continuous mode, with clipped values.
+    assert_eq!(
+        continuous.into_iter().collect::<Vec<_>>(),
+        ["simple_reference", "simple_spread"]
+    );
+    assert!(clipped > 100, "{clipped} clipped actions");
     assert!(
         collisions_seen > 20,
         "the fixtures exercise contact forces ({collisions_seen} steps)"

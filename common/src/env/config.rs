@@ -48,6 +48,13 @@ impl EnvConfig {
                 "the environment's name is not a parameter",
             ));
         }
+        if name == "matrix_game" && params.contains_key("continuous_actions") {
+            return Err(FieldError::new(
+                "continuous_actions",
+                "matrix_game's actions are discrete only (simple_spread, simple_reference and \
+                 single_integrator have a continuous mode)",
+            ));
+        }
         let params = Value::Object(params);
         let config = match name {
             "single_integrator" => EnvConfig::SingleIntegrator(from_json_value(params)?),
@@ -209,6 +216,7 @@ pub(crate) fn check_cycles(value: usize) -> Result<(), FieldError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::env::ActionSpace;
 
     #[test]
     fn a_particle_layout_places_agents_and_landmarks_relative_to_the_first_landmark() {
@@ -278,11 +286,47 @@ mod tests {
             EnvConfig::SimpleSpread(SimpleSpreadConfig {
                 n_agents: 3,
                 local_ratio: 0.5,
-                max_cycles: 25
+                max_cycles: 25,
+                continuous_actions: false,
             })
         );
         let spec = config.spec();
-        assert_eq!((spec.obs_dim, spec.state_dim, spec.n_actions), (18, 54, 5));
+        assert_eq!((spec.obs_dim, spec.state_dim), (18, 54));
+        assert_eq!(spec.actions, ActionSpace::Discrete { n: 5 });
+    }
+
+    #[test]
+    fn continuous_actions_are_only_where_the_environment_has_them() {
+        let params = |v: bool| {
+            let mut map = Map::new();
+            map.insert("continuous_actions".into(), Value::Bool(v));
+            map
+        };
+        let err = EnvConfig::from_parts("matrix_game", params(true)).expect_err("discrete only");
+        assert_eq!(err.field, "continuous_actions");
+        assert!(err.message.contains("discrete only"), "{}", err.message);
+        for (name, dim, low) in [
+            ("simple_spread", 5, 0.0),
+            ("simple_reference", 15, 0.0),
+            ("single_integrator", 1, -1.0),
+        ] {
+            let spec = EnvConfig::from_parts(name, params(true))
+                .expect("valid")
+                .spec();
+            assert_eq!(
+                spec.actions,
+                ActionSpace::Continuous {
+                    dim,
+                    low,
+                    high: 1.0
+                },
+                "{name}"
+            );
+            let spec = EnvConfig::from_parts(name, params(false))
+                .expect("valid")
+                .spec();
+            assert_eq!(spec.actions.continuous_dim(), 0, "{name}");
+        }
     }
 
     #[test]

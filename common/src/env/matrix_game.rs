@@ -6,7 +6,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::config::{check_cycles, check_range};
-use super::{Env, EnvSpec, EnvState};
+use super::{ActionSpace, Actions, Env, EnvSpec, EnvState};
 use crate::error::FieldError;
 use crate::rng::Rng;
 
@@ -64,7 +64,7 @@ impl MatrixGameConfig {
                 n_agents: 2,
                 obs_dim: 1,
                 state_dim: 1,
-                n_actions: 3,
+                actions: ActionSpace::Discrete { n: 3 },
                 max_steps: self.max_cycles,
             },
             payoff: self.payoff(),
@@ -88,7 +88,8 @@ impl Env for MatrixGame {
         self.write_obs(obs);
     }
 
-    fn step(&mut self, actions: &[u32], _rng: &mut Rng, obs: &mut [f32], rewards: &mut [f64]) {
+    fn step(&mut self, actions: Actions<'_>, _rng: &mut Rng, obs: &mut [f32], rewards: &mut [f64]) {
+        let actions = actions.discrete();
         let payoff = self.payoff[actions[0] as usize][actions[1] as usize];
         rewards.fill(payoff);
         self.write_obs(obs);
@@ -128,7 +129,7 @@ mod tests {
         assert_eq!(obs, [1.0, 1.0]);
         let mut total = 0.0;
         for _ in 0..steps {
-            game.step(&joint, &mut rng, &mut obs, &mut rewards);
+            game.step(Actions::Discrete(&joint), &mut rng, &mut obs, &mut rewards);
             assert_eq!(rewards[0], rewards[1]);
             total += rewards[0];
         }

@@ -7,6 +7,7 @@
 //! considered; the distances of those pairs are computed once per step and serve both the next
 //! step's contact forces and the collision term of the reward.
 
+use super::{ActionSpace, Actions};
 use crate::rng::Rng;
 use serde::{Deserialize, Serialize};
 
@@ -67,6 +68,37 @@ pub fn movement_force(movement: u32) -> [f64; 2] {
         4 => [0.0, SENSITIVITY],
         _ => [0.0, 0.0],
     }
+}
+
+/// The range of every value of a continuous particle action: the reference's `Box(0, 1)`, whose
+/// out-of-range values its wrapper clips.
+pub const CONTINUOUS_RANGE: (f32, f32) = (0.0, 1.0);
+
+/// Values of a continuous movement: no-op, left, right, down, up, as the discrete movements.
+pub const MOVEMENT_DIM: usize = 5;
+
+/// The continuous action space of `dim` values per agent, the movement first.
+pub fn continuous_space(dim: usize) -> ActionSpace {
+    let (low, high) = CONTINUOUS_RANGE;
+    ActionSpace::Continuous { dim, low, high }
+}
+
+/// Clips a continuous action value into [`CONTINUOUS_RANGE`] (a NaN stays NaN, as in numpy).
+#[inline]
+pub fn clip_value(value: f32) -> f32 {
+    value.clamp(CONTINUOUS_RANGE.0, CONTINUOUS_RANGE.1)
+}
+
+/// The force of a continuous movement `m` (5 values, clipped into range): `(m2 - m1, m4 - m3)`
+/// taken in float32 as the reference does, then widened and times the sensitivity (the
+/// reference adds it to a float64 zero first, which turns -0.0 into 0.0).
+#[inline]
+pub fn continuous_force(movement: &[f32]) -> [f64; 2] {
+    let m: [f32; MOVEMENT_DIM] = std::array::from_fn(|k| clip_value(movement[k]));
+    [
+        (0.0 + f64::from(m[2] - m[1])) * SENSITIVITY,
+        (0.0 + f64::from(m[4] - m[3])) * SENSITIVITY,
+    ]
 }
 
 /// A particle world's state between steps.
@@ -197,12 +229,22 @@ impl Particles {
         }
     }
 
-    /// One world step: action forces from each action's movement index (`action % 5`), contact
-    /// forces between agents from the pre-step positions, then Euler integration.
-    pub fn step(&mut self, actions: &[u32]) {
+    /// One world step: action forces from each action's movement (the movement index
+    /// `action % 5` of a discrete action, the first 5 of the `per_agent` values of a continuous
+    /// one), contact forces between agents from the pre-step positions, then Euler integration.
+    pub fn step(&mut self, actions: Actions<'_>, per_agent: usize) {
         let n = self.n_agents();
-        for (force, &action) in self.force.iter_mut().zip(actions) {
-            *force = movement_force(action % 5);
+        match actions {
+            Actions::Discrete(actions) => {
+                for (force, &action) in self.force.iter_mut().zip(actions) {
+                    *force = movement_force(action % 5);
+                }
+            }
+            Actions::Continuous(values) => {
+                for (force, action) in self.force.iter_mut().zip(values.chunks_exact(per_agent)) {
+                    *force = continuous_force(&action[..MOVEMENT_DIM]);
+                }
+            }
         }
         if self.collide {
             let dist_min = self.agent_size + self.agent_size;
@@ -283,7 +325,7 @@ mod tests {
         // Hand calculation: pos' = pos + v*0.1; v' = v*0.75 + f*0.1 with f = 5 to the right.
         let mut world = Particles::new(1, 0, 0.15, true);
         world.set(&[[0.5, -0.5]], &[[1.0, 2.0]], &[]);
-        world.step(&[2]);
+        world.step(Actions::Discrete(&[2]), 1);
         assert_eq!(world.agent_pos[0], [0.5 + 1.0 * 0.1, -0.5 + 2.0 * 0.1]);
         assert_eq!(world.agent_vel[0], [0.75 + 0.5, 1.5]);
     }

@@ -1,13 +1,15 @@
 //! `simple_reference`: two agents, three coloured landmarks (Farama `mpe2`
 //! `simple_reference_v3`). Each agent sees the colour of the landmark the *other* agent must
 //! reach, and can only tell it by speaking: an action `a = 5 * k + m` moves by `m` and says symbol
-//! `k` of 10, which the other agent observes after the step.
+//! `k` of 10, which the other agent observes after the step. With `continuous_actions` an action
+//! is 15 values in [0, 1]: 5 of movement (as in `simple_spread`) and 10 said as they are, which
+//! the other agent observes in place of the one-hot symbol (the reference's continuous mode).
 
 use serde::{Deserialize, Serialize};
 
 use super::config::{check_cycles, check_range};
-use super::mpe::{Particles, distance};
-use super::{Env, EnvSpec, EnvState};
+use super::mpe::{MOVEMENT_DIM, Particles, clip_value, continuous_space, distance};
+use super::{ActionSpace, Actions, Env, EnvSpec, EnvState};
 use crate::error::FieldError;
 use crate::rng::Rng;
 
@@ -19,6 +21,8 @@ pub const N_LANDMARKS: usize = 3;
 pub const VOCABULARY: usize = 10;
 /// Discrete actions: 5 movements x 10 symbols.
 pub const N_ACTIONS: usize = 5 * VOCABULARY;
+/// Continuous actions: 5 values of movement, then 10 said.
+pub const CONTINUOUS_DIM: usize = MOVEMENT_DIM + VOCABULARY;
 /// Observation: own velocity (2), landmarks relative (6), goal colour (3), the other's symbol (10).
 pub const OBS_DIM: usize = 2 + 2 * N_LANDMARKS + 3 + VOCABULARY;
 /// The landmarks' colours, which agents see for their goal landmark.
@@ -35,6 +39,10 @@ pub struct SimpleReferenceConfig {
     pub local_ratio: f64,
     /// Episode length in steps.
     pub max_cycles: usize,
+    /// Actions are 15 values in [0, 1] instead of one of 50 (the reference's
+    /// `continuous_actions`). Written into resolved configs only when set.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub continuous_actions: bool,
 }
 
 impl Default for SimpleReferenceConfig {
@@ -42,6 +50,7 @@ impl Default for SimpleReferenceConfig {
         Self {
             local_ratio: 0.5,
             max_cycles: 25,
+            continuous_actions: false,
         }
     }
 }
@@ -59,13 +68,17 @@ impl SimpleReferenceConfig {
                 n_agents: N_AGENTS,
                 obs_dim: OBS_DIM,
                 state_dim: N_AGENTS * OBS_DIM,
-                n_actions: N_ACTIONS,
+                actions: if self.continuous_actions {
+                    continuous_space(CONTINUOUS_DIM)
+                } else {
+                    ActionSpace::Discrete { n: N_ACTIONS }
+                },
                 max_steps: self.max_cycles,
             },
             local_ratio: self.local_ratio,
             world: Particles::new(N_AGENTS, N_LANDMARKS, AGENT_SIZE, false),
             goals: [0; N_AGENTS],
-            symbols: [None; N_AGENTS],
+            said: [Said::Nothing; N_AGENTS],
         }
     }
 }
@@ -78,8 +91,18 @@ pub struct SimpleReference {
     world: Particles,
     /// `goals[i]`: the landmark agent i sees, which the other agent must reach.
     goals: [usize; N_AGENTS],
-    /// The symbol each agent said at the last step (none at reset).
-    symbols: [Option<usize>; N_AGENTS],
+    /// What each agent said at the last step (nothing at reset).
+    said: [Said; N_AGENTS],
+}
+
+/// What an agent said at a step: what the other agent observes after it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Said {
+    Nothing,
+    /// One of the vocabulary's symbols (discrete actions).
+    Symbol(usize),
+    /// Ten values, clipped into [0, 1] (continuous actions).
+    Values([f32; VOCABULARY]),
 }
 
 impl SimpleReference {
@@ -93,7 +116,7 @@ impl SimpleReference {
     ) {
         self.world.set(agent_pos, agent_vel, landmark_pos);
         self.goals = goals;
-        self.symbols = [None; N_AGENTS];
+        self.said = [Said::Nothing; N_AGENTS];
     }
 
     fn write_rewards(&self, rewards: &mut [f64]) {
@@ -121,14 +144,29 @@ impl Env for SimpleReference {
             *goal = rng.below(N_LANDMARKS as u32) as usize;
         }
         self.world.randomize(rng);
-        self.symbols = [None; N_AGENTS];
+        self.said = [Said::Nothing; N_AGENTS];
         self.write_obs(obs);
     }
 
-    fn step(&mut self, actions: &[u32], _rng: &mut Rng, obs: &mut [f32], rewards: &mut [f64]) {
-        self.world.step(actions);
-        for (symbol, &action) in self.symbols.iter_mut().zip(actions) {
-            *symbol = Some(action as usize / 5);
+    fn step(&mut self, actions: Actions<'_>, _rng: &mut Rng, obs: &mut [f32], rewards: &mut [f64]) {
+        self.world.step(actions, CONTINUOUS_DIM);
+        match actions {
+            Actions::Discrete(actions) => {
+                for (said, &action) in self.said.iter_mut().zip(actions) {
+                    *said = Said::Symbol(action as usize / 5);
+                }
+            }
+            Actions::Continuous(values) => {
+                for (said, action) in self
+                    .said
+                    .iter_mut()
+                    .zip(values.chunks_exact(CONTINUOUS_DIM))
+                {
+                    *said = Said::Values(std::array::from_fn(|k| {
+                        clip_value(action[MOVEMENT_DIM + k])
+                    }));
+                }
+            }
         }
         self.write_obs(obs);
         self.write_rewards(rewards);
@@ -149,9 +187,13 @@ impl Env for SimpleReference {
                 out[8 + k] = c as f32;
             }
             let heard = &mut out[11..];
-            heard.fill(0.0);
-            if let Some(symbol) = self.symbols[1 - i] {
-                heard[symbol] = 1.0;
+            match self.said[1 - i] {
+                Said::Nothing => heard.fill(0.0),
+                Said::Symbol(symbol) => {
+                    heard.fill(0.0);
+                    heard[symbol] = 1.0;
+                }
+                Said::Values(values) => heard.copy_from_slice(&values),
             }
         }
     }
@@ -161,10 +203,29 @@ impl Env for SimpleReference {
     }
 
     fn state(&self) -> EnvState {
+        let continuous = self.spec.actions.continuous_dim() > 0;
         EnvState::Reference {
             world: self.world.state(),
             goals: self.goals.to_vec(),
-            symbols: self.symbols.to_vec(),
+            symbols: self
+                .said
+                .iter()
+                .map(|said| match said {
+                    Said::Symbol(symbol) => Some(*symbol),
+                    Said::Nothing | Said::Values(_) => None,
+                })
+                .collect(),
+            said_values: if continuous {
+                self.said
+                    .iter()
+                    .map(|said| match said {
+                        Said::Values(values) => values.to_vec(),
+                        Said::Nothing | Said::Symbol(_) => Vec::new(),
+                    })
+                    .collect()
+            } else {
+                Vec::new()
+            },
         }
     }
 
@@ -173,21 +234,41 @@ impl Env for SimpleReference {
             world,
             goals,
             symbols,
+            said_values,
         } = state
         else {
             return Err(state.mismatch(self.spec.name));
+        };
+        let continuous = self.spec.actions.continuous_dim() > 0;
+        let values_fit = if continuous {
+            said_values.len() == N_AGENTS
+                && said_values
+                    .iter()
+                    .all(|v| v.is_empty() || v.len() == VOCABULARY)
+                && symbols.iter().all(Option::is_none)
+        } else {
+            said_values.is_empty()
         };
         anyhow::ensure!(
             goals.len() == N_AGENTS
                 && symbols.len() == N_AGENTS
                 && goals.iter().all(|&g| g < N_LANDMARKS)
-                && symbols.iter().flatten().all(|&s| s < VOCABULARY),
+                && symbols.iter().flatten().all(|&s| s < VOCABULARY)
+                && values_fit,
             "the stored goals and symbols do not fit {N_AGENTS} agents, {N_LANDMARKS} landmarks and \
-             {VOCABULARY} symbols"
+             {VOCABULARY} symbols (or the other kind of actions)"
         );
         self.world.restore(world)?;
         self.goals.copy_from_slice(goals);
-        self.symbols.copy_from_slice(symbols);
+        for (i, said) in self.said.iter_mut().enumerate() {
+            *said = match (symbols[i], said_values.get(i)) {
+                (Some(symbol), _) => Said::Symbol(symbol),
+                (None, Some(values)) if !values.is_empty() => {
+                    Said::Values(std::array::from_fn(|k| values[k]))
+                }
+                _ => Said::Nothing,
+            };
+        }
         Ok(())
     }
 }

@@ -1,12 +1,14 @@
 //! `simple_spread`: N agents cover N landmarks while avoiding each other (Farama
 //! `mpe2` `simple_spread_v3`). The team is rewarded by the negative sum over landmarks of the
 //! nearest agent's distance; each agent is penalised by 1 for every other agent it overlaps.
+//! Actions are the 5 movements, or with `continuous_actions` 5 values in [0, 1] (no-op, left,
+//! right, down, up) whose differences push the agent, as in the reference's continuous mode.
 
 use serde::{Deserialize, Serialize};
 
 use super::config::{check_agents, check_cycles, check_range};
-use super::mpe::{Particles, squared_distance};
-use super::{Env, EnvSpec, EnvState};
+use super::mpe::{MOVEMENT_DIM, Particles, continuous_space, squared_distance};
+use super::{ActionSpace, Actions, Env, EnvSpec, EnvState};
 use crate::error::FieldError;
 use crate::rng::Rng;
 
@@ -25,6 +27,10 @@ pub struct SimpleSpreadConfig {
     pub local_ratio: f64,
     /// Episode length in steps.
     pub max_cycles: usize,
+    /// Actions are 5 values in [0, 1] instead of one of 5 movements (the reference's
+    /// `continuous_actions`). Written into resolved configs only when set.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub continuous_actions: bool,
 }
 
 impl Default for SimpleSpreadConfig {
@@ -33,6 +39,7 @@ impl Default for SimpleSpreadConfig {
             n_agents: 3,
             local_ratio: 0.5,
             max_cycles: 25,
+            continuous_actions: false,
         }
     }
 }
@@ -52,7 +59,11 @@ impl SimpleSpreadConfig {
                 n_agents: n,
                 obs_dim: 6 * n,
                 state_dim: 6 * n * n,
-                n_actions: N_ACTIONS,
+                actions: if self.continuous_actions {
+                    continuous_space(MOVEMENT_DIM)
+                } else {
+                    ActionSpace::Discrete { n: N_ACTIONS }
+                },
                 max_steps: self.max_cycles,
             },
             local_ratio: self.local_ratio,
@@ -116,8 +127,8 @@ impl Env for SimpleSpread {
         self.write_obs(obs);
     }
 
-    fn step(&mut self, actions: &[u32], _rng: &mut Rng, obs: &mut [f32], rewards: &mut [f64]) {
-        self.world.step(actions);
+    fn step(&mut self, actions: Actions<'_>, _rng: &mut Rng, obs: &mut [f32], rewards: &mut [f64]) {
+        self.world.step(actions, MOVEMENT_DIM);
         self.write_obs(obs);
         self.write_rewards(rewards);
     }

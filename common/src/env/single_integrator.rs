@@ -1,16 +1,22 @@
 //! `single_integrator`: the perturbed chain of single integrators of the paper.
 //! Each agent drives its scalar state to 0 with one of 11 discrete velocities; agent i is pulled
 //! toward its predecessor by the chain coupling `c` and perturbed by uniform noise.
+//!
+//! With `continuous_actions` an action is one value `a` in [-1, 1] (clipped into it) and the
+//! velocity is `u = 10 a`: every velocity of the discrete set's range [-10, 10] instead of its 11
+//! points. The rest of the dynamics and the reward are the same functions of `u`.
 
 use serde::{Deserialize, Serialize};
 
 use super::config::{check_agents, check_cycles, check_positive, check_range};
-use super::{Env, EnvSpec, EnvState};
+use super::{ActionSpace, Actions, Env, EnvSpec, EnvState};
 use crate::error::FieldError;
 use crate::rng::Rng;
 
 /// The discrete velocities an agent can apply.
 pub const VELOCITIES: [f64; 11] = [-10.0, -5.0, -2.0, -1.0, -0.5, 0.0, 0.5, 1.0, 2.0, 5.0, 10.0];
+/// The velocity of the continuous action 1 (the largest discrete velocity).
+pub const MAX_VELOCITY: f64 = 10.0;
 /// Observation: own state, predecessor's, successor's (each divided by `x0`).
 pub const OBS_DIM: usize = 3;
 
@@ -36,6 +42,10 @@ pub struct SingleIntegratorConfig {
     pub local_ratio: f64,
     /// Episode length in steps.
     pub max_cycles: usize,
+    /// Actions are one value in [-1, 1], the velocity `10 a`, instead of one of 11 velocities.
+    /// Written into resolved configs only when set.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub continuous_actions: bool,
 }
 
 impl Default for SingleIntegratorConfig {
@@ -50,6 +60,7 @@ impl Default for SingleIntegratorConfig {
             beta: 0.01,
             local_ratio: 0.5,
             max_cycles: 100,
+            continuous_actions: false,
         }
     }
 }
@@ -74,7 +85,17 @@ impl SingleIntegratorConfig {
                 n_agents: self.n_agents,
                 obs_dim: OBS_DIM,
                 state_dim: self.n_agents,
-                n_actions: VELOCITIES.len(),
+                actions: if self.continuous_actions {
+                    ActionSpace::Continuous {
+                        dim: 1,
+                        low: -1.0,
+                        high: 1.0,
+                    }
+                } else {
+                    ActionSpace::Discrete {
+                        n: VELOCITIES.len(),
+                    }
+                },
                 max_steps: self.max_cycles,
             },
             config: self.clone(),
@@ -116,7 +137,7 @@ impl Env for SingleIntegrator {
 
     /// `x_i(k+1) = x_i + Ts (u_i + c (x_{i-1} - x_i)) + w_i` (no coupling for agent 0), rewarded by
     /// `local_i = |x_i(k)| - |x_i(k+1)| - beta |u_i| Ts` mixed with the team's mean.
-    fn step(&mut self, actions: &[u32], rng: &mut Rng, obs: &mut [f32], rewards: &mut [f64]) {
+    fn step(&mut self, actions: Actions<'_>, rng: &mut Rng, obs: &mut [f32], rewards: &mut [f64]) {
         let SingleIntegratorConfig {
             ts,
             c,
@@ -126,7 +147,10 @@ impl Env for SingleIntegrator {
             ..
         } = self.config;
         for i in 0..self.x.len() {
-            let u = VELOCITIES[actions[i] as usize];
+            let u = match actions {
+                Actions::Discrete(actions) => VELOCITIES[actions[i] as usize],
+                Actions::Continuous(values) => MAX_VELOCITY * f64::from(values[i].clamp(-1.0, 1.0)),
+            };
             let coupling = if i == 0 {
                 0.0
             } else {
@@ -209,7 +233,12 @@ mod tests {
         env.set_state(&[10.0, 4.0]);
         let mut obs = [0f32; 6];
         let mut rewards = [0f64; 2];
-        env.step(&[0, 7], &mut Rng::new(0), &mut obs, &mut rewards);
+        env.step(
+            Actions::Discrete(&[0, 7]),
+            &mut Rng::new(0),
+            &mut obs,
+            &mut rewards,
+        );
         let Snapshot::Integrator { x } = env.snapshot() else {
             panic!("integrator snapshot")
         };
@@ -234,7 +263,12 @@ mod tests {
         let mut rewards = [0f64; 3];
         let mut rng = Rng::new(0);
         for _ in 0..100 {
-            env.step(&[5, 5, 5], &mut rng, &mut obs, &mut rewards);
+            env.step(
+                Actions::Discrete(&[5, 5, 5]),
+                &mut rng,
+                &mut obs,
+                &mut rewards,
+            );
             assert_eq!(rewards, [0.0; 3]);
         }
         assert_eq!(
@@ -262,7 +296,7 @@ mod tests {
                 panic!("integrator snapshot")
             };
             assert!(x.iter().all(|&x| (9.0..=11.0).contains(&x)), "{x:?}");
-            env.step(&[5; 4], &mut rng, &mut obs, &mut rewards);
+            env.step(Actions::Discrete(&[5; 4]), &mut rng, &mut obs, &mut rewards);
             let Snapshot::Integrator { x: after } = env.snapshot() else {
                 panic!("integrator snapshot")
             };

@@ -1,12 +1,12 @@
 //! Many environment instances stepped together through flat, preallocated buffers: the form the
-//! actors run. A step takes `num_envs * n_agents` actions and fills the observation, reward and
+//! actors run. A step takes one action per agent of every instance and fills the observation, reward and
 //! truncation buffers in place; no step allocates. The wrapper holds the time limit: it counts
 //! each instance's steps and truncates the one that reaches the spec's `max_steps` (the
 //! environments themselves never end an episode). A truncated instance is reset at once: its row
 //! of `obs` holds the new episode's first observation and its row of `final_obs` the last
 //! observation of the episode that ended (for value bootstrapping).
 
-use super::{Env, EnvConfig, EnvSpec, EnvState};
+use super::{Actions, Env, EnvConfig, EnvSpec, EnvState};
 use crate::error::FieldError;
 use crate::rng::Rng;
 use serde::{Deserialize, Serialize};
@@ -18,8 +18,8 @@ pub trait VecEnvironment: Send {
     fn num_envs(&self) -> usize;
     /// Resets every instance; afterwards `obs` holds every first observation.
     fn reset(&mut self);
-    /// Steps every instance with `actions` (`num_envs * n_agents`, instance-major).
-    fn step(&mut self, actions: &[u32]);
+    /// Steps every instance with `actions` (one per agent of every instance, instance-major).
+    fn step(&mut self, actions: Actions<'_>);
     /// Current observations, `num_envs * n_agents * obs_dim`.
     fn obs(&self) -> &[f32];
     /// Rewards of the last step, `num_envs * n_agents`.
@@ -112,16 +112,22 @@ impl<E: Env> VecEnvironment for VecEnv<E> {
         self.episode_steps.fill(0);
     }
 
-    fn step(&mut self, actions: &[u32]) {
+    fn step(&mut self, actions: Actions<'_>) {
         let n = self.spec.n_agents;
         let obs_len = n * self.spec.obs_dim;
         let max_steps = self.spec.max_steps;
+        let per_agent = self.spec.actions.continuous_dim().max(1);
         assert_eq!(
             actions.len(),
-            self.envs.len() * n,
+            self.envs.len() * n * per_agent,
             "one action per agent of every instance"
         );
-        debug_assert!(actions.iter().all(|&a| (a as usize) < self.spec.n_actions));
+        debug_assert!(match actions {
+            Actions::Discrete(a) => a
+                .iter()
+                .all(|&a| (a as usize) < self.spec.actions.discrete_n()),
+            Actions::Continuous(_) => self.spec.actions.continuous_dim() > 0,
+        });
         let rows = self
             .envs
             .iter_mut()
@@ -129,11 +135,16 @@ impl<E: Env> VecEnvironment for VecEnv<E> {
             .zip(self.obs.chunks_exact_mut(obs_len))
             .zip(self.final_obs.chunks_exact_mut(obs_len))
             .zip(self.rewards.chunks_exact_mut(n))
-            .zip(actions.chunks_exact(n))
             .zip(&mut self.truncated)
-            .zip(&mut self.episode_steps);
-        for (((((((env, rng), obs), final_obs), rewards), actions), truncated), steps) in rows {
-            env.step(actions, rng, obs, rewards);
+            .zip(&mut self.episode_steps)
+            .enumerate();
+        for (i, ((((((env, rng), obs), final_obs), rewards), truncated), steps)) in rows {
+            env.step(
+                actions.agents(i * n..(i + 1) * n, per_agent),
+                rng,
+                obs,
+                rewards,
+            );
             *steps += 1;
             *truncated = *steps >= max_steps;
             if *truncated {
@@ -256,8 +267,13 @@ mod tests {
         let actions: Vec<u32> = (0..12).map(|i| i % 5).collect();
         // Two episodes: the time limit falls at every third step, and again after the reset.
         for step in 1..=6 {
-            vec_env.step(&actions);
-            single.step(&actions[6..9], &mut rng, &mut obs, &mut rewards);
+            vec_env.step(Actions::Discrete(&actions));
+            single.step(
+                Actions::Discrete(&actions[6..9]),
+                &mut rng,
+                &mut obs,
+                &mut rewards,
+            );
             let truncated = step % 3 == 0;
             assert_eq!(vec_env.truncated(), &[truncated; 4]);
             assert_eq!(vec_env.episode_steps(), &[step % 3; 4]);
@@ -281,7 +297,7 @@ mod tests {
             let mut trace = env.obs().to_vec();
             for t in 0..30u32 {
                 let actions: Vec<u32> = (0..9).map(|i| (i * 7 + t) % 5).collect();
-                env.step(&actions);
+                env.step(Actions::Discrete(&actions));
                 trace.extend_from_slice(env.obs());
             }
             trace

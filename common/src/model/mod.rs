@@ -2,10 +2,13 @@
 //! by all agents (a one-hot agent id tells them apart).
 //!
 //! - `encoder`: an MLP over the agent's observation (and id), feeding both heads.
-//! - `action_head`: categorical logits; with AET it also takes the attention aggregate `b_i`.
+//! - `action_head`: categorical logits, or with continuous actions the means of a diagonal
+//!   Gaussian beside a learned log standard deviation per value (not a function of the state);
+//!   with AET it also takes the attention aggregate `b_i`.
 //! - `trigger_head`: one logit for "decide again now", from the encoder features beside the
-//!   trigger-only inputs: the error `e = o(k) - o(t_j)`, the held action (one-hot) and the age
-//!   `min(k - t_j, A) / A`. Only in the `learned` and `attention` modes.
+//!   trigger-only inputs: the error `e = o(k) - o(t_j)`, the held action (one-hot, or a continuous
+//!   action's values clipped into [-1, 1]) and the age `min(k - t_j, A) / A`. Only in the
+//!   `learned` and `attention` modes.
 //! - `attention` (AET only): a message encoder over the observation an agent had at its last
 //!   event, and 4-head scaled dot-product attention from the agent's features over the board of
 //!   every agent's latest message.
@@ -45,7 +48,8 @@ use trigger_head::TriggerHead;
 
 use crate::comm::Neighbours;
 use crate::config::{Activation, AlgoName, ExperimentConfig, TimeLimit, TriggerMode};
-use crate::env::EnvSpec;
+use crate::env::{ActionSpace, EnvSpec};
+use crate::trajectory::Held;
 
 /// Everything that fixes the network's shapes.
 #[derive(Debug, Clone, PartialEq)]
@@ -53,7 +57,7 @@ pub struct ModelSpec {
     pub n_agents: usize,
     pub obs_dim: usize,
     pub state_dim: usize,
-    pub n_actions: usize,
+    pub actions: ActionSpace,
     pub mode: TriggerMode,
     /// The critic sees the global state (MAPPO) rather than the local observation.
     pub critic_global: bool,
@@ -80,7 +84,7 @@ impl ModelSpec {
             n_agents: env.n_agents,
             obs_dim: env.obs_dim,
             state_dim: env.state_dim,
-            n_actions: env.n_actions,
+            actions: env.actions,
             mode: config.trigger.mode,
             critic_global: config.algo.name == AlgoName::Mappo,
             hidden: config.model.hidden,
@@ -104,9 +108,9 @@ impl ModelSpec {
         self.obs_dim + self.id_width()
     }
 
-    /// Width of the trigger-only inputs: error, held action one-hot, age.
+    /// Width of the trigger-only inputs: error, held action, age.
     pub fn trigger_in(&self) -> usize {
-        self.obs_dim + self.n_actions + 1
+        self.obs_dim + self.actions.width() + 1
     }
 
     /// Whether the critic also sees the held action and age.
@@ -122,7 +126,7 @@ impl ModelSpec {
             self.obs_dim
         };
         let trigger_state = if self.critic_sees_trigger_state() {
-            self.n_actions + 1
+            self.actions.width() + 1
         } else {
             0
         };
@@ -135,27 +139,27 @@ impl ModelSpec {
         self.push_id(out, agent);
     }
 
-    /// Appends the trigger-only inputs: `[o(k) - o(t_j), one-hot(held), age]`.
+    /// Appends the trigger-only inputs: `[o(k) - o(t_j), held, age]`.
     pub fn push_trigger_input(
         &self,
         out: &mut Vec<f32>,
         obs: &[f32],
         event_obs: &[f32],
-        held: Option<u32>,
+        held: Held<'_>,
         steps_since_event: u32,
     ) {
         out.extend(obs.iter().zip(event_obs).map(|(o, e)| o - e));
         self.push_trigger_state(out, held, steps_since_event);
     }
 
-    /// Appends the critic's input: `[obs or state, one-hot id, (one-hot(held), age), (time)]`,
-    /// the time being `episode_step / max_steps`.
+    /// Appends the critic's input: `[obs or state, one-hot id, (held, age), (time)]`, the time
+    /// being `episode_step / max_steps`.
     pub fn push_critic_input(
         &self,
         out: &mut Vec<f32>,
         obs_or_state: &[f32],
         agent: usize,
-        held: Option<u32>,
+        held: Held<'_>,
         steps_since_event: u32,
         episode_step: u32,
     ) {
@@ -180,8 +184,15 @@ impl ModelSpec {
         }
     }
 
-    fn push_trigger_state(&self, out: &mut Vec<f32>, held: Option<u32>, steps_since_event: u32) {
-        out.extend((0..self.n_actions as u32).map(|a| if held == Some(a) { 1.0 } else { 0.0 }));
+    /// Appends the held action (one-hot, or the values clipped into [-1, 1], the range the
+    /// environment applies) and the age.
+    fn push_trigger_state(&self, out: &mut Vec<f32>, held: Held<'_>, steps_since_event: u32) {
+        match held {
+            Held::Discrete(held) => out.extend(
+                (0..self.actions.width() as u32).map(|a| if held == Some(a) { 1.0 } else { 0.0 }),
+            ),
+            Held::Continuous(values) => out.extend(values.iter().map(|v| v.clamp(-1.0, 1.0))),
+        }
         out.push(self.age(steps_since_event));
     }
 }
@@ -362,8 +373,8 @@ impl PolicyModel {
         self.attention()?.attend_read(features, keys, values, mask)
     }
 
-    /// Action logits. `features: (rows, hidden)`, `aggregate: (rows, hidden)` with AET
-    /// `-> (rows, n_actions)`.
+    /// Action logits, or with continuous actions the Gaussian's means. `features: (rows,
+    /// hidden)`, `aggregate: (rows, hidden)` with AET `-> (rows, actions.width())`.
     pub fn action_logits(
         &self,
         features: &Tensor,
@@ -376,6 +387,13 @@ impl PolicyModel {
                 "AET takes an aggregate, the other modes none".into(),
             )),
         }
+    }
+
+    /// The continuous action Gaussian's log standard deviations, `(action_dim)`.
+    pub fn action_log_std(&self) -> candle::Result<&Tensor> {
+        self.action_head
+            .log_std()
+            .ok_or_else(|| candle::Error::Msg("discrete actions have no log-std".into()))
     }
 
     /// State values. `critic_in: (rows, critic_in) -> (rows)`.

@@ -46,9 +46,66 @@ pub fn categorical(logits: &[f32], rng: &mut Rng) -> (u32, f32) {
     (chosen as u32, logp as f32)
 }
 
+/// `ln(2 pi) / 2`, the constant of the normal log-density.
+pub const HALF_LN_TAU: f64 = 0.918_938_533_204_672_8;
+
+/// Samples from the diagonal Gaussian of `mean` and `log_std` (one per value) into `out`;
+/// returns the log-density of the sample, `sum -((a - mean) / std)^2 / 2 - log_std - ln(2 pi) / 2`.
+pub fn gaussian(mean: &[f32], log_std: &[f32], rng: &mut Rng, out: &mut Vec<f32>) -> f32 {
+    let mut logp = 0.0;
+    for (&mean, &log_std) in mean.iter().zip(log_std) {
+        let z = rng.normal();
+        let std = f64::from(log_std).exp();
+        let action = (f64::from(mean) + std * z) as f32;
+        out.push(action);
+        // The density of the value sent, as the update computes it from the stored action.
+        let scaled = (f64::from(action) - f64::from(mean)) / std;
+        logp += -0.5 * scaled * scaled - f64::from(log_std) - HALF_LN_TAU;
+    }
+    logp as f32
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn gaussian_draws_have_the_mean_spread_and_density_of_the_distribution() {
+        let (mean, log_std) = ([0.5f32, -1.0], [0.0f32, (0.2f32).ln()]);
+        let mut rng = Rng::new(8);
+        let n = 40_000;
+        let mut sums = [0f64; 2];
+        let mut squares = [0f64; 2];
+        let mut out = Vec::new();
+        for _ in 0..n {
+            out.clear();
+            let logp = gaussian(&mean, &log_std, &mut rng, &mut out);
+            // The density by hand: N(a; m, s) = exp(-(a - m)^2 / (2 s^2)) / (s sqrt(2 pi)).
+            let density: f64 = (0..2)
+                .map(|k| {
+                    let s = f64::from(log_std[k]).exp();
+                    let d = f64::from(out[k]) - f64::from(mean[k]);
+                    (-d * d / (2.0 * s * s)).exp() / (s * std::f64::consts::TAU.sqrt())
+                })
+                .product();
+            assert!((f64::from(logp) - density.ln()).abs() < 1e-4, "{logp}");
+            for k in 0..2 {
+                sums[k] += f64::from(out[k]);
+                squares[k] += f64::from(out[k]).powi(2);
+            }
+        }
+        for k in 0..2 {
+            let m = sums[k] / f64::from(n);
+            let sd = (squares[k] / f64::from(n) - m * m).sqrt();
+            let want_sd = f64::from(log_std[k]).exp();
+            // The sd of the sample mean is want_sd / 200; of the sample sd about want_sd / 283.
+            assert!(
+                (m - f64::from(mean[k])).abs() < 5.0 * want_sd / 200.0,
+                "{m}"
+            );
+            assert!((sd - want_sd).abs() < 5.0 * want_sd / 283.0, "{sd}");
+        }
+    }
 
     #[test]
     fn categorical_frequencies_and_log_probabilities_match_the_softmax() {

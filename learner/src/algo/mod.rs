@@ -24,7 +24,8 @@ mod update;
 use candle::{D, Device, Tensor};
 use etmapg_common::comm::{Gather, Heard};
 use etmapg_common::config::TriggerMode;
-use etmapg_common::env::Env;
+use etmapg_common::env::{ActionSpace, Env};
+use etmapg_common::model::sample::HALF_LN_TAU;
 use etmapg_common::model::{ModelSpec, PolicyModel};
 use etmapg_common::trajectory::{AgentsState, Rollout};
 
@@ -48,7 +49,7 @@ pub struct Batch {
     pub bootstrap_in: Tensor,
     /// For each sample, where its next state's value comes from.
     pub next_value_source: Vec<NextValue>,
-    /// `(S)` u32.
+    /// `(S)` u32 indices, or with continuous actions `(S, action_dim)` f32 values as sampled.
     pub actions: Tensor,
     pub masks: Masks,
     /// Behaviour joint log-probability per sample.
@@ -147,7 +148,7 @@ impl Batch {
                         &mut trigger_in,
                         obs,
                         event_obs,
-                        rollout.held[s],
+                        rollout.held_of(s),
                         rollout.since_event[s],
                     );
                 }
@@ -156,7 +157,7 @@ impl Batch {
                     &mut critic_in,
                     base,
                     agent,
-                    rollout.held[s],
+                    rollout.held_of(s),
                     rollout.since_event[s],
                     rollout.episode_step[group],
                 );
@@ -184,7 +185,7 @@ impl Batch {
                         buffer,
                         base,
                         agent,
-                        agents.held[a],
+                        agents.held_of(a),
                         agents.since_event[a],
                         episode_step,
                     );
@@ -296,7 +297,11 @@ impl Batch {
                 device,
             )?,
             next_value_source,
-            actions: Tensor::from_slice(&rollout.action, samples, device)?,
+            actions: if rollout.action_dim == 0 {
+                Tensor::from_slice(&rollout.action, samples, device)?
+            } else {
+                Tensor::from_slice(&rollout.action_value, (samples, rollout.action_dim), device)?
+            },
             masks,
             old_logp,
             penalised_reward,
@@ -334,6 +339,26 @@ pub struct PolicyTerms {
 fn log_sigmoid(z: &Tensor) -> candle::Result<Tensor> {
     let softplus_neg = (z.neg()?.relu()? + (z.abs()?.neg()?.exp()? + 1.0)?.log()?)?;
     softplus_neg.neg()
+}
+
+/// The log-density of `actions` under the diagonal Gaussian of `mean` and `log_std`, and its
+/// entropy, per row: `sum_k -((a_k - m_k) / s_k)^2 / 2 - log s_k - ln(2 pi) / 2` and
+/// `sum_k log s_k + 1/2 + ln(2 pi) / 2`. `mean`, `actions: (rows, dim)`, `log_std: (dim)`.
+fn gaussian_terms(
+    mean: &Tensor,
+    log_std: &Tensor,
+    actions: &Tensor,
+) -> candle::Result<(Tensor, Tensor)> {
+    let (rows, _) = mean.dims2()?;
+    let log_std_rows = log_std.unsqueeze(0)?.broadcast_as(mean.shape())?;
+    let scaled = ((actions - mean)? / log_std_rows.exp()?)?;
+    let log_density = ((scaled.sqr()? * -0.5)? - &log_std_rows)?;
+    let logp = (log_density.sum(1)? - HALF_LN_TAU * log_std.dims1()? as f64)?;
+    let entropy = ((log_std + (0.5 + HALF_LN_TAU))?.sum_all()?)
+        .unsqueeze(0)?
+        .broadcast_as(rows)?
+        .contiguous()?;
+    Ok((logp, entropy))
 }
 
 /// Evaluates the model on the samples of environment steps `groups` (`rows` = their sample
@@ -398,11 +423,17 @@ pub fn policy_terms(
         }
         None => None,
     };
-    let logits = model.action_logits(&features, aggregate.as_ref())?;
-    let log_probs = candle_nn::ops::log_softmax(&logits, D::Minus1)?;
-    let actions = batch.actions.index_select(&row_index, 0)?.unsqueeze(1)?;
-    let action_logp = log_probs.gather(&actions, 1)?.squeeze(1)?;
-    let action_entropy = (log_probs.exp()? * &log_probs)?.sum(1)?.neg()?;
+    let head = model.action_logits(&features, aggregate.as_ref())?;
+    let actions = batch.actions.index_select(&row_index, 0)?;
+    let (action_logp, action_entropy) = match model.spec().actions {
+        ActionSpace::Discrete { .. } => {
+            let log_probs = candle_nn::ops::log_softmax(&head, D::Minus1)?;
+            let action_logp = log_probs.gather(&actions.unsqueeze(1)?, 1)?.squeeze(1)?;
+            let entropy = (log_probs.exp()? * &log_probs)?.sum(1)?.neg()?;
+            (action_logp, entropy)
+        }
+        ActionSpace::Continuous { .. } => gaussian_terms(&head, model.action_log_std()?, &actions)?,
+    };
     let mut logp = (action_logp * pick(&batch.masks.action)?)?;
     let trigger_entropy = match &batch.trigger_in {
         Some(trigger_in) => {
