@@ -111,7 +111,8 @@ def section(name):
     print()
     print(f"Sweep file `configs/sweeps/{name}.toml`; records in `results/{name}/`. Rebuild with")
     print(f"`scripts/results.sh {name}` (trains what is missing) or `scripts/results.sh --report-only {name}`.")
-    env = config_of(rows[0])["env"]["name"]
+    # The environments of the sweep, in the order of its records (most sweeps have one).
+    envs = list(dict.fromkeys(config_of(r)["env"]["name"] for r in rows))
     if name in ANCHORS:
         print(f"Anchors: {ANCHORS[name]}.")
     print()
@@ -126,9 +127,13 @@ def section(name):
     exe = ROOT / "target" / "release" / "etmapg"
     subprocess.run([str(exe), "report", *map(str, dirs), "--out", str(report)], check=True,
                    stderr=subprocess.DEVNULL)
-    for line in report_table(report / "index.md", env):
-        print(line)
-    print()
+    for env in envs:
+        if len(envs) > 1:
+            print(f"`{env}`:")
+            print()
+        for line in report_table(report / "index.md", env):
+            print(line)
+        print()
     print("From `etmapg report` (every point's figures: [docs/report/" + name + "](report/" + name
           + "/index.md)). Return: the final evaluation's per-agent return (environment reward, no")
     print("penalty), mean +- standard deviation over seeds; each seed's own evaluation has a standard error")
@@ -148,7 +153,8 @@ def section(name):
         print(SCALING[name])
         print()
         metrics = ["return", "trigger_rate", "messages", "env_steps_per_s"]
-        charts = [c for c in report.glob(f"{env}__*__*.svg") if c.stem.rsplit("__", 1)[1] in metrics]
+        charts = [c for env in envs for c in report.glob(f"{env}__*__*.svg")
+                  if c.stem.rsplit("__", 1)[1] in metrics]
         charts.sort(key=lambda c: (c.stem.split("__")[1], metrics.index(c.stem.rsplit("__", 1)[1])))
         for chart in charts:
             _, key, metric = chart.stem.split("__")
@@ -192,6 +198,18 @@ the `simple_spread` sweep's 10M runs come closer: the event-triggered runs need 
 budget at N = 3.
 Training env steps/s were measured with other trainings and builds sharing the machine's two
 cores: they show the trend, not the speed (docs/BENCHMARKS.md has the speed).""",
+    "continuous": """IPPO and ET-IPPO with continuous actions (a Gaussian policy with a state-independent
+standard deviation, docs/ALGORITHM.md section 2), 3 seeds, the rows of two environments (so the
+sweep table's Pareto front, which mixes them, means nothing here). On the integrator chain, at the
+discrete configs' 500k env steps, IPPO returns 9.511 and ET-IPPO 9.444, but ET-IPPO decides again
+at 92% of the agent-steps, where the discrete sweep's ET-IPPO returns 9.837 at 11% (and IPPO
+9.847): with a continuous velocity the learned trigger barely learns to hold. Not yet tested, a
+likely cause: the standard deviation does not depend on the state, so near x = 0 every new
+decision is a noisy velocity and every held one keeps drifting x, and neither is cheap next to the
+penalty of 0.005 per event. On `simple_spread` at 3M env steps (mpe2's continuous mode), IPPO
+returns -10.376 and ET-IPPO -13.286 at trigger rate 0.243; the discrete runs at 5M show a gap of
+the same size (the `team_size` table at N = 3: IPPO -8.893, ET-IPPO -11.683 at 0.261), which the
+10M `simple_spread` sweep closes to about 1.4: continuous runs at 10M are still to be trained.""",
     "comm_radius": """AET-IPPO with 6 agents on a graph of distances: an agent's attention sees the messages
 of the agents within the radius at the step, and a message counts once per agent that hears it.
 The complete graph at the same budget is the table's `aet_ippo/n_agents=6` row, from the
@@ -463,11 +481,12 @@ def main():
             all_groups[name] = result[2]
     claims(all_groups)
     if any((RESULTS / name / "sweep.csv").exists() for name in SCALING):
-        print("## Beyond the paper: larger teams, and communication over range-limited graphs")
+        print("## Beyond the paper: larger teams, range-limited communication, continuous actions")
         print()
-        print("The paper tests at most three agents on a complete communication graph. These sweeps")
-        print("train `simple_spread` with more agents, and AET on graphs that follow the agents'")
-        print("positions (`trigger.comm_graph`, docs/ALGORITHM.md section 2).")
+        print("The paper tests at most three agents, on a complete communication graph, with discrete")
+        print("actions. These sweeps train `simple_spread` with more agents, AET on graphs that follow the")
+        print("agents' positions (`trigger.comm_graph`, docs/ALGORITHM.md section 2), and IPPO and ET-IPPO")
+        print("with continuous actions (`env.continuous_actions`).")
         print()
         for name in SCALING:
             section(name)
