@@ -201,15 +201,16 @@ cores: they show the trend, not the speed (docs/BENCHMARKS.md has the speed)."""
     "continuous": """IPPO and ET-IPPO with continuous actions (a Gaussian policy with a state-independent
 standard deviation, docs/ALGORITHM.md section 2), 3 seeds, the rows of two environments (so the
 sweep table's Pareto front, which mixes them, means nothing here). On the integrator chain, at the
-discrete configs' 500k env steps, IPPO returns 9.511 and ET-IPPO 9.444, but ET-IPPO decides again
-at 92% of the agent-steps, where the discrete sweep's ET-IPPO returns 9.837 at 11% (and IPPO
-9.847): with a continuous velocity the learned trigger barely learns to hold. Not yet tested, a
-likely cause: the standard deviation does not depend on the state, so near x = 0 every new
-decision is a noisy velocity and every held one keeps drifting x, and neither is cheap next to the
-penalty of 0.005 per event. On `simple_spread` at 3M env steps (mpe2's continuous mode), IPPO
-returns -10.376 and ET-IPPO -13.286 at trigger rate 0.243; the discrete runs at 5M show a gap of
-the same size (the `team_size` table at N = 3: IPPO -8.893, ET-IPPO -11.683 at 0.261), which the
-10M `simple_spread` sweep closes to about 1.4: continuous runs at 10M are still to be trained.""",
+discrete configs' 500k env steps, IPPO returns 9.511 (the discrete sweep's IPPO 9.847). At the
+discrete configs' penalty of 0.005 ET-IPPO returns 9.444 but decides again at 91.7% of the
+agent-steps, where the discrete ET-IPPO decides at 10.9%: with a continuous velocity a held
+action keeps moving x, and a new decision is a fresh noisy draw, so holding is worth little
+against so small a penalty. At 0.05 the trigger learns to hold: ET-IPPO returns 9.385 at 18.9%,
+1.3% below continuous IPPO, and at 0.02 9.339 at 33.7%. On `simple_spread` at 3M env steps
+(mpe2's continuous mode), IPPO returns -10.376 and ET-IPPO -13.286 at trigger rate 0.243, with
+the discrete config's penalty and no other tried; the discrete runs at 5M show a gap of the
+same size (the `team_size` table at N = 3: IPPO -8.893, ET-IPPO -11.683 at 0.261), which the 10M
+`simple_spread` sweep closes to about 1.4: continuous runs at 10M are still to be trained.""",
     "comm_radius": """AET-IPPO with 6 agents on a graph of distances: an agent's attention sees the messages
 of the agents within the radius at the step, and a message counts once per agent that hears it.
 The complete graph at the same budget is the table's `aet_ippo/n_agents=6` row, from the

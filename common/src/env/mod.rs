@@ -94,14 +94,6 @@ impl<'a> Actions<'a> {
         }
     }
 
-    /// The values of a continuous joint action (a bug of the caller otherwise, as above).
-    pub fn continuous(self) -> &'a [f32] {
-        match self {
-            Actions::Continuous(values) => values,
-            Actions::Discrete(_) => panic!("discrete actions for a continuous environment"),
-        }
-    }
-
     /// Values in the joint action: one per agent, or `dim` per agent.
     pub fn len(self) -> usize {
         match self {
