@@ -435,3 +435,77 @@ proptest! {
         let _ = replay_json(&text);
     }
 }
+
+#[test]
+fn a_continuous_upload_reassembles_and_what_breaks_it_is_named() {
+    let config = ExperimentConfig::load(
+        "[env]\nname = \"simple_reference\"\ncontinuous_actions = true\nmax_cycles = 5\n\
+         [trigger]\nmode = \"learned\"\n",
+        &[],
+    )
+    .expect("config");
+    let spec = config.env.spec();
+    let mut server = PolicyServer::new(&config, &spec, 4).expect("server");
+    let mut worker = RolloutWorker::new(&config, 2, 3).expect("worker");
+    let rollout = worker
+        .collect(
+            12,
+            &mut etmapg_learner::policy_server::LocalPolicy {
+                server: &mut server,
+                session: 1,
+            },
+        )
+        .expect("rollout");
+    assert_eq!(rollout.action_dim, 15);
+    assert_eq!(rollout.action_value.len(), 12 * 2 * 2 * 15);
+    let shape = RolloutShape {
+        steps: 12,
+        num_envs: 2,
+        n_agents: spec.n_agents,
+        obs_dim: spec.obs_dim,
+        actions: spec.actions,
+        max_steps: spec.max_steps,
+        boards: false,
+    };
+    let assemble = |parts: Vec<proto::RolloutPart>| {
+        let mut assembler = RolloutAssembler::default();
+        for part in parts {
+            assembler.push(part)?;
+        }
+        let rollout = assembler.finish().expect("every part");
+        rollout.validate(&shape).map(|()| rollout)
+    };
+    let parts = rollout_parts(&rollout, 1, 0, 5);
+    assert_eq!(assemble(parts.clone()).expect("valid"), rollout);
+
+    let field_of =
+        |parts: Vec<proto::RolloutPart>| -> String { assemble(parts).expect_err("refused").field };
+    let mut nan = parts.clone();
+    nan[1].action_value[7] = f32::NAN;
+    // The second part starts at step 5, of 2 x 2 x 15 values a step.
+    assert_eq!(field_of(nan), "action_value[307]");
+    let mut indices = parts.clone();
+    for part in &mut indices {
+        part.action = vec![0; part.steps as usize * 4];
+    }
+    assert_eq!(field_of(indices), "action");
+    let mut narrower = parts.clone();
+    for part in &mut narrower {
+        part.action_dim = 5;
+    }
+    assert_eq!(field_of(narrower), "held_value");
+    // A log-density above 0 is a continuous action's right; a discrete shape refuses the rollout
+    // for its kind of action first.
+    let mut dense = rollout.clone();
+    let event = dense.event.iter().position(|&e| e).expect("an event");
+    dense.action_logp[event] = 2.0;
+    dense.validate(&shape).expect("a density above 1");
+    let discrete = RolloutShape {
+        actions: etmapg_common::env::ActionSpace::Discrete { n: 50 },
+        ..shape
+    };
+    assert_eq!(
+        rollout.validate(&discrete).expect_err("another kind").field,
+        "action_dim"
+    );
+}
