@@ -637,3 +637,79 @@ fn a_sweep_whose_training_was_killed_continues_it_from_its_checkpoint() {
     assert_eq!(untimed_rows(&run), untimed_rows(&run_of(&whole)));
     assert_eq!(untimed_summary(&run), untimed_summary(&run_of(&whole)));
 }
+
+#[test]
+fn a_train_whose_actor_fails_ends_with_the_actor_s_error_instead_of_waiting() {
+    // A run killed after a checkpoint, whose actor state is then damaged (one held action too
+    // many): the resumed actor cannot restore it and stops. The learner would wait for its
+    // rollouts forever; `etmapg train` must end with the actor's error.
+    let tmp = tempfile::tempdir().expect("a temporary directory");
+    let run = tmp.path().join("run");
+    let config = format!(
+        "{}/../configs/matrix_game/et_ippo.toml",
+        env!("CARGO_MANIFEST_DIR")
+    );
+    let mut child = Command::new(bin("etmapg"))
+        .args(["train", &config, "--out"])
+        .arg(&run)
+        .args(["--set", "train.total_env_steps=30000"])
+        .args(["--set", "train.checkpoint_every=2"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("etmapg train starts");
+    let started = Instant::now();
+    while std::fs::read_to_string(run.join("metrics.csv")).map_or(0, |t| t.lines().count()) < 5 {
+        assert!(started.elapsed() < Duration::from_secs(120), "no rows");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    child.kill().expect("kill");
+    child.wait().expect("the training ends");
+    let sidecar: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(run.join("checkpoints/state.json")).expect("a checkpoint"),
+    )
+    .expect("JSON");
+    let actor_file = run
+        .join("checkpoints")
+        .join(sidecar["actor_file"].as_str().expect("an actor state"));
+    let mut actor: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&actor_file).expect("the actor state"))
+            .expect("JSON");
+    let held = actor["worker"]["held"]
+        .as_array_mut()
+        .expect("held actions");
+    let agents = held.len();
+    held.push(serde_json::Value::Null);
+    std::fs::write(&actor_file, actor.to_string()).expect("write");
+
+    let mut resumed = Command::new(bin("etmapg"))
+        .arg("train")
+        .arg("--resume")
+        .arg(&run)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("etmapg train --resume starts");
+    let started = Instant::now();
+    let status = loop {
+        if let Some(status) = resumed.try_wait().expect("wait") {
+            break status;
+        }
+        if started.elapsed() > Duration::from_secs(60) {
+            let _ = resumed.kill();
+            panic!("the resumed training waited for its failed actor");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let mut stderr = String::new();
+    std::io::Read::read_to_string(&mut resumed.stderr.take().expect("stderr"), &mut stderr)
+        .expect("stderr");
+    assert!(!status.success(), "{stderr}");
+    assert!(
+        stderr.contains(&format!(
+            "the stored worker state's held has {} values, this worker's {agents}",
+            agents + 1
+        )),
+        "{stderr}"
+    );
+}

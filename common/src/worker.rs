@@ -162,21 +162,34 @@ impl RolloutWorker {
 
     /// Continues from `state`, which a worker of the same config and size returned.
     pub fn restore(&mut self, state: &WorkerState) -> anyhow::Result<()> {
-        let fits = state.held.len() == self.held.len()
-            && state.held_value.len() == self.held_value.len()
-            && state.event_obs.len() == self.event_obs.len()
-            && state.since_event.len() == self.since_event.len()
-            && state.board_obs.len() == self.board_obs.len()
-            && state.episode_events.len() == self.episode_events.len()
-            && state.env_return.len() == self.env_return.len()
-            && state.penalised_events.len() == self.penalised_events.len();
-        anyhow::ensure!(
-            fits,
-            "the stored worker state is of {} agents, this worker has {} (or another trigger mode \
-             or kind of actions)",
-            state.since_event.len(),
-            self.since_event.len()
-        );
+        let sizes = [
+            ("held", state.held.len(), self.held.len()),
+            ("held_value", state.held_value.len(), self.held_value.len()),
+            ("event_obs", state.event_obs.len(), self.event_obs.len()),
+            (
+                "since_event",
+                state.since_event.len(),
+                self.since_event.len(),
+            ),
+            ("board_obs", state.board_obs.len(), self.board_obs.len()),
+            (
+                "episode_events",
+                state.episode_events.len(),
+                self.episode_events.len(),
+            ),
+            ("env_return", state.env_return.len(), self.env_return.len()),
+            (
+                "penalised_events",
+                state.penalised_events.len(),
+                self.penalised_events.len(),
+            ),
+        ];
+        if let Some((name, stored, own)) = sizes.iter().find(|(_, stored, own)| stored != own) {
+            anyhow::bail!(
+                "the stored worker state's {name} has {stored} values, this worker's {own} \
+                 (another size, trigger mode or kind of actions)"
+            );
+        }
         let n_actions = self.env_spec.actions.discrete_n() as u32;
         anyhow::ensure!(
             state.held.iter().flatten().all(|&a| a < n_actions)
