@@ -189,13 +189,16 @@ def section(name):
 SCALING = {
     "team_size": """The points differ in the number of agents, whose returns are not comparable (the team
 reward sums the distance over N landmarks, and collisions grow with N): compare methods within one
-N. One seed each, at 5M env steps, half the `simple_spread` sweep's budget. N = 20, and AET-IPPO
-on the range-limited graph (`aet_ippo_radius`, radius 0.5) at N = 10 and 20, are part of this
-sweep and appear once trained. What the table shows so far: at N = 6 and 10, ET-IPPO and
-AET-IPPO come within 1.5 and 0.6 of IPPO's return at 14-16% of its decisions; at N = 3 and this
-half budget the gap is larger (ET-IPPO -11.683 and AET-IPPO -12.925 against IPPO's -8.893), where
-the `simple_spread` sweep's 10M runs come closer: the event-triggered runs need the longer
-budget at N = 3.
+N. One seed each, at 5M env steps, half the `simple_spread` sweep's budget. AET-IPPO at N = 20,
+and AET-IPPO on the range-limited graph (`aet_ippo_radius`, radius 0.5) at N = 10 and 20, are
+part of this sweep and appear once trained. What the table shows so far: at N = 6 and 10, ET-IPPO
+and AET-IPPO come within 1.5 and 0.6 of IPPO's return at 14-16% of its decisions; at N = 3 and
+this half budget the gap is larger (ET-IPPO -11.683 and AET-IPPO -12.925 against IPPO's -8.893),
+where the `simple_spread` sweep's 10M runs come closer: the event-triggered runs need the longer
+budget at N = 3. At N = 20 ET-IPPO falls far behind (-86.168 against IPPO's -73.632) while
+deciding at only 7.2% of the agent-steps in the evaluation: its trigger dropped more events than
+the team can afford at the penalty tuned for N = 3 (the same 0.08 per event), and no other
+penalty was tried at N = 20.
 Training env steps/s were measured with other trainings and builds sharing the machine's two
 cores: they show the trend, not the speed (docs/BENCHMARKS.md has the speed).""",
     "continuous": """IPPO and ET-IPPO with continuous actions (a Gaussian policy with a state-independent
