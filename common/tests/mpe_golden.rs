@@ -98,7 +98,7 @@ fn continuous_actions_by_hand() {
     // (u = 5 * [-0.75, 0]); velocity after a step is u * dt = u / 10. Each says 10 values, which
     // the other observes clipped into [0, 1].
     let said0 = [0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 1.5];
-    let said1 = [-0.5, 1.0, 0.25, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.75];
+    let said1 = [-0.5, 1.0, 0.25, -0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.75];
     let mut a0 = vec![0.3, 0.0, 1.0, 0.0, 0.5];
     a0.extend_from_slice(&said0);
     let mut a1 = vec![0.0, 1.5, 0.25, 0.0, 0.0];
@@ -120,6 +120,8 @@ fn continuous_actions_by_hand() {
     let clipped = |v: &[f64]| -> Vec<f32> { v.iter().map(|&x| x.clamp(0.0, 1.0) as f32).collect() };
     assert_eq!(step.obs[1][11..], clipped(&said0)[..]);
     assert_eq!(step.obs[0][11..], clipped(&said1)[..]);
+    // A said -0.0 is observed as 0.0, as the reference's `c + 0.0` makes it.
+    assert_eq!(step.obs[0][11 + 3].to_bits(), 0.0f32.to_bits());
     assert_eq!(step.obs[0][..2], [0.5, 0.25]);
 }
 

@@ -21,8 +21,16 @@ pub const TOKEN: &str = "s3cret-token-for-tests";
 
 /// The penalty game with event-triggered IPPO: 8 instances x 32 steps a batch, 12 updates.
 pub fn config_text(updates: u64) -> String {
-    let config = ExperimentConfig::load(
+    config_text_of(
         "[env]\nname = \"matrix_game\"\n[trigger]\nmode = \"learned\"\n",
+        updates,
+    )
+}
+
+/// [`config_text`]'s training settings for the config `head` (its environment and trigger).
+pub fn config_text_of(head: &str, updates: u64) -> String {
+    let config = ExperimentConfig::load(
+        head,
         &[
             "train.num_envs=8".into(),
             "train.rollout_len=32".into(),

@@ -18,9 +18,26 @@ use tonic::Code;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn one_actor_over_tcp_reproduces_the_embedded_run() {
+    reproduces_the_embedded_run(&config_text(6)).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn one_actor_over_tcp_reproduces_the_embedded_run_with_continuous_actions() {
+    // The continuous integrator: held values, Gaussian answers and their densities cross the wire.
+    let text = config_text_of(
+        "[env]\nname = \"single_integrator\"\ncontinuous_actions = true\n\
+         [trigger]\nmode = \"learned\"\n",
+        6,
+    );
+    reproduces_the_embedded_run(&text).await;
+}
+
+/// `text` trained in the embedded mode and by one actor over TCP: the same metrics, summary and
+/// accounting.
+async fn reproduces_the_embedded_run(text: &str) {
     let scratch = temp_dir("embedded-equal");
     let data = scratch.path().to_path_buf();
-    let text = config_text(6);
+    let text = text.to_string();
     let config = ExperimentConfig::load(&text, &[]).expect("config");
     let embedded_dir = data.join("embedded");
     let cfg = config.clone();

@@ -162,8 +162,9 @@ impl Env for SimpleReference {
                     .iter_mut()
                     .zip(values.chunks_exact(CONTINUOUS_DIM))
                 {
+                    // The reference adds 0.0 (its communication noise), which turns a -0.0 into 0.0.
                     *said = Said::Values(std::array::from_fn(|k| {
-                        clip_value(action[MOVEMENT_DIM + k])
+                        clip_value(action[MOVEMENT_DIM + k]) + 0.0
                     }));
                 }
             }

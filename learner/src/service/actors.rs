@@ -117,7 +117,10 @@ impl ActorService for Actors {
                 let values = expected.steps
                     * expected.num_envs
                     * expected.n_agents
-                    * expected.obs_dim.max(1);
+                    * expected
+                        .obs_dim
+                        .max(expected.actions.continuous_dim())
+                        .max(1);
                 let claimed = values_in(&part).unwrap_or(usize::MAX);
                 if claimed > MAX_ROLLOUT_VALUES {
                     count(&run, |c| c.rollouts_rejected += 1);

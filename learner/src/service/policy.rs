@@ -133,7 +133,8 @@ pub(crate) fn answer_all(
             answer.unwrap_or_else(|| {
                 let response = responses.next().expect("one response per sampled request");
                 if let Ok(response) = &response {
-                    served += response.actions.len() as u64;
+                    // One log-probability per decision, of a discrete or a continuous action.
+                    served += response.logps.len() as u64;
                 }
                 response
             })
