@@ -292,6 +292,7 @@ enum BenchTarget {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     etmapg_common::process::single_threaded_tensor_ops();
+    etmapg_common::process::keep_freed_memory();
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(err) => {

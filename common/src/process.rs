@@ -10,6 +10,32 @@ pub fn single_threaded_tensor_ops() {
     }
 }
 
+/// Keeps memory that the update frees for its next minibatch instead of returning it to the system:
+/// glibc's allocator maps every block above its threshold (128 KiB at first) afresh and unmaps it
+/// on free, and trims the heap's top, so the update's activations of a few MiB each were
+/// page-faulted in again at every minibatch (about a tenth of the update's time in the kernel at
+/// 8192-step batches; docs/BENCHMARKS.md). Blocks up to 32 MiB (glibc's largest threshold) come
+/// from the heap, which keeps up to 512 MiB free at its top. Environment variables
+/// (`MALLOC_MMAP_THRESHOLD_`, ...) set before the start still win. Call it first thing in `main`.
+pub fn keep_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        let set = |name: &str| std::env::var_os(name).is_some();
+        // Sound: mallopt only changes the allocator's parameters, before any other thread runs.
+        unsafe {
+            if !set("MALLOC_MMAP_THRESHOLD_") {
+                libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+            }
+            if !set("MALLOC_TRIM_THRESHOLD_") {
+                libc::mallopt(libc::M_TRIM_THRESHOLD, 512 << 20);
+            }
+            if !set("MALLOC_TOP_PAD_") {
+                libc::mallopt(libc::M_TOP_PAD, 64 << 20);
+            }
+        }
+    }
+}
+
 /// How log lines are written.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum LogFormat {

@@ -28,6 +28,7 @@ struct Args {
 fn main() -> ExitCode {
     let args = Args::parse();
     etmapg_common::process::single_threaded_tensor_ops();
+    etmapg_common::process::keep_freed_memory();
     etmapg_common::process::init_logging();
     match run(args) {
         Ok(()) => ExitCode::SUCCESS,

@@ -72,6 +72,7 @@ struct Args {
 fn main() -> ExitCode {
     let args = Args::parse();
     etmapg_common::process::single_threaded_tensor_ops();
+    etmapg_common::process::keep_freed_memory();
     etmapg_common::process::init_logging_as(args.log_format);
     let runtime = match tokio::runtime::Builder::new_multi_thread()
         .enable_all()
