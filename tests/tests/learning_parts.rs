@@ -439,7 +439,15 @@ fn a_worker_and_policy_server_restored_from_their_saved_state_collect_the_same_r
         let err = other
             .restore(&worker_state)
             .expect_err("three instances into two");
-        assert!(err.to_string().contains("agents"), "{err}");
+        let n = worker.env_spec().n_agents;
+        assert!(
+            err.to_string().contains(&format!(
+                "the stored worker state's held has {} values, this worker's {}",
+                3 * n,
+                2 * n
+            )),
+            "{err}"
+        );
     }
 }
 
