@@ -209,11 +209,12 @@ discrete configs' penalty of 0.005 ET-IPPO returns 9.444 but decides again at 91
 agent-steps, where the discrete ET-IPPO decides at 10.9%: with a continuous velocity a held
 action keeps moving x, and a new decision is a fresh noisy draw, so holding is worth little
 against so small a penalty. At 0.05 the trigger learns to hold: ET-IPPO returns 9.385 at 18.9%,
-1.3% below continuous IPPO, and at 0.02 9.339 at 33.7%. On `simple_spread` at 3M env steps
-(mpe2's continuous mode), IPPO returns -10.376 and ET-IPPO -13.286 at trigger rate 0.243, with
-the discrete config's penalty and no other tried; the discrete runs at 5M show a gap of the
-same size (the `team_size` table at N = 3: IPPO -8.893, ET-IPPO -11.683 at 0.261), which the 10M
-`simple_spread` sweep closes to about 1.4: continuous runs at 10M are still to be trained.""",
+1.3% below continuous IPPO, and at 0.02 9.339 at 33.7%. On `simple_spread` (mpe2's continuous
+mode, the discrete config's penalty and no other tried) at 3M env steps IPPO returns -10.376 and
+ET-IPPO -13.286 at trigger rate 0.243; at the discrete sweep's 10M the gap closes: IPPO -10.131,
+ET-IPPO -10.461 deciding at 28.1%, 3.3% below, where the discrete sweep's ET-IPPO is 17% below
+its IPPO (-9.691 against -8.285). Continuous IPPO itself stays below discrete IPPO at 10M, and
+the seeds spread widely (seed 2 is the worst of both methods).""",
     "comm_radius": """AET-IPPO with 6 agents on a graph of distances: an agent's attention sees the messages
 of the agents within the radius at the step, and a message counts once per agent that hears it.
 The complete graph at the same budget is the table's `aet_ippo/n_agents=6` row, from the
