@@ -49,12 +49,6 @@ pub enum ReplayAction {
     Values(Vec<f32>),
 }
 
-/// The joint actions of a replay, of the environment's kind.
-enum JointActions {
-    Discrete(Vec<Vec<u32>>),
-    Continuous(Vec<Vec<f32>>),
-}
-
 /// What a replay prints.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct ReplayOutput {
@@ -106,14 +100,15 @@ struct IntegratorState {
 struct NoState {}
 
 /// Checks every action against the environment's action space (an index in range, or a list of
-/// the space's length of finite values) and flattens each step's.
+/// the space's length of finite values) and flattens them, step after step: the indices of
+/// discrete actions, the values of continuous ones (the other list stays empty).
 fn joint_actions(
     actions: &[Vec<ReplayAction>],
     n_agents: usize,
     space: ActionSpace,
-) -> Result<JointActions, FieldError> {
-    let mut discrete = Vec::new();
-    let mut continuous = Vec::new();
+) -> Result<(Vec<u32>, Vec<f32>), FieldError> {
+    let mut indices = Vec::new();
+    let mut values = Vec::new();
     for (k, step_actions) in actions.iter().enumerate() {
         if step_actions.len() != n_agents {
             return Err(FieldError::new(
@@ -124,8 +119,6 @@ fn joint_actions(
                 ),
             ));
         }
-        let mut indices = Vec::new();
-        let mut values = Vec::new();
         for (i, action) in step_actions.iter().enumerate() {
             let field = format!("actions[{k}][{i}]");
             match (space, action) {
@@ -161,13 +154,8 @@ fn joint_actions(
                 }
             }
         }
-        discrete.push(indices);
-        continuous.push(values);
     }
-    Ok(match space {
-        ActionSpace::Discrete { .. } => JointActions::Discrete(discrete),
-        ActionSpace::Continuous { .. } => JointActions::Continuous(continuous),
-    })
+    Ok((indices, values))
 }
 
 /// Parses a replay document and runs it.
@@ -218,7 +206,7 @@ pub fn replay(input: ReplayInput) -> Result<ReplayOutput, FieldError> {
             ),
         ));
     }
-    let joint_actions = joint_actions(&input.actions, spec.n_agents, spec.actions)?;
+    let (indices, values) = joint_actions(&input.actions, spec.n_agents, spec.actions)?;
     let per_agent = |flat: &[f32]| {
         flat.chunks_exact(spec.obs_dim)
             .map(<[f32]>::to_vec)
@@ -232,9 +220,14 @@ pub fn replay(input: ReplayInput) -> Result<ReplayOutput, FieldError> {
     let n_steps = input.actions.len();
     let mut steps = Vec::with_capacity(n_steps);
     for k in 0..n_steps {
-        let actions = match &joint_actions {
-            JointActions::Discrete(steps) => Actions::Discrete(&steps[k]),
-            JointActions::Continuous(steps) => Actions::Continuous(&steps[k]),
+        let actions = match spec.actions {
+            ActionSpace::Discrete { .. } => {
+                Actions::Discrete(&indices[k * spec.n_agents..(k + 1) * spec.n_agents])
+            }
+            ActionSpace::Continuous { dim, .. } => {
+                let per_step = spec.n_agents * dim;
+                Actions::Continuous(&values[k * per_step..(k + 1) * per_step])
+            }
         };
         env.step(actions, &mut rng, &mut obs, &mut rewards);
         // The replayed episode starts at step 0, so the time limit falls as in a vectorised run.

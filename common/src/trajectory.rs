@@ -4,7 +4,7 @@
 //! A discrete action is an index (`action`, `held`); a continuous one `action_dim` values
 //! (`action_value`, `held_value`), as sampled, before the clipping into the environment's range.
 
-use crate::env::ActionSpace;
+use crate::env::{ActionSpace, EnvSpec};
 use crate::error::FieldError;
 
 /// An agent's held action, as the trigger head and the critic read it.
@@ -196,8 +196,14 @@ impl AgentsState {
     }
 }
 
-/// Entry `i` of parallel held arrays: the discrete one, or `len` continuous rows.
-fn held_at<'a>(held: &[Option<u32>], values: &'a [f32], len: usize, i: usize) -> Held<'a> {
+/// Entry `i` of parallel held arrays (an agent's held index, or its `values.len() / len` held
+/// values): what a rollout, a bootstrap state and the worker each keep.
+pub(crate) fn held_at<'a>(
+    held: &[Option<u32>],
+    values: &'a [f32],
+    len: usize,
+    i: usize,
+) -> Held<'a> {
     if values.is_empty() {
         Held::Discrete(held[i])
     } else {
@@ -276,6 +282,48 @@ pub struct RolloutShape {
     pub max_steps: usize,
     /// AET: whether `board_obs` must be present.
     pub boards: bool,
+}
+
+impl RolloutShape {
+    /// Rollouts of `steps` steps of `num_envs` instances of the environment of `spec`, with the
+    /// AET board or without.
+    pub fn new(spec: &EnvSpec, steps: usize, num_envs: usize, boards: bool) -> Self {
+        Self {
+            steps,
+            num_envs,
+            n_agents: spec.n_agents,
+            obs_dim: spec.obs_dim,
+            actions: spec.actions,
+            max_steps: spec.max_steps,
+            boards,
+        }
+    }
+
+    /// [`rollout_values`] of a rollout of this shape.
+    pub fn values(&self) -> Option<usize> {
+        rollout_values(
+            self.steps,
+            self.num_envs,
+            self.n_agents,
+            self.obs_dim,
+            self.actions.continuous_dim(),
+        )
+    }
+}
+
+/// The values a whole rollout is counted as, what an upload is bounded by: steps x instances x
+/// agents x the wider of an observation and a continuous action (at least one per agent-step);
+/// `None` if the count overflows.
+pub fn rollout_values(
+    steps: usize,
+    num_envs: usize,
+    n_agents: usize,
+    obs_dim: usize,
+    action_dim: usize,
+) -> Option<usize> {
+    [steps, num_envs, n_agents, obs_dim.max(action_dim).max(1)]
+        .iter()
+        .try_fold(1usize, |n, &d| n.checked_mul(d))
 }
 
 impl Rollout {

@@ -13,7 +13,7 @@ use crate::model::sample::bernoulli_logit;
 use crate::model::{ModelSpec, PolicyModel, Weights};
 use crate::policy::{ActRequest, PolicyClient};
 use crate::rng::Rng;
-use crate::trajectory::{AgentsState, EpisodeStats, Held, Rollout};
+use crate::trajectory::{AgentsState, EpisodeStats, Held, Rollout, held_at};
 use anyhow::Context;
 use candle::{Device, Tensor};
 use serde::{Deserialize, Serialize};
@@ -419,12 +419,7 @@ impl RolloutWorker {
 
     /// Agent `a`'s held action.
     fn held_of(&self, a: usize) -> Held<'_> {
-        let dim = self.env_spec.actions.continuous_dim();
-        if dim == 0 {
-            Held::Discrete(self.held[a])
-        } else {
-            Held::Continuous(&self.held_value[a * dim..(a + 1) * dim])
-        }
+        held_at(&self.held, &self.held_value, self.since_event.len(), a)
     }
 
     /// Books the step's rewards and advances every agent's trigger state and episode;

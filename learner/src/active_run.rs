@@ -186,15 +186,12 @@ impl ActiveRun {
 
     /// The shape a rollout of session `id` must have.
     pub fn rollout_shape(&self, num_envs: usize) -> RolloutShape {
-        RolloutShape {
-            steps: self.config.train.rollout_len,
+        RolloutShape::new(
+            &self.env_spec,
+            self.config.train.rollout_len,
             num_envs,
-            n_agents: self.env_spec.n_agents,
-            obs_dim: self.env_spec.obs_dim,
-            actions: self.env_spec.actions,
-            max_steps: self.env_spec.max_steps,
-            boards: self.config.trigger.mode == etmapg_common::config::TriggerMode::Attention,
-        }
+            self.config.trigger.mode == etmapg_common::config::TriggerMode::Attention,
+        )
     }
 
     /// Takes a validated rollout of an open session into the pending batch, or drops it as

@@ -5,7 +5,9 @@ use crate as proto;
 use etmapg_common::FieldError;
 use etmapg_common::model::Weights;
 use etmapg_common::policy::{ActRequest, ActResponse};
-use etmapg_common::trajectory::{AgentsState, EpisodeStats, Rollout, StepDims, Width};
+use etmapg_common::trajectory::{
+    AgentsState, EpisodeStats, Rollout, StepDims, Width, rollout_values,
+};
 
 /// A value of a rollout's per-step array and its form in a `RolloutPart`.
 trait StepValue: Copy {
@@ -125,18 +127,16 @@ pub fn rollout_parts(
     parts
 }
 
-/// The observation values of the whole rollout a part declares (`total_steps x num_envs x
-/// n_agents x obs_dim`, at least one per agent-step, and as many as its continuous action values
-/// if those are more); `None` if the count overflows.
+/// The values of the whole rollout a part declares ([`rollout_values`] of its `total_steps`,
+/// `num_envs`, `n_agents`, `obs_dim` and `action_dim`).
 pub fn values_in(part: &proto::RolloutPart) -> Option<usize> {
-    [
-        part.total_steps,
-        part.num_envs,
-        part.n_agents,
-        part.obs_dim.max(part.action_dim).max(1),
-    ]
-    .iter()
-    .try_fold(1usize, |n, &d| n.checked_mul(d as usize))
+    rollout_values(
+        part.total_steps as usize,
+        part.num_envs as usize,
+        part.n_agents as usize,
+        part.obs_dim as usize,
+        part.action_dim as usize,
+    )
 }
 
 /// Puts a rollout back together from its parts, in order. Shapes and values are checked later

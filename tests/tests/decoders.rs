@@ -173,16 +173,7 @@ fn upload() -> (Vec<proto::RolloutPart>, RolloutShape) {
             },
         )
         .expect("rollout");
-    let spec = config.env.spec();
-    let shape = RolloutShape {
-        steps: 12,
-        num_envs: 2,
-        n_agents: spec.n_agents,
-        obs_dim: spec.obs_dim,
-        actions: spec.actions,
-        max_steps: spec.max_steps,
-        boards: true,
-    };
+    let shape = RolloutShape::new(&config.env.spec(), 12, 2, true);
     (rollout_parts(&rollout, 1, 0, 5), shape)
 }
 
@@ -458,15 +449,7 @@ fn a_continuous_upload_reassembles_and_what_breaks_it_is_named() {
         .expect("rollout");
     assert_eq!(rollout.action_dim, 15);
     assert_eq!(rollout.action_value.len(), 12 * 2 * 2 * 15);
-    let shape = RolloutShape {
-        steps: 12,
-        num_envs: 2,
-        n_agents: spec.n_agents,
-        obs_dim: spec.obs_dim,
-        actions: spec.actions,
-        max_steps: spec.max_steps,
-        boards: false,
-    };
+    let shape = RolloutShape::new(&spec, 12, 2, false);
     let assemble = |parts: Vec<proto::RolloutPart>| {
         let mut assembler = RolloutAssembler::default();
         for part in parts {

@@ -54,13 +54,18 @@ impl ActionSpace {
         }
     }
 
+    /// A policy's sampled continuous value clipped into the range the policy acts in, [-1, 1]
+    /// (its Gaussian is centred there): what is applied, and what the networks read of a held one.
+    pub fn clip_sample(raw: f32) -> f32 {
+        raw.clamp(-1.0, 1.0)
+    }
+
     /// The value an environment of this (continuous) space receives for a policy's sampled value
-    /// `raw`: the policy's Gaussian is centred in [-1, 1], so the sample is clipped there and
-    /// mapped linearly onto `[low, high]`.
+    /// `raw`: the sample clipped ([`Self::clip_sample`]) and mapped linearly onto `[low, high]`.
     pub fn to_env(self, raw: f32) -> f32 {
         match self {
             ActionSpace::Continuous { low, high, .. } => {
-                low + (raw.clamp(-1.0, 1.0) + 1.0) * 0.5 * (high - low)
+                low + (Self::clip_sample(raw) + 1.0) * 0.5 * (high - low)
             }
             ActionSpace::Discrete { .. } => raw,
         }
@@ -95,15 +100,11 @@ impl<'a> Actions<'a> {
     }
 
     /// Values in the joint action: one per agent, or `dim` per agent.
-    pub fn len(self) -> usize {
+    pub fn value_count(self) -> usize {
         match self {
             Actions::Discrete(a) => a.len(),
             Actions::Continuous(v) => v.len(),
         }
-    }
-
-    pub fn is_empty(self) -> bool {
-        self.len() == 0
     }
 
     /// The part of agents `agents` (each `per_agent` values wide for continuous actions).

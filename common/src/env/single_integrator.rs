@@ -17,6 +17,8 @@ use crate::rng::Rng;
 pub const VELOCITIES: [f64; 11] = [-10.0, -5.0, -2.0, -1.0, -0.5, 0.0, 0.5, 1.0, 2.0, 5.0, 10.0];
 /// The velocity of the continuous action 1 (the largest discrete velocity).
 pub const MAX_VELOCITY: f64 = 10.0;
+/// The range a continuous action is clipped into.
+pub const CONTINUOUS_RANGE: (f32, f32) = (-1.0, 1.0);
 /// Observation: own state, predecessor's, successor's (each divided by `x0`).
 pub const OBS_DIM: usize = 3;
 
@@ -86,11 +88,8 @@ impl SingleIntegratorConfig {
                 obs_dim: OBS_DIM,
                 state_dim: self.n_agents,
                 actions: if self.continuous_actions {
-                    ActionSpace::Continuous {
-                        dim: 1,
-                        low: -1.0,
-                        high: 1.0,
-                    }
+                    let (low, high) = CONTINUOUS_RANGE;
+                    ActionSpace::Continuous { dim: 1, low, high }
                 } else {
                     ActionSpace::Discrete {
                         n: VELOCITIES.len(),
@@ -149,7 +148,10 @@ impl Env for SingleIntegrator {
         for i in 0..self.x.len() {
             let u = match actions {
                 Actions::Discrete(actions) => VELOCITIES[actions[i] as usize],
-                Actions::Continuous(values) => MAX_VELOCITY * f64::from(values[i].clamp(-1.0, 1.0)),
+                Actions::Continuous(values) => {
+                    let (low, high) = CONTINUOUS_RANGE;
+                    MAX_VELOCITY * f64::from(values[i].clamp(low, high))
+                }
             };
             let coupling = if i == 0 {
                 0.0

@@ -118,7 +118,7 @@ impl<E: Env> VecEnvironment for VecEnv<E> {
         let max_steps = self.spec.max_steps;
         let per_agent = self.spec.actions.continuous_dim().max(1);
         assert_eq!(
-            actions.len(),
+            actions.value_count(),
             self.envs.len() * n * per_agent,
             "one action per agent of every instance"
         );

@@ -191,7 +191,9 @@ impl ModelSpec {
             Held::Discrete(held) => out.extend(
                 (0..self.actions.width() as u32).map(|a| if held == Some(a) { 1.0 } else { 0.0 }),
             ),
-            Held::Continuous(values) => out.extend(values.iter().map(|v| v.clamp(-1.0, 1.0))),
+            Held::Continuous(values) => {
+                out.extend(values.iter().map(|&v| ActionSpace::clip_sample(v)))
+            }
         }
         out.push(self.age(steps_since_event));
     }

@@ -114,13 +114,8 @@ impl ActorService for Actors {
                     return Err(LearnerError::NoSession(session).into());
                 };
                 let expected = run.rollout_shape(num_envs);
-                let values = expected.steps
-                    * expected.num_envs
-                    * expected.n_agents
-                    * expected
-                        .obs_dim
-                        .max(expected.actions.continuous_dim())
-                        .max(1);
+                // A run's own shape is small enough to count (its config is sized).
+                let values = expected.values().unwrap_or(usize::MAX);
                 let claimed = values_in(&part).unwrap_or(usize::MAX);
                 if claimed > MAX_ROLLOUT_VALUES {
                     count(&run, |c| c.rollouts_rejected += 1);
