@@ -189,13 +189,15 @@ def section(name):
 SCALING = {
     "team_size": """The points differ in the number of agents, whose returns are not comparable (the team
 reward sums the distance over N landmarks, and collisions grow with N): compare methods within one
-N. One seed each, at 5M env steps, half the `simple_spread` sweep's budget. AET-IPPO at N = 20,
-and AET-IPPO on the range-limited graph (`aet_ippo_radius`, radius 0.5) at N = 10 and 20, are
-part of this sweep and appear once trained. What the table shows so far: at N = 6 and 10, ET-IPPO
+N. One seed each, at 5M env steps, half the `simple_spread` sweep's budget. AET-IPPO at N = 20
+and AET-IPPO on the range-limited graph (`aet_ippo_radius`, radius 0.5) at N = 20 are part of
+this sweep and appear once trained. What the table shows so far: at N = 6 and 10, ET-IPPO
 and AET-IPPO come within 1.5 and 0.6 of IPPO's return at 14-16% of its decisions; at N = 3 and
 this half budget the gap is larger (ET-IPPO -11.683 and AET-IPPO -12.925 against IPPO's -8.893),
 where the `simple_spread` sweep's 10M runs come closer: the event-triggered runs need the longer
-budget at N = 3. At N = 20 ET-IPPO falls far behind (-86.168 against IPPO's -73.632) while
+budget at N = 3. At N = 10 the range-limited graph costs nothing in return: AET-IPPO hearing only
+the agents within 0.5 returns -41.365 at 15.4% (the complete graph's -42.123 at 15.6%, IPPO's
+-41.573) with 0.224 messages per agent-step against the complete graph's 1.990, 8.9 times fewer. At N = 20 ET-IPPO falls far behind (-86.168 against IPPO's -73.632) while
 deciding at only 7.2% of the agent-steps in the evaluation: its trigger dropped more events than
 the team can afford at the penalty tuned for N = 3 (the same 0.08 per event), and no other
 penalty was tried at N = 20.
@@ -214,7 +216,12 @@ mode, the discrete config's penalty and no other tried) at 3M env steps IPPO ret
 ET-IPPO -13.286 at trigger rate 0.243; at the discrete sweep's 10M the gap closes: IPPO -10.131,
 ET-IPPO -10.461 deciding at 28.1%, 3.3% below, where the discrete sweep's ET-IPPO is 17% below
 its IPPO (-9.691 against -8.285). Continuous IPPO itself stays below discrete IPPO at 10M, and
-the seeds spread widely (seed 2 is the worst of both methods).""",
+the seeds spread widely (seed 2 is the worst of both methods). The other algorithms on the
+continuous integrator behave as ET-IPPO does: at their default penalties their triggers fire at
+89-92% of the agent-steps, at 0.05 they hold. ET-MAPPO returns 9.410 at 19.3% against MAPPO's
+9.514 (1.1% below), AET-IPPO 9.361 at 18.8% against IPPO's 9.511 (1.6% below). IA2C learns
+less in this budget with continuous actions (8.698, its critic's explained variance 0.87), and
+ET-IA2C at 0.05 returns 8.174 at 30.7%, 6% below it.""",
     "comm_radius": """AET-IPPO with 6 agents on a graph of distances: an agent's attention sees the messages
 of the agents within the radius at the step, and a message counts once per agent that hears it.
 The complete graph at the same budget is the table's `aet_ippo/n_agents=6` row, from the
