@@ -281,7 +281,7 @@ fn initial_env(config: &EnvConfig, state: Value) -> Result<Box<dyn Env>, FieldEr
             check_points("agent_vel", &agent_vel, n_agents, "agents")?;
             check_points("landmark_pos", &s.landmark_pos, n_agents, "landmarks")?;
             let mut spread = c.build();
-            spread.set_state(&s.agent_pos, &agent_vel, &s.landmark_pos);
+            spread.set_state(0, &s.agent_pos, &agent_vel, &s.landmark_pos);
             Ok(Box::new(spread))
         }
         EnvConfig::SimpleReference(c) => {

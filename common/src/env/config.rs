@@ -233,7 +233,7 @@ mod tests {
         // simple_spread, 3 agents.
         let config = SimpleSpreadConfig::default();
         let mut spread = config.build();
-        spread.set_state(&agents, &[[0.0; 2]; 3], &landmarks);
+        spread.set_state(0, &agents, &[[0.0; 2]; 3], &landmarks);
         let mut obs = vec![0f32; 3 * spread.spec().obs_dim];
         spread.write_obs(&mut obs);
         let layout = EnvConfig::SimpleSpread(config)

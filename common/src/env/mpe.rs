@@ -57,17 +57,21 @@ pub fn squared_distance(a: [f64; 2], b: [f64; 2]) -> f64 {
     dx * dx + dy * dy
 }
 
-/// The force of a discrete movement index: 0 no-op, 1 left, 2 right, 3 down, 4 up, times the
+/// The force of each discrete movement index: 0 no-op, 1 left, 2 right, 3 down, 4 up, times the
 /// sensitivity.
+const MOVEMENT_FORCES: [[f64; 2]; 5] = [
+    [0.0, 0.0],
+    [-SENSITIVITY, 0.0],
+    [SENSITIVITY, 0.0],
+    [0.0, -SENSITIVITY],
+    [0.0, SENSITIVITY],
+];
+
+/// The force of a discrete movement index in 0..5 (a table, so that random movements cost no
+/// mispredicted branches).
 #[inline]
 pub fn movement_force(movement: u32) -> [f64; 2] {
-    match movement {
-        1 => [-SENSITIVITY, 0.0],
-        2 => [SENSITIVITY, 0.0],
-        3 => [0.0, -SENSITIVITY],
-        4 => [0.0, SENSITIVITY],
-        _ => [0.0, 0.0],
-    }
+    MOVEMENT_FORCES[movement as usize]
 }
 
 /// The range of every value of a continuous particle action: the reference's `Box(0, 1)`, whose
@@ -109,180 +113,334 @@ pub struct ParticleState {
     pub landmark_pos: Vec<[f64; 2]>,
 }
 
-/// Agents and landmarks of one particle world.
+/// Agents and landmarks of `lanes` particle worlds of the same sizes, stepped together.
+///
+/// Every quantity is stored by agent (or landmark, or pair) and then by world, so that a loop
+/// over the worlds reads and writes consecutive values: the compiler vectorises the integration,
+/// the pair distances and their square roots across worlds (every lane performs the same IEEE
+/// operations in the same order as one world alone, so the bits do not depend on the number of
+/// worlds or on the vector width). A single instance is a batch of one world.
 #[derive(Debug, Clone)]
 pub struct Particles {
-    pub agent_pos: Vec<[f64; 2]>,
-    pub agent_vel: Vec<[f64; 2]>,
-    pub landmark_pos: Vec<[f64; 2]>,
+    lanes: usize,
+    n_agents: usize,
+    n_landmarks: usize,
+    /// Agent coordinates and velocities, `[agent * lanes + lane]`.
+    x: Vec<f64>,
+    y: Vec<f64>,
+    vx: Vec<f64>,
+    vy: Vec<f64>,
+    /// Landmark coordinates, `[landmark * lanes + lane]`.
+    lx: Vec<f64>,
+    ly: Vec<f64>,
     /// Collision radius of every agent.
     agent_size: f64,
     /// Whether agents exert contact forces on each other.
     collide: bool,
-    /// Scratch: the force on every agent during a step.
-    force: Vec<[f64; 2]>,
-    /// Distance of every agent pair `a < b` at the current positions, in pair order.
+    /// Scratch: the force on every agent during a step, `[agent * lanes + lane]`.
+    fx: Vec<f64>,
+    fy: Vec<f64>,
+    /// Distance of every agent pair `a < b` at the current positions, `[pair * lanes + lane]`
+    /// with the pairs in order `(0, 1), (0, 2), ..., (1, 2), ...`.
     pair_dist: Vec<f64>,
+    /// Scratch: whether each lane's pair is close enough for a contact force (1 or 0), and the
+    /// lanes that are.
+    near: Vec<u32>,
+    close: Vec<u32>,
 }
 
 impl Particles {
-    pub fn new(n_agents: usize, n_landmarks: usize, agent_size: f64, collide: bool) -> Self {
+    pub fn new(
+        lanes: usize,
+        n_agents: usize,
+        n_landmarks: usize,
+        agent_size: f64,
+        collide: bool,
+    ) -> Self {
+        let agents = vec![0.0; n_agents * lanes];
+        let landmarks = vec![0.0; n_landmarks * lanes];
         Self {
-            agent_pos: vec![[0.0; 2]; n_agents],
-            agent_vel: vec![[0.0; 2]; n_agents],
-            landmark_pos: vec![[0.0; 2]; n_landmarks],
+            lanes,
+            n_agents,
+            n_landmarks,
+            x: agents.clone(),
+            y: agents.clone(),
+            vx: agents.clone(),
+            vy: agents.clone(),
+            lx: landmarks.clone(),
+            ly: landmarks,
             agent_size,
             collide,
-            force: vec![[0.0; 2]; n_agents],
-            pair_dist: vec![0.0; n_agents * n_agents.saturating_sub(1) / 2],
+            fx: agents.clone(),
+            fy: agents,
+            pair_dist: vec![0.0; n_agents * n_agents.saturating_sub(1) / 2 * lanes],
+            near: vec![0; lanes],
+            close: vec![0; lanes],
         }
+    }
+
+    pub fn lanes(&self) -> usize {
+        self.lanes
     }
 
     pub fn n_agents(&self) -> usize {
-        self.agent_pos.len()
+        self.n_agents
     }
 
-    /// The reference's initial state: every agent, then every landmark, at `uniform(-1, 1)`
-    /// (x drawn before y), all at rest.
-    pub fn randomize(&mut self, rng: &mut Rng) {
-        for pos in self
-            .agent_pos
-            .iter_mut()
-            .chain(self.landmark_pos.iter_mut())
-        {
-            *pos = [rng.uniform(-1.0, 1.0), rng.uniform(-1.0, 1.0)];
+    pub fn n_landmarks(&self) -> usize {
+        self.n_landmarks
+    }
+
+    /// Agent `i`'s position in world `lane`.
+    #[inline]
+    pub fn agent_pos(&self, lane: usize, i: usize) -> [f64; 2] {
+        let k = i * self.lanes + lane;
+        [self.x[k], self.y[k]]
+    }
+
+    /// Agent `i`'s velocity in world `lane`.
+    #[inline]
+    pub fn agent_vel(&self, lane: usize, i: usize) -> [f64; 2] {
+        let k = i * self.lanes + lane;
+        [self.vx[k], self.vy[k]]
+    }
+
+    /// Agent `i`'s coordinates in every world: `(x, y)`, one value per lane.
+    #[inline]
+    pub fn agent_lanes(&self, i: usize) -> (&[f64], &[f64]) {
+        let at = i * self.lanes..(i + 1) * self.lanes;
+        (&self.x[at.clone()], &self.y[at])
+    }
+
+    /// Agent `i`'s velocity in every world: `(vx, vy)`, one value per lane.
+    #[inline]
+    pub fn velocity_lanes(&self, i: usize) -> (&[f64], &[f64]) {
+        let at = i * self.lanes..(i + 1) * self.lanes;
+        (&self.vx[at.clone()], &self.vy[at])
+    }
+
+    /// Landmark `l`'s coordinates in every world: `(x, y)`, one value per lane.
+    #[inline]
+    pub fn landmark_lanes(&self, l: usize) -> (&[f64], &[f64]) {
+        let at = l * self.lanes..(l + 1) * self.lanes;
+        (&self.lx[at.clone()], &self.ly[at])
+    }
+
+    /// Landmark `l`'s position in world `lane`.
+    #[inline]
+    pub fn landmark_pos(&self, lane: usize, l: usize) -> [f64; 2] {
+        let k = l * self.lanes + lane;
+        [self.lx[k], self.ly[k]]
+    }
+
+    /// The reference's initial state of world `lane`: every agent, then every landmark, at
+    /// `uniform(-1, 1)` (x drawn before y), all at rest.
+    pub fn randomize(&mut self, lane: usize, rng: &mut Rng) {
+        let lanes = self.lanes;
+        for i in 0..self.n_agents {
+            let k = i * lanes + lane;
+            self.x[k] = rng.uniform(-1.0, 1.0);
+            self.y[k] = rng.uniform(-1.0, 1.0);
+            self.vx[k] = 0.0;
+            self.vy[k] = 0.0;
         }
-        self.agent_vel.fill([0.0; 2]);
-        self.refresh_pair_distances();
+        for l in 0..self.n_landmarks {
+            let k = l * lanes + lane;
+            self.lx[k] = rng.uniform(-1.0, 1.0);
+            self.ly[k] = rng.uniform(-1.0, 1.0);
+        }
+        self.refresh_pair_distances(lane);
     }
 
-    /// Places the world in a given state (slices of the world's sizes).
+    /// Places world `lane` in a given state (slices of the world's sizes).
     pub fn set(
         &mut self,
+        lane: usize,
         agent_pos: &[[f64; 2]],
         agent_vel: &[[f64; 2]],
         landmark_pos: &[[f64; 2]],
     ) {
-        self.agent_pos.copy_from_slice(agent_pos);
-        self.agent_vel.copy_from_slice(agent_vel);
-        self.landmark_pos.copy_from_slice(landmark_pos);
-        self.refresh_pair_distances();
+        assert!(
+            agent_pos.len() == self.n_agents
+                && agent_vel.len() == self.n_agents
+                && landmark_pos.len() == self.n_landmarks,
+            "a world state of the world's sizes"
+        );
+        let lanes = self.lanes;
+        for (i, (&[x, y], &[vx, vy])) in agent_pos.iter().zip(agent_vel).enumerate() {
+            let k = i * lanes + lane;
+            (self.x[k], self.y[k], self.vx[k], self.vy[k]) = (x, y, vx, vy);
+        }
+        for (l, &[x, y]) in landmark_pos.iter().enumerate() {
+            let k = l * lanes + lane;
+            (self.lx[k], self.ly[k]) = (x, y);
+        }
+        self.refresh_pair_distances(lane);
     }
 
-    pub fn state(&self) -> ParticleState {
+    pub fn state(&self, lane: usize) -> ParticleState {
         ParticleState {
-            agent_pos: self.agent_pos.clone(),
-            agent_vel: self.agent_vel.clone(),
-            landmark_pos: self.landmark_pos.clone(),
+            agent_pos: (0..self.n_agents)
+                .map(|i| self.agent_pos(lane, i))
+                .collect(),
+            agent_vel: (0..self.n_agents)
+                .map(|i| self.agent_vel(lane, i))
+                .collect(),
+            landmark_pos: (0..self.n_landmarks)
+                .map(|l| self.landmark_pos(lane, l))
+                .collect(),
         }
     }
 
-    /// Places the world in `state`, which must have the world's sizes.
-    pub fn restore(&mut self, state: &ParticleState) -> anyhow::Result<()> {
+    /// Places world `lane` in `state`, which must have the world's sizes.
+    pub fn restore(&mut self, lane: usize, state: &ParticleState) -> anyhow::Result<()> {
         anyhow::ensure!(
-            state.agent_pos.len() == self.agent_pos.len()
-                && state.agent_vel.len() == self.agent_vel.len()
-                && state.landmark_pos.len() == self.landmark_pos.len(),
+            state.agent_pos.len() == self.n_agents
+                && state.agent_vel.len() == self.n_agents
+                && state.landmark_pos.len() == self.n_landmarks,
             "the stored world has {} agents and {} landmarks, this one {} and {}",
             state.agent_pos.len(),
             state.landmark_pos.len(),
-            self.agent_pos.len(),
-            self.landmark_pos.len()
+            self.n_agents,
+            self.n_landmarks
         );
-        self.set(&state.agent_pos, &state.agent_vel, &state.landmark_pos);
+        self.set(
+            lane,
+            &state.agent_pos,
+            &state.agent_vel,
+            &state.landmark_pos,
+        );
         Ok(())
     }
 
-    fn refresh_pair_distances(&mut self) {
-        let n = self.n_agents();
+    fn refresh_pair_distances(&mut self, lane: usize) {
         let mut pair = 0;
-        for a in 0..n {
-            for b in a + 1..n {
-                self.pair_dist[pair] = distance(self.agent_pos[a], self.agent_pos[b]);
+        for a in 0..self.n_agents {
+            for b in a + 1..self.n_agents {
+                self.pair_dist[pair * self.lanes + lane] =
+                    distance(self.agent_pos(lane, a), self.agent_pos(lane, b));
                 pair += 1;
             }
         }
     }
 
-    /// Distance between agents `a != b` at the current positions.
+    /// Distance between agents `a != b` of world `lane` at the current positions.
     #[inline]
-    pub fn pair_distance(&self, a: usize, b: usize) -> f64 {
+    pub fn pair_distance(&self, lane: usize, a: usize, b: usize) -> f64 {
         let (a, b) = if a < b { (a, b) } else { (b, a) };
-        let n = self.n_agents();
-        self.pair_dist[a * (2 * n - a - 1) / 2 + (b - a - 1)]
+        let n = self.n_agents;
+        self.pair_dist[(a * (2 * n - a - 1) / 2 + (b - a - 1)) * self.lanes + lane]
     }
 
-    /// Adds to `overlaps[i]` the number of other agents agent i overlaps (strictly closer than
-    /// the sum of their sizes), visiting every pair once.
+    /// Adds to `overlaps[i * lanes + lane]` the number of other agents agent i of world `lane`
+    /// overlaps (strictly closer than the sum of their sizes), visiting every pair once.
+    #[inline(always)]
     pub fn count_overlaps(&self, overlaps: &mut [u32]) {
         let dist_min = self.agent_size + self.agent_size;
-        let n = self.n_agents();
+        let lanes = self.lanes;
         let mut pair = 0;
-        for a in 0..n {
-            for b in a + 1..n {
-                if self.pair_dist[pair] < dist_min {
-                    overlaps[a] += 1;
-                    overlaps[b] += 1;
+        for a in 0..self.n_agents {
+            for b in a + 1..self.n_agents {
+                let dist = &self.pair_dist[pair * lanes..(pair + 1) * lanes];
+                for (lane, &d) in dist.iter().enumerate() {
+                    let hit = u32::from(d < dist_min);
+                    overlaps[a * lanes + lane] += hit;
+                    overlaps[b * lanes + lane] += hit;
                 }
                 pair += 1;
             }
         }
     }
 
-    /// One world step: action forces from each action's movement (the movement index
+    /// One step of every world: action forces from each action's movement (the movement index
     /// `action % 5` of a discrete action, the first 5 of the `per_agent` values of a continuous
-    /// one), contact forces between agents from the pre-step positions, then Euler integration.
+    /// one; the actions world-major, one per agent of every world), contact forces between
+    /// agents from the pre-step positions, then Euler integration.
+    #[inline(always)]
     pub fn step(&mut self, actions: Actions<'_>, per_agent: usize) {
-        let n = self.n_agents();
-        match actions {
-            Actions::Discrete(actions) => {
-                for (force, &action) in self.force.iter_mut().zip(actions) {
-                    *force = movement_force(action % 5);
+        let (n, lanes) = (self.n_agents, self.lanes);
+        for i in 0..n {
+            let at = i * lanes..(i + 1) * lanes;
+            let forces = self.fx[at.clone()].iter_mut().zip(&mut self.fy[at]);
+            match actions {
+                Actions::Discrete(actions) => {
+                    for ((fx, fy), actions) in forces.zip(actions.chunks_exact(n)) {
+                        [*fx, *fy] = movement_force(actions[i] % 5);
+                    }
                 }
-            }
-            Actions::Continuous(values) => {
-                for (force, action) in self.force.iter_mut().zip(values.chunks_exact(per_agent)) {
-                    *force = continuous_force(&action[..MOVEMENT_DIM]);
+                Actions::Continuous(values) => {
+                    for ((fx, fy), values) in forces.zip(values.chunks_exact(n * per_agent)) {
+                        let action = &values[i * per_agent..][..MOVEMENT_DIM];
+                        [*fx, *fy] = continuous_force(action);
+                    }
                 }
             }
         }
         if self.collide {
-            let dist_min = self.agent_size + self.agent_size;
-            let mut pair = 0;
-            for a in 0..n {
-                for b in a + 1..n {
-                    let dist = self.pair_dist[pair];
-                    pair += 1;
+            self.add_contact_forces();
+        }
+        for k in 0..n * lanes {
+            self.x[k] += self.vx[k] * DT;
+            self.vx[k] = self.vx[k] * VELOCITY_RETAINED + self.fx[k] * DT;
+        }
+        for k in 0..n * lanes {
+            self.y[k] += self.vy[k] * DT;
+            self.vy[k] = self.vy[k] * VELOCITY_RETAINED + self.fy[k] * DT;
+        }
+        let mut pair = 0;
+        for a in 0..n {
+            for b in a + 1..n {
+                let (xa, xb) = (&self.x[a * lanes..][..lanes], &self.x[b * lanes..][..lanes]);
+                let (ya, yb) = (&self.y[a * lanes..][..lanes], &self.y[b * lanes..][..lanes]);
+                let dist = &mut self.pair_dist[pair * lanes..][..lanes];
+                for lane in 0..lanes {
+                    dist[lane] = distance([xa[lane], ya[lane]], [xb[lane], yb[lane]]);
+                }
+                pair += 1;
+            }
+        }
+    }
+
+    /// Adds the contact force of every agent pair, in pair order, to both agents' forces. The
+    /// pairs close enough for a force are picked out of each pair's lanes first (without a branch
+    /// per lane), so that only they pay for the exponential.
+    #[inline(always)]
+    fn add_contact_forces(&mut self) {
+        let (n, lanes) = (self.n_agents, self.lanes);
+        let dist_min = self.agent_size + self.agent_size;
+        let mut pair = 0;
+        for a in 0..n {
+            for b in a + 1..n {
+                let dist = &self.pair_dist[pair * lanes..][..lanes];
+                for (near, &d) in self.near.iter_mut().zip(dist) {
+                    *near = u32::from((-(d - dist_min)) / CONTACT_MARGIN >= EXP_UNDERFLOW);
+                }
+                let mut close = 0;
+                for (lane, &near) in self.near.iter().enumerate() {
+                    self.close[close] = lane as u32;
+                    close += near as usize;
+                }
+                for &lane in &self.close[..close] {
+                    let lane = lane as usize;
+                    let dist = self.pair_dist[pair * lanes + lane];
                     let y = (-(dist - dist_min)) / CONTACT_MARGIN;
-                    if y < EXP_UNDERFLOW {
-                        continue;
-                    }
                     let penetration = logaddexp0(y) * CONTACT_MARGIN;
-                    let (pa, pb) = (self.agent_pos[a], self.agent_pos[b]);
-                    let delta = [pa[0] - pb[0], pa[1] - pb[1]];
+                    let (ka, kb) = (a * lanes + lane, b * lanes + lane);
+                    let delta = [self.x[ka] - self.x[kb], self.y[ka] - self.y[kb]];
                     let contact = [
                         ((CONTACT_FORCE * delta[0]) / dist) * penetration,
                         ((CONTACT_FORCE * delta[1]) / dist) * penetration,
                     ];
-                    let fa = &mut self.force[a];
-                    *fa = [contact[0] + fa[0], contact[1] + fa[1]];
-                    let fb = &mut self.force[b];
-                    *fb = [(-contact[0]) + fb[0], (-contact[1]) + fb[1]];
+                    // The reference adds `contact + force` and `-contact + force`: IEEE addition
+                    // commutes and `f + (-c)` is `f - c`, so these are its bits.
+                    self.fx[ka] += contact[0];
+                    self.fy[ka] += contact[1];
+                    self.fx[kb] -= contact[0];
+                    self.fy[kb] -= contact[1];
                 }
+                pair += 1;
             }
         }
-        for ((pos, vel), force) in self
-            .agent_pos
-            .iter_mut()
-            .zip(&mut self.agent_vel)
-            .zip(&self.force)
-        {
-            for d in 0..2 {
-                pos[d] += vel[d] * DT;
-                vel[d] = vel[d] * VELOCITY_RETAINED + force[d] * DT;
-            }
-        }
-        self.refresh_pair_distances();
     }
 }
 
@@ -307,14 +465,17 @@ mod tests {
 
     #[test]
     fn pair_index_covers_every_pair_once() {
-        let mut world = Particles::new(5, 0, 0.15, true);
+        let mut world = Particles::new(2, 5, 0, 0.15, true);
         let positions: Vec<[f64; 2]> = (0..5).map(|i| [i as f64 * i as f64, 0.0]).collect();
-        world.set(&positions, &[[0.0; 2]; 5], &[]);
+        let shifted: Vec<[f64; 2]> = positions.iter().map(|&[x, _]| [0.0, 2.0 * x]).collect();
+        world.set(0, &positions, &[[0.0; 2]; 5], &[]);
+        world.set(1, &shifted, &[[0.0; 2]; 5], &[]);
         for a in 0..5 {
             for b in 0..5 {
                 if a != b {
                     let expected = ((a * a) as f64 - (b * b) as f64).abs();
-                    assert_eq!(world.pair_distance(a, b), expected);
+                    assert_eq!(world.pair_distance(0, a, b), expected);
+                    assert_eq!(world.pair_distance(1, a, b), 2.0 * expected);
                 }
             }
         }
@@ -323,11 +484,11 @@ mod tests {
     #[test]
     fn a_lone_agent_integrates_with_the_old_velocity() {
         // Hand calculation: pos' = pos + v*0.1; v' = v*0.75 + f*0.1 with f = 5 to the right.
-        let mut world = Particles::new(1, 0, 0.15, true);
-        world.set(&[[0.5, -0.5]], &[[1.0, 2.0]], &[]);
+        let mut world = Particles::new(1, 1, 0, 0.15, true);
+        world.set(0, &[[0.5, -0.5]], &[[1.0, 2.0]], &[]);
         world.step(Actions::Discrete(&[2]), 1);
-        assert_eq!(world.agent_pos[0], [0.5 + 1.0 * 0.1, -0.5 + 2.0 * 0.1]);
-        assert_eq!(world.agent_vel[0], [0.75 + 0.5, 1.5]);
+        assert_eq!(world.agent_pos(0, 0), [0.5 + 1.0 * 0.1, -0.5 + 2.0 * 0.1]);
+        assert_eq!(world.agent_vel(0, 0), [0.75 + 0.5, 1.5]);
     }
 }
 

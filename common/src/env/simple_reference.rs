@@ -76,7 +76,7 @@ impl SimpleReferenceConfig {
                 max_steps: self.max_cycles,
             },
             local_ratio: self.local_ratio,
-            world: Particles::new(N_AGENTS, N_LANDMARKS, AGENT_SIZE, false),
+            world: Particles::new(1, N_AGENTS, N_LANDMARKS, AGENT_SIZE, false),
             goals: [0; N_AGENTS],
             said: [Said::Nothing; N_AGENTS],
         }
@@ -114,7 +114,7 @@ impl SimpleReference {
         landmark_pos: &[[f64; 2]],
         goals: [usize; N_AGENTS],
     ) {
-        self.world.set(agent_pos, agent_vel, landmark_pos);
+        self.world.set(0, agent_pos, agent_vel, landmark_pos);
         self.goals = goals;
         self.said = [Said::Nothing; N_AGENTS];
     }
@@ -123,7 +123,10 @@ impl SimpleReference {
         let world = &self.world;
         // local_i: the other agent's distance to the landmark agent i sees, negated.
         let local: [f64; N_AGENTS] = std::array::from_fn(|i| {
-            -distance(world.agent_pos[1 - i], world.landmark_pos[self.goals[i]])
+            -distance(
+                world.agent_pos(0, 1 - i),
+                world.landmark_pos(0, self.goals[i]),
+            )
         });
         // The reference sums from an integer 0, which turns a -0.0 into 0.0.
         let team = (0.0 + local[0] + local[1]) / N_AGENTS as f64;
@@ -143,7 +146,7 @@ impl Env for SimpleReference {
         for goal in &mut self.goals {
             *goal = rng.below(N_LANDMARKS as u32) as usize;
         }
-        self.world.randomize(rng);
+        self.world.randomize(0, rng);
         self.said = [Said::Nothing; N_AGENTS];
         self.write_obs(obs);
     }
@@ -176,11 +179,12 @@ impl Env for SimpleReference {
     fn write_obs(&self, obs: &mut [f32]) {
         let world = &self.world;
         for (i, out) in obs.chunks_exact_mut(OBS_DIM).enumerate() {
-            let [px, py] = world.agent_pos[i];
-            let [vx, vy] = world.agent_vel[i];
+            let [px, py] = world.agent_pos(0, i);
+            let [vx, vy] = world.agent_vel(0, i);
             out[0] = vx as f32;
             out[1] = vy as f32;
-            for (l, &[lx, ly]) in world.landmark_pos.iter().enumerate() {
+            for l in 0..N_LANDMARKS {
+                let [lx, ly] = world.landmark_pos(0, l);
                 out[2 + 2 * l] = (lx - px) as f32;
                 out[3 + 2 * l] = (ly - py) as f32;
             }
@@ -206,7 +210,7 @@ impl Env for SimpleReference {
     fn state(&self) -> EnvState {
         let continuous = self.spec.actions.continuous_dim() > 0;
         EnvState::Reference {
-            world: self.world.state(),
+            world: self.world.state(0),
             goals: self.goals.to_vec(),
             symbols: self
                 .said
@@ -259,7 +263,7 @@ impl Env for SimpleReference {
             "the stored goals and symbols do not fit {N_AGENTS} agents, {N_LANDMARKS} landmarks and \
              {VOCABULARY} symbols (or the other kind of actions)"
         );
-        self.world.restore(world)?;
+        self.world.restore(0, world)?;
         self.goals.copy_from_slice(goals);
         for (i, said) in self.said.iter_mut().enumerate() {
             *said = match (symbols[i], said_values.get(i)) {

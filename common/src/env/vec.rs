@@ -50,9 +50,91 @@ pub struct VecEnvState {
     pub obs: Vec<f32>,
 }
 
-/// `num_envs` instances of one environment, each with its own random stream.
-pub struct VecEnv<E: Env> {
-    envs: Vec<E>,
+/// The instances of a [`VecEnv`] and how they step. [`Each`] steps the instances of any [`Env`]
+/// one after another; an environment may instead step all of its instances in one pass
+/// (`simple_spread`, whose worlds are vectorised across instances).
+pub trait Instances: Send {
+    fn spec(&self) -> &EnvSpec;
+    fn count(&self) -> usize;
+    /// Starts instance `i`'s next episode and writes its observation row.
+    fn reset(&mut self, i: usize, rng: &mut Rng, obs: &mut [f32]);
+    /// Steps every instance as [`Env::step`] steps one: the actions hold one per agent of every
+    /// instance, instance-major; `rngs` holds the instances' streams and `obs` and `rewards`
+    /// their rows.
+    fn step(
+        &mut self,
+        actions: Actions<'_>,
+        rngs: &mut [Rng],
+        obs: &mut [f32],
+        rewards: &mut [f64],
+    );
+    /// Instance `i`'s [`Env::write_state`].
+    fn write_state(&self, i: usize, joint_obs: &[f32], state: &mut [f32]);
+    /// Instance `i`'s [`Env::state`].
+    fn state(&self, i: usize) -> EnvState;
+    /// Instance `i`'s [`Env::restore`].
+    fn restore(&mut self, i: usize, state: &EnvState) -> anyhow::Result<()>;
+}
+
+/// Instances of an [`Env`], stepped one after another.
+pub struct Each<E: Env>(Vec<E>);
+
+impl<E: Env> Instances for Each<E> {
+    fn spec(&self) -> &EnvSpec {
+        self.0[0].spec()
+    }
+
+    fn count(&self) -> usize {
+        self.0.len()
+    }
+
+    fn reset(&mut self, i: usize, rng: &mut Rng, obs: &mut [f32]) {
+        self.0[i].reset(rng, obs);
+    }
+
+    fn step(
+        &mut self,
+        actions: Actions<'_>,
+        rngs: &mut [Rng],
+        obs: &mut [f32],
+        rewards: &mut [f64],
+    ) {
+        let spec = self.0[0].spec();
+        let (n, obs_len) = (spec.n_agents, spec.n_agents * spec.obs_dim);
+        let per_agent = spec.actions.continuous_dim().max(1);
+        let rows = self
+            .0
+            .iter_mut()
+            .zip(rngs)
+            .zip(obs.chunks_exact_mut(obs_len))
+            .zip(rewards.chunks_exact_mut(n))
+            .enumerate();
+        for (i, (((env, rng), obs), rewards)) in rows {
+            env.step(
+                actions.agents(i * n..(i + 1) * n, per_agent),
+                rng,
+                obs,
+                rewards,
+            );
+        }
+    }
+
+    fn write_state(&self, i: usize, joint_obs: &[f32], state: &mut [f32]) {
+        self.0[i].write_state(joint_obs, state);
+    }
+
+    fn state(&self, i: usize) -> EnvState {
+        self.0[i].state()
+    }
+
+    fn restore(&mut self, i: usize, state: &EnvState) -> anyhow::Result<()> {
+        self.0[i].restore(state)
+    }
+}
+
+/// Instances of one environment, each with its own random stream.
+pub struct VecEnv<I: Instances> {
+    instances: I,
     rngs: Vec<Rng>,
     spec: EnvSpec,
     obs: Vec<f32>,
@@ -63,15 +145,26 @@ pub struct VecEnv<E: Env> {
     episode_steps: Vec<usize>,
 }
 
-impl<E: Env> VecEnv<E> {
-    /// Instances made by `make`, instance `i` drawing from `Rng::stream(seed, i)`; all are reset.
+impl<E: Env> VecEnv<Each<E>> {
+    /// `num_envs` instances made by `make`, stepped one after another (see [`VecEnv::of`]).
     pub fn new(num_envs: usize, seed: u64, mut make: impl FnMut() -> E) -> Self {
         assert!(
             num_envs > 0,
             "a vectorised environment needs at least one instance"
         );
-        let envs: Vec<E> = (0..num_envs).map(|_| make()).collect();
-        let spec = envs[0].spec().clone();
+        Self::of(Each((0..num_envs).map(|_| make()).collect()), seed)
+    }
+}
+
+impl<I: Instances> VecEnv<I> {
+    /// Instance `i` of `instances` draws from `Rng::stream(seed, i)`; all are reset.
+    pub fn of(instances: I, seed: u64) -> Self {
+        let num_envs = instances.count();
+        assert!(
+            num_envs > 0,
+            "a vectorised environment needs at least one instance"
+        );
+        let spec = instances.spec().clone();
         let obs_len = num_envs * spec.n_agents * spec.obs_dim;
         let mut vec_env = Self {
             rngs: (0..num_envs as u64).map(|i| Rng::stream(seed, i)).collect(),
@@ -80,7 +173,7 @@ impl<E: Env> VecEnv<E> {
             rewards: vec![0.0; num_envs * spec.n_agents],
             truncated: vec![false; num_envs],
             episode_steps: vec![0; num_envs],
-            envs,
+            instances,
             spec,
         };
         vec_env.reset();
@@ -88,24 +181,24 @@ impl<E: Env> VecEnv<E> {
     }
 }
 
-impl<E: Env> VecEnvironment for VecEnv<E> {
+impl<I: Instances> VecEnvironment for VecEnv<I> {
     fn spec(&self) -> &EnvSpec {
         &self.spec
     }
 
     fn num_envs(&self) -> usize {
-        self.envs.len()
+        self.rngs.len()
     }
 
     fn reset(&mut self) {
         let obs_len = self.spec.n_agents * self.spec.obs_dim;
-        for ((env, rng), obs) in self
-            .envs
+        for (i, (rng, obs)) in self
+            .rngs
             .iter_mut()
-            .zip(&mut self.rngs)
             .zip(self.obs.chunks_exact_mut(obs_len))
+            .enumerate()
         {
-            env.reset(rng, obs);
+            self.instances.reset(i, rng, obs);
         }
         self.rewards.fill(0.0);
         self.truncated.fill(false);
@@ -119,7 +212,7 @@ impl<E: Env> VecEnvironment for VecEnv<E> {
         let per_agent = self.spec.actions.continuous_dim().max(1);
         assert_eq!(
             actions.value_count(),
-            self.envs.len() * n * per_agent,
+            self.rngs.len() * n * per_agent,
             "one action per agent of every instance"
         );
         debug_assert!(match actions {
@@ -128,29 +221,23 @@ impl<E: Env> VecEnvironment for VecEnv<E> {
                 .all(|&a| (a as usize) < self.spec.actions.discrete_n()),
             Actions::Continuous(_) => self.spec.actions.continuous_dim() > 0,
         });
+        self.instances
+            .step(actions, &mut self.rngs, &mut self.obs, &mut self.rewards);
         let rows = self
-            .envs
+            .rngs
             .iter_mut()
-            .zip(&mut self.rngs)
             .zip(self.obs.chunks_exact_mut(obs_len))
             .zip(self.final_obs.chunks_exact_mut(obs_len))
-            .zip(self.rewards.chunks_exact_mut(n))
             .zip(&mut self.truncated)
             .zip(&mut self.episode_steps)
             .enumerate();
-        for (i, ((((((env, rng), obs), final_obs), rewards), truncated), steps)) in rows {
-            env.step(
-                actions.agents(i * n..(i + 1) * n, per_agent),
-                rng,
-                obs,
-                rewards,
-            );
+        for (i, ((((rng, obs), final_obs), truncated), steps)) in rows {
             *steps += 1;
             *truncated = *steps >= max_steps;
             if *truncated {
                 *steps = 0;
                 final_obs.copy_from_slice(obs);
-                env.reset(rng, obs);
+                self.instances.reset(i, rng, obs);
             }
         }
     }
@@ -177,19 +264,20 @@ impl<E: Env> VecEnvironment for VecEnv<E> {
 
     fn write_states(&self, joint_obs: &[f32], states: &mut [f32]) {
         let obs_len = self.spec.n_agents * self.spec.obs_dim;
-        for ((env, obs), state) in self
-            .envs
-            .iter()
-            .zip(joint_obs.chunks_exact(obs_len))
+        for (i, (obs, state)) in joint_obs
+            .chunks_exact(obs_len)
             .zip(states.chunks_exact_mut(self.spec.state_dim))
+            .enumerate()
         {
-            env.write_state(obs, state);
+            self.instances.write_state(i, obs, state);
         }
     }
 
     fn state(&self) -> VecEnvState {
         VecEnvState {
-            envs: self.envs.iter().map(Env::state).collect(),
+            envs: (0..self.rngs.len())
+                .map(|i| self.instances.state(i))
+                .collect(),
             rngs: self.rngs.iter().map(Rng::state).collect(),
             episode_steps: self.episode_steps.clone(),
             obs: self.obs.clone(),
@@ -197,7 +285,7 @@ impl<E: Env> VecEnvironment for VecEnv<E> {
     }
 
     fn restore(&mut self, state: &VecEnvState) -> anyhow::Result<()> {
-        let n = self.envs.len();
+        let n = self.rngs.len();
         anyhow::ensure!(
             state.envs.len() == n
                 && state.rngs.len() == n
@@ -213,8 +301,8 @@ impl<E: Env> VecEnvironment for VecEnv<E> {
             "a stored step count is past the episode length {}",
             self.spec.max_steps
         );
-        for (env, stored) in self.envs.iter_mut().zip(&state.envs) {
-            env.restore(stored)?;
+        for (i, stored) in state.envs.iter().enumerate() {
+            self.instances.restore(i, stored)?;
         }
         for (rng, &stored) in self.rngs.iter_mut().zip(&state.rngs) {
             *rng = Rng::from_state(stored);
@@ -240,7 +328,7 @@ pub fn make_vec_env(
     Ok(match config {
         EnvConfig::SingleIntegrator(c) => Box::new(VecEnv::new(num_envs, seed, || c.build())),
         EnvConfig::MatrixGame(c) => Box::new(VecEnv::new(num_envs, seed, || c.build())),
-        EnvConfig::SimpleSpread(c) => Box::new(VecEnv::new(num_envs, seed, || c.build())),
+        EnvConfig::SimpleSpread(c) => Box::new(VecEnv::of(c.build_lanes(num_envs), seed)),
         EnvConfig::SimpleReference(c) => Box::new(VecEnv::new(num_envs, seed, || c.build())),
     })
 }
@@ -262,13 +350,14 @@ mod tests {
         let mut rng = Rng::stream(9, 2);
         let mut obs = vec![0f32; 54];
         let mut rewards = vec![0f64; 3];
-        single.reset(&mut rng, &mut obs);
+        Env::reset(&mut single, &mut rng, &mut obs);
         assert_eq!(&vec_env.obs()[2 * 54..3 * 54], &obs[..]);
         let actions: Vec<u32> = (0..12).map(|i| i % 5).collect();
         // Two episodes: the time limit falls at every third step, and again after the reset.
         for step in 1..=6 {
             vec_env.step(Actions::Discrete(&actions));
-            single.step(
+            Env::step(
+                &mut single,
                 Actions::Discrete(&actions[6..9]),
                 &mut rng,
                 &mut obs,
@@ -280,13 +369,83 @@ mod tests {
             assert_eq!(&vec_env.rewards()[6..9], &rewards[..]);
             if truncated {
                 assert_eq!(&vec_env.final_obs()[2 * 54..3 * 54], &obs[..]);
-                single.reset(&mut rng, &mut obs);
+                Env::reset(&mut single, &mut rng, &mut obs);
             }
             assert_eq!(&vec_env.obs()[2 * 54..3 * 54], &obs[..]);
         }
         let mut states = vec![0f32; 4 * 54];
         vec_env.write_states(vec_env.obs(), &mut states);
         assert_eq!(states, vec_env.obs());
+    }
+
+    /// Everything a vectorised environment shows after each step, and its state at the end.
+    fn trace(
+        env: &mut dyn VecEnvironment,
+        actions: &[Actions<'_>],
+    ) -> (Vec<f32>, Vec<f64>, VecEnvState) {
+        let mut seen = env.obs().to_vec();
+        let mut rewards = Vec::new();
+        for &joint in actions {
+            env.step(joint);
+            seen.extend_from_slice(env.obs());
+            for (i, &truncated) in env.truncated().iter().enumerate() {
+                if truncated {
+                    let len = env.obs().len() / env.num_envs();
+                    seen.extend_from_slice(&env.final_obs()[i * len..(i + 1) * len]);
+                }
+            }
+            rewards.extend_from_slice(env.rewards());
+        }
+        (seen, rewards, env.state())
+    }
+
+    #[test]
+    fn simple_spread_stepped_in_lanes_equals_its_instances_stepped_one_by_one() {
+        // 13 instances: a full vector of lanes and a remainder on every path.
+        let num_envs = 13;
+        let mut draw = Rng::new(5);
+        for (n_agents, continuous_actions) in [(3, false), (6, false), (3, true)] {
+            let config = SimpleSpreadConfig {
+                n_agents,
+                max_cycles: 7,
+                continuous_actions,
+                ..Default::default()
+            };
+            let values = num_envs * n_agents * if continuous_actions { 5 } else { 1 };
+            let discrete: Vec<Vec<u32>> = (0..20)
+                .map(|_| (0..values).map(|_| draw.below(5)).collect())
+                .collect();
+            let continuous: Vec<Vec<f32>> = (0..20)
+                .map(|_| {
+                    (0..values)
+                        .map(|_| draw.uniform(-0.2, 1.2) as f32)
+                        .collect()
+                })
+                .collect();
+            let actions: Vec<Actions<'_>> = if continuous_actions {
+                continuous.iter().map(|v| Actions::Continuous(v)).collect()
+            } else {
+                discrete.iter().map(|a| Actions::Discrete(a)).collect()
+            };
+            let mut one_by_one = VecEnv::new(num_envs, 3, || config.build());
+            let expected = trace(&mut one_by_one, &actions);
+            for (path, got) in crate::simd::on_each_path(|| {
+                let mut lanes = VecEnv::of(config.build_lanes(num_envs), 3);
+                let got = trace(&mut lanes, &actions);
+                // A state taken from one form continues in the other.
+                lanes.restore(&one_by_one.state()).expect("same sizes");
+                (got, trace(&mut lanes, &actions[..5]))
+            }) {
+                assert_eq!(got.0, expected, "{path:?}, {n_agents} agents");
+                let mut again = VecEnv::new(num_envs, 3, || config.build());
+                again.restore(&one_by_one.state()).expect("same sizes");
+                assert_eq!(
+                    got.1,
+                    trace(&mut again, &actions[..5]),
+                    "{path:?} after a restore"
+                );
+            }
+        }
     }
 
     #[test]
