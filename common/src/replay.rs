@@ -317,7 +317,7 @@ fn initial_env(config: &EnvConfig, state: Value) -> Result<Box<dyn Env>, FieldEr
                 goals[i] = goal as usize;
             }
             let mut reference = c.build();
-            reference.set_state(&s.agent_pos, &agent_vel, &s.landmark_pos, goals);
+            reference.set_state(0, &s.agent_pos, &agent_vel, &s.landmark_pos, goals);
             Ok(Box::new(reference))
         }
         EnvConfig::SingleIntegrator(c) => {

@@ -247,7 +247,7 @@ mod tests {
         // simple_reference, 2 agents: its observations hold only landmark offsets.
         let config = SimpleReferenceConfig::default();
         let mut reference = config.build();
-        reference.set_state(&agents[..2], &[[0.0; 2]; 2], &landmarks, [1, 2]);
+        reference.set_state(0, &agents[..2], &[[0.0; 2]; 2], &landmarks, [1, 2]);
         let mut obs = vec![0f32; 2 * reference.spec().obs_dim];
         reference.write_obs(&mut obs);
         let layout = EnvConfig::SimpleReference(config)

@@ -9,6 +9,7 @@ use serde::{Deserialize, Serialize};
 
 use super::config::{check_cycles, check_range};
 use super::mpe::{MOVEMENT_DIM, Particles, clip_value, continuous_space, distance};
+use super::vec::Instances;
 use super::{ActionSpace, Actions, Env, EnvSpec, EnvState};
 use crate::error::FieldError;
 use crate::rng::Rng;
@@ -61,7 +62,13 @@ impl SimpleReferenceConfig {
         check_cycles(self.max_cycles)
     }
 
+    /// One instance.
     pub fn build(&self) -> SimpleReference {
+        self.build_lanes(1)
+    }
+
+    /// `lanes` instances stepped together (what [`super::make_vec_env`] builds).
+    pub fn build_lanes(&self, lanes: usize) -> SimpleReference {
         SimpleReference {
             spec: EnvSpec {
                 name: "simple_reference",
@@ -76,23 +83,24 @@ impl SimpleReferenceConfig {
                 max_steps: self.max_cycles,
             },
             local_ratio: self.local_ratio,
-            world: Particles::new(1, N_AGENTS, N_LANDMARKS, AGENT_SIZE, false),
-            goals: [0; N_AGENTS],
-            said: [Said::Nothing; N_AGENTS],
+            world: Particles::new(lanes, N_AGENTS, N_LANDMARKS, AGENT_SIZE, false),
+            goals: vec![[0; N_AGENTS]; lanes],
+            said: vec![[Said::Nothing; N_AGENTS]; lanes],
         }
     }
 }
 
-/// One `simple_reference` instance.
+/// `simple_reference` instances: one (an [`Env`]) or several stepped together (as
+/// [`Instances`], each instance a lane of the vectorised worlds).
 #[derive(Debug, Clone)]
 pub struct SimpleReference {
     spec: EnvSpec,
     local_ratio: f64,
     world: Particles,
-    /// `goals[i]`: the landmark agent i sees, which the other agent must reach.
-    goals: [usize; N_AGENTS],
-    /// What each agent said at the last step (nothing at reset).
-    said: [Said; N_AGENTS],
+    /// Per lane, `goals[lane][i]`: the landmark agent i sees, which the other agent must reach.
+    goals: Vec<[usize; N_AGENTS]>,
+    /// Per lane, what each agent said at the last step (nothing at reset).
+    said: Vec<[Said; N_AGENTS]>,
 }
 
 /// What an agent said at a step: what the other agent observes after it.
@@ -106,26 +114,70 @@ pub enum Said {
 }
 
 impl SimpleReference {
-    /// Places the instance in a given state at step 0, with silent agents.
+    /// Places instance `lane` in a given state at step 0, with silent agents.
     pub fn set_state(
         &mut self,
+        lane: usize,
         agent_pos: &[[f64; 2]],
         agent_vel: &[[f64; 2]],
         landmark_pos: &[[f64; 2]],
         goals: [usize; N_AGENTS],
     ) {
-        self.world.set(0, agent_pos, agent_vel, landmark_pos);
-        self.goals = goals;
-        self.said = [Said::Nothing; N_AGENTS];
+        self.world.set(lane, agent_pos, agent_vel, landmark_pos);
+        self.goals[lane] = goals;
+        self.said[lane] = [Said::Nothing; N_AGENTS];
     }
 
-    fn write_rewards(&self, rewards: &mut [f64]) {
+    /// Steps every lane; `obs` and `rewards` hold every lane's rows.
+    fn step_lanes(&mut self, actions: Actions<'_>, obs: &mut [f32], rewards: &mut [f64]) {
+        // Inlined into the vector unit's function whole, so that its loops are compiled for it.
+        crate::simd::widest(
+            #[inline(always)]
+            || self.world.step(actions, CONTINUOUS_DIM),
+        );
+        let per_agent = self.spec.actions.continuous_dim().max(1);
+        let rows = obs
+            .chunks_exact_mut(N_AGENTS * OBS_DIM)
+            .zip(rewards.chunks_exact_mut(N_AGENTS))
+            .enumerate();
+        for (lane, (obs, rewards)) in rows {
+            self.hear(
+                lane,
+                actions.agents(lane * N_AGENTS..(lane + 1) * N_AGENTS, per_agent),
+            );
+            self.write_lane_obs(lane, obs);
+            self.write_rewards(lane, rewards);
+        }
+    }
+
+    /// What the agents of instance `lane` said with their actions.
+    fn hear(&mut self, lane: usize, actions: Actions<'_>) {
+        let said = &mut self.said[lane];
+        match actions {
+            Actions::Discrete(actions) => {
+                for (said, &action) in said.iter_mut().zip(actions) {
+                    *said = Said::Symbol(action as usize / 5);
+                }
+            }
+            Actions::Continuous(values) => {
+                for (said, action) in said.iter_mut().zip(values.chunks_exact(CONTINUOUS_DIM)) {
+                    // The reference adds 0.0 (its communication noise), which turns a -0.0 into 0.0.
+                    *said = Said::Values(std::array::from_fn(|k| {
+                        clip_value(action[MOVEMENT_DIM + k]) + 0.0
+                    }));
+                }
+            }
+        }
+    }
+
+    fn write_rewards(&self, lane: usize, rewards: &mut [f64]) {
         let world = &self.world;
+        let goals = self.goals[lane];
         // local_i: the other agent's distance to the landmark agent i sees, negated.
         let local: [f64; N_AGENTS] = std::array::from_fn(|i| {
             -distance(
-                world.agent_pos(0, 1 - i),
-                world.landmark_pos(0, self.goals[i]),
+                world.agent_pos(lane, 1 - i),
+                world.landmark_pos(lane, goals[i]),
             )
         });
         // The reference sums from an integer 0, which turns a -0.0 into 0.0.
@@ -134,65 +186,24 @@ impl SimpleReference {
             *reward = team * (1.0 - self.local_ratio) + local * self.local_ratio;
         }
     }
-}
 
-impl Env for SimpleReference {
-    fn spec(&self) -> &EnvSpec {
-        &self.spec
-    }
-
-    /// The reference's draw order: both goals first, then positions.
-    fn reset(&mut self, rng: &mut Rng, obs: &mut [f32]) {
-        for goal in &mut self.goals {
-            *goal = rng.below(N_LANDMARKS as u32) as usize;
-        }
-        self.world.randomize(0, rng);
-        self.said = [Said::Nothing; N_AGENTS];
-        self.write_obs(obs);
-    }
-
-    fn step(&mut self, actions: Actions<'_>, _rng: &mut Rng, obs: &mut [f32], rewards: &mut [f64]) {
-        self.world.step(actions, CONTINUOUS_DIM);
-        match actions {
-            Actions::Discrete(actions) => {
-                for (said, &action) in self.said.iter_mut().zip(actions) {
-                    *said = Said::Symbol(action as usize / 5);
-                }
-            }
-            Actions::Continuous(values) => {
-                for (said, action) in self
-                    .said
-                    .iter_mut()
-                    .zip(values.chunks_exact(CONTINUOUS_DIM))
-                {
-                    // The reference adds 0.0 (its communication noise), which turns a -0.0 into 0.0.
-                    *said = Said::Values(std::array::from_fn(|k| {
-                        clip_value(action[MOVEMENT_DIM + k]) + 0.0
-                    }));
-                }
-            }
-        }
-        self.write_obs(obs);
-        self.write_rewards(rewards);
-    }
-
-    fn write_obs(&self, obs: &mut [f32]) {
+    fn write_lane_obs(&self, lane: usize, obs: &mut [f32]) {
         let world = &self.world;
         for (i, out) in obs.chunks_exact_mut(OBS_DIM).enumerate() {
-            let [px, py] = world.agent_pos(0, i);
-            let [vx, vy] = world.agent_vel(0, i);
+            let [px, py] = world.agent_pos(lane, i);
+            let [vx, vy] = world.agent_vel(lane, i);
             out[0] = vx as f32;
             out[1] = vy as f32;
             for l in 0..N_LANDMARKS {
-                let [lx, ly] = world.landmark_pos(0, l);
+                let [lx, ly] = world.landmark_pos(lane, l);
                 out[2 + 2 * l] = (lx - px) as f32;
                 out[3 + 2 * l] = (ly - py) as f32;
             }
-            for (k, &c) in LANDMARK_COLORS[self.goals[i]].iter().enumerate() {
+            for (k, &c) in LANDMARK_COLORS[self.goals[lane][i]].iter().enumerate() {
                 out[8 + k] = c as f32;
             }
             let heard = &mut out[11..];
-            match self.said[1 - i] {
+            match self.said[lane][1 - i] {
                 Said::Nothing => heard.fill(0.0),
                 Said::Symbol(symbol) => {
                     heard.fill(0.0);
@@ -202,18 +213,79 @@ impl Env for SimpleReference {
             }
         }
     }
+}
+
+/// A single instance: the batch of one lane that [`SimpleReferenceConfig::build`] makes.
+impl Env for SimpleReference {
+    fn spec(&self) -> &EnvSpec {
+        &self.spec
+    }
+
+    fn reset(&mut self, rng: &mut Rng, obs: &mut [f32]) {
+        Instances::reset(self, 0, rng, obs);
+    }
+
+    fn step(&mut self, actions: Actions<'_>, _rng: &mut Rng, obs: &mut [f32], rewards: &mut [f64]) {
+        debug_assert_eq!(self.world.lanes(), 1, "an Env is one instance");
+        self.step_lanes(actions, obs, rewards);
+    }
+
+    fn write_obs(&self, obs: &mut [f32]) {
+        self.write_lane_obs(0, obs);
+    }
 
     fn write_state(&self, joint_obs: &[f32], state: &mut [f32]) {
         state.copy_from_slice(joint_obs);
     }
 
     fn state(&self) -> EnvState {
+        Instances::state(self, 0)
+    }
+
+    fn restore(&mut self, state: &EnvState) -> anyhow::Result<()> {
+        Instances::restore(self, 0, state)
+    }
+}
+
+impl Instances for SimpleReference {
+    fn spec(&self) -> &EnvSpec {
+        &self.spec
+    }
+
+    fn count(&self) -> usize {
+        self.world.lanes()
+    }
+
+    /// The reference's draw order: both goals first, then positions.
+    fn reset(&mut self, lane: usize, rng: &mut Rng, obs: &mut [f32]) {
+        for goal in &mut self.goals[lane] {
+            *goal = rng.below(N_LANDMARKS as u32) as usize;
+        }
+        self.world.randomize(lane, rng);
+        self.said[lane] = [Said::Nothing; N_AGENTS];
+        self.write_lane_obs(lane, obs);
+    }
+
+    fn step(
+        &mut self,
+        actions: Actions<'_>,
+        _rngs: &mut [Rng],
+        obs: &mut [f32],
+        rewards: &mut [f64],
+    ) {
+        self.step_lanes(actions, obs, rewards);
+    }
+
+    fn write_state(&self, _lane: usize, joint_obs: &[f32], state: &mut [f32]) {
+        state.copy_from_slice(joint_obs);
+    }
+
+    fn state(&self, lane: usize) -> EnvState {
         let continuous = self.spec.actions.continuous_dim() > 0;
         EnvState::Reference {
-            world: self.world.state(0),
-            goals: self.goals.to_vec(),
-            symbols: self
-                .said
+            world: self.world.state(lane),
+            goals: self.goals[lane].to_vec(),
+            symbols: self.said[lane]
                 .iter()
                 .map(|said| match said {
                     Said::Symbol(symbol) => Some(*symbol),
@@ -221,7 +293,7 @@ impl Env for SimpleReference {
                 })
                 .collect(),
             said_values: if continuous {
-                self.said
+                self.said[lane]
                     .iter()
                     .map(|said| match said {
                         Said::Values(values) => values.to_vec(),
@@ -234,7 +306,7 @@ impl Env for SimpleReference {
         }
     }
 
-    fn restore(&mut self, state: &EnvState) -> anyhow::Result<()> {
+    fn restore(&mut self, lane: usize, state: &EnvState) -> anyhow::Result<()> {
         let EnvState::Reference {
             world,
             goals,
@@ -263,9 +335,9 @@ impl Env for SimpleReference {
             "the stored goals and symbols do not fit {N_AGENTS} agents, {N_LANDMARKS} landmarks and \
              {VOCABULARY} symbols (or the other kind of actions)"
         );
-        self.world.restore(0, world)?;
-        self.goals.copy_from_slice(goals);
-        for (i, said) in self.said.iter_mut().enumerate() {
+        self.world.restore(lane, world)?;
+        self.goals[lane].copy_from_slice(goals);
+        for (i, said) in self.said[lane].iter_mut().enumerate() {
             *said = match (symbols[i], said_values.get(i)) {
                 (Some(symbol), _) => Said::Symbol(symbol),
                 (None, Some(values)) if !values.is_empty() => {

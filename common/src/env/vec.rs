@@ -329,13 +329,14 @@ pub fn make_vec_env(
         EnvConfig::SingleIntegrator(c) => Box::new(VecEnv::new(num_envs, seed, || c.build())),
         EnvConfig::MatrixGame(c) => Box::new(VecEnv::new(num_envs, seed, || c.build())),
         EnvConfig::SimpleSpread(c) => Box::new(VecEnv::of(c.build_lanes(num_envs), seed)),
-        EnvConfig::SimpleReference(c) => Box::new(VecEnv::new(num_envs, seed, || c.build())),
+        EnvConfig::SimpleReference(c) => Box::new(VecEnv::of(c.build_lanes(num_envs), seed)),
     })
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::env::simple_reference::SimpleReferenceConfig;
     use crate::env::simple_spread::SimpleSpreadConfig;
 
     #[test]
@@ -399,11 +400,56 @@ mod tests {
         (seen, rewards, env.state())
     }
 
-    #[test]
-    fn simple_spread_stepped_in_lanes_equals_its_instances_stepped_one_by_one() {
+    /// Steps `config`'s instances in lanes (as [`make_vec_env`] builds them) and one by one
+    /// (`VecEnv::new` of `build`), on every vector path, from the start and after each restores
+    /// the other's state: everything must agree bit for bit.
+    fn check_lanes<E: Env>(config: EnvConfig, build: impl Fn() -> E) {
         // 13 instances: a full vector of lanes and a remainder on every path.
         let num_envs = 13;
+        let spec = config.build().spec().clone();
         let mut draw = Rng::new(5);
+        let values = num_envs * spec.n_agents * spec.actions.continuous_dim().max(1);
+        let discrete: Vec<Vec<u32>> = (0..20)
+            .map(|_| {
+                (0..values)
+                    .map(|_| draw.below(spec.actions.discrete_n().max(1) as u32))
+                    .collect()
+            })
+            .collect();
+        let continuous: Vec<Vec<f32>> = (0..20)
+            .map(|_| {
+                (0..values)
+                    .map(|_| draw.uniform(-0.2, 1.2) as f32)
+                    .collect()
+            })
+            .collect();
+        let actions: Vec<Actions<'_>> = if spec.actions.continuous_dim() > 0 {
+            continuous.iter().map(|v| Actions::Continuous(v)).collect()
+        } else {
+            discrete.iter().map(|a| Actions::Discrete(a)).collect()
+        };
+        let mut one_by_one = VecEnv::new(num_envs, 3, &build);
+        let expected = trace(&mut one_by_one, &actions);
+        for (path, got) in crate::simd::on_each_path(|| {
+            let mut lanes = make_vec_env(&config, num_envs, 3).expect("valid config");
+            let got = trace(lanes.as_mut(), &actions);
+            // A state taken from one form continues in the other.
+            lanes.restore(&one_by_one.state()).expect("same sizes");
+            (got, trace(lanes.as_mut(), &actions[..5]))
+        }) {
+            assert_eq!(got.0, expected, "{path:?}, {config:?}");
+            let mut again = VecEnv::new(num_envs, 3, &build);
+            again.restore(&one_by_one.state()).expect("same sizes");
+            assert_eq!(
+                got.1,
+                trace(&mut again, &actions[..5]),
+                "{path:?} after a restore"
+            );
+        }
+    }
+
+    #[test]
+    fn particle_tasks_stepped_in_lanes_equal_their_instances_stepped_one_by_one() {
         for (n_agents, continuous_actions) in [(3, false), (6, false), (3, true)] {
             let config = SimpleSpreadConfig {
                 n_agents,
@@ -411,40 +457,17 @@ mod tests {
                 continuous_actions,
                 ..Default::default()
             };
-            let values = num_envs * n_agents * if continuous_actions { 5 } else { 1 };
-            let discrete: Vec<Vec<u32>> = (0..20)
-                .map(|_| (0..values).map(|_| draw.below(5)).collect())
-                .collect();
-            let continuous: Vec<Vec<f32>> = (0..20)
-                .map(|_| {
-                    (0..values)
-                        .map(|_| draw.uniform(-0.2, 1.2) as f32)
-                        .collect()
-                })
-                .collect();
-            let actions: Vec<Actions<'_>> = if continuous_actions {
-                continuous.iter().map(|v| Actions::Continuous(v)).collect()
-            } else {
-                discrete.iter().map(|a| Actions::Discrete(a)).collect()
+            check_lanes(EnvConfig::SimpleSpread(config.clone()), || config.build());
+        }
+        for continuous_actions in [false, true] {
+            let config = SimpleReferenceConfig {
+                max_cycles: 7,
+                continuous_actions,
+                ..Default::default()
             };
-            let mut one_by_one = VecEnv::new(num_envs, 3, || config.build());
-            let expected = trace(&mut one_by_one, &actions);
-            for (path, got) in crate::simd::on_each_path(|| {
-                let mut lanes = VecEnv::of(config.build_lanes(num_envs), 3);
-                let got = trace(&mut lanes, &actions);
-                // A state taken from one form continues in the other.
-                lanes.restore(&one_by_one.state()).expect("same sizes");
-                (got, trace(&mut lanes, &actions[..5]))
-            }) {
-                assert_eq!(got.0, expected, "{path:?}, {n_agents} agents");
-                let mut again = VecEnv::new(num_envs, 3, || config.build());
-                again.restore(&one_by_one.state()).expect("same sizes");
-                assert_eq!(
-                    got.1,
-                    trace(&mut again, &actions[..5]),
-                    "{path:?} after a restore"
-                );
-            }
+            check_lanes(EnvConfig::SimpleReference(config.clone()), || {
+                config.build()
+            });
         }
     }
 
