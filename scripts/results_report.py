@@ -212,8 +212,10 @@ agent-steps, where the discrete ET-IPPO decides at 10.9%: with a continuous velo
 action keeps moving x, and a new decision is a fresh noisy draw, so holding is worth little
 against so small a penalty. At 0.05 the trigger learns to hold: ET-IPPO returns 9.385 at 18.9%,
 1.3% below continuous IPPO, and at 0.02 9.339 at 33.7%. On `simple_spread` (mpe2's continuous
-mode, the discrete config's penalty and no other tried) at 3M env steps IPPO returns -10.376 and
-ET-IPPO -13.286 at trigger rate 0.243; at the discrete sweep's 10M the gap closes: IPPO -10.131,
+mode) at 3M env steps IPPO returns -10.376 and ET-IPPO at the discrete config's penalty of 0.08
+-13.286 at trigger rate 0.243; at half that penalty -11.440 at 0.518, at twice it -15.627 at
+0.133, so the penalty trades return for decisions along one front without a point near IPPO's
+return at a low rate; at the discrete sweep's 10M the gap closes: IPPO -10.131,
 ET-IPPO -10.461 deciding at 28.1%, 3.3% below, where the discrete sweep's ET-IPPO is 17% below
 its IPPO (-9.691 against -8.285). Continuous IPPO itself stays below discrete IPPO at 10M, and
 the seeds spread widely (seed 2 is the worst of both methods). The other algorithms on the
