@@ -9,8 +9,8 @@ use serde::{Deserialize, Serialize};
 
 use super::config::{check_cycles, check_range};
 use super::mpe::{MOVEMENT_DIM, Particles, clip_value, continuous_space, distance};
-use super::vec::Instances;
-use super::{ActionSpace, Actions, Env, EnvSpec, EnvState};
+use super::vec::{Instances, Lanes};
+use super::{ActionSpace, Actions, EnvSpec, EnvState};
 use crate::error::FieldError;
 use crate::rng::Rng;
 
@@ -145,7 +145,7 @@ impl SimpleReference {
                 lane,
                 actions.agents(lane * N_AGENTS..(lane + 1) * N_AGENTS, per_agent),
             );
-            self.write_lane_obs(lane, obs);
+            self.write_obs_of(lane, obs);
             self.write_rewards(lane, rewards);
         }
     }
@@ -187,7 +187,7 @@ impl SimpleReference {
         }
     }
 
-    fn write_lane_obs(&self, lane: usize, obs: &mut [f32]) {
+    fn write_obs_of(&self, lane: usize, obs: &mut [f32]) {
         let world = &self.world;
         for (i, out) in obs.chunks_exact_mut(OBS_DIM).enumerate() {
             let [px, py] = world.agent_pos(lane, i);
@@ -215,38 +215,6 @@ impl SimpleReference {
     }
 }
 
-/// A single instance: the batch of one lane that [`SimpleReferenceConfig::build`] makes.
-impl Env for SimpleReference {
-    fn spec(&self) -> &EnvSpec {
-        &self.spec
-    }
-
-    fn reset(&mut self, rng: &mut Rng, obs: &mut [f32]) {
-        Instances::reset(self, 0, rng, obs);
-    }
-
-    fn step(&mut self, actions: Actions<'_>, _rng: &mut Rng, obs: &mut [f32], rewards: &mut [f64]) {
-        debug_assert_eq!(self.world.lanes(), 1, "an Env is one instance");
-        self.step_lanes(actions, obs, rewards);
-    }
-
-    fn write_obs(&self, obs: &mut [f32]) {
-        self.write_lane_obs(0, obs);
-    }
-
-    fn write_state(&self, joint_obs: &[f32], state: &mut [f32]) {
-        state.copy_from_slice(joint_obs);
-    }
-
-    fn state(&self) -> EnvState {
-        Instances::state(self, 0)
-    }
-
-    fn restore(&mut self, state: &EnvState) -> anyhow::Result<()> {
-        Instances::restore(self, 0, state)
-    }
-}
-
 impl Instances for SimpleReference {
     fn spec(&self) -> &EnvSpec {
         &self.spec
@@ -263,7 +231,7 @@ impl Instances for SimpleReference {
         }
         self.world.randomize(lane, rng);
         self.said[lane] = [Said::Nothing; N_AGENTS];
-        self.write_lane_obs(lane, obs);
+        self.write_obs_of(lane, obs);
     }
 
     fn step(
@@ -347,5 +315,11 @@ impl Instances for SimpleReference {
             };
         }
         Ok(())
+    }
+}
+
+impl Lanes for SimpleReference {
+    fn write_lane_obs(&self, lane: usize, obs: &mut [f32]) {
+        self.write_obs_of(lane, obs);
     }
 }

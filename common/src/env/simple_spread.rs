@@ -10,8 +10,8 @@ use serde::{Deserialize, Serialize};
 
 use super::config::{check_agents, check_cycles, check_range};
 use super::mpe::{MOVEMENT_DIM, Particles, continuous_space, squared_distance};
-use super::vec::Instances;
-use super::{ActionSpace, Actions, Env, EnvSpec, EnvState};
+use super::vec::{Instances, Lanes};
+use super::{ActionSpace, Actions, EnvSpec, EnvState};
 use crate::error::FieldError;
 use crate::rng::Rng;
 
@@ -200,38 +200,6 @@ impl SimpleSpread {
     }
 }
 
-/// A single instance: the batch of one lane that [`SimpleSpreadConfig::build`] makes.
-impl Env for SimpleSpread {
-    fn spec(&self) -> &EnvSpec {
-        &self.spec
-    }
-
-    fn reset(&mut self, rng: &mut Rng, obs: &mut [f32]) {
-        Instances::reset(self, 0, rng, obs);
-    }
-
-    fn step(&mut self, actions: Actions<'_>, _rng: &mut Rng, obs: &mut [f32], rewards: &mut [f64]) {
-        debug_assert_eq!(self.world.lanes(), 1, "an Env is one instance");
-        self.step_lanes(actions, obs, rewards);
-    }
-
-    fn write_obs(&self, obs: &mut [f32]) {
-        self.write_obs_lanes(0..1, obs);
-    }
-
-    fn write_state(&self, joint_obs: &[f32], state: &mut [f32]) {
-        state.copy_from_slice(joint_obs);
-    }
-
-    fn state(&self) -> EnvState {
-        Instances::state(self, 0)
-    }
-
-    fn restore(&mut self, state: &EnvState) -> anyhow::Result<()> {
-        self.restore_lane(0, state)
-    }
-}
-
 impl Instances for SimpleSpread {
     fn spec(&self) -> &EnvSpec {
         &self.spec
@@ -279,5 +247,11 @@ fn column(obs: &mut [f32], stride: usize, at: usize, values: &[f64], origin: Opt
         Some(origin) => rows
             .zip(origin)
             .for_each(|((row, &v), &o)| row[at] = (v - o) as f32),
+    }
+}
+
+impl Lanes for SimpleSpread {
+    fn write_lane_obs(&self, lane: usize, obs: &mut [f32]) {
+        self.write_obs_lanes(lane..lane + 1, obs);
     }
 }

@@ -76,6 +76,44 @@ pub trait Instances: Send {
     fn restore(&mut self, i: usize, state: &EnvState) -> anyhow::Result<()>;
 }
 
+/// Instances that are the lanes of one batch (the particle tasks): a batch of one lane is an
+/// [`Env`], instance 0 of its [`Instances`].
+pub trait Lanes: Instances {
+    /// Writes instance `lane`'s observations of its current state.
+    fn write_lane_obs(&self, lane: usize, obs: &mut [f32]);
+}
+
+impl<L: Lanes> Env for L {
+    fn spec(&self) -> &EnvSpec {
+        Instances::spec(self)
+    }
+
+    fn reset(&mut self, rng: &mut Rng, obs: &mut [f32]) {
+        Instances::reset(self, 0, rng, obs);
+    }
+
+    fn step(&mut self, actions: Actions<'_>, rng: &mut Rng, obs: &mut [f32], rewards: &mut [f64]) {
+        debug_assert_eq!(self.count(), 1, "an Env is one instance");
+        Instances::step(self, actions, std::slice::from_mut(rng), obs, rewards);
+    }
+
+    fn write_obs(&self, obs: &mut [f32]) {
+        self.write_lane_obs(0, obs);
+    }
+
+    fn write_state(&self, joint_obs: &[f32], state: &mut [f32]) {
+        Instances::write_state(self, 0, joint_obs, state);
+    }
+
+    fn state(&self) -> EnvState {
+        Instances::state(self, 0)
+    }
+
+    fn restore(&mut self, state: &EnvState) -> anyhow::Result<()> {
+        Instances::restore(self, 0, state)
+    }
+}
+
 /// Instances of an [`Env`], stepped one after another.
 pub struct Each<E: Env>(Vec<E>);
 
