@@ -189,9 +189,9 @@ def section(name):
 SCALING = {
     "team_size": """The points differ in the number of agents, whose returns are not comparable (the team
 reward sums the distance over N landmarks, and collisions grow with N): compare methods within one
-N. One seed each, at 5M env steps, half the `simple_spread` sweep's budget. AET-IPPO at N = 20
-and AET-IPPO on the range-limited graph (`aet_ippo_radius`, radius 0.5) at N = 20 are part of
-this sweep and appear once trained. What the table shows so far: at N = 6 and 10, ET-IPPO
+N. One seed each, at 5M env steps, half the `simple_spread` sweep's budget. AET-IPPO on the
+range-limited graph (`aet_ippo_radius`, radius 0.5) at N = 20 is part of this sweep and appears
+once trained. What the table shows so far: at N = 6 and 10, ET-IPPO
 and AET-IPPO come within 1.5 and 0.6 of IPPO's return at 14-16% of its decisions; at N = 3 and
 this half budget the gap is larger (ET-IPPO -11.683 and AET-IPPO -12.925 against IPPO's -8.893),
 where the `simple_spread` sweep's 10M runs come closer: the event-triggered runs need the longer
@@ -200,7 +200,9 @@ the agents within 0.5 returns -41.365 at 15.4% (the complete graph's -42.123 at 
 -41.573) with 0.224 messages per agent-step against the complete graph's 1.990, 8.9 times fewer. At N = 20 ET-IPPO falls far behind (-86.168 against IPPO's -73.632) while
 deciding at only 7.2% of the agent-steps in the evaluation: its trigger dropped more events than
 the team can afford at the penalty tuned for N = 3 (the same 0.08 per event), and no other
-penalty was tried at N = 20.
+penalty was tried at N = 20. AET-IPPO at N = 20 does better than ET-IPPO there but is still
+far behind IPPO: -83.685 deciding at 11.5%, with 5.694 messages per agent-step on the complete
+graph.
 Training env steps/s were measured with other trainings and builds sharing the machine's two
 cores: they show the trend, not the speed (docs/BENCHMARKS.md has the speed).""",
     "continuous": """IPPO and ET-IPPO with continuous actions (a Gaussian policy with a state-independent
