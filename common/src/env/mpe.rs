@@ -10,6 +10,7 @@
 use super::{ActionSpace, Actions};
 use crate::rng::Rng;
 use serde::{Deserialize, Serialize};
+use std::ops::Range;
 
 /// Integration time step.
 pub const DT: f64 = 0.1;
@@ -143,9 +144,9 @@ pub struct Particles {
     /// Distance of every agent pair `a < b` at the current positions, `[pair * lanes + lane]`
     /// with the pairs in order `(0, 1), (0, 2), ..., (1, 2), ...`.
     pair_dist: Vec<f64>,
-    /// Scratch: whether each lane's pair is close enough for a contact force (1 or 0), and the
-    /// lanes that are.
-    near: Vec<u32>,
+    /// Scratch: each lane's scaled penetration `y` of one pair (the contact force's argument),
+    /// and the lanes where it is large enough for a force.
+    contact_y: Vec<f64>,
     close: Vec<u32>,
 }
 
@@ -174,7 +175,7 @@ impl Particles {
             fx: agents.clone(),
             fy: agents,
             pair_dist: vec![0.0; n_agents * n_agents.saturating_sub(1) / 2 * lanes],
-            near: vec![0; lanes],
+            contact_y: vec![0.0; lanes],
             close: vec![0; lanes],
         }
     }
@@ -249,7 +250,7 @@ impl Particles {
             self.lx[k] = rng.uniform(-1.0, 1.0);
             self.ly[k] = rng.uniform(-1.0, 1.0);
         }
-        self.refresh_pair_distances(lane);
+        self.refresh_pair_distances(lane..lane + 1);
     }
 
     /// Places world `lane` in a given state (slices of the world's sizes).
@@ -275,7 +276,7 @@ impl Particles {
             let k = l * lanes + lane;
             (self.lx[k], self.ly[k]) = (x, y);
         }
-        self.refresh_pair_distances(lane);
+        self.refresh_pair_distances(lane..lane + 1);
     }
 
     pub fn state(&self, lane: usize) -> ParticleState {
@@ -313,12 +314,22 @@ impl Particles {
         Ok(())
     }
 
-    fn refresh_pair_distances(&mut self, lane: usize) {
+    /// Computes the distance of every agent pair in the worlds `lanes`.
+    #[inline(always)]
+    fn refresh_pair_distances(&mut self, lanes: Range<usize>) {
+        let (n, stride) = (self.n_agents, self.lanes);
         let mut pair = 0;
-        for a in 0..self.n_agents {
-            for b in a + 1..self.n_agents {
-                self.pair_dist[pair * self.lanes + lane] =
-                    distance(self.agent_pos(lane, a), self.agent_pos(lane, b));
+        for a in 0..n {
+            for b in a + 1..n {
+                let at = |agent: usize| agent * stride + lanes.start..agent * stride + lanes.end;
+                let (xa, ya) = (&self.x[at(a)], &self.y[at(a)]);
+                let (xb, yb) = (&self.x[at(b)], &self.y[at(b)]);
+                let dist =
+                    &mut self.pair_dist[pair * stride + lanes.start..pair * stride + lanes.end];
+                let ends = xa.iter().zip(ya).zip(xb.iter().zip(yb));
+                for (dist, ((&xa, &ya), (&xb, &yb))) in dist.iter_mut().zip(ends) {
+                    *dist = distance([xa, ya], [xb, yb]);
+                }
                 pair += 1;
             }
         }
@@ -387,18 +398,7 @@ impl Particles {
             self.y[k] += self.vy[k] * DT;
             self.vy[k] = self.vy[k] * VELOCITY_RETAINED + self.fy[k] * DT;
         }
-        let mut pair = 0;
-        for a in 0..n {
-            for b in a + 1..n {
-                let (xa, xb) = (&self.x[a * lanes..][..lanes], &self.x[b * lanes..][..lanes]);
-                let (ya, yb) = (&self.y[a * lanes..][..lanes], &self.y[b * lanes..][..lanes]);
-                let dist = &mut self.pair_dist[pair * lanes..][..lanes];
-                for lane in 0..lanes {
-                    dist[lane] = distance([xa[lane], ya[lane]], [xb[lane], yb[lane]]);
-                }
-                pair += 1;
-            }
-        }
+        self.refresh_pair_distances(0..lanes);
     }
 
     /// Adds the contact force of every agent pair, in pair order, to both agents' forces. The
@@ -412,18 +412,17 @@ impl Particles {
         for a in 0..n {
             for b in a + 1..n {
                 let dist = &self.pair_dist[pair * lanes..][..lanes];
-                for (near, &d) in self.near.iter_mut().zip(dist) {
-                    *near = u32::from((-(d - dist_min)) / CONTACT_MARGIN >= EXP_UNDERFLOW);
+                for (y, &d) in self.contact_y.iter_mut().zip(dist) {
+                    *y = (-(d - dist_min)) / CONTACT_MARGIN;
                 }
                 let mut close = 0;
-                for (lane, &near) in self.near.iter().enumerate() {
+                for (lane, &y) in self.contact_y.iter().enumerate() {
                     self.close[close] = lane as u32;
-                    close += near as usize;
+                    close += usize::from(y >= EXP_UNDERFLOW);
                 }
                 for &lane in &self.close[..close] {
                     let lane = lane as usize;
-                    let dist = self.pair_dist[pair * lanes + lane];
-                    let y = (-(dist - dist_min)) / CONTACT_MARGIN;
+                    let (dist, y) = (dist[lane], self.contact_y[lane]);
                     let penetration = logaddexp0(y) * CONTACT_MARGIN;
                     let (ka, kb) = (a * lanes + lane, b * lanes + lane);
                     let delta = [self.x[ka] - self.x[kb], self.y[ka] - self.y[kb]];

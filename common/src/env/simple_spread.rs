@@ -191,13 +191,6 @@ impl SimpleSpread {
             }
         }
     }
-
-    fn restore_lane(&mut self, lane: usize, state: &EnvState) -> anyhow::Result<()> {
-        match state {
-            EnvState::Particles(world) => self.world.restore(lane, world),
-            other => Err(other.mismatch(self.spec.name)),
-        }
-    }
 }
 
 impl Instances for SimpleSpread {
@@ -233,7 +226,10 @@ impl Instances for SimpleSpread {
     }
 
     fn restore(&mut self, lane: usize, state: &EnvState) -> anyhow::Result<()> {
-        self.restore_lane(lane, state)
+        match state {
+            EnvState::Particles(world) => self.world.restore(lane, world),
+            other => Err(other.mismatch(self.spec.name)),
+        }
     }
 }
 
