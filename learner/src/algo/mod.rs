@@ -341,9 +341,18 @@ fn log_sigmoid(z: &Tensor) -> candle::Result<Tensor> {
     softplus_neg.neg()
 }
 
+/// The largest log standard deviation the entropy bonus of a continuous action pays for: a
+/// standard deviation of 1, half the [-1, 1] range the policy acts in. A sample beyond the range
+/// is clipped, so a wider Gaussian hardly spreads the actions applied any more, only piles them
+/// onto the ends; its entropy keeps growing, though, and a bonus on it drives the standard
+/// deviation up without bound (Adam steps a parameter that only the bonus pulls at the full
+/// learning rate), which leaves the means' effect on the applied action ever smaller.
+pub const MAX_BONUS_LOG_STD: f64 = 0.0;
+
 /// The log-density of `actions` under the diagonal Gaussian of `mean` and `log_std`, and its
-/// entropy, per row: `sum_k -((a_k - m_k) / s_k)^2 / 2 - log s_k - ln(2 pi) / 2` and
-/// `sum_k log s_k + 1/2 + ln(2 pi) / 2`. `mean`, `actions: (rows, dim)`, `log_std: (dim)`.
+/// entropy with each standard deviation capped at [`MAX_BONUS_LOG_STD`], per row:
+/// `sum_k -((a_k - m_k) / s_k)^2 / 2 - log s_k - ln(2 pi) / 2` and
+/// `sum_k min(log s_k, cap) + 1/2 + ln(2 pi) / 2`. `mean`, `actions: (rows, dim)`, `log_std: (dim)`.
 fn gaussian_terms(
     mean: &Tensor,
     log_std: &Tensor,
@@ -354,7 +363,7 @@ fn gaussian_terms(
     let scaled = ((actions - mean)? / log_std_rows.exp()?)?;
     let log_density = ((scaled.sqr()? * -0.5)? - &log_std_rows)?;
     let logp = (log_density.sum(1)? - HALF_LN_TAU * log_std.dims1()? as f64)?;
-    let entropy = ((log_std + (0.5 + HALF_LN_TAU))?.sum_all()?)
+    let entropy = ((log_std.minimum(MAX_BONUS_LOG_STD)? + (0.5 + HALF_LN_TAU))?.sum_all()?)
         .unsqueeze(0)?
         .broadcast_as(rows)?
         .contiguous()?;
@@ -543,5 +552,54 @@ impl LossStats {
         self.grad_norm *= factor;
         self.value_grad_norm *= factor;
         self
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use candle::{Device, Tensor, Var};
+
+    use super::*;
+
+    #[test]
+    fn the_gaussian_entropy_pays_for_a_spread_up_to_its_cap_and_the_density_uses_the_whole() {
+        // Two values, log stds -0.5 (below the cap of 0) and 1.5 (above); one row, mean 0,
+        // action (0.5, 2).
+        let log_std = Var::new(&[-0.5f32, 1.5], &Device::Cpu).expect("var");
+        let mean = Tensor::new(&[[0.0f32, 0.0]], &Device::Cpu).expect("mean");
+        let actions = Tensor::new(&[[0.5f32, 2.0]], &Device::Cpu).expect("actions");
+        let (logp, entropy) = gaussian_terms(&mean, log_std.as_tensor(), &actions).expect("terms");
+        // By hand: the entropy of N(0, e^-0.5) and of N(0, e^0) (capped), each log s + 1/2 +
+        // ln(2 pi) / 2.
+        let half = 0.5 + 0.5 * std::f64::consts::TAU.ln();
+        let want = (-0.5 + half) + (0.0 + half);
+        let got = f64::from(entropy.to_vec1::<f32>().expect("entropy")[0]);
+        assert!((got - want).abs() < 1e-6, "{got} vs {want}");
+        // d entropy / d log s: 1 below the cap, 0 above it.
+        let grads = entropy
+            .sum_all()
+            .expect("sum")
+            .backward()
+            .expect("backward");
+        let g = grads
+            .get(log_std.as_tensor())
+            .expect("gradient")
+            .to_vec1::<f32>()
+            .expect("values");
+        assert_eq!(g, vec![1.0, 0.0]);
+        // The density uses the uncapped spread: d logp / d log s = (a / s)^2 - 1 for each value.
+        let grads = logp.sum_all().expect("sum").backward().expect("backward");
+        let g = grads
+            .get(log_std.as_tensor())
+            .expect("gradient")
+            .to_vec1::<f32>()
+            .expect("values");
+        let want = [
+            (0.5 / (-0.5f64).exp()).powi(2) - 1.0,
+            (2.0 / 1.5f64.exp()).powi(2) - 1.0,
+        ];
+        for (got, want) in g.iter().zip(want) {
+            assert!((f64::from(*got) - want).abs() < 1e-5, "{got} vs {want}");
+        }
     }
 }
