@@ -189,9 +189,7 @@ def section(name):
 SCALING = {
     "team_size": """The points differ in the number of agents, whose returns are not comparable (the team
 reward sums the distance over N landmarks, and collisions grow with N): compare methods within one
-N. One seed each, at 5M env steps, half the `simple_spread` sweep's budget. AET-IPPO on the
-range-limited graph (`aet_ippo_radius`, radius 0.5) at N = 20 is part of this sweep and appears
-once trained. What the table shows so far: at N = 6 and 10, ET-IPPO
+N. One seed each, at 5M env steps, half the `simple_spread` sweep's budget. What the table shows: at N = 6 and 10, ET-IPPO
 and AET-IPPO come within 1.5 and 0.6 of IPPO's return at 14-16% of its decisions; at N = 3 and
 this half budget the gap is larger (ET-IPPO -11.683 and AET-IPPO -12.925 against IPPO's -8.893),
 where the `simple_spread` sweep's 10M runs come closer: the event-triggered runs need the longer
@@ -202,30 +200,35 @@ deciding at only 7.2% of the agent-steps in the evaluation: its trigger dropped 
 the team can afford at the penalty tuned for N = 3 (the same 0.08 per event), and no other
 penalty was tried at N = 20. AET-IPPO at N = 20 does better than ET-IPPO there but is still
 far behind IPPO: -83.685 deciding at 11.5%, with 5.694 messages per agent-step on the complete
-graph.
+graph. On the range-limited graph at N = 20 AET-IPPO returns -82.134 deciding at 13.3%, a little
+ahead of the complete graph, with 0.447 messages per agent-step, 12.7 times fewer: as at N = 10,
+hearing only the agents within 0.5 costs nothing in return, and the saving in messages grows
+with the team.
 Training env steps/s were measured with other trainings and builds sharing the machine's two
 cores: they show the trend, not the speed (docs/BENCHMARKS.md has the speed).""",
     "continuous": """IPPO and ET-IPPO with continuous actions (a Gaussian policy with a state-independent
 standard deviation, docs/ALGORITHM.md section 2), 3 seeds, the rows of two environments (so the
-sweep table's Pareto front, which mixes them, means nothing here). On the integrator chain, at the
-discrete configs' 500k env steps, IPPO returns 9.511 (the discrete sweep's IPPO 9.847). At the
-discrete configs' penalty of 0.005 ET-IPPO returns 9.444 but decides again at 91.7% of the
-agent-steps, where the discrete ET-IPPO decides at 10.9%: with a continuous velocity a held
-action keeps moving x, and a new decision is a fresh noisy draw, so holding is worth little
-against so small a penalty. At 0.05 the trigger learns to hold: ET-IPPO returns 9.385 at 18.9%,
-1.3% below continuous IPPO, and at 0.02 9.339 at 33.7%. On `simple_spread` (mpe2's continuous
-mode) at 3M env steps IPPO returns -10.376 and ET-IPPO at the discrete config's penalty of 0.08
--13.286 at trigger rate 0.243; at half that penalty -11.440 at 0.518, at twice it -15.627 at
-0.133, so the penalty trades return for decisions along one front without a point near IPPO's
-return at a low rate; at the discrete sweep's 10M the gap closes: IPPO -10.131,
-ET-IPPO -10.461 deciding at 28.1%, 3.3% below, where the discrete sweep's ET-IPPO is 17% below
-its IPPO (-9.691 against -8.285). Continuous IPPO itself stays below discrete IPPO at 10M, and
-the seeds spread widely (seed 2 is the worst of both methods). The other algorithms on the
-continuous integrator behave as ET-IPPO does: at their default penalties their triggers fire at
-89-92% of the agent-steps, at 0.05 they hold. ET-MAPPO returns 9.410 at 19.3% against MAPPO's
-9.514 (1.1% below), AET-IPPO 9.361 at 18.8% against IPPO's 9.511 (1.6% below). IA2C learns
-less in this budget with continuous actions (8.698, its critic's explained variance 0.87), and
-ET-IA2C at 0.05 returns 8.174 at 30.7%, 6% below it.""",
+sweep table's Pareto front, which mixes them, means nothing here). Every record here was trained
+after the entropy bonus of a continuous action stopped paying for standard deviations above 1
+(docs/ALGORITHM.md): before, the bonus had driven `simple_spread`'s standard deviations towards
+500 by 10M env steps, the applied actions hardly depended on the means, and continuous IPPO
+stopped improving after 3M (-10.131 at 10M, against the discrete sweep's -8.285). Now continuous
+IPPO on `simple_spread` returns -9.956 at 3M and -8.068 at 10M, ahead of the discrete sweep's
+IPPO. ET-IPPO at the discrete config's penalty of 0.08 returns -13.001 deciding at 27.8% at 3M
+(at half that penalty -11.498 at 48.5%, at twice it -15.612 at 13.9%: one front, no point near
+IPPO's return at a low rate) and -10.782 deciding at 27.2% at 10M: the gap to IPPO, which the cap closed for IPPO
+itself, stays for the learned trigger at this penalty. On the integrator chain, at the discrete
+configs' 500k env steps, IPPO returns 9.512 (the discrete sweep's IPPO 9.847). At the discrete
+configs' penalty of 0.005 ET-IPPO returns 9.413 but decides again at 91.7% of the agent-steps,
+where the discrete ET-IPPO decides at 10.9%: with a continuous velocity a held action keeps
+moving x, and a new decision is a fresh noisy draw, so holding is worth little against so small
+a penalty. At 0.05 the trigger learns to hold: ET-IPPO returns 9.399 at 19.1%, 1.2% below
+continuous IPPO, and at 0.02 9.330 at 33.2%. The other algorithms on the continuous integrator
+behave as ET-IPPO does: at their default penalties their triggers fire at 91-92% of the
+agent-steps, at 0.05 they hold. ET-MAPPO returns 9.399 at 19.0% against MAPPO's 9.514 (1.2%
+below), AET-IPPO 9.309 at 18.1% against IPPO's 9.512 (2.1% below). IA2C learns less in this
+budget with continuous actions (8.698), and ET-IA2C at 0.05 returns 8.216 at 30.5%, 5.5% below
+it.""",
     "comm_radius": """AET-IPPO with 6 agents on a graph of distances: an agent's attention sees the messages
 of the agents within the radius at the step, and a message counts once per agent that hears it.
 The complete graph at the same budget is the table's `aet_ippo/n_agents=6` row, from the
