@@ -145,7 +145,7 @@ impl SimpleReference {
                 lane,
                 actions.agents(lane * N_AGENTS..(lane + 1) * N_AGENTS, per_agent),
             );
-            self.write_obs_of(lane, obs);
+            self.write_lane_obs(lane, obs);
             self.write_rewards(lane, rewards);
         }
     }
@@ -186,33 +186,6 @@ impl SimpleReference {
             *reward = team * (1.0 - self.local_ratio) + local * self.local_ratio;
         }
     }
-
-    fn write_obs_of(&self, lane: usize, obs: &mut [f32]) {
-        let world = &self.world;
-        for (i, out) in obs.chunks_exact_mut(OBS_DIM).enumerate() {
-            let [px, py] = world.agent_pos(lane, i);
-            let [vx, vy] = world.agent_vel(lane, i);
-            out[0] = vx as f32;
-            out[1] = vy as f32;
-            for l in 0..N_LANDMARKS {
-                let [lx, ly] = world.landmark_pos(lane, l);
-                out[2 + 2 * l] = (lx - px) as f32;
-                out[3 + 2 * l] = (ly - py) as f32;
-            }
-            for (k, &c) in LANDMARK_COLORS[self.goals[lane][i]].iter().enumerate() {
-                out[8 + k] = c as f32;
-            }
-            let heard = &mut out[11..];
-            match self.said[lane][1 - i] {
-                Said::Nothing => heard.fill(0.0),
-                Said::Symbol(symbol) => {
-                    heard.fill(0.0);
-                    heard[symbol] = 1.0;
-                }
-                Said::Values(values) => heard.copy_from_slice(&values),
-            }
-        }
-    }
 }
 
 impl Instances for SimpleReference {
@@ -231,7 +204,7 @@ impl Instances for SimpleReference {
         }
         self.world.randomize(lane, rng);
         self.said[lane] = [Said::Nothing; N_AGENTS];
-        self.write_obs_of(lane, obs);
+        self.write_lane_obs(lane, obs);
     }
 
     fn step(
@@ -320,6 +293,29 @@ impl Instances for SimpleReference {
 
 impl Lanes for SimpleReference {
     fn write_lane_obs(&self, lane: usize, obs: &mut [f32]) {
-        self.write_obs_of(lane, obs);
+        let world = &self.world;
+        for (i, out) in obs.chunks_exact_mut(OBS_DIM).enumerate() {
+            let [px, py] = world.agent_pos(lane, i);
+            let [vx, vy] = world.agent_vel(lane, i);
+            out[0] = vx as f32;
+            out[1] = vy as f32;
+            for l in 0..N_LANDMARKS {
+                let [lx, ly] = world.landmark_pos(lane, l);
+                out[2 + 2 * l] = (lx - px) as f32;
+                out[3 + 2 * l] = (ly - py) as f32;
+            }
+            for (k, &c) in LANDMARK_COLORS[self.goals[lane][i]].iter().enumerate() {
+                out[8 + k] = c as f32;
+            }
+            let heard = &mut out[11..];
+            match self.said[lane][1 - i] {
+                Said::Nothing => heard.fill(0.0),
+                Said::Symbol(symbol) => {
+                    heard.fill(0.0);
+                    heard[symbol] = 1.0;
+                }
+                Said::Values(values) => heard.copy_from_slice(&values),
+            }
+        }
     }
 }
