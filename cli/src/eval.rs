@@ -2,13 +2,15 @@
 //! episode count (the defaults) it repeats the final evaluation of `summary.json` exactly; with
 //! `--seed` and `--episodes` it draws other episodes, and `--set env.KEY=VALUE` evaluates the
 //! same policy on a changed environment (more agents, say) where the model's inputs allow it.
+//! `--every-step` lets every agent decide at every step, the trigger not consulted: the return
+//! the trained action policy reaches without holding, beside the one its trigger reaches.
 
 use std::path::Path;
 
 use anyhow::Context;
 use etmapg_common::config::ExperimentConfig;
 use etmapg_learner::Learner;
-use etmapg_learner::run::final_evaluation;
+use etmapg_learner::run::{Deciding, final_evaluation};
 use serde::Serialize;
 
 /// What `etmapg eval` prints: the evaluation's statistics, named as in `summary.json`.
@@ -32,6 +34,9 @@ pub struct EvalReport {
     /// The `--set env.KEY=VALUE` changes the evaluation ran under (none: the run's environment).
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub env_overrides: Vec<String>,
+    /// Whether every agent decided at every step (`--every-step`; absent: as trained).
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub every_step: bool,
 }
 
 /// [`eval_run`]'s report and the trace of its first episodes.
@@ -39,12 +44,14 @@ pub type Evaluated = (EvalReport, etmapg_learner::run::EvalTrace);
 
 /// Evaluates the checkpoint of `run` (`run/checkpoints`) on `episodes` episodes (default: the
 /// run's `train.eval_episodes`) seeded from `seed` (default: the run's `train.seed`), in the
-/// run's environment changed by `env_overrides` (`env.KEY=VALUE`; no other section may change).
+/// run's environment changed by `env_overrides` (`env.KEY=VALUE`; no other section may change),
+/// its agents deciding as `deciding` says.
 pub fn eval_run(
     run: &Path,
     episodes: Option<usize>,
     seed: Option<u64>,
     env_overrides: &[String],
+    deciding: Deciding,
 ) -> anyhow::Result<Evaluated> {
     let checkpoints = run.join("checkpoints");
     anyhow::ensure!(
@@ -72,7 +79,7 @@ pub fn eval_run(
         config.train.seed = seed;
     }
     let seed = config.train.seed;
-    let evaluation = final_evaluation(&config, &learner).map_err(|err| {
+    let evaluation = final_evaluation(&config, &learner, deciding).map_err(|err| {
         if env_overrides.is_empty() {
             err
         } else {
@@ -100,6 +107,7 @@ pub fn eval_run(
         inter_event_histogram: evaluation.gaps.histogram,
         eval_final_abs_x_mean: evaluation.final_abs_x_mean,
         env_overrides: env_overrides.to_vec(),
+        every_step: deciding == Deciding::EveryStep,
     };
     Ok((report, evaluation.trace))
 }

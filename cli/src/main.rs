@@ -15,6 +15,7 @@ use etmapg::train::{self, ProgressBarReport};
 use etmapg_common::config::ExperimentConfig;
 use etmapg_common::env::EnvConfig;
 use etmapg_common::replay::replay_json;
+use etmapg_learner::run::Deciding;
 
 /// Event-triggered multi-agent policy gradient: train agents that act only when it matters.
 #[derive(Parser)]
@@ -95,6 +96,10 @@ enum Command {
         /// env.n_agents=5`: where the trained model's inputs do not grow with the change.
         #[arg(long = "set", value_name = "env.KEY=VALUE")]
         set: Vec<String>,
+        /// Every agent decides at every step, the trigger not consulted: the trained action
+        /// policy without holding, to set beside the return its trigger reaches.
+        #[arg(long)]
+        every_step: bool,
     },
     /// Draw one evaluation episode of a run as an animated SVG (plays in a browser): the agents,
     /// landmarks and trails, flashing at their events, with AET's messages; for the integrators
@@ -465,8 +470,14 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             out,
             trace,
             set,
+            every_step,
         } => {
-            let (report, traced) = etmapg::eval::eval_run(&run, episodes, seed, &set)?;
+            let deciding = if every_step {
+                Deciding::EveryStep
+            } else {
+                Deciding::AsTrained
+            };
+            let (report, traced) = etmapg::eval::eval_run(&run, episodes, seed, &set, deciding)?;
             if let Some(path) = trace {
                 std::fs::write(&path, serde_json::to_vec(&traced)?)
                     .with_context(|| format!("writing {}", path.display()))?;

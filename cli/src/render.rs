@@ -14,7 +14,7 @@ use std::path::Path;
 
 use anyhow::Context;
 use etmapg_learner::plot::{colour, escape};
-use etmapg_learner::run::{EvalTrace, TRACED_EPISODES, TracedEpisode};
+use etmapg_learner::run::{Deciding, EvalTrace, TRACED_EPISODES, TracedEpisode};
 
 const WIDTH: f64 = 640.0;
 /// The drawing area: below the title lines, above the legend.
@@ -403,7 +403,7 @@ pub fn trace_of(run: &Path, episode: usize, seed: Option<u64>) -> anyhow::Result
     if run.join("checkpoints").join("state.json").exists() {
         // The run's own evaluation (its episode count and, by default, its seed), so that the
         // episodes drawn are those of its final evaluation and of its eval_trace.json.
-        let (report, trace) = crate::eval::eval_run(run, None, seed, &[])?;
+        let (report, trace) = crate::eval::eval_run(run, None, seed, &[], Deciding::AsTrained)?;
         return Ok((trace, report.seed));
     }
     let path = run.join("eval_trace.json");

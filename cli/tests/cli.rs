@@ -688,6 +688,104 @@ fn eval_runs_the_policy_in_a_changed_environment_where_the_model_allows() {
 }
 
 #[test]
+fn eval_every_step_lets_every_agent_decide_at_every_step() {
+    let dir = tempfile::tempdir().expect("a temporary directory");
+    let eval = |run: &str, extra: &[&str]| -> Value {
+        let mut args = vec!["eval", run];
+        args.extend_from_slice(extra);
+        let output = etmapg(&args, None);
+        assert!(
+            output.status.success(),
+            "{}",
+            String::from_utf8_lossy(&output.stderr)
+        );
+        serde_json::from_slice(&output.stdout).expect("eval prints JSON")
+    };
+    let psi = 0.05;
+    let learned = train_small(
+        dir.path(),
+        "single_integrator/et_ippo",
+        "learned",
+        &[
+            "--set",
+            "train.eval_episodes=3",
+            "--set",
+            &format!("trigger.penalty={psi}"),
+        ],
+    );
+    let trace = dir.path().join("every.json");
+    let as_trained = eval(&learned, &[]);
+    assert!(
+        as_trained.get("every_step").is_none(),
+        "as trained: no field"
+    );
+    let every = eval(
+        &learned,
+        &[
+            "--every-step",
+            "--trace",
+            trace.to_str().expect("utf-8 path"),
+        ],
+    );
+    assert_eq!(every["every_step"], json!(true));
+    // The learned trigger of this short run still holds some of the time; deciding at every step
+    // leaves no gap longer than one step.
+    assert!(as_trained["eval_trigger_rate"].as_f64().expect("rate") < 1.0);
+    assert_eq!(every["eval_trigger_rate"], json!(1.0));
+    assert_eq!(every["inter_event_min"], json!(1.0));
+    assert_eq!(every["inter_event_max"], json!(1.0));
+    // Every step but the (forced, unpenalised) first of an episode is a penalised event: per
+    // agent and episode, T - 1 of them.
+    let traced: Value =
+        serde_json::from_str(&std::fs::read_to_string(&trace).expect("trace")).expect("JSON");
+    let episode = &traced["episodes"][0];
+    let steps = episode["event"].as_array().expect("events").len();
+    let agents = episode["event"][0].as_array().expect("agents").len();
+    assert!(
+        episode["event"]
+            .as_array()
+            .expect("events")
+            .iter()
+            .all(|step| step == &json!(vec![1; agents])),
+        "every agent decides at every step"
+    );
+    assert_eq!(
+        every["inter_event_histogram"]
+            .as_array()
+            .expect("histogram")[0],
+        json!(3 * agents * (steps - 1)),
+        "3 episodes of {agents} agents, each with {} gaps of one step",
+        steps - 1
+    );
+    let returned = every["eval_return_mean"].as_f64().expect("return");
+    let penalised = every["eval_penalised_return_mean"]
+        .as_f64()
+        .expect("penalised");
+    let expected = returned - psi * (steps - 1) as f64;
+    assert!(
+        (penalised - expected).abs() < 1e-9,
+        "{penalised} against {expected}"
+    );
+    // Where every step already decides, --every-step changes nothing.
+    let always = train_small(
+        dir.path(),
+        "single_integrator/et_ippo",
+        "always",
+        &[
+            "--set",
+            "train.eval_episodes=3",
+            "--set",
+            "trigger.mode=always",
+        ],
+    );
+    let mut same = eval(&always, &["--every-step"]);
+    same.as_object_mut()
+        .expect("an object")
+        .remove("every_step");
+    assert_eq!(same, eval(&always, &[]));
+}
+
+#[test]
 fn render_draws_every_step_event_and_message_of_the_episode() {
     let dir = tempfile::tempdir().expect("a temporary directory");
     let train = |config: &str, name: &str| -> String {

@@ -26,6 +26,8 @@ pub struct RolloutWorker {
     policy_version: u64,
     mode: TriggerMode,
     threshold: f32,
+    /// Every step an event, whatever the mode ([`Self::decide_every_step`]).
+    every_step: bool,
     rng: Rng,
     /// Per agent (`[env][agent]`): the held action (an index, or with continuous actions
     /// `action_dim` values in `held_value`), the observation at its last event, and the steps
@@ -90,6 +92,7 @@ impl RolloutWorker {
         Ok(Self {
             mode: config.trigger.mode,
             threshold: config.trigger.threshold as f32,
+            every_step: false,
             rng: Rng::stream(seed, 2),
             held: if discrete {
                 vec![None; agents]
@@ -127,6 +130,14 @@ impl RolloutWorker {
 
     pub fn num_envs(&self) -> usize {
         self.envs.num_envs()
+    }
+
+    /// From now on every agent decides at every step: the trigger is not consulted (no head is
+    /// run, no random number drawn) and the action policy acts at every step, as in `always`.
+    /// What an evaluation of a trained trigger compares against (`etmapg eval --every-step`).
+    /// Events count as the mode counts them, so a learned trigger's are penalised.
+    pub fn decide_every_step(&mut self) {
+        self.every_step = true;
     }
 
     /// The version of the trigger-path weights in use.
@@ -360,6 +371,10 @@ impl RolloutWorker {
     ) -> anyhow::Result<()> {
         let obs_dim = self.env_spec.obs_dim;
         trigger_logp.fill(0.0);
+        if self.every_step {
+            event.fill(true);
+            return Ok(());
+        }
         match self.mode {
             TriggerMode::Always => event.fill(true),
             TriggerMode::Threshold => {

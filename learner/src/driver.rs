@@ -19,7 +19,7 @@ use crate::checkpoint::{ActorState, load_actor_state};
 use crate::hub::{Hub, Outcome, Progress};
 use crate::metrics::MetricsRow;
 use crate::policy_server::PolicyServer;
-use crate::run::{Counts, GapStats, Summary, final_evaluation};
+use crate::run::{Counts, Deciding, GapStats, Summary, final_evaluation};
 use crate::run_output::RunOutput;
 
 /// Runs experiments until shutdown: the scheduler's loop, on a thread of its own. The hub says
@@ -275,7 +275,7 @@ fn drive_run(
     let train_wall = wall_before + started.elapsed().as_secs_f64();
     end(hub, &active);
 
-    let evaluation = final_evaluation(&config, &learner)?;
+    let evaluation = final_evaluation(&config, &learner, Deciding::AsTrained)?;
     let summary = Summary {
         env: config.env.name().to_string(),
         algo: format!("{:?}", config.algo.name).to_lowercase(),

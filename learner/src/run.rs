@@ -282,28 +282,42 @@ pub struct Evaluation {
     pub final_abs_x_mean: Option<f64>,
 }
 
+/// When the agents of an evaluation decide.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Deciding {
+    /// As the run trained: its `trigger.mode`.
+    #[default]
+    AsTrained,
+    /// At every step, the trigger not consulted: the trained action policy without holding
+    /// (`etmapg eval --every-step`), so that what the trigger's holds cost is measured.
+    EveryStep,
+}
+
 /// The final evaluation of a run: [`evaluate`] on a policy server of its own, seeded from
 /// `train.seed`, so that nothing an actor did can change its random numbers. `etmapg eval`
 /// repeats it from the checkpoint, in `config`'s environment (the run's, or one changed).
 pub fn final_evaluation(
     config: &ExperimentConfig,
     learner: &Learner,
+    deciding: Deciding,
 ) -> anyhow::Result<Evaluation> {
     let seed = Rng::stream(config.train.seed, 12).next_u64();
     let mut server = PolicyServer::new(config, &config.env.spec(), seed)?;
     // The parts that act: the critic plays no part in an evaluation.
     server.set_weights(learner.policy_version(), &learner.weights(&POLICY_PATH)?)?;
-    evaluate(config, &mut server, learner)
+    evaluate(config, &mut server, learner, deciding)
 }
 
 /// Runs the final policy (stochastic, as trained) on fresh instances for exactly `eval_episodes`
 /// episodes, every statistic (returns, trigger rate, inter-event times, final states) from the
 /// same episodes: rounds of one episode on `train.num_envs` instances, the last round on as many
-/// instances as episodes remain. Evaluation events are penalised with the full Psi.
+/// instances as episodes remain, its agents deciding as `deciding` says. Evaluation events are
+/// penalised with the full Psi.
 pub fn evaluate(
     config: &ExperimentConfig,
     server: &mut PolicyServer,
     learner: &Learner,
+    deciding: Deciding,
 ) -> anyhow::Result<Evaluation> {
     let wanted = config.train.eval_episodes;
     let width = config.train.num_envs.clamp(1, wanted.max(1));
@@ -315,6 +329,9 @@ pub fn evaluate(
             Rng::stream(config.train.seed, stream).next_u64(),
         )?;
         worker.set_weights(learner.policy_version(), &weights)?;
+        if deciding == Deciding::EveryStep {
+            worker.decide_every_step();
+        }
         Ok(worker)
     };
     let mut worker = worker_for(width, 11)?;
