@@ -390,17 +390,7 @@ fn train_writes_the_run_directory_and_refuses_bad_configs() {
     // `etmapg eval` repeats the final evaluation from the checkpoint exactly; another seed or
     // episode count draws other episodes, the same ones every time.
     let run_dir = out.to_str().expect("utf-8 path");
-    let eval = |extra: &[&str]| -> Value {
-        let mut args = vec!["eval", run_dir];
-        args.extend_from_slice(extra);
-        let output = etmapg(&args, None);
-        assert!(
-            output.status.success(),
-            "{}",
-            String::from_utf8_lossy(&output.stderr)
-        );
-        serde_json::from_slice(&output.stdout).expect("eval prints JSON")
-    };
+    let eval = |extra: &[&str]| eval_json(run_dir, extra);
     let again = eval(&[]);
     for key in [
         "eval_episodes",
@@ -581,6 +571,19 @@ fn bench_products_reports_each_product_of_each_layer() {
 
 /// `etmapg train` of `config` (a path under configs/, without `.toml`) for 4096 env steps with
 /// `extra` flags, into `dir/name`; the run directory.
+/// `etmapg eval RUN EXTRA...`, which must succeed: the JSON it prints.
+fn eval_json(run: &str, extra: &[&str]) -> Value {
+    let mut args = vec!["eval", run];
+    args.extend_from_slice(extra);
+    let output = etmapg(&args, None);
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    serde_json::from_slice(&output.stdout).expect("eval prints JSON")
+}
+
 fn train_small(dir: &std::path::Path, config: &str, name: &str, extra: &[&str]) -> String {
     let out = dir.join(name);
     let config = format!("{}/../configs/{config}.toml", env!("CARGO_MANIFEST_DIR"));
@@ -690,17 +693,7 @@ fn eval_runs_the_policy_in_a_changed_environment_where_the_model_allows() {
 #[test]
 fn eval_every_step_lets_every_agent_decide_at_every_step() {
     let dir = tempfile::tempdir().expect("a temporary directory");
-    let eval = |run: &str, extra: &[&str]| -> Value {
-        let mut args = vec!["eval", run];
-        args.extend_from_slice(extra);
-        let output = etmapg(&args, None);
-        assert!(
-            output.status.success(),
-            "{}",
-            String::from_utf8_lossy(&output.stderr)
-        );
-        serde_json::from_slice(&output.stdout).expect("eval prints JSON")
-    };
+    let eval = eval_json;
     let psi = 0.05;
     let learned = train_small(
         dir.path(),
