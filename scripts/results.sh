@@ -10,6 +10,8 @@
 # sweep's tables and chart (sweep.md, sweep.csv, pareto.svg). A run whose record exists is not
 # trained again and an unfinished one continues from its checkpoint, so the script resumes where it
 # stopped. N runs go in parallel (default 2).
+# The holding sweep's runs with a learned trigger are also evaluated deciding at every step
+# (`etmapg eval --every-step`), into every_step.json beside their records.
 # --report-only trains nothing: it rebuilds the sweep tables and docs/RESULTS.md from the records.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -38,6 +40,16 @@ for name in "${sweeps[@]}"; do
   [ -f "$file" ] || { echo "no sweep $file" >&2; exit 2; }
   "$bin" sweep "$file" --jobs "$jobs" --out "runs/sweeps/$name" --record "results/$name" \
     "${report_only[@]}" > /dev/null
+  # The holding sweep: every run with a learned trigger evaluated again with every agent deciding
+  # at every step (its own seed and episodes), into every_step.json beside its record.
+  if [ "$name" = holding ] && [ ${#report_only[@]} -eq 0 ]; then
+    for record in results/holding/*/*/seed*/; do
+      grep -q '^mode = "always"' "$record/config.toml" && continue
+      [ -f "$record/every_step.json" ] && continue
+      "$bin" eval "runs/sweeps/holding/${record#results/holding/}" --every-step \
+        --out "$record/every_step.json" > /dev/null
+    done
+  fi
 done
 python3 scripts/results_report.py > docs/RESULTS.md
 echo "wrote docs/RESULTS.md"

@@ -11,10 +11,12 @@ Run (from the repository root):  python3 scripts/results_report.py > docs/RESULT
 """
 
 import csv
+import json
 import math
 import shutil
 import statistics
 import subprocess
+import textwrap
 import tomllib
 from pathlib import Path
 
@@ -478,6 +480,96 @@ trigger holds and the targets are met.""",
 }
 
 
+# A diagnostic sweep, not alternatives of one method: its own section (holding_section).
+HOLDING = "holding"
+# Records of other sweeps the holding table shows: IPPO at ET-IPPO's 10M env steps, the same config
+# on the seeds the holding sweep has.
+HOLDING_ALSO = {"ippo": [f"results/simple_spread/ippo/lr=0.002/seed{s}" for s in (0, 1, 2)]}
+
+
+def holding_section():
+    """What a learned trigger costs on simple_spread, split into what its holds cost (the same action
+    policy deciding at every step, every_step.json of scripts/results.sh) and what its action policy
+    has not learned (against IPPO at the same env steps, and at about as many decisions)."""
+    rows = load_runs(HOLDING)
+    if not rows:
+        return
+    records = [(row["variant"], ROOT / row["dir"]) for row in rows]
+    records += [(variant, ROOT / d) for variant, dirs in HOLDING_ALSO.items() for d in dirs
+                if (ROOT / d / "summary.json").exists()]
+    runs = {}
+    for variant, record in records:
+        summary = json.loads((record / "summary.json").read_text())
+        every = record / "every_step.json"
+        cfg = tomllib.loads((record / "config.toml").read_text())
+        runs.setdefault(variant, {}).setdefault(cfg["train"]["total_env_steps"], []).append(
+            (summary, json.loads(every.read_text()) if every.exists() else None, cfg))
+    print("## What a learned trigger costs: its holds against its learning (`simple_spread`)")
+    print()
+    print(f"Sweep file `configs/sweeps/{HOLDING}.toml`; records in `results/{HOLDING}/`. Rebuild with")
+    print(f"`scripts/results.sh {HOLDING}`, which trains what is missing and evaluates every ET-IPPO run")
+    print("again with every agent deciding at every step (`etmapg eval RUN --every-step`: the same")
+    print("checkpoint, seed and episodes, the trigger not consulted), into `every_step.json` beside the")
+    print("record.")
+    print()
+    print("| method | actions | env steps | seeds | decisions per agent | return as trained | trigger rate | return deciding every step |")
+    print("|---|---|---|---|---|---|---|---|")
+    table = {}
+    for variant, budgets in runs.items():
+        continuous = variant.startswith("continuous_")
+        method = variant.removeprefix("continuous_")
+        for steps, seeds in sorted(budgets.items()):
+            n_agents = seeds[0][2]["env"].get("n_agents", 3)
+            ret = mean_se([s["eval_return_mean"] for s, _, _ in seeds])
+            rate = mean_se([s["eval_trigger_rate"] for s, _, _ in seeds])
+            decisions = statistics.mean(s["policy_calls"] / n_agents for s, _, _ in seeds)
+            everies = [e["eval_return_mean"] for _, e, _ in seeds if e is not None]
+            every = mean_se(everies) if len(everies) == len(seeds) else None
+            table[(method, continuous, steps)] = (ret, every, decisions, rate)
+            every_text = f"{fmt(every[0])} +- {fmt(every[1])}" if every else (
+                "as trained" if method == "ippo" else "not evaluated")
+            print(f"| {label(method)} | "
+                  f"{'continuous' if continuous else 'discrete'} | {steps:,} | {len(seeds)} | "
+                  f"{decisions:,.0f} | {fmt(ret[0])} +- {fmt(ret[1])} | {fmt(rate[0])} | {every_text} |")
+    print()
+    print("Returns: the final evaluation's per-agent return, mean +- standard error over seeds; decisions")
+    print("per agent: the training's policy calls over the agents (every agent-step for IPPO). IPPO at")
+    print("10M env steps: the `simple_spread` sweep's records of the same config on the same seeds")
+    print("(`results/simple_spread/ippo/lr=0.002`).")
+    print()
+    lines = []
+    for (method, continuous, steps), (ret, every, decisions, rate) in sorted(table.items()):
+        if method != "et_ippo" or every is None:
+            continue
+        kind = "continuous" if continuous else "discrete"
+        text = (f"With {kind} actions at {steps / 1e6:g}M env steps ET-IPPO returns {fmt(ret[0])} "
+                f"deciding at {fmt(rate[0])} of the agent-steps; its action policy deciding at every "
+                f"step returns {fmt(every[0])}, so its holds cost {fmt(every[0] - ret[0])}")
+        same = table.get(("ippo", continuous, steps))
+        if same:
+            text += (f", while IPPO at the same env steps returns {fmt(same[0][0])}, "
+                     f"{fmt(same[0][0] - every[0])} above the action policy ET-IPPO learned")
+        # IPPO at the budget whose decisions per agent are nearest ET-IPPO's.
+        near = min(((k, v) for k, v in table.items()
+                    if k[0] == "ippo" and k[1] == continuous and k[2] < steps),
+                   key=lambda kv: abs(kv[1][2] - decisions), default=None)
+        if near:
+            (_, _, near_steps), few = near
+            text += (f"; IPPO at {near_steps / 1e6:g}M env steps ({few[2]:,.0f} decisions per agent, "
+                     f"against ET-IPPO's {decisions:,.0f}) returns {fmt(few[0][0])}")
+        lines.append(text + ".")
+    for line in lines:
+        print(textwrap.fill(line, width=100, break_on_hyphens=False))
+        print()
+    print("What it shows: most of the gap between ET-IPPO and IPPO at one budget is not what holding an")
+    print("action costs but what ET-IPPO's action policy has not yet learned. It learns only from its own")
+    print("decisions (a held step is the trigger's sample, not the action head's: docs/ALGORITHM.md")
+    print("section 3), so at a trigger rate near 0.3 it has had about a third of IPPO's samples, and it is")
+    print("about as good as IPPO's policy after as many decisions. The learned trigger saves policy calls")
+    print("at a cost in env steps, not in what each decision is worth.")
+    print()
+
+
 def main():
     print("# Results")
     print()
@@ -491,7 +583,8 @@ def main():
     print("env steps); the tables show every point tried, so that the chosen configs can be checked")
     print("against the rest. A record reproduces bit for bit with the code of the commit that added it.")
     print()
-    names = sorted(p.stem for p in SWEEPS.glob("*.toml") if p.stem not in SCALING)
+    names = sorted(p.stem for p in SWEEPS.glob("*.toml")
+                   if p.stem not in SCALING and p.stem != HOLDING)
     all_groups = {}
     for name in names:
         result = section(name)
@@ -499,6 +592,7 @@ def main():
             targets(name, result[0], result[2])
             all_groups[name] = result[2]
     claims(all_groups)
+    holding_section()
     if any((RESULTS / name / "sweep.csv").exists() for name in SCALING):
         print("## Beyond the paper: larger teams, range-limited communication, continuous actions")
         print()
