@@ -191,7 +191,7 @@ def section(name):
 SCALING = {
     "team_size": """The points differ in the number of agents, whose returns are not comparable (the team
 reward sums the distance over N landmarks, and collisions grow with N): compare methods within one
-N. One seed each, at 5M env steps, half the `simple_spread` sweep's budget. What the table shows: at N = 6 and 10, ET-IPPO
+N. One seed each (AET-IPPO at N = 6: two), at 5M env steps, half the `simple_spread` sweep's budget. What the table shows: at N = 6 and 10, ET-IPPO
 and AET-IPPO come within 1.5 and 0.6 of IPPO's return at 14-16% of its decisions; at N = 3 and
 this half budget the gap is larger (ET-IPPO -11.683 and AET-IPPO -12.925 against IPPO's -8.893),
 where the `simple_spread` sweep's 10M runs come closer: the event-triggered runs need the longer
@@ -219,7 +219,10 @@ IPPO on `simple_spread` returns -9.956 at 3M and -8.068 at 10M, ahead of the dis
 IPPO. ET-IPPO at the discrete config's penalty of 0.08 returns -13.001 deciding at 27.8% at 3M
 (at half that penalty -11.498 at 48.5%, at twice it -15.612 at 13.9%: one front, no point near
 IPPO's return at a low rate) and -10.782 deciding at 27.2% at 10M: the gap to IPPO, which the cap closed for IPPO
-itself, stays for the learned trigger at this penalty. On the integrator chain, at the discrete
+itself, stays for the learned trigger at this penalty. The holding section above splits that
+gap at 3M: the holds cost 0.734 of it, and ET-IPPO's action policy, which learns only from its
+decisions, returns at every step more than IPPO after as many decisions (-12.267 against -13.913
+at 1M env steps). On the integrator chain, at the discrete
 configs' 500k env steps, IPPO returns 9.512 (the discrete sweep's IPPO 9.847). At the discrete
 configs' penalty of 0.005 ET-IPPO returns 9.413 but decides again at 91.7% of the agent-steps,
 where the discrete ET-IPPO decides at 10.9%: with a continuous velocity a held action keeps
@@ -234,13 +237,14 @@ it.""",
     "comm_radius": """AET-IPPO with 6 agents on a graph of distances: an agent's attention sees the messages
 of the agents within the radius at the step, and a message counts once per agent that hears it.
 The complete graph at the same budget is the table's `aet_ippo/n_agents=6` row, from the
-`team_size` sweep. One seed each. Training env steps/s as for `team_size`: measured on a shared machine.""",
+`team_size` sweep. Seeds 0 and 1 for every radius and the complete graph. Training env steps/s as for
+`team_size`: measured on a shared machine.""",
 }
 
 
 # Records of other sweeps that a sweep's table and figures show beside its own points.
 ALSO_REPORTED = {
-    "comm_radius": ["results/team_size/aet_ippo/n_agents=6/seed0"],
+    "comm_radius": [f"results/team_size/aet_ippo/n_agents=6/seed{s}" for s in (0, 1)],
 }
 
 
@@ -465,7 +469,8 @@ this task every agent already observes the others, so AET's message adds little 
 is one more thing to learn at the same budget (its seeds also vary more). The MAPPO ablation (5
 seeds each, the same update): MAPPO -8.269 +- 0.027, level with IPPO; ET-MAPPO -10.054 +- 0.105
 at rate 0.254, 21.6% below MAPPO. A centralised critic on the global state does not close the
-gap.""",
+gap. Where the gap comes from is measured in the holding section below: most of it is what the
+action policy, which learns only from its decisions, has not yet learned, not the holds.""",
     "simple_reference": """AET-IPPO's three penalties trace its trade-off. Penalty 0.06 meets the target
 at 5 seeds (4.5% below IPPO, at rate 0.191). Penalty 0.08 decides least (rate 0.141) and lands
 5.2% below IPPO at 5 seeds, 2.7% on seeds 0-2: IPPO's seeds 3 and 4 (-16.656, -16.091) came out
@@ -561,12 +566,28 @@ def holding_section():
     for line in lines:
         print(textwrap.fill(line, width=100, break_on_hyphens=False))
         print()
-    print("What it shows: most of the gap between ET-IPPO and IPPO at one budget is not what holding an")
-    print("action costs but what ET-IPPO's action policy has not yet learned. It learns only from its own")
-    print("decisions (a held step is the trigger's sample, not the action head's: docs/ALGORITHM.md")
-    print("section 3), so at a trigger rate near 0.3 it has had about a third of IPPO's samples, and it is")
-    print("about as good as IPPO's policy after as many decisions. The learned trigger saves policy calls")
-    print("at a cost in env steps, not in what each decision is worth.")
+    holds = [every[0] - ret[0] for (m, _, _), (ret, every, _, _) in table.items()
+             if m == "et_ippo" and every]
+    fractions = [dec / st for (m, _, st), (_, every, dec, _) in table.items() if m == "et_ippo" and every]
+    shares = [(every[0] - ret[0]) / (same[0][0] - ret[0]) for (m, c, st), (ret, every, _, _)
+              in table.items() if m == "et_ippo" and every
+              and (same := table.get(("ippo", c, st))) and same[0][0] > ret[0]]
+    ahead = all(every[0] >= near[1][0][0] for (m, c, st), (ret, every, dec, _) in table.items()
+                if m == "et_ippo" and every and (near := min(
+                    ((k, v) for k, v in table.items() if k[0] == "ippo" and k[1] == c and k[2] < st),
+                    key=lambda kv: abs(kv[1][2] - dec), default=None)))
+    text = (f"What it shows: the holds cost {fmt(min(holds))} to {fmt(max(holds))} of return, "
+            f"{100 * min(shares):.0f}% to {100 * max(shares):.0f}% of the gap to IPPO at the same env "
+            "steps; the rest is what ET-IPPO's action policy has not yet learned. It learns only from "
+            "its own decisions (a held step is the trigger's sample, not the action head's: "
+            f"docs/ALGORITHM.md section 3), {min(fractions):.2f} to {max(fractions):.2f} of IPPO's "
+            "samples per env step here")
+    text += ("; after about as many decisions as IPPO it is at least as good as IPPO's policy (deciding "
+             "at every step, it returns at least what IPPO returns at the budget nearest its decisions, "
+             "in every row)" if ahead else "")
+    text += (". A learned trigger saves policy calls at a cost in env steps, not in what a decision "
+             "is worth.")
+    print(textwrap.fill(text, width=100, break_on_hyphens=False))
     print()
 
 
@@ -581,7 +602,9 @@ def main():
     print("from the sweeps' `sweep.csv`.")
     print("Every method in a comparison runs the same update (epochs, minibatches, learning rate,")
     print("env steps); the tables show every point tried, so that the chosen configs can be checked")
-    print("against the rest. A record reproduces bit for bit with the code of the commit that added it.")
+    print("against the rest. A record reproduces bit for bit with the code of the commit that added it")
+    print("on a processor with the same first-level cache (docs/ALGORITHM.md section 5: on another, the")
+    print("last bits of the long products differ and a run drifts like another seed).")
     print()
     names = sorted(p.stem for p in SWEEPS.glob("*.toml")
                    if p.stem not in SCALING and p.stem != HOLDING)
