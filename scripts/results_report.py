@@ -542,40 +542,36 @@ def holding_section():
     print("10M env steps: the `simple_spread` sweep's records of the same config on the same seeds")
     print("(`results/simple_spread/ippo/lr=0.002`).")
     print()
-    lines = []
+    # Per ET-IPPO row: IPPO at the same env steps, and IPPO at the budget whose decisions per
+    # agent are nearest ET-IPPO's (a smaller one).
+    rows = []
     for (method, continuous, steps), (ret, every, decisions, rate) in sorted(table.items()):
         if method != "et_ippo" or every is None:
             continue
-        kind = "continuous" if continuous else "discrete"
-        text = (f"With {kind} actions at {steps / 1e6:g}M env steps ET-IPPO returns {fmt(ret[0])} "
-                f"deciding at {fmt(rate[0])} of the agent-steps; its action policy deciding at every "
-                f"step returns {fmt(every[0])}, so its holds cost {fmt(every[0] - ret[0])}")
         same = table.get(("ippo", continuous, steps))
-        if same:
-            text += (f", while IPPO at the same env steps returns {fmt(same[0][0])}, "
-                     f"{fmt(same[0][0] - every[0])} above the action policy ET-IPPO learned")
-        # IPPO at the budget whose decisions per agent are nearest ET-IPPO's.
-        near = min(((k, v) for k, v in table.items()
+        near = min(((k[2], v) for k, v in table.items()
                     if k[0] == "ippo" and k[1] == continuous and k[2] < steps),
                    key=lambda kv: abs(kv[1][2] - decisions), default=None)
+        rows.append((continuous, steps, ret[0], every[0], decisions, rate[0], same, near))
+    for continuous, steps, ret, every, decisions, rate, same, near in rows:
+        text = (f"With {'continuous' if continuous else 'discrete'} actions at {steps / 1e6:g}M env "
+                f"steps ET-IPPO returns {fmt(ret)} deciding at {fmt(rate)} of the agent-steps; its "
+                f"action policy deciding at every step returns {fmt(every)}, so its holds cost "
+                f"{fmt(every - ret)}")
+        if same:
+            text += (f", while IPPO at the same env steps returns {fmt(same[0][0])}, "
+                     f"{fmt(same[0][0] - every)} above the action policy ET-IPPO learned")
         if near:
-            (_, _, near_steps), few = near
+            near_steps, few = near
             text += (f"; IPPO at {near_steps / 1e6:g}M env steps ({few[2]:,.0f} decisions per agent, "
                      f"against ET-IPPO's {decisions:,.0f}) returns {fmt(few[0][0])}")
-        lines.append(text + ".")
-    for line in lines:
-        print(textwrap.fill(line, width=100, break_on_hyphens=False))
+        print(textwrap.fill(text + ".", width=100, break_on_hyphens=False))
         print()
-    holds = [every[0] - ret[0] for (m, _, _), (ret, every, _, _) in table.items()
-             if m == "et_ippo" and every]
-    fractions = [dec / st for (m, _, st), (_, every, dec, _) in table.items() if m == "et_ippo" and every]
-    shares = [(every[0] - ret[0]) / (same[0][0] - ret[0]) for (m, c, st), (ret, every, _, _)
-              in table.items() if m == "et_ippo" and every
-              and (same := table.get(("ippo", c, st))) and same[0][0] > ret[0]]
-    ahead = all(every[0] >= near[1][0][0] for (m, c, st), (ret, every, dec, _) in table.items()
-                if m == "et_ippo" and every and (near := min(
-                    ((k, v) for k, v in table.items() if k[0] == "ippo" and k[1] == c and k[2] < st),
-                    key=lambda kv: abs(kv[1][2] - dec), default=None)))
+    holds = [every - ret for _, _, ret, every, *_ in rows]
+    shares = [(every - ret) / (same[0][0] - ret) for _, _, ret, every, _, _, same, _ in rows
+              if same and same[0][0] > ret]
+    fractions = [decisions / steps for _, steps, _, _, decisions, *_ in rows]
+    ahead = all(near and every >= near[1][0][0] for _, _, _, every, _, _, _, near in rows)
     text = (f"What it shows: the holds cost {fmt(min(holds))} to {fmt(max(holds))} of return, "
             f"{100 * min(shares):.0f}% to {100 * max(shares):.0f}% of the gap to IPPO at the same env "
             "steps; the rest is what ET-IPPO's action policy has not yet learned. It learns only from "
