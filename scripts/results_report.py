@@ -191,9 +191,9 @@ def section(name):
 SCALING = {
     "team_size": """The points differ in the number of agents, whose returns are not comparable (the team
 reward sums the distance over N landmarks, and collisions grow with N): compare methods within one
-N. One seed each (AET-IPPO at N = 6: two), at 5M env steps, half the `simple_spread` sweep's budget. What the table shows: at N = 6 and 10, ET-IPPO
-and AET-IPPO come within 1.5 and 0.6 of IPPO's return at 14-16% of its decisions; at N = 3 and
-this half budget the gap is larger (ET-IPPO -11.683 and AET-IPPO -12.925 against IPPO's -8.893),
+N. One seed each (AET-IPPO at N = 6: two), at 5M env steps, half the `simple_spread` sweep's budget.
+What the table shows: at N = 6 and 10, ET-IPPO and AET-IPPO come within 1.6 and 0.6 of IPPO's
+return at 14-16% of its decisions; at N = 3 and this half budget the gap is larger (ET-IPPO -11.683 and AET-IPPO -12.925 against IPPO's -8.893),
 where the `simple_spread` sweep's 10M runs come closer: the event-triggered runs need the longer
 budget at N = 3. At N = 10 the range-limited graph costs nothing in return: AET-IPPO hearing only
 the agents within 0.5 returns -41.365 at 15.4% (the complete graph's -42.123 at 15.6%, IPPO's
