@@ -40,8 +40,7 @@ for name in "${sweeps[@]}"; do
   [ -f "$file" ] || { echo "no sweep $file" >&2; exit 2; }
   "$bin" sweep "$file" --jobs "$jobs" --out "runs/sweeps/$name" --record "results/$name" \
     "${report_only[@]}" > /dev/null
-  # The holding sweep: every run with a learned trigger evaluated again with every agent deciding
-  # at every step (its own seed and episodes), into every_step.json beside its record.
+  # The holding sweep's every-step evaluations (header), with each run's own seed and episodes.
   if [ "$name" = holding ] && [ ${#report_only[@]} -eq 0 ]; then
     for record in results/holding/*/*/seed*/; do
       grep -q '^mode = "always"' "$record/config.toml" && continue

@@ -283,10 +283,9 @@ pub struct Evaluation {
 }
 
 /// When the agents of an evaluation decide.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Deciding {
     /// As the run trained: its `trigger.mode`.
-    #[default]
     AsTrained,
     /// At every step, the trigger not consulted: the trained action policy without holding
     /// (`etmapg eval --every-step`), so that what the trigger's holds cost is measured.
