@@ -242,9 +242,12 @@ The complete graph at the same budget is the table's `aet_ippo/n_agents=6` row, 
 }
 
 
-# Records of other sweeps that a sweep's table and figures show beside its own points.
+# Records of other sweeps that a sweep's table and figures show beside its own points
+# (results/<sweep>/<variant>/<point>/seed<S>). The holding table's IPPO at ET-IPPO's 10M env steps
+# is the simple_spread sweep's, the same config on the seeds the holding sweep has.
 ALSO_REPORTED = {
     "comm_radius": [f"results/team_size/aet_ippo/n_agents=6/seed{s}" for s in (0, 1)],
+    "holding": [f"results/simple_spread/ippo/lr=0.002/seed{s}" for s in (0, 1, 2)],
 }
 
 
@@ -487,9 +490,6 @@ trigger holds and the targets are met.""",
 
 # A diagnostic sweep, not alternatives of one method: its own section (holding_section).
 HOLDING = "holding"
-# Records of other sweeps the holding table shows: IPPO at ET-IPPO's 10M env steps, the same config
-# on the seeds the holding sweep has.
-HOLDING_ALSO = {"ippo": [f"results/simple_spread/ippo/lr=0.002/seed{s}" for s in (0, 1, 2)]}
 
 
 def holding_section():
@@ -500,8 +500,8 @@ def holding_section():
     if not rows:
         return
     records = [(row["variant"], ROOT / row["dir"]) for row in rows]
-    records += [(variant, ROOT / d) for variant, dirs in HOLDING_ALSO.items() for d in dirs
-                if (ROOT / d / "summary.json").exists()]
+    also = [d for d in ALSO_REPORTED[HOLDING] if (ROOT / d / "summary.json").exists()]
+    records += [(Path(d).parts[2], ROOT / d) for d in also]
     runs = {}
     for variant, record in records:
         summary = json.loads((record / "summary.json").read_text())
@@ -524,7 +524,7 @@ def holding_section():
         continuous = variant.startswith("continuous_")
         method = variant.removeprefix("continuous_")
         for steps, seeds in sorted(budgets.items()):
-            n_agents = seeds[0][2]["env"].get("n_agents", 3)
+            n_agents = seeds[0][2]["env"]["n_agents"]
             ret = mean_se([s["eval_return_mean"] for s, _, _ in seeds])
             rate = mean_se([s["eval_trigger_rate"] for s, _, _ in seeds])
             decisions = statistics.mean(s["policy_calls"] / n_agents for s, _, _ in seeds)
@@ -538,9 +538,9 @@ def holding_section():
                   f"{decisions:,.0f} | {fmt(ret[0])} +- {fmt(ret[1])} | {fmt(rate[0])} | {every_text} |")
     print()
     print("Returns: the final evaluation's per-agent return, mean +- standard error over seeds; decisions")
-    print("per agent: the training's policy calls over the agents (every agent-step for IPPO). IPPO at")
-    print("10M env steps: the `simple_spread` sweep's records of the same config on the same seeds")
-    print("(`results/simple_spread/ippo/lr=0.002`).")
+    print("per agent: the training's policy calls over the agents (every agent-step for IPPO).")
+    for d in dict.fromkeys(str(Path(d).parent) for d in also):
+        print(f"The row of `{d}` is the `{Path(d).parts[1]}` sweep's: the same config, the same seeds.")
     print()
     # Per ET-IPPO row: IPPO at the same env steps, and IPPO at the budget whose decisions per
     # agent are nearest ET-IPPO's (a smaller one).
