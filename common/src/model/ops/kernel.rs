@@ -8,11 +8,9 @@
 //! It gives the same bits because it performs the same operations on every element: `gemm`'s
 //! microkernel keeps one accumulator per output element, starts it at zero and adds each term
 //! with a fused multiply-add, in order along the shared dimension; past a block of that
-//! dimension (512 for the sizes where [`block_len`] accepts a long one) it adds the block's
-//! accumulator into the output. Multiplication commutes exactly, so which operand is broadcast
+//! dimension ([`shared_block`]) it adds the block's accumulator into the output. Multiplication commutes exactly, so which operand is broadcast
 //! does not matter. [`block_len`] accepts only the shapes for which `gemm` takes that path; the
-//! others (very small products, matrix-vector products, long shared dimensions between large
-//! operands, whose blocking depends on the processor's caches) stay with `gemm`. The tests
+//! others (very small products, matrix-vector products) stay with `gemm`. The tests
 //! compare the two bit for bit over shapes that cover each boundary.
 
 #[cfg(target_arch = "x86_64")]
@@ -21,26 +19,35 @@ use std::arch::x86_64::{
     _mm512_setzero_ps,
 };
 
-/// `gemm`'s block of the shared dimension when both output dimensions are at most 64.
-const SMALL_BLOCK: usize = 512;
+/// The longest block of the shared dimension a product sums in one pass.
+const MAX_BLOCK: usize = 512;
 
-/// The block length along the shared dimension `k` that `gemm` uses for an `m x n` product,
-/// when it takes its general path with one accumulator per element; `None` where it may do
+/// The block length along the shared dimension `k` that every product here sums in: the sum
+/// over `k` runs in order within a block and the blocks' sums are added in order. For outputs of
+/// at most 64 x 64 `gemm-common` 0.19 (`gemm_basic_generic`) uses blocks of 512 and a shorter
+/// last one; for larger outputs it sizes the blocks from the first-level cache (its
+/// `kernel_params`: `k` split into `ceil(k / kc)` equal blocks, `kc` at least 512 and larger on a
+/// larger or more associative cache), so that the same product would give different bits on
+/// different processors. [`super::gemm_product`] fixes those blocks at what `gemm` chooses
+/// with a 32 KiB 8-way cache (`kc` = 512): `ceil(k / ceil(k / 512))`.
+pub(crate) fn shared_block(m: usize, n: usize, k: usize) -> usize {
+    if m <= 64 && n <= 64 {
+        k.min(MAX_BLOCK)
+    } else {
+        k.div_ceil(k.div_ceil(MAX_BLOCK).max(1))
+    }
+}
+
+/// The block length along the shared dimension `k` for an `m x n` product ([`shared_block`])
+/// when `gemm` takes its general path with one accumulator per element; `None` where it does
 /// otherwise. From `gemm-common` 0.19's `gemm_basic_generic`: products of at most 256 elements
 /// go to a kernel that reduces horizontally, `k <= 2` and a single row or column to
-/// vector-product kernels; outputs of at most 64 x 64 use blocks of 512, larger ones blocks that
-/// depend on the cache sizes but equal `k` when `k <= 512`.
+/// vector-product kernels.
 pub(crate) fn block_len(m: usize, n: usize, k: usize) -> Option<usize> {
     if m <= 1 || n <= 1 || m * n <= 256 || k <= 2 {
         return None;
     }
-    if k <= SMALL_BLOCK {
-        Some(k)
-    } else if m <= 64 && n <= 64 {
-        Some(SMALL_BLOCK)
-    } else {
-        None
-    }
+    Some(shared_block(m, n, k))
 }
 
 /// The narrowest output rows [`product`] is for: it vectorises along them, and below one vector

@@ -455,9 +455,14 @@ fn wide_block(lhs: Matrix<'_>, rhs: Matrix<'_>, transpose_out: bool) -> Option<u
 }
 
 /// [`product`] with the `gemm` crate, on `threads` threads; shapes checked by the caller, `k` and
-/// the output not empty.
+/// the output not empty. Where `gemm` takes its general path ([`kernel::block_len`]), the shared
+/// dimension is summed in the blocks of [`kernel::shared_block`], one `gemm` call per block, each
+/// adding into the output what the previous left there: `gemm` does not split a block that
+/// short, so the bits do not depend on the processor's caches. Its other paths do not depend on
+/// them and get the whole product in one call.
 fn gemm_product(lhs: Matrix<'_>, rhs: Matrix<'_>, transpose_out: bool, threads: usize) -> Vec<f32> {
     let (m, n, k) = (lhs.rows, rhs.cols, lhs.cols);
+    let block = kernel::block_len(m, n, k).unwrap_or(k);
     let mut out: Vec<f32> = Vec::with_capacity(m * n);
     let (dst_rs, dst_cs) = if transpose_out { (1, m) } else { (n, 1) };
     let parallelism = if threads > 1 {
@@ -465,33 +470,41 @@ fn gemm_product(lhs: Matrix<'_>, rhs: Matrix<'_>, transpose_out: bool, threads: 
     } else {
         gemm::Parallelism::None
     };
-    // SAFETY: the operands' shapes and strides were checked against their data (`Matrix`'s
-    // constructors and the caller), the destination has room for `m * n` elements at these
-    // strides, and with `read_dst` false the kernel writes every element of it without reading
-    // any.
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            out.as_mut_ptr(),
-            dst_cs as isize,
-            dst_rs as isize,
-            false,
-            lhs.data.as_ptr(),
-            lhs.col_stride as isize,
-            lhs.row_stride as isize,
-            rhs.data.as_ptr(),
-            rhs.col_stride as isize,
-            rhs.row_stride as isize,
-            0.0,
-            1.0,
-            false,
-            false,
-            false,
-            parallelism,
-        );
-        out.set_len(m * n);
+    for start in (0..k).step_by(block) {
+        let depth = block.min(k - start);
+        let first = start == 0;
+        // SAFETY: the operands' shapes and strides were checked against their data (`Matrix`'s
+        // constructors and the caller), and `start + depth <= k`, so the block's operands lie
+        // within them; the destination has room for `m * n` elements at these strides. The
+        // first block runs with `read_dst` false, in which the kernel writes every element
+        // without reading any; the later ones read what the first wrote (`dst + block sum`, as
+        // `gemm` adds its own blocks).
+        unsafe {
+            gemm::gemm(
+                m,
+                n,
+                depth,
+                out.as_mut_ptr(),
+                dst_cs as isize,
+                dst_rs as isize,
+                !first,
+                lhs.data.as_ptr().add(start * lhs.col_stride),
+                lhs.col_stride as isize,
+                lhs.row_stride as isize,
+                rhs.data.as_ptr().add(start * rhs.row_stride),
+                rhs.col_stride as isize,
+                rhs.row_stride as isize,
+                if first { 0.0 } else { 1.0 },
+                1.0,
+                false,
+                false,
+                false,
+                parallelism,
+            );
+            if first {
+                out.set_len(m * n);
+            }
+        }
     }
     out
 }
@@ -872,7 +885,8 @@ mod tests {
         };
         // (m, n, k): the layers' products at a minibatch of 1,536 rows and a shard of 768, the
         // actor's 48 rows, heads of 5 and 2 outputs, output widths past 64 with remainders, and
-        // the shared dimension at 3, 512 and past it (blocks of 512, added).
+        // the shared dimension at 3, 512 and past it (blocks of 512, added; past 64 x 64 outputs,
+        // equal blocks of at most 512).
         let shapes = [
             (1536, 64, 21),
             (768, 64, 64),
@@ -882,6 +896,8 @@ mod tests {
             (64, 64, 1536),
             (21, 64, 768),
             (5, 64, 1000),
+            (88, 64, 1536),
+            (65, 64, 513),
             (64, 64, 512),
             (64, 64, 513),
             (17, 130, 33),
@@ -916,21 +932,90 @@ mod tests {
         }
     }
 
+    /// `lhs rhs` for row-major `lhs: (m, k)` and `rhs: (k, n)`, each element summed as the
+    /// general path of `gemm` sums it: a fused multiply-add per term in order, from zero, within
+    /// blocks of `block`, and the blocks' sums added in order.
+    fn blocked_reference(
+        lhs: &[f32],
+        rhs: &[f32],
+        (m, n, k): (usize, usize, usize),
+        block: usize,
+    ) -> Vec<f32> {
+        let mut out = vec![0f32; m * n];
+        for i in 0..m {
+            for j in 0..n {
+                let mut total = None;
+                for start in (0..k).step_by(block) {
+                    let mut acc = 0f32;
+                    for kk in start..(start + block).min(k) {
+                        acc = lhs[i * k + kk].mul_add(rhs[kk * n + j], acc);
+                    }
+                    total = Some(total.map_or(acc, |t: f32| t + acc));
+                }
+                out[i * n + j] = total.expect("k > 0");
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn long_products_sum_in_blocks_that_do_not_depend_on_the_processor() {
+        let values = |n: usize, phase: f32| -> Vec<f32> {
+            (0..n)
+                .map(|i| ((i as f32 + phase) * 0.731).sin() * (1.0 + (i % 7) as f32))
+                .collect()
+        };
+        // (m, n, k, block): at most 64 x 64, blocks of 512 and a shorter last one; larger
+        // outputs (a trigger head's 88 inputs, a six-agent encoder's 106), equal blocks of at
+        // most 512: 1,536 rows in 3 of 512, 1,000 in 2 of 500, 1,100 in 3 of 367 and one of 366.
+        for (m, n, k, block) in [
+            (64, 64, 1536, 512),
+            (21, 64, 1000, 512),
+            (88, 64, 1536, 512),
+            (64, 106, 1000, 500),
+            (130, 17, 1100, 367),
+            (88, 64, 512, 512),
+            (88, 64, 300, 300),
+        ] {
+            assert_eq!(kernel::shared_block(m, n, k), block, "{m} x {n} x {k}");
+            let (a, b) = (values(m * k, 0.3), values(k * n, 1.9));
+            let expected = blocked_reference(&a, &b, (m, n, k), block);
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<u32>>();
+            let got =
+                product(Matrix::plain(&a, m, k), Matrix::plain(&b, k, n), false).expect("product");
+            assert_eq!(bits(&got), bits(&expected), "{m} x {n} x {k}");
+            // Read transposed and written transposed (a weight gradient's form): the same sums.
+            let (a_t, b_t) = (transpose(&a, m, k), transpose(&b, k, n));
+            let got = gemm_product(
+                Matrix::transposed(&a_t, k, m),
+                Matrix::transposed(&b_t, n, k),
+                true,
+                1,
+            );
+            assert_eq!(
+                bits(&got),
+                bits(&transpose(&expected, m, n)),
+                "{m} x {n} x {k}, transposed"
+            );
+        }
+    }
+
+    /// The transpose of row-major `(rows, cols)` data, row-major.
+    fn transpose(data: &[f32], rows: usize, cols: usize) -> Vec<f32> {
+        (0..cols)
+            .flat_map(|j| (0..rows).map(move |i| data[i * cols + j]))
+            .collect()
+    }
+
     #[test]
     fn the_wide_kernel_leaves_to_gemm_the_shapes_gemm_reduces_otherwise() {
         // At most 256 outputs (a horizontal kernel), one row or column (matrix-vector kernels),
-        // k <= 2 (an outer-product kernel), and k past 512 with an output dimension past 64
-        // (blocks that depend on the caches).
-        for (m, n, k) in [
-            (16, 16, 64),
-            (1, 300, 64),
-            (300, 1, 64),
-            (100, 100, 2),
-            (65, 64, 513),
-        ] {
+        // k <= 2 (an outer-product kernel).
+        for (m, n, k) in [(16, 16, 64), (1, 300, 64), (300, 1, 64), (100, 100, 2)] {
             assert_eq!(kernel::block_len(m, n, k), None, "{m} x {n} x {k}");
         }
         assert_eq!(kernel::block_len(64, 64, 1536), Some(512));
+        assert_eq!(kernel::block_len(65, 64, 513), Some(257));
         assert_eq!(kernel::block_len(1536, 64, 64), Some(64));
     }
 
