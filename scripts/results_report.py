@@ -587,6 +587,29 @@ def holding_section():
     print()
 
 
+CACHE_SIZED = ROOT / "results" / "cache_sized.txt"
+
+
+def cache_sized_note():
+    """The records made with blocks sized from the cache (results/cache_sized.txt), by group."""
+    records = [line.strip() for line in CACHE_SIZED.read_text().splitlines()
+               if line.strip() and not line.startswith("#")] if CACHE_SIZED.exists() else []
+    if not records:
+        return
+    groups = {}
+    for record in records:
+        group = record.removeprefix("results/").rsplit("/seed", 1)[0]
+        groups.setdefault(group, []).append(record.rsplit("/seed", 1)[1])
+    listed = "; ".join(f"{group} (seed{'s' if len(seeds) > 1 else ''} {', '.join(seeds)})"
+                       for group, seeds in groups.items())
+    text = (f"Exceptions, until they are trained again: {len(records)} records made on a processor "
+            "whose L1 cache gave a long product other blocks than the code now fixes "
+            "(docs/ALGORITHM.md section 5, `results/cache_sized.txt`) reproduce only with their "
+            "commit's code on such a processor; each is a valid training of its config, and the "
+            f"tables below include them: {listed}.")
+    print(textwrap.fill(text, width=100, break_on_hyphens=False))
+
+
 def main():
     print("# Results")
     print()
@@ -599,8 +622,8 @@ def main():
     print("Every method in a comparison runs the same update (epochs, minibatches, learning rate,")
     print("env steps); the tables show every point tried, so that the chosen configs can be checked")
     print("against the rest. A record reproduces bit for bit with the code of the commit that added it")
-    print("on a processor with the same first-level cache (docs/ALGORITHM.md section 5: on another, the")
-    print("last bits of the long products differ and a run drifts like another seed).")
+    print("(`scripts/check_records.py` checks a record's first update against a fresh training).")
+    cache_sized_note()
     print()
     names = sorted(p.stem for p in SWEEPS.glob("*.toml")
                    if p.stem not in SCALING and p.stem != HOLDING)
