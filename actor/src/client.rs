@@ -345,8 +345,9 @@ impl Connected<'_> {
                 &mut remote
             }
         };
-        let mut worker = RolloutWorker::new(config, assignment.num_envs as usize, assignment.seed)
-            .map_err(ActorError::Incompatible)?;
+        let mut worker =
+            RolloutWorker::training(config, assignment.num_envs as usize, assignment.seed)
+                .map_err(ActorError::Incompatible)?;
         let store = options.worker_store.as_ref().map(|store| &store.0);
         if let Some(state) = store.and_then(|store| store.restore(session)) {
             worker

@@ -48,7 +48,7 @@ pub fn bench_update(config: &ExperimentConfig, updates: u64) -> anyhow::Result<U
     // Seeded as the driver seeds a run's policy server and the hub a run's first session, so
     // that these are the updates `etmapg train` makes.
     let mut server = PolicyServer::new(config, learner.env_spec(), seed)?;
-    let mut worker = RolloutWorker::new(
+    let mut worker = RolloutWorker::training(
         config,
         config.train.num_envs,
         Rng::stream(seed, 10).next_u64(),

@@ -182,6 +182,23 @@ pub struct TriggerConfig {
     /// `nearest`: how many of the nearest other agents an agent hears (default 2).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub comm_k: Option<usize>,
+    /// The share of each actor's instances whose agents decide at every step in training
+    /// ([`every_step_instances`]): their events are forced (no trigger sample, no penalty), so
+    /// that the action head learns from more decisions than the trigger makes; the critic is
+    /// told which kind of instance a state is in. 0: the paper's method.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub every_step_share: f64,
+}
+
+fn is_zero(value: &f64) -> bool {
+    *value == 0.0
+}
+
+/// How many of `num_envs` instances decide at every step in training with
+/// `trigger.every_step_share = share`: the first `round(share x num_envs)`, leaving at least one
+/// to the trigger. The one rule, for the actors that collect and the learner that values.
+pub fn every_step_instances(share: f64, num_envs: usize) -> usize {
+    ((share * num_envs as f64).round() as usize).min(num_envs.saturating_sub(1))
 }
 
 /// AET's communication graph: who hears whom at a step.
@@ -222,6 +239,7 @@ pub struct TriggerFile {
     pub comm_graph: CommGraph,
     pub comm_radius: Option<f64>,
     pub comm_k: Option<usize>,
+    pub every_step_share: f64,
 }
 
 impl Default for TriggerFile {
@@ -235,6 +253,7 @@ impl Default for TriggerFile {
             comm_graph: CommGraph::Full,
             comm_radius: None,
             comm_k: None,
+            every_step_share: 0.0,
         }
     }
 }
@@ -446,6 +465,7 @@ impl ConfigFile {
             comm_graph,
             comm_radius,
             comm_k,
+            every_step_share,
         } = self.trigger;
         let TrainFile {
             total_env_steps,
@@ -480,6 +500,7 @@ impl ConfigFile {
                 comm_radius: comm_radius
                     .or((comm_graph == CommGraph::Radius).then_some(DEFAULT_COMM_RADIUS)),
                 comm_k: comm_k.or((comm_graph == CommGraph::Nearest).then_some(DEFAULT_COMM_K)),
+                every_step_share,
             },
             model: self.model,
             train: TrainConfig {
@@ -626,6 +647,19 @@ impl ExperimentConfig {
         in_range("trigger.penalty_warmup", t.penalty_warmup, 0.0, 1.0, true)?;
         if t.age_cap == 0 {
             return Err(FieldError::new("trigger.age_cap", "must be at least 1"));
+        }
+        if !(0.0..1.0).contains(&t.every_step_share) {
+            return Err(FieldError::new(
+                "trigger.every_step_share",
+                format!("must be in [0, 1), got {}", t.every_step_share),
+            ));
+        }
+        if t.every_step_share > 0.0 && !t.mode.learns_trigger() {
+            return Err(FieldError::new(
+                "trigger.every_step_share",
+                "only a learned trigger holds actions to learn around: needs trigger.mode = \
+                 \"learned\" or \"attention\"",
+            ));
         }
         self.validate_comm()?;
         let m = &self.model;
@@ -896,6 +930,16 @@ mod tests {
     use super::*;
 
     #[test]
+    fn every_step_instances_round_the_share_and_leave_the_trigger_one() {
+        assert_eq!(every_step_instances(0.0, 16), 0);
+        assert_eq!(every_step_instances(0.25, 16), 4);
+        // 0.3 x 16 = 4.8 rounds to 5; 0.9 x 4 = 3.6 to 4, capped at 3.
+        assert_eq!(every_step_instances(0.3, 16), 5);
+        assert_eq!(every_step_instances(0.9, 4), 3);
+        assert_eq!(every_step_instances(0.5, 1), 0);
+    }
+
+    #[test]
     fn a_config_naming_only_the_environment_gets_its_defaults() {
         let config =
             ExperimentConfig::load("[env]\nname = \"simple_spread\"\n", &[]).expect("valid");
@@ -1049,6 +1093,15 @@ mod tests {
             (
                 format!("{base}[trigger]\npenalty_warmup = 1.5\n"),
                 "trigger.penalty_warmup",
+            ),
+            // A share of instances deciding at every step: below 1, and only with a learned trigger.
+            (
+                format!("{base}[trigger]\nevery_step_share = 1.0\n"),
+                "trigger.every_step_share",
+            ),
+            (
+                format!("{base}[trigger]\nmode = \"always\"\nevery_step_share = 0.25\n"),
+                "trigger.every_step_share",
             ),
             ("[env]\nname = \"nope\"\n".to_string(), "env.name"),
             (format!("{base}local_ratio = 2.0\n"), "env.local_ratio"),

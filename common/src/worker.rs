@@ -6,7 +6,7 @@
 //! is held as sampled and applied mapped into the environment's range
 //! ([`crate::env::ActionSpace::to_env`]).
 
-use crate::config::{ExperimentConfig, TriggerMode};
+use crate::config::{ExperimentConfig, TriggerMode, every_step_instances};
 use crate::env::vec::VecEnvState;
 use crate::env::{ActionSpace, Actions, EnvSpec, VecEnvironment, make_vec_env};
 use crate::model::sample::bernoulli_logit;
@@ -28,6 +28,9 @@ pub struct RolloutWorker {
     threshold: f32,
     /// Every step an event, whatever the mode ([`Self::decide_every_step`]).
     every_step: bool,
+    /// The first this many instances decide at every step, their events forced
+    /// (`trigger.every_step_share` in training: [`Self::training`]).
+    every_step_instances: usize,
     rng: Rng,
     /// Per agent (`[env][agent]`): the held action (an index, or with continuous actions
     /// `action_dim` values in `held_value`), the observation at its last event, and the steps
@@ -93,6 +96,7 @@ impl RolloutWorker {
             mode: config.trigger.mode,
             threshold: config.trigger.threshold as f32,
             every_step: false,
+            every_step_instances: 0,
             rng: Rng::stream(seed, 2),
             held: if discrete {
                 vec![None; agents]
@@ -122,6 +126,16 @@ impl RolloutWorker {
             model,
             policy_version: 0,
         })
+    }
+
+    /// A worker that collects training rollouts: [`Self::new`] with the config's
+    /// `trigger.every_step_share` of its instances deciding at every step, their events forced
+    /// (no trigger sample, no penalty), the rest as the mode says. Evaluations use [`Self::new`].
+    pub fn training(config: &ExperimentConfig, num_envs: usize, seed: u64) -> anyhow::Result<Self> {
+        let mut worker = Self::new(config, num_envs, seed)?;
+        worker.every_step_instances =
+            every_step_instances(config.trigger.every_step_share, num_envs);
+        Ok(worker)
     }
 
     pub fn env_spec(&self) -> &EnvSpec {
@@ -255,7 +269,8 @@ impl RolloutWorker {
             obs.copy_from_slice(self.envs.obs());
             episode_step.copy_from_slice(self.envs.episode_steps());
             for (a, f) in forced.iter_mut().enumerate() {
-                *f = episode_step[a / n_agents] == 0;
+                let env = a / n_agents;
+                *f = episode_step[env] == 0 || env < self.every_step_instances;
             }
             for a in 0..agents {
                 if forced[a] {

@@ -62,6 +62,26 @@ fn event_triggered_ippo_stabilises_the_integrator_chain_with_few_events() {
 }
 
 #[test]
+fn event_triggered_ippo_with_a_quarter_of_instances_deciding_every_step_stabilises_the_chain() {
+    // The integrator chain as above, with 4 of the 16 training instances deciding at every step
+    // (trigger.every_step_share): the evaluation runs the learned trigger alone, which must
+    // still bring |x| below 0.5 while deciding at fewer than 40% of the steps.
+    let summary = train_config(
+        "configs/single_integrator/et_ippo.toml",
+        &["trigger.every_step_share=0.25"],
+    );
+    let final_abs_x = summary
+        .eval_final_abs_x_mean
+        .expect("the integrator reports its final state");
+    assert!(final_abs_x < 0.5, "final |x| {final_abs_x}");
+    assert!(
+        summary.eval_trigger_rate < 0.4,
+        "trigger rate {}",
+        summary.eval_trigger_rate
+    );
+}
+
+#[test]
 fn event_triggered_ippo_beats_the_random_policy_on_simple_spread() {
     // The random policy's per-agent return is -26.1 (measured with mpe2 1.1.1's own
     // simple_spread); a clear margin after 400k environment steps. The critic, with the time into

@@ -3,7 +3,7 @@
 //! from a checkpoint, and reproducibility from the seed.
 
 use etmapg::train::{Quiet, Summary, train};
-use etmapg_common::config::ExperimentConfig;
+use etmapg_common::config::{ExperimentConfig, every_step_instances};
 use etmapg_common::model::TRIGGER_PATH;
 use etmapg_common::trajectory::Rollout;
 use etmapg_common::worker::{RolloutWorker, WorkerState};
@@ -36,7 +36,7 @@ fn rollout_of(config: &ExperimentConfig) -> (Learner, Rollout) {
     server
         .set_weights(0, &learner.weights(&[]).expect("weights"))
         .expect("install");
-    let mut worker = RolloutWorker::new(config, config.train.num_envs, 6).expect("worker");
+    let mut worker = RolloutWorker::training(config, config.train.num_envs, 6).expect("worker");
     worker
         .set_weights(0, &learner.weights(&TRIGGER_PATH).expect("weights"))
         .expect("install");
@@ -192,6 +192,81 @@ fn the_time_limit_ends_the_return_and_the_critic_sees_the_time() {
         let rows = batch.bootstrap_in.dims()[0];
         let finals = if terminal { 0 } else { num_envs * n };
         assert_eq!(rows, finals + num_envs * n);
+    }
+}
+
+#[test]
+fn instances_that_decide_at_every_step_are_forced_unpenalised_and_known_to_the_critic() {
+    // Half of 4 instances: the first 2 decide at every step in training.
+    let share = ["trigger.every_step_share=0.5"];
+    let base = config("simple_spread", "learned", "ippo");
+    let config =
+        ExperimentConfig::load(&base.to_toml(), &share.map(String::from)).expect("a valid config");
+    assert_eq!(every_step_instances(0.5, 4), 2);
+    let (learner, rollout) = rollout_of(&config);
+    let spec = learner.model().spec();
+    // One more critic input than without the share: the last, 1 in those instances.
+    assert_eq!(
+        spec.critic_in(),
+        Learner::new(&base)
+            .expect("learner")
+            .model()
+            .spec()
+            .critic_in()
+            + 1
+    );
+    let psi = 0.25f32;
+    let env = config.env.build();
+    let batch = Batch::new(&rollout, spec, env.as_ref(), psi).expect("batch");
+    let width = spec.critic_in();
+    let critic_in = batch
+        .critic_in
+        .flatten_all()
+        .and_then(|t| t.to_vec1::<f32>())
+        .expect("critic inputs");
+    let (n, num_envs) = (rollout.n_agents, rollout.num_envs);
+    let (mut held, mut penalised) = (0, 0);
+    for s in 0..rollout.agent_steps() {
+        let every_step = (s / n) % num_envs < 2;
+        assert_eq!(
+            critic_in[s * width + width - 1],
+            f32::from(u8::from(every_step))
+        );
+        if every_step {
+            // An event at every step, forced: no trigger sample, an action sample, no penalty.
+            assert!(rollout.event[s] && rollout.forced[s], "sample {s}");
+            assert_eq!(rollout.trigger_logp[s], 0.0);
+            assert!(rollout.action_logp[s] < 0.0);
+            assert_eq!(
+                batch.masks.trigger_event[s] + batch.masks.trigger_quiet[s],
+                0.0
+            );
+            assert_eq!((batch.masks.action[s], batch.masks.policy[s]), (1.0, 1.0));
+            assert_eq!(batch.penalised_reward[s], rollout.reward[s]);
+        } else {
+            held += usize::from(!rollout.event[s]);
+            penalised += usize::from(batch.penalised_reward[s] != rollout.reward[s]);
+        }
+    }
+    assert!(
+        held > 0 && penalised > 0,
+        "the other instances hold and pay as before"
+    );
+    // The states after the rollout (the last rows of the bootstrap inputs) are told too.
+    let rows = batch.bootstrap_in.dims()[0];
+    let bootstrap = batch
+        .bootstrap_in
+        .flatten_all()
+        .and_then(|t| t.to_vec1::<f32>())
+        .expect("bootstrap inputs");
+    for env in 0..num_envs {
+        for agent in 0..n {
+            let row = rows - num_envs * n + env * n + agent;
+            assert_eq!(
+                bootstrap[row * width + width - 1],
+                f32::from(u8::from(env < 2))
+            );
+        }
     }
 }
 

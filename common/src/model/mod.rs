@@ -76,6 +76,9 @@ pub struct ModelSpec {
     pub trigger_init_rate: f64,
     /// AET's communication graph where it is not the complete one.
     pub comm: Option<Neighbours>,
+    /// `trigger.every_step_share`: where it is above 0, some instances decide at every step in
+    /// training and the critic sees which kind of instance it values.
+    pub every_step_share: f64,
 }
 
 impl ModelSpec {
@@ -96,7 +99,13 @@ impl ModelSpec {
             max_steps: env.max_steps,
             trigger_init_rate: config.model.trigger_init_rate,
             comm: Neighbours::of(config),
+            every_step_share: config.trigger.every_step_share,
         }
+    }
+
+    /// Whether the critic sees if its state is in an instance that decides at every step.
+    pub fn critic_sees_every_step(&self) -> bool {
+        self.every_step_share > 0.0
     }
 
     fn id_width(&self) -> usize {
@@ -130,7 +139,10 @@ impl ModelSpec {
         } else {
             0
         };
-        base + self.id_width() + trigger_state + usize::from(self.critic_time)
+        base + self.id_width()
+            + trigger_state
+            + usize::from(self.critic_time)
+            + usize::from(self.critic_sees_every_step())
     }
 
     /// Appends agent `agent`'s encoder input: `[obs, one-hot id]`.
@@ -152,8 +164,10 @@ impl ModelSpec {
         self.push_trigger_state(out, held, steps_since_event);
     }
 
-    /// Appends the critic's input: `[obs or state, one-hot id, (held, age), (time)]`, the time
-    /// being `episode_step / max_steps`.
+    /// Appends the critic's input: `[obs or state, one-hot id, (held, age), (time), (every
+    /// step)]`, the time being `episode_step / max_steps` and the last 1 in an instance that
+    /// decides at every step.
+    #[allow(clippy::too_many_arguments)]
     pub fn push_critic_input(
         &self,
         out: &mut Vec<f32>,
@@ -162,6 +176,7 @@ impl ModelSpec {
         held: Held<'_>,
         steps_since_event: u32,
         episode_step: u32,
+        every_step: bool,
     ) {
         out.extend_from_slice(obs_or_state);
         self.push_id(out, agent);
@@ -170,6 +185,9 @@ impl ModelSpec {
         }
         if self.critic_time {
             out.push(episode_step as f32 / self.max_steps.max(1) as f32);
+        }
+        if self.critic_sees_every_step() {
+            out.push(f32::from(u8::from(every_step)));
         }
     }
 

@@ -23,7 +23,7 @@ mod update;
 
 use candle::{D, Device, Tensor};
 use etmapg_common::comm::{Gather, Heard};
-use etmapg_common::config::TriggerMode;
+use etmapg_common::config::{TriggerMode, every_step_instances};
 use etmapg_common::env::{ActionSpace, Env};
 use etmapg_common::model::sample::HALF_LN_TAU;
 use etmapg_common::model::{ModelSpec, PolicyModel};
@@ -124,6 +124,8 @@ impl Batch {
             rollout.obs_dim,
         );
         let samples = rollout.agent_steps();
+        // The instances that decided at every step (`trigger.every_step_share`).
+        let every_step = every_step_instances(spec.every_step_share, num_envs);
         let device = &Device::Cpu;
         let mut actor_in = Vec::with_capacity(samples * spec.actor_in());
         let mut trigger_in = Vec::with_capacity(if spec.mode.learns_trigger() {
@@ -160,6 +162,7 @@ impl Batch {
                     rollout.held_of(s),
                     rollout.since_event[s],
                     rollout.episode_step[group],
+                    group % num_envs < every_step,
                 );
             }
         }
@@ -188,6 +191,7 @@ impl Batch {
                         agents.held_of(a),
                         agents.since_event[a],
                         episode_step,
+                        agents.env + env_offset < every_step,
                     );
                 }
             };
