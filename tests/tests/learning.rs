@@ -45,11 +45,11 @@ fn event_triggered_ippo_reaches_the_safe_return_of_the_penalty_game() {
     assert!(summary.inter_event_min >= 1.0, "no Zeno behaviour");
 }
 
-#[test]
-fn event_triggered_ippo_stabilises_the_integrator_chain_with_few_events() {
-    // From x = 10 +- 1, the agents must bring |x| below 0.5 within the 100-step episode while
-    // deciding again at fewer than 40% of the steps.
-    let summary = train_config("configs/single_integrator/et_ippo.toml", &[]);
+/// Trains ET-IPPO on the integrator chain with `overrides`: from x = 10 +- 1, the agents must
+/// bring |x| below 0.5 within the 100-step episode while deciding again at fewer than 40% of the
+/// steps.
+fn assert_stabilises_the_chain_with_few_events(overrides: &[&str]) {
+    let summary = train_config("configs/single_integrator/et_ippo.toml", overrides);
     let final_abs_x = summary
         .eval_final_abs_x_mean
         .expect("the integrator reports its final state");
@@ -62,23 +62,15 @@ fn event_triggered_ippo_stabilises_the_integrator_chain_with_few_events() {
 }
 
 #[test]
+fn event_triggered_ippo_stabilises_the_integrator_chain_with_few_events() {
+    assert_stabilises_the_chain_with_few_events(&[]);
+}
+
+#[test]
 fn event_triggered_ippo_with_a_quarter_of_instances_deciding_every_step_stabilises_the_chain() {
-    // The integrator chain as above, with 4 of the 16 training instances deciding at every step
-    // (trigger.every_step_share): the evaluation runs the learned trigger alone, which must
-    // still bring |x| below 0.5 while deciding at fewer than 40% of the steps.
-    let summary = train_config(
-        "configs/single_integrator/et_ippo.toml",
-        &["trigger.every_step_share=0.25"],
-    );
-    let final_abs_x = summary
-        .eval_final_abs_x_mean
-        .expect("the integrator reports its final state");
-    assert!(final_abs_x < 0.5, "final |x| {final_abs_x}");
-    assert!(
-        summary.eval_trigger_rate < 0.4,
-        "trigger rate {}",
-        summary.eval_trigger_rate
-    );
+    // 4 of the 16 training instances decide at every step (trigger.every_step_share); the
+    // evaluation runs the learned trigger alone.
+    assert_stabilises_the_chain_with_few_events(&["trigger.every_step_share=0.25"]);
 }
 
 #[test]

@@ -52,6 +52,14 @@ fn rollout_of(config: &ExperimentConfig) -> (Learner, Rollout) {
     (learner, rollout)
 }
 
+/// A tensor's values, row-major.
+fn flat_values(tensor: &candle::Tensor) -> Vec<f32> {
+    tensor
+        .flatten_all()
+        .and_then(|t| t.to_vec1::<f32>())
+        .expect("f32 values")
+}
+
 fn batch_of(config: &ExperimentConfig, learner: &Learner, rollout: &Rollout) -> Batch {
     let env = config.env.build();
     Batch::new(
@@ -158,11 +166,7 @@ fn the_time_limit_ends_the_return_and_the_critic_sees_the_time() {
         let (n, num_envs) = (rollout.n_agents, rollout.num_envs);
         let spec = learner.model().spec();
         let width = spec.critic_in();
-        let critic_in = batch
-            .critic_in
-            .flatten_all()
-            .and_then(|t| t.to_vec1::<f32>())
-            .expect("critic inputs");
+        let critic_in = flat_values(&batch.critic_in);
         let terminal = time_limit == "terminal";
         assert_eq!(spec.critic_time, terminal);
         for t in 0..32 {
@@ -219,11 +223,7 @@ fn instances_that_decide_at_every_step_are_forced_unpenalised_and_known_to_the_c
     let env = config.env.build();
     let batch = Batch::new(&rollout, spec, env.as_ref(), psi).expect("batch");
     let width = spec.critic_in();
-    let critic_in = batch
-        .critic_in
-        .flatten_all()
-        .and_then(|t| t.to_vec1::<f32>())
-        .expect("critic inputs");
+    let critic_in = flat_values(&batch.critic_in);
     let (n, num_envs) = (rollout.n_agents, rollout.num_envs);
     let (mut held, mut penalised) = (0, 0);
     for s in 0..rollout.agent_steps() {
@@ -254,11 +254,7 @@ fn instances_that_decide_at_every_step_are_forced_unpenalised_and_known_to_the_c
     );
     // The states after the rollout (the last rows of the bootstrap inputs) are told too.
     let rows = batch.bootstrap_in.dims()[0];
-    let bootstrap = batch
-        .bootstrap_in
-        .flatten_all()
-        .and_then(|t| t.to_vec1::<f32>())
-        .expect("bootstrap inputs");
+    let bootstrap = flat_values(&batch.bootstrap_in);
     for env in 0..num_envs {
         for agent in 0..n {
             let row = rows - num_envs * n + env * n + agent;
@@ -335,10 +331,7 @@ fn every_trainable_parameter_receives_a_finite_nonzero_gradient() {
             let grad = grads
                 .get(var.as_tensor())
                 .unwrap_or_else(|| panic!("{env}/{mode}/{algo}: no gradient for {name}"));
-            let values = grad
-                .flatten_all()
-                .and_then(|g| g.to_vec1::<f32>())
-                .expect("gradient values");
+            let values = flat_values(grad);
             assert!(
                 values.iter().all(|g| g.is_finite()),
                 "{env}/{mode}/{algo}: non-finite gradient for {name}"
@@ -676,16 +669,13 @@ fn a_masked_attention_equals_attention_over_the_heard_entries_alone() {
         .index_select(&Tensor::new(&[0u32, 2], &Device::Cpu).expect("index"), 1)
         .expect("select");
     let alone = model.attend(&features, &heard, None).expect("attend");
-    let (masked, alone) = (
-        masked.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
-        alone.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
-    );
+    let (masked, alone) = (flat_values(&masked), flat_values(&alone));
     for (a, b) in masked.iter().zip(&alone) {
         assert!((a - b).abs() <= 1e-6, "{a} against {b}");
     }
     // And the entry left out mattered: without the mask the aggregate differs.
     let open = model.attend(&features, &messages, None).expect("attend");
-    let open = open.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    let open = flat_values(&open);
     assert!(open.iter().zip(&alone).any(|(a, b)| (a - b).abs() > 1e-4));
 }
 
