@@ -322,9 +322,10 @@ pub struct TrainConfig {
     /// corrects for the lag. A single synchronous actor always has lag 0.
     pub max_policy_lag: u64,
     /// Threads that compute each PPO minibatch's gradient (IPPO, MAPPO; IA2C's one step uses one
-    /// thread), each on an equal share of its environment steps, summed in a fixed order. The
-    /// result depends on this number (float summation order), never on the machine; 1
-    /// reproduces the single-threaded update exactly.
+    /// thread): from 2 on, the critic's part on one of them and the actor's on the others, each
+    /// of those on an equal share of the minibatch's environment steps, summed in a fixed order.
+    /// 1 and 2 give the same bits; from 3 on the result depends on this number (float summation
+    /// order), never on the machine.
     pub update_threads: usize,
 }
 
@@ -724,11 +725,14 @@ impl ExperimentConfig {
         }
         in_range("train.lr", r.lr, 0.0, 1.0, false)?;
         let minibatch_steps = batch / minibatches;
-        if r.update_threads == 0 || r.update_threads > 64 || r.update_threads > minibatch_steps {
+        // From 2 threads on one is the critic's; the others split the minibatch's env steps.
+        if r.update_threads == 0 || r.update_threads > 64 || r.update_threads - 1 > minibatch_steps
+        {
             return Err(FieldError::new(
                 "train.update_threads",
                 format!(
-                    "must be 1 to 64 and at most a minibatch's env steps ({minibatch_steps}), got {}",
+                    "must be 1 to 64 and at most one more than a minibatch's env steps \
+                     ({minibatch_steps}), got {}",
                     r.update_threads
                 ),
             ));
@@ -1083,10 +1087,10 @@ mod tests {
                 format!("{base}[train]\nupdate_threads = 0\n"),
                 "train.update_threads",
             ),
-            // A minibatch of 4 x 2 / 4 = 2 env steps cannot be split over 3 threads.
+            // A minibatch of 4 x 2 / 4 = 2 env steps cannot be split over 3 actor threads.
             (
                 format!(
-                    "{base}[train]\nnum_envs = 4\nrollout_len = 2\ntotal_env_steps = 8\nupdate_threads = 3\n"
+                    "{base}[train]\nnum_envs = 4\nrollout_len = 2\ntotal_env_steps = 8\nupdate_threads = 4\n"
                 ),
                 "train.update_threads",
             ),

@@ -388,7 +388,13 @@ fn a_minibatch_gradient_split_over_threads_adds_up_to_the_whole() {
         let (one, one_stats) = gradient(1);
         assert_eq!(one, expected, "{mode}/{algo}");
         assert_eq!(one_stats, expected_stats, "{mode}/{algo}");
-        // Three shards add up to it to float rounding, and the same three again give the same bits.
+        // Two threads, the critic's part beside the actor's, are the same bits: each parameter's
+        // gradient comes from one part, by the same operations.
+        let (two, two_stats) = gradient(2);
+        assert_eq!(two, expected, "{mode}/{algo}: two threads");
+        assert_eq!(two_stats, expected_stats, "{mode}/{algo}: two threads");
+        // Three threads, the actor's steps in two shards, add up to it to float rounding, and
+        // the same three again give the same bits.
         let (three, three_stats) = gradient(3);
         assert_eq!(
             gradient(3).0,

@@ -382,6 +382,40 @@ pub fn policy_terms(
     groups: &[u32],
     rows: &[u32],
 ) -> candle::Result<PolicyTerms> {
+    let ActorTerms {
+        logp,
+        action_entropy,
+        trigger_entropy,
+    } = actor_terms(model, batch, groups, rows)?;
+    Ok(PolicyTerms {
+        logp,
+        action_entropy,
+        trigger_entropy,
+        values: critic_values(model, batch, rows)?,
+    })
+}
+
+/// The critic's outputs on `rows`, `(rows)`.
+pub fn critic_values(model: &PolicyModel, batch: &Batch, rows: &[u32]) -> candle::Result<Tensor> {
+    let row_index = Tensor::from_slice(rows, rows.len(), &Device::Cpu)?;
+    model.value(&batch.critic_in.index_select(&row_index, 0)?)
+}
+
+/// [`PolicyTerms`] but the critic's: what the actor's parameters (encoder, heads, attention)
+/// are differentiated through.
+pub struct ActorTerms {
+    pub logp: Tensor,
+    pub action_entropy: Tensor,
+    pub trigger_entropy: Tensor,
+}
+
+/// The actor's terms of [`policy_terms`].
+pub fn actor_terms(
+    model: &PolicyModel,
+    batch: &Batch,
+    groups: &[u32],
+    rows: &[u32],
+) -> candle::Result<ActorTerms> {
     let device = &Device::Cpu;
     let row_index = Tensor::from_slice(rows, rows.len(), device)?;
     let pick = |mask: &[f32]| -> candle::Result<Tensor> {
@@ -459,12 +493,10 @@ pub fn policy_terms(
         }
         None => Tensor::zeros(rows.len(), candle::DType::F32, device)?,
     };
-    let values = model.value(&batch.critic_in.index_select(&row_index, 0)?)?;
-    Ok(PolicyTerms {
+    Ok(ActorTerms {
         logp,
         action_entropy,
         trigger_entropy,
-        values,
     })
 }
 

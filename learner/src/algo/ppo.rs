@@ -10,7 +10,10 @@ use candle::{Device, Tensor, Var};
 use etmapg_common::config::AlgoConfig;
 use etmapg_common::model::PolicyModel;
 
-use super::{Batch, LossStats, PolicyTerms, RowMasks, masked_mean, normalize_masked, policy_terms};
+use super::{
+    Batch, LossStats, PolicyTerms, RowMasks, actor_terms, critic_values, masked_mean,
+    normalize_masked, policy_terms,
+};
 use crate::optim::flat_gradients;
 
 /// Per-sample targets of an update.
@@ -166,13 +169,8 @@ impl<'a> Minibatch<'a> {
         }
     }
 
-    /// The loss of the environment steps `groups[shard]`, weighted as a part of the minibatch's.
-    fn shard_loss(
-        &self,
-        model: &PolicyModel,
-        cfg: &AlgoConfig,
-        shard: Range<usize>,
-    ) -> candle::Result<Loss> {
+    /// The inputs of the loss of the environment steps `groups[shard]`.
+    fn shard_inputs(&self, shard: Range<usize>) -> candle::Result<ShardInputs<'_>> {
         let device = &Device::Cpu;
         let n_agents = self.batch.n_agents;
         let span = shard.start * n_agents..shard.end * n_agents;
@@ -186,12 +184,36 @@ impl<'a> Minibatch<'a> {
         let take =
             |values: &[f32]| -> Vec<f32> { rows.iter().map(|&r| values[r as usize]).collect() };
         let n = rows.len();
-        let advantages = Tensor::from_slice(&self.advantages[span], n, device)?;
-        let old_logp = Tensor::from_vec(take(&self.batch.old_logp), n, device)?;
-        let returns = Tensor::from_vec(take(self.targets.returns), n, device)?;
-        let old_values = Tensor::from_vec(take(self.targets.old_values), n, device)?;
+        Ok(ShardInputs {
+            groups: &self.groups[shard],
+            rows,
+            advantages: Tensor::from_slice(&self.advantages[span], n, device)?,
+            old_logp: Tensor::from_vec(take(&self.batch.old_logp), n, device)?,
+            returns: Tensor::from_vec(take(self.targets.returns), n, device)?,
+            old_values: Tensor::from_vec(take(self.targets.old_values), n, device)?,
+            masks,
+            weights,
+        })
+    }
 
-        let terms = policy_terms(model, self.batch, &self.groups[shard], rows)?;
+    /// The loss of the environment steps `groups[shard]`, weighted as a part of the minibatch's.
+    fn shard_loss(
+        &self,
+        model: &PolicyModel,
+        cfg: &AlgoConfig,
+        shard: Range<usize>,
+    ) -> candle::Result<Loss> {
+        let ShardInputs {
+            groups,
+            rows,
+            advantages,
+            old_logp,
+            returns,
+            old_values,
+            masks,
+            weights,
+        } = self.shard_inputs(shard)?;
+        let terms = policy_terms(model, self.batch, groups, rows)?;
         let policy = clipped_surrogate(
             &terms.logp,
             &old_logp,
@@ -208,10 +230,80 @@ impl<'a> Minibatch<'a> {
         Loss::assemble(cfg, &terms, masks, policy, value, log_ratio, weights)
     }
 
+    /// The gradient of one part of the loss of `groups[shard]` (its parameters' and no others'):
+    /// of the actor's terms, `policy - bonuses`, or of the critic's, `vf_coef value`. Each
+    /// parameter belongs to one of the two, so each gets from its part the gradient it gets from
+    /// the whole loss ([`Loss::assemble`]), the same operations in the same order.
+    fn part_gradient(
+        &self,
+        model: &PolicyModel,
+        vars: &[Var],
+        cfg: &AlgoConfig,
+        part: Part,
+        shard: Range<usize>,
+    ) -> candle::Result<ShardResult> {
+        let inputs = self.shard_inputs(shard)?;
+        let weights = inputs.weights;
+        match part {
+            Part::Actor => {
+                let terms = actor_terms(model, self.batch, inputs.groups, inputs.rows)?;
+                let policy = clipped_surrogate(
+                    &terms.logp,
+                    &inputs.old_logp,
+                    &inputs.advantages,
+                    &inputs.masks.policy,
+                    cfg.clip_coef,
+                )?;
+                let policy = (policy * weights.policy)?;
+                let bonuses = Bonuses::of(
+                    cfg,
+                    &terms.action_entropy,
+                    &terms.trigger_entropy,
+                    &inputs.masks,
+                    &weights,
+                )?;
+                let total = ((&policy - bonuses.action)? - bonuses.trigger)?;
+                let scalar =
+                    |t: &Tensor| -> candle::Result<f64> { Ok(f64::from(t.to_scalar::<f32>()?)) };
+                Ok(ShardResult {
+                    grads: flat_gradients(vars, &total.backward()?)?,
+                    parts: LossStats {
+                        policy_loss: scalar(&policy)?,
+                        action_entropy: scalar(&bonuses.action_entropy)?,
+                        trigger_entropy: scalar(&bonuses.trigger_entropy)?,
+                        ..LossStats::default()
+                    },
+                    log_ratio: (&terms.logp - &inputs.old_logp)?.to_vec1::<f32>()?,
+                })
+            }
+            Part::Critic => {
+                let values = critic_values(model, self.batch, inputs.rows)?;
+                let value = value_loss(
+                    &values,
+                    &inputs.returns,
+                    cfg.clip_vloss
+                        .then_some((&inputs.old_values, cfg.clip_coef)),
+                )?;
+                let value = (value * weights.value)?;
+                let total = (&value * cfg.vf_coef)?;
+                Ok(ShardResult {
+                    grads: flat_gradients(vars, &total.backward()?)?,
+                    parts: LossStats {
+                        value_loss: f64::from(value.to_scalar::<f32>()?),
+                        ..LossStats::default()
+                    },
+                    log_ratio: Vec::new(),
+                })
+            }
+        }
+    }
+
     /// The minibatch's gradient, flat per variable of `vars`, and its loss statistics (all but
-    /// the gradient norm). With `threads` > 1 the environment steps are split into that many
-    /// contiguous shards, each differentiated on its own thread; their gradients and loss parts
-    /// are added in shard order.
+    /// the gradient norm). On one thread, of the whole loss. With `threads` > 1 the critic's
+    /// part runs on a thread of its own, and the actor's environment steps are split into
+    /// `threads - 1` contiguous shards, each differentiated on its own thread; their gradients
+    /// and loss parts are added in shard order, the critic's last. With two threads (one shard)
+    /// every gradient is the one-thread gradient bit for bit.
     fn gradient(
         &self,
         model: &PolicyModel,
@@ -220,22 +312,27 @@ impl<'a> Minibatch<'a> {
         threads: usize,
     ) -> candle::Result<(Vec<Option<Vec<f32>>>, LossStats)> {
         let len = self.groups.len();
-        let shards = threads.clamp(1, len.max(1));
-        let run = |k: usize| -> candle::Result<ShardResult> {
-            let loss = self.shard_loss(model, cfg, k * len / shards..(k + 1) * len / shards)?;
-            let grads = flat_gradients(vars, &loss.total.backward()?)?;
-            Ok(ShardResult {
-                grads,
+        let results: Vec<ShardResult> = if threads <= 1 {
+            let loss = self.shard_loss(model, cfg, 0..len)?;
+            vec![ShardResult {
+                grads: flat_gradients(vars, &loss.total.backward()?)?,
                 parts: loss.parts()?,
                 log_ratio: loss.log_ratio.to_vec1::<f32>()?,
-            })
-        };
-        let results: Vec<ShardResult> = if shards == 1 {
-            vec![run(0)?]
+            }]
         } else {
+            let shards = (threads - 1).clamp(1, len.max(1));
+            let mut jobs: Vec<(Part, Range<usize>)> = (0..shards)
+                .map(|k| (Part::Actor, k * len / shards..(k + 1) * len / shards))
+                .collect();
+            jobs.push((Part::Critic, 0..len));
+            let run = |(part, shard): (Part, Range<usize>)| {
+                self.part_gradient(model, vars, cfg, part, shard)
+            };
             std::thread::scope(|scope| {
-                let others: Vec<_> = (1..shards).map(|k| scope.spawn(move || run(k))).collect();
-                let mut results = vec![run(0)];
+                let mut jobs = jobs.into_iter();
+                let first = jobs.next().expect("an actor shard");
+                let others: Vec<_> = jobs.map(|job| scope.spawn(move || run(job))).collect();
+                let mut results = vec![run(first)];
                 results.extend(others.into_iter().map(|h| {
                     h.join().unwrap_or_else(|_| {
                         Err(candle::Error::Msg("a gradient thread panicked".into()))
@@ -261,6 +358,59 @@ impl<'a> Minibatch<'a> {
         (stats.approx_kl, stats.clipfrac) =
             ratio_stats(&log_ratio, &self.masks.policy, cfg.clip_coef);
         Ok((grads, stats))
+    }
+}
+
+/// The part of the loss a gradient thread differentiates.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Part {
+    /// The policy loss and the entropy bonuses: the encoder's, the heads' and the attention's
+    /// gradients.
+    Actor,
+    /// The value loss: the critic's.
+    Critic,
+}
+
+/// The inputs of one shard's loss ([`Minibatch::shard_inputs`]).
+struct ShardInputs<'a> {
+    groups: &'a [u32],
+    rows: &'a [u32],
+    advantages: Tensor,
+    old_logp: Tensor,
+    returns: Tensor,
+    old_values: Tensor,
+    masks: RowMasks,
+    weights: LossWeights,
+}
+
+/// The entropy terms of a loss, weighted ([`LossWeights`]), and the bonuses they pay.
+struct Bonuses {
+    action_entropy: Tensor,
+    trigger_entropy: Tensor,
+    action: Tensor,
+    trigger: Tensor,
+}
+
+impl Bonuses {
+    fn of(
+        cfg: &AlgoConfig,
+        action_entropy: &Tensor,
+        trigger_entropy: &Tensor,
+        masks: &RowMasks,
+        weights: &LossWeights,
+    ) -> candle::Result<Self> {
+        let action_entropy =
+            (masked_mean(action_entropy, &masks.action)? * weights.action_entropy)?;
+        let trigger_entropy =
+            (masked_mean(trigger_entropy, &masks.trigger)? * weights.trigger_entropy)?;
+        let action = (&action_entropy * (cfg.ent_coef * weights.action_per_policy))?;
+        let trigger = (&trigger_entropy * (cfg.trigger_ent_coef * weights.trigger_per_policy))?;
+        Ok(Self {
+            action_entropy,
+            trigger_entropy,
+            action,
+            trigger,
+        })
     }
 }
 
@@ -301,13 +451,19 @@ impl Loss {
     ) -> candle::Result<Self> {
         let policy = (policy * weights.policy)?;
         let value = (value * weights.value)?;
-        let action_entropy =
-            (masked_mean(&terms.action_entropy, &masks.action)? * weights.action_entropy)?;
-        let trigger_entropy =
-            (masked_mean(&terms.trigger_entropy, &masks.trigger)? * weights.trigger_entropy)?;
-        let action_bonus = &action_entropy * (cfg.ent_coef * weights.action_per_policy);
-        let trigger_bonus = &trigger_entropy * (cfg.trigger_ent_coef * weights.trigger_per_policy);
-        let total = (((&policy + (&value * cfg.vf_coef)?)? - action_bonus?)? - trigger_bonus?)?;
+        let Bonuses {
+            action_entropy,
+            trigger_entropy,
+            action: action_bonus,
+            trigger: trigger_bonus,
+        } = Bonuses::of(
+            cfg,
+            &terms.action_entropy,
+            &terms.trigger_entropy,
+            &masks,
+            &weights,
+        )?;
+        let total = (((&policy + (&value * cfg.vf_coef)?)? - action_bonus)? - trigger_bonus)?;
         Ok(Self {
             total,
             policy,
