@@ -244,10 +244,15 @@ The complete graph at the same budget is the table's `aet_ippo/n_agents=6` row, 
 
 # Records of other sweeps that a sweep's table and figures show beside its own points
 # (results/<sweep>/<variant>/<point>/seed<S>). The holding table's IPPO at ET-IPPO's 10M env steps
-# is the simple_spread sweep's, the same config on the seeds the holding sweep has.
+# is the simple_spread sweep's, the same config on the seeds the holding sweep has; the every_step
+# table's ET-IPPO without instances deciding at every step, and its IPPO, are the holding sweep's.
 ALSO_REPORTED = {
     "comm_radius": [f"results/team_size/aet_ippo/n_agents=6/seed{s}" for s in (0, 1)],
     "holding": [f"results/simple_spread/ippo/lr=0.002/seed{s}" for s in (0, 1, 2)],
+    "every_step": [f"results/holding/{variant}/total_env_steps={steps}/seed{s}"
+                   for variant, steps in (("et_ippo", 3000000), ("ippo", 3000000),
+                                          ("et_ippo", 10000000))
+                   for s in (0, 1, 2)],
 }
 
 
@@ -587,6 +592,83 @@ def holding_section():
     print()
 
 
+EVERY_STEP = "every_step"
+
+
+def every_step_section():
+    """ET-IPPO with a share of its training instances deciding at every step, against the same
+    config without them (the holding sweep's ET-IPPO at the same env steps) and IPPO."""
+    rows = load_runs(EVERY_STEP)
+    if not rows:
+        return
+    records = [ROOT / row["dir"] for row in rows]
+    records += [d for d in (ROOT / p for p in ALSO_REPORTED[EVERY_STEP]) if (d / "summary.json").exists()]
+    runs = {}
+    every_step = {}
+    for record in records:
+        summary = json.loads((record / "summary.json").read_text())
+        cfg = tomllib.loads((record / "config.toml").read_text())
+        mode = cfg["trigger"]["mode"]
+        share = cfg["trigger"].get("every_step_share", 0.0) if mode != "always" else None
+        runs.setdefault((share, cfg["train"]["total_env_steps"]), []).append((summary, cfg))
+        # The holding sweep's evaluation of the same checkpoint deciding at every step.
+        if (record / "every_step.json").exists():
+            every_step.setdefault((share, cfg["train"]["total_env_steps"]), []).append(
+                json.loads((record / "every_step.json").read_text())["eval_return_mean"])
+    print("## Beyond the paper: training the action head on more decisions (`simple_spread`)")
+    print()
+    print(f"Sweep file `configs/sweeps/{EVERY_STEP}.toml`; records in `results/{EVERY_STEP}/`. Rebuild with")
+    print(f"`scripts/results.sh {EVERY_STEP}`. ET-IPPO's action head learns from its events alone (the section")
+    print("above); `trigger.every_step_share` lets a share of each actor's training instances decide at every")
+    print("step, as forced events, so that the action head gets more samples per env step while the trigger")
+    print("learns from the other instances (docs/ALGORITHM.md section 3). The evaluations run the learned")
+    print("trigger in every instance.")
+    print()
+    print("| method | instances deciding every step | env steps | seeds | decisions per agent in training | return | trigger rate |")
+    print("|---|---|---|---|---|---|---|")
+    table = {}
+    for (share, steps), seeds in sorted(runs.items(), key=lambda kv: (kv[0][0] is not None, kv[0][0] or 0, kv[0][1])):
+        n_agents = seeds[0][1]["env"]["n_agents"]
+        ret = mean_se([s["eval_return_mean"] for s, _ in seeds])
+        rate = mean_se([s["eval_trigger_rate"] for s, _ in seeds])
+        decisions = statistics.mean(s["policy_calls"] / n_agents for s, _ in seeds)
+        table[(share, steps)] = (ret, rate, decisions, len(seeds))
+        method = "IPPO" if share is None else "ET-IPPO"
+        shown = "all" if share is None else f"{share:g}"
+        print(f"| {method} | {shown} | {steps:,} | {len(seeds)} | {decisions:,.0f} | "
+              f"{fmt(ret[0])} +- {fmt(ret[1])} | {fmt(rate[0])} |")
+    print()
+    print("Returns: the final evaluation's per-agent return, mean +- standard error over seeds. The rows")
+    print(f"without a share of instances are the `{HOLDING}` sweep's (the same configs, the same seeds).")
+    print()
+    for (share, steps), (ret, rate, decisions, seeds) in sorted(
+            (k, v) for k, v in table.items() if k[0]):
+        base = table.get((0.0, steps))
+        if base is None:
+            continue
+        diff = ret[0] - base[0][0]
+        se = math.hypot(ret[1], base[0][1])
+        verdict = (f"one seed against {base[3]}, so no standard error of the difference" if seeds < 2
+                   else "beyond two standard errors" if abs(diff) > 2 * se
+                   else "within two standard errors")
+        verdict += "" if seeds < 2 else f" ({fmt(se)})"
+        text = (f"At {steps / 1e6:g}M env steps with {share:g} of the instances deciding at every step, "
+                f"ET-IPPO's agents make {decisions / base[2]:.2f} times the decisions in training and "
+                f"return {fmt(ret[0])} at a trigger rate of {fmt(rate[0])}, against {fmt(base[0][0])} at "
+                f"{fmt(base[1][0])} without: {'+' if diff >= 0 else ''}{fmt(diff)}, {verdict}.")
+        everies = every_step.get((0.0, steps), [])
+        if len(everies) == base[3]:
+            every = statistics.mean(everies)
+            text += (f" The trigger rate is higher too, which does not explain it: "
+                     if ret[0] > every else " ")
+            text += (f"the run without the share returns {fmt(every)} with its agents deciding at every "
+                     "step (the holding sweep's `--every-step` evaluation), "
+                     f"{'less' if ret[0] > every else 'more'} than this one returns deciding at "
+                     f"{fmt(rate[0])} of the steps.")
+        print(textwrap.fill(text, width=100, break_on_hyphens=False))
+        print()
+
+
 CACHE_SIZED = ROOT / "results" / "cache_sized.txt"
 
 
@@ -626,7 +708,7 @@ def main():
     cache_sized_note()
     print()
     names = sorted(p.stem for p in SWEEPS.glob("*.toml")
-                   if p.stem not in SCALING and p.stem != HOLDING)
+                   if p.stem not in SCALING and p.stem not in (HOLDING, EVERY_STEP))
     all_groups = {}
     for name in names:
         result = section(name)
@@ -635,6 +717,7 @@ def main():
             all_groups[name] = result[2]
     claims(all_groups)
     holding_section()
+    every_step_section()
     if any((RESULTS / name / "sweep.csv").exists() for name in SCALING):
         print("## Beyond the paper: larger teams, range-limited communication, continuous actions")
         print()
