@@ -652,19 +652,24 @@ def every_step_section():
                    else "beyond two standard errors" if abs(diff) > 2 * se
                    else "within two standard errors")
         verdict += "" if seeds < 2 else f" ({fmt(se)})"
+        own_seeds = {s["seed"] for s, _ in runs[(share, steps)]}
+        same_seeds = [s["eval_return_mean"] for s, _ in runs[(0.0, steps)] if s["seed"] in own_seeds]
+        if len(same_seeds) < base[3]:
+            verdict += (f"; on the same seed{'s' if len(same_seeds) > 1 else ''} without the share "
+                        f"{fmt(statistics.mean(same_seeds))}")
         text = (f"At {steps / 1e6:g}M env steps with {share:g} of the instances deciding at every step, "
                 f"ET-IPPO's agents make {decisions / base[2]:.2f} times the decisions in training and "
                 f"return {fmt(ret[0])} at a trigger rate of {fmt(rate[0])}, against {fmt(base[0][0])} at "
                 f"{fmt(base[1][0])} without: {'+' if diff >= 0 else ''}{fmt(diff)}, {verdict}.")
         everies = every_step.get((0.0, steps), [])
-        if len(everies) == base[3]:
-            every = statistics.mean(everies)
-            text += (f" The trigger rate is higher too, which does not explain it: "
-                     if ret[0] > every else " ")
-            text += (f"the run without the share returns {fmt(every)} with its agents deciding at every "
-                     "step (the holding sweep's `--every-step` evaluation), "
-                     f"{'less' if ret[0] > every else 'more'} than this one returns deciding at "
-                     f"{fmt(rate[0])} of the steps.")
+        if len(everies) == base[3] and ret[0] > statistics.mean(everies):
+            text += (" The trigger rate is higher too, which does not explain it: the run without the "
+                     f"share returns {fmt(statistics.mean(everies))} with its agents deciding at every "
+                     "step (the holding sweep's `--every-step` evaluation), less than this one returns "
+                     f"deciding at {fmt(rate[0])} of the steps.")
+        elif len(everies) == base[3]:
+            text += (f" Deciding at every step, the run without the share returns "
+                     f"{fmt(statistics.mean(everies))} (the holding sweep's `--every-step` evaluation).")
         print(textwrap.fill(text, width=100, break_on_hyphens=False))
         print()
 
