@@ -26,7 +26,7 @@
 use std::path::Path;
 
 use etmapg_common::config::{CommGraph, ExperimentConfig, TriggerMode};
-use etmapg_common::model::{ModelSpec, Part, PolicyModel};
+use etmapg_common::model::{Macs, ModelSpec, PolicyModel};
 use serde::Serialize;
 
 use crate::train::{Quiet, train};
@@ -53,54 +53,6 @@ pub struct FlopReport {
     pub share_of_core_peak: f64,
 }
 
-/// Multiply-adds per row of each part's weight matrices (`attention` split into what runs per
-/// board entry and per query).
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
-struct Macs {
-    encoder: f64,
-    action_head: f64,
-    trigger_head: f64,
-    critic: f64,
-    /// The message: per board entry.
-    message: f64,
-    /// Key and value: per entry a query reads.
-    key_value: f64,
-    /// Query and output: per query; the scores and the mix add `2 n hidden`.
-    per_query: f64,
-}
-
-impl Macs {
-    fn of(model: &PolicyModel) -> Self {
-        let mut macs = Macs::default();
-        for (name, var) in model.named_vars() {
-            let dims = var.dims();
-            if !name.ends_with(".weight") || dims.len() != 2 {
-                continue;
-            }
-            let m = (dims[0] * dims[1]) as f64;
-            match Part::of(&name) {
-                Some(Part::Encoder) => macs.encoder += m,
-                Some(Part::ActionHead) => macs.action_head += m,
-                Some(Part::TriggerHead) => macs.trigger_head += m,
-                Some(Part::Critic) => macs.critic += m,
-                Some(Part::Attention) if name.starts_with("attention.message.") => {
-                    macs.message += m
-                }
-                Some(Part::Attention)
-                    if ["key", "value"]
-                        .iter()
-                        .any(|p| name.starts_with(&format!("attention.{p}."))) =>
-                {
-                    macs.key_value += m
-                }
-                Some(Part::Attention) => macs.per_query += m,
-                None => {}
-            }
-        }
-        macs
-    }
-}
-
 /// The FLOPs per env step of the rollout and of the update, at trigger rate `rate`, each AET
 /// query reading `heard` board entries (`gathered`: only those, with keys and values computed
 /// once per board entry; otherwise its whole board).
@@ -114,14 +66,9 @@ fn flops_per_env_step(
 ) -> (f64, f64) {
     let n = spec.n_agents as f64;
     let aet = spec.mode == TriggerMode::Attention;
-    let h = spec.hidden as f64;
     // Per query: its query and output, and the scores and mix of the entries it reads.
     let read = if gathered { heard } else { n };
-    let attention_per_query = if aet {
-        macs.per_query + read * 2.0 * h
-    } else {
-        0.0
-    };
+    let attention_per_query = macs.attention_per_query(spec, read);
     let learned = spec.mode.learns_trigger();
     let trigger_path = if learned {
         macs.encoder + macs.trigger_head
@@ -138,19 +85,10 @@ fn flops_per_env_step(
     let server = macs.encoder + macs.action_head + attention_per_query + per_event_entries;
     let boards_read = 1.0 - (1.0 - rate).powf(n);
     let rollout = 2.0 * (n * trigger_path + rate * n * server + boards_read * board_read);
-    // The update: every board's messages, keys and values once per env step.
-    let board = if aet {
-        n * (macs.message + macs.key_value)
-    } else {
-        0.0
-    };
-    let forward = n
-        * (macs.encoder
-            + macs.action_head
-            + if learned { macs.trigger_head } else { 0.0 }
-            + macs.critic
-            + attention_per_query)
-        + board;
+    // The update: per sample its part of the forward pass (with its board entry's messages,
+    // keys and values: once per env step for each agent), forward and backward every epoch.
+    let parts = macs.update_forward_per_sample(spec, read);
+    let forward = n * (parts.actor + parts.critic);
     let update = 2.0 * n * macs.critic + epochs as f64 * 3.0 * 2.0 * forward;
     (rollout, update)
 }

@@ -7,8 +7,8 @@ use etmapg_common::config::{ExperimentConfig, every_step_instances};
 use etmapg_common::model::TRIGGER_PATH;
 use etmapg_common::trajectory::Rollout;
 use etmapg_common::worker::{RolloutWorker, WorkerState};
-use etmapg_learner::algo::ppo::{Targets, minibatch_gradient, minibatch_loss};
-use etmapg_learner::algo::{Batch, NextValue, a2c, policy_terms};
+use etmapg_learner::algo::ppo::{Targets, UpdateThreads, minibatch_gradient, minibatch_loss};
+use etmapg_learner::algo::{Batch, LossStats, NextValue, a2c, policy_terms};
 use etmapg_learner::optim::flat_gradients;
 use etmapg_learner::policy_server::{LocalPolicy, SessionState};
 use etmapg_learner::{Learner, PolicyServer};
@@ -344,6 +344,23 @@ fn every_trainable_parameter_receives_a_finite_nonzero_gradient() {
     }
 }
 
+/// Each loss statistic of `got` within float rounding of `want`'s.
+fn close_stats(got: &LossStats, want: &LossStats) {
+    for (got, want) in [
+        (got.policy_loss, want.policy_loss),
+        (got.value_loss, want.value_loss),
+        (got.action_entropy, want.action_entropy),
+        (got.trigger_entropy, want.trigger_entropy),
+        (got.approx_kl, want.approx_kl),
+        (got.clipfrac, want.clipfrac),
+    ] {
+        assert!(
+            (got - want).abs() <= 1e-5 * want.abs().max(1.0),
+            "{got} vs {want}"
+        );
+    }
+}
+
 #[test]
 fn a_minibatch_gradient_split_over_threads_adds_up_to_the_whole() {
     for (mode, algo) in [("attention", "mappo"), ("learned", "ippo")] {
@@ -372,7 +389,7 @@ fn a_minibatch_gradient_split_over_threads_adds_up_to_the_whole() {
         let expected =
             flat_gradients(&vars, &whole.total.backward().expect("backward")).expect("gradients");
         let expected_stats = whole.stats(config.algo.clip_coef, 0.0).expect("stats");
-        let gradient = |threads| {
+        let gradient = |threads, beside_critic| {
             minibatch_gradient(
                 learner.model(),
                 &vars,
@@ -380,51 +397,49 @@ fn a_minibatch_gradient_split_over_threads_adds_up_to_the_whole() {
                 &targets,
                 &config.algo,
                 &groups,
-                threads,
+                UpdateThreads {
+                    threads,
+                    beside_critic,
+                },
             )
             .expect("gradient")
         };
         // One thread is the plain loss's gradient, bit for bit.
-        let (one, one_stats) = gradient(1);
+        let (one, one_stats) = gradient(1, 0);
         assert_eq!(one, expected, "{mode}/{algo}");
         assert_eq!(one_stats, expected_stats, "{mode}/{algo}");
         // Two threads, the critic's part beside the actor's, are the same bits: each parameter's
         // gradient comes from one part, by the same operations.
-        let (two, two_stats) = gradient(2);
+        let (two, two_stats) = gradient(2, 0);
         assert_eq!(two, expected, "{mode}/{algo}: two threads");
         assert_eq!(two_stats, expected_stats, "{mode}/{algo}: two threads");
-        // Three threads, the actor's steps in two shards, add up to it to float rounding, and
-        // the same three again give the same bits.
-        let (three, three_stats) = gradient(3);
-        assert_eq!(
-            gradient(3).0,
-            three,
-            "{mode}/{algo}: shards are deterministic"
-        );
-        let mut worst = 0f32;
-        for (a, b) in three.iter().zip(&expected) {
-            let (a, b) = (a.as_ref().expect("gradient"), b.as_ref().expect("gradient"));
-            let scale = b.iter().fold(1e-3f32, |m, x| m.max(x.abs()));
-            for (x, y) in a.iter().zip(b) {
-                worst = worst.max((x - y).abs() / scale);
-            }
-        }
-        assert!(
-            worst < 1e-4,
-            "{mode}/{algo}: shards differ by {worst} of the scale"
-        );
-        for (got, want) in [
-            (three_stats.policy_loss, expected_stats.policy_loss),
-            (three_stats.value_loss, expected_stats.value_loss),
-            (three_stats.action_entropy, expected_stats.action_entropy),
-            (three_stats.trigger_entropy, expected_stats.trigger_entropy),
-            (three_stats.approx_kl, expected_stats.approx_kl),
-            (three_stats.clipfrac, expected_stats.clipfrac),
-        ] {
-            assert!(
-                (got - want).abs() <= 1e-5 * want.abs().max(1.0),
-                "{got} vs {want}"
+        // Two threads with the critic's also taking the actor's part of the last 3 eighths of the
+        // steps, and three threads (the actor's steps in two shards, one eighth beside the
+        // critic), add up to it to float rounding, and the same plan again gives the same bits.
+        for (threads, beside) in [(2, 3), (3, 1)] {
+            let (split, split_stats) = gradient(threads, beside);
+            assert_ne!(
+                split, expected,
+                "{mode}/{algo}: {threads} threads, {beside} split"
             );
+            assert_eq!(
+                gradient(threads, beside).0,
+                split,
+                "{mode}/{algo}: shards are deterministic"
+            );
+            let mut worst = 0f32;
+            for (a, b) in split.iter().zip(&expected) {
+                let (a, b) = (a.as_ref().expect("gradient"), b.as_ref().expect("gradient"));
+                let scale = b.iter().fold(1e-3f32, |m, x| m.max(x.abs()));
+                for (x, y) in a.iter().zip(b) {
+                    worst = worst.max((x - y).abs() / scale);
+                }
+            }
+            assert!(
+                worst < 1e-4,
+                "{mode}/{algo}: shards differ by {worst} of the scale"
+            );
+            close_stats(&split_stats, &expected_stats);
         }
     }
 }

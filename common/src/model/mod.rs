@@ -30,6 +30,7 @@ mod critic;
 mod encoder;
 pub mod init;
 mod layers;
+mod macs;
 pub mod ops;
 pub mod sample;
 mod trigger_head;
@@ -45,6 +46,8 @@ use attention::MessageAttention;
 use critic::Critic;
 use encoder::Encoder;
 use trigger_head::TriggerHead;
+
+pub use macs::{Macs, PartMacs};
 
 use crate::comm::Neighbours;
 use crate::config::{Activation, AlgoName, ExperimentConfig, TimeLimit, TriggerMode};

@@ -8,7 +8,7 @@ use std::ops::Range;
 
 use candle::{Device, Tensor, Var};
 use etmapg_common::config::AlgoConfig;
-use etmapg_common::model::PolicyModel;
+use etmapg_common::model::{PartMacs, PolicyModel};
 
 use super::{
     Batch, LossStats, PolicyTerms, RowMasks, actor_terms, critic_values, masked_mean,
@@ -127,9 +127,43 @@ pub fn minibatch_gradient(
     targets: &Targets<'_>,
     cfg: &AlgoConfig,
     groups: &[u32],
-    threads: usize,
+    threads: UpdateThreads,
 ) -> candle::Result<(Vec<Option<Vec<f32>>>, LossStats)> {
     Minibatch::new(batch, targets, cfg, groups).gradient(model, vars, cfg, threads)
+}
+
+/// How a minibatch's gradient is spread over threads (`train.update_threads`). From two threads
+/// on, the critic's part of the loss runs on a thread of its own and the actor's part on the
+/// others, each on an equal share of the minibatch's env steps; the critic's thread also takes
+/// the actor's part of the last `beside_critic` eighths of them, so that a large actor (the
+/// attention, a trigger head) does not leave it waiting.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct UpdateThreads {
+    pub threads: usize,
+    /// Eighths of the minibatch's env steps whose actor part the critic's thread takes.
+    pub beside_critic: usize,
+}
+
+impl UpdateThreads {
+    /// `threads` threads balanced by the multiply-adds of the model's two parts per sample
+    /// (`parts`, a and c): each actor thread takes a share `s` of the actor's samples and the
+    /// critic's thread the critic and the rest `r = 1 - (T - 1) s`, such that `s a = c + r a`,
+    /// which gives `r = (a - (T - 1) c) / (T a)`, taken in eighths, to the nearest (a share
+    /// under a sixteenth is not worth a shard of its own), and none when the critic is the
+    /// larger part already. A function of the config alone, so the same config and thread count
+    /// give the same bits on any machine.
+    pub fn balanced(threads: usize, parts: PartMacs) -> Self {
+        let (t, a, c) = (threads as f64, parts.actor, parts.critic);
+        let rest = if threads >= 2 && a > 0.0 {
+            ((a - (t - 1.0) * c) / (t * a)).max(0.0)
+        } else {
+            0.0
+        };
+        Self {
+            threads,
+            beside_critic: (rest * 8.0).round() as usize,
+        }
+    }
 }
 
 /// A minibatch's samples and its normalised advantages, which its shards share.
@@ -299,20 +333,22 @@ impl<'a> Minibatch<'a> {
     }
 
     /// The minibatch's gradient, flat per variable of `vars`, and its loss statistics (all but
-    /// the gradient norm). On one thread, of the whole loss. With `threads` > 1 the critic's
-    /// part runs on a thread of its own, and the actor's environment steps are split into
-    /// `threads - 1` contiguous shards, each differentiated on its own thread; their gradients
-    /// and loss parts are added in shard order, the critic's last. With two threads (one shard)
+    /// the gradient norm). On one thread, of the whole loss. From two threads on
+    /// ([`UpdateThreads`]) the critic's part runs on a thread of its own, beside the actor's
+    /// part of the last `beside_critic` eighths of the environment steps; the actor's part of
+    /// the others is split into `threads - 1` contiguous shards, each differentiated on its own
+    /// thread. Gradients and loss parts are added in a fixed order: the actor's shards, the
+    /// critic's, the critic thread's actor shard. With two threads and nothing beside the critic
     /// every gradient is the one-thread gradient bit for bit.
     fn gradient(
         &self,
         model: &PolicyModel,
         vars: &[Var],
         cfg: &AlgoConfig,
-        threads: usize,
+        plan: UpdateThreads,
     ) -> candle::Result<(Vec<Option<Vec<f32>>>, LossStats)> {
         let len = self.groups.len();
-        let results: Vec<ShardResult> = if threads <= 1 {
+        let results: Vec<ShardResult> = if plan.threads <= 1 {
             let loss = self.shard_loss(model, cfg, 0..len)?;
             vec![ShardResult {
                 grads: flat_gradients(vars, &loss.total.backward()?)?,
@@ -320,15 +356,24 @@ impl<'a> Minibatch<'a> {
                 log_ratio: loss.log_ratio.to_vec1::<f32>()?,
             }]
         } else {
-            let shards = (threads - 1).clamp(1, len.max(1));
-            let mut jobs: Vec<(Part, Range<usize>)> = (0..shards)
-                .map(|k| (Part::Actor, k * len / shards..(k + 1) * len / shards))
+            let beside = ((len * plan.beside_critic + 4) / 8).min(len.saturating_sub(1));
+            let head = len - beside;
+            let shards = (plan.threads - 1).clamp(1, head.max(1));
+            // One list of jobs per thread, in the order their results are added.
+            let mut jobs: Vec<Vec<(Part, Range<usize>)>> = (0..shards)
+                .map(|k| vec![(Part::Actor, k * head / shards..(k + 1) * head / shards)])
                 .collect();
-            jobs.push((Part::Critic, 0..len));
-            let run = |(part, shard): (Part, Range<usize>)| {
-                self.part_gradient(model, vars, cfg, part, shard)
+            let mut critic = vec![(Part::Critic, 0..len)];
+            if beside > 0 {
+                critic.push((Part::Actor, head..len));
+            }
+            jobs.push(critic);
+            let run = |list: Vec<(Part, Range<usize>)>| -> candle::Result<Vec<ShardResult>> {
+                list.into_iter()
+                    .map(|(part, shard)| self.part_gradient(model, vars, cfg, part, shard))
+                    .collect()
             };
-            std::thread::scope(|scope| {
+            let per_thread = std::thread::scope(|scope| {
                 let mut jobs = jobs.into_iter();
                 let first = jobs.next().expect("an actor shard");
                 let others: Vec<_> = jobs.map(|job| scope.spawn(move || run(job))).collect();
@@ -339,7 +384,8 @@ impl<'a> Minibatch<'a> {
                     })
                 }));
                 results.into_iter().collect::<candle::Result<Vec<_>>>()
-            })?
+            })?;
+            per_thread.into_iter().flatten().collect()
         };
         let mut results = results.into_iter();
         let first = results.next().expect("at least one shard");
@@ -518,6 +564,80 @@ mod tests {
         let loss = clipped_surrogate(&logp, &old, &adv, &[1.0, 1.0, 1.0, 0.0], 0.2).expect("loss");
         let loss = loss.to_scalar::<f32>().expect("scalar");
         assert!((f64::from(loss) + 0.2 / 3.0).abs() < 1e-6, "{loss}");
+    }
+
+    #[test]
+    fn update_threads_balance_the_parts_by_hand() {
+        let parts = |actor, critic| PartMacs { actor, critic };
+        let eighths = |threads, p| UpdateThreads::balanced(threads, p).beside_critic;
+        // Equal parts on two threads: nothing to move. A critic-free model on T threads: the
+        // critic's thread takes what every other does, 1 / T (4 and 2 eighths).
+        assert_eq!(eighths(2, parts(100.0, 100.0)), 0);
+        assert_eq!(eighths(2, parts(100.0, 0.0)), 4);
+        assert_eq!(eighths(4, parts(100.0, 0.0)), 2);
+        // An actor 3x the critic: (300 - 100) / 600 = 1/3 -> 2.67 eighths -> 3; on three
+        // threads (300 - 200) / 900 = 1/9 -> 0.89 -> 1.
+        assert_eq!(eighths(2, parts(300.0, 100.0)), 3);
+        assert_eq!(eighths(3, parts(300.0, 100.0)), 1);
+        // A critic larger than the actor, and one thread: none.
+        assert_eq!(eighths(2, parts(100.0, 150.0)), 0);
+        assert_eq!(eighths(1, parts(300.0, 100.0)), 0);
+    }
+
+    #[test]
+    fn the_models_of_simple_spread_split_by_their_layers() {
+        use etmapg_common::config::ExperimentConfig;
+        use etmapg_common::model::{Macs, ModelSpec};
+        let share = |mode: &str| {
+            let config = ExperimentConfig::load(
+                &format!("[env]\nname = \"simple_spread\"\n[trigger]\nmode = \"{mode}\"\n"),
+                &[],
+            )
+            .expect("config");
+            let spec = ModelSpec::new(&config, &config.env.spec());
+            let model = PolicyModel::new(spec.clone(), 0).expect("model");
+            let parts = Macs::of(&model).update_forward_per_sample(&spec, 3.0);
+            (parts, UpdateThreads::balanced(2, parts).beside_critic)
+        };
+        // IPPO: encoder 21 x 64 + 64 x 64 and action head 64 x 5 against the critic's
+        // 22 x 64 + 64 x 64 + 64: (5760 - 5568) / 11520 = 0.017 of the steps, under a sixteenth,
+        // so two threads keep the one-thread bits.
+        assert_eq!(
+            share("always"),
+            (
+                PartMacs {
+                    actor: 5760.0,
+                    critic: 5568.0
+                },
+                0
+            )
+        );
+        // A learned trigger's head (88 x 64 + 64) makes the actor 11,456 against a critic of
+        // 28 x 64 + 64 x 64 + 64 = 5,952 (the held action and the age are 6 more inputs):
+        // (11456 - 5952) / 22912 = 0.24 -> 1.92 eighths -> 2. AET adds 18,432 per sample: the
+        // message 21 x 64, key, value, query and output 4 x 64 x 64, 3 entries' scores and mix
+        // 3 x 2 x 64, and the aggregate's 64 x 5 in the action head: 0.40 -> 3.2 -> 3.
+        let (et, aet) = (share("learned"), share("attention"));
+        assert_eq!(
+            et,
+            (
+                PartMacs {
+                    actor: 5760.0 + 88.0 * 64.0 + 64.0,
+                    critic: 5952.0
+                },
+                2
+            )
+        );
+        assert_eq!(
+            aet,
+            (
+                PartMacs {
+                    actor: 11456.0 + 18432.0,
+                    critic: 5952.0
+                },
+                3
+            )
+        );
     }
 
     #[test]

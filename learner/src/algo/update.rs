@@ -6,12 +6,12 @@
 
 use candle::Var;
 use etmapg_common::config::{AlgoConfig, AlgoName};
-use etmapg_common::model::PolicyModel;
+use etmapg_common::model::{Macs, PolicyModel};
 use etmapg_common::rng::Rng;
 use etmapg_common::trajectory::Rollout;
 
 use super::gae::{Samples, gae};
-use super::ppo::{Targets, minibatch_gradient};
+use super::ppo::{Targets, UpdateThreads, minibatch_gradient};
 use super::{Batch, LossStats, NextValue, a2c, explained_variance};
 use crate::learner::{Learner, UpdateStats};
 use crate::optim::{Adam, Clip};
@@ -113,7 +113,13 @@ impl Learner {
                     epochs: self.config.train.epochs,
                     minibatches: self.config.train.minibatches,
                     lr,
-                    threads: self.config.train.update_threads,
+                    threads: UpdateThreads::balanced(
+                        self.config.train.update_threads,
+                        Macs::of(&self.model).update_forward_per_sample(
+                            self.model.spec(),
+                            self.model.spec().n_agents as f64,
+                        ),
+                    ),
                     clip,
                 };
                 ppo_epochs(
@@ -165,8 +171,8 @@ struct PpoStep<'a> {
     epochs: usize,
     minibatches: usize,
     lr: f64,
-    /// Threads per minibatch gradient (`train.update_threads`).
-    threads: usize,
+    /// How each minibatch's gradient is spread over `train.update_threads`.
+    threads: UpdateThreads,
     /// The gradient clip (policy and critic groups).
     clip: Clip<'a>,
 }
