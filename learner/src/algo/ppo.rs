@@ -203,9 +203,8 @@ impl<'a> Minibatch<'a> {
         }
     }
 
-    /// The inputs of the loss of the environment steps `groups[shard]`.
-    fn shard_inputs(&self, shard: Range<usize>) -> candle::Result<ShardInputs<'_>> {
-        let device = &Device::Cpu;
+    /// The samples of the environment steps `groups[shard]` and their weights in the minibatch.
+    fn shard_inputs(&self, shard: Range<usize>) -> ShardInputs<'_> {
         let n_agents = self.batch.n_agents;
         let span = shard.start * n_agents..shard.end * n_agents;
         let rows = &self.rows[span.clone()];
@@ -215,19 +214,31 @@ impl<'a> Minibatch<'a> {
             trigger: self.masks.trigger[span.clone()].to_vec(),
         };
         let weights = LossWeights::of(&masks, &self.masks);
-        let take =
-            |values: &[f32]| -> Vec<f32> { rows.iter().map(|&r| values[r as usize]).collect() };
-        let n = rows.len();
-        Ok(ShardInputs {
+        ShardInputs {
             groups: &self.groups[shard],
             rows,
-            advantages: Tensor::from_slice(&self.advantages[span], n, device)?,
-            old_logp: Tensor::from_vec(take(&self.batch.old_logp), n, device)?,
-            returns: Tensor::from_vec(take(self.targets.returns), n, device)?,
-            old_values: Tensor::from_vec(take(self.targets.old_values), n, device)?,
+            span,
             masks,
             weights,
-        })
+        }
+    }
+
+    /// The policy loss's targets of `inputs`' samples: normalised advantages and the behaviour
+    /// log-probabilities.
+    fn policy_targets(&self, inputs: &ShardInputs<'_>) -> candle::Result<(Tensor, Tensor)> {
+        let n = inputs.rows.len();
+        Ok((
+            Tensor::from_slice(&self.advantages[inputs.span.clone()], n, &Device::Cpu)?,
+            inputs.take(&self.batch.old_logp)?,
+        ))
+    }
+
+    /// The value loss's targets of `inputs`' samples: the returns and the values at collection.
+    fn value_targets(&self, inputs: &ShardInputs<'_>) -> candle::Result<(Tensor, Tensor)> {
+        Ok((
+            inputs.take(self.targets.returns)?,
+            inputs.take(self.targets.old_values)?,
+        ))
     }
 
     /// The loss of the environment steps `groups[shard]`, weighted as a part of the minibatch's.
@@ -237,16 +248,16 @@ impl<'a> Minibatch<'a> {
         cfg: &AlgoConfig,
         shard: Range<usize>,
     ) -> candle::Result<Loss> {
+        let inputs = self.shard_inputs(shard);
+        let (advantages, old_logp) = self.policy_targets(&inputs)?;
+        let (returns, old_values) = self.value_targets(&inputs)?;
         let ShardInputs {
             groups,
             rows,
-            advantages,
-            old_logp,
-            returns,
-            old_values,
             masks,
             weights,
-        } = self.shard_inputs(shard)?;
+            ..
+        } = inputs;
         let terms = policy_terms(model, self.batch, groups, rows)?;
         let policy = clipped_surrogate(
             &terms.logp,
@@ -276,15 +287,16 @@ impl<'a> Minibatch<'a> {
         part: Part,
         shard: Range<usize>,
     ) -> candle::Result<ShardResult> {
-        let inputs = self.shard_inputs(shard)?;
+        let inputs = self.shard_inputs(shard);
         let weights = inputs.weights;
         match part {
             Part::Actor => {
+                let (advantages, old_logp) = self.policy_targets(&inputs)?;
                 let terms = actor_terms(model, self.batch, inputs.groups, inputs.rows)?;
                 let policy = clipped_surrogate(
                     &terms.logp,
-                    &inputs.old_logp,
-                    &inputs.advantages,
+                    &old_logp,
+                    &advantages,
                     &inputs.masks.policy,
                     cfg.clip_coef,
                 )?;
@@ -297,8 +309,6 @@ impl<'a> Minibatch<'a> {
                     &weights,
                 )?;
                 let total = ((&policy - bonuses.action)? - bonuses.trigger)?;
-                let scalar =
-                    |t: &Tensor| -> candle::Result<f64> { Ok(f64::from(t.to_scalar::<f32>()?)) };
                 Ok(ShardResult {
                     grads: flat_gradients(vars, &total.backward()?)?,
                     parts: LossStats {
@@ -307,23 +317,23 @@ impl<'a> Minibatch<'a> {
                         trigger_entropy: scalar(&bonuses.trigger_entropy)?,
                         ..LossStats::default()
                     },
-                    log_ratio: (&terms.logp - &inputs.old_logp)?.to_vec1::<f32>()?,
+                    log_ratio: (&terms.logp - &old_logp)?.to_vec1::<f32>()?,
                 })
             }
             Part::Critic => {
+                let (returns, old_values) = self.value_targets(&inputs)?;
                 let values = critic_values(model, self.batch, inputs.rows)?;
                 let value = value_loss(
                     &values,
-                    &inputs.returns,
-                    cfg.clip_vloss
-                        .then_some((&inputs.old_values, cfg.clip_coef)),
+                    &returns,
+                    cfg.clip_vloss.then_some((&old_values, cfg.clip_coef)),
                 )?;
                 let value = (value * weights.value)?;
                 let total = (&value * cfg.vf_coef)?;
                 Ok(ShardResult {
                     grads: flat_gradients(vars, &total.backward()?)?,
                     parts: LossStats {
-                        value_loss: f64::from(value.to_scalar::<f32>()?),
+                        value_loss: scalar(&value)?,
                         ..LossStats::default()
                     },
                     log_ratio: Vec::new(),
@@ -421,12 +431,23 @@ enum Part {
 struct ShardInputs<'a> {
     groups: &'a [u32],
     rows: &'a [u32],
-    advantages: Tensor,
-    old_logp: Tensor,
-    returns: Tensor,
-    old_values: Tensor,
+    /// Where `rows` lie among the minibatch's.
+    span: Range<usize>,
     masks: RowMasks,
     weights: LossWeights,
+}
+
+impl ShardInputs<'_> {
+    /// `values` (one per sample of the batch) at the shard's samples.
+    fn take(&self, values: &[f32]) -> candle::Result<Tensor> {
+        let picked: Vec<f32> = self.rows.iter().map(|&r| values[r as usize]).collect();
+        Tensor::from_vec(picked, self.rows.len(), &Device::Cpu)
+    }
+}
+
+/// A one-element tensor's value.
+fn scalar(t: &Tensor) -> candle::Result<f64> {
+    Ok(f64::from(t.to_scalar::<f32>()?))
 }
 
 /// The entropy terms of a loss, weighted ([`LossWeights`]), and the bonuses they pay.
@@ -523,7 +544,6 @@ impl Loss {
 
     /// The loss's terms as numbers, the ratio statistics and gradient norm left 0.
     pub fn parts(&self) -> candle::Result<LossStats> {
-        let scalar = |t: &Tensor| -> candle::Result<f64> { Ok(f64::from(t.to_scalar::<f32>()?)) };
         Ok(LossStats {
             policy_loss: scalar(&self.policy)?,
             value_loss: scalar(&self.value)?,
