@@ -4,6 +4,8 @@
 
 use etmapg::train::{Quiet, Summary, train};
 use etmapg_common::config::ExperimentConfig;
+use etmapg_common::model::{Macs, ModelSpec, PolicyModel};
+use etmapg_learner::algo::ppo::UpdateThreads;
 use etmapg_learner::metrics::{MetricsRow, read_metrics};
 
 fn train_config(path: &str, overrides: &[&str]) -> Summary {
@@ -71,6 +73,24 @@ fn event_triggered_ippo_with_a_quarter_of_instances_deciding_every_step_stabilis
     // 4 of the 16 training instances decide at every step (trigger.every_step_share); the
     // evaluation runs the learned trigger alone.
     assert_stabilises_the_chain_with_few_events(&["trigger.every_step_share=0.25"]);
+}
+
+#[test]
+fn event_triggered_ippo_on_two_update_threads_stabilises_the_chain() {
+    // The critic's thread also takes the actor's part of some of each minibatch's steps here
+    // (a learned trigger makes the actor the larger part), so the shards are summed.
+    let root = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
+    let text = std::fs::read_to_string(format!("{root}/configs/single_integrator/et_ippo.toml"))
+        .expect("the example config exists");
+    let config = ExperimentConfig::load(&text, &[]).expect("the example config is valid");
+    let spec = ModelSpec::new(&config, &config.env.spec());
+    let model = PolicyModel::new(spec.clone(), 0).expect("model");
+    let parts = Macs::of(&model).update_forward_per_sample(&spec, spec.n_agents as f64);
+    assert!(
+        UpdateThreads::balanced(2, parts).beside_critic > 0,
+        "{parts:?}"
+    );
+    assert_stabilises_the_chain_with_few_events(&["train.update_threads=2"]);
 }
 
 #[test]
