@@ -193,7 +193,7 @@ SCALING = {
 reward sums the distance over N landmarks, and collisions grow with N): compare methods within one
 N. One seed each (AET-IPPO at N = 6: two), at 5M env steps, half the `simple_spread` sweep's budget.
 What the table shows: at N = 6 and 10, ET-IPPO and AET-IPPO come within 1.6 and 0.6 of IPPO's
-return at 14-16% of its decisions; at N = 3 and this half budget the gap is larger (ET-IPPO -11.683 and AET-IPPO -12.925 against IPPO's -8.893),
+return at 14-16% of its decisions; at N = 3 and this half budget the gap is larger (ET-IPPO -12.119 and AET-IPPO -12.925 against IPPO's -8.893),
 where the `simple_spread` sweep's 10M runs come closer: the event-triggered runs need the longer
 budget at N = 3. At N = 10 the range-limited graph costs nothing in return: AET-IPPO hearing only
 the agents within 0.5 returns -41.365 at 15.4% (the complete graph's -42.123 at 15.6%, IPPO's
@@ -484,7 +484,7 @@ at 5 seeds (4.5% below IPPO, at rate 0.191). Penalty 0.08 decides least (rate 0.
 5.2% below IPPO at 5 seeds, 2.7% on seeds 0-2: IPPO's seeds 3 and 4 (-16.656, -16.091) came out
 better than its first three, AET-IPPO's (-17.690, -18.069) did not. Penalty 0.04 returns more
 than IPPO but decides at rate 0.402, above the cap. At the same budget AET-IPPO does not do
-better than ET-IPPO here (-17.872 at rate 0.191 against -17.763 at 0.156), so the paper's claim
+better than ET-IPPO here (-17.872 at rate 0.191 against -17.807 at 0.149), so the paper's claim
 that AET matches IPPO as the most resource-efficient method holds only in part.""",
     "single_integrator": """IA2C takes one gradient step per batch, and at IPPO's penalty (0.005) its trigger
 barely holds (the `penalty=0.005` rows); from 0.02, now the integrator's IA2C default, the
