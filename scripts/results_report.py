@@ -469,14 +469,15 @@ TRIED = {
     "simple_spread": """What was tried for the misses, besides the sweep's learning rates and penalties: a
 penalty warm-up (`etmapg train configs/simple_spread/et_ippo.toml --set trigger.penalty=P --set
 trigger.penalty_warmup=0.3 --set train.seed=0`): P = 0.04 gave -9.250 at rate 0.412 and P = 0.08
--9.876 at 0.272, within about one standard error of the same seed without warm-up (-9.394 at
-0.353, -9.958 at 0.267). What the runs show: at penalty 0.04 the learned policy's penalised return
+-9.876 at 0.272, against the same seed's records without warm-up -9.419 at 0.360 and -9.535 at
+0.299: better at one penalty, worse at the other, no consistent gain (the warm-up runs were
+trained on the Intel machine before the products' blocks were fixed). What the runs show: at penalty 0.04 the learned policy's penalised return
 (-9.58) is below the penalised return IPPO's always-deciding policy would have (-9.25), so the
 trigger drops events early, while the action head is still poor, and does not win them back. On
 this task every agent already observes the others, so AET's message adds little and its attention
 is one more thing to learn at the same budget (its seeds also vary more). The MAPPO ablation (5
-seeds each, the same update): MAPPO -8.269 +- 0.027, level with IPPO; ET-MAPPO -10.054 +- 0.105
-at rate 0.254, 21.6% below MAPPO. A centralised critic on the global state does not close the
+seeds each, the same update): MAPPO -8.269 +- 0.027, level with IPPO; ET-MAPPO -10.128 +- 0.055
+at rate 0.242, 22.5% below MAPPO. A centralised critic on the global state does not close the
 gap. Where the gap comes from is measured in the holding section below: most of it is what the
 action policy, which learns only from its decisions, has not yet learned, not the holds.""",
     "simple_reference": """AET-IPPO's three penalties trace its trade-off. Penalty 0.06 meets the target
