@@ -197,7 +197,7 @@ return at 14-16% of its decisions; at N = 3 and this half budget the gap is larg
 where the `simple_spread` sweep's 10M runs come closer: the event-triggered runs need the longer
 budget at N = 3. At N = 10 the range-limited graph costs nothing in return: AET-IPPO hearing only
 the agents within 0.5 returns -41.365 at 15.4% (the complete graph's -42.123 at 15.6%, IPPO's
--41.573) with 0.224 messages per agent-step against the complete graph's 1.990, 8.9 times fewer. At N = 20 ET-IPPO falls far behind (-86.168 against IPPO's -73.632) while
+-41.694) with 0.224 messages per agent-step against the complete graph's 1.990, 8.9 times fewer. At N = 20 ET-IPPO falls far behind (-86.168 against IPPO's -73.632) while
 deciding at only 7.2% of the agent-steps in the evaluation: its trigger dropped more events than
 the team can afford at the penalty tuned for N = 3 (the same 0.08 per event), and no other
 penalty was tried at N = 20. AET-IPPO at N = 20 does better than ET-IPPO there but is still
