@@ -12,13 +12,18 @@ fn train_config(path: &str, overrides: &[&str]) -> Summary {
     train_config_rows(path, overrides).0
 }
 
-/// The summary and the metrics rows of a run of the config at `path`.
-fn train_config_rows(path: &str, overrides: &[&str]) -> (Summary, Vec<MetricsRow>) {
+/// The example config at `path` (from the repository's root) with `overrides`.
+fn example_config(path: &str, overrides: &[&str]) -> ExperimentConfig {
     let root = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
     let text =
         std::fs::read_to_string(format!("{root}/{path}")).expect("the example config exists");
     let overrides: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
-    let config = ExperimentConfig::load(&text, &overrides).expect("the example config is valid");
+    ExperimentConfig::load(&text, &overrides).expect("the example config is valid")
+}
+
+/// The summary and the metrics rows of a run of the config at `path`.
+fn train_config_rows(path: &str, overrides: &[&str]) -> (Summary, Vec<MetricsRow>) {
+    let config = example_config(path, overrides);
     let out_tmp = tempfile::tempdir().expect("a temporary directory");
     let out = out_tmp.path().to_path_buf();
     let summary = train(&config, &out, &mut Quiet).expect("training runs");
@@ -79,10 +84,7 @@ fn event_triggered_ippo_with_a_quarter_of_instances_deciding_every_step_stabilis
 fn event_triggered_ippo_on_two_update_threads_stabilises_the_chain() {
     // The critic's thread also takes the actor's part of some of each minibatch's steps here
     // (a learned trigger makes the actor the larger part), so the shards are summed.
-    let root = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
-    let text = std::fs::read_to_string(format!("{root}/configs/single_integrator/et_ippo.toml"))
-        .expect("the example config exists");
-    let config = ExperimentConfig::load(&text, &[]).expect("the example config is valid");
+    let config = example_config("configs/single_integrator/et_ippo.toml", &[]);
     let spec = ModelSpec::new(&config, &config.env.spec());
     let model = PolicyModel::new(spec.clone(), 0).expect("model");
     let parts = Macs::of(&model).update_forward_per_sample(&spec, spec.n_agents as f64);
