@@ -12,7 +12,8 @@
 # stopped. N runs go in parallel (default 2).
 # The holding sweep's runs with a learned trigger are also evaluated deciding at every step
 # (`etmapg eval --every-step`), into every_step.json beside their records.
-# --report-only trains nothing: it rebuilds the sweep tables and docs/RESULTS.md from the records.
+# --report-only trains nothing: it rebuilds the sweep tables, docs/RESULTS.md and the README's
+# summary of the results from the records.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 jobs=2
@@ -52,3 +53,4 @@ for name in "${sweeps[@]}"; do
 done
 python3 scripts/results_report.py > docs/RESULTS.md
 echo "wrote docs/RESULTS.md"
+python3 scripts/results_report.py --readme

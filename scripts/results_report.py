@@ -5,17 +5,24 @@ with the resolved config.toml, summary.json and thinned metrics.csv, and the swe
 (sweep.csv, one row per run; sweep.md; pareto.svg), written by `etmapg sweep --record`. Every
 number here comes from those files. Each sweep's table and figures are `etmapg report`'s (into
 docs/report/<sweep>/), the training curves `etmapg plot`'s (into docs/results/), both run from
-target/release/etmapg, which scripts/results.sh builds.
+target/release/etmapg, which scripts/results.sh builds (or the binary ETMAPG_BIN names). The
+README's summary of the results is written from the same records by --readme.
 
 Run (from the repository root):  python3 scripts/results_report.py > docs/RESULTS.md
+                                 python3 scripts/results_report.py --readme
 """
 
+import argparse
+import contextlib
 import csv
+import functools
 import json
 import math
+import os
 import shutil
 import statistics
 import subprocess
+import io
 import textwrap
 import tomllib
 from pathlib import Path
@@ -24,11 +31,17 @@ ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "results"
 SWEEPS = ROOT / "configs" / "sweeps"
 PLOTS = ROOT / "docs" / "results"
-# Anchors measured on this machine (mpe2 1.1.1 and JaxMARL's CPU IPPO), for orientation.
-ANCHORS = {
-    "simple_spread": "the random policy -26.1 (mpe2), JaxMARL's IPPO after 10M env steps -18.3",
-    "simple_reference": "the random policy -28.5, JaxMARL's IPPO after 10M env steps -18.3, a hand controller told its target -7.45",
+# The binary that draws the tables and figures (`etmapg report`, `etmapg plot`).
+ETMAPG = Path(os.environ.get("ETMAPG_BIN", ROOT / "target" / "release" / "etmapg"))
+# Anchors measured on this machine (mpe2 1.1.1 and JaxMARL's CPU IPPO), for orientation: the
+# per-agent return of each.
+ANCHOR_RETURNS = {
+    "simple_spread": {"the random policy (mpe2)": -26.1, "JaxMARL's IPPO after 10M env steps": -18.3},
+    "simple_reference": {"the random policy": -28.5, "JaxMARL's IPPO after 10M env steps": -18.3,
+                         "a hand controller told its target": -7.45},
 }
+ANCHORS = {name: ", ".join(f"{who} {value:g}" for who, value in anchors.items())
+           for name, anchors in ANCHOR_RETURNS.items()}
 
 
 def load_runs(name):
@@ -46,6 +59,79 @@ def load_runs(name):
     return rows
 
 
+@functools.cache
+def csv_rows():
+    """Every sweep.csv row under results/, by its record's directory."""
+    return {row["dir"]: row for path in sorted(RESULTS.glob("*/sweep.csv"))
+            for row in load_runs(path.parent.name)}
+
+
+class Point:
+    """The records under results/<path>/seed<S>/ (every seed there, or the seeds given), for the
+    prose: each figure is a mean over the seeds, read from the sweep tables' rows where the record
+    has one (the definitions `etmapg sweep` uses) and from its summary.json otherwise."""
+
+    def __init__(self, path, seeds=None):
+        dirs = sorted(d for d in (RESULTS / path).glob("seed*") if (d / "summary.json").exists()
+                      and (seeds is None or int(d.name.removeprefix("seed")) in seeds))
+        if not dirs:
+            raise SystemExit(f"results_report: no records under results/{path}"
+                             + (f" for seeds {seeds}" if seeds else ""))
+        self.path = path
+        self.seeds = [int(d.name.removeprefix("seed")) for d in dirs]
+        self.summaries = [json.loads((d / "summary.json").read_text()) for d in dirs]
+        self.rows = [csv_rows().get(str(d.relative_to(ROOT)), {}) for d in dirs]
+        self.configs = [tomllib.loads((d / "config.toml").read_text()) for d in dirs]
+        self.every_steps = [json.loads((d / "every_step.json").read_text())["eval_return_mean"]
+                            for d in dirs if (d / "every_step.json").exists()]
+
+    def mean(self, field):
+        return statistics.mean(row[field] if field in row else summary[field]
+                               for row, summary in zip(self.rows, self.summaries))
+
+    def of_seed(self, seed):
+        return Point(self.path, [seed])
+
+    @property
+    def ret(self):
+        return self.mean("eval_return_mean")
+
+    @property
+    def se(self):
+        """The standard error over seeds of the mean return."""
+        return mean_se([s["eval_return_mean"] for s in self.summaries])[1]
+
+    @property
+    def rate(self):
+        return self.mean("eval_trigger_rate")
+
+    @property
+    def every(self):
+        """The mean return of the same checkpoints deciding at every step (every_step.json)."""
+        if len(self.every_steps) != len(self.seeds):
+            raise SystemExit(f"results_report: results/{self.path} lacks every_step.json")
+        return statistics.mean(self.every_steps)
+
+    # The figures as the prose prints them.
+    r = property(lambda self: fmt(self.ret))
+    r_se = property(lambda self: f"{fmt(self.ret)} +- {fmt(self.se)}")
+    pct = property(lambda self: f"{fmt(100 * self.rate, 1)}%")
+    rt = property(lambda self: fmt(self.rate))
+    msgs = property(lambda self: fmt(self.mean("messages_per_agent_step")))
+
+
+def fill(text):
+    """A paragraph of prose wrapped at 100 columns, never inside "N = 3" (a line that began "3."
+    would read as a list)."""
+    words = " ".join(text.split()).replace(" = ", "\0=\0")
+    return textwrap.fill(words, width=100, break_on_hyphens=False).replace("\0", " ")
+
+
+def below(a, b):
+    """How far return a lies below return b, in percent of b (negative: above)."""
+    return fmt(100 * (b - a) / abs(b), 1)
+
+
 def mean_se(values):
     mean = statistics.mean(values)
     se = statistics.stdev(values) / math.sqrt(len(values)) if len(values) > 1 else 0.0
@@ -58,6 +144,13 @@ def group(rows):
     for row in rows:
         out.setdefault((row["variant"], row["point"]), []).append(row)
     return out
+
+
+def point_stats(groups):
+    """{(variant, point): ((mean, se) of the return, (mean, se) of the trigger rate)}."""
+    return {key: (mean_se([r["eval_return_mean"] for r in runs]),
+                  mean_se([r["eval_trigger_rate"] for r in runs]))
+            for key, runs in groups.items()}
 
 
 def fmt(x, digits=3):
@@ -79,7 +172,7 @@ def curves(name, groups, best):
     """Return and trigger-rate curves of each variant's best point, the mean over its seeds."""
     PLOTS.mkdir(parents=True, exist_ok=True)
     dirs = [ROOT / r["dir"] for key in best.values() for r in groups[key]]
-    exe = ROOT / "target" / "release" / "etmapg"
+    exe = ETMAPG
     out = []
     for metric, title in [("episode_return", "return per agent"), ("trigger_rate", "trigger rate")]:
         path = PLOTS / f"{name}__{metric}.svg"
@@ -118,15 +211,13 @@ def section(name):
     if name in ANCHORS:
         print(f"Anchors: {ANCHORS[name]}.")
     print()
-    stats = {key: (mean_se([r["eval_return_mean"] for r in runs]),
-                   mean_se([r["eval_trigger_rate"] for r in runs]))
-             for key, runs in groups.items()}
+    stats = point_stats(groups)
     # The table is etmapg report's, with its figures: every point, in the sweep's order.
     dirs = [ROOT / r["dir"] for runs in groups.values() for r in runs]
     dirs += [d for d in (ROOT / p for p in ALSO_REPORTED.get(name, [])) if (d / "summary.json").exists()]
     report = ROOT / "docs" / "report" / name
     shutil.rmtree(report, ignore_errors=True)  # what the report writes, and nothing left over
-    exe = ROOT / "target" / "release" / "etmapg"
+    exe = ETMAPG
     subprocess.run([str(exe), "report", *map(str, dirs), "--out", str(report)], check=True,
                    stderr=subprocess.DEVNULL)
     for env in envs:
@@ -152,7 +243,8 @@ def section(name):
     print()
     if name in SCALING:
         # No trade-off chart: its points would mix what is not comparable.
-        print(SCALING[name])
+        text = SCALING[name]
+        print(fill(text()) if callable(text) else text)
         print()
         metrics = ["return", "trigger_rate", "messages", "env_steps_per_s"]
         charts = [c for env in envs for c in report.glob(f"{env}__*__*.svg")
@@ -189,57 +281,114 @@ def section(name):
 # Sweeps whose points are not alternatives of one method (a point's return is not comparable
 # with another's), with what their table shows: no best point, no targets.
 SCALING = {
-    "team_size": """The points differ in the number of agents, whose returns are not comparable (the team
-reward sums the distance over N landmarks, and collisions grow with N): compare methods within one
-N. One seed each (AET-IPPO at N = 6: two), at 5M env steps, half the `simple_spread` sweep's budget.
-What the table shows: at N = 6 and 10, ET-IPPO and AET-IPPO come within 1.6 and 0.6 of IPPO's
-return at 14-16% of its decisions; at N = 3 and this half budget the gap is larger (ET-IPPO -12.119 and AET-IPPO -12.925 against IPPO's -8.893),
-where the `simple_spread` sweep's 10M runs come closer: the event-triggered runs need the longer
-budget at N = 3. At N = 10 the range-limited graph costs nothing in return: AET-IPPO hearing only
-the agents within 0.5 returns -41.365 at 15.4% (the complete graph's -42.123 at 15.6%, IPPO's
--41.694) with 0.224 messages per agent-step against the complete graph's 1.990, 8.9 times fewer. At N = 20 ET-IPPO falls far behind (-86.168 against IPPO's -73.632) while
-deciding at only 7.2% of the agent-steps in the evaluation: its trigger dropped more events than
-the team can afford at the penalty tuned for N = 3 (the same 0.08 per event), and no other
-penalty was tried at N = 20. AET-IPPO at N = 20 does better than ET-IPPO there but is still
-far behind IPPO: -83.685 deciding at 11.5%, with 5.694 messages per agent-step on the complete
-graph. On the range-limited graph at N = 20 AET-IPPO returns -82.134 deciding at 13.3%, a little
-ahead of the complete graph, with 0.447 messages per agent-step, 12.7 times fewer: as at N = 10,
-hearing only the agents within 0.5 costs nothing in return, and the saving in messages grows
-with the team.
-Training env steps/s were measured with other trainings and builds sharing the machine's two
-cores: they show the trend, not the speed (docs/BENCHMARKS.md has the speed).""",
-    "continuous": """IPPO and ET-IPPO with continuous actions (a Gaussian policy with a state-independent
-standard deviation, docs/ALGORITHM.md section 2), 3 seeds, the rows of two environments (so the
-sweep table's Pareto front, which mixes them, means nothing here). Every record here was trained
-after the entropy bonus of a continuous action stopped paying for standard deviations above 1
-(docs/ALGORITHM.md): before, the bonus had driven `simple_spread`'s standard deviations towards
-500 by 10M env steps, the applied actions hardly depended on the means, and continuous IPPO
-stopped improving after 3M (-10.131 at 10M, against the discrete sweep's -8.285). Now continuous
-IPPO on `simple_spread` returns -9.956 at 3M and -8.068 at 10M, ahead of the discrete sweep's
-IPPO. ET-IPPO at the discrete config's penalty of 0.08 returns -13.001 deciding at 27.8% at 3M
-(at half that penalty -11.498 at 48.5%, at twice it -15.612 at 13.9%: one front, no point near
-IPPO's return at a low rate) and -10.782 deciding at 27.2% at 10M: the gap to IPPO, which the cap closed for IPPO
-itself, stays for the learned trigger at this penalty. The holding section above splits that
-gap at 3M: the holds cost 0.734 of it, and ET-IPPO's action policy, which learns only from its
-decisions, returns at every step more than IPPO after as many decisions (-12.267 against -13.913
-at 1M env steps). On the integrator chain, at the discrete
-configs' 500k env steps, IPPO returns 9.512 (the discrete sweep's IPPO 9.847). At the discrete
-configs' penalty of 0.005 ET-IPPO returns 9.413 but decides again at 91.7% of the agent-steps,
-where the discrete ET-IPPO decides at 10.9%: with a continuous velocity a held action keeps
-moving x, and a new decision is a fresh noisy draw, so holding is worth little against so small
-a penalty. At 0.05 the trigger learns to hold: ET-IPPO returns 9.399 at 19.1%, 1.2% below
-continuous IPPO, and at 0.02 9.330 at 33.2%. The other algorithms on the continuous integrator
-behave as ET-IPPO does: at their default penalties their triggers fire at 91-92% of the
-agent-steps, at 0.05 they hold. ET-MAPPO returns 9.399 at 19.0% against MAPPO's 9.514 (1.2%
-below), AET-IPPO 9.309 at 18.1% against IPPO's 9.512 (2.1% below). IA2C learns less in this
-budget with continuous actions (8.698), and ET-IA2C at 0.05 returns 8.216 at 30.5%, 5.5% below
-it.""",
+    "team_size": lambda: team_size_text(),
+    "continuous": lambda: continuous_text(),
     "comm_radius": """AET-IPPO with 6 agents on a graph of distances: an agent's attention sees the messages
 of the agents within the radius at the step, and a message counts once per agent that hears it.
 The complete graph at the same budget is the table's `aet_ippo/n_agents=6` row, from the
 `team_size` sweep. Seeds 0 and 1 for every radius and the complete graph. Training env steps/s as for
 `team_size`: measured on a shared machine.""",
 }
+
+
+def seeds_text(sweep):
+    """How many seeds the sweep's points have: the common count, then the exceptions."""
+    counts = {key: len(runs) for key, runs in group(load_runs(sweep)).items()}
+    usual = statistics.mode(counts.values())
+    words = {1: "one", 2: "two", 3: "three", 4: "four", 5: "five"}
+    odd = [f"{label(variant)} at {point.replace('n_agents=', 'N = ')}: {words.get(n, n)}"
+           for (variant, point), n in counts.items() if n != usual]
+    many = f"{words.get(usual, usual)} seed{'s' if usual > 1 else ''} each".capitalize()
+    return many + (f" ({'; '.join(odd)})" if odd else "")
+
+
+def team_size_text():
+    """What the team_size table shows, each figure from its records."""
+    at = lambda variant, n: Point(f"team_size/{variant}/n_agents={n}")
+    ippo = {n: at("ippo", n) for n in (3, 6, 10, 20)}
+    et = {n: at("et_ippo", n) for n in (3, 6, 10, 20)}
+    aet = {n: at("aet_ippo", n) for n in (3, 6, 10, 20)}
+    radius = {n: at("aet_ippo_radius", n) for n in (10, 20)}
+    mid = (6, 10)
+    gap = {n: max(ippo[n].ret - et[n].ret, ippo[n].ret - aet[n].ret) for n in mid}
+    rates = [100 * p.rate for n in mid for p in (et[n], aet[n])]
+    side = lambda a, b: "ahead of" if a.ret > b.ret else "behind"
+    fewer = lambda n: radius[n].mean("messages_per_agent_step") and fmt(
+        aet[n].mean("messages_per_agent_step") / radius[n].mean("messages_per_agent_step"), 1)
+    return f"""The points differ in the number of agents, whose returns are not comparable (the team
+reward sums the distance over N landmarks, and collisions grow with N): compare methods within one
+N. {seeds_text("team_size")}, at 5M env steps, half the `simple_spread` sweep's budget.
+What the table shows: at N = 6 and 10, ET-IPPO and AET-IPPO come within {fmt(gap[6], 1)} and {fmt(gap[10], 1)} of
+IPPO's return at {min(rates):.0f}-{max(rates):.0f}% of its decisions (ET-IPPO at N = 10: {et[10].r} against IPPO's
+{ippo[10].r}); at N = 3 and this half budget the gap is larger (ET-IPPO {et[3].r} and AET-IPPO {aet[3].r}
+against IPPO's {ippo[3].r}), where the `simple_spread` sweep's 10M runs come closer: the event-triggered
+runs need the longer budget at N = 3. At N = 10 AET-IPPO hearing only the agents within 0.5 returns
+{radius[10].r} at {radius[10].pct} ({side(radius[10], aet[10])} the complete graph's {aet[10].r} at {aet[10].pct},
+IPPO's {ippo[10].r}) with {radius[10].msgs} messages per agent-step against the complete graph's
+{aet[10].msgs}, {fewer(10)} times fewer. At N = 20 ET-IPPO falls far behind (IPPO {ippo[20].r}, ET-IPPO
+{et[20].r}) while deciding at only {et[20].pct} of the agent-steps in the evaluation: its trigger dropped
+more events than the team can afford at the penalty tuned for N = 3 (the same 0.08 per event), and no
+other penalty was tried at N = 20. AET-IPPO at N = 20 returns {aet[20].r} deciding at {aet[20].pct}
+({side(aet[20], et[20])} ET-IPPO, {side(aet[20], ippo[20])} IPPO), with {aet[20].msgs} messages per agent-step
+on the complete graph. On the range-limited graph at N = 20 AET-IPPO returns {radius[20].r} deciding at
+{radius[20].pct} ({side(radius[20], aet[20])} the complete graph) with {radius[20].msgs} messages per
+agent-step, {fewer(20)} times fewer: the saving in messages grows with the team.
+Training env steps/s were measured with other trainings and builds sharing the machine's two
+cores: they show the trend, not the speed (docs/BENCHMARKS.md has the speed)."""
+
+
+def continuous_text():
+    """What the continuous table shows, each figure from its records (and the holding sweep's)."""
+    at = lambda point: Point(f"continuous/{point}")
+    spread, spread_10m = at("spread_ippo/default"), at("spread_ippo/total_env_steps=10000000")
+    et_spread = {p: at(f"spread_et_ippo/{q}") for p, q in
+                 ((0.08, "default"), (0.04, "penalty=0.04"), (0.16, "penalty=0.16"))}
+    et_spread_10m = at("spread_et_ippo/total_env_steps=10000000")
+    discrete = Point("simple_spread/ippo/lr=0.002")
+    held = Point("holding/continuous_et_ippo/total_env_steps=3000000")
+    early = Point("holding/continuous_ippo/total_env_steps=1000000")
+    ippo, mappo, ia2c = (at(f"integrator_{a}/default") for a in ("ippo", "mappo", "ia2c"))
+    et = {p: at(f"integrator_et_ippo/{q}") for p, q in
+          ((0.005, "default"), (0.02, "penalty=0.02"), (0.05, "penalty=0.05"))}
+    defaults = [at(f"integrator_{v}/default").rate for v in
+                ("et_ippo", "et_mappo", "et_ia2c", "aet_ippo")]
+    et_mappo, aet_ippo, et_ia2c = (at(f"integrator_{v}/penalty=0.05")
+                                   for v in ("et_mappo", "aet_ippo", "et_ia2c"))
+    discrete_int = Point("single_integrator/ippo/default")
+    discrete_et = Point("single_integrator/et_ippo/default")
+    return f"""IPPO and ET-IPPO with continuous actions (a Gaussian policy with a state-independent
+standard deviation, docs/ALGORITHM.md section 2), 3 seeds, the rows of two environments (so the
+sweep table's Pareto front, which mixes them, means nothing here). Every record here was trained
+after the entropy bonus of a continuous action stopped paying for standard deviations above 1
+(docs/ALGORITHM.md): before, the bonus had driven `simple_spread`'s standard deviations towards
+500 by 10M env steps, the applied actions hardly depended on the means, and continuous IPPO
+stopped improving after 3M (-10.131 at 10M in the records of commit 3761db9, since replaced).
+Now continuous IPPO on `simple_spread` returns {spread.r} at 3M and {spread_10m.r} at 10M
+({side_of(spread_10m, discrete)} the discrete sweep's IPPO, {discrete.r}). ET-IPPO at the discrete
+config's penalty of 0.08 returns {et_spread[0.08].r} deciding at {et_spread[0.08].pct} at 3M (at half that
+penalty {et_spread[0.04].r} at {et_spread[0.04].pct}, at twice it {et_spread[0.16].r} at {et_spread[0.16].pct}: one
+front, no point near IPPO's return at a low rate) and {et_spread_10m.r} deciding at {et_spread_10m.pct} at 10M:
+the gap to IPPO, which the cap closed for IPPO itself, stays for the learned trigger at this penalty.
+The holding section above splits that gap at 3M: the holds cost {fmt(held.every - held.ret)} of it, and
+ET-IPPO's action policy, which learns only from its decisions, returns at every step
+{"more" if held.every > early.ret else "less"} than IPPO after as many decisions ({fmt(held.every)} against
+{early.r} at 1M env steps). On the integrator chain, at the discrete configs' 500k env steps, IPPO
+returns {ippo.r} (the discrete sweep's IPPO {discrete_int.r}). At the discrete configs' penalty of 0.005
+ET-IPPO returns {et[0.005].r} but decides again at {et[0.005].pct} of the agent-steps, where the discrete
+ET-IPPO decides at {discrete_et.pct}: with a continuous velocity a held action keeps moving x, and a new
+decision is a fresh noisy draw, so holding is worth little against so small a penalty. At 0.05 the
+trigger learns to hold: ET-IPPO returns {et[0.05].r} at {et[0.05].pct}, {below(et[0.05].ret, ippo.ret)}% below
+continuous IPPO, and at 0.02 {et[0.02].r} at {et[0.02].pct}. The other algorithms on the continuous
+integrator behave as ET-IPPO does: at their default penalties their triggers fire at
+{100 * min(defaults):.0f}-{100 * max(defaults):.0f}% of the agent-steps, at 0.05 they hold. ET-MAPPO returns
+{et_mappo.r} at {et_mappo.pct} against MAPPO's {mappo.r} ({below(et_mappo.ret, mappo.ret)}% below), AET-IPPO
+{aet_ippo.r} at {aet_ippo.pct} against IPPO's {ippo.r} ({below(aet_ippo.ret, ippo.ret)}% below). IA2C learns
+less in this budget with continuous actions ({ia2c.r}), and ET-IA2C at 0.05 returns {et_ia2c.r} at
+{et_ia2c.pct}, {below(et_ia2c.ret, ia2c.ret)}% below it."""
+
+
+def side_of(a, b):
+    return "ahead of" if a.ret > b.ret else "behind"
 
 
 # Records of other sweeps that a sweep's table and figures show beside its own points
@@ -299,8 +448,9 @@ def targets(name, stats, groups):
         return max(points, key=lambda x: x[0][0]) if points else None
 
     rows = [(v, other, how) for v, other, how in wanted if best(v) and best(other)]
+    met = []  # (variant, other, met or not), for the README's summary
     if not rows:
-        return
+        return met
     print(f"### {name} against the targets (same update for every method)")
     print()
     print(f"Each triggered variant's best point at trigger rate <= {RATE_CAP} against the best point of")
@@ -332,9 +482,11 @@ def targets(name, stats, groups):
         if got is None:
             _, against, _ = compare(ref)
             print(f"| {goal} | no | no point at rate <= {RATE_CAP} | {against} |")
+            met.append((variant, other, False))
         else:
             measured, against, ok = compare(got)
             print(f"| {goal} | {'yes' if ok else 'no'} | {measured} | {against} |")
+            met.append((variant, other, ok))
             if ok:
                 continue
         measured, against, _ = compare(best(variant))
@@ -342,8 +494,9 @@ def targets(name, stats, groups):
     print()
     tried = TRIED.get(name)
     if tried:
-        print(tried)
+        print(fill(tried()))
         print()
+    return met
 
 
 def chosen(groups, variant, cap=None):
@@ -359,6 +512,7 @@ def claims(all_groups):
     """The paper's claims beside what the records here measure, each number from the records."""
     mean = lambda groups, key, field: statistics.mean(r[field] for r in groups[key])
     rows = []
+    figures = {}  # what the README's summary quotes
 
     def pairs(name, variants, base):
         """(groups, each triggered variant's chosen point, the baseline's best), or None."""
@@ -399,6 +553,7 @@ def claims(all_groups):
     events = fewer("single_integrator", trig, "ippo", "eval_trigger_rate")
     if events:
         worst = min(x for _, x in events)
+        figures["integrator_cut"] = worst
         rows.append(("Integrator: ET-MAPG and AET-MAPG reduce triggering events by at least 60%",
                      f"{listing(events, '%')} fewer decisions than IPPO in evaluation",
                      "holds, by more" if worst > 60 else "does not hold"))
@@ -417,6 +572,7 @@ def claims(all_groups):
             et, aet = by.get("ET-IPPO"), by.get("AET-IPPO")
             holds = et is not None and aet is not None and et > -5 and aet > -5 and aet >= et
             short = [who for who, x in by.items() if x <= -5]
+            figures[name] = by
             verdict = ("holds" if holds else
                        f"does not hold for {' and '.join(short)} (more than 5% below IPPO)"
                        + ("" if len(short) == len(by) else "; holds for the other")
@@ -438,6 +594,7 @@ def claims(all_groups):
                 saved.append((f"{label(variant)} on `{name}`", cut))
     if saved:
         low, high = min(saved, key=lambda x: x[1]), max(saved, key=lambda x: x[1])
+        figures["saved"] = (low[1], high[1])
         rows.append(("Computation (policy evaluations) cut by up to 50%",
                      f"policy-server calls per agent-step in training, each triggered method's best "
                      f"point at rate <= {RATE_CAP}: from {fmt(low[1], 1)}% fewer ({low[0]}) to "
@@ -450,7 +607,7 @@ def claims(all_groups):
                      f"{listing(ia2c, '%')} fewer decisions than IA2C in evaluation",
                      "holds, by more" if min(x for _, x in ia2c) > 50 else "does not hold"))
     if not rows:
-        return
+        return figures
     print("## The paper's claims against these records")
     print()
     print("Each claim of the paper beside what the records here measure: the triggered methods at")
@@ -462,36 +619,110 @@ def claims(all_groups):
     for claim, measured, verdict in rows:
         print(f"| {claim} | {measured} | {verdict} |")
     print()
+    return figures
 
 
 # What was tried where a target is missed (runs outside the sweeps, with their commands).
 TRIED = {
-    "simple_spread": """What was tried for the misses, besides the sweep's learning rates and penalties: a
-penalty warm-up (`etmapg train configs/simple_spread/et_ippo.toml --set trigger.penalty=P --set
-trigger.penalty_warmup=0.3 --set train.seed=0`): P = 0.04 gave -9.250 at rate 0.412 and P = 0.08
--9.876 at 0.272, against the same seed's records without warm-up -9.419 at 0.360 and -9.535 at
-0.299: better at one penalty, worse at the other, no consistent gain (the warm-up runs were
-trained on the Intel machine before the products' blocks were fixed). What the runs show: at penalty 0.04 the learned policy's penalised return
-(-9.58) is below the penalised return IPPO's always-deciding policy would have (-9.25), so the
-trigger drops events early, while the action head is still poor, and does not win them back. On
-this task every agent already observes the others, so AET's message adds little and its attention
-is one more thing to learn at the same budget (its seeds also vary more). The MAPPO ablation (5
-seeds each, the same update): MAPPO -8.269 +- 0.027, level with IPPO; ET-MAPPO -10.128 +- 0.055
-at rate 0.242, 22.5% below MAPPO. A centralised critic on the global state does not close the
-gap. Where the gap comes from is measured in the holding section below: most of it is what the
-action policy, which learns only from its decisions, has not yet learned, not the holds.""",
-    "simple_reference": """AET-IPPO's three penalties trace its trade-off. Penalty 0.06 meets the target
-at 5 seeds (4.5% below IPPO, at rate 0.191). Penalty 0.08 decides least (rate 0.141) and lands
-5.2% below IPPO at 5 seeds, 2.7% on seeds 0-2: IPPO's seeds 3 and 4 (-16.656, -16.091) came out
-better than its first three, AET-IPPO's (-17.690, -18.069) did not. Penalty 0.04 returns more
-than IPPO but decides at rate 0.402, above the cap. At the same budget AET-IPPO does not do
-better than ET-IPPO here (-17.872 at rate 0.191 against -17.807 at 0.149), so the paper's claim
-that AET matches IPPO as the most resource-efficient method holds only in part.""",
-    "single_integrator": """IA2C takes one gradient step per batch, and at IPPO's penalty (0.005) its trigger
-barely holds (the `penalty=0.005` rows); from 0.02, now the integrator's IA2C default, the
-trigger holds and the targets are met.""",
-
+    "simple_spread": lambda: spread_tried_text(),
+    "simple_reference": lambda: reference_tried_text(),
+    "single_integrator": lambda: """IA2C takes one gradient step per batch, and at IPPO's penalty (0.005)
+its trigger barely holds (the `penalty=0.005` rows); from 0.02, now the integrator's IA2C default,
+the trigger holds and the targets are met.""",
 }
+
+
+def level(a, b, name):
+    """a against b in words: level with b when they differ by less than two standard errors."""
+    if abs(a.ret - b.ret) < 2 * math.hypot(a.se, b.se):
+        return f"level with {name}"
+    return f"{'above' if a.ret > b.ret else 'below'} {name}"
+
+
+# Runs outside the sweeps' comparisons that the prose reads (their own sweep file: a penalty
+# warm-up, docs/ALGORITHM.md section 3).
+WARMUP = "penalty_warmup"
+
+
+def spread_tried_text():
+    """What was tried on simple_spread for the misses, each figure from the records."""
+    ippo = Point("simple_spread/ippo/lr=0.002")
+    et = {q: Point(f"simple_spread/et_ippo/lr=0.002_penalty={q}") for q in ("0.04", "0.08")}
+    aet = {q: Point(f"simple_spread/aet_ippo/lr=0.002_penalty={q}") for q in ("0.04", "0.08")}
+    mappo, et_mappo = Point("simple_spread/mappo/default"), Point("simple_spread/et_mappo/default")
+    # The penalty IPPO's always-deciding policy would pay at ET-IPPO's penalty: every event but the
+    # episode's unpenalised ones, whose number per episode ET-IPPO's own record gives.
+    low = et["0.04"]
+    penalty = low.configs[0]["trigger"]["penalty"]
+    steps = low.configs[0]["env"]["max_cycles"]
+    events = low.rate * steps
+    free = events - (low.ret - low.mean("eval_penalised_return_mean")) / penalty
+    ippo_penalised = ippo.ret - penalty * (steps - free)
+    text = "What was tried for the misses: the sweep's learning rates and penalties. "
+    if (RESULTS / WARMUP / "sweep.csv").exists():
+        warm = {q: Point(f"{WARMUP}/et_ippo/penalty={q}") for q in ("0.04", "0.08")}
+        same = {q: et[q].of_seed(warm[q].seeds[0]) for q in warm}
+        better = [q for q in warm if warm[q].ret > same[q].ret]
+        verdict = ("better at both penalties" if len(better) == 2 else "worse at both penalties"
+                   if not better else f"better at penalty {better[0]}, worse at the other: no consistent gain")
+        ramp = warm["0.04"].configs[0]["trigger"]["penalty_warmup"]
+        text += (f"A penalty warm-up (sweep `{WARMUP}`, seed {warm['0.04'].seeds[0]}, the penalty rising "
+                 f"from 0 over the first {100 * ramp:.0f}% of the env steps): penalty 0.04 gave {warm['0.04'].r} at rate "
+                 f"{warm['0.04'].rt} and 0.08 {warm['0.08'].r} at {warm['0.08'].rt}, against the same seed's "
+                 f"records without warm-up {same['0.04'].r} at {same['0.04'].rt} and {same['0.08'].r} at "
+                 f"{same['0.08'].rt}: {verdict}. ")
+    text += (f"What the runs show: at penalty {penalty:g} the learned policy's penalised return "
+             f"({fmt(low.mean('eval_penalised_return_mean'))}) is "
+             f"{'below' if low.mean('eval_penalised_return_mean') < ippo_penalised else 'above'} the "
+             f"penalised return IPPO's always-deciding policy would have ({fmt(ippo_penalised)}), so the "
+             "trigger drops events early, while the action head is still poor, and does not win them "
+             "back. On this task every agent already observes the others, so AET's message adds little "
+             "and its attention is one more thing to learn at the same budget")
+    if aet["0.08"].se > et["0.08"].se:
+        text += (f" (its seeds also vary more: a standard error of {fmt(aet['0.08'].se)} at penalty 0.08 "
+                 f"against ET-IPPO's {fmt(et['0.08'].se)})")
+    text += (f". The MAPPO ablation ({len(mappo.seeds)} seeds each, the same update): MAPPO "
+             f"{mappo.r_se}, {level(mappo, ippo, 'IPPO')}; ET-MAPPO {et_mappo.r_se} at rate "
+             f"{et_mappo.rt}, {below(et_mappo.ret, mappo.ret)}% below MAPPO. A centralised critic on the "
+             "global state does not close the gap. Where the gap comes from is measured in the holding "
+             "section below: most of it is what the action policy, which learns only from its "
+             "decisions, has not yet learned, not the holds.")
+    return text
+
+
+def reference_tried_text():
+    """AET-IPPO's penalties on simple_reference, each figure from the records."""
+    ippo = Point("simple_reference/ippo/default")
+    et = Point("simple_reference/et_ippo/default")
+    points = sorted((Point(f"simple_reference/aet_ippo/{d.name}")
+                     for d in (RESULTS / "simple_reference" / "aet_ippo").iterdir() if d.is_dir()),
+                    key=lambda a: a.rate)
+    parts = []
+    for a in points:
+        penalty = a.configs[0]["trigger"]["penalty"]
+        gap = float(below(a.ret, Point(ippo.path, a.seeds).ret))
+        where = f"{abs(gap):.1f}% {'below' if gap > 0 else 'above'} IPPO"
+        part = f"penalty {penalty:g} decides at rate {a.rt} and lands {where} on {len(a.seeds)} seeds"
+        if len(a.seeds) > 3:
+            first = [s for s in a.seeds if s < 3]
+            part += f" ({below(Point(a.path, first).ret, Point(ippo.path, first).ret)}% on seeds 0-2)"
+        if a.rate > RATE_CAP:
+            part += ", above the rate cap"
+        elif gap <= 5:
+            part += ", within the 5% target"
+        else:
+            part += ", short of the 5% target"
+        parts.append(part)
+    capped = [a for a in points if a.rate <= RATE_CAP]
+    best = max(capped, key=lambda a: a.ret) if capped else None
+    text = "AET-IPPO's penalties trace its trade-off: " + "; ".join(parts) + "."
+    if best:
+        ahead = best.ret > et.ret
+        text += (f" At the same budget AET-IPPO {'does' if ahead else 'does not do'} better than ET-IPPO "
+                 f"here ({best.r} at rate {best.rt} against {et.r} at {et.rt})"
+                 + ("." if ahead else ", so the paper's claim that AET matches IPPO as the most "
+                    "resource-efficient method holds only in part."))
+    return text
 
 
 # A diagnostic sweep, not alternatives of one method: its own section (holding_section).
@@ -698,6 +929,167 @@ def cache_sized_note():
     print(textwrap.fill(text, width=100, break_on_hyphens=False))
 
 
+README = ROOT / "README.md"
+README_BEGIN = ("<!-- From here to the end marker: written by `python3 scripts/results_report.py --readme`"
+                " from the records; do not edit by hand. -->")
+README_END = "<!-- End of the results written from the records. -->"
+
+
+def bullet(text):
+    return textwrap.fill(" ".join(text.split()).replace(" = ", "\0=\0"), width=98,
+                         initial_indent="- ", subsequent_indent="  ",
+                         break_on_hyphens=False).replace("\0", " ")
+
+
+def readme_summary():
+    """The README's summary of the results: bullets, each figure from the records."""
+    names = sorted(p.stem for p in SWEEPS.glob("*.toml")
+                   if p.stem not in SCALING and p.stem not in (HOLDING, EVERY_STEP, WARMUP))
+    all_groups = {name: group(load_runs(name)) for name in names if load_runs(name)}
+    with contextlib.redirect_stdout(io.StringIO()):
+        met = {name: targets(name, point_stats(groups), groups) for name, groups in all_groups.items()}
+        figures = claims(all_groups)
+    out = []
+
+    def ev(sweeps, ia2c):
+        values = [r["explained_variance_last10"] for name in sweeps for r in load_runs(name)
+                  if r["variant"].endswith("ia2c") == ia2c]
+        return f"{min(values):.2f}-{max(values):.2f}"
+
+    out.append(bullet(f"""The update was reworked at the root (docs/ALGORITHM.md): the time limit ends the
+return and the critic sees the time, value targets are normalised, the policy's and the critic's
+gradients are clipped apart. The critic's explained variance over the last 10 updates is
+{ev(["simple_spread"], False)} on `simple_spread`, {ev(["simple_reference"], False)} on `simple_reference` and
+{ev(["single_integrator", "matrix_game"], False)} on the integrator and the matrix game with PPO
+({ev(["single_integrator"], True)} with IA2C's one gradient step per batch; it stayed about 0 in every
+event-triggered run before)."""))
+
+    # The MPE tasks: IPPO's best, each triggered method's chosen point, the targets.
+    def mpe(name, extra):
+        groups = all_groups[name]
+        at = lambda key: Point(f"{name}/{key[0]}/{key[1]}")
+        ippo = at(chosen(groups, "ippo"))
+        anchors = "; ".join(f"{who} {value:g}" for who, value in ANCHOR_RETURNS[name].items())
+        text = (f"`{name}`, 10M env steps, per-agent return of the final policy "
+                f"({int(ippo.summaries[0]['eval_episodes'])}-episode evaluations): IPPO {ippo.r_se} "
+                f"({len(ippo.seeds)} seeds; {anchors})")
+        for variant, other, ok in met[name]:
+            key = chosen(groups, variant, RATE_CAP)
+            if key is None:
+                text += f"; {label(variant)}: no point at rate <= {RATE_CAP}"
+                continue
+            mine = at(key)
+            ref = at(chosen(groups, other))
+            ref = Point(ref.path, sorted(set(ref.seeds) & set(mine.seeds)))
+            gap = below(mine.ret, ref.ret)
+            goal = ("within 5% of " if (variant, other) in [(v, o) for v, o, how in TARGETS[name]
+                                                           if how == "within5"] else "at least ")
+            text += (f"; {label(variant)} {mine.r_se} deciding at {mine.pct} of the agent-steps "
+                     f"({'' if key[1] == 'default' else f'`{key[1]}`, '}{len(mine.seeds)} seeds): {abs(float(gap)):.1f}% "
+                     f"{'below' if float(gap) >= 0 else 'above'} {label(other)} on the same seeds, "
+                     f"target ({goal}{label(other)} at a rate <= {RATE_CAP}) "
+                     f"{'met' if ok else 'not met'}")
+        return bullet(text + "." + extra)
+
+    holding = Point("holding/et_ippo/total_env_steps=10000000")
+    ippo_same = Point("simple_spread/ippo/lr=0.002", holding.seeds)
+    ippo_3m = Point("holding/ippo/total_env_steps=3000000")
+    decisions = holding.mean("policy_calls") / holding.configs[0]["env"]["n_agents"]
+    mappo, et_mappo = Point("simple_spread/mappo/default"), Point("simple_spread/et_mappo/default")
+    out.append(mpe("simple_spread", f""" What the gap is made of (sweep `holding`, {len(holding.seeds)} seeds,
+`etmapg eval --every-step`): at 10M env steps ET-IPPO's own action policy deciding at every step
+returns {fmt(holding.every)} against {holding.r} as trained, so the holds cost
+{fmt(holding.every - holding.ret)}, {100 * (holding.every - holding.ret) / (ippo_same.ret - holding.ret):.0f}% of the
+gap to IPPO; the rest is learning: the action head learns only from the events, and ET-IPPO at 10M
+({decisions / 1e6:.1f}M decisions per agent) returns {holding.r}, {level(holding, ippo_3m, "IPPO at 3M")}
+({ippo_3m.r}). The MAPPO ablation ({len(mappo.seeds)} seeds each): MAPPO {mappo.r_se};
+ET-MAPPO {et_mappo.r_se} at {et_mappo.pct}, {below(et_mappo.ret, mappo.ret)}% below MAPPO."""))
+    out.append(mpe("simple_reference", ""))
+
+    if figures.get("integrator_cut") is not None and figures.get("saved"):
+        low, high = figures["saved"]
+        verdict = lambda by: ("both within 5% of IPPO" if all(x > -5 for x in by.values())
+                              else " and ".join(w for w, x in by.items() if x <= -5)
+                              + " more than 5% below IPPO")
+        out.append(bullet(f"""docs/RESULTS.md also sets each of the paper's claims beside these records: on
+the integrator the triggered methods cut decisions by at least {figures["integrator_cut"]:.0f}% (the paper: at
+least 60%), every triggered method saves {low:.0f}-{high:.0f}% of the policy evaluations in training (the
+paper: up to 50%); on `simple_reference` {verdict(figures["simple_reference"])}, on `simple_spread`
+{verdict(figures["simple_spread"])}."""))
+
+    integ = lambda v: Point(f"single_integrator/{v}")
+    game = lambda v: Point(f"matrix_game/{v}/default")
+    all_met = all(ok for name in ("single_integrator", "matrix_game") for _, _, ok in met.get(name, []))
+    out.append(bullet(f"""The integrator chain (500k env steps, {len(integ("ippo/default").seeds)} seeds): IPPO
+{integ("ippo/default").r}, ET-IPPO {integ("et_ippo/default").r} deciding at {integ("et_ippo/default").pct} of the
+agent-steps, AET-IPPO {integ("aet_ippo/default").r} at {integ("aet_ippo/default").pct}; MAPPO
+{integ("mappo/default").r}, ET-MAPPO {integ("et_mappo/default").r} at {integ("et_mappo/default").pct}, AET-MAPPO
+{integ("aet_mappo/default").r} at {integ("aet_mappo/default").pct}. IA2C {integ("ia2c/default").r}; at IPPO's
+penalty (0.005) ET-IA2C decides at {integ("et_ia2c/penalty=0.005").pct}, at 0.02 (IA2C's default) ET-IA2C gets
+{integ("et_ia2c/penalty=0.02").r} at {integ("et_ia2c/penalty=0.02").pct} and AET-IA2C {integ("aet_ia2c/penalty=0.02").r}
+at {integ("aet_ia2c/penalty=0.02").pct}. The penalty game ({len(game("ippo").seeds)} seeds): IPPO {game("ippo").r},
+ET-IPPO {game("et_ippo").r} at {game("et_ippo").pct}, AET-IPPO {game("aet_ippo").r} at {game("aet_ippo").pct} (the
+optimum is 50). {"Every" if all_met else "Not every"} integrator and matrix target is met."""))
+
+    team = lambda v, n: Point(f"team_size/{v}/n_agents={n}")
+    radius = lambda r: Point(f"comm_radius/aet_ippo/comm_radius={r}")
+    six = team("aet_ippo", 6)
+    ratio = lambda a, b: fmt(a.mean("messages_per_agent_step") / b.mean("messages_per_agent_step"), 1)
+    out.append(bullet(f"""Beyond the paper (5M env steps, sweeps `team_size` and `comm_radius`, one or two
+seeds, docs/RESULTS.md): with 6 agents on `simple_spread` IPPO {team("ippo", 6).r}, ET-IPPO
+{team("et_ippo", 6).r} at {team("et_ippo", 6).pct}, AET-IPPO {six.r} at {six.pct} on the complete graph with
+{six.msgs} messages per agent-step; on graphs of radius 0.25, 0.5 and 1 AET-IPPO gets
+{", ".join(f"{radius(r).r} at {radius(r).pct} with {radius(r).msgs}" for r in ("0.25", "0.5", "1"))}. With 10
+agents IPPO {team("ippo", 10).r}, ET-IPPO {team("et_ippo", 10).r} at {team("et_ippo", 10).pct}, AET-IPPO
+{team("aet_ippo", 10).r} at {team("aet_ippo", 10).pct}, and on the radius-0.5 graph {team("aet_ippo_radius", 10).r}
+with {ratio(team("aet_ippo", 10), team("aet_ippo_radius", 10))} times fewer messages. With 20 agents IPPO
+{team("ippo", 20).r}, ET-IPPO {team("et_ippo", 20).r} at {team("et_ippo", 20).pct} (at the penalty tuned for 3),
+AET-IPPO {team("aet_ippo", 20).r}, on the radius-0.5 graph {team("aet_ippo_radius", 20).r} with
+{ratio(team("aet_ippo", 20), team("aet_ippo_radius", 20))} times fewer messages. With 3 agents at this half
+budget IPPO {team("ippo", 3).r}, ET-IPPO {team("et_ippo", 3).r}, AET-IPPO {team("aet_ippo", 3).r}."""))
+
+    cont = lambda q: Point(f"continuous/{q}")
+    held = Point("holding/continuous_et_ippo/total_env_steps=3000000")
+    out.append(bullet(f"""Continuous actions (sweep `continuous`, {len(cont("spread_ippo/default").seeds)} seeds): on
+`simple_spread` IPPO {cont("spread_ippo/default").r} at 3M and {cont("spread_ippo/total_env_steps=10000000").r} at
+10M env steps, ET-IPPO {cont("spread_et_ippo/default").r} deciding at {cont("spread_et_ippo/default").pct} at 3M and
+{cont("spread_et_ippo/total_env_steps=10000000").r} at {cont("spread_et_ippo/total_env_steps=10000000").pct} at 10M;
+at 3M its holds cost {fmt(held.every - held.ret)} (sweep `holding`). On the integrator chain IPPO
+{cont("integrator_ippo/default").r}; at a penalty of 0.05 ET-IPPO {cont("integrator_et_ippo/penalty=0.05").r} at
+{cont("integrator_et_ippo/penalty=0.05").pct}, ET-MAPPO {cont("integrator_et_mappo/penalty=0.05").r}, AET-IPPO
+{cont("integrator_aet_ippo/penalty=0.05").r}, ET-IA2C {cont("integrator_et_ia2c/penalty=0.05").r} (IA2C
+{cont("integrator_ia2c/default").r})."""))
+
+    share = {q: Point(f"every_step/et_ippo/every_step_share={q}") for q in ("0.25", "0.5")}
+    base = Point("holding/et_ippo/total_env_steps=3000000")
+    long_share = Point("every_step/et_ippo/total_env_steps=10000000_every_step_share=0.25")
+    long_base = Point("holding/et_ippo/total_env_steps=10000000", long_share.seeds)
+    gone = abs(long_share.ret - long_base.ret) < 2 * math.hypot(long_share.se, long_base.se)
+    out.append(bullet(f"""Training the action head on more decisions (sweep `every_step`, 3M env steps,
+{len(base.seeds)} seeds): with `trigger.every_step_share = 0.25` (a quarter of the training instances decide at
+every step) ET-IPPO on `simple_spread` returns {share["0.25"].r} at a trigger rate of {share["0.25"].pct},
+against {base.r} at {base.pct} without; at 0.5, {share["0.5"].r} at {share["0.5"].pct}. Without the share its
+action policy returns {fmt(base.every)} even deciding at every step. At 10M (seeds
+{", ".join(map(str, long_share.seeds))}) {long_share.r} at {long_share.pct} against {long_base.r} on the same seeds
+without{": the gain is gone" if gone else ""}."""))
+    return "\n".join(out)
+
+
+def write_readme(check):
+    """Rewrites the README's generated block (or, with check, fails if it is not current)."""
+    text = README.read_text()
+    start, end = text.index(README_BEGIN) + len(README_BEGIN), text.index(README_END)
+    new = text[:start] + "\n" + readme_summary() + "\n" + text[end:]
+    if check:
+        if new != text:
+            raise SystemExit("README.md: the results summary is not what the records give; run "
+                             "python3 scripts/results_report.py --readme")
+        print("README.md: the results summary matches the records")
+    elif new != text:
+        README.write_text(new)
+        print("README.md: results summary rewritten")
+
+
 def main():
     print("# Results")
     print()
@@ -714,7 +1106,7 @@ def main():
     cache_sized_note()
     print()
     names = sorted(p.stem for p in SWEEPS.glob("*.toml")
-                   if p.stem not in SCALING and p.stem not in (HOLDING, EVERY_STEP))
+                   if p.stem not in SCALING and p.stem not in (HOLDING, EVERY_STEP, WARMUP))
     all_groups = {}
     for name in names:
         result = section(name)
@@ -736,13 +1128,25 @@ def main():
             section(name)
     print("## Earlier results")
     print()
-    print("`results/history/` keeps the records of the earlier update (before the time-limit, value")
-    print("normalisation and gradient-clip changes of docs/ALGORITHM.md): there the critic's explained")
-    print("variance stayed about 0 in every event-triggered run, and ET-IPPO and AET-IPPO needed 8 PPO epochs")
-    print("to reach IPPO's 4-epoch return on simple_spread (IPPO -13.195, ET-IPPO -13.207 at rate 0.362,")
-    print("AET-IPPO -12.163 at 0.426, 3 seeds, 10M env steps, 100-episode evaluations). They are history,")
-    print("not the headline: their configs train with the update of their own commits.")
+    old = {v: Point(f"history/simple_spread/{v}") for v in ("ippo", "et_ippo", "aet_ippo")}
+    first = old["ippo"].summaries[0]
+    print(fill(f"""`results/history/` keeps the records of the earlier update (before the time-limit, value
+normalisation and gradient-clip changes of docs/ALGORITHM.md): there the critic's explained variance
+stayed about 0 in every event-triggered run, and ET-IPPO and AET-IPPO needed 8 PPO epochs to reach
+IPPO's 4-epoch return on simple_spread (IPPO {old["ippo"].r}, ET-IPPO {old["et_ippo"].r} at rate
+{old["et_ippo"].rt}, AET-IPPO {old["aet_ippo"].r} at {old["aet_ippo"].rt}, {len(old["ippo"].seeds)} seeds,
+{first["env_steps"] / 1e6:.0f}M env steps, {first["eval_episodes"]}-episode evaluations). They are
+history, not the headline: their configs train with the update of their own commits."""))
 
 
 if __name__ == "__main__":
-    main()
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--readme", action="store_true",
+                        help="rewrite the README's results summary from the records instead")
+    parser.add_argument("--check-readme", action="store_true",
+                        help="fail if the README's results summary is not what the records give")
+    args = parser.parse_args()
+    if args.readme or args.check_readme:
+        write_readme(check=args.check_readme)
+    else:
+        main()
