@@ -659,7 +659,7 @@ def spread_tried_text():
     free = events - (low.ret - low.mean("eval_penalised_return_mean")) / penalty
     ippo_penalised = ippo.ret - penalty * (steps - free)
     text = "What was tried for the misses: the sweep's learning rates and penalties. "
-    if (RESULTS / WARMUP / "sweep.csv").exists():
+    if {("et_ippo", "penalty=0.04"), ("et_ippo", "penalty=0.08")} <= group(load_runs(WARMUP)).keys():
         warm = {q: Point(f"{WARMUP}/et_ippo/penalty={q}") for q in ("0.04", "0.08")}
         same = {q: et[q].of_seed(warm[q].seeds[0]) for q in warm}
         better = [q for q in warm if warm[q].ret > same[q].ret]
@@ -979,11 +979,13 @@ event-triggered run before)."""))
                 text += f"; {label(variant)}: no point at rate <= {RATE_CAP}"
                 continue
             mine = at(key)
-            ref = at(chosen(groups, other))
-            ref = Point(ref.path, sorted(set(ref.seeds) & set(mine.seeds)))
-            gap = below(mine.ret, ref.ret)
-            goal = ("within 5% of " if (variant, other) in [(v, o) for v, o, how in TARGETS[name]
-                                                           if how == "within5"] else "at least ")
+            # What the target measures against: as in `targets`, the other's best point (at a
+            # rate <= the cap for "atleast"), on the seeds both have.
+            within5 = (variant, other, "within5") in TARGETS[name]
+            ref_key = chosen(groups, other, None if within5 else RATE_CAP) or chosen(groups, other)
+            ret, _, ref_ret, _, _ = matched(groups, key, ref_key)
+            gap = below(ret[0], ref_ret[0])
+            goal = "within 5% of " if within5 else "at least "
             text += (f"; {label(variant)} {mine.r_se} deciding at {mine.pct} of the agent-steps "
                      f"({'' if key[1] == 'default' else f'`{key[1]}`, '}{len(mine.seeds)} seeds): {abs(float(gap)):.1f}% "
                      f"{'below' if float(gap) >= 0 else 'above'} {label(other)} on the same seeds, "
