@@ -120,11 +120,12 @@ class Point:
     msgs = property(lambda self: fmt(self.mean("messages_per_agent_step")))
 
 
-def fill(text):
-    """A paragraph of prose wrapped at 100 columns, never inside "N = 3" (a line that began "3."
-    would read as a list)."""
+def fill(text, width=100, first="", rest=""):
+    """A paragraph of prose wrapped at `width` columns (its first line led by `first`, the others
+    by `rest`), never inside "N = 3" (a line that began "3." would read as a list)."""
     words = " ".join(text.split()).replace(" = ", "\0=\0")
-    return textwrap.fill(words, width=100, break_on_hyphens=False).replace("\0", " ")
+    return textwrap.fill(words, width=width, initial_indent=first, subsequent_indent=rest,
+                         break_on_hyphens=False).replace("\0", " ")
 
 
 def below(a, b):
@@ -312,9 +313,9 @@ def team_size_text():
     mid = (6, 10)
     gap = {n: max(ippo[n].ret - et[n].ret, ippo[n].ret - aet[n].ret) for n in mid}
     rates = [100 * p.rate for n in mid for p in (et[n], aet[n])]
-    side = lambda a, b: "ahead of" if a.ret > b.ret else "behind"
-    fewer = lambda n: radius[n].mean("messages_per_agent_step") and fmt(
-        aet[n].mean("messages_per_agent_step") / radius[n].mean("messages_per_agent_step"), 1)
+    side = side_of
+    fewer = lambda n: fmt(aet[n].mean("messages_per_agent_step")
+                          / radius[n].mean("messages_per_agent_step"), 1)
     return f"""The points differ in the number of agents, whose returns are not comparable (the team
 reward sums the distance over N landmarks, and collisions grow with N): compare methods within one
 N. {seeds_text("team_size")}, at 5M env steps, half the `simple_spread` sweep's budget.
@@ -936,9 +937,7 @@ README_END = "<!-- End of the results written from the records. -->"
 
 
 def bullet(text):
-    return textwrap.fill(" ".join(text.split()).replace(" = ", "\0=\0"), width=98,
-                         initial_indent="- ", subsequent_indent="  ",
-                         break_on_hyphens=False).replace("\0", " ")
+    return fill(text, width=98, first="- ", rest="  ")
 
 
 def readme_summary():
