@@ -1,0 +1,50 @@
+"""Tests of the helpers scripts/results_report.py words its prose with, against hand-worked cases.
+
+Run (from the repository root):  python3 -m unittest discover -s scripts -p 'test_*.py'
+"""
+
+import re
+import sys
+import unittest
+from pathlib import Path
+from types import SimpleNamespace
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import results_report as report  # noqa: E402
+
+
+class Wording(unittest.TestCase):
+    def test_below_is_the_gap_in_percent_of_the_second(self):
+        # -11 against -10: 1 below, 10% of |-10|; 11 against 10 is 10% above, so -10.0.
+        self.assertEqual(report.below(-11.0, -10.0), "10.0")
+        self.assertEqual(report.below(9.0, 10.0), "10.0")
+        self.assertEqual(report.below(11.0, 10.0), "-10.0")
+
+    def test_level_within_two_standard_errors_of_the_difference(self):
+        point = lambda ret, se: SimpleNamespace(ret=ret, se=se)
+        # Standard errors 0.1 and 0.1: the difference's is 0.141, two of them 0.283.
+        self.assertEqual(report.level(point(1.0, 0.1), point(1.25, 0.1), "IPPO"), "level with IPPO")
+        self.assertEqual(report.level(point(1.0, 0.1), point(1.3, 0.1), "IPPO"), "below IPPO")
+        self.assertEqual(report.level(point(1.3, 0.1), point(1.0, 0.1), "IPPO"), "above IPPO")
+
+    def test_fill_never_breaks_inside_an_equation(self):
+        # Wherever the breaks fall, no line may begin "3." (a Markdown list) or "= 3".
+        for lead in range(40):
+            text = "x" * lead + " at N = 3. At N = 10 the team, and N = 20. " * 6
+            lines = report.fill(text, width=50).splitlines()
+            self.assertEqual(" ".join(lines), " ".join(text.split()))
+            for line in lines:
+                self.assertIsNone(re.match(r"\d+\.|= ", line), line)
+
+    def test_bullets_hang_under_their_dash(self):
+        lines = report.bullet("word " * 60).splitlines()
+        self.assertTrue(lines[0].startswith("- "))
+        self.assertTrue(all(line.startswith("  ") and len(line) <= 98 for line in lines[1:]))
+
+    def test_a_point_without_records_is_an_error_that_names_it(self):
+        with self.assertRaisesRegex(SystemExit, "no records under results/nowhere/x"):
+            report.Point("nowhere/x")
+
+
+if __name__ == "__main__":
+    unittest.main()
