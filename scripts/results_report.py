@@ -829,13 +829,15 @@ EVERY_STEP = "every_step"
 
 
 def every_step_section():
-    """ET-IPPO with a share of its training instances deciding at every step, against the same
-    config without them (the holding sweep's ET-IPPO at the same env steps) and IPPO."""
+    """ET-IPPO and AET-IPPO with a share of their training instances deciding at every step,
+    against the same configs without them (for ET-IPPO the holding sweep's, at the same env
+    steps) and IPPO."""
     rows = load_runs(EVERY_STEP)
     if not rows:
         return
     records = [ROOT / row["dir"] for row in rows]
     records += [d for d in (ROOT / p for p in ALSO_REPORTED[EVERY_STEP]) if (d / "summary.json").exists()]
+    methods = {"always": "IPPO", "learned": "ET-IPPO", "attention": "AET-IPPO"}
     runs = {}
     every_step = {}
     for record in records:
@@ -843,40 +845,42 @@ def every_step_section():
         cfg = tomllib.loads((record / "config.toml").read_text())
         mode = cfg["trigger"]["mode"]
         share = cfg["trigger"].get("every_step_share", 0.0) if mode != "always" else None
-        runs.setdefault((share, cfg["train"]["total_env_steps"]), []).append((summary, cfg))
+        key = (mode, share, cfg["train"]["total_env_steps"])
+        runs.setdefault(key, []).append((summary, cfg))
         # The holding sweep's evaluation of the same checkpoint deciding at every step.
         if (record / "every_step.json").exists():
-            every_step.setdefault((share, cfg["train"]["total_env_steps"]), []).append(
+            every_step.setdefault(key, []).append(
                 json.loads((record / "every_step.json").read_text())["eval_return_mean"])
     print("## Beyond the paper: training the action head on more decisions (`simple_spread`)")
     print()
     print(f"Sweep file `configs/sweeps/{EVERY_STEP}.toml`; records in `results/{EVERY_STEP}/`. Rebuild with")
-    print(f"`scripts/results.sh {EVERY_STEP}`. ET-IPPO's action head learns from its events alone (the section")
-    print("above); `trigger.every_step_share` lets a share of each actor's training instances decide at every")
-    print("step, as forced events, so that the action head gets more samples per env step while the trigger")
-    print("learns from the other instances (docs/ALGORITHM.md section 3). The evaluations run the learned")
-    print("trigger in every instance.")
+    print(f"`scripts/results.sh {EVERY_STEP}`. A learned trigger's action head learns from its events alone (the")
+    print("section above); `trigger.every_step_share` lets a share of each actor's training instances decide at")
+    print("every step, as forced events, so that the action head gets more samples per env step while the")
+    print("trigger learns from the other instances (docs/ALGORITHM.md section 3). The evaluations run the")
+    print("learned trigger in every instance.")
     print()
     print("| method | instances deciding every step | env steps | seeds | decisions per agent in training | return | trigger rate |")
     print("|---|---|---|---|---|---|---|")
     table = {}
-    for (share, steps), seeds in sorted(runs.items(), key=lambda kv: (kv[0][0] is not None, kv[0][0] or 0, kv[0][1])):
+    order = list(methods)
+    for (mode, share, steps), seeds in sorted(
+            runs.items(), key=lambda kv: (order.index(kv[0][0]), kv[0][1] or 0, kv[0][2])):
         n_agents = seeds[0][1]["env"]["n_agents"]
         ret = mean_se([s["eval_return_mean"] for s, _ in seeds])
         rate = mean_se([s["eval_trigger_rate"] for s, _ in seeds])
         decisions = statistics.mean(s["policy_calls"] / n_agents for s, _ in seeds)
-        table[(share, steps)] = (ret, rate, decisions, len(seeds))
-        method = "IPPO" if share is None else "ET-IPPO"
+        table[(mode, share, steps)] = (ret, rate, decisions, len(seeds))
         shown = "all" if share is None else f"{share:g}"
-        print(f"| {method} | {shown} | {steps:,} | {len(seeds)} | {decisions:,.0f} | "
+        print(f"| {methods[mode]} | {shown} | {steps:,} | {len(seeds)} | {decisions:,.0f} | "
               f"{fmt(ret[0])} +- {fmt(ret[1])} | {fmt(rate[0])} |")
     print()
-    print("Returns: the final evaluation's per-agent return, mean +- standard error over seeds. The rows")
-    print(f"without a share of instances are the `{HOLDING}` sweep's (the same configs, the same seeds).")
+    print("Returns: the final evaluation's per-agent return, mean +- standard error over seeds. ET-IPPO's")
+    print(f"rows without a share of instances are the `{HOLDING}` sweep's (the same configs, the same seeds).")
     print()
-    for (share, steps), (ret, rate, decisions, seeds) in sorted(
-            (k, v) for k, v in table.items() if k[0]):
-        base = table.get((0.0, steps))
+    for (mode, share, steps), (ret, rate, decisions, seeds) in sorted(
+            ((k, v) for k, v in table.items() if k[1]), key=lambda kv: (order.index(kv[0][0]), kv[0][1:])):
+        base = table.get((mode, 0.0, steps))
         if base is None:
             continue
         diff = ret[0] - base[0][0]
@@ -885,16 +889,16 @@ def every_step_section():
                    else "beyond two standard errors" if abs(diff) > 2 * se
                    else "within two standard errors")
         verdict += "" if seeds < 2 else f" ({fmt(se)})"
-        own_seeds = {s["seed"] for s, _ in runs[(share, steps)]}
-        same_seeds = [s["eval_return_mean"] for s, _ in runs[(0.0, steps)] if s["seed"] in own_seeds]
+        own_seeds = {s["seed"] for s, _ in runs[(mode, share, steps)]}
+        same_seeds = [s["eval_return_mean"] for s, _ in runs[(mode, 0.0, steps)] if s["seed"] in own_seeds]
         if len(same_seeds) < base[3]:
             verdict += (f"; on the same seed{'s' if len(same_seeds) > 1 else ''} without the share "
                         f"{fmt(statistics.mean(same_seeds))}")
         text = (f"At {steps / 1e6:g}M env steps with {share:g} of the instances deciding at every step, "
-                f"ET-IPPO's agents make {decisions / base[2]:.2f} times the decisions in training and "
+                f"{methods[mode]}'s agents make {decisions / base[2]:.2f} times the decisions in training and "
                 f"return {fmt(ret[0])} at a trigger rate of {fmt(rate[0])}, against {fmt(base[0][0])} at "
                 f"{fmt(base[1][0])} without: {'+' if diff >= 0 else ''}{fmt(diff)}, {verdict}.")
-        everies = every_step.get((0.0, steps), [])
+        everies = every_step.get((mode, 0.0, steps), [])
         if len(everies) == base[3] and ret[0] > statistics.mean(everies):
             text += (" The trigger rate is higher too, which does not explain it: the run without the "
                      f"share returns {fmt(statistics.mean(everies))} with its agents deciding at every "
