@@ -665,7 +665,7 @@ def spread_tried_text():
         same = {q: et[q].of_seed(warm[q].seeds[0]) for q in warm}
         better = [q for q in warm if warm[q].ret > same[q].ret]
         verdict = ("better at both penalties" if len(better) == 2 else "worse at both penalties"
-                   if not better else f"better at penalty {better[0]}, worse at the other: no consistent gain")
+                   if not better else f"better at penalty {better[0]} and worse at the other, no consistent gain")
         ramp = warm["0.04"].configs[0]["trigger"]["penalty_warmup"]
         text += (f"A penalty warm-up (sweep `{WARMUP}`, seed {warm['0.04'].seeds[0]}, the penalty rising "
                  f"from 0 over the first {100 * ramp:.0f}% of the env steps): penalty 0.04 gave {warm['0.04'].r} at rate "
