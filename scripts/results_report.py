@@ -1076,8 +1076,18 @@ every step) ET-IPPO on `simple_spread` returns {share["0.25"].r} at a trigger ra
 against {base.r} at {base.pct} without; at 0.5, {share["0.5"].r} at {share["0.5"].pct}. Without the share its
 action policy returns {fmt(base.every)} even deciding at every step. At 10M (seeds
 {", ".join(map(str, long_share.seeds))}) {long_share.r} at {long_share.pct} against {long_base.r} on the same seeds
-without{": the gain is gone" if gone else ""}."""))
+without{": the gain is gone" if gone else ""}.{every_step_aet_text()}"""))
     return "\n".join(out)
+
+
+def every_step_aet_text():
+    """AET-IPPO's every_step runs for the README, once all three shares have records."""
+    paths = [f"every_step/aet_ippo/every_step_share={q}" for q in ("0", "0.25", "0.5")]
+    if not all(any((RESULTS / path).glob("seed*/summary.json")) for path in paths):
+        return ""
+    none, quarter, half = (Point(path) for path in paths)
+    return (f" AET-IPPO at 3M ({len(none.seeds)} seeds): {none.r} at {none.pct} without the share, "
+            f"{quarter.r} at {quarter.pct} with 0.25, {half.r} at {half.pct} with 0.5.")
 
 
 def write_readme(check):
