@@ -16,13 +16,13 @@ import argparse
 import contextlib
 import csv
 import functools
+import io
 import json
 import math
 import os
 import shutil
 import statistics
 import subprocess
-import io
 import textwrap
 import tomllib
 from pathlib import Path
@@ -128,9 +128,20 @@ def fill(text, width=100, first="", rest=""):
                          break_on_hyphens=False).replace("\0", " ")
 
 
+def gap_pct(a, b):
+    """How far return a lies above return b, in percent of b (negative: below)."""
+    return 100 * (a - b) / abs(b)
+
+
 def below(a, b):
-    """How far return a lies below return b, in percent of b (negative: above)."""
-    return fmt(100 * (b - a) / abs(b), 1)
+    """How far return a lies below return b, in percent of b, as the prose prints it."""
+    return fmt(-gap_pct(a, b), 1)
+
+
+def apart(a, b):
+    """Whether two (mean, standard error) pairs differ by more than two standard errors of their
+    difference."""
+    return abs(a[0] - b[0]) > 2 * math.hypot(a[1], b[1])
 
 
 def mean_se(values):
@@ -173,11 +184,10 @@ def curves(name, groups, best):
     """Return and trigger-rate curves of each variant's best point, the mean over its seeds."""
     PLOTS.mkdir(parents=True, exist_ok=True)
     dirs = [ROOT / r["dir"] for key in best.values() for r in groups[key]]
-    exe = ETMAPG
     out = []
     for metric, title in [("episode_return", "return per agent"), ("trigger_rate", "trigger rate")]:
         path = PLOTS / f"{name}__{metric}.svg"
-        subprocess.run([str(exe), "plot", *map(str, dirs), "--metric", metric, "--seed-mean", "--title",
+        subprocess.run([str(ETMAPG), "plot", *map(str, dirs), "--metric", metric, "--seed-mean", "--title",
                         f"{name}: {title} (each variant's best point)", "--out", str(path)],
                        check=True)
         out.append(f"![{name}: {title}](results/{path.name})")
@@ -218,8 +228,7 @@ def section(name):
     dirs += [d for d in (ROOT / p for p in ALSO_REPORTED.get(name, [])) if (d / "summary.json").exists()]
     report = ROOT / "docs" / "report" / name
     shutil.rmtree(report, ignore_errors=True)  # what the report writes, and nothing left over
-    exe = ETMAPG
-    subprocess.run([str(exe), "report", *map(str, dirs), "--out", str(report)], check=True,
+    subprocess.run([str(ETMAPG), "report", *map(str, dirs), "--out", str(report)], check=True,
                    stderr=subprocess.DEVNULL)
     for env in envs:
         if len(envs) > 1:
@@ -313,7 +322,6 @@ def team_size_text():
     mid = (6, 10)
     gap = {n: max(ippo[n].ret - et[n].ret, ippo[n].ret - aet[n].ret) for n in mid}
     rates = [100 * p.rate for n in mid for p in (et[n], aet[n])]
-    side = side_of
     fewer = lambda n: fmt(aet[n].mean("messages_per_agent_step")
                           / radius[n].mean("messages_per_agent_step"), 1)
     return f"""The points differ in the number of agents, whose returns are not comparable (the team
@@ -324,15 +332,15 @@ IPPO's return at {min(rates):.0f}-{max(rates):.0f}% of its decisions (ET-IPPO at
 {ippo[10].r}); at N = 3 and this half budget the gap is larger (ET-IPPO {et[3].r} and AET-IPPO {aet[3].r}
 against IPPO's {ippo[3].r}), where the `simple_spread` sweep's 10M runs come closer: the event-triggered
 runs need the longer budget at N = 3. At N = 10 AET-IPPO hearing only the agents within 0.5 returns
-{radius[10].r} at {radius[10].pct} ({side(radius[10], aet[10])} the complete graph's {aet[10].r} at {aet[10].pct},
+{radius[10].r} at {radius[10].pct} ({side_of(radius[10], aet[10])} the complete graph's {aet[10].r} at {aet[10].pct},
 IPPO's {ippo[10].r}) with {radius[10].msgs} messages per agent-step against the complete graph's
 {aet[10].msgs}, {fewer(10)} times fewer. At N = 20 ET-IPPO falls far behind (IPPO {ippo[20].r}, ET-IPPO
 {et[20].r}) while deciding at only {et[20].pct} of the agent-steps in the evaluation: its trigger dropped
 more events than the team can afford at the penalty tuned for N = 3 (the same 0.08 per event), and no
 other penalty was tried at N = 20. AET-IPPO at N = 20 returns {aet[20].r} deciding at {aet[20].pct}
-({side(aet[20], et[20])} ET-IPPO, {side(aet[20], ippo[20])} IPPO), with {aet[20].msgs} messages per agent-step
+({side_of(aet[20], et[20])} ET-IPPO, {side_of(aet[20], ippo[20])} IPPO), with {aet[20].msgs} messages per agent-step
 on the complete graph. On the range-limited graph at N = 20 AET-IPPO returns {radius[20].r} deciding at
-{radius[20].pct} ({side(radius[20], aet[20])} the complete graph) with {radius[20].msgs} messages per
+{radius[20].pct} ({side_of(radius[20], aet[20])} the complete graph) with {radius[20].msgs} messages per
 agent-step, {fewer(20)} times fewer: the saving in messages grows with the team.
 Training env steps/s were measured with other trainings and builds sharing the machine's two
 cores: they show the trend, not the speed (docs/BENCHMARKS.md has the speed)."""
@@ -449,7 +457,7 @@ def targets(name, stats, groups):
         return max(points, key=lambda x: x[0][0]) if points else None
 
     rows = [(v, other, how) for v, other, how in wanted if best(v) and best(other)]
-    met = []  # (variant, other, met or not), for the README's summary
+    met = []  # (variant, other, its point or None, the gap in %, met or not): the README's summary
     if not rows:
         return met
     print(f"### {name} against the targets (same update for every method)")
@@ -473,24 +481,24 @@ def targets(name, stats, groups):
             ret, rate, ref_ret, ref_rate, seeds = matched(groups, point[2], ref[2])
             base = ref_ret[0]
             bar = base - 0.05 * abs(base) if how == "within5" else base
-            gap = 100 * (ret[0] - base) / abs(base)
+            gap = gap_pct(ret[0], base)
             on = f"seeds {','.join(map(str, seeds))}"
             measured = (f"{fmt(ret[0])} +- {fmt(ret[1])} at rate {fmt(rate)} (`{point[2][1]}`), "
                         f"{fmt(gap, 1)}%")
             against = f"{fmt(base)} +- {fmt(ref_ret[1])} at rate {fmt(ref_rate)} (`{ref[2][1]}`), {on}"
-            return measured, against, ret[0] >= bar
+            return measured, against, ret[0] >= bar, gap
 
         if got is None:
-            _, against, _ = compare(ref)
+            _, against, _, _ = compare(ref)
             print(f"| {goal} | no | no point at rate <= {RATE_CAP} | {against} |")
-            met.append((variant, other, False))
+            met.append((variant, other, None, None, False))
         else:
-            measured, against, ok = compare(got)
+            measured, against, ok, gap = compare(got)
             print(f"| {goal} | {'yes' if ok else 'no'} | {measured} | {against} |")
-            met.append((variant, other, ok))
+            met.append((variant, other, got[2], gap, ok))
             if ok:
                 continue
-        measured, against, _ = compare(best(variant))
+        measured, against, _, _ = compare(best(variant))
         print(f"| (context) {label(variant)}'s best at any rate | - | {measured} | {against} |")
     print()
     tried = TRIED.get(name)
@@ -623,7 +631,7 @@ def claims(all_groups):
     return figures
 
 
-# What was tried where a target is missed (runs outside the sweeps, with their commands).
+# What was tried where a target is missed, each worded from the records.
 TRIED = {
     "simple_spread": lambda: spread_tried_text(),
     "simple_reference": lambda: reference_tried_text(),
@@ -635,7 +643,7 @@ the trigger holds and the targets are met.""",
 
 def level(a, b, name):
     """a against b in words: level with b when they differ by less than two standard errors."""
-    if abs(a.ret - b.ret) < 2 * math.hypot(a.se, b.se):
+    if not apart((a.ret, a.se), (b.ret, b.se)):
         return f"level with {name}"
     return f"{'above' if a.ret > b.ret else 'below'} {name}"
 
@@ -701,7 +709,7 @@ def reference_tried_text():
     parts = []
     for a in points:
         penalty = a.configs[0]["trigger"]["penalty"]
-        gap = float(below(a.ret, Point(ippo.path, a.seeds).ret))
+        gap = -gap_pct(a.ret, Point(ippo.path, a.seeds).ret)
         where = f"{abs(gap):.1f}% {'below' if gap > 0 else 'above'} IPPO"
         part = f"penalty {penalty:g} decides at rate {a.rt} and lands {where} on {len(a.seeds)} seeds"
         if len(a.seeds) > 3:
@@ -886,7 +894,7 @@ def every_step_section():
         diff = ret[0] - base[0][0]
         se = math.hypot(ret[1], base[0][1])
         verdict = (f"one seed against {base[3]}, so no standard error of the difference" if seeds < 2
-                   else "beyond two standard errors" if abs(diff) > 2 * se
+                   else "beyond two standard errors" if apart(ret, base[0])
                    else "within two standard errors")
         verdict += "" if seeds < 2 else f" ({fmt(se)})"
         own_seeds = {s["seed"] for s, _ in runs[(mode, share, steps)]}
@@ -944,11 +952,15 @@ def bullet(text):
     return fill(text, width=98, first="- ", rest="  ")
 
 
+def comparison_sweeps():
+    """The sweeps whose points are alternatives of one method, with targets and claims."""
+    return sorted(p.stem for p in SWEEPS.glob("*.toml")
+                  if p.stem not in SCALING and p.stem not in (HOLDING, EVERY_STEP, WARMUP))
+
+
 def readme_summary():
     """The README's summary of the results: bullets, each figure from the records."""
-    names = sorted(p.stem for p in SWEEPS.glob("*.toml")
-                   if p.stem not in SCALING and p.stem not in (HOLDING, EVERY_STEP, WARMUP))
-    all_groups = {name: group(load_runs(name)) for name in names if load_runs(name)}
+    all_groups = {name: group(load_runs(name)) for name in comparison_sweeps() if load_runs(name)}
     with contextlib.redirect_stdout(io.StringIO()):
         met = {name: targets(name, point_stats(groups), groups) for name, groups in all_groups.items()}
         figures = claims(all_groups)
@@ -976,22 +988,16 @@ event-triggered run before)."""))
         text = (f"`{name}`, 10M env steps, per-agent return of the final policy "
                 f"({int(ippo.summaries[0]['eval_episodes'])}-episode evaluations): IPPO {ippo.r_se} "
                 f"({len(ippo.seeds)} seeds; {anchors})")
-        for variant, other, ok in met[name]:
-            key = chosen(groups, variant, RATE_CAP)
+        # Each target as `targets` measured it (its point, on the seeds both points have).
+        for variant, other, key, gap, ok in met[name]:
             if key is None:
                 text += f"; {label(variant)}: no point at rate <= {RATE_CAP}"
                 continue
             mine = at(key)
-            # What the target measures against: as in `targets`, the other's best point (at a
-            # rate <= the cap for "atleast"), on the seeds both have.
-            within5 = (variant, other, "within5") in TARGETS[name]
-            ref_key = chosen(groups, other, None if within5 else RATE_CAP) or chosen(groups, other)
-            ret, _, ref_ret, _, _ = matched(groups, key, ref_key)
-            gap = below(ret[0], ref_ret[0])
-            goal = "within 5% of " if within5 else "at least "
+            goal = "within 5% of " if (variant, other, "within5") in TARGETS[name] else "at least "
             text += (f"; {label(variant)} {mine.r_se} deciding at {mine.pct} of the agent-steps "
-                     f"({'' if key[1] == 'default' else f'`{key[1]}`, '}{len(mine.seeds)} seeds): {abs(float(gap)):.1f}% "
-                     f"{'below' if float(gap) >= 0 else 'above'} {label(other)} on the same seeds, "
+                     f"({'' if key[1] == 'default' else f'`{key[1]}`, '}{len(mine.seeds)} seeds): {abs(gap):.1f}% "
+                     f"{'below' if gap <= 0 else 'above'} {label(other)} on the same seeds, "
                      f"target ({goal}{label(other)} at a rate <= {RATE_CAP}) "
                      f"{'met' if ok else 'not met'}")
         return bullet(text + "." + extra)
@@ -1024,7 +1030,7 @@ paper: up to 50%); on `simple_reference` {verdict(figures["simple_reference"])},
 
     integ = lambda v: Point(f"single_integrator/{v}")
     game = lambda v: Point(f"matrix_game/{v}/default")
-    all_met = all(ok for name in ("single_integrator", "matrix_game") for _, _, ok in met.get(name, []))
+    all_met = all(ok for name in ("single_integrator", "matrix_game") for *_, ok in met.get(name, []))
     out.append(bullet(f"""The integrator chain (500k env steps, {len(integ("ippo/default").seeds)} seeds): IPPO
 {integ("ippo/default").r}, ET-IPPO {integ("et_ippo/default").r} deciding at {integ("et_ippo/default").pct} of the
 agent-steps, AET-IPPO {integ("aet_ippo/default").r} at {integ("aet_ippo/default").pct}; MAPPO
@@ -1069,7 +1075,7 @@ at 3M its holds cost {fmt(held.every - held.ret)} (sweep `holding`). On the inte
     base = Point("holding/et_ippo/total_env_steps=3000000")
     long_share = Point("every_step/et_ippo/total_env_steps=10000000_every_step_share=0.25")
     long_base = Point("holding/et_ippo/total_env_steps=10000000", long_share.seeds)
-    gone = abs(long_share.ret - long_base.ret) < 2 * math.hypot(long_share.se, long_base.se)
+    gone = not apart((long_share.ret, long_share.se), (long_base.ret, long_base.se))
     out.append(bullet(f"""Training the action head on more decisions (sweep `every_step`, 3M env steps,
 {len(base.seeds)} seeds): with `trigger.every_step_share = 0.25` (a quarter of the training instances decide at
 every step) ET-IPPO on `simple_spread` returns {share["0.25"].r} at a trigger rate of {share["0.25"].pct},
@@ -1120,8 +1126,7 @@ def main():
     print("(`scripts/check_records.py` checks a record's first update against a fresh training).")
     cache_sized_note()
     print()
-    names = sorted(p.stem for p in SWEEPS.glob("*.toml")
-                   if p.stem not in SCALING and p.stem not in (HOLDING, EVERY_STEP, WARMUP))
+    names = comparison_sweeps()
     all_groups = {}
     for name in names:
         result = section(name)
