@@ -648,9 +648,43 @@ def level(a, b, name):
     return f"{'above' if a.ret > b.ret else 'below'} {name}"
 
 
-# Runs outside the sweeps' comparisons that the prose reads (their own sweep file: a penalty
-# warm-up, docs/ALGORITHM.md section 3).
+# Runs outside the sweeps' comparisons that the prose reads (their own sweep files: a penalty
+# warm-up, docs/ALGORITHM.md section 3; AET-IPPO at half its learning rate).
 WARMUP = "penalty_warmup"
+AET_LR = "aet_lr"
+
+
+def late_mean(point, key):
+    """The mean over `point`'s seeds of `key` over the second half of each record's metrics.csv."""
+    means = []
+    for seed in point.seeds:
+        with (RESULTS / point.path / f"seed{seed}" / "metrics.csv").open() as f:
+            values = [float(row[key]) for row in csv.DictReader(f)]
+        means.append(statistics.mean(values[len(values) // 2:]))
+    return statistics.mean(means)
+
+
+def aet_lr_text():
+    """AET-IPPO at half its learning rate against its runs at the config's, each figure from the
+    records; empty until the sweep has records."""
+    if not (RESULTS / AET_LR / "sweep.csv").exists():
+        return ""
+    half = Point(f"{AET_LR}/aet_ippo/lr=0.001")
+    full = Point("every_step/aet_ippo/every_step_share=0", half.seeds)
+    et = Point(f"{HOLDING}/et_ippo/total_env_steps=3000000", half.seeds)
+    lr = {a: a.configs[0]["train"]["lr"] for a in (half, full)}
+    steps = half.configs[0]["train"]["total_env_steps"] / 1e6
+    kl = {a: fmt(a.mean("approx_kl_mean"), 4) for a in (half, full, et)}
+    entropy = {a: fmt(late_mean(a, "action_entropy"), 2) for a in (half, full, et)}
+    return (f"AET-IPPO's approximate KL per update runs at {kl[full]} against ET-IPPO's {kl[et]} "
+            f"under the same update ({steps:g}M env steps, seeds {', '.join(map(str, half.seeds))}: the "
+            f"`every_step` sweep's runs without the share and the `{HOLDING}` sweep's), and its action "
+            f"entropy over the second half of the run is lower ({entropy[full]} against {entropy[et]}). "
+            f"At half the learning rate (sweep `{AET_LR}`, {lr[half]:g} against {lr[full]:g}) the KL falls "
+            f"to {kl[half]}, but the entropy falls further ({entropy[half]}) and the return is "
+            f"{half.r_se} at rate {half.rt} against {full.r_se} at {full.rt}, "
+            f"{level(half, full, f'the runs at {lr[full]:g}')}: the larger steps are not what holds "
+            "AET-IPPO back. ")
 
 
 def spread_tried_text():
@@ -680,6 +714,7 @@ def spread_tried_text():
                  f"{warm['0.04'].rt} and 0.08 {warm['0.08'].r} at {warm['0.08'].rt}, against the same seed's "
                  f"records without warm-up {same['0.04'].r} at {same['0.04'].rt} and {same['0.08'].r} at "
                  f"{same['0.08'].rt}: {verdict}. ")
+    text += aet_lr_text()
     text += (f"What the runs show: at penalty {penalty:g} the learned policy's penalised return "
              f"({fmt(low.mean('eval_penalised_return_mean'))}) is "
              f"{'below' if low.mean('eval_penalised_return_mean') < ippo_penalised else 'above'} the "
@@ -955,7 +990,7 @@ def bullet(text):
 def comparison_sweeps():
     """The sweeps whose points are alternatives of one method, with targets and claims."""
     return sorted(p.stem for p in SWEEPS.glob("*.toml")
-                  if p.stem not in SCALING and p.stem not in (HOLDING, EVERY_STEP, WARMUP))
+                  if p.stem not in SCALING and p.stem not in (HOLDING, EVERY_STEP, WARMUP, AET_LR))
 
 
 def readme_summary():
