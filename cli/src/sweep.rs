@@ -999,12 +999,22 @@ mod tests {
         assert_eq!(first, draws(text), "the same seed draws the same points");
         assert_ne!(first, draws(&text.replace("seed = 7", "seed = 8")));
         let mut hidden = std::collections::BTreeSet::new();
+        let mut log_lrs = Vec::new();
         for point in &first {
             let lr = point[1].1.as_float().expect("lr is a float");
             assert!((1e-4..=1e-2).contains(&lr), "{lr}");
+            log_lrs.push(lr.ln());
             hidden.insert(point[0].1.as_integer().expect("hidden is an integer"));
         }
         assert_eq!(hidden, [32, 64].into_iter().collect());
+        // Log-uniform, not uniform: ln(lr) is uniform on [ln 1e-4, ln 1e-2] (standard deviation
+        // 4.605 / sqrt(12) = 1.33), so the mean of 20 draws lies within 1 (three standard errors)
+        // of ln 1e-3, and about half of them below 1e-3. Uniform draws would put 9% below 1e-3
+        // and their log-mean near ln 5e-3.
+        let mean = log_lrs.iter().sum::<f64>() / log_lrs.len() as f64;
+        assert!((mean - 1e-3f64.ln()).abs() < 1.0, "mean ln(lr) {mean}");
+        let below = log_lrs.iter().filter(|&&l| l < 1e-3f64.ln()).count();
+        assert!((5..=15).contains(&below), "{below} of 20 below 1e-3");
     }
 
     #[test]

@@ -422,8 +422,12 @@ proptest! {
     }
 
     #[test]
-    fn any_text_is_a_replay_or_an_error(text in "\\PC{0,200}") {
-        let _ = replay_json(&text);
+    fn any_text_is_a_replay_or_an_error(text in "\\{\\PC{0,200}") {
+        // Text that opens a JSON object gets past the first check into the decoder; whatever
+        // it is, the answer is a replay or an error that says what is wrong.
+        if let Err(err) = replay_json(&text) {
+            prop_assert!(!err.to_string().is_empty());
+        }
     }
 }
 

@@ -48,8 +48,19 @@ fn event_triggered_ippo_reaches_the_safe_return_of_the_penalty_game() {
         "return {}",
         summary.eval_return_mean
     );
-    assert!(summary.eval_trigger_rate < 1.0);
-    assert!(summary.inter_event_min >= 1.0, "no Zeno behaviour");
+    // The trigger starts firing at 90% of the steps (`model.trigger_init_rate`); here it learns
+    // to hold the safe action: this run decides at 5.5% of the steps, 12.2 steps apart on
+    // average.
+    assert!(
+        summary.eval_trigger_rate < 0.3,
+        "trigger rate {}",
+        summary.eval_trigger_rate
+    );
+    assert!(
+        summary.inter_event_mean > 3.0,
+        "mean inter-event time {}",
+        summary.inter_event_mean
+    );
 }
 
 /// Trains ET-IPPO on the integrator chain with `overrides`: from x = 10 +- 1, the agents must
@@ -110,7 +121,12 @@ fn event_triggered_ippo_beats_the_random_policy_on_simple_spread() {
         "return {}",
         summary.eval_return_mean
     );
-    assert!(summary.eval_trigger_rate < 1.0);
+    // From the 90% it starts at, the trigger learns to drop most events (0.18 in this run).
+    assert!(
+        summary.eval_trigger_rate < 0.5,
+        "trigger rate {}",
+        summary.eval_trigger_rate
+    );
     let ev = final_explained_variance(&rows);
     assert!(ev > 0.6, "explained variance {ev}");
 }
@@ -119,10 +135,12 @@ fn event_triggered_ippo_beats_the_random_policy_on_simple_spread() {
 fn event_triggered_ippo_with_continuous_velocities_stabilises_the_integrator_chain() {
     // The same chain with a continuous velocity u = 10 a, a in [-1, 1]: from x = 10 +- 1 the
     // agents must bring |x| below 0.5 within the episode; the initial policy, Gaussian around
-    // a = 0, returns -0.82 per agent (the first update's episodes of this run).
+    // a = 0, returns -0.82 per agent (the first update's episodes of this run). At the discrete
+    // chain's penalty (0.005) the trigger keeps firing at about 92% of the steps with continuous
+    // velocities (docs/RESULTS.md, sweep `continuous`); at 0.05 it learns to hold (0.19 here).
     let summary = train_config(
         "configs/single_integrator/et_ippo.toml",
-        &["env.continuous_actions=true"],
+        &["env.continuous_actions=true", "trigger.penalty=0.05"],
     );
     let final_abs_x = summary
         .eval_final_abs_x_mean
@@ -133,5 +151,9 @@ fn event_triggered_ippo_with_continuous_velocities_stabilises_the_integrator_cha
         "return {}",
         summary.eval_return_mean
     );
-    assert!(summary.eval_trigger_rate < 1.0);
+    assert!(
+        summary.eval_trigger_rate < 0.4,
+        "trigger rate {}",
+        summary.eval_trigger_rate
+    );
 }

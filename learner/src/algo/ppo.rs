@@ -573,17 +573,32 @@ mod tests {
 
     #[test]
     fn clipped_surrogate_by_hand() {
-        // ratios 1.25, 0.6, 1.5 (and a masked-out sample); clip 0.2; advantages 1, -2, 0.5:
-        //   sample 0: min(1.25 * 1, 1.2 * 1) = 1.2            -> -1.2
-        //   sample 1: min(0.6 * -2, 0.8 * -2) = -1.6          -> 1.6
-        //   sample 2: min(1.5 * 0.5, 1.2 * 0.5) = 0.6         -> -0.6
-        //   mean over the three: (-1.2 + 1.6 - 0.6) / 3 = -0.2 / 3
-        let logp = t(&[0.5f32.ln(), 0.3f32.ln(), 0.9f32.ln(), 0.0]);
-        let old = t(&[0.4f32.ln(), 0.5f32.ln(), 0.6f32.ln(), 0.0]);
-        let adv = t(&[1.0, -2.0, 0.5, 7.0]);
-        let loss = clipped_surrogate(&logp, &old, &adv, &[1.0, 1.0, 1.0, 0.0], 0.2).expect("loss");
+        // ratios 1.25, 0.6, 1.5, 1.25 (and a masked-out sample); clip 0.2; advantages 1, -2, 0.5,
+        // -1:
+        //   sample 0: min(1.25 * 1, 1.2 * 1) = 1.2            -> -1.2 (the clipped term)
+        //   sample 1: min(0.6 * -2, 0.8 * -2) = -1.6          -> 1.6  (the clipped term)
+        //   sample 2: min(1.5 * 0.5, 1.2 * 0.5) = 0.6         -> -0.6 (the clipped term)
+        //   sample 3: min(1.25 * -1, 1.2 * -1) = -1.25        -> 1.25 (the unclipped term)
+        //   mean over the four: (-1.2 + 1.6 - 0.6 + 1.25) / 4 = 0.2625; the clipped terms alone
+        //   would give 0.25, the unclipped alone 0.1125.
+        let logp = t(&[0.5f32.ln(), 0.3f32.ln(), 0.9f32.ln(), 0.5f32.ln(), 0.0]);
+        let old = t(&[0.4f32.ln(), 0.5f32.ln(), 0.6f32.ln(), 0.4f32.ln(), 0.0]);
+        let adv = t(&[1.0, -2.0, 0.5, -1.0, 7.0]);
+        let mask = [1.0, 1.0, 1.0, 1.0, 0.0];
+        let loss = clipped_surrogate(&logp, &old, &adv, &mask, 0.2).expect("loss");
         let loss = loss.to_scalar::<f32>().expect("scalar");
-        assert!((f64::from(loss) + 0.2 / 3.0).abs() < 1e-6, "{loss}");
+        assert!((f64::from(loss) - 0.2625).abs() < 1e-6, "{loss}");
+    }
+
+    #[test]
+    fn ratio_statistics_by_hand() {
+        // ratios 1.1, 0.6, 1.5, 1.0 and a masked-out 3.0; clip 0.2. Approx KL (r - 1) - ln r:
+        // 0.1 - 0.0953102 = 0.0046898, -0.4 + 0.5108256 = 0.1108256, 0.5 - 0.4054651 =
+        // 0.0945349, 0; their mean 0.0525126. Outside [0.8, 1.2]: 0.6 and 1.5, half of them.
+        let log_ratio = [1.1f32.ln(), 0.6f32.ln(), 1.5f32.ln(), 0.0, 3.0f32.ln()];
+        let (kl, clipfrac) = ratio_stats(&log_ratio, &[1.0, 1.0, 1.0, 1.0, 0.0], 0.2);
+        assert!((kl - 0.0525126).abs() < 1e-6, "{kl}");
+        assert_eq!(clipfrac, 0.5);
     }
 
     #[test]
