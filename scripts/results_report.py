@@ -652,6 +652,7 @@ def level(a, b, name):
 # warm-up, docs/ALGORITHM.md section 3; AET-IPPO at half its learning rate).
 WARMUP = "penalty_warmup"
 AET_LR = "aet_lr"
+AET_ENTROPY = "aet_entropy"
 
 
 def late_mean(point, key):
@@ -684,7 +685,31 @@ def aet_lr_text():
             f"to {kl[half]}, but the entropy falls further ({entropy[half]}) and the return is "
             f"{half.r_se} at rate {half.rt} against {full.r_se} at {full.rt}, "
             f"{level(half, full, f'the runs at {lr[full]:g}')}: the larger steps are not what holds "
-            "AET-IPPO back. ")
+            "AET-IPPO back. " + aet_entropy_text(full))
+
+
+def aet_entropy_text(base):
+    """AET-IPPO with a larger action-entropy bonus against `base` (the config's), from the
+    records; empty until the sweep has records."""
+    if not (RESULTS / AET_ENTROPY / "sweep.csv").exists():
+        return ""
+    (point,) = [d.name for d in (RESULTS / AET_ENTROPY / "aet_ippo").iterdir() if d.is_dir()]
+    more = Point(f"{AET_ENTROPY}/aet_ippo/{point}")
+    base = Point(base.path, more.seeds)
+    coef = {a: a.configs[0]["algo"]["ent_coef"] for a in (more, base)}
+    late = {a: late_mean(a, "action_entropy") for a in (more, base)}
+    if not apart((more.ret, more.se), (base.ret, base.se)):
+        kept = "keeping the entropy up" if late[more] > late[base] else "the larger bonus"
+        verdict = f"{kept} does not make it learn measurably faster"
+    elif more.ret > base.ret:
+        verdict = "the entropy's fall is part of what holds it back"
+    else:
+        verdict = "a larger bonus costs return here"
+    times = {2: "twice", 3: "three times"}.get(coef[more] / coef[base], f"{coef[more] / coef[base]:g} times")
+    return (f"With {times} the action-entropy bonus (sweep `{AET_ENTROPY}`, "
+            f"{coef[more]:g} against {coef[base]:g}, seeds {', '.join(map(str, more.seeds))}) its late "
+            f"entropy is {fmt(late[more], 2)} (against {fmt(late[base], 2)}) and it returns {more.r_se} at rate "
+            f"{more.rt}, {level(more, base, f'the runs at {coef[base]:g}')}: {verdict}. ")
 
 
 def spread_tried_text():
@@ -990,7 +1015,8 @@ def bullet(text):
 def comparison_sweeps():
     """The sweeps whose points are alternatives of one method, with targets and claims."""
     return sorted(p.stem for p in SWEEPS.glob("*.toml")
-                  if p.stem not in SCALING and p.stem not in (HOLDING, EVERY_STEP, WARMUP, AET_LR))
+                  if p.stem not in SCALING
+                  and p.stem not in (HOLDING, EVERY_STEP, WARMUP, AET_LR, AET_ENTROPY))
 
 
 def readme_summary():
