@@ -649,7 +649,8 @@ def level(a, b, name):
 
 
 # Runs outside the sweeps' comparisons that the prose reads (their own sweep files: a penalty
-# warm-up, docs/ALGORITHM.md section 3; AET-IPPO at half its learning rate).
+# warm-up, docs/ALGORITHM.md section 3; AET-IPPO at half its learning rate and with twice its
+# action-entropy bonus, each a single point against the every_step sweep's AET-IPPO runs).
 WARMUP = "penalty_warmup"
 AET_LR = "aet_lr"
 AET_ENTROPY = "aet_entropy"
@@ -665,13 +666,19 @@ def late_mean(point, key):
     return statistics.mean(means)
 
 
+def only_point(sweep, variant):
+    """The one point of `variant` in `sweep`'s records, as a Point."""
+    (point,) = [d.name for d in (RESULTS / sweep / variant).iterdir() if d.is_dir()]
+    return Point(f"{sweep}/{variant}/{point}")
+
+
 def aet_lr_text():
     """AET-IPPO at half its learning rate against its runs at the config's, each figure from the
     records; empty until the sweep has records."""
     if not (RESULTS / AET_LR / "sweep.csv").exists():
         return ""
-    half = Point(f"{AET_LR}/aet_ippo/lr=0.001")
-    full = Point("every_step/aet_ippo/every_step_share=0", half.seeds)
+    half = only_point(AET_LR, "aet_ippo")
+    full = Point(f"{EVERY_STEP}/aet_ippo/every_step_share=0", half.seeds)
     et = Point(f"{HOLDING}/et_ippo/total_env_steps=3000000", half.seeds)
     lr = {a: a.configs[0]["train"]["lr"] for a in (half, full)}
     steps = half.configs[0]["train"]["total_env_steps"] / 1e6
@@ -693,8 +700,7 @@ def aet_entropy_text(base):
     records; empty until the sweep has records."""
     if not (RESULTS / AET_ENTROPY / "sweep.csv").exists():
         return ""
-    (point,) = [d.name for d in (RESULTS / AET_ENTROPY / "aet_ippo").iterdir() if d.is_dir()]
-    more = Point(f"{AET_ENTROPY}/aet_ippo/{point}")
+    more = only_point(AET_ENTROPY, "aet_ippo")
     base = Point(base.path, more.seeds)
     coef = {a: a.configs[0]["algo"]["ent_coef"] for a in (more, base)}
     late = {a: late_mean(a, "action_entropy") for a in (more, base)}
