@@ -554,12 +554,15 @@ impl ExperimentConfig {
         if matches!(t.comm_graph, CommGraph::Radius | CommGraph::Nearest)
             && self.env.other_agents_offset().is_none()
         {
+            let without = match &self.env {
+                EnvConfig::SimpleSpread(_) => "env.observe_others = false hides them".to_string(),
+                other => format!("{} has none", other.name()),
+            };
             return Err(FieldError::new(
                 "trigger.comm_graph",
                 format!(
                     "a graph of distances needs agents that observe each other's positions \
-                     (simple_spread), not {}: use \"full\" or \"chain\"",
-                    self.env.name()
+                     (simple_spread's default), and {without}: use \"full\" or \"chain\""
                 ),
             ));
         }
@@ -1045,7 +1048,13 @@ mod tests {
                  comm_graph = \"radius\"\n"
                     .to_string(),
                 "trigger.comm_graph",
-                "observe each other's positions",
+                "simple_reference has none",
+            ),
+            (
+                format!("{aet}comm_graph = \"radius\"\ncomm_radius = 0.5\n")
+                    .replace("[trigger]", "observe_others = false\n[trigger]"),
+                "trigger.comm_graph",
+                "env.observe_others = false hides them",
             ),
         ] {
             let err = ExperimentConfig::load(&text, &[]).expect_err(&text);

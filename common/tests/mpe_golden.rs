@@ -146,3 +146,40 @@ fn a_continuous_integrator_moves_at_ten_times_its_action() {
         "{x:?}"
     );
 }
+
+#[test]
+fn hidden_others_are_zeros_and_nothing_else_changes() {
+    // The golden case above, once as the reference has it and once with `observe_others` off.
+    let doc = |observe_others: bool| {
+        json!({
+            "env": "simple_spread",
+            "params": {"n_agents": 3, "observe_others": observe_others},
+            "state": {"agent_pos": [[0, 0], [0.2, 0.1], [-0.5, 0.5]],
+                      "agent_vel": [[0, 0], [0, 0], [0, 0]],
+                      "landmark_pos": [[0.5, 0.5], [-0.5, -0.5], [0.9, -0.1]]},
+            "actions": [[2, 4, 0], [1, 3, 3]]
+        })
+    };
+    let (seen, hidden) = (replay(doc(true)), replay(doc(false)));
+    // Agent 1 at (0.2, 0.1) sees agent 0 at (-0.2, -0.1) and agent 2 at (-0.7, 0.4) from it.
+    let others = |obs: &[f32]| obs[10..14].to_vec();
+    let by_hand = [0.0 - 0.2, 0.0 - 0.1, -0.5 - 0.2, 0.5 - 0.1].map(|d: f64| d as f32);
+    assert_eq!(others(&seen.initial_obs[1]), by_hand);
+    assert_eq!(others(&hidden.initial_obs[1]), [0.0; 4]);
+    let observations = std::iter::once((&seen.initial_obs, &hidden.initial_obs)).chain(
+        seen.steps
+            .iter()
+            .zip(&hidden.steps)
+            .map(|(s, h)| (&s.obs, &h.obs)),
+    );
+    for (seen, hidden) in observations {
+        for (s, h) in seen.iter().zip(hidden) {
+            let mut expected = s.clone();
+            expected[10..14].fill(0.0);
+            assert_eq!(*h, expected);
+        }
+    }
+    for (s, h) in seen.steps.iter().zip(&hidden.steps) {
+        assert_eq!((&s.rewards, &s.agent_pos), (&h.rewards, &h.agent_pos));
+    }
+}

@@ -126,8 +126,9 @@ impl EnvConfig {
     pub fn other_agents_offset(&self) -> Option<usize> {
         match self {
             // [vel, pos, landmarks - pos, other agents - pos, comm]
-            EnvConfig::SimpleSpread(c) => Some(4 + 2 * c.n_agents),
-            EnvConfig::SimpleReference(_)
+            EnvConfig::SimpleSpread(c) if c.observe_others => Some(4 + 2 * c.n_agents),
+            EnvConfig::SimpleSpread(_)
+            | EnvConfig::SimpleReference(_)
             | EnvConfig::SingleIntegrator(_)
             | EnvConfig::MatrixGame(_) => None,
         }
@@ -288,6 +289,7 @@ mod tests {
                 local_ratio: 0.5,
                 max_cycles: 25,
                 continuous_actions: false,
+                observe_others: true,
             })
         );
         let spec = config.spec();

@@ -3,6 +3,8 @@
 //! nearest agent's distance; each agent is penalised by 1 for every other agent it overlaps.
 //! Actions are the 5 movements, or with `continuous_actions` 5 values in [0, 1] (no-op, left,
 //! right, down, up) whose differences push the agent, as in the reference's continuous mode.
+//! With `observe_others = false` (not in the reference) an agent's observation holds zeros where
+//! the other agents' positions would be: what it knows of them comes only from their messages.
 
 use std::ops::Range;
 
@@ -34,6 +36,15 @@ pub struct SimpleSpreadConfig {
     /// `continuous_actions`). Written into resolved configs only when set.
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub continuous_actions: bool,
+    /// Each agent observes the other agents' positions relative to its own, as in the reference;
+    /// when false those entries are zeros (the observation keeps its size and layout). Written
+    /// into resolved configs only when false.
+    #[serde(skip_serializing_if = "is_true")]
+    pub observe_others: bool,
+}
+
+fn is_true(value: &bool) -> bool {
+    *value
 }
 
 impl Default for SimpleSpreadConfig {
@@ -43,6 +54,7 @@ impl Default for SimpleSpreadConfig {
             local_ratio: 0.5,
             max_cycles: 25,
             continuous_actions: false,
+            observe_others: true,
         }
     }
 }
@@ -76,6 +88,7 @@ impl SimpleSpreadConfig {
                 max_steps: self.max_cycles,
             },
             local_ratio: self.local_ratio,
+            observe_others: self.observe_others,
             world: Particles::new(lanes, n, n, AGENT_SIZE, true),
             overlaps: vec![0; n * lanes],
             nearest_sq: vec![0.0; lanes],
@@ -90,6 +103,8 @@ impl SimpleSpreadConfig {
 pub struct SimpleSpread {
     spec: EnvSpec,
     local_ratio: f64,
+    /// Whether the observation holds the other agents' positions (zeros when not).
+    observe_others: bool,
     world: Particles,
     /// Scratch: how many other agents each agent overlaps, `[agent * lanes + lane]`.
     overlaps: Vec<u32>,
@@ -158,7 +173,8 @@ impl SimpleSpread {
 
     /// Writes the observations of the instances `lanes`, one row of `obs` per lane in the range,
     /// a column at a time across the lanes. Agent i sees `[vel_i, pos_i, landmarks - pos_i, other
-    /// agents - pos_i, other agents' comm]`; agents are silent, so the comm part is zeros.
+    /// agents - pos_i, other agents' comm]`; agents are silent, so the comm part is zeros, and so
+    /// is the other agents' part without `observe_others`.
     #[inline(always)]
     fn write_obs_lanes<'a>(&'a self, lanes: Range<usize>, obs: &mut [f32]) {
         let world = &self.world;
@@ -180,11 +196,13 @@ impl SimpleSpread {
                 column(obs, stride, k + 1, ly, Some(py));
                 k += 2;
             }
-            for j in (0..n).filter(|&j| j != i) {
-                let (ox, oy) = pick(world.agent_lanes(j));
-                column(obs, stride, k, ox, Some(px));
-                column(obs, stride, k + 1, oy, Some(py));
-                k += 2;
+            if self.observe_others {
+                for j in (0..n).filter(|&j| j != i) {
+                    let (ox, oy) = pick(world.agent_lanes(j));
+                    column(obs, stride, k, ox, Some(px));
+                    column(obs, stride, k + 1, oy, Some(py));
+                    k += 2;
+                }
             }
             for k in k..at + dim {
                 obs.chunks_exact_mut(stride).for_each(|row| row[k] = 0.0);

@@ -488,11 +488,18 @@ mod tests {
 
     #[test]
     fn particle_tasks_stepped_in_lanes_equal_their_instances_stepped_one_by_one() {
-        for (n_agents, continuous_actions) in [(3, false), (6, false), (3, true)] {
+        let cases = [
+            (3, false, true),
+            (6, false, true),
+            (3, true, true),
+            (4, false, false),
+        ];
+        for (n_agents, continuous_actions, observe_others) in cases {
             let config = SimpleSpreadConfig {
                 n_agents,
                 max_cycles: 7,
                 continuous_actions,
+                observe_others,
                 ..Default::default()
             };
             check_lanes(EnvConfig::SimpleSpread(config.clone()), || config.build());
