@@ -985,6 +985,87 @@ def every_step_section():
         print()
 
 
+HIDDEN = "hidden_others"
+# The hidden_others sweep's methods with the positions observed: the same configs, seeds and
+# budget, from the sweeps that trained them.
+SEEN = {"ippo": f"{HOLDING}/ippo/total_env_steps=3000000",
+        "et_ippo": f"{HOLDING}/et_ippo/total_env_steps=3000000",
+        "aet_ippo": f"{EVERY_STEP}/aet_ippo/every_step_share=0"}
+
+
+def hidden_points():
+    """Each method's (hidden, seen) Points over the hidden runs' seeds; None until the sweep has
+    records. Fails if a seen record's config differs from its hidden one in more than the option."""
+    if not (RESULTS / HIDDEN / "sweep.csv").exists():
+        return None
+    points = {}
+    for variant, path in SEEN.items():
+        hidden = only_point(HIDDEN, variant)
+        seen = Point(path, hidden.seeds)
+        for h, v in zip(hidden.configs, seen.configs):
+            h = {**h, "env": {k: x for k, x in h["env"].items() if k != "observe_others"}}
+            v = {**v, "trigger": {k: x for k, x in v["trigger"].items() if k != "every_step_share"}}
+            if h != v:
+                raise SystemExit(f"results_report: results/{path} is not results/{hidden.path} "
+                                 "with the positions observed")
+        points[variant] = (hidden, seen)
+    return points
+
+
+def hidden_others_section():
+    """IPPO, ET-IPPO and AET-IPPO with the other agents' positions hidden, against the same runs
+    with them observed: does AET's communication pay where it carries what is not observed?"""
+    points = hidden_points()
+    if points is None:
+        return
+    hidden, seen = points["aet_ippo"]
+    steps = hidden.configs[0]["train"]["total_env_steps"]
+    print("## Beyond the paper: AET where the messages carry what the observation lacks (`simple_spread`)")
+    print()
+    print(fill(f"""Sweep file `configs/sweeps/{HIDDEN}.toml`; records in `results/{HIDDEN}/`. Rebuild with
+`scripts/results.sh {HIDDEN}`. On both MPE tasks every agent observes what the messages would tell it,
+so AET's attention has little to add. With `env.observe_others = false` an agent's observation holds
+zeros where the other agents' positions were (README, Environments): only AET's messages, each
+agent's encoded observation at its last event, say where the others are. {steps / 1e6:g}M env steps,
+seeds {', '.join(map(str, hidden.seeds))}, the same update for every method; the rows with the positions
+observed are the `{HOLDING}` sweep's (IPPO, ET-IPPO) and the `{EVERY_STEP}` sweep's (AET-IPPO without
+the share): the same configs, seeds and budget."""))
+    print()
+    print("| method | others' positions | return | trigger rate | messages per agent-step | critic EV |")
+    print("|---|---|---|---|---|---|")
+    for variant, pair in points.items():
+        for which, a in zip(("hidden", "observed"), pair):
+            print(f"| {label(variant)} | {which} | {a.r_se} | {a.rt} | {a.msgs} | "
+                  f"{fmt(a.mean('explained_variance_last10'), 2)} |")
+    print()
+    print("Returns: the final evaluation's per-agent return, mean +- standard error over seeds.")
+    print()
+    print(textwrap.fill(hidden_text(points), width=100, break_on_hyphens=False))
+    print()
+
+
+def hidden_text(points):
+    """The hidden_others verdicts in words, for RESULTS and the README."""
+    cost = {v: h.ret - s.ret for v, (h, s) in points.items()}
+    (ippo, _), (et, et_seen), (aet, aet_seen) = points["ippo"], points["et_ippo"], points["aet_ippo"]
+    parts = [f"{label(v)} {'+' if cost[v] >= 0 else ''}{fmt(cost[v])} "
+             f"({level(h, s, 'its run with them observed')})" for v, (h, s) in points.items()]
+    text = "Hiding the others' positions changes the return by: " + "; ".join(parts) + ". "
+    text += (f"With them hidden AET-IPPO returns {aet.r_se} at rate {aet.rt}, {level(aet, et, 'ET-IPPO')} "
+             f"({et.r_se} at {et.rt}) and {level(aet, ippo, 'IPPO')} ({ippo.r_se}); with them observed "
+             f"it is {level(aet_seen, et_seen, 'ET-IPPO')}. ")
+    if apart((aet.ret, aet.se), (et.ret, et.se)) and aet.ret > et.ret:
+        text += "The messages make up for part of what is hidden."
+    else:
+        spread = {v: math.hypot(h.se, s.se) for v, (h, s) in points.items()}
+        costs = {v: (cost[v], spread[v]) for v in ("aet_ippo", "et_ippo")}
+        gap = ("smaller" if apart(*costs.values()) and cost["aet_ippo"] > cost["et_ippo"]
+               else "not measurably smaller")
+        text += (f"AET-IPPO's loss from hiding is {gap} than ET-IPPO's, but the messages do not lift it "
+                 "above ET-IPPO at this budget.")
+    return text
+
+
 CACHE_SIZED = ROOT / "results" / "cache_sized.txt"
 
 
@@ -1022,7 +1103,7 @@ def comparison_sweeps():
     """The sweeps whose points are alternatives of one method, with targets and claims."""
     return sorted(p.stem for p in SWEEPS.glob("*.toml")
                   if p.stem not in SCALING
-                  and p.stem not in (HOLDING, EVERY_STEP, WARMUP, AET_LR, AET_ENTROPY))
+                  and p.stem not in (HOLDING, EVERY_STEP, WARMUP, AET_LR, AET_ENTROPY, HIDDEN))
 
 
 def readme_summary():
@@ -1138,6 +1219,13 @@ at 3M its holds cost {fmt(held.every - held.ret)} (sweep `holding`). On the inte
 {cont("integrator_aet_ippo/penalty=0.05").r}, ET-IA2C {cont("integrator_et_ia2c/penalty=0.05").r} (IA2C
 {cont("integrator_ia2c/default").r})."""))
 
+    points = hidden_points()
+    if points:
+        aet = points["aet_ippo"][0]
+        out.append(bullet(f"""With the other agents' positions hidden from the observation
+(`env.observe_others = false`, sweep `{HIDDEN}`, 3M env steps, {len(aet.seeds)} seeds), where only AET's
+messages say where the others are. {hidden_text(points)}"""))
+
     share = {q: Point(f"every_step/et_ippo/every_step_share={q}") for q in ("0.25", "0.5")}
     base = Point("holding/et_ippo/total_env_steps=3000000")
     long_share = Point("every_step/et_ippo/total_env_steps=10000000_every_step_share=0.25")
@@ -1203,6 +1291,7 @@ def main():
     claims(all_groups)
     holding_section()
     every_step_section()
+    hidden_others_section()
     if any((RESULTS / name / "sweep.csv").exists() for name in SCALING):
         print("## Beyond the paper: larger teams, range-limited communication, continuous actions")
         print()
