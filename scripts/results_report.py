@@ -994,13 +994,14 @@ SEEN = {"ippo": f"{HOLDING}/ippo/total_env_steps=3000000",
 
 
 def hidden_points():
-    """Each method's (hidden, seen) Points over the hidden runs' seeds; None until the sweep has
-    records. Fails if a seen record's config differs from its hidden one in more than the option."""
+    """Each method's (hidden, seen) Points at its config's penalty over the hidden runs' seeds, and
+    the hidden runs at other penalties by method; None until the sweep has records. Fails if a
+    seen record's config differs from its hidden one in more than the option."""
     if not (RESULTS / HIDDEN / "sweep.csv").exists():
         return None
-    points = {}
+    points, others = {}, {}
     for variant, path in SEEN.items():
-        hidden = only_point(HIDDEN, variant)
+        hidden = Point(f"{HIDDEN}/{variant}/default")
         seen = Point(path, hidden.seeds)
         for h, v in zip(hidden.configs, seen.configs):
             h = {**h, "env": {k: x for k, x in h["env"].items() if k != "observe_others"}}
@@ -1009,15 +1010,19 @@ def hidden_points():
                 raise SystemExit(f"results_report: results/{path} is not results/{hidden.path} "
                                  "with the positions observed")
         points[variant] = (hidden, seen)
-    return points
+        others[variant] = [Point(f"{HIDDEN}/{variant}/{d.name}")
+                           for d in sorted((RESULTS / HIDDEN / variant).iterdir())
+                           if d.is_dir() and d.name != "default"]
+    return points, others
 
 
 def hidden_others_section():
     """IPPO, ET-IPPO and AET-IPPO with the other agents' positions hidden, against the same runs
     with them observed: does AET's communication pay where it carries what is not observed?"""
-    points = hidden_points()
-    if points is None:
+    found = hidden_points()
+    if found is None:
         return
+    points, others = found
     hidden, seen = points["aet_ippo"]
     steps = hidden.configs[0]["train"]["total_env_steps"]
     print("## Beyond the paper: AET where the messages carry what the observation lacks (`simple_spread`)")
@@ -1031,39 +1036,60 @@ seeds {', '.join(map(str, hidden.seeds))}, the same update for every method; the
 observed are the `{HOLDING}` sweep's (IPPO, ET-IPPO) and the `{EVERY_STEP}` sweep's (AET-IPPO without
 the share): the same configs, seeds and budget."""))
     print()
-    print("| method | others' positions | return | trigger rate | messages per agent-step | critic EV |")
-    print("|---|---|---|---|---|---|")
-    for variant, pair in points.items():
-        for which, a in zip(("hidden", "observed"), pair):
-            print(f"| {label(variant)} | {which} | {a.r_se} | {a.rt} | {a.msgs} | "
-                  f"{fmt(a.mean('explained_variance_last10'), 2)} |")
+    print("| method | penalty | others' positions | return | trigger rate | messages per agent-step | critic EV |")
+    print("|---|---|---|---|---|---|---|")
+    rows = [(v, which, a) for v, pair in points.items() for which, a in zip(("hidden", "observed"), pair)]
+    rows += [(v, "hidden", a) for v, alternatives in others.items() for a in alternatives]
+    for variant, which, a in rows:
+        penalty = "-" if variant == "ippo" else f"{a.configs[0]['trigger']['penalty']:g}"
+        print(f"| {label(variant)} | {penalty} | {which} | {a.r_se} | {a.rt} | {a.msgs} | "
+              f"{fmt(a.mean('explained_variance_last10'), 2)} |")
     print()
     print("Returns: the final evaluation's per-agent return, mean +- standard error over seeds.")
     print()
-    print(textwrap.fill(hidden_text(points), width=100, break_on_hyphens=False))
+    print(textwrap.fill(hidden_text(points, others), width=100, break_on_hyphens=False))
     print()
 
 
-def hidden_text(points):
+def hidden_text(points, others):
     """The hidden_others verdicts in words, for RESULTS and the README."""
     cost = {v: h.ret - s.ret for v, (h, s) in points.items()}
     (ippo, _), (et, et_seen), (aet, aet_seen) = points["ippo"], points["et_ippo"], points["aet_ippo"]
     parts = [f"{label(v)} {'+' if cost[v] >= 0 else ''}{fmt(cost[v])} "
              f"({level(h, s, 'its run with them observed')})" for v, (h, s) in points.items()]
+    penalty = et.configs[0]["trigger"]["penalty"]
     text = "Hiding the others' positions changes the return by: " + "; ".join(parts) + ". "
-    text += (f"With them hidden AET-IPPO returns {aet.r_se} at rate {aet.rt}, {level(aet, et, 'ET-IPPO')} "
-             f"({et.r_se} at {et.rt}) and {level(aet, ippo, 'IPPO')} ({ippo.r_se}); with them observed "
-             f"it is {level(aet_seen, et_seen, 'ET-IPPO')}. ")
+    text += (f"With them hidden and penalty {penalty:g} AET-IPPO returns {aet.r_se} at rate {aet.rt}, "
+             f"{level(aet, et, 'ET-IPPO')} ({et.r_se} at {et.rt}) and {level(aet, ippo, 'IPPO')} "
+             f"({ippo.r_se}); with them observed it is {level(aet_seen, et_seen, 'ET-IPPO')}. ")
     if apart((aet.ret, aet.se), (et.ret, et.se)) and aet.ret > et.ret:
-        text += "The messages make up for part of what is hidden."
+        text += "The messages make up for part of what is hidden. "
     else:
         spread = {v: math.hypot(h.se, s.se) for v, (h, s) in points.items()}
         costs = {v: (cost[v], spread[v]) for v in ("aet_ippo", "et_ippo")}
         gap = ("smaller" if apart(*costs.values()) and cost["aet_ippo"] > cost["et_ippo"]
                else "not measurably smaller")
         text += (f"AET-IPPO's loss from hiding is {gap} than ET-IPPO's, but the messages do not lift it "
-                 "above ET-IPPO at this budget.")
-    return text
+                 "above ET-IPPO at this budget. ")
+    # The same methods at another penalty, when both have records there.
+    by_penalty = {}
+    for variant in ("et_ippo", "aet_ippo"):
+        for a in others[variant]:
+            by_penalty.setdefault(a.configs[0]["trigger"]["penalty"], {})[variant] = a
+    for q, pair in sorted(by_penalty.items()):
+        if len(pair) < 2:
+            continue
+        et_q, aet_q = pair["et_ippo"], pair["aet_ippo"]
+        rises = "rises" if et_q.ret > et.ret else "falls"
+        text += (f"At penalty {q:g} the agents decide more often: ET-IPPO returns {et_q.r_se} at rate "
+                 f"{et_q.rt} (its return {rises} by {fmt(abs(et_q.ret - et.ret))} from penalty {penalty:g}, "
+                 f"{level(et_q, ippo, 'IPPO')}) and AET-IPPO {aet_q.r_se} at {aet_q.rt}, "
+                 f"{level(aet_q, et_q, 'ET-IPPO')} at the same penalty. ")
+        if et_q.ret > et.ret and not (aet_q.ret > et_q.ret and apart((aet_q.ret, aet_q.se), (et_q.ret, et_q.se))):
+            text += ("What the hidden task asks for at this budget is more decisions, not the messages: "
+                     "AET-IPPO's attention, its agents' only source of where the others are, does not "
+                     "give a better return than ET-IPPO, whose agents have no such source. ")
+    return text.rstrip()
 
 
 CACHE_SIZED = ROOT / "results" / "cache_sized.txt"
@@ -1219,12 +1245,12 @@ at 3M its holds cost {fmt(held.every - held.ret)} (sweep `holding`). On the inte
 {cont("integrator_aet_ippo/penalty=0.05").r}, ET-IA2C {cont("integrator_et_ia2c/penalty=0.05").r} (IA2C
 {cont("integrator_ia2c/default").r})."""))
 
-    points = hidden_points()
-    if points:
-        aet = points["aet_ippo"][0]
+    found = hidden_points()
+    if found:
+        aet = found[0]["aet_ippo"][0]
         out.append(bullet(f"""With the other agents' positions hidden from the observation
 (`env.observe_others = false`, sweep `{HIDDEN}`, 3M env steps, {len(aet.seeds)} seeds), where only AET's
-messages say where the others are. {hidden_text(points)}"""))
+messages say where the others are. {hidden_text(*found)}"""))
 
     share = {q: Point(f"every_step/et_ippo/every_step_share={q}") for q in ("0.25", "0.5")}
     base = Point("holding/et_ippo/total_env_steps=3000000")
