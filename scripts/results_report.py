@@ -751,11 +751,17 @@ def spread_tried_text():
              f"{'below' if low.mean('eval_penalised_return_mean') < ippo_penalised else 'above'} the "
              f"penalised return IPPO's always-deciding policy would have ({fmt(ippo_penalised)}), so the "
              "trigger drops events early, while the action head is still poor, and does not win them "
-             "back. On this task every agent already observes the others, so AET's message adds little "
-             "and its attention is one more thing to learn at the same budget")
+             "back. On this task every agent already observes the others' positions, so AET's message "
+             "adds little and its attention is one more thing to learn at the same budget")
     if aet["0.08"].se > et["0.08"].se:
         text += (f" (its seeds also vary more: a standard error of {fmt(aet['0.08'].se)} at penalty 0.08 "
                  f"against ET-IPPO's {fmt(et['0.08'].se)})")
+    found = hidden_points()
+    if found:
+        h_et, h_aet = found[0]["et_ippo"][0], found[0]["aet_ippo"][0]
+        if not (h_aet.ret > h_et.ret and apart((h_aet.ret, h_aet.se), (h_et.ret, h_et.se))):
+            text += ("; but with those positions hidden, so that only the messages carry them (the "
+                     "section on hidden positions, below), AET-IPPO is still not above ET-IPPO")
     text += (f". The MAPPO ablation ({len(mappo.seeds)} seeds each, the same update): MAPPO "
              f"{mappo.r_se}, {level(mappo, ippo, 'IPPO')}; ET-MAPPO {et_mappo.r_se} at rate "
              f"{et_mappo.rt}, {below(et_mappo.ret, mappo.ret)}% below MAPPO. A centralised critic on the "
@@ -987,32 +993,42 @@ def every_step_section():
 
 HIDDEN = "hidden_others"
 # The hidden_others sweep's methods with the positions observed: the same configs, seeds and
-# budget, from the sweeps that trained them.
+# budget, from the sweeps that trained them (AET-IPPO's at a share of 0, its default).
 SEEN = {"ippo": f"{HOLDING}/ippo/total_env_steps=3000000",
         "et_ippo": f"{HOLDING}/et_ippo/total_env_steps=3000000",
         "aet_ippo": f"{EVERY_STEP}/aet_ippo/every_step_share=0"}
 
 
+def has_records(path):
+    return any((d / "summary.json").exists() for d in (RESULTS / path).glob("seed*"))
+
+
 def hidden_points():
     """Each method's (hidden, seen) Points at its config's penalty over the hidden runs' seeds, and
-    the hidden runs at other penalties by method; None until the sweep has records. Fails if a
-    seen record's config differs from its hidden one in more than the option."""
-    if not (RESULTS / HIDDEN / "sweep.csv").exists():
+    the hidden runs at other penalties (the sweep's `penalty=` points) by method; None until every
+    method has records. Fails unless each hidden record hides the positions and its seen record
+    has the same seed and config with them observed."""
+    if not all(has_records(f"{HIDDEN}/{variant}/default") for variant in SEEN):
         return None
     points, others = {}, {}
     for variant, path in SEEN.items():
         hidden = Point(f"{HIDDEN}/{variant}/default")
         seen = Point(path, hidden.seeds)
+        if seen.seeds != hidden.seeds:
+            raise SystemExit(f"results_report: results/{path} lacks seeds of results/{hidden.path}")
         for h, v in zip(hidden.configs, seen.configs):
+            if h["env"].get("observe_others") is not False:
+                raise SystemExit(f"results_report: results/{hidden.path} observes the others")
             h = {**h, "env": {k: x for k, x in h["env"].items() if k != "observe_others"}}
-            v = {**v, "trigger": {k: x for k, x in v["trigger"].items() if k != "every_step_share"}}
+            v = {**v, "trigger": {k: x for k, x in v["trigger"].items()
+                                  if not (k == "every_step_share" and x == 0)}}
             if h != v:
                 raise SystemExit(f"results_report: results/{path} is not results/{hidden.path} "
                                  "with the positions observed")
         points[variant] = (hidden, seen)
         others[variant] = [Point(f"{HIDDEN}/{variant}/{d.name}")
-                           for d in sorted((RESULTS / HIDDEN / variant).iterdir())
-                           if d.is_dir() and d.name != "default"]
+                           for d in sorted((RESULTS / HIDDEN / variant).glob("penalty=*"))
+                           if has_records(f"{HIDDEN}/{variant}/{d.name}")]
     return points, others
 
 
@@ -1025,16 +1041,18 @@ def hidden_others_section():
     points, others = found
     hidden, seen = points["aet_ippo"]
     steps = hidden.configs[0]["train"]["total_env_steps"]
+    sources = ", ".join(f"{label(v)}'s `{path}`" for v, path in SEEN.items())
     print("## Beyond the paper: AET where the messages carry what the observation lacks (`simple_spread`)")
     print()
     print(fill(f"""Sweep file `configs/sweeps/{HIDDEN}.toml`; records in `results/{HIDDEN}/`. Rebuild with
-`scripts/results.sh {HIDDEN}`. On both MPE tasks every agent observes what the messages would tell it,
-so AET's attention has little to add. With `env.observe_others = false` an agent's observation holds
-zeros where the other agents' positions were (README, Environments): only AET's messages, each
-agent's encoded observation at its last event, say where the others are. {steps / 1e6:g}M env steps,
-seeds {', '.join(map(str, hidden.seeds))}, the same update for every method; the rows with the positions
-observed are the `{HOLDING}` sweep's (IPPO, ET-IPPO) and the `{EVERY_STEP}` sweep's (AET-IPPO without
-the share): the same configs, seeds and budget."""))
+`scripts/results.sh {HIDDEN}`. In `simple_spread` every agent observes the others' positions,
+most of what a message would tell it (in `simple_reference` the task's own speech carries what the
+hearer lacks), so AET's attention has little to add. With `env.observe_others = false` an agent's
+observation holds zeros where the other agents' positions were (README, Environments): only AET's
+messages, each agent's encoded observation at its last event, say where the others are.
+{steps / 1e6:g}M env steps, seeds {', '.join(map(str, hidden.seeds))}, the same update for every method;
+the rows with the positions observed are the records under `results/` of {sources}: the same
+configs, seeds and budget."""))
     print()
     print("| method | penalty | others' positions | return | trigger rate | messages per agent-step | critic EV |")
     print("|---|---|---|---|---|---|---|")
@@ -1051,42 +1069,60 @@ the share): the same configs, seeds and budget."""))
     print()
 
 
+def penalty_of(point):
+    penalties = {c["trigger"]["penalty"] for c in point.configs}
+    if len(penalties) != 1:
+        raise SystemExit(f"results_report: the seeds of results/{point.path} differ in penalty")
+    return penalties.pop()
+
+
 def hidden_text(points, others):
     """The hidden_others verdicts in words, for RESULTS and the README."""
     cost = {v: h.ret - s.ret for v, (h, s) in points.items()}
+    spread = {v: math.hypot(h.se, s.se) for v, (h, s) in points.items()}
     (ippo, _), (et, et_seen), (aet, aet_seen) = points["ippo"], points["et_ippo"], points["aet_ippo"]
+    penalty = penalty_of(aet)
+    if penalty_of(et) != penalty:
+        raise SystemExit("results_report: the hidden ET-IPPO and AET-IPPO differ in penalty")
     parts = [f"{label(v)} {'+' if cost[v] >= 0 else ''}{fmt(cost[v])} "
              f"({level(h, s, 'its run with them observed')})" for v, (h, s) in points.items()]
-    penalty = et.configs[0]["trigger"]["penalty"]
     text = "Hiding the others' positions changes the return by: " + "; ".join(parts) + ". "
     text += (f"With them hidden and penalty {penalty:g} AET-IPPO returns {aet.r_se} at rate {aet.rt}, "
              f"{level(aet, et, 'ET-IPPO')} ({et.r_se} at {et.rt}) and {level(aet, ippo, 'IPPO')} "
-             f"({ippo.r_se}); with them observed it is {level(aet_seen, et_seen, 'ET-IPPO')}. ")
+             f"({ippo.r_se}); with them observed it is {level(aet_seen, et_seen, 'ET-IPPO')} "
+             f"({aet_seen.r_se} against {et_seen.r_se}). ")
     if apart((aet.ret, aet.se), (et.ret, et.se)) and aet.ret > et.ret:
         text += "The messages make up for part of what is hidden. "
     else:
-        spread = {v: math.hypot(h.se, s.se) for v, (h, s) in points.items()}
-        costs = {v: (cost[v], spread[v]) for v in ("aet_ippo", "et_ippo")}
-        gap = ("smaller" if apart(*costs.values()) and cost["aet_ippo"] > cost["et_ippo"]
-               else "not measurably smaller")
-        text += (f"AET-IPPO's loss from hiding is {gap} than ET-IPPO's, but the messages do not lift it "
+        costs = [(cost[v], spread[v]) for v in ("aet_ippo", "et_ippo")]
+        gap = ("not measurably different from" if not apart(*costs)
+               else "smaller than" if cost["aet_ippo"] > cost["et_ippo"] else "larger than")
+        text += (f"AET-IPPO's loss from hiding is {gap} ET-IPPO's, but the messages do not lift it "
                  "above ET-IPPO at this budget. ")
     # The same methods at another penalty, when both have records there.
     by_penalty = {}
     for variant in ("et_ippo", "aet_ippo"):
         for a in others[variant]:
-            by_penalty.setdefault(a.configs[0]["trigger"]["penalty"], {})[variant] = a
+            by_penalty.setdefault(penalty_of(a), {})[variant] = a
     for q, pair in sorted(by_penalty.items()):
         if len(pair) < 2:
             continue
         et_q, aet_q = pair["et_ippo"], pair["aet_ippo"]
-        rises = "rises" if et_q.ret > et.ret else "falls"
-        text += (f"At penalty {q:g} the agents decide more often: ET-IPPO returns {et_q.r_se} at rate "
-                 f"{et_q.rt} (its return {rises} by {fmt(abs(et_q.ret - et.ret))} from penalty {penalty:g}, "
-                 f"{level(et_q, ippo, 'IPPO')}) and AET-IPPO {aet_q.r_se} at {aet_q.rt}, "
-                 f"{level(aet_q, et_q, 'ET-IPPO')} at the same penalty. ")
-        if et_q.ret > et.ret and not (aet_q.ret > et_q.ret and apart((aet_q.ret, aet_q.se), (et_q.ret, et_q.se))):
-            text += ("What the hidden task asks for at this budget is more decisions, not the messages: "
+        rates = ("more often" if et_q.rate > et.rate and aet_q.rate > aet.rate
+                 else "less often" if et_q.rate < et.rate and aet_q.rate < aet.rate
+                 else "at other rates")
+        rises = apart((et_q.ret, et_q.se), (et.ret, et.se)) and et_q.ret > et.ret
+        if not apart((et_q.ret, et_q.se), (et.ret, et.se)):
+            change = f"level with its return at penalty {penalty:g}"
+        else:
+            change = (f"its return {'rises' if rises else 'falls'} by {fmt(abs(et_q.ret - et.ret))} "
+                      f"from penalty {penalty:g}")
+        text += (f"At penalty {q:g} the agents decide {rates}: ET-IPPO returns {et_q.r_se} at rate "
+                 f"{et_q.rt} ({change}, {level(et_q, ippo, 'IPPO')}) and AET-IPPO {aet_q.r_se} at "
+                 f"{aet_q.rt}, {level(aet_q, et_q, 'ET-IPPO')} at the same penalty. ")
+        aet_above = aet_q.ret > et_q.ret and apart((aet_q.ret, aet_q.se), (et_q.ret, et_q.se))
+        if rises and rates == "more often" and not aet_above:
+            text += ("At this budget more decisions raise the return where the messages do not: "
                      "AET-IPPO's attention, its agents' only source of where the others are, does not "
                      "give a better return than ET-IPPO, whose agents have no such source. ")
     return text.rstrip()
@@ -1248,8 +1284,9 @@ at 3M its holds cost {fmt(held.every - held.ret)} (sweep `holding`). On the inte
     found = hidden_points()
     if found:
         aet = found[0]["aet_ippo"][0]
+        steps = aet.configs[0]["train"]["total_env_steps"]
         out.append(bullet(f"""With the other agents' positions hidden from the observation
-(`env.observe_others = false`, sweep `{HIDDEN}`, 3M env steps, {len(aet.seeds)} seeds), where only AET's
+(`env.observe_others = false`, sweep `{HIDDEN}`, {steps / 1e6:g}M env steps, {len(aet.seeds)} seeds), where only AET's
 messages say where the others are. {hidden_text(*found)}"""))
 
     share = {q: Point(f"every_step/et_ippo/every_step_share={q}") for q in ("0.25", "0.5")}

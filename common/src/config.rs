@@ -1006,6 +1006,23 @@ mod tests {
     }
 
     #[test]
+    fn hidden_others_is_written_and_read_back() {
+        let base = "[env]\nname = \"simple_spread\"\n";
+        let hidden =
+            ExperimentConfig::load(&format!("{base}observe_others = false\n"), &[]).expect("valid");
+        assert!(matches!(&hidden.env, EnvConfig::SimpleSpread(c) if !c.observe_others));
+        let text = hidden.to_toml();
+        assert!(text.contains("observe_others = false"), "{text}");
+        assert_eq!(
+            ExperimentConfig::load(&text, &[]).expect("round trip"),
+            hidden
+        );
+        // Observed, the default, writes nothing: the configs written before the option read the same.
+        let seen = ExperimentConfig::load(base, &[]).expect("valid");
+        assert!(!seen.to_toml().contains("observe_others"));
+    }
+
+    #[test]
     fn a_communication_graph_is_only_for_aet_and_its_parameter_only_with_it() {
         let aet = "[env]\nname = \"simple_spread\"\n[trigger]\nmode = \"attention\"\n";
         let radius =
@@ -1056,10 +1073,21 @@ mod tests {
                 "trigger.comm_graph",
                 "env.observe_others = false hides them",
             ),
+            (
+                format!("{aet}comm_graph = \"nearest\"\ncomm_k = 1\n")
+                    .replace("[trigger]", "observe_others = false\n[trigger]"),
+                "trigger.comm_graph",
+                "env.observe_others = false hides them",
+            ),
         ] {
             let err = ExperimentConfig::load(&text, &[]).expect_err(&text);
             assert_eq!(err.field, field, "{err}");
             assert!(err.message.contains(why), "{err}");
+        }
+        for graph in ["full", "chain"] {
+            let text = format!("{aet}comm_graph = \"{graph}\"\n")
+                .replace("[trigger]", "observe_others = false\n[trigger]");
+            ExperimentConfig::load(&text, &[]).expect("needs no positions");
         }
         // A chain needs no positions: any environment.
         ExperimentConfig::load(

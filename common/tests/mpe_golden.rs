@@ -183,3 +183,55 @@ fn hidden_others_are_zeros_and_nothing_else_changes() {
         assert_eq!((&s.rewards, &s.agent_pos), (&h.rewards, &h.agent_pos));
     }
 }
+
+#[test]
+fn hidden_others_are_the_others_columns_at_every_team_size() {
+    // mpe2's layout for N agents: own velocity (2), own position (2), N landmark offsets, N - 1
+    // other-agent offsets, N - 1 communication pairs: the others start at column 4 + 2N.
+    for n in [2usize, 4, 6] {
+        let agent_pos: Vec<[f64; 2]> = (0..n)
+            .map(|i| [0.1 * i as f64 - 0.3, 0.5 - 0.15 * i as f64])
+            .collect();
+        let landmark_pos: Vec<[f64; 2]> = (0..n).map(|i| [-0.2 * i as f64, 0.25]).collect();
+        let doc = |observe_others: bool| {
+            json!({
+                "env": "simple_spread",
+                "params": {"n_agents": n, "observe_others": observe_others},
+                "state": {"agent_pos": agent_pos, "agent_vel": vec![[0.0, 0.0]; n],
+                          "landmark_pos": landmark_pos},
+                "actions": [(0..n).map(|i| (i % 5) as u32).collect::<Vec<_>>(),
+                            (0..n).map(|i| ((i + 2) % 5) as u32).collect::<Vec<_>>()]
+            })
+        };
+        let (seen, hidden) = (replay(doc(true)), replay(doc(false)));
+        let others = 4 + 2 * n..4 + 2 * n + 2 * (n - 1);
+        for i in 0..n {
+            let by_hand: Vec<f32> = (0..n)
+                .filter(|&j| j != i)
+                .flat_map(|j| {
+                    let (a, b) = (agent_pos[j], agent_pos[i]);
+                    (0..2).map(move |d| (a[d] - b[d]) as f32)
+                })
+                .collect();
+            assert_eq!(
+                seen.initial_obs[i][others.clone()],
+                by_hand[..],
+                "N = {n}, agent {i}"
+            );
+        }
+        let observations = std::iter::once((&seen.initial_obs, &hidden.initial_obs)).chain(
+            seen.steps
+                .iter()
+                .zip(&hidden.steps)
+                .map(|(s, h)| (&s.obs, &h.obs)),
+        );
+        for (seen, hidden) in observations {
+            for (s, h) in seen.iter().zip(hidden) {
+                assert_eq!(s.len(), 6 * n);
+                let mut expected = s.clone();
+                expected[others.clone()].fill(0.0);
+                assert_eq!(*h, expected, "N = {n}");
+            }
+        }
+    }
+}
