@@ -3,6 +3,7 @@
 
 use etmapg_common::replay::{ReplayOutput, replay_json};
 use serde_json::json;
+use std::ops::Range;
 
 fn replay(doc: serde_json::Value) -> ReplayOutput {
     replay_json(&doc.to_string()).expect("a valid replay document")
@@ -166,6 +167,12 @@ fn hidden_others_are_zeros_and_nothing_else_changes() {
     let by_hand = [0.0 - 0.2, 0.0 - 0.1, -0.5 - 0.2, 0.5 - 0.1].map(|d: f64| d as f32);
     assert_eq!(others(&seen.initial_obs[1]), by_hand);
     assert_eq!(others(&hidden.initial_obs[1]), [0.0; 4]);
+    hidden_is_seen_without(&seen, &hidden, 10..14);
+}
+
+/// `hidden` is the episode `seen` with the observations' `others` columns zero, its rewards and
+/// positions the same.
+fn hidden_is_seen_without(seen: &ReplayOutput, hidden: &ReplayOutput, others: Range<usize>) {
     let observations = std::iter::once((&seen.initial_obs, &hidden.initial_obs)).chain(
         seen.steps
             .iter()
@@ -175,10 +182,11 @@ fn hidden_others_are_zeros_and_nothing_else_changes() {
     for (seen, hidden) in observations {
         for (s, h) in seen.iter().zip(hidden) {
             let mut expected = s.clone();
-            expected[10..14].fill(0.0);
-            assert_eq!(*h, expected);
+            expected[others.clone()].fill(0.0);
+            assert_eq!(*h, expected, "the others at {others:?}");
         }
     }
+    assert_eq!(seen.steps.len(), hidden.steps.len());
     for (s, h) in seen.steps.iter().zip(&hidden.steps) {
         assert_eq!((&s.rewards, &s.agent_pos), (&h.rewards, &h.agent_pos));
     }
@@ -219,19 +227,7 @@ fn hidden_others_are_the_others_columns_at_every_team_size() {
                 "N = {n}, agent {i}"
             );
         }
-        let observations = std::iter::once((&seen.initial_obs, &hidden.initial_obs)).chain(
-            seen.steps
-                .iter()
-                .zip(&hidden.steps)
-                .map(|(s, h)| (&s.obs, &h.obs)),
-        );
-        for (seen, hidden) in observations {
-            for (s, h) in seen.iter().zip(hidden) {
-                assert_eq!(s.len(), 6 * n);
-                let mut expected = s.clone();
-                expected[others.clone()].fill(0.0);
-                assert_eq!(*h, expected, "N = {n}");
-            }
-        }
+        assert!(seen.initial_obs.iter().all(|o| o.len() == 6 * n), "N = {n}");
+        hidden_is_seen_without(&seen, &hidden, others);
     }
 }
