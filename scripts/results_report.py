@@ -999,6 +999,10 @@ SEEN = {"ippo": f"{HOLDING}/ippo/total_env_steps=3000000",
         "aet_ippo": f"{EVERY_STEP}/aet_ippo/every_step_share=0"}
 
 
+# The hidden_others variant that trains ET-IPPO at its other penalties with the positions observed.
+OBSERVED = "et_ippo_observed"
+
+
 def has_records(path):
     return any((d / "summary.json").exists() for d in (RESULTS / path).glob("seed*"))
 
@@ -1026,10 +1030,25 @@ def hidden_points():
                 raise SystemExit(f"results_report: results/{path} is not results/{hidden.path} "
                                  "with the positions observed")
         points[variant] = (hidden, seen)
-        others[variant] = [Point(f"{HIDDEN}/{variant}/{d.name}")
-                           for d in sorted((RESULTS / HIDDEN / variant).glob("penalty=*"))
-                           if has_records(f"{HIDDEN}/{variant}/{d.name}")]
+        others[variant] = penalty_points(variant)
+    # ET-IPPO at the other penalties with the positions observed, beside its hidden runs there.
+    others[OBSERVED] = penalty_points(OBSERVED)
+    hidden_at = {penalty_of(a): a for a in others["et_ippo"]}
+    for seen in others[OBSERVED]:
+        hidden = hidden_at.get(penalty_of(seen))
+        if hidden is None or seen.seeds != hidden.seeds or any(
+                {**h, "env": {k: x for k, x in h["env"].items() if k != "observe_others"}} != v
+                for h, v in zip(hidden.configs, seen.configs)):
+            raise SystemExit(f"results_report: results/{seen.path} is not a hidden ET-IPPO point "
+                             "with the positions observed")
     return points, others
+
+
+def penalty_points(variant):
+    """The hidden_others sweep's `penalty=` points of a variant that have records."""
+    return [Point(f"{HIDDEN}/{variant}/{d.name}")
+            for d in sorted((RESULTS / HIDDEN / variant).glob("penalty=*"))
+            if has_records(f"{HIDDEN}/{variant}/{d.name}")]
 
 
 def hidden_others_section():
@@ -1057,9 +1076,10 @@ configs, seeds and budget."""))
     print("| method | penalty | others' positions | return | trigger rate | messages per agent-step | critic EV |")
     print("|---|---|---|---|---|---|---|")
     rows = [(v, which, a) for v, pair in points.items() for which, a in zip(("hidden", "observed"), pair)]
-    rows += [(v, "hidden", a) for v, alternatives in others.items() for a in alternatives]
+    rows += [(v, "hidden", a) for v, alternatives in others.items() if v != OBSERVED for a in alternatives]
+    rows += [("et_ippo", "observed", a) for a in others[OBSERVED]]
     for variant, which, a in rows:
-        penalty = "-" if variant == "ippo" else f"{a.configs[0]['trigger']['penalty']:g}"
+        penalty = "-" if variant == "ippo" else f"{penalty_of(a):g}"
         print(f"| {label(variant)} | {penalty} | {which} | {a.r_se} | {a.rt} | {a.msgs} | "
               f"{fmt(a.mean('explained_variance_last10'), 2)} |")
     print()
@@ -1120,6 +1140,16 @@ def hidden_text(points, others):
         text += (f"At penalty {q:g} the agents decide {rates}: ET-IPPO returns {et_q.r_se} at rate "
                  f"{et_q.rt} ({change}, {level(et_q, ippo, 'IPPO')}) and AET-IPPO {aet_q.r_se} at "
                  f"{aet_q.rt}, {level(aet_q, et_q, 'ET-IPPO')} at the same penalty. ")
+        seen_q = {penalty_of(a): a for a in others[OBSERVED]}.get(q)
+        if seen_q is not None:
+            cost_q = et_q.ret - seen_q.ret
+            spread_q = math.hypot(et_q.se, seen_q.se)
+            against = ("not measurably different from" if not apart((cost_q, spread_q), (cost["et_ippo"], spread["et_ippo"]))
+                       else "smaller than" if cost_q > cost["et_ippo"] else "larger than")
+            text += (f"With the positions observed ET-IPPO at penalty {q:g} returns {seen_q.r_se} at rate "
+                     f"{seen_q.rt} ({level(seen_q, et_seen, f'its run at penalty {penalty:g}')}): hiding "
+                     f"{'costs it' if cost_q <= 0 else 'gains it'} {fmt(abs(cost_q))} at penalty {q:g}, "
+                     f"{against} the {fmt(-cost['et_ippo'])} it costs at penalty {penalty:g}. ")
         aet_above = aet_q.ret > et_q.ret and apart((aet_q.ret, aet_q.se), (et_q.ret, et_q.se))
         if rises and rates == "more often" and not aet_above:
             text += ("At this budget more decisions raise the return where the messages do not: "
