@@ -1020,15 +1020,9 @@ def hidden_points():
         seen = Point(path, hidden.seeds)
         if seen.seeds != hidden.seeds:
             raise SystemExit(f"results_report: results/{path} lacks seeds of results/{hidden.path}")
-        for h, v in zip(hidden.configs, seen.configs):
-            if h["env"].get("observe_others") is not False:
-                raise SystemExit(f"results_report: results/{hidden.path} observes the others")
-            h = {**h, "env": {k: x for k, x in h["env"].items() if k != "observe_others"}}
-            v = {**v, "trigger": {k: x for k, x in v["trigger"].items()
-                                  if not (k == "every_step_share" and x == 0)}}
-            if h != v:
-                raise SystemExit(f"results_report: results/{path} is not results/{hidden.path} "
-                                 "with the positions observed")
+        if not observed_twins(hidden, seen):
+            raise SystemExit(f"results_report: results/{path} is not results/{hidden.path} "
+                             "with the positions observed")
         points[variant] = (hidden, seen)
         others[variant] = penalty_points(variant)
     # ET-IPPO at the other penalties with the positions observed, beside its hidden runs there.
@@ -1036,12 +1030,27 @@ def hidden_points():
     hidden_at = {penalty_of(a): a for a in others["et_ippo"]}
     for seen in others[OBSERVED]:
         hidden = hidden_at.get(penalty_of(seen))
-        if hidden is None or seen.seeds != hidden.seeds or any(
-                {**h, "env": {k: x for k, x in h["env"].items() if k != "observe_others"}} != v
-                for h, v in zip(hidden.configs, seen.configs)):
+        if hidden is None or seen.seeds != hidden.seeds or not observed_twins(hidden, seen):
             raise SystemExit(f"results_report: results/{seen.path} is not a hidden ET-IPPO point "
                              "with the positions observed")
     return points, others
+
+
+def observed_twins(hidden, seen):
+    """Whether each of `seen`'s configs is its seed's `hidden` config with the positions observed
+    (AET's observed point, from the every-step sweep, writes
+    `trigger.every_step_share = 0`, the default that the hidden configs leave out). Fails if a hidden
+    record observes the others."""
+    def without(config, section, drop):
+        return {**config, section: {k: x for k, x in config[section].items() if not drop(k, x)}}
+    for h, v in zip(hidden.configs, seen.configs):
+        if h["env"].get("observe_others") is not False:
+            raise SystemExit(f"results_report: results/{hidden.path} observes the others")
+        h = without(h, "env", lambda k, x: k == "observe_others")
+        v = without(v, "trigger", lambda k, x: k == "every_step_share" and x == 0)
+        if h != v:
+            return False
+    return True
 
 
 def penalty_points(variant):
