@@ -1,7 +1,10 @@
 //! `etmapg eval RUN_DIR`: evaluates a run's final checkpoint again. With the run's own seed and
 //! episode count (the defaults) it repeats the final evaluation of `summary.json` exactly; with
 //! `--seed` and `--episodes` it draws other episodes, and `--set env.KEY=VALUE` evaluates the
-//! same policy on a changed environment (more agents, say) where the model's inputs allow it.
+//! same policy on a changed environment (more agents, say) where the model's inputs allow it;
+//! `--set trigger.comm_graph=...` (and its `comm_radius`, `comm_k`) an AET policy on another
+//! communication graph, which its weights do not depend on (`none`: what the policy loses without
+//! the others' messages).
 //! `--every-step` lets every agent decide at every step, the trigger not consulted: the return
 //! the trained action policy reaches without holding, beside the one its trigger reaches.
 
@@ -31,7 +34,7 @@ pub struct EvalReport {
     pub inter_event_histogram: Vec<u64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub eval_final_abs_x_mean: Option<f64>,
-    /// The `--set env.KEY=VALUE` changes the evaluation ran under (none: the run's environment).
+    /// The `--set` changes the evaluation ran under (none: the run's environment and graph).
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub env_overrides: Vec<String>,
     /// Whether every agent decided at every step (`--every-step`; absent: as trained).
@@ -39,13 +42,27 @@ pub struct EvalReport {
     pub every_step: bool,
 }
 
+/// The keys of AET's communication graph, which `etmapg eval --set` may change: a graph is built
+/// at every step from the observations, and no weight depends on it.
+pub const GRAPH_KEYS: [&str; 3] = [
+    "trigger.comm_graph",
+    "trigger.comm_radius",
+    "trigger.comm_k",
+];
+
+/// Whether `--set KEY=VALUE` sets one of [`GRAPH_KEYS`].
+fn sets_graph(pair: &str) -> bool {
+    pair.split_once('=')
+        .is_some_and(|(key, _)| GRAPH_KEYS.contains(&key.trim()))
+}
+
 /// [`eval_run`]'s report and the trace of its first episodes.
 pub type Evaluated = (EvalReport, etmapg_learner::run::EvalTrace);
 
 /// Evaluates the checkpoint of `run` (`run/checkpoints`) on `episodes` episodes (default: the
 /// run's `train.eval_episodes`) seeded from `seed` (default: the run's `train.seed`), in the
-/// run's environment changed by `env_overrides` (`env.KEY=VALUE`; no other section may change),
-/// its agents deciding as `deciding` says.
+/// run's environment and communication graph changed by `env_overrides` (`env.KEY=VALUE` or one
+/// of [`GRAPH_KEYS`]; nothing else may change), its agents deciding as `deciding` says.
 pub fn eval_run(
     run: &Path,
     episodes: Option<usize>,
@@ -63,10 +80,21 @@ pub fn eval_run(
         .with_context(|| format!("loading the checkpoint of {}", run.display()))?;
     let mut config: ExperimentConfig = learner.config().clone();
     if !env_overrides.is_empty() {
-        if let Some(other) = env_overrides.iter().find(|o| !o.starts_with("env.")) {
+        if let Some(other) = env_overrides
+            .iter()
+            .find(|o| !o.starts_with("env.") && !sets_graph(o))
+        {
             anyhow::bail!(
-                "--set {other}: an evaluation changes only the environment (env.KEY=VALUE); the policy is the checkpoint's"
+                "--set {other}: an evaluation changes only the environment (env.KEY=VALUE) and AET's \
+                 graph ({}); the policy is the checkpoint's",
+                GRAPH_KEYS.join(", ")
             );
+        }
+        if env_overrides.iter().any(|o| sets_graph(o)) {
+            // Another graph: the run's graph parameter goes with its graph (the new one's gets
+            // its default unless set).
+            config.trigger.comm_radius = None;
+            config.trigger.comm_k = None;
         }
         config = ExperimentConfig::load(&config.to_toml(), env_overrides)
             .map_err(|err| anyhow::anyhow!("--set: {err}"))?;

@@ -142,6 +142,7 @@ pub fn bench_flops(config: &ExperimentConfig, dir: &Path) -> anyhow::Result<Flop
             let longest = match graph {
                 CommGraph::Nearest => config.trigger.comm_k.unwrap_or(0) + 1,
                 CommGraph::Chain => 3,
+                CommGraph::Nobody => 1,
                 _ => n,
             };
             (heard, longest * etmapg_common::comm::GATHER_BELOW <= n)

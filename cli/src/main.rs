@@ -93,8 +93,9 @@ enum Command {
         #[arg(long)]
         trace: Option<PathBuf>,
         /// Evaluate in a changed environment, `env.KEY=VALUE` (repeatable), e.g. `--set
-        /// env.n_agents=5`: where the trained model's inputs do not grow with the change.
-        #[arg(long = "set", value_name = "env.KEY=VALUE")]
+        /// env.n_agents=5`: where the trained model's inputs do not grow with the change; or an
+        /// AET policy on another communication graph, e.g. `--set trigger.comm_graph=none`.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
         set: Vec<String>,
         /// Every agent decides at every step, the trigger not consulted: the trained action
         /// policy without holding, to set beside the return its trigger reaches.

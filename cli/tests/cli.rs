@@ -691,6 +691,68 @@ fn eval_runs_the_policy_in_a_changed_environment_where_the_model_allows() {
 }
 
 #[test]
+fn eval_runs_an_aet_policy_on_another_communication_graph() {
+    let dir = tempfile::tempdir().expect("a temporary directory");
+    let eval = |run: &str, extra: &[&str]| -> Value {
+        let mut report = eval_json(run, extra);
+        let set = report
+            .as_object_mut()
+            .expect("an object")
+            .remove("env_overrides");
+        let expected: Vec<&str> = extra.iter().skip(1).step_by(2).copied().collect();
+        if extra.is_empty() {
+            assert!(set.is_none(), "no changes, no field");
+        } else {
+            assert_eq!(set, Some(json!(expected)));
+        }
+        report
+    };
+    let sets = ["--set", "train.eval_episodes=4", "--set"];
+    let radius = train_small(
+        dir.path(),
+        "simple_spread/aet_ippo",
+        "radius",
+        &[
+            &sets[..],
+            &[
+                "trigger.comm_graph=radius",
+                "--set",
+                "trigger.comm_radius=0.4",
+            ],
+        ]
+        .concat(),
+    );
+    let as_trained = eval(&radius, &[]);
+    // The run's own graph, named again: the same evaluation.
+    let named = [
+        "--set",
+        "trigger.comm_graph=radius",
+        "--set",
+        "trigger.comm_radius=0.4",
+    ];
+    assert_eq!(eval(&radius, &named), as_trained);
+    // `none`, which drops the run's radius with its graph, is a radius that reaches no one.
+    let none = eval(&radius, &["--set", "trigger.comm_graph=none"]);
+    let tiny = eval(&radius, &["--set", "trigger.comm_radius=1e-9"]);
+    assert_eq!(none, tiny);
+    // Only AET has a graph, and only the graph and the environment may change.
+    let learned = train_small(dir.path(), "simple_spread/et_ippo", "learned", &sets[..2]);
+    let refused = etmapg(
+        &["eval", &learned, "--set", "trigger.comm_graph=none"],
+        None,
+    );
+    assert!(!refused.status.success());
+    let why = String::from_utf8_lossy(&refused.stderr);
+    assert!(why.contains("only AET sends messages"), "{why}");
+    let refused = etmapg(&["eval", &radius, "--set", "trigger.penalty=0.1"], None);
+    let why = String::from_utf8_lossy(&refused.stderr);
+    assert!(
+        !refused.status.success() && why.contains("trigger.comm_graph"),
+        "{why}"
+    );
+}
+
+#[test]
 fn eval_every_step_lets_every_agent_decide_at_every_step() {
     let dir = tempfile::tempdir().expect("a temporary directory");
     let eval = eval_json;

@@ -61,6 +61,7 @@ impl Neighbours {
         match self.graph {
             CommGraph::Full => true,
             CommGraph::Chain => j.abs_diff(i) <= 1,
+            CommGraph::Nobody => false,
             CommGraph::Radius => squared(slot) <= self.radius * self.radius,
             CommGraph::Nearest => {
                 // One of the k nearest: fewer than k others come before it (ties go to the lower
@@ -267,6 +268,17 @@ mod tests {
         let joint: Vec<f32> = (0..4).flat_map(|i| spread_obs(i, &POS)).collect();
         // Agent 1 is among the two nearest of 0 (1, 2), of 2 (3, 1) and of 3 (2, 1).
         assert_eq!(n.receivers(1, &joint), 3);
+    }
+
+    #[test]
+    fn none_hears_only_itself_and_reaches_no_one() {
+        let n = neighbours("none", "");
+        for i in 0..4 {
+            let only_i: Vec<bool> = (0..4).map(|j| j == i).collect();
+            assert_eq!(heard(&n, i), only_i);
+        }
+        let joint: Vec<f32> = (0..4).flat_map(|i| spread_obs(i, &POS)).collect();
+        assert!((0..4).all(|sender| n.receivers(sender, &joint) == 0));
     }
 
     #[test]

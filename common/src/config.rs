@@ -173,7 +173,7 @@ pub struct TriggerConfig {
     /// 0 to Psi (0: the full penalty from the start).
     pub penalty_warmup: f64,
     /// Whose messages an agent's attention sees in AET (`crate::comm`): `full` (everyone's),
-    /// `radius`, `nearest` or `chain`.
+    /// `radius`, `nearest`, `chain` or `none`.
     #[serde(skip_serializing_if = "CommGraph::is_full")]
     pub comm_graph: CommGraph,
     /// `radius`: the distance within which an agent hears another (default 0.5).
@@ -214,6 +214,11 @@ pub enum CommGraph {
     Nearest,
     /// Agent i hears agents i - 1 and i + 1.
     Chain,
+    /// No agent hears another: each attends over its own latest message alone. AET without its
+    /// communication, to measure what a trained policy takes from the messages (`etmapg eval
+    /// --set trigger.comm_graph=none`).
+    #[serde(rename = "none")]
+    Nobody,
 }
 
 impl CommGraph {

@@ -749,6 +749,16 @@ fn a_communication_graph_limits_the_messages_and_one_that_reaches_everyone_chang
         &["trigger.comm_graph=\"radius\"", "trigger.comm_radius=0.3"],
     );
     assert!(near.messages < near.policy_calls * 3 / 2, "{near:?}");
+    // No one heard: no message counted, and the same run as a radius too small to reach anyone
+    // (the agents never share a position).
+    let (none_rows, none) = run("none", &["trigger.comm_graph=\"none\""]);
+    assert_eq!(none.messages, 0);
+    assert!(none.policy_calls > 0);
+    let (tiny_rows, _) = run(
+        "tiny",
+        &["trigger.comm_graph=\"radius\"", "trigger.comm_radius=1e-9"],
+    );
+    assert_eq!(none_rows, tiny_rows);
     let (_, chain) = run("chain", &["trigger.comm_graph=\"chain\""]);
     assert!(
         chain.messages < chain.policy_calls * 2 && chain.messages > chain.policy_calls,
