@@ -11,7 +11,9 @@
 # trained again and an unfinished one continues from its checkpoint, so the script resumes where it
 # stopped. N runs go in parallel (default 2).
 # The holding sweep's runs with a learned trigger are also evaluated deciding at every step
-# (`etmapg eval --every-step`), into every_step.json beside their records.
+# (`etmapg eval --every-step`), into every_step.json beside their records, and the AET runs of the
+# hidden_others and every_step sweeps with every agent hearing only itself (`etmapg eval --set
+# trigger.comm_graph=none`: what the policy takes from the messages), into no_messages.json.
 # --report-only trains nothing: it rebuilds the sweep tables, docs/RESULTS.md and the README's
 # summary of the results from the records.
 set -euo pipefail
@@ -36,20 +38,31 @@ cargo build --release -p etmapg
 # trains cannot change the code of the runs still to come.
 bin=$(mktemp -d)/etmapg
 cp target/release/etmapg "$bin"
+# evaluate_records SWEEP FILE PATTERN ARGS...: `etmapg eval RUN ARGS` of each of the sweep's runs
+# whose record's config.toml has a line matching PATTERN (an extended regex) and whose record has
+# no FILE yet, written to FILE beside the record.
+evaluate_records() {
+  local sweep=$1 out=$2 pattern=$3 record
+  shift 3
+  for record in "results/$sweep"/*/*/seed*/; do
+    grep -Eq "$pattern" "$record/config.toml" || continue
+    [ -f "$record/$out" ] && continue
+    "$bin" eval "runs/sweeps/$sweep/${record#results/"$sweep"/}" "$@" --out "$record/$out" > /dev/null
+  done
+}
+
 for name in "${sweeps[@]}"; do
   file="configs/sweeps/$name.toml"
   [ -f "$file" ] || { echo "no sweep $file" >&2; exit 2; }
   "$bin" sweep "$file" --jobs "$jobs" --out "runs/sweeps/$name" --record "results/$name" \
     "${report_only[@]}" > /dev/null
-  # The holding sweep's every-step evaluations (header), with each run's own seed and episodes.
-  if [ "$name" = holding ] && [ ${#report_only[@]} -eq 0 ]; then
-    for record in results/holding/*/*/seed*/; do
-      grep -q '^mode = "always"' "$record/config.toml" && continue
-      [ -f "$record/every_step.json" ] && continue
-      "$bin" eval "runs/sweeps/holding/${record#results/holding/}" --every-step \
-        --out "$record/every_step.json" > /dev/null
-    done
-  fi
+  [ ${#report_only[@]} -eq 0 ] || continue
+  # The evaluations beside the records (header), with each run's own seed and episodes.
+  case "$name" in
+    holding) evaluate_records holding every_step.json '^mode = "(learned|attention)"' --every-step ;;
+    hidden_others | every_step)
+      evaluate_records "$name" no_messages.json '^mode = "attention"' --set trigger.comm_graph=none ;;
+  esac
 done
 python3 scripts/results_report.py > docs/RESULTS.md
 echo "wrote docs/RESULTS.md"

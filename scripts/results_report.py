@@ -84,6 +84,8 @@ class Point:
         self.configs = [tomllib.loads((d / "config.toml").read_text()) for d in dirs]
         self.every_steps = [json.loads((d / "every_step.json").read_text())["eval_return_mean"]
                             for d in dirs if (d / "every_step.json").exists()]
+        self.no_messages = [json.loads((d / "no_messages.json").read_text())
+                            for d in dirs if (d / "no_messages.json").exists()]
 
     def mean(self, field):
         return statistics.mean(row[field] if field in row else summary[field]
@@ -111,6 +113,25 @@ class Point:
         if len(self.every_steps) != len(self.seeds):
             raise SystemExit(f"results_report: results/{self.path} lacks every_step.json")
         return statistics.mean(self.every_steps)
+
+    @property
+    def heard_none(self):
+        """The same checkpoints evaluated with every agent hearing only itself (no_messages.json:
+        `etmapg eval --set trigger.comm_graph=none`), as a Point-like (return, standard error over
+        seeds, trigger rate); None unless every seed has one."""
+        if len(self.no_messages) != len(self.seeds):
+            return None
+        for report in self.no_messages:
+            if report.get("env_overrides") != ["trigger.comm_graph=none"]:
+                raise SystemExit(f"results_report: a no_messages.json of results/{self.path} is not "
+                                 "an evaluation on the graph none")
+        for report, config in zip(self.no_messages, self.configs):
+            if (report["seed"], report["eval_episodes"]) != (config["train"]["seed"],
+                                                              config["train"]["eval_episodes"]):
+                raise SystemExit(f"results_report: a no_messages.json of results/{self.path} has "
+                                 "another seed or episode count than its run's evaluation")
+        ret, se = mean_se([r["eval_return_mean"] for r in self.no_messages])
+        return ret, se, statistics.mean(r["eval_trigger_rate"] for r in self.no_messages)
 
     # The figures as the prose prints them.
     r = property(lambda self: fmt(self.ret))
@@ -1024,9 +1045,9 @@ def hidden_points():
             raise SystemExit(f"results_report: results/{path} is not results/{hidden.path} "
                              "with the positions observed")
         points[variant] = (hidden, seen)
-        others[variant] = penalty_points(variant)
+        others[variant] = setting_points(variant, "penalty")
     # ET-IPPO at the other penalties with the positions observed, beside its hidden runs there.
-    others[OBSERVED] = penalty_points(OBSERVED)
+    others[OBSERVED] = setting_points(OBSERVED, "penalty")
     hidden_at = {penalty_of(a): a for a in others["et_ippo"]}
     for seen in others[OBSERVED]:
         hidden = hidden_at.get(penalty_of(seen))
@@ -1053,11 +1074,49 @@ def observed_twins(hidden, seen):
     return True
 
 
-def penalty_points(variant):
-    """The hidden_others sweep's `penalty=` points of a variant that have records."""
+def setting_points(variant, key):
+    """The hidden_others sweep's `key=` points of a variant that have records."""
     return [Point(f"{HIDDEN}/{variant}/{d.name}")
-            for d in sorted((RESULTS / HIDDEN / variant).glob("penalty=*"))
+            for d in sorted((RESULTS / HIDDEN / variant).glob(f"{key}=*"))
             if has_records(f"{HIDDEN}/{variant}/{d.name}")]
+
+
+# The hidden runs that change one more setting than the positions, by the sweep's point key: the
+# key's section in the config, what the table calls it, and the records with the positions
+# observed that each method's point is compared with (the same config, seeds and budget; None:
+# none).
+HIDDEN_SETTINGS = {
+    "total_env_steps": ("train", "env steps", {
+        "ippo": "simple_spread/ippo/lr=0.002",
+        "et_ippo": "simple_spread/et_ippo/lr=0.002_penalty=0.08",
+        "aet_ippo": "simple_spread/aet_ippo/lr=0.002_penalty=0.08"}),
+    "trigger_ent_coef": ("algo", "trigger entropy bonus", {}),
+}
+
+
+def hidden_settings(points):
+    """For each key of HIDDEN_SETTINGS, {method: (hidden point, its observed twin or None)} over
+    the methods with records there. Fails unless each point's configs are the method's hidden
+    configs at its config's penalty with that one setting changed, seed for seed."""
+    found = {}
+    for key, (section, _, observed) in HIDDEN_SETTINGS.items():
+        for variant, (base, _) in points.items():
+            for a in setting_points(variant, key):
+                if a.seeds != base.seeds or any(
+                        {**c, section: {k: x for k, x in c[section].items() if k != key}}
+                        != {**b, section: {k: x for k, x in b[section].items() if k != key}}
+                        or c[section].get(key) == b[section].get(key)
+                        for c, b in zip(a.configs, base.configs)):
+                    raise SystemExit(f"results_report: results/{a.path} is not results/{base.path} "
+                                     f"with another {section}.{key}")
+                seen = None
+                if variant in observed:
+                    seen = Point(observed[variant], a.seeds)
+                    if seen.seeds != a.seeds or not observed_twins(a, seen):
+                        raise SystemExit(f"results_report: results/{seen.path} is not "
+                                         f"results/{a.path} with the positions observed")
+                found.setdefault(key, {})[variant] = (a, seen)
+    return found
 
 
 def hidden_others_section():
@@ -1082,20 +1141,118 @@ messages, each agent's encoded observation at its last event, say where the othe
 the rows with the positions observed are the records under `results/` of {sources}: the same
 configs, seeds and budget."""))
     print()
-    print("| method | penalty | others' positions | return | trigger rate | messages per agent-step | critic EV |")
-    print("|---|---|---|---|---|---|---|")
-    rows = [(v, which, a) for v, pair in points.items() for which, a in zip(("hidden", "observed"), pair)]
-    rows += [(v, "hidden", a) for v, alternatives in others.items() if v != OBSERVED for a in alternatives]
-    rows += [("et_ippo", "observed", a) for a in others[OBSERVED]]
-    for variant, which, a in rows:
+    settings = hidden_settings(points)
+    print("| method | penalty | others' positions | also changed | return | trigger rate | messages per agent-step | critic EV |")
+    print("|---|---|---|---|---|---|---|---|")
+    rows = [(v, which, "-", a) for v, pair in points.items() for which, a in zip(("hidden", "observed"), pair)]
+    rows += [(v, "hidden", "-", a) for v, alternatives in others.items() if v != OBSERVED for a in alternatives]
+    rows += [("et_ippo", "observed", "-", a) for a in others[OBSERVED]]
+    for key, by_method in settings.items():
+        section, name, _ = HIDDEN_SETTINGS[key]
+        for variant, pair in by_method.items():
+            changed = f"{name} {pair[0].configs[0][section][key]:g}"
+            rows += [(variant, which, changed, a)
+                     for which, a in zip(("hidden", "observed"), pair) if a is not None]
+    for variant, which, changed, a in rows:
         penalty = "-" if variant == "ippo" else f"{penalty_of(a):g}"
-        print(f"| {label(variant)} | {penalty} | {which} | {a.r_se} | {a.rt} | {a.msgs} | "
+        print(f"| {label(variant)} | {penalty} | {which} | {changed} | {a.r_se} | {a.rt} | {a.msgs} | "
               f"{fmt(a.mean('explained_variance_last10'), 2)} |")
     print()
     print("Returns: the final evaluation's per-agent return, mean +- standard error over seeds.")
     print()
     print(textwrap.fill(hidden_text(points, others), width=100, break_on_hyphens=False))
     print()
+    for text in (hidden_settings_text(points, settings), heard_none_text(points, others, settings)):
+        if text:
+            print(textwrap.fill(text, width=100, break_on_hyphens=False))
+            print()
+
+
+def heard_none_text(points, others, settings):
+    """What AET-IPPO's trained policies lose when no one hears anyone, in words (RESULTS only):
+    every AET point of the section whose seeds all have no_messages.json."""
+    cases = [("hidden", f"penalty {penalty_of(points['aet_ippo'][0]):g}", points["aet_ippo"][0]),
+             ("observed", f"penalty {penalty_of(points['aet_ippo'][1]):g}", points["aet_ippo"][1])]
+    cases += [("hidden", f"penalty {penalty_of(a):g}", a) for a in others["aet_ippo"]]
+    for key, by_method in settings.items():
+        section, name, _ = HIDDEN_SETTINGS[key]
+        if "aet_ippo" in by_method:
+            hidden, seen = by_method["aet_ippo"]
+            value = hidden.configs[0][section][key]
+            changed = f"{value / 1e6:g}M env steps" if key == "total_env_steps" else f"{name} {value:g}"
+            cases += [(which, changed, a) for which, a in (("hidden", hidden), ("observed", seen))
+                      if a is not None]
+    parts, losses = [], {"hidden": [], "observed": []}
+    for which, what, a in cases:
+        deaf = a.heard_none
+        if deaf is None:
+            continue
+        ret, se, rate = deaf
+        loss = a.ret - ret
+        losses[which].append(apart((a.ret, a.se), (ret, se)) and loss > 0)
+        parts.append(f"positions {which}, {what}: {fmt(ret)} +- {fmt(se)} at rate {fmt(rate)} against "
+                     f"{a.r_se} at {a.rt} as trained ({'a loss' if loss > 0 else 'a gain'} of {fmt(abs(loss))})")
+    if not parts:
+        return ""
+    text = ("AET-IPPO's trained policies evaluated with no one hearing anyone (the same checkpoints, "
+            "seeds and episodes, `etmapg eval --set trigger.comm_graph=none`, each agent attending "
+            "over its own latest message alone): " + "; ".join(parts) + ". ")
+    if losses["hidden"] and all(losses["hidden"]):
+        text += ("Where the positions are hidden, every policy loses measurably without the messages: "
+                 "it reads them, so AET's shortfall is not that its attention ignores the board but that "
+                 "what it learns to take from it does not outweigh what ET-IPPO learns without one. ")
+    return text.rstrip()
+
+
+def hidden_settings_text(points, settings):
+    """What the hidden runs with one more setting changed show, in words (RESULTS only)."""
+    text = ""
+    ent = settings.get("trigger_ent_coef", {})
+    if "et_ippo" in ent and "aet_ippo" in ent:
+        parts = []
+        for variant in ("et_ippo", "aet_ippo"):
+            a, base = ent[variant][0], points[variant][0]
+            parts.append(f"{label(variant)} returns {a.r_se} at rate {a.rt} (its trigger's entropy over "
+                         f"the second half of the run {fmt(late_mean(a, 'trigger_entropy'), 2)} against "
+                         f"{fmt(late_mean(base, 'trigger_entropy'), 2)}; {level(a, base, 'its run at ' + format(base.configs[0]['algo']['trigger_ent_coef'], 'g'))}, "
+                         f"at rate {base.rt})")
+        coef = ent["et_ippo"][0].configs[0]["algo"]["trigger_ent_coef"]
+        text += (f"With the trigger's entropy bonus at {coef:g} (`algo.trigger_ent_coef`, against "
+                 f"{points['et_ippo'][0].configs[0]['algo']['trigger_ent_coef']:g} in these configs), the "
+                 f"positions hidden and penalty {penalty_of(points['et_ippo'][0]):g}: " + "; ".join(parts) + ". ")
+        et_q, aet_q = ent["et_ippo"][0], ent["aet_ippo"][0]
+        text += f"At the same bonus AET-IPPO is {level(aet_q, et_q, 'ET-IPPO')}. "
+        moved = {v: apart((ent[v][0].ret, ent[v][0].se), (points[v][0].ret, points[v][0].se))
+                 for v in ("et_ippo", "aet_ippo")}
+        if not any(moved.values()):
+            text += ("A trigger kept less certain returns no more: its early certainty is not what "
+                     "holds the return. ")
+        elif moved["aet_ippo"] and not moved["et_ippo"] and aet_q.ret > points["aet_ippo"][0].ret:
+            base = points["aet_ippo"][0]
+            spread = math.hypot(aet_q.se, base.se)
+            text += (f"The larger bonus leaves ET-IPPO where it was and lifts AET-IPPO by "
+                     f"{fmt(aet_q.ret - base.ret)} ({fmt((aet_q.ret - base.ret) / spread, 1)} standard "
+                     f"errors of the difference, {len(aet_q.seeds)} seeds): a small gain that ET-IPPO "
+                     "does not share. ")
+    long = settings.get("total_env_steps", {})
+    if "et_ippo" in long and "aet_ippo" in long:
+        (et, et_seen), (aet, aet_seen) = long["et_ippo"], long["aet_ippo"]
+        steps = et.configs[0]["train"]["total_env_steps"]
+        text += (f"At {steps / 1e6:g}M env steps (seeds {', '.join(map(str, et.seeds))}) with the positions "
+                 f"hidden: ET-IPPO {et.r_se} at rate {et.rt}, AET-IPPO {aet.r_se} at {aet.rt}, "
+                 f"{level(aet, et, 'ET-IPPO')}")
+        if "ippo" in long:
+            ippo, ippo_seen = long["ippo"]
+            text += f", IPPO {ippo.r_se}"
+        text += (f"; with them observed (the `simple_spread` sweep's records of the same seeds) "
+                 f"ET-IPPO {et_seen.r_se}, AET-IPPO {aet_seen.r_se}, so hiding costs ET-IPPO "
+                 f"{fmt(et_seen.ret - et.ret)} and AET-IPPO {fmt(aet_seen.ret - aet.ret)}. ")
+        if aet.ret > et.ret and apart((aet.ret, aet.se), (et.ret, et.se)):
+            text += "With the longer budget the messages pay: AET-IPPO is above ET-IPPO where only they carry the others. "
+        else:
+            text += ("The longer budget does not lift AET-IPPO above ET-IPPO either: where only its "
+                     "messages say where the others are, its attention does not give it a better return. ")
+    return text.rstrip()
 
 
 def penalty_of(point):
