@@ -12,8 +12,9 @@
 # stopped. N runs go in parallel (default 2).
 # The holding sweep's runs with a learned trigger are also evaluated deciding at every step
 # (`etmapg eval --every-step`), into every_step.json beside their records, and the AET runs of the
-# hidden_others and every_step sweeps with every agent hearing only itself (`etmapg eval --set
-# trigger.comm_graph=none`: what the policy takes from the messages), into no_messages.json.
+# hidden_others sweep and the every_step sweep's AET runs without the share with every agent
+# hearing only itself (`etmapg eval --set trigger.comm_graph=none`: what the policy takes from the
+# messages), into no_messages.json.
 # --report-only trains nothing: it rebuilds the sweep tables, docs/RESULTS.md and the README's
 # summary of the results from the records.
 set -euo pipefail
@@ -38,14 +39,15 @@ cargo build --release -p etmapg
 # trains cannot change the code of the runs still to come.
 bin=$(mktemp -d)/etmapg
 cp target/release/etmapg "$bin"
-# evaluate_records SWEEP FILE PATTERN ARGS...: `etmapg eval RUN ARGS` of each of the sweep's runs
-# whose record's config.toml has a line matching PATTERN (an extended regex) and whose record has
+# evaluate_records SWEEP POINTS FILE ARGS...: `etmapg eval RUN ARGS` of each of the sweep's runs
+# under POINTS (a glob of VARIANT/POINT) with a trigger (not `mode = "always"`) whose record has
 # no FILE yet, written to FILE beside the record.
 evaluate_records() {
-  local sweep=$1 out=$2 pattern=$3 record
+  local sweep=$1 points=$2 out=$3 record
   shift 3
-  for record in "results/$sweep"/*/*/seed*/; do
-    grep -Eq "$pattern" "$record/config.toml" || continue
+  for record in "results/$sweep"/$points/seed*/; do
+    [ -f "$record/config.toml" ] || continue
+    grep -q '^mode = "always"' "$record/config.toml" && continue
     [ -f "$record/$out" ] && continue
     "$bin" eval "runs/sweeps/$sweep/${record#results/"$sweep"/}" "$@" --out "$record/$out" > /dev/null
   done
@@ -59,9 +61,12 @@ for name in "${sweeps[@]}"; do
   [ ${#report_only[@]} -eq 0 ] || continue
   # The evaluations beside the records (header), with each run's own seed and episodes.
   case "$name" in
-    holding) evaluate_records holding every_step.json '^mode = "(learned|attention)"' --every-step ;;
-    hidden_others | every_step)
-      evaluate_records "$name" no_messages.json '^mode = "attention"' --set trigger.comm_graph=none ;;
+    holding) evaluate_records holding '*/*' every_step.json --every-step ;;
+    hidden_others) evaluate_records hidden_others 'aet_ippo*/*' no_messages.json --set trigger.comm_graph=none ;;
+    every_step)
+      evaluate_records every_step aet_ippo/every_step_share=0 no_messages.json \
+        --set trigger.comm_graph=none
+      ;;
   esac
 done
 python3 scripts/results_report.py > docs/RESULTS.md

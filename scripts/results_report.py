@@ -355,10 +355,10 @@ against IPPO's {ippo[3].r}), where the `simple_spread` sweep's 10M runs come clo
 runs need the longer budget at N = 3. At N = 10 AET-IPPO hearing only the agents within 0.5 returns
 {radius[10].r} at {radius[10].pct} ({side_of(radius[10], aet[10])} the complete graph's {aet[10].r} at {aet[10].pct},
 IPPO's {ippo[10].r}) with {radius[10].msgs} messages per agent-step against the complete graph's
-{aet[10].msgs}, {fewer(10)} times fewer. At N = 20 ET-IPPO falls far behind (IPPO {ippo[20].r}, ET-IPPO
-{et[20].r}) while deciding at only {et[20].pct} of the agent-steps in the evaluation: its trigger dropped
-more events than the team can afford at the penalty tuned for N = 3 (the same 0.08 per event), and no
-other penalty was tried at N = 20. AET-IPPO at N = 20 returns {aet[20].r} deciding at {aet[20].pct}
+{aet[10].msgs}, {fewer(10)} times fewer. At N = 20 ET-IPPO falls {fmt(ippo[20].ret - et[20].ret, 1)} behind IPPO (IPPO
+{ippo[20].r}, ET-IPPO {et[20].r}) deciding at {et[20].pct} of the agent-steps in the evaluation, against
+{fmt(ippo[10].ret - et[10].ret, 1)} behind at {et[10].pct} at N = 10: at the penalty tuned for N = 3 (the same 0.08 per
+event) the gap grows with the team, and no other penalty was tried at N = 20. AET-IPPO at N = 20 returns {aet[20].r} deciding at {aet[20].pct}
 ({side_of(aet[20], et[20])} ET-IPPO, {side_of(aet[20], ippo[20])} IPPO), with {aet[20].msgs} messages per agent-step
 on the complete graph. On the range-limited graph at N = 20 AET-IPPO returns {radius[20].r} deciding at
 {radius[20].pct} ({side_of(radius[20], aet[20])} the complete graph) with {radius[20].msgs} messages per
@@ -1083,8 +1083,8 @@ def setting_points(variant, key):
 
 # The hidden runs that change one more setting than the positions, by the sweep's point key: the
 # key's section in the config, what the table calls it, and the records with the positions
-# observed that each method's point is compared with (the same config, seeds and budget; None:
-# none).
+# observed that each method's point is compared with where the sweep does not train that point
+# itself as `<method>_observed` (the same config, seeds and budget).
 HIDDEN_SETTINGS = {
     "total_env_steps": ("train", "env steps", {
         "ippo": "simple_spread/ippo/lr=0.002",
@@ -1109,9 +1109,12 @@ def hidden_settings(points):
                         for c, b in zip(a.configs, base.configs)):
                     raise SystemExit(f"results_report: results/{a.path} is not results/{base.path} "
                                      f"with another {section}.{key}")
-                seen = None
-                if variant in observed:
-                    seen = Point(observed[variant], a.seeds)
+                # The same point trained with the positions observed by the sweep itself (variant
+                # `<method>_observed`), or else the named record.
+                own = [b for b in setting_points(f"{variant}_observed", key)
+                       if b.path.rsplit("/", 1)[1] == a.path.rsplit("/", 1)[1]]
+                seen = own[0] if own else Point(observed[variant], a.seeds) if variant in observed else None
+                if seen is not None:
                     if seen.seeds != a.seeds or not observed_twins(a, seen):
                         raise SystemExit(f"results_report: results/{seen.path} is not "
                                          f"results/{a.path} with the positions observed")
@@ -1222,6 +1225,12 @@ def hidden_settings_text(points, settings):
                  f"positions hidden and penalty {penalty_of(points['et_ippo'][0]):g}: " + "; ".join(parts) + ". ")
         et_q, aet_q = ent["et_ippo"][0], ent["aet_ippo"][0]
         text += f"At the same bonus AET-IPPO is {level(aet_q, et_q, 'ET-IPPO')}. "
+        if ent["et_ippo"][1] is not None and ent["aet_ippo"][1] is not None:
+            seen = {v: (ent[v][1], points[v][1]) for v in ("et_ippo", "aet_ippo")}
+            text += ("With the positions observed and the same bonus: " + "; ".join(
+                f"{label(v)} {a.r_se} at rate {a.rt} ({level(a, b, 'its run at ' + format(b.configs[0]['algo']['trigger_ent_coef'], 'g'))}, "
+                f"{b.r_se} at {b.rt})" for v, (a, b) in seen.items())
+                + f", AET-IPPO {level(seen['aet_ippo'][0], seen['et_ippo'][0], 'ET-IPPO')}. ")
         moved = {v: apart((ent[v][0].ret, ent[v][0].se), (points[v][0].ret, points[v][0].se))
                  for v in ("et_ippo", "aet_ippo")}
         if not any(moved.values()):
