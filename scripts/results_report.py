@@ -1165,10 +1165,70 @@ configs, seeds and budget."""))
     print()
     print(textwrap.fill(hidden_text(points, others), width=100, break_on_hyphens=False))
     print()
-    for text in (hidden_settings_text(points, settings), heard_none_text(points, others, settings)):
+    for text in (hidden_settings_text(points, settings), heard_none_text(points, others, settings),
+                 behaviour_text(points, others)):
         if text:
             print(textwrap.fill(text, width=100, break_on_hyphens=False))
             print()
+
+
+STILL = 0.05
+
+
+def trace_stats(point):
+    """Over the traced episodes of `point`'s seeds (eval_trace.json, the final evaluation's first
+    episodes): (agent-episodes, share of agent-steps applying the no-op, action 0, and share of
+    agent-episodes in which the agent ends within STILL of where it started, the episodes traced
+    per seed)."""
+    noop, still, traced = [], [], set()
+    for d in sorted((RESULTS / point.path).glob("seed*")):
+        if int(d.name.removeprefix("seed")) not in point.seeds:
+            continue
+        episodes = json.loads((d / "eval_trace.json").read_text())["episodes"]
+        traced.add(len(episodes))
+        for episode in episodes:
+            steps, pos = episode["action"], episode["agent_pos"]
+            for i in range(len(steps[0])):
+                noop.append(sum(step[i] == 0 for step in steps) / len(steps))
+                still.append(math.dist(pos[0][i], pos[-1][i]) < STILL)
+    if len(traced) != 1:
+        raise SystemExit(f"results_report: the seeds of results/{point.path} trace different counts")
+    return len(noop), statistics.mean(noop), statistics.mean(still), traced.pop()
+
+
+def behaviour_text(points, others):
+    """What the agents of the hidden section do, from the traces, in words (RESULTS only)."""
+    stats = {(v, which): trace_stats(a) for v, pair in points.items()
+             for which, a in zip(("hidden", "observed"), pair)}
+    low = {v: trace_stats(a) for v in ("et_ippo", "aet_ippo") for a in others[v][:1]}
+    count = {x[0] for x in list(stats.values()) + list(low.values())}
+    traced = {x[3] for x in list(stats.values()) + list(low.values())}
+    pct = lambda x: f"{100 * x:.0f}%"
+    penalty = penalty_of(points["et_ippo"][0])
+    text = (f"What the agents do (the final evaluation's traced episodes, {' or '.join(map(str, sorted(traced)))} per seed: "
+            f"{' or '.join(map(str, sorted(count)))} agent-episodes per point): the share of their "
+            "steps that apply the no-op (\"no action\") is " + "; ".join(
+                f"{label(v)} {pct(stats[(v, 'hidden')][1])} with the positions hidden and "
+                f"{pct(stats[(v, 'observed')][1])} observed" for v in points) + ". ")
+    if all(stats[(v, w)][1] > 2 * stats[("ippo", w)][1] for v in ("et_ippo", "aet_ippo")
+           for w in ("hidden", "observed")):
+        text += ("An event-triggered agent moves for a few steps and then holds the no-op, coasting to "
+                 "a stop under the damping (a held move keeps pushing it on), where IPPO's agents, "
+                 "deciding at every step, keep correcting. ")
+    text += (f"The share of agents that never move in an episode (end within {STILL:g} of their "
+             f"start), positions hidden, penalty {penalty:g}: " + ", ".join(
+                 f"{label(v)} {pct(stats[(v, 'hidden')][2])}" for v in points))
+    if low:
+        q = penalty_of(others["et_ippo"][0])
+        text += f"; at penalty {q:g}: " + ", ".join(f"{label(v)} {pct(x[2])}" for v, x in low.items())
+    text += (f"; with the positions observed at {penalty:g}: " + ", ".join(
+        f"{label(v)} {pct(stats[(v, 'observed')][2])}" for v in points) + ". ")
+    idle = stats[("et_ippo", "hidden")][2]
+    if idle > max(stats[("et_ippo", "observed")][2], stats[("ippo", "hidden")][2]) + 0.1:
+        text += ("Where the positions are hidden and events are dear, a triggered agent often never "
+                 "moves at all, and a team with an idle agent leaves a landmark uncovered: part of what "
+                 "hiding costs ET-IPPO at this penalty. ")
+    return text.rstrip()
 
 
 def heard_none_text(points, others, settings):
