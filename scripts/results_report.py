@@ -122,7 +122,7 @@ class Point:
         if len(self.no_messages) != len(self.seeds):
             return None
         for report in self.no_messages:
-            if report.get("env_overrides") != ["trigger.comm_graph=none"]:
+            if report.get("overrides") != ["trigger.comm_graph=none"]:
                 raise SystemExit(f"results_report: a no_messages.json of results/{self.path} is not "
                                  "an evaluation on the graph none")
         for report, config in zip(self.no_messages, self.configs):

@@ -3,8 +3,8 @@
 //! `--seed` and `--episodes` it draws other episodes, and `--set env.KEY=VALUE` evaluates the
 //! same policy on a changed environment (more agents, say) where the model's inputs allow it;
 //! `--set trigger.comm_graph=...` (and its `comm_radius`, `comm_k`) an AET policy on another
-//! communication graph, which its weights do not depend on (`none`: what the policy loses without
-//! the others' messages).
+//! communication graph, which its weights do not depend on (`none`: how much the policy depends
+//! on the others' messages).
 //! `--every-step` lets every agent decide at every step, the trigger not consulted: the return
 //! the trained action policy reaches without holding, beside the one its trigger reaches.
 
@@ -36,7 +36,7 @@ pub struct EvalReport {
     pub eval_final_abs_x_mean: Option<f64>,
     /// The `--set` changes the evaluation ran under (none: the run's environment and graph).
     #[serde(skip_serializing_if = "Vec::is_empty")]
-    pub env_overrides: Vec<String>,
+    pub overrides: Vec<String>,
     /// Whether every agent decided at every step (`--every-step`; absent: as trained).
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub every_step: bool,
@@ -61,13 +61,13 @@ pub type Evaluated = (EvalReport, etmapg_learner::run::EvalTrace);
 
 /// Evaluates the checkpoint of `run` (`run/checkpoints`) on `episodes` episodes (default: the
 /// run's `train.eval_episodes`) seeded from `seed` (default: the run's `train.seed`), in the
-/// run's environment and communication graph changed by `env_overrides` (`env.KEY=VALUE` or one
+/// run's environment and communication graph changed by `overrides` (`env.KEY=VALUE` or one
 /// of [`GRAPH_KEYS`]; nothing else may change), its agents deciding as `deciding` says.
 pub fn eval_run(
     run: &Path,
     episodes: Option<usize>,
     seed: Option<u64>,
-    env_overrides: &[String],
+    overrides: &[String],
     deciding: Deciding,
 ) -> anyhow::Result<Evaluated> {
     let checkpoints = run.join("checkpoints");
@@ -79,8 +79,8 @@ pub fn eval_run(
     let learner = Learner::load_checkpoint(&checkpoints)
         .with_context(|| format!("loading the checkpoint of {}", run.display()))?;
     let mut config: ExperimentConfig = learner.config().clone();
-    if !env_overrides.is_empty() {
-        if let Some(other) = env_overrides
+    if !overrides.is_empty() {
+        if let Some(other) = overrides
             .iter()
             .find(|o| !o.starts_with("env.") && !sets_graph(o))
         {
@@ -90,13 +90,20 @@ pub fn eval_run(
                 GRAPH_KEYS.join(", ")
             );
         }
-        if env_overrides.iter().any(|o| sets_graph(o)) {
-            // Another graph: the run's graph parameter goes with its graph (the new one's gets
-            // its default unless set).
+        let run_graph = toml::Value::try_from(config.trigger.comm_graph)?;
+        let other_graph = overrides.iter().any(|o| {
+            o.split_once('=').is_some_and(|(key, value)| {
+                key.trim() == "trigger.comm_graph"
+                    && Some(value.trim().trim_matches('"')) != run_graph.as_str()
+            })
+        });
+        if other_graph {
+            // The run's graph parameter goes with its graph (the new one's gets its default
+            // unless set).
             config.trigger.comm_radius = None;
             config.trigger.comm_k = None;
         }
-        config = ExperimentConfig::load(&config.to_toml(), env_overrides)
+        config = ExperimentConfig::load(&config.to_toml(), overrides)
             .map_err(|err| anyhow::anyhow!("--set: {err}"))?;
     }
     if let Some(episodes) = episodes {
@@ -108,14 +115,14 @@ pub fn eval_run(
     }
     let seed = config.train.seed;
     let evaluation = final_evaluation(&config, &learner, deciding).map_err(|err| {
-        if env_overrides.is_empty() {
+        if !overrides.iter().any(|o| o.starts_with("env.")) {
             err
         } else {
             err.context(format!(
                 "the trained policy does not fit the environment as --set {} changes it: one of \
                  its inputs changes shape with it (the observation, or the agent id one-hot \
                  unless the run had model.agent_id = false)",
-                env_overrides.join(" --set ")
+                overrides.join(" --set ")
             ))
         }
     })?;
@@ -134,7 +141,7 @@ pub fn eval_run(
         inter_event_max: evaluation.gaps.max,
         inter_event_histogram: evaluation.gaps.histogram,
         eval_final_abs_x_mean: evaluation.final_abs_x_mean,
-        env_overrides: env_overrides.to_vec(),
+        overrides: overrides.to_vec(),
         every_step: deciding == Deciding::EveryStep,
     };
     Ok((report, evaluation.trace))

@@ -635,12 +635,10 @@ fn eval_runs_the_policy_in_a_changed_environment_where_the_model_allows() {
     // neighbours' states: the chain can grow. Setting what the run had changes nothing.
     let shared = train("shared", "false");
     let mut same = json(eval(&shared, &["--set", "env.n_agents=2"]));
-    assert_eq!(same["env_overrides"], json!(["env.n_agents=2"]));
-    same.as_object_mut()
-        .expect("an object")
-        .remove("env_overrides");
+    assert_eq!(same["overrides"], json!(["env.n_agents=2"]));
+    same.as_object_mut().expect("an object").remove("overrides");
     let plain = json(eval(&shared, &[]));
-    assert!(plain.get("env_overrides").is_none(), "no changes, no field");
+    assert!(plain.get("overrides").is_none(), "no changes, no field");
     assert_eq!(same, plain);
     let trace = dir.path().join("five.json");
     let five = json(eval(
@@ -653,7 +651,7 @@ fn eval_runs_the_policy_in_a_changed_environment_where_the_model_allows() {
         ],
     ));
     assert_eq!(five["eval_episodes"], json!(3));
-    assert_eq!(five["env_overrides"], json!(["env.n_agents=5"]));
+    assert_eq!(five["overrides"], json!(["env.n_agents=5"]));
     let traced: Value =
         serde_json::from_str(&std::fs::read_to_string(&trace).expect("trace")).expect("JSON");
     let first = &traced["episodes"][0];
@@ -698,7 +696,7 @@ fn eval_runs_an_aet_policy_on_another_communication_graph() {
         let set = report
             .as_object_mut()
             .expect("an object")
-            .remove("env_overrides");
+            .remove("overrides");
         let expected: Vec<&str> = extra.iter().skip(1).step_by(2).copied().collect();
         if extra.is_empty() {
             assert!(set.is_none(), "no changes, no field");
@@ -707,36 +705,33 @@ fn eval_runs_an_aet_policy_on_another_communication_graph() {
         }
         report
     };
-    let sets = ["--set", "train.eval_episodes=4", "--set"];
-    let radius = train_small(
-        dir.path(),
-        "simple_spread/aet_ippo",
-        "radius",
-        &[
-            &sets[..],
-            &[
-                "trigger.comm_graph=radius",
-                "--set",
-                "trigger.comm_radius=0.4",
-            ],
-        ]
-        .concat(),
-    );
-    let as_trained = eval(&radius, &[]);
-    // The run's own graph, named again: the same evaluation.
+    // Enough episodes that a policy which reads the messages acts differently without them.
+    let episodes = ["--set", "train.eval_episodes=200"];
     let named = [
         "--set",
         "trigger.comm_graph=radius",
         "--set",
         "trigger.comm_radius=0.4",
     ];
+    let radius = train_small(
+        dir.path(),
+        "simple_spread/aet_ippo",
+        "radius",
+        &[&episodes[..], &named[..]].concat(),
+    );
+    let as_trained = eval(&radius, &[]);
+    // The run's own graph, named again: the same evaluation; the graph named alone keeps the
+    // run's radius.
     assert_eq!(eval(&radius, &named), as_trained);
+    assert_eq!(eval(&radius, &named[..2]), as_trained);
     // `none`, which drops the run's radius with its graph, is a radius that reaches no one.
     let none = eval(&radius, &["--set", "trigger.comm_graph=none"]);
     let tiny = eval(&radius, &["--set", "trigger.comm_radius=1e-9"]);
     assert_eq!(none, tiny);
+    // And the messages the policy no longer hears change what it does.
+    assert_ne!(none["eval_return_mean"], as_trained["eval_return_mean"]);
     // Only AET has a graph, and only the graph and the environment may change.
-    let learned = train_small(dir.path(), "simple_spread/et_ippo", "learned", &sets[..2]);
+    let learned = train_small(dir.path(), "simple_spread/et_ippo", "learned", &episodes);
     let refused = etmapg(
         &["eval", &learned, "--set", "trigger.comm_graph=none"],
         None,

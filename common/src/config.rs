@@ -215,8 +215,8 @@ pub enum CommGraph {
     /// Agent i hears agents i - 1 and i + 1.
     Chain,
     /// No agent hears another: each attends over its own latest message alone. AET without its
-    /// communication, to measure what a trained policy takes from the messages (`etmapg eval
-    /// --set trigger.comm_graph=none`).
+    /// communication, to measure how much a trained policy depends on the messages (`etmapg
+    /// eval --set trigger.comm_graph=none`).
     #[serde(rename = "none")]
     Nobody,
 }
@@ -567,7 +567,7 @@ impl ExperimentConfig {
                 "trigger.comm_graph",
                 format!(
                     "a graph of distances needs agents that observe each other's positions \
-                     (simple_spread's default), and {without}: use \"full\" or \"chain\""
+                     (simple_spread's default), and {without}: use \"full\", \"chain\" or \"none\""
                 ),
             ));
         }
@@ -1089,7 +1089,7 @@ mod tests {
             assert_eq!(err.field, field, "{err}");
             assert!(err.message.contains(why), "{err}");
         }
-        for graph in ["full", "chain"] {
+        for graph in ["full", "chain", "none"] {
             let text = format!("{aet}comm_graph = \"{graph}\"\n")
                 .replace("[trigger]", "observe_others = false\n[trigger]");
             ExperimentConfig::load(&text, &[]).expect("needs no positions");
