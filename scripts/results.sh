@@ -49,7 +49,12 @@ evaluate_records() {
     [ -f "$record/config.toml" ] || continue
     grep -q '^mode = "always"' "$record/config.toml" && continue
     [ -f "$record/$out" ] && continue
-    "$bin" eval "runs/sweeps/$sweep/${record#results/"$sweep"/}" "$@" --out "$record/$out" > /dev/null
+    local run="runs/sweeps/$sweep/${record#results/"$sweep"/}"
+    if [ ! -f "$run/checkpoints/state.json" ]; then
+      echo "warning: no checkpoint in $run: $record gets no $out (train the run again to make it)" >&2
+      continue
+    fi
+    "$bin" eval "$run" "$@" --out "$record/$out" > /dev/null
   done
 }
 
@@ -69,6 +74,8 @@ for name in "${sweeps[@]}"; do
       ;;
   esac
 done
-python3 scripts/results_report.py > docs/RESULTS.md
+# Through a temporary file, so that a report that fails leaves docs/RESULTS.md as it was.
+python3 scripts/results_report.py > docs/RESULTS.md.new
+mv docs/RESULTS.md.new docs/RESULTS.md
 echo "wrote docs/RESULTS.md"
 python3 scripts/results_report.py --readme

@@ -117,8 +117,8 @@ class Point:
     @property
     def heard_none(self):
         """The same checkpoints evaluated with every agent hearing only itself (no_messages.json:
-        `etmapg eval --set trigger.comm_graph=none`), as a Point-like (return, standard error over
-        seeds, trigger rate); None unless every seed has one."""
+        `etmapg eval --set trigger.comm_graph=none`): (mean return, its standard error over seeds,
+        mean trigger rate); None unless every seed has one."""
         if len(self.no_messages) != len(self.seeds):
             return None
         for report in self.no_messages:
@@ -343,8 +343,13 @@ def team_size_text():
     mid = (6, 10)
     gap = {n: max(ippo[n].ret - et[n].ret, ippo[n].ret - aet[n].ret) for n in mid}
     rates = [100 * p.rate for n in mid for p in (et[n], aet[n])]
+    counts = (len(et[20].seeds), len(et[10].seeds))
+    pair_seeds = ("one seed each" if counts == (1, 1)
+                  else f"{counts[0]} and {counts[1]} seeds")
     fewer = lambda n: fmt(aet[n].mean("messages_per_agent_step")
                           / radius[n].mean("messages_per_agent_step"), 1)
+    saving = (": the saving in messages grows with the team" if float(fewer(20)) > float(fewer(10))
+              else "")
     return f"""The points differ in the number of agents, whose returns are not comparable (the team
 reward sums the distance over N landmarks, and collisions grow with N): compare methods within one
 N. {seeds_text("team_size")}, at 5M env steps, half the `simple_spread` sweep's budget.
@@ -357,12 +362,12 @@ runs need the longer budget at N = 3. At N = 10 AET-IPPO hearing only the agents
 IPPO's {ippo[10].r}) with {radius[10].msgs} messages per agent-step against the complete graph's
 {aet[10].msgs}, {fewer(10)} times fewer. At N = 20 ET-IPPO falls {fmt(ippo[20].ret - et[20].ret, 1)} behind IPPO (IPPO
 {ippo[20].r}, ET-IPPO {et[20].r}) deciding at {et[20].pct} of the agent-steps in the evaluation, against
-{fmt(ippo[10].ret - et[10].ret, 1)} behind at {et[10].pct} at N = 10: at the penalty tuned for N = 3 (the same 0.08 per
-event) the gap grows with the team, and no other penalty was tried at N = 20. AET-IPPO at N = 20 returns {aet[20].r} deciding at {aet[20].pct}
+{fmt(ippo[10].ret - et[10].ret, 1)} behind at {et[10].pct} at N = 10 ({pair_seeds}), at the penalty tuned for N = 3 (the same 0.08
+per event); no other penalty was tried at N = 20. AET-IPPO at N = 20 returns {aet[20].r} deciding at {aet[20].pct}
 ({side_of(aet[20], et[20])} ET-IPPO, {side_of(aet[20], ippo[20])} IPPO), with {aet[20].msgs} messages per agent-step
 on the complete graph. On the range-limited graph at N = 20 AET-IPPO returns {radius[20].r} deciding at
 {radius[20].pct} ({side_of(radius[20], aet[20])} the complete graph) with {radius[20].msgs} messages per
-agent-step, {fewer(20)} times fewer: the saving in messages grows with the team.
+agent-step, {fewer(20)} times fewer{saving}.
 Training env steps/s were measured with other trainings and builds sharing the machine's two
 cores: they show the trend, not the speed (docs/BENCHMARKS.md has the speed)."""
 
@@ -1057,13 +1062,16 @@ def hidden_points():
     return points, others
 
 
+def without(config, section, drop):
+    """`config` without the keys of `section` for which `drop(key, value)` holds."""
+    return {**config, section: {k: x for k, x in config[section].items() if not drop(k, x)}}
+
+
 def observed_twins(hidden, seen):
     """Whether each of `seen`'s configs is its seed's `hidden` config with the positions observed
     (AET's observed point, from the every-step sweep, writes
     `trigger.every_step_share = 0`, the default that the hidden configs leave out). Fails if a hidden
     record observes the others."""
-    def without(config, section, drop):
-        return {**config, section: {k: x for k, x in config[section].items() if not drop(k, x)}}
     for h, v in zip(hidden.configs, seen.configs):
         if h["env"].get("observe_others") is not False:
             raise SystemExit(f"results_report: results/{hidden.path} observes the others")
@@ -1078,7 +1086,7 @@ def setting_points(variant, key):
     """The hidden_others sweep's `key=` points of a variant that have records."""
     return [Point(f"{HIDDEN}/{variant}/{d.name}")
             for d in sorted((RESULTS / HIDDEN / variant).glob(f"{key}=*"))
-            if has_records(f"{HIDDEN}/{variant}/{d.name}")]
+            if d.name.count("=") == 1 and has_records(f"{HIDDEN}/{variant}/{d.name}")]
 
 
 # The hidden runs that change one more setting than the positions, by the sweep's point key: the
@@ -1087,11 +1095,22 @@ def setting_points(variant, key):
 # itself as `<method>_observed` (the same config, seeds and budget).
 HIDDEN_SETTINGS = {
     "total_env_steps": ("train", "env steps", {
-        "ippo": "simple_spread/ippo/lr=0.002",
         "et_ippo": "simple_spread/et_ippo/lr=0.002_penalty=0.08",
         "aet_ippo": "simple_spread/aet_ippo/lr=0.002_penalty=0.08"}),
     "trigger_ent_coef": ("algo", "trigger entropy bonus", {}),
 }
+
+
+def hiding(hidden, seen):
+    """What hiding the positions does to a return, as the prose prints it."""
+    change = hidden.ret - seen.ret
+    return f"hiding {'costs' if change < 0 else 'gains'} {fmt(abs(change))}"
+
+
+def setting_label(key, value):
+    """A HIDDEN_SETTINGS value as the prose prints it."""
+    name = HIDDEN_SETTINGS[key][1]
+    return f"{value / 1e6:g}M {name}" if key == "total_env_steps" else f"{name} {value:g}"
 
 
 def hidden_settings(points):
@@ -1102,9 +1121,9 @@ def hidden_settings(points):
     for key, (section, _, observed) in HIDDEN_SETTINGS.items():
         for variant, (base, _) in points.items():
             for a in setting_points(variant, key):
+                other = lambda k, x: k == key
                 if a.seeds != base.seeds or any(
-                        {**c, section: {k: x for k, x in c[section].items() if k != key}}
-                        != {**b, section: {k: x for k, x in b[section].items() if k != key}}
+                        without(c, section, other) != without(b, section, other)
                         or c[section].get(key) == b[section].get(key)
                         for c, b in zip(a.configs, base.configs)):
                     raise SystemExit(f"results_report: results/{a.path} is not results/{base.path} "
@@ -1153,7 +1172,7 @@ configs, seeds and budget."""))
     for key, by_method in settings.items():
         section, name, _ = HIDDEN_SETTINGS[key]
         for variant, pair in by_method.items():
-            changed = f"{name} {pair[0].configs[0][section][key]:g}"
+            changed = setting_label(key, pair[0].configs[0][section][key])
             rows += [(variant, which, changed, a)
                      for which, a in zip(("hidden", "observed"), pair) if a is not None]
     for variant, which, changed, a in rows:
@@ -1177,10 +1196,10 @@ STILL = 0.05
 
 def trace_stats(point):
     """Over the traced episodes of `point`'s seeds (eval_trace.json, the final evaluation's first
-    episodes): (agent-episodes, share of agent-steps applying the no-op, action 0, and share of
-    agent-episodes in which the agent ends within STILL of where it started, the episodes traced
-    per seed)."""
-    noop, still, traced = [], [], set()
+    episodes), per agent-episode: the share of its steps that apply the no-op (action 0), whether
+    it stays within STILL of where it started at every step, and the step of its last move
+    (counted from 1; 0: none); with the episodes traced per seed."""
+    rows, traced = [], set()
     for d in sorted((RESULTS / point.path).glob("seed*")):
         if int(d.name.removeprefix("seed")) not in point.seeds:
             continue
@@ -1189,45 +1208,48 @@ def trace_stats(point):
         for episode in episodes:
             steps, pos = episode["action"], episode["agent_pos"]
             for i in range(len(steps[0])):
-                noop.append(sum(step[i] == 0 for step in steps) / len(steps))
-                still.append(math.dist(pos[0][i], pos[-1][i]) < STILL)
+                moves = [t for t, step in enumerate(steps) if step[i] != 0]
+                rows.append((sum(step[i] == 0 for step in steps) / len(steps),
+                             all(math.dist(pos[0][i], p[i]) < STILL for p in pos),
+                             moves[-1] + 1 if moves else 0))
     if len(traced) != 1:
         raise SystemExit(f"results_report: the seeds of results/{point.path} trace different counts")
-    return len(noop), statistics.mean(noop), statistics.mean(still), traced.pop()
+    return rows, traced.pop(), len(steps)
 
 
 def behaviour_text(points, others):
     """What the agents of the hidden section do, from the traces, in words (RESULTS only)."""
-    stats = {(v, which): trace_stats(a) for v, pair in points.items()
-             for which, a in zip(("hidden", "observed"), pair)}
-    low = {v: trace_stats(a) for v in ("et_ippo", "aet_ippo") for a in others[v][:1]}
-    count = {x[0] for x in list(stats.values()) + list(low.values())}
-    traced = {x[3] for x in list(stats.values()) + list(low.values())}
+    runs = {(v, which): a for v, pair in points.items() for which, a in zip(("hidden", "observed"), pair)}
+    runs.update({(v, f"penalty {penalty_of(a):g}"): a for v in ("et_ippo", "aet_ippo") for a in others[v]})
+    stats = {k: trace_stats(a) for k, a in runs.items()}
+    count = {len(rows) for rows, _, _ in stats.values()}
+    traced = {n for _, n, _ in stats.values()}
+    length = {n for _, _, n in stats.values()}
     pct = lambda x: f"{100 * x:.0f}%"
+    noop = lambda k: statistics.mean(r[0] for r in stats[k][0])
+    last = lambda k: statistics.median(r[2] for r in stats[k][0])
+    idle = lambda k: sum(r[1] for r in stats[k][0])
     penalty = penalty_of(points["et_ippo"][0])
-    text = (f"What the agents do (the final evaluation's traced episodes, {' or '.join(map(str, sorted(traced)))} per seed: "
-            f"{' or '.join(map(str, sorted(count)))} agent-episodes per point): the share of their "
+    text = (f"What the agents do (the final evaluation's traced episodes, {' or '.join(map(str, sorted(traced)))} "
+            f"per seed: {' or '.join(map(str, sorted(count)))} agent-episodes per point): the share of their "
             "steps that apply the no-op (\"no action\") is " + "; ".join(
-                f"{label(v)} {pct(stats[(v, 'hidden')][1])} with the positions hidden and "
-                f"{pct(stats[(v, 'observed')][1])} observed" for v in points) + ". ")
-    if all(stats[(v, w)][1] > 2 * stats[("ippo", w)][1] for v in ("et_ippo", "aet_ippo")
-           for w in ("hidden", "observed")):
-        text += ("An event-triggered agent moves for a few steps and then holds the no-op, coasting to "
+                f"{label(v)} {pct(noop((v, 'hidden')))} with the positions hidden and "
+                f"{pct(noop((v, 'observed')))} observed" for v in points)
+            + f"; the median step of an agent's last move (of {' or '.join(map(str, sorted(length)))}) " + "; ".join(
+                f"{label(v)} {last((v, 'hidden')):g} hidden, {last((v, 'observed')):g} observed" for v in points)
+            + ". ")
+    triggered = [(v, w) for v in ("et_ippo", "aet_ippo") for w in ("hidden", "observed")]
+    if all(noop(k) > 2 * noop(("ippo", k[1])) and last(k) < last(("ippo", k[1])) / 2 for k in triggered):
+        text += ("An event-triggered agent makes its moves early and then holds the no-op, coasting to "
                  "a stop under the damping (a held move keeps pushing it on), where IPPO's agents, "
-                 "deciding at every step, keep correcting. ")
-    text += (f"The share of agents that never move in an episode (end within {STILL:g} of their "
-             f"start), positions hidden, penalty {penalty:g}: " + ", ".join(
-                 f"{label(v)} {pct(stats[(v, 'hidden')][2])}" for v in points))
-    if low:
-        q = penalty_of(others["et_ippo"][0])
-        text += f"; at penalty {q:g}: " + ", ".join(f"{label(v)} {pct(x[2])}" for v, x in low.items())
-    text += (f"; with the positions observed at {penalty:g}: " + ", ".join(
-        f"{label(v)} {pct(stats[(v, 'observed')][2])}" for v in points) + ". ")
-    idle = stats[("et_ippo", "hidden")][2]
-    if idle > max(stats[("et_ippo", "observed")][2], stats[("ippo", "hidden")][2]) + 0.1:
-        text += ("Where the positions are hidden and events are dear, a triggered agent often never "
-                 "moves at all, and a team with an idle agent leaves a landmark uncovered: part of what "
-                 "hiding costs ET-IPPO at this penalty. ")
+                 "deciding at every step, keep correcting to the end. ")
+    lows = lambda v: [q for q in runs if q[0] == v and q[1].startswith("penalty")]
+    text += (f"Agent-episodes in which the agent never leaves its start (stays within {STILL:g} of it "
+             f"at every step), of {' or '.join(map(str, sorted(count)))}: " + "; ".join(
+                 f"{label(v)} {idle((v, 'hidden'))} with the positions hidden"
+                 + ("" if v == "ippo" else f" at penalty {penalty:g}")
+                 + "".join(f" ({idle(q)} at {q[1].removeprefix('penalty ')})" for q in lows(v))
+                 + f", {idle((v, 'observed'))} observed" for v in points) + ".")
     return text.rstrip()
 
 
@@ -1241,8 +1263,7 @@ def heard_none_text(points, others, settings):
         section, name, _ = HIDDEN_SETTINGS[key]
         if "aet_ippo" in by_method:
             hidden, seen = by_method["aet_ippo"]
-            value = hidden.configs[0][section][key]
-            changed = f"{value / 1e6:g}M env steps" if key == "total_env_steps" else f"{name} {value:g}"
+            changed = setting_label(key, hidden.configs[0][section][key])
             cases += [(which, changed, a) for which, a in (("hidden", hidden), ("observed", seen))
                       if a is not None]
     parts, losses = [], {"hidden": [], "observed": []}
@@ -1261,10 +1282,21 @@ def heard_none_text(points, others, settings):
             "seeds and episodes, `etmapg eval --set trigger.comm_graph=none`, each agent attending "
             "over its own latest message alone): " + "; ".join(parts) + ". ")
     if losses["hidden"] and all(losses["hidden"]):
-        text += ("Where the positions are hidden, every policy loses measurably without the messages: "
-                 "it reads them, so AET's shortfall is not that its attention ignores the board but that "
-                 "what it learns to take from it does not outweigh what ET-IPPO learns without one. ")
+        text += ("Where the positions are hidden every policy loses measurably without the messages: "
+                 "the trained policies depend on them (the loss also holds what a board of one entry, "
+                 "which training never showed them, does to the attention). ")
     return text.rstrip()
+
+
+def entropy_brief(points):
+    """The hidden runs at the other trigger-entropy bonus in one sentence (the README's)."""
+    ent = hidden_settings(points).get("trigger_ent_coef", {})
+    if "et_ippo" not in ent or "aet_ippo" not in ent:
+        return ""
+    (et, _), (aet, _) = ent["et_ippo"], ent["aet_ippo"]
+    coef = aet.configs[0]["algo"]["trigger_ent_coef"]
+    return (f"With the trigger's entropy bonus at {coef:g} AET-IPPO returns {aet.r_se} at rate {aet.rt}, "
+            f"{level(aet, et, 'ET-IPPO')} ({et.r_se} at {et.rt}).")
 
 
 def hidden_settings_text(points, settings):
@@ -1304,23 +1336,24 @@ def hidden_settings_text(points, settings):
                      f"errors of the difference, {len(aet_q.seeds)} seeds): a small gain that ET-IPPO "
                      "does not share. ")
     long = settings.get("total_env_steps", {})
-    if "et_ippo" in long and "aet_ippo" in long:
-        (et, et_seen), (aet, aet_seen) = long["et_ippo"], long["aet_ippo"]
-        steps = et.configs[0]["train"]["total_env_steps"]
-        text += (f"At {steps / 1e6:g}M env steps (seeds {', '.join(map(str, et.seeds))}) with the positions "
-                 f"hidden: ET-IPPO {et.r_se} at rate {et.rt}, AET-IPPO {aet.r_se} at {aet.rt}, "
-                 f"{level(aet, et, 'ET-IPPO')}")
-        if "ippo" in long:
-            ippo, ippo_seen = long["ippo"]
-            text += f", IPPO {ippo.r_se}"
-        text += (f"; with them observed (the `simple_spread` sweep's records of the same seeds) "
-                 f"ET-IPPO {et_seen.r_se}, AET-IPPO {aet_seen.r_se}, so hiding costs ET-IPPO "
-                 f"{fmt(et_seen.ret - et.ret)} and AET-IPPO {fmt(aet_seen.ret - aet.ret)}. ")
+    if all(v in long and long[v][1] is not None for v in points):
+        steps = long["et_ippo"][0].configs[0]["train"]["total_env_steps"]
+        budget = points["et_ippo"][0].configs[0]["train"]["total_env_steps"]
+        text += (f"At {steps / 1e6:g}M env steps (seeds {', '.join(map(str, long['et_ippo'][0].seeds))}), with "
+                 "the positions hidden: " + "; ".join(
+                     f"{label(v)} {h.r_se}" + ("" if v == "ippo" else f" at rate {h.rt}")
+                     + f" ({hiding(h, o)} against {o.r}, observed)" for v, (h, o) in long.items())
+                 + ". ")
+        (et, _), (aet, _) = long["et_ippo"], long["aet_ippo"]
+        gain = {v: long[v][0].ret - points[v][0].ret for v in ("et_ippo", "aet_ippo")}
+        text += (f"From {budget / 1e6:g}M to {steps / 1e6:g}M env steps ET-IPPO gains {fmt(gain['et_ippo'])} "
+                 f"and AET-IPPO {fmt(gain['aet_ippo'])}, and AET-IPPO is {level(aet, et, 'ET-IPPO')}. ")
         if aet.ret > et.ret and apart((aet.ret, aet.se), (et.ret, et.se)):
-            text += "With the longer budget the messages pay: AET-IPPO is above ET-IPPO where only they carry the others. "
+            text += ("With the longer budget the messages pay where only they say where the others "
+                     "are. ")
         else:
-            text += ("The longer budget does not lift AET-IPPO above ET-IPPO either: where only its "
-                     "messages say where the others are, its attention does not give it a better return. ")
+            text += ("The longer budget does not lift AET-IPPO above ET-IPPO either, at these "
+                     "configs' trigger-entropy bonus. ")
     return text.rstrip()
 
 
@@ -1387,9 +1420,11 @@ def hidden_text(points, others):
                      f"{against} the {fmt(-cost['et_ippo'])} it costs at penalty {penalty:g}. ")
         aet_above = aet_q.ret > et_q.ret and apart((aet_q.ret, aet_q.se), (et_q.ret, et_q.se))
         if rises and rates == "more often" and not aet_above:
+            coef = aet.configs[0]["algo"]["trigger_ent_coef"]
             text += ("At this budget more decisions raise the return where the messages do not: "
                      "AET-IPPO's attention, its agents' only source of where the others are, does not "
-                     "give a better return than ET-IPPO, whose agents have no such source. ")
+                     "give a better return than ET-IPPO, whose agents have no such source, at the "
+                     f"configs' trigger-entropy bonus ({coef:g}). ")
     return text.rstrip()
 
 
@@ -1552,7 +1587,7 @@ at 3M its holds cost {fmt(held.every - held.ret)} (sweep `holding`). On the inte
         steps = aet.configs[0]["train"]["total_env_steps"]
         out.append(bullet(f"""With the other agents' positions hidden from the observation
 (`env.observe_others = false`, sweep `{HIDDEN}`, {steps / 1e6:g}M env steps, {len(aet.seeds)} seeds), where only AET's
-messages say where the others are. {hidden_text(*found)}"""))
+messages say where the others are. {hidden_text(*found)} {entropy_brief(found[0])}"""))
 
     share = {q: Point(f"every_step/et_ippo/every_step_share={q}") for q in ("0.25", "0.5")}
     base = Point("holding/et_ippo/total_env_steps=3000000")
