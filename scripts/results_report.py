@@ -1443,11 +1443,14 @@ def cache_sized_note():
         groups.setdefault(group, []).append(record.rsplit("/seed", 1)[1])
     listed = "; ".join(f"{group} (seed{'s' if len(seeds) > 1 else ''} {', '.join(seeds)})"
                        for group, seeds in groups.items())
-    text = (f"Exceptions, until they are trained again: {len(records)} records made on a processor "
+    one = len(records) == 1
+    text = (f"{'An exception, until it is' if one else 'Exceptions, until they are'} trained again: "
+            f"{len(records)} record{'' if one else 's'} made on a processor "
             "whose L1 cache gave a long product other blocks than the code now fixes "
-            "(docs/ALGORITHM.md section 5, `results/cache_sized.txt`) reproduce only with their "
-            "commit's code on such a processor; each is a valid training of its config, and the "
-            f"tables below include them: {listed}.")
+            f"(docs/ALGORITHM.md section 5, `results/cache_sized.txt`) reproduce{'s' if one else ''} "
+            f"only with {'its' if one else 'their'} commit's code on such a processor; "
+            f"{'it' if one else 'each'} is a valid training of its config, and the "
+            f"tables below include {'it' if one else 'them'}: {listed}.")
     print(textwrap.fill(text, width=100, break_on_hyphens=False))
 
 
