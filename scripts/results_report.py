@@ -1288,15 +1288,22 @@ def heard_none_text(points, others, settings):
     return text.rstrip()
 
 
-def entropy_brief(points):
-    """The hidden runs at the other trigger-entropy bonus in one sentence (the README's)."""
-    ent = hidden_settings(points).get("trigger_ent_coef", {})
-    if "et_ippo" not in ent or "aet_ippo" not in ent:
-        return ""
-    (et, _), (aet, _) = ent["et_ippo"], ent["aet_ippo"]
-    coef = aet.configs[0]["algo"]["trigger_ent_coef"]
-    return (f"With the trigger's entropy bonus at {coef:g} AET-IPPO returns {aet.r_se} at rate {aet.rt}, "
-            f"{level(aet, et, 'ET-IPPO')} ({et.r_se} at {et.rt}).")
+def hidden_brief(points):
+    """The hidden runs at the other trigger-entropy bonus and the longer budget, a sentence each
+    (the README's)."""
+    settings = hidden_settings(points)
+    text = ""
+    for key, what in (("trigger_ent_coef", "With the trigger's entropy bonus at {value:g}"),
+                      ("total_env_steps", "At {millions:g}M env steps")):
+        found = settings.get(key, {})
+        if "et_ippo" not in found or "aet_ippo" not in found:
+            continue
+        (et, _), (aet, _) = found["et_ippo"], found["aet_ippo"]
+        value = aet.configs[0][HIDDEN_SETTINGS[key][0]][key]
+        text += (what.format(value=value, millions=value / 1e6)
+                 + f" AET-IPPO returns {aet.r_se} at rate {aet.rt}, {level(aet, et, 'ET-IPPO')} "
+                 f"({et.r_se} at {et.rt}). ")
+    return text.rstrip()
 
 
 def hidden_settings_text(points, settings):
@@ -1349,8 +1356,15 @@ def hidden_settings_text(points, settings):
         text += (f"From {budget / 1e6:g}M to {steps / 1e6:g}M env steps ET-IPPO gains {fmt(gain['et_ippo'])} "
                  f"and AET-IPPO {fmt(gain['aet_ippo'])}, and AET-IPPO is {level(aet, et, 'ET-IPPO')}. ")
         if aet.ret > et.ret and apart((aet.ret, aet.se), (et.ret, et.se)):
-            text += ("With the longer budget the messages pay where only they say where the others "
-                     "are. ")
+            (_, et_seen), (_, aet_seen) = long["et_ippo"], long["aet_ippo"]
+            text += (f"The difference is {fmt(aet.ret - et.ret)}, "
+                     f"{fmt((aet.ret - et.ret) / math.hypot(aet.se, et.se), 1)} standard errors of it, "
+                     f"over {len(aet.seeds)} seeds whose AET-IPPO returns spread from "
+                     f"{fmt(min(x['eval_return_mean'] for x in aet.summaries))} to "
+                     f"{fmt(max(x['eval_return_mean'] for x in aet.summaries))}. With the longer budget "
+                     "the messages begin to pay where only they say where the others are, while with the "
+                     f"positions observed AET-IPPO stays {level(aet_seen, et_seen, 'ET-IPPO')} "
+                     f"({aet_seen.r} against {et_seen.r}). ")
         else:
             text += ("The longer budget does not lift AET-IPPO above ET-IPPO either, at these "
                      "configs' trigger-entropy bonus. ")
@@ -1590,7 +1604,7 @@ at 3M its holds cost {fmt(held.every - held.ret)} (sweep `holding`). On the inte
         steps = aet.configs[0]["train"]["total_env_steps"]
         out.append(bullet(f"""With the other agents' positions hidden from the observation
 (`env.observe_others = false`, sweep `{HIDDEN}`, {steps / 1e6:g}M env steps, {len(aet.seeds)} seeds), where only AET's
-messages say where the others are. {hidden_text(*found)} {entropy_brief(found[0])}"""))
+messages say where the others are. {hidden_text(*found)} {hidden_brief(found[0])}"""))
 
     share = {q: Point(f"every_step/et_ippo/every_step_share={q}") for q in ("0.25", "0.5")}
     base = Point("holding/et_ippo/total_env_steps=3000000")
