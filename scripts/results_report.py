@@ -786,8 +786,18 @@ def spread_tried_text():
     if found:
         h_et, h_aet = found[0]["et_ippo"][0], found[0]["aet_ippo"][0]
         if not (h_aet.ret > h_et.ret and apart((h_aet.ret, h_aet.se), (h_et.ret, h_et.se))):
+            steps = h_aet.configs[0]["train"]["total_env_steps"]
             text += ("; but with those positions hidden, so that only the messages carry them (the "
-                     "section on hidden positions, below), AET-IPPO is still not above ET-IPPO")
+                     f"section on hidden positions, below), AET-IPPO is still not above ET-IPPO at "
+                     f"{steps / 1e6:g}M env steps")
+            long = hidden_settings(found[0]).get("total_env_steps", {})
+            if "et_ippo" in long and "aet_ippo" in long:
+                l_et, l_aet = long["et_ippo"][0], long["aet_ippo"][0]
+                more = l_aet.configs[0]["train"]["total_env_steps"]
+                if l_aet.ret > l_et.ret and apart((l_aet.ret, l_aet.se), (l_et.ret, l_et.se)):
+                    text += f" (at {more / 1e6:g}M it is: {l_aet.r} against {l_et.r})"
+                else:
+                    text += f", nor at {more / 1e6:g}M"
     text += (f". The MAPPO ablation ({len(mappo.seeds)} seeds each, the same update): MAPPO "
              f"{mappo.r_se}, {level(mappo, ippo, 'IPPO')}; ET-MAPPO {et_mappo.r_se} at rate "
              f"{et_mappo.rt}, {below(et_mappo.ret, mappo.ret)}% below MAPPO. A centralised critic on the "
