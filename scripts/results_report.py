@@ -1334,12 +1334,6 @@ def hidden_settings_text(points, settings):
                  f"positions hidden and penalty {penalty_of(points['et_ippo'][0]):g}: " + "; ".join(parts) + ". ")
         et_q, aet_q = ent["et_ippo"][0], ent["aet_ippo"][0]
         text += f"At the same bonus AET-IPPO is {level(aet_q, et_q, 'ET-IPPO')}. "
-        if ent["et_ippo"][1] is not None and ent["aet_ippo"][1] is not None:
-            seen = {v: (ent[v][1], points[v][1]) for v in ("et_ippo", "aet_ippo")}
-            text += ("With the positions observed and the same bonus: " + "; ".join(
-                f"{label(v)} {a.r_se} at rate {a.rt} ({level(a, b, 'its run at ' + format(b.configs[0]['algo']['trigger_ent_coef'], 'g'))}, "
-                f"{b.r_se} at {b.rt})" for v, (a, b) in seen.items())
-                + f", AET-IPPO {level(seen['aet_ippo'][0], seen['et_ippo'][0], 'ET-IPPO')}. ")
         moved = {v: apart((ent[v][0].ret, ent[v][0].se), (points[v][0].ret, points[v][0].se))
                  for v in ("et_ippo", "aet_ippo")}
         if not any(moved.values()):
@@ -1352,6 +1346,15 @@ def hidden_settings_text(points, settings):
                      f"{fmt(aet_q.ret - base.ret)} ({fmt((aet_q.ret - base.ret) / spread, 1)} standard "
                      f"errors of the difference, {len(aet_q.seeds)} seeds): a small gain that ET-IPPO "
                      "does not share. ")
+        if ent["et_ippo"][1] is not None and ent["aet_ippo"][1] is not None:
+            seen = {v: (ent[v][1], points[v][1]) for v in ("et_ippo", "aet_ippo")}
+            text += ("With the positions observed and the same bonus: " + "; ".join(
+                f"{label(v)} {a.r_se} at rate {a.rt} ({level(a, b, 'its run at ' + format(b.configs[0]['algo']['trigger_ent_coef'], 'g'))}, "
+                f"{b.r_se} at {b.rt})" for v, (a, b) in seen.items())
+                + f", AET-IPPO {level(seen['aet_ippo'][0], seen['et_ippo'][0], 'ET-IPPO')}. ")
+            if (moved["aet_ippo"] and not apart((seen["aet_ippo"][0].ret, seen["aet_ippo"][0].se),
+                                                (seen["aet_ippo"][1].ret, seen["aet_ippo"][1].se))):
+                text += "The bonus lifts AET-IPPO only where the positions are hidden. "
     long = settings.get("total_env_steps", {})
     if all(v in long and long[v][1] is not None for v in points):
         steps = long["et_ippo"][0].configs[0]["train"]["total_env_steps"]
