@@ -13,8 +13,8 @@
 # The holding sweep's runs with a learned trigger are also evaluated deciding at every step
 # (`etmapg eval --every-step`), into every_step.json beside their records, and the AET runs of the
 # hidden_others sweep and the every_step sweep's AET runs without the share with every agent
-# hearing only itself (`etmapg eval --set trigger.comm_graph=none`: what the policy takes from the
-# messages), into no_messages.json.
+# hearing only itself (`etmapg eval --set trigger.comm_graph=none`: how much the policy depends on
+# the messages), into no_messages.json.
 # --report-only trains nothing: it rebuilds the sweep tables, docs/RESULTS.md and the README's
 # summary of the results from the records.
 set -euo pipefail

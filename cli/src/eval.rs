@@ -50,10 +50,15 @@ pub const GRAPH_KEYS: [&str; 3] = [
     "trigger.comm_k",
 ];
 
+/// The key and value of `--set KEY=VALUE`, trimmed.
+fn key_value(pair: &str) -> Option<(&str, &str)> {
+    pair.split_once('=')
+        .map(|(key, value)| (key.trim(), value.trim()))
+}
+
 /// Whether `--set KEY=VALUE` sets one of [`GRAPH_KEYS`].
 fn sets_graph(pair: &str) -> bool {
-    pair.split_once('=')
-        .is_some_and(|(key, _)| GRAPH_KEYS.contains(&key.trim()))
+    key_value(pair).is_some_and(|(key, _)| GRAPH_KEYS.contains(&key))
 }
 
 /// [`eval_run`]'s report and the trace of its first episodes.
@@ -92,9 +97,8 @@ pub fn eval_run(
         }
         let run_graph = toml::Value::try_from(config.trigger.comm_graph)?;
         let other_graph = overrides.iter().any(|o| {
-            o.split_once('=').is_some_and(|(key, value)| {
-                key.trim() == "trigger.comm_graph"
-                    && Some(value.trim().trim_matches('"')) != run_graph.as_str()
+            key_value(o).is_some_and(|(key, value)| {
+                key == GRAPH_KEYS[0] && Some(value.trim_matches('"')) != run_graph.as_str()
             })
         });
         if other_graph {
