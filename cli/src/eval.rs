@@ -13,7 +13,7 @@ use std::path::Path;
 use anyhow::Context;
 use etmapg_common::config::ExperimentConfig;
 use etmapg_learner::Learner;
-use etmapg_learner::run::{Deciding, final_evaluation};
+use etmapg_learner::run::{Deciding, Motion, final_evaluation};
 use serde::Serialize;
 
 /// What `etmapg eval` prints: the evaluation's statistics, named as in `summary.json`.
@@ -34,6 +34,8 @@ pub struct EvalReport {
     pub inter_event_histogram: Vec<u64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub eval_final_abs_x_mean: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub eval_motion: Option<Motion>,
     /// The `--set` changes the evaluation ran under (none: the run's environment and graph).
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub overrides: Vec<String>,
@@ -145,6 +147,7 @@ pub fn eval_run(
         inter_event_max: evaluation.gaps.max,
         inter_event_histogram: evaluation.gaps.histogram,
         eval_final_abs_x_mean: evaluation.final_abs_x_mean,
+        eval_motion: evaluation.motion,
         overrides: overrides.to_vec(),
         every_step: deciding == Deciding::EveryStep,
     };

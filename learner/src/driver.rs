@@ -292,6 +292,7 @@ fn drive_run(
         inter_event_max: evaluation.gaps.max,
         inter_event_histogram: evaluation.gaps.histogram,
         eval_final_abs_x_mean: evaluation.final_abs_x_mean,
+        eval_motion: evaluation.motion,
         env_steps: learner.env_steps(),
         updates: learner.updates(),
         policy_calls: totals.policy_calls,

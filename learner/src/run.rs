@@ -47,6 +47,9 @@ pub struct Summary {
     /// `single_integrator` only: mean final `|x_i|` over agents and evaluation episodes.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub eval_final_abs_x_mean: Option<f64>,
+    /// The particle tasks only (absent from records written before it was measured).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub eval_motion: Option<Motion>,
     pub env_steps: u64,
     pub updates: u64,
     pub policy_calls: u64,
@@ -167,6 +170,110 @@ impl GapStats {
     }
 }
 
+/// How far an agent of a particle task may move from where it started and still count as
+/// staying there ([`Motion::still_share`]): one movement applied from rest carries an agent
+/// `SENSITIVITY * DT * DT` = 0.05 in its step, so an agent that stays within it has not made
+/// one move's way (a collision may push it by less).
+pub const STILL_WITHIN: f64 = 0.05;
+
+/// How the agents of a particle task moved in an evaluation, over all its agent-episodes
+/// (`summary.json`'s `eval_motion`): whether they left their start, and with discrete actions,
+/// how often they applied no movement and when they moved last.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Motion {
+    /// The share of agent-episodes in which the agent stays within `still_within` of its start
+    /// at every step (its position before each step of the episode).
+    pub still_share: f64,
+    /// [`STILL_WITHIN`], written with the share it defines.
+    pub still_within: f64,
+    /// Discrete actions only: the share of agent-steps whose applied action (held between
+    /// events) moves by the no-op.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub no_move_share: Option<f64>,
+    /// Discrete actions only: the median over agent-episodes of the step (counted from 1) of the
+    /// agent's last movement other than the no-op, 0 where it made none.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub last_move_median: Option<f64>,
+}
+
+/// What [`Motion`] is computed from, one round of whole episodes at a time.
+#[derive(Debug, Default)]
+struct MotionTally {
+    agent_episodes: usize,
+    still: usize,
+    agent_steps: usize,
+    no_moves: usize,
+    last_moves: Vec<u32>,
+}
+
+impl MotionTally {
+    /// Adds every agent-episode of a round of whole episodes (one per instance, from a fresh
+    /// instance); nothing for environments without particles.
+    fn add(&mut self, config: &ExperimentConfig, rollout: &Rollout) {
+        let (n, d, envs) = (rollout.n_agents, rollout.obs_dim, rollout.num_envs);
+        let lane = |t: usize, env: usize, i: usize| (t * envs + env) * n + i;
+        for env in 0..envs {
+            let layouts: Vec<_> = (0..rollout.steps)
+                .filter_map(|t| {
+                    let first = lane(t, env, 0) * d;
+                    config
+                        .env
+                        .particle_layout(&rollout.obs[first..first + n * d])
+                })
+                .collect();
+            let Some(start) = layouts.first() else {
+                return;
+            };
+            for i in 0..n {
+                let [x0, y0] = start.agents[i].map(f64::from);
+                let still = layouts.iter().all(|l| {
+                    let [x, y] = l.agents[i].map(f64::from);
+                    (x - x0).hypot(y - y0) < STILL_WITHIN
+                });
+                self.agent_episodes += 1;
+                self.still += usize::from(still);
+                if rollout.action_dim != 0 {
+                    continue;
+                }
+                let moves: Vec<bool> = (0..rollout.steps)
+                    .filter_map(|t| config.env.movement_of(rollout.action[lane(t, env, i)]))
+                    .map(|m| m != 0)
+                    .collect();
+                if moves.is_empty() {
+                    continue;
+                }
+                self.agent_steps += moves.len();
+                self.no_moves += moves.iter().filter(|&&m| !m).count();
+                self.last_moves
+                    .push(moves.iter().rposition(|&m| m).map_or(0, |t| t as u32 + 1));
+            }
+        }
+    }
+
+    fn motion(mut self) -> Option<Motion> {
+        if self.agent_episodes == 0 {
+            return None;
+        }
+        let discrete = self.agent_steps > 0;
+        Some(Motion {
+            still_share: self.still as f64 / self.agent_episodes as f64,
+            still_within: STILL_WITHIN,
+            no_move_share: discrete.then(|| self.no_moves as f64 / self.agent_steps as f64),
+            last_move_median: discrete.then(|| median(&mut self.last_moves)),
+        })
+    }
+}
+
+/// The median of `values` (the mean of the middle two of an even count); NaN when empty.
+fn median(values: &mut [u32]) -> f64 {
+    values.sort_unstable();
+    match values.len() {
+        0 => f64::NAN,
+        len if len % 2 == 1 => f64::from(values[len / 2]),
+        len => (f64::from(values[len / 2 - 1]) + f64::from(values[len / 2])) / 2.0,
+    }
+}
+
 /// Episodes of the final evaluation traced step by step (`eval_trace.json`).
 pub const TRACED_EPISODES: usize = 4;
 
@@ -280,6 +387,8 @@ pub struct Evaluation {
     pub trigger_rate: f64,
     pub gaps: GapStats,
     pub final_abs_x_mean: Option<f64>,
+    /// The particle tasks only.
+    pub motion: Option<Motion>,
 }
 
 /// When the agents of an evaluation decide.
@@ -340,6 +449,7 @@ pub fn evaluate(
     let mut gaps = Vec::new();
     let mut final_abs_x = Vec::new();
     let mut trace = None;
+    let mut motion = MotionTally::default();
     while episodes.len() < wanted {
         let remaining = wanted - episodes.len();
         if remaining < worker.num_envs() {
@@ -369,6 +479,7 @@ pub fn evaluate(
                 .map(|e| (*e, e.penalised_return(psi))),
         );
         gaps.extend_from_slice(&rollout.inter_event_steps);
+        motion.add(config, &rollout);
         if let EnvConfig::SingleIntegrator(c) = &config.env {
             for state in &rollout.finals {
                 final_abs_x
@@ -394,6 +505,7 @@ pub fn evaluate(
         gaps: GapStats::of(&gaps),
         final_abs_x_mean: (!final_abs_x.is_empty())
             .then(|| final_abs_x.iter().sum::<f64>() / final_abs_x.len() as f64),
+        motion: motion.motion(),
     })
 }
 
@@ -458,5 +570,78 @@ mod tests {
             serde_json::from_str(&serde_json::to_string(&summary).expect("writes")).expect("reads");
         assert!(again.inter_event_min.is_nan());
         assert_eq!(again.policy_calls, 10);
+    }
+
+    /// The motion of one round of whole episodes on fresh instances of `env`, every agent
+    /// applying `action` at every step.
+    fn motion_of(env: &str, action: u32) -> Motion {
+        let config =
+            ExperimentConfig::load(&format!("[env]\nname = \"{env}\"\n"), &[]).expect("config");
+        let mut worker = RolloutWorker::new(&config, 5, 3).expect("worker");
+        let rollout = worker
+            .collect(
+                config.env.spec().max_steps,
+                &mut etmapg_common::policy::ConstantPolicy {
+                    action,
+                    logp: -1.0,
+                    policy_version: 0,
+                },
+            )
+            .expect("rollout");
+        assert_eq!(rollout.episodes.len(), 5, "one whole episode per instance");
+        let mut tally = MotionTally::default();
+        tally.add(&config, &rollout);
+        assert_eq!(tally.agent_episodes, 5 * config.env.spec().n_agents);
+        tally.motion().expect("a particle task has a motion")
+    }
+
+    #[test]
+    fn motion_counts_the_moves_and_the_agents_that_stay_where_they_started() {
+        // Right at every step: a move at each of the 25 steps, and after two steps of it an
+        // agent is 0.05 + 0.0875 from its start (velocity 0.5 then 0.875, times DT).
+        let right = motion_of("simple_spread", 2);
+        assert_eq!(right.still_share, 0.0);
+        assert_eq!(right.no_move_share, Some(0.0));
+        assert_eq!(right.last_move_median, Some(25.0));
+        assert_eq!(right.still_within, STILL_WITHIN);
+        // simple_reference's action 5 k + m says symbol k and moves by m: saying 3 without moving
+        // is no move at all, and its agents do not collide, so none leaves its start.
+        let silent = motion_of("simple_reference", 5 * 3);
+        assert_eq!(silent.still_share, 1.0);
+        assert_eq!(silent.no_move_share, Some(1.0));
+        assert_eq!(silent.last_move_median, Some(0.0));
+        // Saying 3 and moving up is a move.
+        let up = motion_of("simple_reference", 5 * 3 + 4);
+        assert_eq!(
+            (up.still_share, up.no_move_share, up.last_move_median),
+            (0.0, Some(0.0), Some(25.0))
+        );
+    }
+
+    #[test]
+    fn motion_is_measured_on_the_particle_tasks_only() {
+        let config =
+            ExperimentConfig::load("[env]\nname = \"single_integrator\"\n", &[]).expect("config");
+        let mut worker = RolloutWorker::new(&config, 2, 3).expect("worker");
+        let rollout = worker
+            .collect(
+                config.env.spec().max_steps,
+                &mut etmapg_common::policy::ConstantPolicy {
+                    action: 0,
+                    logp: -1.0,
+                    policy_version: 0,
+                },
+            )
+            .expect("rollout");
+        let mut tally = MotionTally::default();
+        tally.add(&config, &rollout);
+        assert_eq!(tally.motion(), None);
+    }
+
+    #[test]
+    fn the_median_of_an_even_count_is_the_mean_of_the_middle_two() {
+        assert_eq!(median(&mut [3, 1, 10, 2]), 2.5);
+        assert_eq!(median(&mut [7, 0, 4]), 4.0);
+        assert!(median(&mut []).is_nan());
     }
 }

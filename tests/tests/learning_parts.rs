@@ -11,6 +11,7 @@ use etmapg_learner::algo::ppo::{Targets, UpdateThreads, minibatch_gradient, mini
 use etmapg_learner::algo::{Batch, LossStats, NextValue, a2c, policy_terms};
 use etmapg_learner::optim::flat_gradients;
 use etmapg_learner::policy_server::{LocalPolicy, SessionState};
+use etmapg_learner::run::{Deciding, STILL_WITHIN, TRACED_EPISODES, final_evaluation};
 use etmapg_learner::{Learner, PolicyServer};
 
 fn config(env: &str, mode: &str, algo: &str) -> ExperimentConfig {
@@ -846,4 +847,43 @@ fn continuous_actions_are_held_between_events_and_their_density_is_recomputed() 
         let values = grad.to_vec1::<f32>().expect("values");
         assert!(values.iter().all(|g| g.is_finite()) && values.iter().any(|&g| g != 0.0));
     }
+}
+
+#[test]
+fn the_evaluation_motion_agrees_with_its_trace() {
+    // An untrained learned-trigger policy on simple_spread (random moves, some held) over the
+    // traced episodes: the motion computed over the whole evaluation, recomputed here from the
+    // trace's positions and actions.
+    let config = config("simple_spread", "learned", "ippo");
+    assert_eq!(config.train.eval_episodes, TRACED_EPISODES);
+    let learner = Learner::new(&config).expect("learner");
+    let evaluation = final_evaluation(&config, &learner, Deciding::AsTrained).expect("evaluation");
+    let motion = evaluation.motion.expect("simple_spread has a motion");
+    let (mut still, mut no_moves, mut steps, mut last_moves) = (0, 0, 0, Vec::new());
+    for episode in &evaluation.trace.episodes {
+        for i in 0..evaluation.trace.n_agents {
+            let [x0, y0] = episode.agent_pos[0][i];
+            still +=
+                usize::from(episode.agent_pos.iter().all(|p| {
+                    f64::from(p[i][0] - x0).hypot(f64::from(p[i][1] - y0)) < STILL_WITHIN
+                }));
+            let moves: Vec<bool> = episode.action.iter().map(|a| a[i] != 0).collect();
+            steps += moves.len();
+            no_moves += moves.iter().filter(|m| !**m).count();
+            last_moves.push(moves.iter().rposition(|m| *m).map_or(0, |t| t + 1));
+        }
+    }
+    let agent_episodes = TRACED_EPISODES * evaluation.trace.n_agents;
+    assert_eq!(last_moves.len(), agent_episodes);
+    last_moves.sort_unstable();
+    let middle = agent_episodes / 2;
+    let median = (last_moves[middle - 1] + last_moves[middle]) as f64 / 2.0;
+    assert_eq!(motion.still_share, still as f64 / agent_episodes as f64);
+    assert_eq!(motion.no_move_share, Some(no_moves as f64 / steps as f64));
+    assert_eq!(motion.last_move_median, Some(median));
+    // The untrained policy moves at most steps but not at all of them.
+    assert!(
+        (0.05..0.6).contains(&(no_moves as f64 / steps as f64)),
+        "{no_moves} of {steps}"
+    );
 }

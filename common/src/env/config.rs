@@ -120,6 +120,21 @@ impl EnvConfig {
         }
     }
 
+    /// For the particle tasks with discrete actions, the movement index (0 no-op, 1 left, 2 right,
+    /// 3 down, 4 up) of a discrete action; `None` for the others.
+    pub fn movement_of(&self, action: u32) -> Option<u32> {
+        match self {
+            EnvConfig::SimpleSpread(c) if !c.continuous_actions => Some(action),
+            EnvConfig::SimpleReference(c) if !c.continuous_actions => {
+                Some(action % super::mpe::MOVEMENT_DIM as u32)
+            }
+            EnvConfig::SimpleSpread(_)
+            | EnvConfig::SimpleReference(_)
+            | EnvConfig::SingleIntegrator(_)
+            | EnvConfig::MatrixGame(_) => None,
+        }
+    }
+
     /// Where an agent's observation holds the other agents' positions relative to its own
     /// (`[x, y]` of every other agent in index order), if it does: what a graph of distances
     /// between agents reads.
