@@ -343,9 +343,9 @@ def team_size_text():
     mid = (6, 10)
     gap = {n: max(ippo[n].ret - et[n].ret, ippo[n].ret - aet[n].ret) for n in mid}
     rates = [100 * p.rate for n in mid for p in (et[n], aet[n])]
-    counts = (len(et[20].seeds), len(et[10].seeds))
-    pair_seeds = ("one seed each" if counts == (1, 1)
-                  else f"{counts[0]} and {counts[1]} seeds")
+    counts = {label(v): (len(p[20].seeds), len(p[10].seeds)) for v, p in (("ippo", ippo), ("et_ippo", et))}
+    pair_seeds = ("one seed each" if all(c == (1, 1) for c in counts.values())
+                  else "seeds at N = 20 and 10: " + ", ".join(f"{who} {a} and {b}" for who, (a, b) in counts.items()))
     fewer = lambda n: fmt(aet[n].mean("messages_per_agent_step")
                           / radius[n].mean("messages_per_agent_step"), 1)
     saving = (": the saving in messages grows with the team" if float(fewer(20)) > float(fewer(10))
