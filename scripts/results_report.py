@@ -86,6 +86,9 @@ class Point:
                             for d in dirs if (d / "every_step.json").exists()]
         self.no_messages = [json.loads((d / "no_messages.json").read_text())
                             for d in dirs if (d / "no_messages.json").exists()]
+        # How the agents moved in each seed's final evaluation; None unless every seed measured it.
+        motions = [s.get("eval_motion") for s in self.summaries]
+        self.motions = None if None in motions else motions
 
     def mean(self, field):
         return statistics.mean(row[field] if field in row else summary[field]
@@ -1192,75 +1195,110 @@ configs, seeds and budget."""))
     print()
     print("Returns: the final evaluation's per-agent return, mean +- standard error over seeds.")
     print()
-    print(textwrap.fill(hidden_text(points, others), width=100, break_on_hyphens=False))
-    print()
-    for text in (hidden_settings_text(points, settings), heard_none_text(points, others, settings),
-                 behaviour_text(points, others)):
+    bonus, budget = hidden_settings_text(points, settings)
+    for heading, text in ((f"At {steps / 1e6:g}M env steps", hidden_text(points, others)),
+                          ("The trigger's entropy bonus", bonus),
+                          ("A longer budget", budget),
+                          ("Without the messages", heard_none_text(points, others, settings)),
+                          ("What the agents do", behaviour_text(points, others))):
         if text:
+            print(f"### {heading}")
+            print()
             print(textwrap.fill(text, width=100, break_on_hyphens=False))
             print()
 
 
-STILL = 0.05
-
-
-def trace_stats(point):
-    """Over the traced episodes of `point`'s seeds (eval_trace.json, the final evaluation's first
-    episodes), per agent-episode: the share of its steps that apply the no-op (action 0), whether
-    it stays within STILL of where it started at every step, and the step of its last move
-    (counted from 1; 0: none); with the episodes traced per seed."""
-    rows, traced = [], set()
-    for d in sorted((RESULTS / point.path).glob("seed*")):
-        if int(d.name.removeprefix("seed")) not in point.seeds:
-            continue
-        episodes = json.loads((d / "eval_trace.json").read_text())["episodes"]
-        traced.add(len(episodes))
-        for episode in episodes:
-            steps, pos = episode["action"], episode["agent_pos"]
-            for i in range(len(steps[0])):
-                moves = [t for t, step in enumerate(steps) if step[i] != 0]
-                rows.append((sum(step[i] == 0 for step in steps) / len(steps),
-                             all(math.dist(pos[0][i], p[i]) < STILL for p in pos),
-                             moves[-1] + 1 if moves else 0))
-    if len(traced) != 1:
-        raise SystemExit(f"results_report: the seeds of results/{point.path} trace different counts")
-    return rows, traced.pop(), len(steps)
-
-
 def behaviour_text(points, others):
-    """What the agents of the hidden section do, from the traces, in words (RESULTS only)."""
+    """What the agents of the hidden section do, in words (RESULTS only): the final evaluations'
+    motion (summary.json's `eval_motion`, over every evaluation episode) of every point that has
+    one; nothing unless each method's hidden and observed points have it."""
     runs = {(v, which): a for v, pair in points.items() for which, a in zip(("hidden", "observed"), pair)}
     runs.update({(v, f"penalty {penalty_of(a):g}"): a for v in ("et_ippo", "aet_ippo") for a in others[v]})
-    stats = {k: trace_stats(a) for k, a in runs.items()}
-    count = {len(rows) for rows, _, _ in stats.values()}
-    traced = {n for _, n, _ in stats.values()}
-    length = {n for _, _, n in stats.values()}
-    pct = lambda x: f"{100 * x:.0f}%"
-    noop = lambda k: statistics.mean(r[0] for r in stats[k][0])
-    last = lambda k: statistics.median(r[2] for r in stats[k][0])
-    idle = lambda k: sum(r[1] for r in stats[k][0])
-    penalty = penalty_of(points["et_ippo"][0])
-    text = (f"What the agents do (the final evaluation's traced episodes, {' or '.join(map(str, sorted(traced)))} "
-            f"per seed: {' or '.join(map(str, sorted(count)))} agent-episodes per point): the share of their "
-            "steps that apply the no-op (\"no action\") is " + "; ".join(
-                f"{label(v)} {pct(noop((v, 'hidden')))} with the positions hidden and "
-                f"{pct(noop((v, 'observed')))} observed" for v in points)
-            + f"; the median step of an agent's last move (of {' or '.join(map(str, sorted(length)))}) " + "; ".join(
-                f"{label(v)} {last((v, 'hidden')):g} hidden, {last((v, 'observed')):g} observed" for v in points)
+    runs = {k: a for k, a in runs.items() if a.motions is not None}
+    if not all((v, w) in runs for v in points for w in ("hidden", "observed")):
+        return ""
+    episodes = {s["eval_episodes"] for a in runs.values() for s in a.summaries}
+    steps = {c["env"]["max_cycles"] for a in runs.values() for c in a.configs}
+    if len(episodes) != 1 or len(steps) != 1:
+        raise SystemExit("results_report: the hidden section's motions differ in what they measure")
+    pct = lambda x: f"{100 * x:.1f}%"
+    of = lambda k, field: [m[field] for m in runs[k].motions]
+    mean = lambda k, field: statistics.mean(of(k, field))
+    text = (f"From each run's final evaluation (all {episodes.pop()} episodes, summary.json's "
+            "`eval_motion`; means over seeds): the share of the agents' steps that apply no movement "
+            "(the no-op, held or chosen) is " + "; ".join(
+                f"{label(v)} {pct(mean((v, 'hidden'), 'no_move_share'))} with the positions hidden and "
+                f"{pct(mean((v, 'observed'), 'no_move_share'))} observed" for v in points)
+            + f"; the median step of an agent's last move (of {steps.pop()}) " + "; ".join(
+                f"{label(v)} {fmt(mean((v, 'hidden'), 'last_move_median'), 1)} hidden, "
+                f"{fmt(mean((v, 'observed'), 'last_move_median'), 1)} observed" for v in points)
             + ". ")
     triggered = [(v, w) for v in ("et_ippo", "aet_ippo") for w in ("hidden", "observed")]
+    noop = lambda k: mean(k, "no_move_share")
+    last = lambda k: mean(k, "last_move_median")
     if all(noop(k) > 2 * noop(("ippo", k[1])) and last(k) < last(("ippo", k[1])) / 2 for k in triggered):
         text += ("An event-triggered agent makes its moves early and then holds the no-op, coasting to "
                  "a stop under the damping (a held move keeps pushing it on), where IPPO's agents, "
                  "deciding at every step, keep correcting to the end. ")
+    idle = lambda k, where: (f"{pct(mean(k, 'still_share'))} {where}" + ("" if not any(of(k, "still_share")) else
+                             " (seeds " + ", ".join(pct(x) for x in of(k, "still_share")) + ")"))
+    penalty = penalty_of(points["et_ippo"][0])
     lows = lambda v: [q for q in runs if q[0] == v and q[1].startswith("penalty")]
-    text += (f"Agent-episodes in which the agent never leaves its start (stays within {STILL:g} of it "
-             f"at every step), of {' or '.join(map(str, sorted(count)))}: " + "; ".join(
-                 f"{label(v)} {idle((v, 'hidden'))} with the positions hidden"
-                 + ("" if v == "ippo" else f" at penalty {penalty:g}")
-                 + "".join(f" ({idle(q)} at {q[1].removeprefix('penalty ')})" for q in lows(v))
-                 + f", {idle((v, 'observed'))} observed" for v in points) + ".")
+    text += (f"The share of agent-episodes in which the agent never leaves its start (stays within "
+             f"{within_of(runs):g} of it at every step, less than one move from rest): " + "; ".join(
+                 f"{label(v)} " + ", ".join(
+                     [idle((v, "hidden"), "with the positions hidden"
+                           + ("" if v == "ippo" else f" at penalty {penalty:g}"))]
+                     + [idle(q, f"at {q[1].removeprefix('penalty ')}") for q in lows(v)]
+                     + [idle((v, "observed"), "observed")]) for v in points) + ". ")
+    still, asleep = sleepers([a for k, a in runs.items() if k[0] != "ippo" and k[1] != "observed"],
+                             within_of(runs))
+    if still:
+        text += (f"Of the {still} such agent-episodes of the triggered runs with the positions hidden in "
+                 "the traced episodes "
+                 f"(eval_trace.json, the first {TRACED} of each evaluation), {asleep} made one decision, "
+                 "the forced one at the first step, chose the no-op and never decided again")
+        if asleep == still:
+            text += (": an agent at rest with the others hidden observes the same thing at every "
+                     "step, so its trigger sees no error and the no-op held, only the age since its "
+                     "event growing: the inputs of an agent that has reached its landmark and stopped, "
+                     "but for the landmarks' offsets")
+        text += "."
     return text.rstrip()
+
+
+# Episodes per seed that eval_trace.json holds (learner/src/run.rs, TRACED_EPISODES).
+TRACED = 4
+
+
+def within_of(runs):
+    """The one `still_within` of the motions of `runs` (a dict of Points)."""
+    within = {m["still_within"] for a in runs.values() for m in a.motions}
+    if len(within) != 1:
+        raise SystemExit("results_report: the motions compared measure stillness differently")
+    return within.pop()
+
+
+def sleepers(points, within):
+    """Over the traced episodes of `points`: the agent-episodes that stay within `within` of their
+    start at every step, and how many of them had one event (the first step's) and applied only the
+    no-op."""
+    still = asleep = 0
+    for a in points:
+        for seed in a.seeds:
+            trace = json.loads((RESULTS / a.path / f"seed{seed}" / "eval_trace.json").read_text())
+            if len(trace["episodes"]) != TRACED:
+                raise SystemExit(f"results_report: results/{a.path}/seed{seed} traces "
+                                 f"{len(trace['episodes'])} episodes, not {TRACED}")
+            for episode in trace["episodes"]:
+                pos = episode["agent_pos"]
+                for i in range(trace["n_agents"]):
+                    if all(math.dist(pos[0][i], p[i]) < within for p in pos):
+                        still += 1
+                        asleep += (sum(step[i] for step in episode["event"]) == 1
+                                   and episode["event"][0][i] == 1
+                                   and all(step[i] == 0 for step in episode["action"]))
+    return still, asleep
 
 
 def heard_none_text(points, others, settings):
@@ -1317,7 +1355,8 @@ def hidden_brief(points):
 
 
 def hidden_settings_text(points, settings):
-    """What the hidden runs with one more setting changed show, in words (RESULTS only)."""
+    """What the hidden runs with one more setting changed show, in words (RESULTS only): the
+    paragraph on the trigger-entropy bonus and the one on the longer budget ("" without records)."""
     text = ""
     ent = settings.get("trigger_ent_coef", {})
     if "et_ippo" in ent and "aet_ippo" in ent:
@@ -1355,6 +1394,7 @@ def hidden_settings_text(points, settings):
             if (moved["aet_ippo"] and not apart((seen["aet_ippo"][0].ret, seen["aet_ippo"][0].se),
                                                 (seen["aet_ippo"][1].ret, seen["aet_ippo"][1].se))):
                 text += "The bonus lifts AET-IPPO only where the positions are hidden. "
+    bonus, text = text.rstrip(), ""
     long = settings.get("total_env_steps", {})
     if all(v in long and long[v][1] is not None for v in points):
         steps = long["et_ippo"][0].configs[0]["train"]["total_env_steps"]
@@ -1381,7 +1421,115 @@ def hidden_settings_text(points, settings):
         else:
             text += ("The longer budget does not lift AET-IPPO above ET-IPPO either, at these "
                      "configs' trigger-entropy bonus. ")
+    return bonus, text.rstrip()
+
+
+ANONYMOUS = "hidden_anonymous"
+
+
+def id_twins(anonymous, named):
+    """Whether each of `anonymous`'s configs is its seed's `named` config without agent ids.
+    Fails if an anonymous record has them."""
+    for a, n in zip(anonymous.configs, named.configs):
+        if a["model"]["agent_id"] is not False:
+            raise SystemExit(f"results_report: results/{anonymous.path} has agent ids")
+        if without(a, "model", lambda k, x: k == "agent_id") != without(n, "model", lambda k, x: k == "agent_id"):
+            return False
+    return True
+
+
+def anonymous_points():
+    """Each method's (without ids, with ids) Points with the positions hidden, the hidden_others
+    sweep's default points over the same seeds, and the same without ids with the positions
+    observed (the sweep's `<method>_observed` variants) where there are records; None until every
+    method has records. Fails unless each pair is a config with and without ids, or hidden and
+    observed, seed for seed."""
+    if not all(has_records(f"{ANONYMOUS}/{v}/default") for v in SEEN):
+        return None
+    points = {}
+    for variant in SEEN:
+        anonymous = Point(f"{ANONYMOUS}/{variant}/default")
+        named = Point(f"{HIDDEN}/{variant}/default", anonymous.seeds)
+        if named.seeds != anonymous.seeds or not id_twins(anonymous, named):
+            raise SystemExit(f"results_report: results/{anonymous.path} is not results/{named.path} "
+                             "without agent ids")
+        seen = None
+        if has_records(f"{ANONYMOUS}/{variant}_observed/default"):
+            seen = Point(f"{ANONYMOUS}/{variant}_observed/default", anonymous.seeds)
+            if seen.seeds != anonymous.seeds or not observed_twins(anonymous, seen):
+                raise SystemExit(f"results_report: results/{seen.path} is not results/{anonymous.path} "
+                                 "with the positions observed")
+        points[variant] = (anonymous, named, seen)
+    return points
+
+
+def anonymous_text(points):
+    """The hidden_anonymous verdicts in words, for RESULTS and the README."""
+    (ippo, ippo_ids, _), (et, et_ids, _), (aet, aet_ids, _) = (points[v] for v in SEEN)
+    parts = [f"{label(v)} {a.r_se}" + ("" if v == "ippo" else f" at rate {a.rt}")
+             + f" (with ids {n.r}, {level(a, n, 'its run with ids')})" for v, (a, n, _) in points.items()]
+    text = ("Without agent ids and with the others' positions hidden: " + "; ".join(parts) + ". ")
+    text += (f"There AET-IPPO is {level(aet, et, 'ET-IPPO')} and {level(aet, ippo, 'IPPO')}"
+             + (f" (by {fmt(ippo.ret - aet.ret)}, at {aet.pct} of IPPO's decisions)" if ippo.ret > aet.ret else "")
+             + ". ")
+    if aet.ret > et.ret and apart((aet.ret, aet.se), (et.ret, et.se)):
+        text += (f"Where nothing but the messages tells agents that see the same landmarks apart, the "
+                 f"messages pay: AET-IPPO's lead over ET-IPPO is {fmt(aet.ret - et.ret)} "
+                 f"({fmt((aet.ret - et.ret) / math.hypot(aet.se, et.se), 1)} standard errors of the "
+                 f"difference, {len(aet.seeds)} seeds), against {fmt(aet_ids.ret - et_ids.ret)} with ids. ")
+    if all(seen is not None for _, _, seen in points.values()):
+        text += ("With the positions observed, still without ids: " + "; ".join(
+            f"{label(v)} {seen.r_se}" + ("" if v == "ippo" else f" at rate {seen.rt}")
+            + f" ({hiding(a, seen)})" for v, (a, _, seen) in points.items()) + ". ")
+    if all(a.motions is not None for a, _, _ in points.values()):
+        share = lambda a: f"{100 * statistics.mean(m['still_share'] for m in a.motions):.1f}%"
+        text += ("The share of agent-episodes in which the agent never leaves its start (What the "
+                 "agents do, above): " + "; ".join(
+                     f"{label(v)} {share(a)}" + (f" (with ids {share(n)})" if n.motions is not None else "")
+                     for v, (a, n, _) in points.items()) + ". ")
+    deaf = aet.heard_none
+    if deaf is not None:
+        ret, se, rate = deaf
+        text += (f"Evaluated with no one hearing anyone (no_messages.json) the same AET-IPPO policies "
+                 f"return {fmt(ret)} +- {fmt(se)} at rate {fmt(rate)}, "
+                 f"{'a loss' if aet.ret > ret else 'a gain'} of {fmt(abs(aet.ret - ret))}"
+                 + (f" (with ids {fmt(aet_ids.ret - aet_ids.heard_none[0])})"
+                    if aet_ids.heard_none is not None else "") + ". ")
     return text.rstrip()
+
+
+def hidden_anonymous_section():
+    """IPPO, ET-IPPO and AET-IPPO with the positions hidden and no agent ids, against the same
+    with ids (and without ids with the positions observed, where trained)."""
+    points = anonymous_points()
+    if points is None:
+        return
+    anonymous = points["aet_ippo"][0]
+    steps = anonymous.configs[0]["train"]["total_env_steps"]
+    print("## Beyond the paper: AET where only the messages tell the agents apart (`simple_spread`)")
+    print()
+    print(fill(f"""Sweep file `configs/sweeps/{ANONYMOUS}.toml`; records in `results/{ANONYMOUS}/`. Rebuild
+with `scripts/results.sh {ANONYMOUS}`. The parameters are shared across agents, and by default each
+agent's input ends with a one-hot id (`model.agent_id`), with which agent i can learn to make for
+"its" landmark without knowing where the others are, so that the id may stand in for the hidden
+positions of the previous section. Here `model.agent_id = false` and `env.observe_others = false`:
+agents that see the same landmarks see the same thing, and only AET's messages can tell them apart. {steps / 1e6:g}M env steps, seeds
+{', '.join(map(str, anonymous.seeds))}; the rows with ids are the `{HIDDEN}` sweep's default points
+(the same configs and seeds with ids)."""))
+    print()
+    print("| method | penalty | agent ids | others' positions | return | trigger rate | messages per agent-step | critic EV |")
+    print("|---|---|---|---|---|---|---|---|")
+    for variant, (a, n, seen) in points.items():
+        penalty = "-" if variant == "ippo" else f"{penalty_of(a):g}"
+        for ids, which, q in (("no", "hidden", a), ("yes", "hidden", n), ("no", "observed", seen)):
+            if q is not None:
+                print(f"| {label(variant)} | {penalty} | {ids} | {which} | {q.r_se} | {q.rt} | {q.msgs} | "
+                      f"{fmt(q.mean('explained_variance_last10'), 2)} |")
+    print()
+    print("Returns: the final evaluation's per-agent return, mean +- standard error over seeds.")
+    print()
+    print(textwrap.fill(anonymous_text(points), width=100, break_on_hyphens=False))
+    print()
 
 
 def penalty_of(point):
@@ -1495,7 +1643,7 @@ def comparison_sweeps():
     """The sweeps whose points are alternatives of one method, with targets and claims."""
     return sorted(p.stem for p in SWEEPS.glob("*.toml")
                   if p.stem not in SCALING
-                  and p.stem not in (HOLDING, EVERY_STEP, WARMUP, AET_LR, AET_ENTROPY, HIDDEN))
+                  and p.stem not in (HOLDING, EVERY_STEP, WARMUP, AET_LR, AET_ENTROPY, HIDDEN, ANONYMOUS))
 
 
 def readme_summary():
@@ -1618,6 +1766,12 @@ at 3M its holds cost {fmt(held.every - held.ret)} (sweep `holding`). On the inte
         out.append(bullet(f"""With the other agents' positions hidden from the observation
 (`env.observe_others = false`, sweep `{HIDDEN}`, {steps / 1e6:g}M env steps, {len(aet.seeds)} seeds), where only AET's
 messages say where the others are. {hidden_text(*found)} {hidden_brief(found[0])}"""))
+    anonymous = anonymous_points()
+    if anonymous:
+        aet = anonymous["aet_ippo"][0]
+        out.append(bullet(f"""With the positions hidden and no agent ids (`model.agent_id = false`,
+sweep `{ANONYMOUS}`, {aet.configs[0]["train"]["total_env_steps"] / 1e6:g}M env steps, {len(aet.seeds)} seeds), where
+only the messages tell agents that see the same landmarks apart. {anonymous_text(anonymous)}"""))
 
     share = {q: Point(f"every_step/et_ippo/every_step_share={q}") for q in ("0.25", "0.5")}
     base = Point("holding/et_ippo/total_env_steps=3000000")
@@ -1685,6 +1839,7 @@ def main():
     holding_section()
     every_step_section()
     hidden_others_section()
+    hidden_anonymous_section()
     if any((RESULTS / name / "sweep.csv").exists() for name in SCALING):
         print("## Beyond the paper: larger teams, range-limited communication, continuous actions")
         print()
