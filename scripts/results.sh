@@ -12,9 +12,9 @@
 # stopped. N runs go in parallel (default 2).
 # The holding sweep's runs with a learned trigger are also evaluated deciding at every step
 # (`etmapg eval --every-step`), into every_step.json beside their records, and the AET runs of the
-# hidden_others sweep and the every_step sweep's AET runs without the share with every agent
-# hearing only itself (`etmapg eval --set trigger.comm_graph=none`: how much the policy depends on
-# the messages), into no_messages.json.
+# hidden_others and hidden_anonymous sweeps and the every_step sweep's AET runs without the share
+# with every agent hearing only itself (`etmapg eval --set trigger.comm_graph=none`: how much the
+# policy depends on the messages), into no_messages.json.
 # --report-only trains nothing: it rebuilds the sweep tables, docs/RESULTS.md and the README's
 # summary of the results from the records.
 set -euo pipefail
@@ -67,7 +67,9 @@ for name in "${sweeps[@]}"; do
   # The evaluations beside the records (header), with each run's own seed and episodes.
   case "$name" in
     holding) evaluate_records holding '*/*' every_step.json --every-step ;;
-    hidden_others) evaluate_records hidden_others 'aet_ippo*/*' no_messages.json --set trigger.comm_graph=none ;;
+    hidden_others | hidden_anonymous)
+      evaluate_records "$name" 'aet_ippo*/*' no_messages.json --set trigger.comm_graph=none
+      ;;
     every_step)
       evaluate_records every_step aet_ippo/every_step_share=0 no_messages.json \
         --set trigger.comm_graph=none

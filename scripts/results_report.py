@@ -1428,12 +1428,16 @@ ANONYMOUS = "hidden_anonymous"
 
 
 def id_twins(anonymous, named):
-    """Whether each of `anonymous`'s configs is its seed's `named` config without agent ids.
-    Fails if an anonymous record has them."""
+    """Whether each of `anonymous`'s configs is its seed's `named` config without agent ids
+    (AET's observed point with ids, from the every-step sweep, writes
+    `trigger.every_step_share = 0`, the default that the sweep's configs leave out). Fails if an
+    anonymous record has them."""
+    ids = lambda k, x: k == "agent_id"
+    share = lambda k, x: k == "every_step_share" and x == 0
     for a, n in zip(anonymous.configs, named.configs):
         if a["model"]["agent_id"] is not False:
             raise SystemExit(f"results_report: results/{anonymous.path} has agent ids")
-        if without(a, "model", lambda k, x: k == "agent_id") != without(n, "model", lambda k, x: k == "agent_id"):
+        if without(a, "model", ids) != without(without(n, "model", ids), "trigger", share):
             return False
     return True
 
@@ -1441,9 +1445,9 @@ def id_twins(anonymous, named):
 def anonymous_points():
     """Each method's (without ids, with ids) Points with the positions hidden, the hidden_others
     sweep's default points over the same seeds, and the same without ids with the positions
-    observed (the sweep's `<method>_observed` variants) where there are records; None until every
-    method has records. Fails unless each pair is a config with and without ids, or hidden and
-    observed, seed for seed."""
+    observed (the sweep's `<method>_observed` variants, None without records) with its twin with
+    ids (SEEN); None until every method has records. Fails unless each pair is a config with and
+    without ids, or hidden and observed, seed for seed."""
     if not all(has_records(f"{ANONYMOUS}/{v}/default") for v in SEEN):
         return None
     points = {}
@@ -1459,12 +1463,18 @@ def anonymous_points():
             if seen.seeds != anonymous.seeds or not observed_twins(anonymous, seen):
                 raise SystemExit(f"results_report: results/{seen.path} is not results/{anonymous.path} "
                                  "with the positions observed")
+            seen_ids = Point(SEEN[variant], anonymous.seeds)
+            if seen_ids.seeds != anonymous.seeds or not id_twins(seen, seen_ids):
+                raise SystemExit(f"results_report: results/{seen.path} is not results/{seen_ids.path} "
+                                 "without agent ids")
+            seen = (seen, seen_ids)
         points[variant] = (anonymous, named, seen)
     return points
 
 
-def anonymous_text(points):
-    """The hidden_anonymous verdicts in words, for RESULTS and the README."""
+def anonymous_text(points, brief=False):
+    """The hidden_anonymous verdicts in words, for RESULTS, and `brief`ly (the hidden returns and
+    AET-IPPO against the others) for the README."""
     (ippo, ippo_ids, _), (et, et_ids, _), (aet, aet_ids, _) = (points[v] for v in SEEN)
     parts = [f"{label(v)} {a.r_se}" + ("" if v == "ippo" else f" at rate {a.rt}")
              + f" (with ids {n.r}, {level(a, n, 'its run with ids')})" for v, (a, n, _) in points.items()]
@@ -1477,10 +1487,23 @@ def anonymous_text(points):
                  f"messages pay: AET-IPPO's lead over ET-IPPO is {fmt(aet.ret - et.ret)} "
                  f"({fmt((aet.ret - et.ret) / math.hypot(aet.se, et.se), 1)} standard errors of the "
                  f"difference, {len(aet.seeds)} seeds), against {fmt(aet_ids.ret - et_ids.ret)} with ids. ")
+    if brief:
+        return text.rstrip()
     if all(seen is not None for _, _, seen in points.values()):
         text += ("With the positions observed, still without ids: " + "; ".join(
             f"{label(v)} {seen.r_se}" + ("" if v == "ippo" else f" at rate {seen.rt}")
-            + f" ({hiding(a, seen)})" for v, (a, _, seen) in points.items()) + ". ")
+            + f" ({hiding(a, seen)}; with ids {ids.r}, {level(seen, ids, 'its run with ids')})"
+            for v, (a, _, (seen, ids)) in points.items()) + ". ")
+        if not apart((points["ippo"][2][0].ret, points["ippo"][2][0].se),
+                     (points["ippo"][2][1].ret, points["ippo"][2][1].se)) and ippo.ret < ippo_ids.ret:
+            text += ("So IPPO's agents need the ids only where the positions are hidden: there the id "
+                     "stands in for knowing where the others are. ")
+        above = lambda a, b: a.ret > b.ret and apart((a.ret, a.se), (b.ret, b.se))
+        gains = [v for v, (a, n, (seen, ids)) in points.items() if above(a, n) and above(seen, ids)]
+        if gains == ["aet_ippo"]:
+            text += ("AET-IPPO, alone of the three, returns more without the ids than with them, with "
+                     "the positions hidden and observed alike. ")
+    seen_aet = points["aet_ippo"][2]
     if all(a.motions is not None for a, _, _ in points.values()):
         share = lambda a: f"{100 * statistics.mean(m['still_share'] for m in a.motions):.1f}%"
         text += ("The share of agent-episodes in which the agent never leaves its start (What the "
@@ -1494,7 +1517,11 @@ def anonymous_text(points):
                  f"return {fmt(ret)} +- {fmt(se)} at rate {fmt(rate)}, "
                  f"{'a loss' if aet.ret > ret else 'a gain'} of {fmt(abs(aet.ret - ret))}"
                  + (f" (with ids {fmt(aet_ids.ret - aet_ids.heard_none[0])})"
-                    if aet_ids.heard_none is not None else "") + ". ")
+                    if aet_ids.heard_none is not None else ""))
+        if seen_aet is not None and seen_aet[0].heard_none is not None:
+            text += (f"; with the positions observed {fmt(seen_aet[0].heard_none[0])}, a loss of "
+                     f"{fmt(seen_aet[0].ret - seen_aet[0].heard_none[0])}")
+        text += ". "
     return text.rstrip()
 
 
@@ -1521,7 +1548,8 @@ agents that see the same landmarks see the same thing, and only AET's messages c
     print("|---|---|---|---|---|---|---|---|")
     for variant, (a, n, seen) in points.items():
         penalty = "-" if variant == "ippo" else f"{penalty_of(a):g}"
-        for ids, which, q in (("no", "hidden", a), ("yes", "hidden", n), ("no", "observed", seen)):
+        for ids, which, q in (("no", "hidden", a), ("yes", "hidden", n),
+                              ("no", "observed", seen and seen[0])):
             if q is not None:
                 print(f"| {label(variant)} | {penalty} | {ids} | {which} | {q.r_se} | {q.rt} | {q.msgs} | "
                       f"{fmt(q.mean('explained_variance_last10'), 2)} |")
@@ -1771,7 +1799,7 @@ messages say where the others are. {hidden_text(*found)} {hidden_brief(found[0])
         aet = anonymous["aet_ippo"][0]
         out.append(bullet(f"""With the positions hidden and no agent ids (`model.agent_id = false`,
 sweep `{ANONYMOUS}`, {aet.configs[0]["train"]["total_env_steps"] / 1e6:g}M env steps, {len(aet.seeds)} seeds), where
-only the messages tell agents that see the same landmarks apart. {anonymous_text(anonymous)}"""))
+only the messages tell agents that see the same landmarks apart. {anonymous_text(anonymous, brief=True)}"""))
 
     share = {q: Point(f"every_step/et_ippo/every_step_share={q}") for q in ("0.25", "0.5")}
     base = Point("holding/et_ippo/total_env_steps=3000000")
