@@ -1251,12 +1251,12 @@ def behaviour_text(points, others):
                            + ("" if v == "ippo" else f" at penalty {penalty:g}"))]
                      + [idle(q, f"at {q[1].removeprefix('penalty ')}") for q in lows(v)]
                      + [idle((v, "observed"), "observed")]) for v in points) + ". ")
-    still, asleep = sleepers([a for k, a in runs.items() if k[0] != "ippo" and k[1] != "observed"],
+    still, asleep, traced = sleepers([a for k, a in runs.items() if k[0] != "ippo" and k[1] != "observed"],
                              within_of(runs))
     if still:
         text += (f"Of the {still} such agent-episodes of the triggered runs with the positions hidden in "
                  "the traced episodes "
-                 f"(eval_trace.json, the first {TRACED} of each evaluation), {asleep} made one decision, "
+                 f"(eval_trace.json, the first {traced} of each evaluation), {asleep} made one decision, "
                  "the forced one at the first step, chose the no-op and never decided again")
         if asleep == still:
             text += (": an agent at rest with the others hidden observes the same thing at every "
@@ -1265,10 +1265,6 @@ def behaviour_text(points, others):
                      "but for the landmarks' offsets")
         text += "."
     return text.rstrip()
-
-
-# Episodes per seed that eval_trace.json holds (learner/src/run.rs, TRACED_EPISODES).
-TRACED = 4
 
 
 def within_of(runs):
@@ -1281,15 +1277,14 @@ def within_of(runs):
 
 def sleepers(points, within):
     """Over the traced episodes of `points`: the agent-episodes that stay within `within` of their
-    start at every step, and how many of them had one event (the first step's) and applied only the
-    no-op."""
+    start at every step, how many of them had one event (the first step's) and applied only the
+    no-op, and the episodes traced per seed."""
     still = asleep = 0
+    traced = set()
     for a in points:
         for seed in a.seeds:
             trace = json.loads((RESULTS / a.path / f"seed{seed}" / "eval_trace.json").read_text())
-            if len(trace["episodes"]) != TRACED:
-                raise SystemExit(f"results_report: results/{a.path}/seed{seed} traces "
-                                 f"{len(trace['episodes'])} episodes, not {TRACED}")
+            traced.add(len(trace["episodes"]))
             for episode in trace["episodes"]:
                 pos = episode["agent_pos"]
                 for i in range(trace["n_agents"]):
@@ -1298,7 +1293,9 @@ def sleepers(points, within):
                         asleep += (sum(step[i] for step in episode["event"]) == 1
                                    and episode["event"][0][i] == 1
                                    and all(step[i] == 0 for step in episode["action"]))
-    return still, asleep
+    if len(traced) != 1:
+        raise SystemExit("results_report: the records compared trace different episode counts")
+    return still, asleep, traced.pop()
 
 
 def heard_none_text(points, others, settings):
@@ -1394,6 +1391,15 @@ def hidden_settings_text(points, settings):
             if (moved["aet_ippo"] and not apart((seen["aet_ippo"][0].ret, seen["aet_ippo"][0].se),
                                                 (seen["aet_ippo"][1].ret, seen["aet_ippo"][1].se))):
                 text += "The bonus lifts AET-IPPO only where the positions are hidden. "
+    if "et_ippo" in ent and "aet_ippo" in ent:
+        pairs = {v: (ent[v][0], points[v][0]) for v in ("et_ippo", "aet_ippo")}
+        if all(a.motions is not None and b.motions is not None for a, b in pairs.values()):
+            still = lambda a: f"{100 * statistics.mean(m['still_share'] for m in a.motions):.1f}%"
+            text += ("The share of agent-episodes in which the agent never leaves its start (What the "
+                     "agents do, below): " + "; ".join(
+                         f"{label(v)} {still(a)} at bonus {a.configs[0]['algo']['trigger_ent_coef']:g} against "
+                         f"{still(b)} at {b.configs[0]['algo']['trigger_ent_coef']:g}" for v, (a, b) in pairs.items())
+                     + ". ")
     bonus, text = text.rstrip(), ""
     long = settings.get("total_env_steps", {})
     if all(v in long and long[v][1] is not None for v in points):
@@ -1472,6 +1478,59 @@ def anonymous_points():
     return points
 
 
+def anonymous_long():
+    """Each method's (without ids, with ids) Points at the hidden_anonymous sweep's longer budget
+    (its `total_env_steps=` points, against the hidden_others sweep's of the same budget), or {}
+    until every method has records there."""
+    found = {}
+    for variant in SEEN:
+        for d in sorted((RESULTS / ANONYMOUS / variant).glob("total_env_steps=*")):
+            path = f"{ANONYMOUS}/{variant}/{d.name}"
+            if not has_records(path):
+                continue
+            anonymous = Point(path)
+            named = Point(f"{HIDDEN}/{variant}/{d.name}", anonymous.seeds)
+            if named.seeds != anonymous.seeds or not id_twins(anonymous, named):
+                raise SystemExit(f"results_report: results/{path} is not results/{named.path} "
+                                 "without agent ids")
+            found[variant] = (anonymous, named)
+    return found if len(found) == len(SEEN) else {}
+
+
+def anonymous_long_text(long, brief=False):
+    """The hidden_anonymous runs at the longer budget in words ("" without them), `brief`ly
+    (without the no-messages evaluation) for the README."""
+    if not long:
+        return ""
+    (ippo, _), (et, et_ids), (aet, aet_ids) = (long[v] for v in SEEN)
+    steps = aet.configs[0]["train"]["total_env_steps"]
+    text = (f"At {steps / 1e6:g}M env steps (seeds {', '.join(map(str, aet.seeds))}), without ids: " + "; ".join(
+        f"{label(v)} {a.r_se}" + ("" if v == "ippo" else f" at rate {a.rt}")
+        + f" (with ids {n.r}, {level(a, n, 'its run with ids')})" for v, (a, n) in long.items())
+        + f". AET-IPPO is {level(aet, et, 'ET-IPPO')}")
+    if aet.ret > et.ret and apart((aet.ret, aet.se), (et.ret, et.se)):
+        text += (f" by {fmt(aet.ret - et.ret)} ({fmt((aet.ret - et.ret) / math.hypot(aet.se, et.se), 1)} "
+                 f"standard errors of the difference; {fmt(aet_ids.ret - et_ids.ret)} with ids)")
+    text += f" and {level(aet, ippo, 'IPPO')}"
+    if ippo.ret > aet.ret:
+        text += f" (by {fmt(ippo.ret - aet.ret)}, at {aet.pct} of IPPO's decisions)"
+    elif apart((aet.ret, aet.se), (ippo.ret, ippo.se)):
+        seeds = lambda a: [x["eval_return_mean"] for x in a.summaries]
+        every = (f"; every AET-IPPO seed, {fmt(min(seeds(aet)))} to {fmt(max(seeds(aet)))}, above every "
+                 f"IPPO seed, {fmt(min(seeds(ippo)))} to {fmt(max(seeds(ippo)))}"
+                 if min(seeds(aet)) > max(seeds(ippo)) else "")
+        text += (f" by {fmt(aet.ret - ippo.ret)} ({fmt((aet.ret - ippo.ret) / math.hypot(aet.se, ippo.se), 1)} "
+                 f"standard errors{every}), deciding at {aet.pct} of the agent-steps: where only the messages "
+                 "can tell the agents apart, AET-IPPO's agents outdo IPPO's, which decide at every step "
+                 "but hear no one")
+    text += ". "
+    deaf = aet.heard_none
+    if deaf is not None and not brief:
+        text += (f"With no one hearing anyone its policies return {fmt(deaf[0])} +- {fmt(deaf[1])}, a "
+                 f"{'loss' if aet.ret > deaf[0] else 'gain'} of {fmt(abs(aet.ret - deaf[0]))}. ")
+    return text.rstrip()
+
+
 def anonymous_text(points, brief=False):
     """The hidden_anonymous verdicts in words, for RESULTS, and `brief`ly (the hidden returns and
     AET-IPPO against the others) for the README."""
@@ -1544,20 +1603,26 @@ agents that see the same landmarks see the same thing, and only AET's messages c
 {', '.join(map(str, anonymous.seeds))}; the rows with ids are the `{HIDDEN}` sweep's default points
 (the same configs and seeds with ids)."""))
     print()
-    print("| method | penalty | agent ids | others' positions | return | trigger rate | messages per agent-step | critic EV |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| method | penalty | env steps | agent ids | others' positions | return | trigger rate | messages per agent-step | critic EV |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    long = anonymous_long()
     for variant, (a, n, seen) in points.items():
         penalty = "-" if variant == "ippo" else f"{penalty_of(a):g}"
-        for ids, which, q in (("no", "hidden", a), ("yes", "hidden", n),
-                              ("no", "observed", seen and seen[0])):
+        rows = [("no", "hidden", a), ("yes", "hidden", n), ("no", "observed", seen and seen[0])]
+        rows += [(ids, "hidden", q) for ids, q in zip(("no", "yes"), long.get(variant, ()))]
+        for ids, which, q in rows:
             if q is not None:
-                print(f"| {label(variant)} | {penalty} | {ids} | {which} | {q.r_se} | {q.rt} | {q.msgs} | "
-                      f"{fmt(q.mean('explained_variance_last10'), 2)} |")
+                budget = q.configs[0]["train"]["total_env_steps"] / 1e6
+                print(f"| {label(variant)} | {penalty} | {budget:g}M | {ids} | {which} | {q.r_se} | {q.rt} | "
+                      f"{q.msgs} | {fmt(q.mean('explained_variance_last10'), 2)} |")
     print()
     print("Returns: the final evaluation's per-agent return, mean +- standard error over seeds.")
     print()
     print(textwrap.fill(anonymous_text(points), width=100, break_on_hyphens=False))
     print()
+    if long:
+        print(textwrap.fill(anonymous_long_text(long), width=100, break_on_hyphens=False))
+        print()
 
 
 def penalty_of(point):
@@ -1799,7 +1864,8 @@ messages say where the others are. {hidden_text(*found)} {hidden_brief(found[0])
         aet = anonymous["aet_ippo"][0]
         out.append(bullet(f"""With the positions hidden and no agent ids (`model.agent_id = false`,
 sweep `{ANONYMOUS}`, {aet.configs[0]["train"]["total_env_steps"] / 1e6:g}M env steps, {len(aet.seeds)} seeds), where
-only the messages tell agents that see the same landmarks apart. {anonymous_text(anonymous, brief=True)}"""))
+only the messages tell agents that see the same landmarks apart. {anonymous_text(anonymous, brief=True)}
+{anonymous_long_text(anonymous_long(), brief=True)}"""))
 
     share = {q: Point(f"every_step/et_ippo/every_step_share={q}") for q in ("0.25", "0.5")}
     base = Point("holding/et_ippo/total_env_steps=3000000")
