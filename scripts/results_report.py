@@ -1082,9 +1082,8 @@ def without(config, section, drop):
 
 def observed_twins(hidden, seen):
     """Whether each of `seen`'s configs is its seed's `hidden` config with the positions observed
-    (AET's observed point, from the every-step sweep, writes
-    `trigger.every_step_share = 0`, the default that the hidden configs leave out). Fails if a hidden
-    record observes the others."""
+    (a `trigger.every_step_share = 0` written in `seen`, the default, is not a difference). Fails
+    if a hidden record observes the others."""
     for h, v in zip(hidden.configs, seen.configs):
         if h["env"].get("observe_others") is not False:
             raise SystemExit(f"results_report: results/{hidden.path} observes the others")
@@ -1245,7 +1244,7 @@ def behaviour_text(points, others):
     penalty = penalty_of(points["et_ippo"][0])
     lows = lambda v: [q for q in runs if q[0] == v and q[1].startswith("penalty")]
     text += (f"The share of agent-episodes in which the agent never leaves its start (stays within "
-             f"{within_of(runs):g} of it at every step, less than one move from rest): " + "; ".join(
+             f"{within_of(runs):g} of it before every step, `still_share`: README, summary.json): " + "; ".join(
                  f"{label(v)} " + ", ".join(
                      [idle((v, "hidden"), "with the positions hidden"
                            + ("" if v == "ippo" else f" at penalty {penalty:g}"))]
@@ -1260,7 +1259,8 @@ def behaviour_text(points, others):
                  "the forced one at the first step, chose the no-op and never decided again")
         if asleep == still:
             text += (": an agent at rest with the others hidden observes the same thing at every "
-                     "step, so its trigger sees no error and the no-op held, only the age since its "
+                     "step unless a collision pushes it, so its trigger sees no error and the no-op "
+                     "held, only the age since its "
                      "event growing: the inputs of an agent that has reached its landmark and stopped, "
                      "but for the landmarks' offsets")
         text += "."
@@ -1434,16 +1434,18 @@ ANONYMOUS = "hidden_anonymous"
 
 
 def id_twins(anonymous, named):
-    """Whether each of `anonymous`'s configs is its seed's `named` config without agent ids
-    (AET's observed point with ids, from the every-step sweep, writes
-    `trigger.every_step_share = 0`, the default that the sweep's configs leave out). Fails if an
-    anonymous record has them."""
+    """Whether each of `anonymous`'s configs is its seed's `named` config without agent ids (a
+    `trigger.every_step_share = 0` in either, the default, is not a difference). Fails if an
+    anonymous record has ids or a named one has none."""
     ids = lambda k, x: k == "agent_id"
     share = lambda k, x: k == "every_step_share" and x == 0
     for a, n in zip(anonymous.configs, named.configs):
         if a["model"]["agent_id"] is not False:
             raise SystemExit(f"results_report: results/{anonymous.path} has agent ids")
-        if without(a, "model", ids) != without(without(n, "model", ids), "trigger", share):
+        if n["model"]["agent_id"] is not True:
+            raise SystemExit(f"results_report: results/{named.path} has no agent ids")
+        if (without(without(a, "model", ids), "trigger", share)
+                != without(without(n, "model", ids), "trigger", share)):
             return False
     return True
 
@@ -1478,6 +1480,14 @@ def anonymous_points():
     return points
 
 
+def lead_change(aet, et, aet_ids, et_ids):
+    """AET-IPPO's lead over ET-IPPO with ids, and how it changes without them: "X: a change of ..."."""
+    change = (aet.ret - et.ret) - (aet_ids.ret - et_ids.ret)
+    se = math.hypot(aet.se, et.se, aet_ids.se, et_ids.se)
+    return (f"{fmt(aet_ids.ret - et_ids.ret)}: a change of {fmt(change)} +- {fmt(se)} "
+            f"({fmt(abs(change) / se, 1)} standard errors)")
+
+
 def anonymous_long():
     """Each method's (without ids, with ids) Points at the hidden_anonymous sweep's longer budget
     (its `total_env_steps=` points, against the hidden_others sweep's of the same budget), or {}
@@ -1510,7 +1520,7 @@ def anonymous_long_text(long, brief=False):
         + f". AET-IPPO is {level(aet, et, 'ET-IPPO')}")
     if aet.ret > et.ret and apart((aet.ret, aet.se), (et.ret, et.se)):
         text += (f" by {fmt(aet.ret - et.ret)} ({fmt((aet.ret - et.ret) / math.hypot(aet.se, et.se), 1)} "
-                 f"standard errors of the difference; {fmt(aet_ids.ret - et_ids.ret)} with ids)")
+                 "standard errors of the difference)")
     text += f" and {level(aet, ippo, 'IPPO')}"
     if ippo.ret > aet.ret:
         text += f" (by {fmt(ippo.ret - aet.ret)}, at {aet.pct} of IPPO's decisions)"
@@ -1524,6 +1534,8 @@ def anonymous_long_text(long, brief=False):
                  "can tell the agents apart, AET-IPPO's agents outdo IPPO's, which decide at every step "
                  "but hear no one")
     text += ". "
+    if aet.ret > et.ret and apart((aet.ret, aet.se), (et.ret, et.se)):
+        text += f"With ids the lead over ET-IPPO was {lead_change(aet, et, aet_ids, et_ids)}. "
     deaf = aet.heard_none
     if deaf is not None and not brief:
         text += (f"With no one hearing anyone its policies return {fmt(deaf[0])} +- {fmt(deaf[1])}, a "
@@ -1542,10 +1554,9 @@ def anonymous_text(points, brief=False):
              + (f" (by {fmt(ippo.ret - aet.ret)}, at {aet.pct} of IPPO's decisions)" if ippo.ret > aet.ret else "")
              + ". ")
     if aet.ret > et.ret and apart((aet.ret, aet.se), (et.ret, et.se)):
-        text += (f"Where nothing but the messages tells agents that see the same landmarks apart, the "
-                 f"messages pay: AET-IPPO's lead over ET-IPPO is {fmt(aet.ret - et.ret)} "
+        text += (f"AET-IPPO's lead over ET-IPPO is {fmt(aet.ret - et.ret)} "
                  f"({fmt((aet.ret - et.ret) / math.hypot(aet.se, et.se), 1)} standard errors of the "
-                 f"difference, {len(aet.seeds)} seeds), against {fmt(aet_ids.ret - et_ids.ret)} with ids. ")
+                 f"difference, {len(aet.seeds)} seeds); with ids it was {lead_change(aet, et, aet_ids, et_ids)}. ")
     if brief:
         return text.rstrip()
     if all(seen is not None for _, _, seen in points.values()):
@@ -1553,15 +1564,17 @@ def anonymous_text(points, brief=False):
             f"{label(v)} {seen.r_se}" + ("" if v == "ippo" else f" at rate {seen.rt}")
             + f" ({hiding(a, seen)}; with ids {ids.r}, {level(seen, ids, 'its run with ids')})"
             for v, (a, _, (seen, ids)) in points.items()) + ". ")
-        if not apart((points["ippo"][2][0].ret, points["ippo"][2][0].se),
-                     (points["ippo"][2][1].ret, points["ippo"][2][1].se)) and ippo.ret < ippo_ids.ret:
-            text += ("So IPPO's agents need the ids only where the positions are hidden: there the id "
-                     "stands in for knowing where the others are. ")
+        if (not apart((points["ippo"][2][0].ret, points["ippo"][2][0].se),
+                      (points["ippo"][2][1].ret, points["ippo"][2][1].se))
+                and ippo.ret < ippo_ids.ret and apart((ippo.ret, ippo.se), (ippo_ids.ret, ippo_ids.se))):
+            text += ("IPPO's agents lose by the ids' absence only where the positions are hidden, "
+                     "consistent with the id standing in there for knowing where the others are. ")
         above = lambda a, b: a.ret > b.ret and apart((a.ret, a.se), (b.ret, b.se))
         gains = [v for v, (a, n, (seen, ids)) in points.items() if above(a, n) and above(seen, ids)]
         if gains == ["aet_ippo"]:
-            text += ("AET-IPPO, alone of the three, returns more without the ids than with them, with "
-                     "the positions hidden and observed alike. ")
+            text += ("AET-IPPO alone returns measurably more without the ids than with them (by more "
+                     "than two standard errors of the difference), with the positions hidden and "
+                     "observed alike. ")
     seen_aet = points["aet_ippo"][2]
     if all(a.motions is not None for a, _, _ in points.values()):
         share = lambda a: f"{100 * statistics.mean(m['still_share'] for m in a.motions):.1f}%"
@@ -1572,14 +1585,12 @@ def anonymous_text(points, brief=False):
     deaf = aet.heard_none
     if deaf is not None:
         ret, se, rate = deaf
+        change = lambda a: f"{'a loss' if a.ret > a.heard_none[0] else 'a gain'} of {fmt(abs(a.ret - a.heard_none[0]))}"
         text += (f"Evaluated with no one hearing anyone (no_messages.json) the same AET-IPPO policies "
-                 f"return {fmt(ret)} +- {fmt(se)} at rate {fmt(rate)}, "
-                 f"{'a loss' if aet.ret > ret else 'a gain'} of {fmt(abs(aet.ret - ret))}"
-                 + (f" (with ids {fmt(aet_ids.ret - aet_ids.heard_none[0])})"
-                    if aet_ids.heard_none is not None else ""))
+                 f"return {fmt(ret)} +- {fmt(se)} at rate {fmt(rate)}, {change(aet)}"
+                 + (f" (with ids {change(aet_ids)})" if aet_ids.heard_none is not None else ""))
         if seen_aet is not None and seen_aet[0].heard_none is not None:
-            text += (f"; with the positions observed {fmt(seen_aet[0].heard_none[0])}, a loss of "
-                     f"{fmt(seen_aet[0].ret - seen_aet[0].heard_none[0])}")
+            text += f"; with the positions observed {fmt(seen_aet[0].heard_none[0])}, {change(seen_aet[0])}"
         text += ". "
     return text.rstrip()
 
@@ -1598,10 +1609,11 @@ def hidden_anonymous_section():
 with `scripts/results.sh {ANONYMOUS}`. The parameters are shared across agents, and by default each
 agent's input ends with a one-hot id (`model.agent_id`), with which agent i can learn to make for
 "its" landmark without knowing where the others are, so that the id may stand in for the hidden
-positions of the previous section. Here `model.agent_id = false` and `env.observe_others = false`:
-agents that see the same landmarks see the same thing, and only AET's messages can tell them apart. {steps / 1e6:g}M env steps, seeds
-{', '.join(map(str, anonymous.seeds))}; the rows with ids are the `{HIDDEN}` sweep's default points
-(the same configs and seeds with ids)."""))
+positions of the previous section. Here `model.agent_id = false` and `env.observe_others = false`: an
+agent sees its own position and velocity and the landmarks, but neither where the others are nor
+which agent it is, so only AET's messages can tell it which landmarks the others make for. {steps / 1e6:g}M env steps, seeds
+{', '.join(map(str, anonymous.seeds))}; the rows with ids are the `{HIDDEN}` sweep's default points, and
+at 10M its `total_env_steps=10000000` points (the same configs and seeds with ids)."""))
     print()
     print("| method | penalty | env steps | agent ids | others' positions | return | trigger rate | messages per agent-step | critic EV |")
     print("|---|---|---|---|---|---|---|---|---|")
@@ -1827,7 +1839,12 @@ optimum is 50). {"Every" if all_met else "Not every"} integrator and matrix targ
     radius = lambda r: Point(f"comm_radius/aet_ippo/comm_radius={r}")
     six = team("aet_ippo", 6)
     ratio = lambda a, b: fmt(a.mean("messages_per_agent_step") / b.mean("messages_per_agent_step"), 1)
-    out.append(bullet(f"""Beyond the paper (5M env steps, sweeps `team_size` and `comm_radius`, one or two
+    counts = sorted({len(runs) for sweep in ("team_size", "comm_radius")
+                     for runs in group(load_runs(sweep)).values()})
+    words = {1: "one", 2: "two", 3: "three", 4: "four", 5: "five"}
+    seed_range = words.get(counts[0], str(counts[0])) if len(counts) == 1 else (
+        f"{words.get(counts[0], counts[0])} to {words.get(counts[-1], counts[-1])}")
+    out.append(bullet(f"""Beyond the paper (5M env steps, sweeps `team_size` and `comm_radius`, {seed_range}
 seeds, docs/RESULTS.md): with 6 agents on `simple_spread` IPPO {team("ippo", 6).r}, ET-IPPO
 {team("et_ippo", 6).r} at {team("et_ippo", 6).pct}, AET-IPPO {six.r} at {six.pct} on the complete graph with
 {six.msgs} messages per agent-step; on graphs of radius 0.25, 0.5 and 1 AET-IPPO gets
@@ -1864,7 +1881,7 @@ messages say where the others are. {hidden_text(*found)} {hidden_brief(found[0])
         aet = anonymous["aet_ippo"][0]
         out.append(bullet(f"""With the positions hidden and no agent ids (`model.agent_id = false`,
 sweep `{ANONYMOUS}`, {aet.configs[0]["train"]["total_env_steps"] / 1e6:g}M env steps, {len(aet.seeds)} seeds), where
-only the messages tell agents that see the same landmarks apart. {anonymous_text(anonymous, brief=True)}
+only AET's messages tell an agent which landmarks the others make for. {anonymous_text(anonymous, brief=True)}
 {anonymous_long_text(anonymous_long(), brief=True)}"""))
 
     share = {q: Point(f"every_step/et_ippo/every_step_share={q}") for q in ("0.25", "0.5")}

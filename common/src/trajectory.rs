@@ -254,6 +254,12 @@ impl Rollout {
         }
     }
 
+    /// The index of the sample of agent `agent` of instance `env` at step `t`: samples are laid
+    /// out `[t][env][agent]`.
+    pub fn sample(&self, t: usize, env: usize, agent: usize) -> usize {
+        (t * self.num_envs + env) * self.n_agents + agent
+    }
+
     /// Sample `s`'s (`[t][env][agent]`) held action before its decision.
     pub fn held_of(&self, s: usize) -> Held<'_> {
         held_at(&self.held, &self.held_value, self.event.len(), s)

@@ -171,9 +171,11 @@ impl GapStats {
 }
 
 /// How far an agent of a particle task may move from where it started and still count as
-/// staying there ([`Motion::still_share`]): one movement applied from rest carries an agent
-/// `SENSITIVITY * DT * DT` = 0.05 in its step, so an agent that stays within it has not made
-/// one move's way (a collision may push it by less).
+/// staying there ([`Motion::still_share`]). A position integrates the velocity the step began
+/// with, so one movement applied from rest moves an agent 0 in its own step,
+/// `SENSITIVITY * DT * DT` = 0.05 in the next and about 0.2 as it coasts to a stop: an agent that
+/// stays within 0.05 at every step has not gone one move's first step (a collision may push it
+/// less; a move in the last two steps of an episode does not show yet).
 pub const STILL_WITHIN: f64 = 0.05;
 
 /// How the agents of a particle task moved in an evaluation, over all its agent-episodes
@@ -207,15 +209,14 @@ struct MotionTally {
 }
 
 impl MotionTally {
-    /// Adds every agent-episode of a round of whole episodes (one per instance, from a fresh
-    /// instance); nothing for environments without particles.
+    /// Adds every agent-episode of a round of whole episodes (one per instance, each from its
+    /// reset, as [`evaluate`] collects them); nothing for environments without particles.
     fn add(&mut self, config: &ExperimentConfig, rollout: &Rollout) {
-        let (n, d, envs) = (rollout.n_agents, rollout.obs_dim, rollout.num_envs);
-        let lane = |t: usize, env: usize, i: usize| (t * envs + env) * n + i;
-        for env in 0..envs {
+        let (n, d) = (rollout.n_agents, rollout.obs_dim);
+        for env in 0..rollout.num_envs {
             let layouts: Vec<_> = (0..rollout.steps)
                 .filter_map(|t| {
-                    let first = lane(t, env, 0) * d;
+                    let first = rollout.sample(t, env, 0) * d;
                     config
                         .env
                         .particle_layout(&rollout.obs[first..first + n * d])
@@ -236,7 +237,11 @@ impl MotionTally {
                     continue;
                 }
                 let moves: Vec<bool> = (0..rollout.steps)
-                    .filter_map(|t| config.env.movement_of(rollout.action[lane(t, env, i)]))
+                    .filter_map(|t| {
+                        config
+                            .env
+                            .movement_of(rollout.action[rollout.sample(t, env, i)])
+                    })
                     .map(|m| m != 0)
                     .collect();
                 if moves.is_empty() {
@@ -323,7 +328,7 @@ impl EvalTrace {
         };
         let traced = (0..episodes.min(rollout.num_envs))
             .map(|env| {
-                let lane = |t: usize, i: usize| (t * rollout.num_envs + env) * n + i;
+                let lane = |t: usize, i: usize| rollout.sample(t, env, i);
                 /// `[step][agent]` values of one instance.
                 fn grid<T>(steps: usize, n: usize, f: impl Fn(usize, usize) -> T) -> Vec<Vec<T>> {
                     (0..steps)
@@ -595,9 +600,63 @@ mod tests {
         tally.motion().expect("a particle task has a motion")
     }
 
+    /// Every agent of every instance of `simple_reference` (2 agents, no collisions, every agent
+    /// deciding at every step) says 3 without moving, but agent 1 of instance `env` moves right
+    /// at step `MOVE_AT[env]` (counted from 1).
+    struct LateMover {
+        step: usize,
+    }
+
+    const MOVE_AT: [usize; 5] = [20, 21, 22, 24, 25];
+
+    impl etmapg_common::policy::PolicyClient for LateMover {
+        fn act(&mut self, request: &ActRequest) -> anyhow::Result<ActResponse> {
+            self.step += 1;
+            let action = |(&env, &agent): (&u32, &u32)| {
+                let moves = agent == 1 && MOVE_AT[env as usize] == self.step;
+                5 * 3 + if moves { 2 } else { 0 }
+            };
+            Ok(ActResponse {
+                actions: request
+                    .envs
+                    .iter()
+                    .zip(&request.agents)
+                    .map(action)
+                    .collect(),
+                values: Vec::new(),
+                logps: vec![-1.0; request.len()],
+                policy_version: 0,
+            })
+        }
+    }
+
+    #[test]
+    fn motion_tells_the_agents_and_instances_apart_and_sees_a_move_two_steps_on() {
+        let config = ExperimentConfig::load(
+            "[env]\nname = \"simple_reference\"\n[trigger]\nmode = \"always\"\n",
+            &[],
+        )
+        .expect("config");
+        let mut worker = RolloutWorker::new(&config, MOVE_AT.len(), 3).expect("worker");
+        let rollout = worker
+            .collect(25, &mut LateMover { step: 0 })
+            .expect("rollout");
+        let mut tally = MotionTally::default();
+        tally.add(&config, &rollout);
+        let motion = tally.motion().expect("motion");
+        // By hand: agent 0 never moves (5 still); agent 1's move at step t shows at the position
+        // before step t + 2 (0.05, not within), and is past 0.05 before step t + 3, so its moves
+        // at steps 20, 21 and 22 leave the start and those at 24 and 25 do not show: 2 still.
+        assert_eq!(motion.still_share, 7.0 / 10.0);
+        // 5 x 25 steps without a move for agent 0, 5 x 24 for agent 1, of 250.
+        assert_eq!(motion.no_move_share, Some(245.0 / 250.0));
+        // Last moves 0, 0, 0, 0, 0, 20, 21, 22, 24, 25: the middle two are 0 and 20.
+        assert_eq!(motion.last_move_median, Some(10.0));
+    }
+
     #[test]
     fn motion_counts_the_moves_and_the_agents_that_stay_where_they_started() {
-        // Right at every step: a move at each of the 25 steps, and after two steps of it an
+        // Right at every step: a move at each of the 25 steps, and after three steps of it an
         // agent is 0.05 + 0.0875 from its start (velocity 0.5 then 0.875, times DT).
         let right = motion_of("simple_spread", 2);
         assert_eq!(right.still_share, 0.0);

@@ -121,12 +121,14 @@ impl EnvConfig {
     }
 
     /// For the particle tasks with discrete actions, the movement index (0 no-op, 1 left, 2 right,
-    /// 3 down, 4 up) of a discrete action; `None` for the others.
+    /// 3 down, 4 up) of a discrete action ([`super::mpe::movement_of`]); `None` for the others.
     pub fn movement_of(&self, action: u32) -> Option<u32> {
         match self {
-            EnvConfig::SimpleSpread(c) if !c.continuous_actions => Some(action),
+            EnvConfig::SimpleSpread(c) if !c.continuous_actions => {
+                Some(super::mpe::movement_of(action))
+            }
             EnvConfig::SimpleReference(c) if !c.continuous_actions => {
-                Some(action % super::mpe::MOVEMENT_DIM as u32)
+                Some(super::mpe::movement_of(action))
             }
             EnvConfig::SimpleSpread(_)
             | EnvConfig::SimpleReference(_)

@@ -68,6 +68,13 @@ const MOVEMENT_FORCES: [[f64; 2]; 5] = [
     [0.0, SENSITIVITY],
 ];
 
+/// The movement index of a discrete particle action: `simple_spread`'s actions are the 5
+/// movements, `simple_reference`'s `5 * k + m` say symbol `k` and move by `m`.
+#[inline]
+pub fn movement_of(action: u32) -> u32 {
+    action % MOVEMENT_DIM as u32
+}
+
 /// The force of a discrete movement index in 0..5 (a table, so that random movements cost no
 /// mispredicted branches).
 #[inline]
@@ -376,7 +383,7 @@ impl Particles {
             match actions {
                 Actions::Discrete(actions) => {
                     for ((fx, fy), actions) in forces.zip(actions.chunks_exact(n)) {
-                        [*fx, *fy] = movement_force(actions[i] % 5);
+                        [*fx, *fy] = movement_force(movement_of(actions[i]));
                     }
                 }
                 Actions::Continuous(values) => {
