@@ -326,14 +326,36 @@ The complete graph at the same budget is the table's `aet_ippo/n_agents=6` row, 
 
 
 def seeds_text(sweep):
-    """How many seeds the sweep's points have: the common count, then the exceptions."""
+    """How many seeds the sweep's points have: by point where every variant there has the same
+    count ("Three seeds at N = 6 and 10, one at N = 3 and 20"), else the common count and the
+    exceptions."""
     counts = {key: len(runs) for key, runs in group(load_runs(sweep)).items()}
-    usual = statistics.mode(counts.values())
     words = {1: "one", 2: "two", 3: "three", 4: "four", 5: "five"}
-    odd = [f"{label(variant)} at {point.replace('n_agents=', 'N = ')}: {words.get(n, n)}"
+    name = lambda point: point.replace("n_agents=", "")
+    at_point = {}
+    for (_, point), n in counts.items():
+        at_point.setdefault(point, set()).add(n)
+    if all(len(ns) == 1 for ns in at_point.values()):
+        points_of = {}
+        for point, (n,) in at_point.items():
+            points_of.setdefault(n, []).append(name(point))
+        parts = [f"{words.get(n, n)} seed{'s' if n > 1 else ''} at N = {' and '.join(points)}"
+                 for n, points in sorted(points_of.items(), reverse=True)]
+        text = ", ".join(parts)
+        return text[0].upper() + text[1:]
+    usual = statistics.mode(counts.values())
+    odd = [f"`{variant}` at N = {name(point)}: {words.get(n, n)}"
            for (variant, point), n in counts.items() if n != usual]
     many = f"{words.get(usual, usual)} seed{'s' if usual > 1 else ''} each".capitalize()
     return many + (f" ({'; '.join(odd)})" if odd else "")
+
+
+def seeds_of(*points):
+    """The seed counts of `points`, as the prose prints them ("3 seeds each", "seeds 3, 3 and 1")."""
+    counts = [len(p.seeds) for p in points]
+    if len(set(counts)) == 1:
+        return f"{counts[0]} seed{'s' if counts[0] > 1 else ''} each"
+    return "seeds " + ", ".join(map(str, counts[:-1])) + f" and {counts[-1]}"
 
 
 def team_size_text():
@@ -361,8 +383,8 @@ IPPO's return at {min(rates):.0f}-{max(rates):.0f}% of its decisions (ET-IPPO at
 {ippo[10].r}); at N = 3 and this half budget the gap is larger (ET-IPPO {et[3].r} and AET-IPPO {aet[3].r}
 against IPPO's {ippo[3].r}), where the `simple_spread` sweep's 10M runs come closer: the event-triggered
 runs need the longer budget at N = 3. At N = 10 AET-IPPO hearing only the agents within 0.5 returns
-{radius[10].r} at {radius[10].pct} ({side_of(radius[10], aet[10])} the complete graph's {aet[10].r} at {aet[10].pct},
-IPPO's {ippo[10].r}) with {radius[10].msgs} messages per agent-step against the complete graph's
+{radius[10].r} at {radius[10].pct} ({level(radius[10], aet[10], "the complete graph's")} {aet[10].r} at {aet[10].pct}
+and {level(radius[10], ippo[10], "IPPO's")} {ippo[10].r}, {seeds_of(radius[10], aet[10], ippo[10])}) with {radius[10].msgs} messages per agent-step against the complete graph's
 {aet[10].msgs}, {fewer(10)} times fewer. At N = 20 ET-IPPO falls {fmt(ippo[20].ret - et[20].ret, 1)} behind IPPO (IPPO
 {ippo[20].r}, ET-IPPO {et[20].r}) deciding at {et[20].pct} of the agent-steps in the evaluation, against
 {fmt(ippo[10].ret - et[10].ret, 1)} behind at {et[10].pct} at N = 10 ({pair_seeds}), at the penalty tuned for N = 3 (the same 0.08
