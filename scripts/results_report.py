@@ -1553,11 +1553,18 @@ def anonymous_long_text(long, brief=False):
                  if min(seeds(aet)) > max(seeds(ippo)) else "")
         text += (f" by {fmt(aet.ret - ippo.ret)} ({fmt((aet.ret - ippo.ret) / math.hypot(aet.se, ippo.se), 1)} "
                  f"standard errors{every}), deciding at {aet.pct} of the agent-steps: where only the messages "
-                 "can tell the agents apart, AET-IPPO's agents outdo IPPO's, which decide at every step "
-                 "but hear no one")
+                 "tell an agent which landmarks the others make for, AET-IPPO's agents outdo IPPO's, "
+                 "which decide at every step but hear no one")
     text += ". "
     if aet.ret > et.ret and apart((aet.ret, aet.se), (et.ret, et.se)):
         text += f"With ids the lead over ET-IPPO was {lead_change(aet, et, aet_ids, et_ids)}. "
+    short = anonymous_points()
+    if not brief and all(a.motions is not None and short[v][0].motions is not None for v, (a, _) in long.items()):
+        share = lambda a: f"{100 * statistics.mean(m['still_share'] for m in a.motions):.1f}%"
+        budget = short["ippo"][0].configs[0]["train"]["total_env_steps"]
+        text += ("Agent-episodes in which the agent never leaves its start: " + "; ".join(
+            f"{label(v)} {share(a)} ({share(short[v][0])} at {budget / 1e6:g}M)" for v, (a, _) in long.items())
+            + ". ")
     deaf = aet.heard_none
     if deaf is not None and not brief:
         text += (f"With no one hearing anyone its policies return {fmt(deaf[0])} +- {fmt(deaf[1])}, a "
