@@ -315,11 +315,23 @@ pub struct TracedEpisode {
     /// The particle tasks only: the landmarks' positions, relative to the first.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub landmark_pos: Vec<[f32; 2]>,
+    /// A learned trigger deciding as trained only: the probability with which the trigger head
+    /// fires at the step, from the log-probability of the decision it sampled; null where none
+    /// was sampled (a forced event).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub trigger_prob: Vec<Vec<Option<f32>>>,
 }
 
 impl EvalTrace {
-    /// The first `episodes` instances of a round of whole episodes from fresh instances.
-    fn of(config: &ExperimentConfig, rollout: &Rollout, episodes: usize) -> Self {
+    /// The first `episodes` instances of a round of whole episodes from fresh instances, its
+    /// agents deciding as `deciding` says.
+    fn of(
+        config: &ExperimentConfig,
+        rollout: &Rollout,
+        episodes: usize,
+        deciding: Deciding,
+    ) -> Self {
+        let sampled = config.trigger.mode.learns_trigger() && deciding == Deciding::AsTrained;
         let (n, d) = (rollout.n_agents, rollout.obs_dim);
         let space = config.env.spec().actions;
         let x0 = match &config.env {
@@ -371,6 +383,23 @@ impl EvalTrace {
                         .map(|l| l.landmarks.clone())
                         .unwrap_or_default(),
                     agent_pos: layouts.into_iter().map(|l| l.agents).collect(),
+                    trigger_prob: if sampled {
+                        grid(steps, n, |t, i| {
+                            let s = lane(t, i);
+                            // The sampled decision's log-probability: ln p where it fired,
+                            // ln(1 - p) where it did not.
+                            let logp = rollout.trigger_logp[s];
+                            (!rollout.forced[s]).then(|| {
+                                if rollout.event[s] {
+                                    logp.exp()
+                                } else {
+                                    -logp.exp_m1()
+                                }
+                            })
+                        })
+                    } else {
+                        Vec::new()
+                    },
                 }
             })
             .collect();
@@ -474,7 +503,7 @@ pub fn evaluate(
             worker.num_envs()
         );
         if trace.is_none() {
-            trace = Some(EvalTrace::of(config, &rollout, TRACED_EPISODES));
+            trace = Some(EvalTrace::of(config, &rollout, TRACED_EPISODES, deciding));
         }
         let psi = config.penalty_at(u64::MAX);
         episodes.extend(

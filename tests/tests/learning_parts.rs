@@ -887,3 +887,40 @@ fn the_evaluation_motion_agrees_with_its_trace() {
         "{no_moves} of {steps}"
     );
 }
+
+#[test]
+fn the_trace_gives_the_trigger_probability_where_one_was_sampled() {
+    // An untrained trigger head fires with probability trigger_init_rate (its output weights
+    // start near zero, its bias at the rate's logit), so every sampled step of the trace holds
+    // about 0.9; the forced first step holds none.
+    let config = config("simple_spread", "learned", "ippo");
+    assert_eq!(config.model.trigger_init_rate, 0.9);
+    let learner = Learner::new(&config).expect("learner");
+    let evaluation = final_evaluation(&config, &learner, Deciding::AsTrained).expect("evaluation");
+    for episode in &evaluation.trace.episodes {
+        assert_eq!(episode.trigger_prob.len(), episode.event.len());
+        for (t, step) in episode.trigger_prob.iter().enumerate() {
+            for p in step {
+                match (t, p) {
+                    (0, None) => {}
+                    (0, Some(p)) => panic!("a forced first step has probability {p}"),
+                    (_, Some(p)) => assert!((p - 0.9).abs() < 0.05, "step {t}: {p}"),
+                    (_, None) => panic!("step {t} was sampled but has no probability"),
+                }
+            }
+        }
+    }
+    // Deciding at every step, or without a learned trigger, nothing is sampled.
+    let unsampled = |config: &ExperimentConfig, learner: &Learner, deciding| {
+        let evaluation = final_evaluation(config, learner, deciding).expect("evaluation");
+        let episodes = &evaluation.trace.episodes;
+        !episodes.is_empty() && episodes.iter().all(|e| e.trigger_prob.is_empty())
+    };
+    assert!(unsampled(&config, &learner, Deciding::EveryStep));
+    let always = self::config("simple_spread", "always", "ippo");
+    assert!(unsampled(
+        &always,
+        &Learner::new(&always).expect("learner"),
+        Deciding::AsTrained
+    ));
+}
