@@ -136,6 +136,12 @@ class Point:
         ret, se = mean_se([r["eval_return_mean"] for r in self.no_messages])
         return ret, se, statistics.mean(r["eval_trigger_rate"] for r in self.no_messages)
 
+    @property
+    def still_pct(self):
+        """The mean over seeds of the share of agent-episodes that never leave their start
+        (summary.json's eval_motion), as the prose prints it."""
+        return f"{100 * statistics.mean(m['still_share'] for m in self.motions):.1f}%"
+
     # The figures as the prose prints them.
     r = property(lambda self: fmt(self.ret))
     r_se = property(lambda self: f"{fmt(self.ret)} +- {fmt(self.se)}")
@@ -166,6 +172,17 @@ def apart(a, b):
     """Whether two (mean, standard error) pairs differ by more than two standard errors of their
     difference."""
     return abs(a[0] - b[0]) > 2 * math.hypot(a[1], b[1])
+
+
+def above(a, b):
+    """Whether Point a's return is measurably above Point b's."""
+    return a.ret > b.ret and apart((a.ret, a.se), (b.ret, b.se))
+
+
+def errors_apart(a, b):
+    """How many standard errors of their difference Point a's return lies above Point b's, as the
+    prose prints it."""
+    return fmt((a.ret - b.ret) / math.hypot(a.se, b.se), 1)
 
 
 def mean_se(values):
@@ -810,7 +827,7 @@ def spread_tried_text():
     found = hidden_points()
     if found:
         h_et, h_aet = found[0]["et_ippo"][0], found[0]["aet_ippo"][0]
-        if not (h_aet.ret > h_et.ret and apart((h_aet.ret, h_aet.se), (h_et.ret, h_et.se))):
+        if not above(h_aet, h_et):
             steps = h_aet.configs[0]["train"]["total_env_steps"]
             text += ("; but with those positions hidden, so that only the messages carry them (the "
                      f"section on hidden positions, below), AET-IPPO is still not above ET-IPPO at "
@@ -819,7 +836,7 @@ def spread_tried_text():
             if "et_ippo" in long and "aet_ippo" in long:
                 l_et, l_aet = long["et_ippo"][0], long["aet_ippo"][0]
                 more = l_aet.configs[0]["train"]["total_env_steps"]
-                if l_aet.ret > l_et.ret and apart((l_aet.ret, l_aet.se), (l_et.ret, l_et.se)):
+                if above(l_aet, l_et):
                     text += f" (at {more / 1e6:g}M it is: {l_aet.r} against {l_et.r})"
                 else:
                     text += f", nor at {more / 1e6:g}M"
@@ -1416,11 +1433,10 @@ def hidden_settings_text(points, settings):
     if "et_ippo" in ent and "aet_ippo" in ent:
         pairs = {v: (ent[v][0], points[v][0]) for v in ("et_ippo", "aet_ippo")}
         if all(a.motions is not None and b.motions is not None for a, b in pairs.values()):
-            still = lambda a: f"{100 * statistics.mean(m['still_share'] for m in a.motions):.1f}%"
             text += ("The share of agent-episodes in which the agent never leaves its start (What the "
                      "agents do, below): " + "; ".join(
-                         f"{label(v)} {still(a)} at bonus {a.configs[0]['algo']['trigger_ent_coef']:g} against "
-                         f"{still(b)} at {b.configs[0]['algo']['trigger_ent_coef']:g}" for v, (a, b) in pairs.items())
+                         f"{label(v)} {a.still_pct} at bonus {a.configs[0]['algo']['trigger_ent_coef']:g} against "
+                         f"{b.still_pct} at {b.configs[0]['algo']['trigger_ent_coef']:g}" for v, (a, b) in pairs.items())
                      + ". ")
     bonus, text = text.rstrip(), ""
     long = settings.get("total_env_steps", {})
@@ -1436,10 +1452,10 @@ def hidden_settings_text(points, settings):
         gain = {v: long[v][0].ret - points[v][0].ret for v in ("et_ippo", "aet_ippo")}
         text += (f"From {budget / 1e6:g}M to {steps / 1e6:g}M env steps ET-IPPO gains {fmt(gain['et_ippo'])} "
                  f"and AET-IPPO {fmt(gain['aet_ippo'])}, and AET-IPPO is {level(aet, et, 'ET-IPPO')}. ")
-        if aet.ret > et.ret and apart((aet.ret, aet.se), (et.ret, et.se)):
+        if above(aet, et):
             (_, et_seen), (_, aet_seen) = long["et_ippo"], long["aet_ippo"]
             text += (f"The difference is {fmt(aet.ret - et.ret)}, "
-                     f"{fmt((aet.ret - et.ret) / math.hypot(aet.se, et.se), 1)} standard errors of it, "
+                     f"{errors_apart(aet, et)} standard errors of it, "
                      f"over {len(aet.seeds)} seeds whose AET-IPPO returns spread from "
                      f"{fmt(min(x['eval_return_mean'] for x in aet.summaries))} to "
                      f"{fmt(max(x['eval_return_mean'] for x in aet.summaries))}. With the longer budget "
@@ -1540,8 +1556,8 @@ def anonymous_long_text(long, brief=False):
         f"{label(v)} {a.r_se}" + ("" if v == "ippo" else f" at rate {a.rt}")
         + f" (with ids {n.r}, {level(a, n, 'its run with ids')})" for v, (a, n) in long.items())
         + f". AET-IPPO is {level(aet, et, 'ET-IPPO')}")
-    if aet.ret > et.ret and apart((aet.ret, aet.se), (et.ret, et.se)):
-        text += (f" by {fmt(aet.ret - et.ret)} ({fmt((aet.ret - et.ret) / math.hypot(aet.se, et.se), 1)} "
+    if above(aet, et):
+        text += (f" by {fmt(aet.ret - et.ret)} ({errors_apart(aet, et)} "
                  "standard errors of the difference)")
     text += f" and {level(aet, ippo, 'IPPO')}"
     if ippo.ret > aet.ret:
@@ -1551,19 +1567,18 @@ def anonymous_long_text(long, brief=False):
         every = (f"; every AET-IPPO seed, {fmt(min(seeds(aet)))} to {fmt(max(seeds(aet)))}, above every "
                  f"IPPO seed, {fmt(min(seeds(ippo)))} to {fmt(max(seeds(ippo)))}"
                  if min(seeds(aet)) > max(seeds(ippo)) else "")
-        text += (f" by {fmt(aet.ret - ippo.ret)} ({fmt((aet.ret - ippo.ret) / math.hypot(aet.se, ippo.se), 1)} "
+        text += (f" by {fmt(aet.ret - ippo.ret)} ({errors_apart(aet, ippo)} "
                  f"standard errors{every}), deciding at {aet.pct} of the agent-steps: where only the messages "
                  "tell an agent which landmarks the others make for, AET-IPPO's agents outdo IPPO's, "
                  "which decide at every step but hear no one")
     text += ". "
-    if aet.ret > et.ret and apart((aet.ret, aet.se), (et.ret, et.se)):
+    if above(aet, et):
         text += f"With ids the lead over ET-IPPO was {lead_change(aet, et, aet_ids, et_ids)}. "
     short = anonymous_points()
     if not brief and all(a.motions is not None and short[v][0].motions is not None for v, (a, _) in long.items()):
-        share = lambda a: f"{100 * statistics.mean(m['still_share'] for m in a.motions):.1f}%"
         budget = short["ippo"][0].configs[0]["train"]["total_env_steps"]
         text += ("Agent-episodes in which the agent never leaves its start: " + "; ".join(
-            f"{label(v)} {share(a)} ({share(short[v][0])} at {budget / 1e6:g}M)" for v, (a, _) in long.items())
+            f"{label(v)} {a.still_pct} ({short[v][0].still_pct} at {budget / 1e6:g}M)" for v, (a, _) in long.items())
             + ". ")
     deaf = aet.heard_none
     if deaf is not None and not brief:
@@ -1582,9 +1597,9 @@ def anonymous_text(points, brief=False):
     text += (f"There AET-IPPO is {level(aet, et, 'ET-IPPO')} and {level(aet, ippo, 'IPPO')}"
              + (f" (by {fmt(ippo.ret - aet.ret)}, at {aet.pct} of IPPO's decisions)" if ippo.ret > aet.ret else "")
              + ". ")
-    if aet.ret > et.ret and apart((aet.ret, aet.se), (et.ret, et.se)):
+    if above(aet, et):
         text += (f"AET-IPPO's lead over ET-IPPO is {fmt(aet.ret - et.ret)} "
-                 f"({fmt((aet.ret - et.ret) / math.hypot(aet.se, et.se), 1)} standard errors of the "
+                 f"({errors_apart(aet, et)} standard errors of the "
                  f"difference, {len(aet.seeds)} seeds); with ids it was {lead_change(aet, et, aet_ids, et_ids)}. ")
     if brief:
         return text.rstrip()
@@ -1598,7 +1613,6 @@ def anonymous_text(points, brief=False):
                 and ippo.ret < ippo_ids.ret and apart((ippo.ret, ippo.se), (ippo_ids.ret, ippo_ids.se))):
             text += ("IPPO's agents lose by the ids' absence only where the positions are hidden, "
                      "consistent with the id standing in there for knowing where the others are. ")
-        above = lambda a, b: a.ret > b.ret and apart((a.ret, a.se), (b.ret, b.se))
         gains = [v for v, (a, n, (seen, ids)) in points.items() if above(a, n) and above(seen, ids)]
         if gains == ["aet_ippo"]:
             text += ("AET-IPPO alone returns measurably more without the ids than with them (by more "
@@ -1606,10 +1620,9 @@ def anonymous_text(points, brief=False):
                      "observed alike. ")
     seen_aet = points["aet_ippo"][2]
     if all(a.motions is not None for a, _, _ in points.values()):
-        share = lambda a: f"{100 * statistics.mean(m['still_share'] for m in a.motions):.1f}%"
         text += ("The share of agent-episodes in which the agent never leaves its start (What the "
                  "agents do, above): " + "; ".join(
-                     f"{label(v)} {share(a)}" + (f" (with ids {share(n)})" if n.motions is not None else "")
+                     f"{label(v)} {a.still_pct}" + (f" (with ids {n.still_pct})" if n.motions is not None else "")
                      for v, (a, n, _) in points.items()) + ". ")
     deaf = aet.heard_none
     if deaf is not None:
@@ -1688,7 +1701,7 @@ def hidden_text(points, others):
              f"{level(aet, et, 'ET-IPPO')} ({et.r_se} at {et.rt}) and {level(aet, ippo, 'IPPO')} "
              f"({ippo.r_se}); with them observed it is {level(aet_seen, et_seen, 'ET-IPPO')} "
              f"({aet_seen.r_se} against {et_seen.r_se}). ")
-    if apart((aet.ret, aet.se), (et.ret, et.se)) and aet.ret > et.ret:
+    if above(aet, et):
         text += "The messages make up for part of what is hidden. "
     else:
         costs = [(cost[v], spread[v]) for v in ("aet_ippo", "et_ippo")]
@@ -1708,7 +1721,7 @@ def hidden_text(points, others):
         rates = ("more often" if et_q.rate > et.rate and aet_q.rate > aet.rate
                  else "less often" if et_q.rate < et.rate and aet_q.rate < aet.rate
                  else "at other rates")
-        rises = apart((et_q.ret, et_q.se), (et.ret, et.se)) and et_q.ret > et.ret
+        rises = above(et_q, et)
         if not apart((et_q.ret, et_q.se), (et.ret, et.se)):
             change = f"level with its return at penalty {penalty:g}"
         else:
@@ -1727,7 +1740,7 @@ def hidden_text(points, others):
                      f"{seen_q.rt} ({level(seen_q, et_seen, f'its run at penalty {penalty:g}')}): hiding "
                      f"{'costs it' if cost_q <= 0 else 'gains it'} {fmt(abs(cost_q))} at penalty {q:g}, "
                      f"{against} the {fmt(-cost['et_ippo'])} it costs at penalty {penalty:g}. ")
-        aet_above = aet_q.ret > et_q.ret and apart((aet_q.ret, aet_q.se), (et_q.ret, et_q.se))
+        aet_above = above(aet_q, et_q)
         if rises and rates == "more often" and not aet_above:
             coef = aet.configs[0]["algo"]["trigger_ent_coef"]
             text += ("At this budget more decisions raise the return where the messages do not: "
