@@ -236,21 +236,17 @@ impl MotionTally {
                 if rollout.action_dim != 0 {
                     continue;
                 }
-                let moves: Vec<bool> = (0..rollout.steps)
-                    .filter_map(|t| {
-                        config
-                            .env
-                            .movement_of(rollout.action[rollout.sample(t, env, i)])
-                    })
-                    .map(|m| m != 0)
-                    .collect();
-                if moves.is_empty() {
-                    continue;
+                let mut last_move = 0;
+                for t in 0..rollout.steps {
+                    let action = rollout.action[rollout.sample(t, env, i)];
+                    if config.env.movement_of(action) == Some(0) {
+                        self.no_moves += 1;
+                    } else {
+                        last_move = t as u32 + 1;
+                    }
                 }
-                self.agent_steps += moves.len();
-                self.no_moves += moves.iter().filter(|&&m| !m).count();
-                self.last_moves
-                    .push(moves.iter().rposition(|&m| m).map_or(0, |t| t as u32 + 1));
+                self.agent_steps += rollout.steps;
+                self.last_moves.push(last_move);
             }
         }
     }

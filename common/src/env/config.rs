@@ -123,18 +123,12 @@ impl EnvConfig {
     /// For the particle tasks with discrete actions, the movement index (0 no-op, 1 left, 2 right,
     /// 3 down, 4 up) of a discrete action ([`super::mpe::movement_of`]); `None` for the others.
     pub fn movement_of(&self, action: u32) -> Option<u32> {
-        match self {
-            EnvConfig::SimpleSpread(c) if !c.continuous_actions => {
-                Some(super::mpe::movement_of(action))
-            }
-            EnvConfig::SimpleReference(c) if !c.continuous_actions => {
-                Some(super::mpe::movement_of(action))
-            }
-            EnvConfig::SimpleSpread(_)
-            | EnvConfig::SimpleReference(_)
-            | EnvConfig::SingleIntegrator(_)
-            | EnvConfig::MatrixGame(_) => None,
-        }
+        let discrete = match self {
+            EnvConfig::SimpleSpread(c) => !c.continuous_actions,
+            EnvConfig::SimpleReference(c) => !c.continuous_actions,
+            EnvConfig::SingleIntegrator(_) | EnvConfig::MatrixGame(_) => false,
+        };
+        discrete.then(|| super::mpe::movement_of(action))
     }
 
     /// Where an agent's observation holds the other agents' positions relative to its own
