@@ -224,7 +224,7 @@ impl Batch {
                     } else if ended {
                         NextValue::Bootstrap(final_row[&(t, env)] + agent)
                     } else if t + 1 < steps {
-                        NextValue::Sample(((t + 1) * num_envs + env) * n + agent)
+                        NextValue::Sample(rollout.sample(t + 1, env, agent))
                     } else {
                         NextValue::Bootstrap(next_base + env * n + agent)
                     });
