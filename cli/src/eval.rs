@@ -4,7 +4,8 @@
 //! same policy on a changed environment (more agents, say) where the model's inputs allow it;
 //! `--set trigger.comm_graph=...` (and its `comm_radius`, `comm_k`) an AET policy on another
 //! communication graph, which its weights do not depend on (`none`: how much the policy depends
-//! on the others' messages).
+//! on the others' messages); `--set trigger.fire_floor=...` a learned trigger at another floor on
+//! its firing probability.
 //! `--every-step` lets every agent decide at every step, the trigger not consulted: the return
 //! the trained action policy reaches without holding, beside the one its trigger reaches.
 
@@ -63,13 +64,27 @@ fn sets_graph(pair: &str) -> bool {
     key_value(pair).is_some_and(|(key, _)| GRAPH_KEYS.contains(&key))
 }
 
+/// The floor on a learned trigger's firing probability, which `etmapg eval --set` may change:
+/// it is part of the trigger's distribution, not of its weights, so evaluating a policy at
+/// another floor measures what its trigger's holds cost where they are near certain.
+pub const FLOOR_KEY: &str = "trigger.fire_floor";
+
+/// Whether `--set KEY=VALUE` is one an evaluation may change ([`GRAPH_KEYS`], [`FLOOR_KEY`] or
+/// an `env.` key).
+fn may_set(pair: &str) -> bool {
+    pair.starts_with("env.")
+        || sets_graph(pair)
+        || key_value(pair).is_some_and(|(key, _)| key == FLOOR_KEY)
+}
+
 /// [`eval_run`]'s report and the trace of its first episodes.
 pub type Evaluated = (EvalReport, etmapg_learner::run::EvalTrace);
 
 /// Evaluates the checkpoint of `run` (`run/checkpoints`) on `episodes` episodes (default: the
 /// run's `train.eval_episodes`) seeded from `seed` (default: the run's `train.seed`), in the
-/// run's environment and communication graph changed by `overrides` (`env.KEY=VALUE` or one
-/// of [`GRAPH_KEYS`]; nothing else may change), its agents deciding as `deciding` says.
+/// run's environment, communication graph and trigger floor changed by `overrides`
+/// (`env.KEY=VALUE`, one of [`GRAPH_KEYS`] or [`FLOOR_KEY`]; nothing else may change), its agents
+/// deciding as `deciding` says.
 pub fn eval_run(
     run: &Path,
     episodes: Option<usize>,
@@ -87,13 +102,10 @@ pub fn eval_run(
         .with_context(|| format!("loading the checkpoint of {}", run.display()))?;
     let mut config: ExperimentConfig = learner.config().clone();
     if !overrides.is_empty() {
-        if let Some(other) = overrides
-            .iter()
-            .find(|o| !o.starts_with("env.") && !sets_graph(o))
-        {
+        if let Some(other) = overrides.iter().find(|o| !may_set(o)) {
             anyhow::bail!(
-                "--set {other}: an evaluation changes only the environment (env.KEY=VALUE) and AET's \
-                 graph ({}); the policy is the checkpoint's",
+                "--set {other}: an evaluation changes only the environment (env.KEY=VALUE), AET's \
+                 graph ({}) and the trigger's {FLOOR_KEY}; the policy is the checkpoint's",
                 GRAPH_KEYS.join(", ")
             );
         }

@@ -94,7 +94,9 @@ enum Command {
         trace: Option<PathBuf>,
         /// Evaluate in a changed environment, `env.KEY=VALUE` (repeatable), e.g. `--set
         /// env.n_agents=5`: where the trained model's inputs do not grow with the change; or an
-        /// AET policy on another communication graph, e.g. `--set trigger.comm_graph=none`.
+        /// AET policy on another communication graph, e.g. `--set trigger.comm_graph=none`; or a
+        /// learned trigger at another floor on its firing probability, `--set
+        /// trigger.fire_floor=0.05`.
         #[arg(long = "set", value_name = "KEY=VALUE")]
         set: Vec<String>,
         /// Every agent decides at every step, the trigger not consulted: the trained action

@@ -748,6 +748,49 @@ fn eval_runs_an_aet_policy_on_another_communication_graph() {
 }
 
 #[test]
+fn eval_sets_a_floor_under_a_learned_triggers_firing_probability() {
+    let dir = tempfile::tempdir().expect("a temporary directory");
+    // A trigger that starts at 0.2 and has had two updates: its sampled steps still fire with
+    // about 0.2, the forced first of each 25-step episode always, a rate of about
+    // (1 + 24 x 0.2) / 25 = 0.232. At a floor of 0.5 a sampled step fires with
+    // 0.5 + 0.5 x 0.2 = 0.6: (1 + 24 x 0.6) / 25 = 0.616.
+    let learned = train_small(
+        dir.path(),
+        "simple_spread/et_ippo",
+        "learned",
+        &[
+            "--set",
+            "train.eval_episodes=200",
+            "--set",
+            "model.trigger_init_rate=0.2",
+        ],
+    );
+    let rate = |extra: &[&str]| {
+        eval_json(&learned, extra)["eval_trigger_rate"]
+            .as_f64()
+            .expect("a rate")
+    };
+    let as_trained = rate(&[]);
+    assert!((as_trained - 0.232).abs() < 0.03, "{as_trained}");
+    assert_eq!(rate(&["--set", "trigger.fire_floor=0"]), as_trained);
+    let floored = rate(&["--set", "trigger.fire_floor=0.5"]);
+    assert!((floored - 0.616).abs() < 0.03, "{floored}");
+    // A trigger without a head has no probability to floor.
+    let always = train_small(
+        dir.path(),
+        "simple_spread/ippo",
+        "always",
+        &["--set", "train.eval_episodes=3"],
+    );
+    let refused = etmapg(&["eval", &always, "--set", "trigger.fire_floor=0.5"], None);
+    let why = String::from_utf8_lossy(&refused.stderr);
+    assert!(
+        !refused.status.success() && why.contains("only a learned trigger"),
+        "{why}"
+    );
+}
+
+#[test]
 fn eval_every_step_lets_every_agent_decide_at_every_step() {
     let dir = tempfile::tempdir().expect("a temporary directory");
     let eval = eval_json;

@@ -188,6 +188,13 @@ pub struct TriggerConfig {
     /// told which kind of instance a state is in. 0: the paper's method.
     #[serde(skip_serializing_if = "is_zero")]
     pub every_step_share: f64,
+    /// The least probability with which a learned trigger fires at a step: the trigger's
+    /// Bernoulli fires with `fire_floor + (1 - fire_floor) sigmoid(z)` of the head's logit `z`,
+    /// in training and evaluation alike, so that no state's firing probability saturates at 0
+    /// and an agent whose trigger would hold for good still decides again now and then. 0: the
+    /// paper's trigger, `sigmoid(z)`.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub fire_floor: f64,
 }
 
 fn is_zero(value: &f64) -> bool {
@@ -245,6 +252,7 @@ pub struct TriggerFile {
     pub comm_radius: Option<f64>,
     pub comm_k: Option<usize>,
     pub every_step_share: f64,
+    pub fire_floor: f64,
 }
 
 impl Default for TriggerFile {
@@ -259,6 +267,7 @@ impl Default for TriggerFile {
             comm_radius: None,
             comm_k: None,
             every_step_share: 0.0,
+            fire_floor: 0.0,
         }
     }
 }
@@ -283,7 +292,8 @@ pub struct ModelConfig {
     pub agent_id: bool,
     /// tanh | relu.
     pub activation: Activation,
-    /// The learned trigger's firing probability at initialisation, in (0, 1).
+    /// The learned trigger head's firing probability at initialisation, in (0, 1) (with
+    /// `trigger.fire_floor` F the trigger starts firing with `F + (1 - F) trigger_init_rate`).
     pub trigger_init_rate: f64,
 }
 
@@ -472,6 +482,7 @@ impl ConfigFile {
             comm_radius,
             comm_k,
             every_step_share,
+            fire_floor,
         } = self.trigger;
         let TrainFile {
             total_env_steps,
@@ -507,6 +518,7 @@ impl ConfigFile {
                     .or((comm_graph == CommGraph::Radius).then_some(DEFAULT_COMM_RADIUS)),
                 comm_k: comm_k.or((comm_graph == CommGraph::Nearest).then_some(DEFAULT_COMM_K)),
                 every_step_share,
+                fire_floor,
             },
             model: self.model,
             train: TrainConfig {
@@ -667,6 +679,19 @@ impl ExperimentConfig {
             return Err(FieldError::new(
                 "trigger.every_step_share",
                 "only a learned trigger holds actions to learn around: needs trigger.mode = \
+                 \"learned\" or \"attention\"",
+            ));
+        }
+        if !(0.0..1.0).contains(&t.fire_floor) {
+            return Err(FieldError::new(
+                "trigger.fire_floor",
+                format!("must be in [0, 1), got {}", t.fire_floor),
+            ));
+        }
+        if t.fire_floor > 0.0 && !t.mode.learns_trigger() {
+            return Err(FieldError::new(
+                "trigger.fire_floor",
+                "only a learned trigger has a firing probability: needs trigger.mode = \
                  \"learned\" or \"attention\"",
             ));
         }
@@ -1139,6 +1164,15 @@ mod tests {
             (
                 format!("{base}[trigger]\npenalty_warmup = 1.5\n"),
                 "trigger.penalty_warmup",
+            ),
+            // A floor on the firing probability: below 1, and only with a learned trigger.
+            (
+                format!("{base}[trigger]\nfire_floor = 1.0\n"),
+                "trigger.fire_floor",
+            ),
+            (
+                format!("{base}[trigger]\nmode = \"always\"\nfire_floor = 0.05\n"),
+                "trigger.fire_floor",
             ),
             // A share of instances deciding at every step: below 1, and only with a learned trigger.
             (

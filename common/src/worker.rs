@@ -406,11 +406,12 @@ impl RolloutWorker {
             }
             TriggerMode::Learned | TriggerMode::Attention => {
                 let logits = self.trigger_logits(obs)?;
+                let floor = self.model.spec().fire_floor;
                 for (a, e) in event.iter_mut().enumerate() {
                     if forced[a] {
                         *e = true;
                     } else {
-                        let (fired, logp) = bernoulli_logit(logits[a], &mut self.rng);
+                        let (fired, logp) = bernoulli_logit(logits[a], floor, &mut self.rng);
                         *e = fired;
                         trigger_logp[a] = logp;
                     }

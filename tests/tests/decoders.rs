@@ -87,7 +87,14 @@ const KEYS: &[(&str, &[&str])] = &[
     ),
     (
         "trigger",
-        &["mode", "penalty", "threshold", "age_cap", "penalty_warmup"],
+        &[
+            "mode",
+            "penalty",
+            "threshold",
+            "age_cap",
+            "penalty_warmup",
+            "fire_floor",
+        ],
     ),
     (
         "model",

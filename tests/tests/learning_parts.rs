@@ -79,8 +79,13 @@ fn joint_log_probability_of_held_event_and_forced_steps() {
     // AET also on a graph of distances, whose masks the policy server and the learner build
     // apart: they must agree for the ratio to be 1.
     let radius = ["trigger.comm_graph=\"radius\"", "trigger.comm_radius=0.4"];
+    // A floor on the firing probability: the sampler's and the learner's log-probabilities
+    // of the mixture agree too.
+    let floor = ["trigger.fire_floor=0.3"];
     for (env, mode, extra) in [
         ("simple_spread", "learned", &[][..]),
+        ("simple_spread", "learned", &floor),
+        ("simple_spread", "attention", &floor),
         ("simple_spread", "attention", &[]),
         ("simple_spread", "attention", &radius),
         ("single_integrator", "learned", &[]),
@@ -917,6 +922,39 @@ fn the_trace_gives_the_trigger_probability_where_one_was_sampled() {
         !episodes.is_empty() && episodes.iter().all(|e| e.trigger_prob.is_empty())
     };
     assert!(unsampled(&config, &learner, Deciding::EveryStep));
+    // A head that starts at 0.2 under a floor of 0.5 fires with 0.5 + 0.5 x 0.2 = 0.6; the same
+    // weights evaluated at a floor of 0.3 with 0.3 + 0.7 x 0.2 = 0.44.
+    let floored = ExperimentConfig::load(
+        &config.to_toml(),
+        &[
+            "trigger.fire_floor=0.5".into(),
+            "model.trigger_init_rate=0.2".into(),
+        ],
+    )
+    .expect("a valid config");
+    let learner = Learner::new(&floored).expect("learner");
+    for (floor, expected) in [(0.5, 0.6), (0.3, 0.44)] {
+        let at =
+            ExperimentConfig::load(&floored.to_toml(), &[format!("trigger.fire_floor={floor}")])
+                .expect("a valid config");
+        let evaluation = final_evaluation(&at, &learner, Deciding::AsTrained).expect("evaluation");
+        let probs: Vec<f32> = evaluation
+            .trace
+            .episodes
+            .iter()
+            .flat_map(|e| {
+                e.trigger_prob
+                    .iter()
+                    .skip(1)
+                    .flatten()
+                    .map(|p| p.expect("sampled"))
+            })
+            .collect();
+        assert!(!probs.is_empty());
+        for p in probs {
+            assert!((f64::from(p) - expected).abs() < 0.02, "floor {floor}: {p}");
+        }
+    }
     let always = self::config("simple_spread", "always", "ippo");
     assert!(unsampled(
         &always,

@@ -77,6 +77,8 @@ pub struct ModelSpec {
     pub max_steps: usize,
     /// The trigger head's firing probability at initialisation.
     pub trigger_init_rate: f64,
+    /// `trigger.fire_floor`: the least firing probability of a learned trigger.
+    pub fire_floor: f64,
     /// AET's communication graph where it is not the complete one.
     pub comm: Option<Neighbours>,
     /// `trigger.every_step_share`: where it is above 0, some instances decide at every step in
@@ -101,6 +103,7 @@ impl ModelSpec {
             critic_time: config.algo.time_limit == TimeLimit::Terminal,
             max_steps: env.max_steps,
             trigger_init_rate: config.model.trigger_init_rate,
+            fire_floor: config.trigger.fire_floor,
             comm: Neighbours::of(config),
             every_step_share: config.trigger.every_step_share,
         }

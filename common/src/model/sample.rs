@@ -13,15 +13,19 @@ pub fn softplus(x: f64) -> f64 {
     x.max(0.0) + (-x.abs()).exp().ln_1p()
 }
 
-/// Samples an event with probability `sigmoid(logit)`; returns it and its log-probability.
-pub fn bernoulli_logit(logit: f32, rng: &mut Rng) -> (bool, f32) {
+/// Samples an event with probability `floor + (1 - floor) sigmoid(logit)` (`trigger.fire_floor`);
+/// returns it and its log-probability. At floor 0 the probability is `sigmoid(logit)` and the
+/// log-probabilities are computed as [`log_sigmoid`] of `logit` and `-logit`.
+pub fn bernoulli_logit(logit: f32, floor: f64, rng: &mut Rng) -> (bool, f32) {
     let z = f64::from(logit);
-    let p = 1.0 / (1.0 + (-z).exp());
+    let p = floor + (1.0 - floor) / (1.0 + (-z).exp());
     let event = rng.next_f64() < p;
-    let logp = if event {
-        log_sigmoid(z)
-    } else {
-        log_sigmoid(-z)
+    let logp = match (event, floor > 0.0) {
+        (true, false) => log_sigmoid(z),
+        (false, false) => log_sigmoid(-z),
+        (true, true) => p.ln(),
+        // ln((1 - floor)(1 - sigmoid(z))), stable where sigmoid(z) is near 1.
+        (false, true) => (-floor).ln_1p() + log_sigmoid(-z),
     };
     (event, logp as f32)
 }
@@ -130,13 +134,34 @@ mod tests {
     }
 
     #[test]
+    fn a_floored_bernoulli_fires_at_least_at_its_floor() {
+        // p = floor + (1 - floor) sigmoid(z), by hand: at z = 0.7 and floor 0.2,
+        // 0.2 + 0.8 x 0.668188 = 0.734550; at z = -30 the sigmoid is 9.4e-14 and p is the floor.
+        for (logit, floor, p) in [(0.7f32, 0.2, 0.734_550_4), (-30.0, 0.1, 0.1)] {
+            let mut rng = Rng::new(11);
+            let mut events = 0;
+            for _ in 0..50_000 {
+                let (event, logp) = bernoulli_logit(logit, floor, &mut rng);
+                let expected: f64 = if event { p } else { 1.0 - p };
+                assert!(
+                    (f64::from(logp) - expected.ln()).abs() < 1e-5,
+                    "{logit} {floor}: {logp} against ln {expected}"
+                );
+                events += u32::from(event);
+            }
+            // sd of the frequency is sqrt(p(1-p)/n) <= 0.0023.
+            assert!((f64::from(events) / 50_000.0 - p).abs() < 0.01, "{events}");
+        }
+    }
+
+    #[test]
     fn bernoulli_log_probabilities_are_those_of_the_sigmoid() {
         let mut rng = Rng::new(5);
         let logit = 0.7f32;
         let p = 1.0 / (1.0 + (-0.7f64).exp());
         let mut events = 0;
         for _ in 0..50_000 {
-            let (event, logp) = bernoulli_logit(logit, &mut rng);
+            let (event, logp) = bernoulli_logit(logit, 0.0, &mut rng);
             let expected = if event { p.ln() } else { (1.0 - p).ln() };
             assert!((f64::from(logp) - expected).abs() < 1e-6);
             events += u32::from(event);

@@ -15,8 +15,8 @@ impl TriggerHead {
         let h = spec.hidden;
         let widths = [h + spec.trigger_in(), h, 1];
         let head = Mlp::new(vb, &widths, &[SQRT_2, 0.01], spec.activation, false)?;
-        // The output weights are near zero, so the bias alone sets the initial firing
-        // probability: logit(trigger_init_rate).
+        // The output weights are near zero, so the bias alone sets the head's initial firing
+        // probability: logit(trigger_init_rate) (`trigger.fire_floor` mixes its floor in on top).
         let rate = spec.trigger_init_rate;
         if let Some(bias) = head.layers.last().and_then(|l| l.bias.as_ref()) {
             let logit = (rate / (1.0 - rate)).ln() as f32;

@@ -345,6 +345,19 @@ fn log_sigmoid(z: &Tensor) -> candle::Result<Tensor> {
     softplus_neg.neg()
 }
 
+/// The log-probabilities of firing and of holding under the trigger's logits `z` and
+/// `trigger.fire_floor`: `ln(floor + (1 - floor) sigmoid(z))` and
+/// `ln(1 - floor) + log_sigmoid(-z)`, the sampler's (`common::model::sample::bernoulli_logit`);
+/// at floor 0 `log_sigmoid(z)` and `log_sigmoid(-z)`.
+fn trigger_log_probs(z: &Tensor, floor: f64) -> candle::Result<(Tensor, Tensor)> {
+    let log_quiet = log_sigmoid(&z.neg()?)?;
+    if floor == 0.0 {
+        return Ok((log_sigmoid(z)?, log_quiet));
+    }
+    let log_fire = ((log_sigmoid(z)?.exp()? * (1.0 - floor))? + floor)?.log()?;
+    Ok((log_fire, (log_quiet + (-floor).ln_1p())?))
+}
+
 /// The largest log standard deviation the entropy bonus of a continuous action pays for: a
 /// standard deviation of 1, half the [-1, 1] range the policy acts in. A sample beyond the range
 /// is clipped, so a wider Gaussian hardly spreads the actions applied any more, only piles them
@@ -485,8 +498,7 @@ pub fn actor_terms(
     let trigger_entropy = match &batch.trigger_in {
         Some(trigger_in) => {
             let z = model.trigger_logits(&features, &trigger_in.index_select(&row_index, 0)?)?;
-            let log_fire = log_sigmoid(&z)?;
-            let log_quiet = log_sigmoid(&z.neg()?)?;
+            let (log_fire, log_quiet) = trigger_log_probs(&z, model.spec().fire_floor)?;
             logp = ((logp + (&log_fire * pick(&batch.masks.trigger_event)?)?)?
                 + (&log_quiet * pick(&batch.masks.trigger_quiet)?)?)?;
             ((log_fire.exp()? * &log_fire)? + (log_quiet.exp()? * &log_quiet)?)?.neg()?
