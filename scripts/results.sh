@@ -14,7 +14,10 @@
 # (`etmapg eval --every-step`), into every_step.json beside their records, and the AET runs of the
 # hidden_others and hidden_anonymous sweeps and the every_step sweep's AET runs without the share
 # with every agent hearing only itself (`etmapg eval --set trigger.comm_graph=none`: how much the
-# policy depends on the messages), into no_messages.json.
+# policy depends on the messages), into no_messages.json. The hidden_others sweep's ET-IPPO and
+# AET-IPPO at their configs' settings are also evaluated deciding at every step (every_step.json)
+# and with their trigger's firing probability never under 0.2 (`--set trigger.fire_floor=0.2`:
+# do their agents at rest stay there when asked again?), into fire_floor.json.
 # --report-only trains nothing: it rebuilds the sweep tables, docs/RESULTS.md and the README's
 # summary of the results from the records.
 set -euo pipefail
@@ -69,6 +72,10 @@ for name in "${sweeps[@]}"; do
     holding) evaluate_records holding '*/*' every_step.json --every-step ;;
     hidden_others | hidden_anonymous)
       evaluate_records "$name" 'aet_ippo*/*' no_messages.json --set trigger.comm_graph=none
+      if [ "$name" = hidden_others ]; then
+        evaluate_records "$name" '*/default' every_step.json --every-step
+        evaluate_records "$name" '*/default' fire_floor.json --set trigger.fire_floor=0.2
+      fi
       ;;
     every_step)
       evaluate_records every_step aet_ippo/every_step_share=0 no_messages.json \

@@ -86,6 +86,7 @@ class Point:
                             for d in dirs if (d / "every_step.json").exists()]
         self.no_messages = [json.loads((d / "no_messages.json").read_text())
                             for d in dirs if (d / "no_messages.json").exists()]
+        self.dirs = dirs
         # How the agents moved in each seed's final evaluation; None unless every seed measured it.
         motions = [s.get("eval_motion") for s in self.summaries]
         self.motions = None if None in motions else motions
@@ -135,6 +136,26 @@ class Point:
                                  "another seed or episode count than its run's evaluation")
         ret, se = mean_se([r["eval_return_mean"] for r in self.no_messages])
         return ret, se, statistics.mean(r["eval_trigger_rate"] for r in self.no_messages)
+
+    def evaluated(self, name, overrides=None, every_step=False):
+        """The `etmapg eval` reports in `name` beside each seed's record, made under `overrides`
+        (a list of `--set` pairs; None: the ones the first seed's report names) and `--every-step`
+        if `every_step`, with the run's own seed and episodes; None unless every seed has one.
+        Fails if one was made otherwise."""
+        paths = [d / name for d in self.dirs]
+        if not all(p.exists() for p in paths):
+            return None
+        reports = [json.loads(p.read_text()) for p in paths]
+        if overrides is None:
+            overrides = reports[0].get("overrides", [])
+        for report, config in zip(reports, self.configs):
+            if (report.get("overrides", []) != list(overrides)
+                    or report.get("every_step", False) != every_step
+                    or (report["seed"], report["eval_episodes"]) != (config["train"]["seed"],
+                                                                      config["train"]["eval_episodes"])):
+                raise SystemExit(f"results_report: a {name} of results/{self.path} is not the "
+                                 "evaluation it is named for")
+        return reports
 
     @property
     def still_pct(self):
@@ -801,18 +822,7 @@ def spread_tried_text():
     free = events - (low.ret - low.mean("eval_penalised_return_mean")) / penalty
     ippo_penalised = ippo.ret - penalty * (steps - free)
     text = "What was tried for the misses: the sweep's learning rates and penalties. "
-    if {("et_ippo", "penalty=0.04"), ("et_ippo", "penalty=0.08")} <= group(load_runs(WARMUP)).keys():
-        warm = {q: Point(f"{WARMUP}/et_ippo/penalty={q}") for q in ("0.04", "0.08")}
-        same = {q: et[q].of_seed(warm[q].seeds[0]) for q in warm}
-        better = [q for q in warm if warm[q].ret > same[q].ret]
-        verdict = ("better at both penalties" if len(better) == 2 else "worse at both penalties"
-                   if not better else f"better at penalty {better[0]} and worse at the other, no consistent gain")
-        ramp = warm["0.04"].configs[0]["trigger"]["penalty_warmup"]
-        text += (f"A penalty warm-up (sweep `{WARMUP}`, seed {warm['0.04'].seeds[0]}, the penalty rising "
-                 f"from 0 over the first {100 * ramp:.0f}% of the env steps): penalty 0.04 gave {warm['0.04'].r} at rate "
-                 f"{warm['0.04'].rt} and 0.08 {warm['0.08'].r} at {warm['0.08'].rt}, against the same seed's "
-                 f"records without warm-up {same['0.04'].r} at {same['0.04'].rt} and {same['0.08'].r} at "
-                 f"{same['0.08'].rt}: {verdict}. ")
+    text += warmup_text({"et_ippo": et, "aet_ippo": aet})
     text += aet_lr_text()
     text += (f"What the runs show: at penalty {penalty:g} the learned policy's penalised return "
              f"({fmt(low.mean('eval_penalised_return_mean'))}) is "
@@ -847,6 +857,55 @@ def spread_tried_text():
              "section below: most of it is what the action policy, which learns only from its "
              "decisions, has not yet learned, not the holds.")
     return text
+
+
+def warmup_text(without):
+    """The penalty warm-up on simple_spread (sweep `penalty_warmup`) against the simple_spread
+    sweep's records of the same method, penalty and seeds without it (`without`: {variant:
+    {penalty: Point}}), a sentence ("" without records)."""
+    found = group(load_runs(WARMUP)).keys()
+    pairs = []
+    for variant, by_penalty in without.items():
+        for q, base in by_penalty.items():
+            if (variant, f"penalty={q}") not in found:
+                continue
+            warm = Point(f"{WARMUP}/{variant}/penalty={q}")
+            same = Point(base.path, warm.seeds)
+            if same.seeds != warm.seeds or any(
+                    without_keys(w, "trigger", ("penalty_warmup",)) != without_keys(s, "trigger", ("penalty_warmup",))
+                    for w, s in zip(warm.configs, same.configs)):
+                raise SystemExit(f"results_report: results/{warm.path} is not results/{same.path} "
+                                 "with a penalty warm-up")
+            pairs.append((variant, q, warm, same))
+    if not pairs:
+        return ""
+    ramps = {c["trigger"]["penalty_warmup"] for _, _, w, _ in pairs for c in w.configs}
+    if len(ramps) != 1:
+        raise SystemExit(f"results_report: the {WARMUP} records differ in warm-up")
+    seeds = lambda a: (f"seed {a.seeds[0]}" if len(a.seeds) == 1
+                       else f"seeds {a.seeds[0]}-{a.seeds[-1]}" if a.seeds == list(range(a.seeds[0], a.seeds[-1] + 1))
+                       else "seeds " + ", ".join(map(str, a.seeds)))
+    parts = []
+    for variant, q, warm, same in pairs:
+        if len(warm.seeds) == 1:
+            parts.append(f"{label(variant)} at penalty {q} ({seeds(warm)}) {warm.r} at rate {warm.rt} "
+                         f"against {same.r} at {same.rt}")
+        else:
+            parts.append(f"{label(variant)} at penalty {q} ({seeds(warm)}) {warm.r_se} at rate {warm.rt} "
+                         f"against {same.r_se} at {same.rt}, {level(warm, same, 'the runs without')}")
+    several = [(v, q, w, s) for v, q, w, s in pairs if len(w.seeds) > 1]
+    lifted = [f"{label(v)} at {q}" for v, q, w, s in several if above(w, s)]
+    verdict = ("one seed each, too few to tell a gain" if not several
+               else f"it lifts {', '.join(lifted)}" if lifted
+               else "no measurable gain where several seeds were run")
+    return (f"A penalty warm-up (sweep `{WARMUP}`, the penalty rising from 0 over the first "
+            f"{100 * ramps.pop():.0f}% of the env steps), against the simple_spread sweep's records "
+            f"of the same seeds without it: " + "; ".join(parts) + f": {verdict}. ")
+
+
+def without_keys(config, section, keys):
+    """`config` without `keys` in `section`."""
+    return without(config, section, lambda k, x: k in keys)
 
 
 def reference_tried_text():
@@ -1149,7 +1208,14 @@ HIDDEN_SETTINGS = {
         "et_ippo": "simple_spread/et_ippo/lr=0.002_penalty=0.08",
         "aet_ippo": "simple_spread/aet_ippo/lr=0.002_penalty=0.08"}),
     "trigger_ent_coef": ("algo", "trigger entropy bonus", {}),
+    "penalty_warmup": ("trigger", "penalty warm-up", {}),
+    "fire_floor": ("trigger", "firing floor", {}),
+    "every_step_share": ("trigger", "share deciding every step", {}),
 }
+
+# The remedies for a trigger that drops its decisions early (HIDDEN_SETTINGS keys), in the order
+# the prose takes them.
+REMEDIES = ("penalty_warmup", "every_step_share", "fire_floor")
 
 
 def hiding(hidden, seen):
@@ -1238,12 +1304,15 @@ configs, seeds and budget."""))
                           ("The trigger's entropy bonus", bonus),
                           ("A longer budget", budget),
                           ("Without the messages", heard_none_text(points, others, settings)),
-                          ("What the agents do", behaviour_text(points, others))):
+                          ("What the agents do", behaviour_text(points, others)),
+                          ("Why the triggered runs fall short, and a warm-up of the penalty",
+                           shortfall_text(points, others, settings))):
         if text:
             print(f"### {heading}")
             print()
-            print(textwrap.fill(text, width=100, break_on_hyphens=False))
-            print()
+            for paragraph in text.split("\n\n"):
+                print(textwrap.fill(paragraph, width=100, break_on_hyphens=False))
+                print()
 
 
 def behaviour_text(points, others):
@@ -1304,6 +1373,190 @@ def behaviour_text(points, others):
                      "but for the landmarks' offsets")
         text += "."
     return text.rstrip()
+
+
+def scored(point, psi):
+    """`point`'s evaluation return less `psi` for each event its trigger chose, per seed: the
+    objective a run at penalty `psi` maximises, for a run trained at any penalty (its chosen events
+    per agent-episode are its return less its penalised return, over its own penalty)."""
+    own = penalty_of(point)
+    return [s["eval_return_mean"] - psi * (s["eval_return_mean"] - s["eval_penalised_return_mean"]) / own
+            for s in point.summaries]
+
+
+def scored_text(point, psi):
+    """`scored` as the prose prints it: the mean over seeds and its standard error."""
+    mean, se = mean_se(scored(point, psi))
+    return f"{fmt(mean)} +- {fmt(se)}"
+
+
+def early(point, key, fraction):
+    """The mean over `point`'s seeds of `key` in the metrics.csv row nearest `fraction` of the
+    run's env steps (0: the first update)."""
+    values = []
+    for seed, config in zip(point.seeds, point.configs):
+        with (RESULTS / point.path / f"seed{seed}" / "metrics.csv").open() as f:
+            rows = list(csv.DictReader(f))
+        target = fraction * config["train"]["total_env_steps"]
+        values.append(float(min(rows, key=lambda r: abs(float(r["env_steps"]) - target))[key]))
+    return statistics.mean(values)
+
+
+def shortfall_text(points, others, settings):
+    """Why the hidden section's triggered runs end below their own objective, and what the runs
+    that let the action head learn before the trigger drops its decisions give at the same budget
+    (RESULTS only; "" without the records at the lower penalty and the remedies)."""
+    (ippo, _), (et, et_seen) = points["ippo"], points["et_ippo"]
+    psi = penalty_of(et)
+    low = {v: {penalty_of(a): a for a in others[v]} for v in ("et_ippo", "aet_ippo", OBSERVED)}
+    lows = sorted(set(low["et_ippo"]) & set(low["aet_ippo"]) & set(low[OBSERVED]))
+    warm = settings.get("penalty_warmup", {})
+    if not lows or not all(v in warm for v in ("et_ippo", "aet_ippo")):
+        return ""
+    q = lows[0]
+    pairs = {v: (points[v][0], low[v][q]) for v in ("et_ippo", "aet_ippo")}
+    pairs["observed"] = (et_seen, low[OBSERVED][q])
+    names = {"et_ippo": "ET-IPPO", "aet_ippo": "AET-IPPO", "observed": "ET-IPPO with the positions observed"}
+    beaten = {k: min(scored(b, psi)) > max(scored(a, psi)) for k, (a, b) in pairs.items()}
+    text = (f"Scored with the penalty they train under ({psi:g} for each event the trigger chose: "
+            "summary.json's `eval_penalised_return_mean`), the runs at "
+            f"{psi:g} reach less than the runs trained at {q:g} reach under the same {psi:g} (their "
+            "chosen events counted from their own penalised return): " + "; ".join(
+                f"{names[k]} {scored_text(a, psi)} against {scored_text(b, psi)}"
+                + (f", every seed at {q:g} above every seed at {psi:g}" if beaten[k] else "")
+                for k, (a, b) in pairs.items())
+            + f". A trigger trained at {psi:g} ends at a policy that decides less often than its own "
+            "objective pays for. ")
+    et_q = low["et_ippo"][q]
+    rate = lambda a, x: early(a, "trigger_rate", x)
+    entropy = lambda a, x: early(a, "action_entropy", x)
+    text += (f"\n\nHow it gets there (ET-IPPO with the positions hidden, metrics.csv): the trigger rate "
+             f"falls from {fmt(rate(et, 0))} at the first update to {fmt(rate(et, 0.1))} by a tenth of "
+             f"the run ({fmt(rate(et_q, 0.1))} at penalty {q:g}), and the entropy of the action head's "
+             f"decisions from {fmt(entropy(et, 0), 2)} to {fmt(entropy(et, 0.1), 2)} "
+             f"({fmt(entropy(et_q, 0.1), 2)} at {q:g}, IPPO's {fmt(entropy(ippo, 0.1), 2)}). ")
+    if rate(et, 0.1) < rate(et_q, 0.1) and entropy(et, 0.1) < min(entropy(et_q, 0.1), entropy(ippo, 0.1)):
+        text += ("The trigger learns to drop decisions in the first tenth of the run, when the action "
+                 "head has had few updates and a new decision is worth little more than the held "
+                 "action, so that the penalty is most of what firing changes; the action head commits "
+                 "sooner than at the lower penalty or in IPPO, on fewer decisions, and goes on learning "
+                 "from the few that are left. ")
+    # The agents at rest, asked again: the same checkpoints under a floor and deciding every step.
+    asked, floors, idle_stays = [], set(), []
+    for variant in ("et_ippo", "aet_ippo"):
+        a = points[variant][0]
+        floored = a.evaluated("fire_floor.json")
+        every = a.evaluated("every_step.json", [], every_step=True)
+        if floored is None or every is None or a.motions is None:
+            return text.rstrip()
+        if any(len(r["overrides"]) != 1 or not r["overrides"][0].startswith("trigger.fire_floor=")
+               for r in floored):
+            raise SystemExit(f"results_report: a fire_floor.json of results/{a.path} is not an "
+                             "evaluation at another floor alone")
+        floors |= {float(r["overrides"][0].removeprefix("trigger.fire_floor=")) for r in floored}
+        # Whether the floor leaves a third or more of the agents at rest there and the return no
+        # higher than as trained (within two standard errors of the seeds' mean).
+        still = statistics.mean(r["eval_motion"]["still_share"] for r in floored)
+        trained = statistics.mean(m["still_share"] for m in a.motions)
+        floored_ret = mean_se([r["eval_return_mean"] for r in floored])
+        idle_stays.append(still >= trained / 3
+                          and (floored_ret[0] <= a.ret or not apart(floored_ret, (a.ret, a.se))))
+        share = lambda reports: f"{100 * statistics.mean(r['eval_motion']['still_share'] for r in reports):.1f}%"
+        ret = lambda reports: fmt(statistics.mean(r["eval_return_mean"] for r in reports))
+        asked.append(f"{label(variant)} decides at rate "
+                     f"{fmt(statistics.mean(r['eval_trigger_rate'] for r in floored))} and {share(floored)} "
+                     f"of its agent-episodes still stay at their start ({a.still_pct} as trained), "
+                     f"returning {ret(floored)} ({a.r} as trained); deciding at every step "
+                     f"(`--every-step`, every_step.json) {share(every)} and {ret(every)}")
+    if len(floors) != 1:
+        raise SystemExit("results_report: the hidden section's fire_floor.json differ in floor")
+    floor = floors.pop()
+    text += (f"\n\nThe agents that never leave their start (What the agents do, above) are one face of "
+             f"it. Evaluated with the trigger's firing probability never under {floor:g} (`etmapg "
+             f"eval --set trigger.fire_floor={floor:g}`, fire_floor.json beside the records): "
+             + "; ".join(asked) + ". ")
+    if all(idle_stays):
+        text += ("Asked again at rest, the action head mostly chooses the no-op again: the trigger's "
+                 "holds are not all that keeps these agents at their start, and more decisions from "
+                 "the same policy do not raise its return. ")
+    # What lets the action head learn first, at the same budget and penalty.
+    described = {
+        "penalty_warmup": lambda x: (f"the penalty ramped from 0 over the first {100 * x:g}% of the env "
+                                     "steps (`trigger.penalty_warmup`)"),
+        "every_step_share": lambda x: (f"{100 * x:g}% of the training instances deciding at every step "
+                                       "(`trigger.every_step_share`)"),
+        "fire_floor": lambda x: f"a firing floor of {x:g} in training and evaluation (`trigger.fire_floor`)",
+    }
+    parts = []
+    for key in REMEDIES:
+        section = HIDDEN_SETTINGS[key][0]
+        for variant, (a, seen) in settings.get(key, {}).items():
+            value = a.configs[0][section][key]
+            base = points[variant][0]
+            part = (f"{label(variant)} with {described[key](value)} {a.r_se} at rate {a.rt}, "
+                    f"{level(a, base, 'its run without')}, scored at {psi:g} {scored_text(a, psi)}")
+            if a.motions is not None:
+                part += f", {a.still_pct} of agent-episodes at rest"
+            if seen is not None:
+                part += (f"; with the positions observed {seen.r_se} at {seen.rt}, "
+                         f"{level(seen, points[variant][1], 'its run without')} ({points[variant][1].r})")
+            parts.append(part)
+    text += "\n\nAt the same budget and penalty, with the positions hidden: " + "; ".join(parts) + ". "
+    # The warm-up at the longer budget, beside the runs there without it.
+    long = settings.get("total_env_steps", {})
+    later = []
+    for variant in ("et_ippo", "aet_ippo"):
+        if variant not in long:
+            continue
+        without_warm = long[variant][0]
+        value = without_warm.configs[0]["train"]["total_env_steps"]
+        for d in sorted((RESULTS / HIDDEN / variant).glob(f"total_env_steps={value}_penalty_warmup=*")):
+            a = Point(f"{HIDDEN}/{variant}/{d.name}")
+            if a.seeds != without_warm.seeds or any(
+                    without(c, "trigger", lambda k, x: k == "penalty_warmup") != b
+                    for c, b in zip(a.configs, without_warm.configs)):
+                raise SystemExit(f"results_report: results/{a.path} is not results/{without_warm.path} "
+                                 "with a penalty warm-up")
+            later.append(f"{label(variant)} {a.r_se} at rate {a.rt} with the warm-up over "
+                         f"{100 * a.configs[0]['trigger']['penalty_warmup']:g}%, "
+                         f"{level(a, without_warm, 'its run without')} ({without_warm.r_se} at "
+                         f"{without_warm.rt}), scored at {psi:g} {scored_text(a, psi)} against "
+                         f"{scored_text(without_warm, psi)}")
+    if later:
+        steps = long["et_ippo"][0].configs[0]["train"]["total_env_steps"]
+        text += f"At {steps / 1e6:g}M env steps: " + "; ".join(later) + ". "
+    closed = []
+    for v in ("et_ippo", "aet_ippo"):
+        at = lambda a: statistics.mean(scored(a, psi))
+        base, lower, a = points[v][0], low[v][q], warm[v][0]
+        closed.append(f"{label(v)} {100 * (at(a) - at(base)) / (at(lower) - at(base)):.0f}% deciding at "
+                      f"{a.rt} against {lower.rt}")
+    text += (f"Of what the runs at {q:g} score under {psi:g} above the runs at {psi:g}, the warm-up "
+             "wins back " + "; ".join(closed) + ". ")
+    return text.rstrip()
+
+
+def shortfall_brief(points, others, settings):
+    """The hidden section's triggered runs against their own objective and the warm-up of the
+    penalty, a sentence each (the README's; "" without the records)."""
+    warm = settings.get("penalty_warmup", {})
+    low = {penalty_of(a): a for a in others["et_ippo"]}
+    if not all(v in warm for v in ("et_ippo", "aet_ippo")) or not low:
+        return ""
+    et = points["et_ippo"][0]
+    psi, q = penalty_of(et), min(low)
+    (a, _), (b, _) = warm["et_ippo"], warm["aet_ippo"]
+    aet = points["aet_ippo"][0]
+    share = lambda p: f"{100 * p.configs[0]['trigger']['penalty_warmup']:g}%"
+    if share(a) != share(b):
+        raise SystemExit("results_report: the hidden ET-IPPO and AET-IPPO differ in warm-up")
+    return (f"Scored under its own penalty {psi:g}, ET-IPPO with the positions hidden "
+            f"({scored_text(et, psi)}) stays below its runs trained at {q:g} ({scored_text(low[q], psi)}): "
+            "its trigger drops decisions in the first tenth of the run, while the action head is "
+            f"still near random, and does not win them back. Ramping the penalty up over the first "
+            f"{share(a)} of the env steps (`trigger.penalty_warmup`) gives ET-IPPO {a.r_se} at rate "
+            f"{a.rt} ({level(a, et, 'the run without')}, {et.r}) and AET-IPPO {b.r_se} at {b.rt} "
+            f"({level(b, aet, 'the run without')}, {aet.r}).")
 
 
 def within_of(runs):
@@ -1545,6 +1798,33 @@ def anonymous_long():
     return found if len(found) == len(SEEN) else {}
 
 
+def anonymous_long_observed(long):
+    """Each method's (without ids, with ids) Points with the positions observed at the longer
+    budget of `long` (the hidden_anonymous sweep's `<method>_observed` points there, against the
+    hidden_others section's runs with ids at that budget, observed), or {} until every method has
+    records there. Fails unless each is its hidden twin with the positions observed and its twin
+    with ids without them."""
+    if not long:
+        return {}
+    steps = long["ippo"][0].configs[0]["train"]["total_env_steps"]
+    with_ids = hidden_settings(hidden_points()[0]).get("total_env_steps", {})
+    found = {}
+    for variant, (anonymous, _) in long.items():
+        path = f"{ANONYMOUS}/{variant}_observed/total_env_steps={steps}"
+        if not has_records(path) or variant not in with_ids or with_ids[variant][1] is None:
+            return {}
+        seen = Point(path, anonymous.seeds)
+        ids = Point(with_ids[variant][1].path, anonymous.seeds)
+        if seen.seeds != anonymous.seeds or not observed_twins(anonymous, seen):
+            raise SystemExit(f"results_report: results/{seen.path} is not results/{anonymous.path} "
+                             "with the positions observed")
+        if ids.seeds != seen.seeds or not id_twins(seen, ids):
+            raise SystemExit(f"results_report: results/{seen.path} is not results/{ids.path} without "
+                             "agent ids")
+        found[variant] = (seen, ids)
+    return found
+
+
 def anonymous_long_text(long, brief=False):
     """The hidden_anonymous runs at the longer budget in words ("" without them), `brief`ly
     (without the no-messages evaluation) for the README."""
@@ -1574,6 +1854,18 @@ def anonymous_long_text(long, brief=False):
     text += ". "
     if above(aet, et):
         text += f"With ids the lead over ET-IPPO was {lead_change(aet, et, aet_ids, et_ids)}. "
+    seen = anonymous_long_observed(long)
+    if seen and not brief:
+        (_, _), (et_seen, _), (aet_seen, _) = (seen[v] for v in SEEN)
+        text += ("With the positions observed, still without ids: " + "; ".join(
+            f"{label(v)} {a.r_se}" + ("" if v == "ippo" else f" at rate {a.rt}")
+            + f" ({hiding(long[v][0], a)}; with ids {n.r}, {level(a, n, 'its run with ids')})"
+            for v, (a, n) in seen.items())
+            + f". There AET-IPPO is {level(aet_seen, et_seen, 'ET-IPPO')}")
+        if above(aet, et) and not above(aet_seen, et_seen):
+            text += (": its lead over ET-IPPO at this budget is where the positions are hidden, so "
+                     "that only the messages say where the others are")
+        text += ". "
     short = anonymous_points()
     if not brief and all(a.motions is not None and short[v][0].motions is not None for v, (a, _) in long.items()):
         budget = short["ippo"][0].configs[0]["train"]["total_env_steps"]
@@ -1664,6 +1956,7 @@ at 10M its `total_env_steps=10000000` points (the same configs and seeds with id
         penalty = "-" if variant == "ippo" else f"{penalty_of(a):g}"
         rows = [("no", "hidden", a), ("yes", "hidden", n), ("no", "observed", seen and seen[0])]
         rows += [(ids, "hidden", q) for ids, q in zip(("no", "yes"), long.get(variant, ()))]
+        rows += [("no", "observed", q) for q in anonymous_long_observed(long).get(variant, ())[:1]]
         for ids, which, q in rows:
             if q is not None:
                 budget = q.configs[0]["train"]["total_env_steps"] / 1e6
@@ -1917,7 +2210,8 @@ at 3M its holds cost {fmt(held.every - held.ret)} (sweep `holding`). On the inte
         steps = aet.configs[0]["train"]["total_env_steps"]
         out.append(bullet(f"""With the other agents' positions hidden from the observation
 (`env.observe_others = false`, sweep `{HIDDEN}`, {steps / 1e6:g}M env steps, {len(aet.seeds)} seeds), where only AET's
-messages say where the others are. {hidden_text(*found)} {hidden_brief(found[0])}"""))
+messages say where the others are. {hidden_text(*found)} {hidden_brief(found[0])}
+{shortfall_brief(found[0], found[1], hidden_settings(found[0]))}"""))
     anonymous = anonymous_points()
     if anonymous:
         aet = anonymous["aet_ippo"][0]
