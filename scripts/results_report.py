@@ -1305,7 +1305,7 @@ configs, seeds and budget."""))
                           ("A longer budget", budget),
                           ("Without the messages", heard_none_text(points, others, settings)),
                           ("What the agents do", behaviour_text(points, others)),
-                          ("Why the triggered runs fall short, and a warm-up of the penalty",
+                          ("Where the triggered runs fall short, and a warm-up of the penalty",
                            shortfall_text(points, others, settings))):
         if text:
             print(f"### {heading}")
@@ -1402,83 +1402,86 @@ def early(point, key, fraction):
     return statistics.mean(values)
 
 
-def shortfall_text(points, others, settings):
-    """Why the hidden section's triggered runs end below their own objective, and what the runs
-    that let the action head learn before the trigger drops its decisions give at the same budget
-    (RESULTS only; "" without the records at the lower penalty and the remedies)."""
-    (ippo, _), (et, et_seen) = points["ippo"], points["et_ippo"]
-    psi = penalty_of(et)
+def lower_penalty(points, others):
+    """The lowest penalty below the hidden section's at which ET-IPPO, AET-IPPO and ET-IPPO with
+    the positions observed all have records, with those Points by kind ("et_ippo", "aet_ippo",
+    "observed"); (None, {}) without."""
+    psi = penalty_of(points["et_ippo"][0])
     low = {v: {penalty_of(a): a for a in others[v]} for v in ("et_ippo", "aet_ippo", OBSERVED)}
-    lows = sorted(set(low["et_ippo"]) & set(low["aet_ippo"]) & set(low[OBSERVED]))
-    warm = settings.get("penalty_warmup", {})
-    if not lows or not all(v in warm for v in ("et_ippo", "aet_ippo")):
-        return ""
+    lows = sorted(q for q in set(low["et_ippo"]) & set(low["aet_ippo"]) & set(low[OBSERVED]) if q < psi)
+    if not lows:
+        return None, {}
     q = lows[0]
-    pairs = {v: (points[v][0], low[v][q]) for v in ("et_ippo", "aet_ippo")}
-    pairs["observed"] = (et_seen, low[OBSERVED][q])
+    return q, {"et_ippo": low["et_ippo"][q], "aet_ippo": low["aet_ippo"][q], "observed": low[OBSERVED][q]}
+
+
+def short_of_objective(points, others):
+    """Whether the hidden section's runs at its penalty score measurably less under that penalty
+    than the runs trained at the lower one ([`lower_penalty`]) score under it, for ET-IPPO and
+    AET-IPPO with the positions hidden and ET-IPPO observed: {kind: (run, lower run, measurably
+    less, every seed less)}; {} without the lower runs."""
+    q, lower = lower_penalty(points, others)
+    if q is None:
+        return {}
+    psi = penalty_of(points["et_ippo"][0])
+    runs = {"et_ippo": points["et_ippo"][0], "aet_ippo": points["aet_ippo"][0],
+            "observed": points["et_ippo"][1]}
+    found = {}
+    for kind, a in runs.items():
+        b = lower[kind]
+        (ma, sa), (mb, sb) = mean_se(scored(a, psi)), mean_se(scored(b, psi))
+        found[kind] = (a, b, mb > ma and apart((ma, sa), (mb, sb)), min(scored(b, psi)) > max(scored(a, psi)))
+    return found
+
+
+def paired_change(a, reports):
+    """The mean over seeds of an evaluation's return less the seed's own final evaluation (the
+    same checkpoint, seed and episodes, so the difference pairs them), and its standard error."""
+    return mean_se([r["eval_return_mean"] - s["eval_return_mean"] for r, s in zip(reports, a.summaries)])
+
+
+def signed(x):
+    return f"{'+' if x >= 0 else ''}{fmt(x)}"
+
+
+def shortfall_text(points, others, settings):
+    """Where the hidden section's triggered runs end below their own objective, and what the runs
+    that let the action head learn before the trigger drops its decisions give at the same budget
+    (RESULTS only; "" without the records at the lower penalty and the warm-up)."""
+    (ippo, _), (et, _) = points["ippo"], points["et_ippo"]
+    psi = penalty_of(et)
+    q, lower = lower_penalty(points, others)
+    warm = settings.get("penalty_warmup", {})
+    if q is None or not all(v in warm for v in ("et_ippo", "aet_ippo")):
+        return ""
+    short = short_of_objective(points, others)
     names = {"et_ippo": "ET-IPPO", "aet_ippo": "AET-IPPO", "observed": "ET-IPPO with the positions observed"}
-    beaten = {k: min(scored(b, psi)) > max(scored(a, psi)) for k, (a, b) in pairs.items()}
     text = (f"Scored with the penalty they train under ({psi:g} for each event the trigger chose: "
-            "summary.json's `eval_penalised_return_mean`), the runs at "
-            f"{psi:g} reach less than the runs trained at {q:g} reach under the same {psi:g} (their "
-            "chosen events counted from their own penalised return): " + "; ".join(
+            "summary.json's `eval_penalised_return_mean`), against the runs trained at "
+            f"{q:g} scored under the same {psi:g} (their chosen events counted from their own "
+            "penalised return): " + "; ".join(
                 f"{names[k]} {scored_text(a, psi)} against {scored_text(b, psi)}"
-                + (f", every seed at {q:g} above every seed at {psi:g}" if beaten[k] else "")
-                for k, (a, b) in pairs.items())
-            + f". A trigger trained at {psi:g} ends at a policy that decides less often than its own "
-            "objective pays for. ")
-    et_q = low["et_ippo"][q]
+                + (f", every seed at {q:g} above every seed at {psi:g}" if every else
+                   ", measurably below" if less else "")
+                for k, (a, b, less, every) in short.items()) + ". ")
+    if all(less for _, _, less, _ in short.values()):
+        text += (f"Training at {psi:g} ends below what its own objective can reach: a policy that "
+                 "decides more often earns more under it. ")
+    et_q = lower["et_ippo"]
     rate = lambda a, x: early(a, "trigger_rate", x)
     entropy = lambda a, x: early(a, "action_entropy", x)
-    text += (f"\n\nHow it gets there (ET-IPPO with the positions hidden, metrics.csv): the trigger rate "
-             f"falls from {fmt(rate(et, 0))} at the first update to {fmt(rate(et, 0.1))} by a tenth of "
-             f"the run ({fmt(rate(et_q, 0.1))} at penalty {q:g}), and the entropy of the action head's "
-             f"decisions from {fmt(entropy(et, 0), 2)} to {fmt(entropy(et, 0.1), 2)} "
+    text += (f"\n\nHow the runs get there (ET-IPPO with the positions hidden, metrics.csv): the trigger "
+             f"rate falls from {fmt(rate(et, 0))} at the first update to {fmt(rate(et, 0.1))} by a tenth "
+             f"of the run ({fmt(rate(et_q, 0.1))} at penalty {q:g}), and the entropy of the action "
+             f"head's decisions from {fmt(entropy(et, 0), 2)} to {fmt(entropy(et, 0.1), 2)} "
              f"({fmt(entropy(et_q, 0.1), 2)} at {q:g}, IPPO's {fmt(entropy(ippo, 0.1), 2)}). ")
     if rate(et, 0.1) < rate(et_q, 0.1) and entropy(et, 0.1) < min(entropy(et_q, 0.1), entropy(ippo, 0.1)):
-        text += ("The trigger learns to drop decisions in the first tenth of the run, when the action "
-                 "head has had few updates and a new decision is worth little more than the held "
-                 "action, so that the penalty is most of what firing changes; the action head commits "
-                 "sooner than at the lower penalty or in IPPO, on fewer decisions, and goes on learning "
-                 "from the few that are left. ")
-    # The agents at rest, asked again: the same checkpoints under a floor and deciding every step.
-    asked, floors, idle_stays = [], set(), []
-    for variant in ("et_ippo", "aet_ippo"):
-        a = points[variant][0]
-        floored = a.evaluated("fire_floor.json")
-        every = a.evaluated("every_step.json", [], every_step=True)
-        if floored is None or every is None or a.motions is None:
-            return text.rstrip()
-        if any(len(r["overrides"]) != 1 or not r["overrides"][0].startswith("trigger.fire_floor=")
-               for r in floored):
-            raise SystemExit(f"results_report: a fire_floor.json of results/{a.path} is not an "
-                             "evaluation at another floor alone")
-        floors |= {float(r["overrides"][0].removeprefix("trigger.fire_floor=")) for r in floored}
-        # Whether the floor leaves a third or more of the agents at rest there and the return no
-        # higher than as trained (within two standard errors of the seeds' mean).
-        still = statistics.mean(r["eval_motion"]["still_share"] for r in floored)
-        trained = statistics.mean(m["still_share"] for m in a.motions)
-        floored_ret = mean_se([r["eval_return_mean"] for r in floored])
-        idle_stays.append(still >= trained / 3
-                          and (floored_ret[0] <= a.ret or not apart(floored_ret, (a.ret, a.se))))
-        share = lambda reports: f"{100 * statistics.mean(r['eval_motion']['still_share'] for r in reports):.1f}%"
-        ret = lambda reports: fmt(statistics.mean(r["eval_return_mean"] for r in reports))
-        asked.append(f"{label(variant)} decides at rate "
-                     f"{fmt(statistics.mean(r['eval_trigger_rate'] for r in floored))} and {share(floored)} "
-                     f"of its agent-episodes still stay at their start ({a.still_pct} as trained), "
-                     f"returning {ret(floored)} ({a.r} as trained); deciding at every step "
-                     f"(`--every-step`, every_step.json) {share(every)} and {ret(every)}")
-    if len(floors) != 1:
-        raise SystemExit("results_report: the hidden section's fire_floor.json differ in floor")
-    floor = floors.pop()
-    text += (f"\n\nThe agents that never leave their start (What the agents do, above) are one face of "
-             f"it. Evaluated with the trigger's firing probability never under {floor:g} (`etmapg "
-             f"eval --set trigger.fire_floor={floor:g}`, fire_floor.json beside the records): "
-             + "; ".join(asked) + ". ")
-    if all(idle_stays):
-        text += ("Asked again at rest, the action head mostly chooses the no-op again: the trigger's "
-                 "holds are not all that keeps these agents at their start, and more decisions from "
-                 "the same policy do not raise its return. ")
+        text += ("This is consistent with a trigger that learns to drop decisions in the first tenth "
+                 "of the run, when the action head has had few updates and a new decision may be worth "
+                 "little more than the held action, so that the penalty is much of what firing "
+                 "changes; the action head commits sooner than at the lower penalty or in IPPO, on "
+                 "fewer decisions, and goes on learning from the few that are left. ")
+    text += asked_again_text(points)
     # What lets the action head learn first, at the same budget and penalty.
     described = {
         "penalty_warmup": lambda x: (f"the penalty ramped from 0 over the first {100 * x:g}% of the env "
@@ -1493,8 +1496,8 @@ def shortfall_text(points, others, settings):
         for variant, (a, seen) in settings.get(key, {}).items():
             value = a.configs[0][section][key]
             base = points[variant][0]
-            part = (f"{label(variant)} with {described[key](value)} {a.r_se} at rate {a.rt}, "
-                    f"{level(a, base, 'its run without')}, scored at {psi:g} {scored_text(a, psi)}")
+            part = (f"{label(variant)} with {described[key](value)} {a.r_se} at rate {a.rt}, in return "
+                    f"{level(a, base, 'its run without')} ({base.r}), scored at {psi:g} {scored_text(a, psi)}")
             if a.motions is not None:
                 part += f", {a.still_pct} of agent-episodes at rest"
             if seen is not None:
@@ -1502,9 +1505,79 @@ def shortfall_text(points, others, settings):
                          f"{level(seen, points[variant][1], 'its run without')} ({points[variant][1].r})")
             parts.append(part)
     text += "\n\nAt the same budget and penalty, with the positions hidden: " + "; ".join(parts) + ". "
-    # The warm-up at the longer budget, beside the runs there without it.
+    closed = []
+    for v in ("et_ippo", "aet_ippo"):
+        at = lambda a: statistics.mean(scored(a, psi))
+        base, low, a = points[v][0], lower[v], warm[v][0]
+        gap = at(low) - at(base)
+        if gap > 0 and at(a) > at(base):
+            closed.append(f"{label(v)} {100 * (at(a) - at(base)) / gap:.0f}% (of {fmt(gap)}), deciding at "
+                          f"{a.rt} against {low.rt}")
+    if closed:
+        text += (f"Of what the runs at {q:g} score under {psi:g} above the runs at {psi:g}, the warm-up "
+                 "wins back " + "; ".join(closed) + ". ")
+    text += warmup_long_text(points, settings)
+    return text.rstrip()
+
+
+def asked_again_text(points):
+    """The hidden section's ET-IPPO and AET-IPPO checkpoints evaluated again with a floor under
+    the trigger's firing probability (fire_floor.json) and deciding at every step (every_step.json):
+    how many of their agents at rest stay there and what the return does, paired seed by seed ("" 
+    without the evaluations)."""
+    asked, floors, kept, changes = [], set(), {}, {}
+    for variant in ("et_ippo", "aet_ippo"):
+        a = points[variant][0]
+        floored = a.evaluated("fire_floor.json")
+        every = a.evaluated("every_step.json", [], every_step=True)
+        if floored is None or every is None or a.motions is None:
+            return ""
+        if any(len(r["overrides"]) != 1 or not r["overrides"][0].startswith("trigger.fire_floor=")
+               for r in floored):
+            raise SystemExit(f"results_report: a fire_floor.json of results/{a.path} is not an "
+                             "evaluation at another floor alone")
+        floors |= {float(r["overrides"][0].removeprefix("trigger.fire_floor=")) for r in floored}
+        trained = statistics.mean(m["still_share"] for m in a.motions)
+        still = lambda reports: statistics.mean(r["eval_motion"]["still_share"] for r in reports)
+        kept[variant] = (still(floored) / trained, still(every) / trained)
+        change = lambda reports: paired_change(a, reports)
+        changes[variant] = (change(floored), change(every))
+        pct = lambda x: f"{100 * x:.1f}%"
+        ret = lambda reports: fmt(statistics.mean(r["eval_return_mean"] for r in reports))
+        asked.append(f"{label(variant)} decides at rate "
+                     f"{fmt(statistics.mean(r['eval_trigger_rate'] for r in floored))}, {pct(still(floored))} "
+                     f"of its agent-episodes stay at their start ({a.still_pct} as trained), and it "
+                     f"returns {ret(floored)} ({a.r} as trained, a change of {signed(change(floored)[0])} +- "
+                     f"{fmt(change(floored)[1])} seed by seed); deciding at every step (`--every-step`, "
+                     f"every_step.json) {pct(still(every))} and {ret(every)} ({signed(change(every)[0])} +- "
+                     f"{fmt(change(every)[1])})")
+    if len(floors) != 1:
+        raise SystemExit("results_report: the hidden section's fire_floor.json differ in floor")
+    floor = floors.pop()
+    text = (f"\n\nThe agents that never leave their start (What the agents do, above), asked to decide "
+            f"again: the same checkpoints, seeds and episodes evaluated with the trigger's firing "
+            f"probability never under {floor:g} (`etmapg eval --set trigger.fire_floor={floor:g}`, "
+            "fire_floor.json beside the records): " + "; ".join(asked) + ". ")
+    text += ("Of the share at rest as trained, " + ", ".join(
+        f"{label(v)}'s stays at rest {100 * f:.0f}% under the floor and {100 * e:.0f}% deciding at every step"
+        for v, (f, e) in kept.items()) + ": asked again, the action head picks a move for some of these "
+        "agents and keeps the others where they are. ")
+    gains = {v: [apart(c, (0.0, 0.0)) and c[0] > 0 for c in pair] for v, pair in changes.items()}
+    flat = [label(v) for v, g in gains.items() if not any(g)]
+    up = [label(v) for v, g in gains.items() if all(g)]
+    if flat:
+        text += (f"More decisions from the same trained policy do not raise {' or '.join(flat)}'s "
+                 "return measurably")
+        text += f"; {' and '.join(up)}'s rises a little. " if up else ". "
+    return text
+
+
+def warmup_long_text(points, settings):
+    """The hidden section's warm-up at the longer budget beside the runs there without it ("" 
+    without records)."""
+    psi = penalty_of(points["et_ippo"][0])
     long = settings.get("total_env_steps", {})
-    later = []
+    later, steps = [], set()
     for variant in ("et_ippo", "aet_ippo"):
         if variant not in long:
             continue
@@ -1512,51 +1585,49 @@ def shortfall_text(points, others, settings):
         value = without_warm.configs[0]["train"]["total_env_steps"]
         for d in sorted((RESULTS / HIDDEN / variant).glob(f"total_env_steps={value}_penalty_warmup=*")):
             a = Point(f"{HIDDEN}/{variant}/{d.name}")
+            strip = lambda c: without_keys(c, "trigger", ("penalty_warmup",))
             if a.seeds != without_warm.seeds or any(
-                    without(c, "trigger", lambda k, x: k == "penalty_warmup") != b
+                    strip(c) != strip(b) or c["trigger"].get("penalty_warmup", 0) == b["trigger"].get("penalty_warmup", 0)
                     for c, b in zip(a.configs, without_warm.configs)):
                 raise SystemExit(f"results_report: results/{a.path} is not results/{without_warm.path} "
                                  "with a penalty warm-up")
-            later.append(f"{label(variant)} {a.r_se} at rate {a.rt} with the warm-up over "
-                         f"{100 * a.configs[0]['trigger']['penalty_warmup']:g}%, "
+            steps.add(value)
+            later.append(f"{label(variant)} {a.r_se} at rate {a.rt} with the penalty ramped over the "
+                         f"first {100 * a.configs[0]['trigger']['penalty_warmup']:g}%, in return "
                          f"{level(a, without_warm, 'its run without')} ({without_warm.r_se} at "
                          f"{without_warm.rt}), scored at {psi:g} {scored_text(a, psi)} against "
                          f"{scored_text(without_warm, psi)}")
-    if later:
-        steps = long["et_ippo"][0].configs[0]["train"]["total_env_steps"]
-        text += f"At {steps / 1e6:g}M env steps: " + "; ".join(later) + ". "
-    closed = []
-    for v in ("et_ippo", "aet_ippo"):
-        at = lambda a: statistics.mean(scored(a, psi))
-        base, lower, a = points[v][0], low[v][q], warm[v][0]
-        closed.append(f"{label(v)} {100 * (at(a) - at(base)) / (at(lower) - at(base)):.0f}% deciding at "
-                      f"{a.rt} against {lower.rt}")
-    text += (f"Of what the runs at {q:g} score under {psi:g} above the runs at {psi:g}, the warm-up "
-             "wins back " + "; ".join(closed) + ". ")
-    return text.rstrip()
+    if not later:
+        return ""
+    if len(steps) != 1:
+        raise SystemExit("results_report: the hidden section's longer warm-up runs differ in budget")
+    return f"\n\nAt {steps.pop() / 1e6:g}M env steps, the positions hidden: " + "; ".join(later) + ". "
 
 
 def shortfall_brief(points, others, settings):
     """The hidden section's triggered runs against their own objective and the warm-up of the
     penalty, a sentence each (the README's; "" without the records)."""
     warm = settings.get("penalty_warmup", {})
-    low = {penalty_of(a): a for a in others["et_ippo"]}
-    if not all(v in warm for v in ("et_ippo", "aet_ippo")) or not low:
+    short = short_of_objective(points, others)
+    if not all(v in warm for v in ("et_ippo", "aet_ippo")) or not short:
         return ""
-    et = points["et_ippo"][0]
-    psi, q = penalty_of(et), min(low)
+    et, low, less, _ = short["et_ippo"]
+    psi, q = penalty_of(et), penalty_of(low)
     (a, _), (b, _) = warm["et_ippo"], warm["aet_ippo"]
     aet = points["aet_ippo"][0]
     share = lambda p: f"{100 * p.configs[0]['trigger']['penalty_warmup']:g}%"
     if share(a) != share(b):
         raise SystemExit("results_report: the hidden ET-IPPO and AET-IPPO differ in warm-up")
-    return (f"Scored under its own penalty {psi:g}, ET-IPPO with the positions hidden "
-            f"({scored_text(et, psi)}) stays below its runs trained at {q:g} ({scored_text(low[q], psi)}): "
-            "its trigger drops decisions in the first tenth of the run, while the action head is "
-            f"still near random, and does not win them back. Ramping the penalty up over the first "
-            f"{share(a)} of the env steps (`trigger.penalty_warmup`) gives ET-IPPO {a.r_se} at rate "
-            f"{a.rt} ({level(a, et, 'the run without')}, {et.r}) and AET-IPPO {b.r_se} at {b.rt} "
-            f"({level(b, aet, 'the run without')}, {aet.r}).")
+    text = (f"Scored under its own penalty {psi:g}, ET-IPPO with the positions hidden "
+            f"({scored_text(et, psi)}) is {'measurably below' if less else 'not measurably below'} "
+            f"its runs trained at {q:g} ({scored_text(low, psi)}). ")
+    if less and early(et, "trigger_rate", 0.1) < early(low, "trigger_rate", 0.1):
+        text += (f"Its trigger rate falls to {fmt(early(et, 'trigger_rate', 0.1))} by a tenth of the run "
+                 f"({fmt(early(low, 'trigger_rate', 0.1))} at {q:g}). ")
+    return text + (f"Ramping the penalty up over the first {share(a)} of the env steps "
+                   f"(`trigger.penalty_warmup`) gives ET-IPPO {a.r_se} at rate {a.rt} "
+                   f"({level(a, et, 'the run without')}, {et.r}) and AET-IPPO {b.r_se} at {b.rt} "
+                   f"({level(b, aet, 'the run without')}, {aet.r}).")
 
 
 def within_of(runs):
