@@ -101,6 +101,7 @@ fn joint_log_probability_of_held_event_and_forced_steps() {
         let rows = batch.rows_of(&groups);
         let terms = policy_terms(learner.model(), &batch, &groups, &rows).expect("terms");
         let logp = terms.logp.to_vec1::<f32>().expect("values");
+        let entropy = terms.trigger_entropy.to_vec1::<f32>().expect("values");
         let (mut forced, mut sampled_events, mut quiet) = (0, 0, 0);
         for s in 0..rollout.agent_steps() {
             // The learner's recomputation (candle) equals the behaviour policy's (sampling code):
@@ -111,6 +112,22 @@ fn joint_log_probability_of_held_event_and_forced_steps() {
                 logp[s],
                 batch.old_logp[s]
             );
+            // The trigger's entropy is the Bernoulli's of the probability the sampler fired with
+            // (the floored one under a floor): -(p ln p + (1 - p) ln(1 - p)).
+            if !rollout.forced[s] && (mode == "learned" || mode == "attention") {
+                let lp = f64::from(rollout.trigger_logp[s]);
+                let p = if rollout.event[s] {
+                    lp.exp()
+                } else {
+                    -lp.exp_m1()
+                };
+                let h = -(p * p.ln() + (1.0 - p) * (1.0 - p).ln());
+                assert!(
+                    (f64::from(entropy[s]) - h).abs() < 1e-4,
+                    "{env}/{mode} sample {s}: entropy {} vs {h}",
+                    entropy[s]
+                );
+            }
             let (event, is_forced) = (rollout.event[s], rollout.forced[s]);
             if is_forced {
                 // Forced: log pi(u | o) only; no trigger term.
