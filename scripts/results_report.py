@@ -1292,6 +1292,8 @@ configs, seeds and budget."""))
             changed = setting_label(key, pair[0].configs[0][section][key])
             rows += [(variant, which, changed, a)
                      for which, a in zip(("hidden", "observed"), pair) if a is not None]
+    for variant, (a, _) in warm_long(settings).items():
+        rows.append((variant, "hidden", warm_label(a), a))
     for variant, which, changed, a in rows:
         penalty = "-" if variant == "ippo" else f"{penalty_of(a):g}"
         print(f"| {label(variant)} | {penalty} | {which} | {changed} | {a.r_se} | {a.rt} | {a.msgs} | "
@@ -1516,6 +1518,7 @@ def shortfall_text(points, others, settings):
     if closed:
         text += (f"Of what the runs at {q:g} score under {psi:g} above the runs at {psi:g}, the warm-up "
                  "wins back " + "; ".join(closed) + ". ")
+    text += f"With the warm-up AET-IPPO is {versus_et(warm['aet_ippo'][0], warm['et_ippo'][0])}. "
     text += warmup_long_text(points, settings)
     return text.rstrip()
 
@@ -1572,12 +1575,12 @@ def asked_again_text(points):
     return text
 
 
-def warmup_long_text(points, settings):
-    """The hidden section's warm-up at the longer budget beside the runs there without it ("" 
-    without records)."""
-    psi = penalty_of(points["et_ippo"][0])
+def warm_long(settings):
+    """The hidden section's warm-up runs at the longer budget: {variant: (run, its run there
+    without the warm-up)} over ET-IPPO and AET-IPPO where recorded. Fails unless each differs
+    from its run without in the warm-up alone, seed for seed."""
     long = settings.get("total_env_steps", {})
-    later, steps = [], set()
+    found = {}
     for variant in ("et_ippo", "aet_ippo"):
         if variant not in long:
             continue
@@ -1591,17 +1594,57 @@ def warmup_long_text(points, settings):
                     for c, b in zip(a.configs, without_warm.configs)):
                 raise SystemExit(f"results_report: results/{a.path} is not results/{without_warm.path} "
                                  "with a penalty warm-up")
-            steps.add(value)
-            later.append(f"{label(variant)} {a.r_se} at rate {a.rt} with the penalty ramped over the "
-                         f"first {100 * a.configs[0]['trigger']['penalty_warmup']:g}%, in return "
-                         f"{level(a, without_warm, 'its run without')} ({without_warm.r_se} at "
-                         f"{without_warm.rt}), scored at {psi:g} {scored_text(a, psi)} against "
-                         f"{scored_text(without_warm, psi)}")
-    if not later:
+            found[variant] = (a, without_warm)
+    return found
+
+
+def warm_label(a):
+    """What a warm-up run at the longer budget changes, as the table and the prose print it."""
+    return (f"{setting_label('total_env_steps', a.configs[0]['train']['total_env_steps'])}, "
+            f"{setting_label('penalty_warmup', a.configs[0]['trigger']['penalty_warmup'])}")
+
+
+def warm_against_ippo(a, ippo):
+    """A warm-up run against IPPO at its budget, as the prose prints it."""
+    text = f"{level(a, ippo, 'IPPO')} ({ippo.r_se})"
+    if above(a, ippo):
+        text += (f" by {fmt(a.ret - ippo.ret)} ({errors_apart(a, ippo)} standard errors of the "
+                 f"difference) at {a.pct} of its decisions")
+    return text
+
+
+def warmup_long_text(points, settings):
+    """The hidden section's warm-up at the longer budget beside the runs there without it ("" 
+    without records)."""
+    psi = penalty_of(points["et_ippo"][0])
+    found = warm_long(settings)
+    if not found:
         return ""
-    if len(steps) != 1:
-        raise SystemExit("results_report: the hidden section's longer warm-up runs differ in budget")
-    return f"\n\nAt {steps.pop() / 1e6:g}M env steps, the positions hidden: " + "; ".join(later) + ". "
+    ippo = settings["total_env_steps"].get("ippo", (None,))[0]
+    later = []
+    for variant, (a, without_warm) in found.items():
+        part = (f"{label(variant)} {a.r_se} at rate {a.rt} with the penalty ramped over the "
+                f"first {100 * a.configs[0]['trigger']['penalty_warmup']:g}%, in return "
+                f"{level(a, without_warm, 'its run without')} ({without_warm.r_se} at "
+                f"{without_warm.rt}), scored at {psi:g} {scored_text(a, psi)} against "
+                f"{scored_text(without_warm, psi)}")
+        if ippo is not None:
+            part += f", and {warm_against_ippo(a, ippo)}"
+        later.append(part)
+    steps = {a.configs[0]["train"]["total_env_steps"] for a, _ in found.values()}
+    text = f"\n\nAt {steps.pop() / 1e6:g}M env steps, the positions hidden: " + "; ".join(later) + ". "
+    if len(found) == 2:
+        text += f"With the warm-up there AET-IPPO is {versus_et(found['aet_ippo'][0], found['et_ippo'][0])}. "
+    return text
+
+
+def versus_et(aet, et):
+    """AET-IPPO against ET-IPPO, with the difference where it is measurable."""
+    text = level(aet, et, "ET-IPPO")
+    if apart((aet.ret, aet.se), (et.ret, et.se)):
+        text += (f" by {fmt(abs(aet.ret - et.ret))} ({fmt(abs(aet.ret - et.ret) / math.hypot(aet.se, et.se), 1)} "
+                 "standard errors of the difference)")
+    return text
 
 
 def shortfall_brief(points, others, settings):
@@ -1624,10 +1667,18 @@ def shortfall_brief(points, others, settings):
     if less and early(et, "trigger_rate", 0.1) < early(low, "trigger_rate", 0.1):
         text += (f"Its trigger rate falls to {fmt(early(et, 'trigger_rate', 0.1))} by a tenth of the run "
                  f"({fmt(early(low, 'trigger_rate', 0.1))} at {q:g}). ")
-    return text + (f"Ramping the penalty up over the first {share(a)} of the env steps "
-                   f"(`trigger.penalty_warmup`) gives ET-IPPO {a.r_se} at rate {a.rt} "
-                   f"({level(a, et, 'the run without')}, {et.r}) and AET-IPPO {b.r_se} at {b.rt} "
-                   f"({level(b, aet, 'the run without')}, {aet.r}).")
+    text += (f"Ramping the penalty up over the first {share(a)} of the env steps "
+             f"(`trigger.penalty_warmup`) gives ET-IPPO {a.r_se} at rate {a.rt} "
+             f"({level(a, et, 'the run without')}, {et.r}) and AET-IPPO {b.r_se} at {b.rt} "
+             f"({level(b, aet, 'the run without')}, {aet.r}). ")
+    long = warm_long(settings)
+    ippo = settings.get("total_env_steps", {}).get("ippo", (None,))[0]
+    if "aet_ippo" in long and ippo is not None:
+        c, without_warm = long["aet_ippo"]
+        text += (f"At {c.configs[0]['train']['total_env_steps'] / 1e6:g}M env steps, ramped over the "
+                 f"first {100 * c.configs[0]['trigger']['penalty_warmup']:g}%, AET-IPPO returns {c.r_se} "
+                 f"at rate {c.rt} ({without_warm.r} without), {warm_against_ippo(c, ippo)}. ")
+    return text.rstrip()
 
 
 def within_of(runs):
@@ -1674,6 +1725,9 @@ def heard_none_text(points, others, settings):
             changed = setting_label(key, hidden.configs[0][section][key])
             cases += [(which, changed, a) for which, a in (("hidden", hidden), ("observed", seen))
                       if a is not None]
+    if "aet_ippo" in warm_long(settings):
+        a = warm_long(settings)["aet_ippo"][0]
+        cases.append(("hidden", warm_label(a), a))
     parts, losses = [], {"hidden": [], "observed": []}
     for which, what, a in cases:
         deaf = a.heard_none
@@ -1950,6 +2004,47 @@ def anonymous_long_text(long, brief=False):
     return text.rstrip()
 
 
+def anonymous_warm():
+    """ET-IPPO's and AET-IPPO's (without ids, with ids) Points with the positions hidden and the
+    penalty warmed up (the hidden_anonymous sweep's `penalty_warmup=` points, against the
+    hidden_others sweep's of the same warm-up), or {} until both have records there."""
+    found = {}
+    for variant in ("et_ippo", "aet_ippo"):
+        for d in sorted((RESULTS / ANONYMOUS / variant).glob("penalty_warmup=*")):
+            path = f"{ANONYMOUS}/{variant}/{d.name}"
+            if not has_records(path) or not has_records(f"{HIDDEN}/{variant}/{d.name}"):
+                continue
+            anonymous = Point(path)
+            named = Point(f"{HIDDEN}/{variant}/{d.name}", anonymous.seeds)
+            if named.seeds != anonymous.seeds or not id_twins(anonymous, named):
+                raise SystemExit(f"results_report: results/{path} is not results/{named.path} "
+                                 "without agent ids")
+            found[variant] = (anonymous, named)
+    return found if len(found) == 2 else {}
+
+
+def anonymous_warm_text(points):
+    """The hidden_anonymous runs with the penalty warmed up, in words ("" without them)."""
+    warm = anonymous_warm()
+    if not warm:
+        return ""
+    (et, et_ids), (aet, aet_ids) = warm["et_ippo"], warm["aet_ippo"]
+    share = {a.configs[0]["trigger"]["penalty_warmup"] for pair in warm.values() for a in pair}
+    if len(share) != 1:
+        raise SystemExit("results_report: the hidden_anonymous warm-up runs differ in warm-up")
+    base = {v: points[v][0] for v in warm}
+    text = (f"With the penalty ramped up over the first {100 * share.pop():g}% of the env steps "
+            "(`trigger.penalty_warmup`; the section on hidden positions, above), still without ids: "
+            + "; ".join(f"{label(v)} {a.r_se} at rate {a.rt} ({level(a, base[v], 'its run without the warm-up')}, "
+                        f"{base[v].r}; with ids {n.r}, {level(a, n, 'its run with ids')})"
+                        for v, (a, n) in warm.items())
+            + f". With the warm-up AET-IPPO is {level(aet, et, 'ET-IPPO')}")
+    if above(aet, et):
+        text += (f" by {fmt(aet.ret - et.ret)} ({errors_apart(aet, et)} standard errors of the "
+                 f"difference); with ids its lead is {lead_change(aet, et, aet_ids, et_ids)}")
+    return text + "."
+
+
 def anonymous_text(points, brief=False):
     """The hidden_anonymous verdicts in words, for RESULTS, and `brief`ly (the hidden returns and
     AET-IPPO against the others) for the README."""
@@ -2040,6 +2135,10 @@ at 10M its `total_env_steps=10000000` points (the same configs and seeds with id
     print()
     if long:
         print(textwrap.fill(anonymous_long_text(long), width=100, break_on_hyphens=False))
+        print()
+    warm = anonymous_warm_text(points)
+    if warm:
+        print(textwrap.fill(warm, width=100, break_on_hyphens=False))
         print()
 
 
