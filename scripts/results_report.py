@@ -1908,11 +1908,18 @@ def anonymous_long():
     """Each method's (without ids, with ids) Points at the hidden_anonymous sweep's longer budget
     (its `total_env_steps=` points, against the hidden_others sweep's of the same budget), or {}
     until every method has records there."""
+    return anonymous_pairs(SEEN, "total_env_steps")
+
+
+def anonymous_pairs(variants, key):
+    """Each of `variants`' (without ids, with ids) Points at the hidden_anonymous sweep's `key=`
+    points, against the hidden_others sweep's points of the same name, or {} until every variant
+    has both. Fails unless each pair differs in the ids alone, seed for seed."""
     found = {}
-    for variant in SEEN:
-        for d in sorted((RESULTS / ANONYMOUS / variant).glob("total_env_steps=*")):
+    for variant in variants:
+        for d in sorted((RESULTS / ANONYMOUS / variant).glob(f"{key}=*")):
             path = f"{ANONYMOUS}/{variant}/{d.name}"
-            if not has_records(path):
+            if not has_records(path) or not has_records(f"{HIDDEN}/{variant}/{d.name}"):
                 continue
             anonymous = Point(path)
             named = Point(f"{HIDDEN}/{variant}/{d.name}", anonymous.seeds)
@@ -1920,7 +1927,7 @@ def anonymous_long():
                 raise SystemExit(f"results_report: results/{path} is not results/{named.path} "
                                  "without agent ids")
             found[variant] = (anonymous, named)
-    return found if len(found) == len(SEEN) else {}
+    return found if len(found) == len(variants) else {}
 
 
 def anonymous_long_observed(long):
@@ -2008,19 +2015,7 @@ def anonymous_warm():
     """ET-IPPO's and AET-IPPO's (without ids, with ids) Points with the positions hidden and the
     penalty warmed up (the hidden_anonymous sweep's `penalty_warmup=` points, against the
     hidden_others sweep's of the same warm-up), or {} until both have records there."""
-    found = {}
-    for variant in ("et_ippo", "aet_ippo"):
-        for d in sorted((RESULTS / ANONYMOUS / variant).glob("penalty_warmup=*")):
-            path = f"{ANONYMOUS}/{variant}/{d.name}"
-            if not has_records(path) or not has_records(f"{HIDDEN}/{variant}/{d.name}"):
-                continue
-            anonymous = Point(path)
-            named = Point(f"{HIDDEN}/{variant}/{d.name}", anonymous.seeds)
-            if named.seeds != anonymous.seeds or not id_twins(anonymous, named):
-                raise SystemExit(f"results_report: results/{path} is not results/{named.path} "
-                                 "without agent ids")
-            found[variant] = (anonymous, named)
-    return found if len(found) == 2 else {}
+    return anonymous_pairs(("et_ippo", "aet_ippo"), "penalty_warmup")
 
 
 def anonymous_warm_text(points):

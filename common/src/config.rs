@@ -669,32 +669,18 @@ impl ExperimentConfig {
         if t.age_cap == 0 {
             return Err(FieldError::new("trigger.age_cap", "must be at least 1"));
         }
-        if !(0.0..1.0).contains(&t.every_step_share) {
-            return Err(FieldError::new(
-                "trigger.every_step_share",
-                format!("must be in [0, 1), got {}", t.every_step_share),
-            ));
-        }
-        if t.every_step_share > 0.0 && !t.mode.learns_trigger() {
-            return Err(FieldError::new(
-                "trigger.every_step_share",
-                "only a learned trigger holds actions to learn around: needs trigger.mode = \
-                 \"learned\" or \"attention\"",
-            ));
-        }
-        if !(0.0..1.0).contains(&t.fire_floor) {
-            return Err(FieldError::new(
-                "trigger.fire_floor",
-                format!("must be in [0, 1), got {}", t.fire_floor),
-            ));
-        }
-        if t.fire_floor > 0.0 && !t.mode.learns_trigger() {
-            return Err(FieldError::new(
-                "trigger.fire_floor",
-                "only a learned trigger has a firing probability: needs trigger.mode = \
-                 \"learned\" or \"attention\"",
-            ));
-        }
+        learned_trigger_share(
+            "trigger.every_step_share",
+            t.every_step_share,
+            t.mode,
+            "holds actions to learn around",
+        )?;
+        learned_trigger_share(
+            "trigger.fire_floor",
+            t.fire_floor,
+            t.mode,
+            "has a firing probability",
+        )?;
         self.validate_comm()?;
         let m = &self.model;
         if m.hidden == 0 || m.hidden > 4096 {
@@ -874,6 +860,31 @@ impl ExperimentConfig {
     pub fn to_toml(&self) -> String {
         toml::to_string(self).expect("every config field has a TOML representation")
     }
+}
+
+/// A learned trigger's option `field`, in [0, 1) and above 0 only with a learned trigger, which
+/// alone `what` (the error's reason).
+fn learned_trigger_share(
+    field: &str,
+    value: f64,
+    mode: TriggerMode,
+    what: &str,
+) -> Result<(), FieldError> {
+    if !(0.0..1.0).contains(&value) {
+        return Err(FieldError::new(
+            field,
+            format!("must be in [0, 1), got {value}"),
+        ));
+    }
+    if value > 0.0 && !mode.learns_trigger() {
+        return Err(FieldError::new(
+            field,
+            format!(
+                "only a learned trigger {what}: needs trigger.mode = \"learned\" or \"attention\""
+            ),
+        ));
+    }
+    Ok(())
 }
 
 fn in_range(
