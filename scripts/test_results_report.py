@@ -41,6 +41,23 @@ class Wording(unittest.TestCase):
         self.assertTrue(lines[0].startswith("- "))
         self.assertTrue(all(line.startswith("  ") and len(line) <= 98 for line in lines[1:]))
 
+    def test_a_run_is_scored_at_another_penalty_by_its_chosen_events(self):
+        # Trained at 0.04, return -10, penalised -10.2: 0.2 / 0.04 = 5 chosen events per
+        # agent-episode, so at 0.08 it scores -10 - 5 x 0.08 = -10.4; at its own penalty its
+        # penalised return.
+        run = SimpleNamespace(configs=[{"trigger": {"penalty": 0.04}}],
+                              summaries=[{"eval_return_mean": -10.0, "eval_penalised_return_mean": -10.2}])
+        self.assertAlmostEqual(report.scored(run, 0.08)[0], -10.4)
+        self.assertAlmostEqual(report.scored(run, 0.04)[0], -10.2)
+
+    def test_a_paired_change_is_the_mean_of_the_seeds_differences(self):
+        # Seeds at -18 and -17 as trained, -17.8 and -16.6 evaluated again: +0.2 and +0.4, mean 0.3,
+        # standard error 0.1 (sd 0.1414 over sqrt 2).
+        run = SimpleNamespace(summaries=[{"eval_return_mean": -18.0}, {"eval_return_mean": -17.0}])
+        mean, se = report.paired_change(run, [{"eval_return_mean": -17.8}, {"eval_return_mean": -16.6}])
+        self.assertAlmostEqual(mean, 0.3)
+        self.assertAlmostEqual(se, 0.1)
+
     def test_a_point_without_records_is_an_error_that_names_it(self):
         with self.assertRaisesRegex(SystemExit, "no records under results/nowhere/x"):
             report.Point("nowhere/x")
