@@ -822,7 +822,7 @@ def spread_tried_text():
     free = events - (low.ret - low.mean("eval_penalised_return_mean")) / penalty
     ippo_penalised = ippo.ret - penalty * (steps - free)
     text = "What was tried for the misses: the sweep's learning rates and penalties. "
-    text += warmup_text({"et_ippo": et, "aet_ippo": aet})
+    text += warmup_text()
     text += aet_lr_text()
     text += (f"What the runs show: at penalty {penalty:g} the learned policy's penalised return "
              f"({fmt(low.mean('eval_penalised_return_mean'))}) is "
@@ -859,29 +859,42 @@ def spread_tried_text():
     return text
 
 
-def warmup_text(without):
-    """The penalty warm-up on simple_spread (sweep `penalty_warmup`) against the simple_spread
-    sweep's records of the same method, penalty and seeds without it (`without`: {variant:
-    {penalty: Point}}), a sentence ("" without records)."""
+def spread_triggered():
+    """The simple_spread sweep's ET-IPPO and AET-IPPO at the learning rate 0.002, by penalty:
+    {variant: {penalty: Point}}."""
+    return {v: {q: Point(f"simple_spread/{v}/lr=0.002_penalty={q}") for q in ("0.04", "0.08")}
+            for v in ("et_ippo", "aet_ippo")}
+
+
+def warmup_pairs():
+    """The penalty_warmup sweep's points beside the simple_spread sweep's records of the same
+    method, penalty and seeds without the warm-up: [(variant, penalty, warm, without)]. Fails
+    unless each pair differs in the warm-up alone."""
     found = group(load_runs(WARMUP)).keys()
     pairs = []
-    for variant, by_penalty in without.items():
+    for variant, by_penalty in spread_triggered().items():
         for q, base in by_penalty.items():
             if (variant, f"penalty={q}") not in found:
                 continue
             warm = Point(f"{WARMUP}/{variant}/penalty={q}")
             same = Point(base.path, warm.seeds)
-            if same.seeds != warm.seeds or any(
-                    without_keys(w, "trigger", ("penalty_warmup",)) != without_keys(s, "trigger", ("penalty_warmup",))
-                    for w, s in zip(warm.configs, same.configs)):
+            strip = lambda c: without_keys(c, "trigger", ("penalty_warmup",))
+            if same.seeds != warm.seeds or any(strip(w) != strip(s) for w, s in zip(warm.configs, same.configs)):
                 raise SystemExit(f"results_report: results/{warm.path} is not results/{same.path} "
                                  "with a penalty warm-up")
             pairs.append((variant, q, warm, same))
+    ramps = {c["trigger"]["penalty_warmup"] for _, _, w, _ in pairs for c in w.configs}
+    if len(ramps) > 1:
+        raise SystemExit(f"results_report: the {WARMUP} records differ in warm-up")
+    return pairs
+
+
+def warmup_text():
+    """The penalty warm-up on simple_spread (sweep `penalty_warmup`) against the runs without it,
+    a sentence ("" without records)."""
+    pairs = warmup_pairs()
     if not pairs:
         return ""
-    ramps = {c["trigger"]["penalty_warmup"] for _, _, w, _ in pairs for c in w.configs}
-    if len(ramps) != 1:
-        raise SystemExit(f"results_report: the {WARMUP} records differ in warm-up")
     seeds = lambda a: (f"seed {a.seeds[0]}" if len(a.seeds) == 1
                        else f"seeds {a.seeds[0]}-{a.seeds[-1]}" if a.seeds == list(range(a.seeds[0], a.seeds[-1] + 1))
                        else "seeds " + ", ".join(map(str, a.seeds)))
@@ -898,9 +911,29 @@ def warmup_text(without):
     verdict = ("one seed each, too few to tell a gain" if not several
                else f"it lifts {', '.join(lifted)}" if lifted
                else "no measurable gain where several seeds were run")
-    return (f"A penalty warm-up (sweep `{WARMUP}`, the penalty rising from 0 over the first "
-            f"{100 * ramps.pop():.0f}% of the env steps), against the simple_spread sweep's records "
+    ramp = pairs[0][2].configs[0]["trigger"]["penalty_warmup"]
+    text = (f"A penalty warm-up (sweep `{WARMUP}`, the penalty rising from 0 over the first "
+            f"{100 * ramp:.0f}% of the env steps), against the simple_spread sweep's records "
             f"of the same seeds without it: " + "; ".join(parts) + f": {verdict}. ")
+    both = {v: w for v, q, w, s in several if q == "0.08"}
+    if len(both) == 2:
+        aet, et = both["aet_ippo"], Point(both["et_ippo"].path, both["aet_ippo"].seeds)
+        text += (f"With the warm-up, on seeds {', '.join(map(str, aet.seeds))}, AET-IPPO is "
+                 f"{versus_et(aet, et)}. ")
+    return text
+
+
+def warmup_brief():
+    """The penalty warm-up's effect on simple_spread where several seeds were run, a sentence for
+    the README ("" without)."""
+    several = [(v, q, w, s) for v, q, w, s in warmup_pairs() if len(w.seeds) > 1]
+    if not several:
+        return ""
+    ramp = several[0][2].configs[0]["trigger"]["penalty_warmup"]
+    return (f" With the penalty ramped up over the first {100 * ramp:.0f}% of the env steps (sweep "
+            f"`{WARMUP}`): " + "; ".join(
+                f"{label(v)} at {q} {w.r_se} at rate {w.rt} ({len(w.seeds)} seeds; {s.r} without on "
+                f"the same seeds, {level(w, s, 'the runs without')})" for v, q, w, s in several) + ".")
 
 
 def without_keys(config, section, keys):
@@ -2307,7 +2340,7 @@ returns {fmt(holding.every)} against {holding.r} as trained, so the holds cost
 gap to IPPO; the rest is learning: the action head learns only from the events, and ET-IPPO at 10M
 ({decisions / 1e6:.1f}M decisions per agent) returns {holding.r}, {level(holding, ippo_3m, "IPPO at 3M")}
 ({ippo_3m.r}). The MAPPO ablation ({len(mappo.seeds)} seeds each): MAPPO {mappo.r_se};
-ET-MAPPO {et_mappo.r_se} at {et_mappo.pct}, {below(et_mappo.ret, mappo.ret)}% below MAPPO."""))
+ET-MAPPO {et_mappo.r_se} at {et_mappo.pct}, {below(et_mappo.ret, mappo.ret)}% below MAPPO.{warmup_brief()}"""))
     out.append(mpe("simple_reference", ""))
 
     if figures.get("integrator_cut") is not None and figures.get("saved"):
