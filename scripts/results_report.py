@@ -2070,6 +2070,31 @@ def anonymous_warm_text(points):
     if above(aet, et):
         text += (f" by {fmt(aet.ret - et.ret)} ({errors_apart(aet, et)} standard errors of the "
                  f"difference); with ids its lead is {lead_change(aet, et, aet_ids, et_ids)}")
+    ippo = points["ippo"][0]
+    text += f". It is {level(aet, ippo, 'IPPO')} ({ippo.r_se}, without ids)"
+    if above(aet, ippo):
+        text += (f" by {fmt(aet.ret - ippo.ret)} ({errors_apart(aet, ippo)} standard errors) at "
+                 f"{aet.pct} of its decisions")
+    deaf = aet.heard_none
+    if deaf is not None:
+        text += (f". With no one hearing anyone the same AET-IPPO policies return {fmt(deaf[0])} +- "
+                 f"{fmt(deaf[1])}, a {'loss' if aet.ret > deaf[0] else 'gain'} of {fmt(abs(aet.ret - deaf[0]))}")
+    return text + "."
+
+
+def anonymous_warm_brief(points):
+    """AET-IPPO of the hidden_anonymous sweep with the penalty warmed up, against ET-IPPO and IPPO
+    there, a sentence for the README ("" without the records)."""
+    warm = anonymous_warm()
+    if not warm:
+        return ""
+    (et, _), (aet, _) = warm["et_ippo"], warm["aet_ippo"]
+    ippo = points["ippo"][0]
+    text = (f"At {aet.configs[0]['train']['total_env_steps'] / 1e6:g}M env steps with the penalty ramped up "
+            f"over the first {100 * aet.configs[0]['trigger']['penalty_warmup']:g}% of them AET-IPPO returns {aet.r_se} at rate {aet.rt} ({points['aet_ippo'][0].r} "
+            f"without), {level(aet, et, 'ET-IPPO')} ({et.r}) and {level(aet, ippo, 'IPPO')} ({ippo.r})")
+    if above(aet, ippo):
+        text += f" at {aet.pct} of its decisions"
     return text + "."
 
 
@@ -2416,7 +2441,7 @@ messages say where the others are. {hidden_text(*found)} {hidden_brief(found[0])
         out.append(bullet(f"""With the positions hidden and no agent ids (`model.agent_id = false`,
 sweep `{ANONYMOUS}`, {aet.configs[0]["train"]["total_env_steps"] / 1e6:g}M env steps, {len(aet.seeds)} seeds), where
 only AET's messages tell an agent which landmarks the others make for. {anonymous_text(anonymous, brief=True)}
-{anonymous_long_text(anonymous_long(), brief=True)}"""))
+{anonymous_long_text(anonymous_long(), brief=True)} {anonymous_warm_brief(anonymous)}"""))
 
     share = {q: Point(f"every_step/et_ippo/every_step_share={q}") for q in ("0.25", "0.5")}
     base = Point("holding/et_ippo/total_env_steps=3000000")
