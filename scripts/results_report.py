@@ -82,10 +82,6 @@ class Point:
         self.summaries = [json.loads((d / "summary.json").read_text()) for d in dirs]
         self.rows = [csv_rows().get(str(d.relative_to(ROOT)), {}) for d in dirs]
         self.configs = [tomllib.loads((d / "config.toml").read_text()) for d in dirs]
-        self.every_steps = [json.loads((d / "every_step.json").read_text())["eval_return_mean"]
-                            for d in dirs if (d / "every_step.json").exists()]
-        self.no_messages = [json.loads((d / "no_messages.json").read_text())
-                            for d in dirs if (d / "no_messages.json").exists()]
         self.dirs = dirs
         # How the agents moved in each seed's final evaluation; None unless every seed measured it.
         motions = [s.get("eval_motion") for s in self.summaries]
@@ -114,28 +110,29 @@ class Point:
     @property
     def every(self):
         """The mean return of the same checkpoints deciding at every step (every_step.json)."""
-        if len(self.every_steps) != len(self.seeds):
+        reports = self.evaluated("every_step.json", [], every_step=True)
+        if reports is None:
             raise SystemExit(f"results_report: results/{self.path} lacks every_step.json")
-        return statistics.mean(self.every_steps)
+        return statistics.mean(r["eval_return_mean"] for r in reports)
 
     @property
     def heard_none(self):
         """The same checkpoints evaluated with every agent hearing only itself (no_messages.json:
         `etmapg eval --set trigger.comm_graph=none`): (mean return, its standard error over seeds,
         mean trigger rate); None unless every seed has one."""
-        if len(self.no_messages) != len(self.seeds):
+        reports = self.evaluated("no_messages.json", ["trigger.comm_graph=none"])
+        if reports is None:
             return None
-        for report in self.no_messages:
-            if report.get("overrides") != ["trigger.comm_graph=none"]:
-                raise SystemExit(f"results_report: a no_messages.json of results/{self.path} is not "
-                                 "an evaluation on the graph none")
-        for report, config in zip(self.no_messages, self.configs):
-            if (report["seed"], report["eval_episodes"]) != (config["train"]["seed"],
-                                                              config["train"]["eval_episodes"]):
-                raise SystemExit(f"results_report: a no_messages.json of results/{self.path} has "
-                                 "another seed or episode count than its run's evaluation")
-        ret, se = mean_se([r["eval_return_mean"] for r in self.no_messages])
-        return ret, se, statistics.mean(r["eval_trigger_rate"] for r in self.no_messages)
+        ret, se = mean_se([r["eval_return_mean"] for r in reports])
+        return ret, se, statistics.mean(r["eval_trigger_rate"] for r in reports)
+
+    def metrics(self):
+        """Each seed's metrics.csv rows (the record's, thinned), in seed order."""
+        rows = []
+        for d in self.dirs:
+            with (d / "metrics.csv").open() as f:
+                rows.append(list(csv.DictReader(f)))
+        return rows
 
     def evaluated(self, name, overrides=None, every_step=False):
         """The `etmapg eval` reports in `name` beside each seed's record, made under `overrides`
@@ -748,9 +745,8 @@ AET_ENTROPY = "aet_entropy"
 def late_mean(point, key):
     """The mean over `point`'s seeds of `key` over the second half of each record's metrics.csv."""
     means = []
-    for seed in point.seeds:
-        with (RESULTS / point.path / f"seed{seed}" / "metrics.csv").open() as f:
-            values = [float(row[key]) for row in csv.DictReader(f)]
+    for rows in point.metrics():
+        values = [float(row[key]) for row in rows]
         means.append(statistics.mean(values[len(values) // 2:]))
     return statistics.mean(means)
 
@@ -1429,9 +1425,7 @@ def early(point, key, fraction):
     """The mean over `point`'s seeds of `key` in the metrics.csv row nearest `fraction` of the
     run's env steps (0: the first update)."""
     values = []
-    for seed, config in zip(point.seeds, point.configs):
-        with (RESULTS / point.path / f"seed{seed}" / "metrics.csv").open() as f:
-            rows = list(csv.DictReader(f))
+    for rows, config in zip(point.metrics(), point.configs):
         target = fraction * config["train"]["total_env_steps"]
         values.append(float(min(rows, key=lambda r: abs(float(r["env_steps"]) - target))[key]))
     return statistics.mean(values)
@@ -1637,8 +1631,9 @@ def warm_label(a):
             f"{setting_label('penalty_warmup', a.configs[0]['trigger']['penalty_warmup'])}")
 
 
-def warm_against_ippo(a, ippo):
-    """A warm-up run against IPPO at its budget, as the prose prints it."""
+def against_ippo(a, ippo):
+    """A triggered run against IPPO at its budget, as the prose prints it: level, or above it by
+    how much at what share of IPPO's decisions, or below it."""
     text = f"{level(a, ippo, 'IPPO')} ({ippo.r_se})"
     if above(a, ippo):
         text += (f" by {fmt(a.ret - ippo.ret)} ({errors_apart(a, ippo)} standard errors of the "
@@ -1662,7 +1657,7 @@ def warmup_long_text(points, settings):
                 f"{without_warm.rt}), scored at {psi:g} {scored_text(a, psi)} against "
                 f"{scored_text(without_warm, psi)}")
         if ippo is not None:
-            part += f", and {warm_against_ippo(a, ippo)}"
+            part += f", and {against_ippo(a, ippo)}"
         later.append(part)
     steps = {a.configs[0]["train"]["total_env_steps"] for a, _ in found.values()}
     text = f"\n\nAt {steps.pop() / 1e6:g}M env steps, the positions hidden: " + "; ".join(later) + ". "
@@ -1710,7 +1705,7 @@ def shortfall_brief(points, others, settings):
         c, without_warm = long["aet_ippo"]
         text += (f"At {c.configs[0]['train']['total_env_steps'] / 1e6:g}M env steps, ramped over the "
                  f"first {100 * c.configs[0]['trigger']['penalty_warmup']:g}%, AET-IPPO returns {c.r_se} "
-                 f"at rate {c.rt} ({without_warm.r} without), {warm_against_ippo(c, ippo)}. ")
+                 f"at rate {c.rt} ({without_warm.r} without), {against_ippo(c, ippo)}. ")
     return text.rstrip()
 
 
@@ -2066,15 +2061,10 @@ def anonymous_warm_text(points):
             + "; ".join(f"{label(v)} {a.r_se} at rate {a.rt} ({level(a, base[v], 'its run without the warm-up')}, "
                         f"{base[v].r}; with ids {n.r}, {level(a, n, 'its run with ids')})"
                         for v, (a, n) in warm.items())
-            + f". With the warm-up AET-IPPO is {level(aet, et, 'ET-IPPO')}")
+            + f". With the warm-up AET-IPPO is {versus_et(aet, et)}")
     if above(aet, et):
-        text += (f" by {fmt(aet.ret - et.ret)} ({errors_apart(aet, et)} standard errors of the "
-                 f"difference); with ids its lead is {lead_change(aet, et, aet_ids, et_ids)}")
-    ippo = points["ippo"][0]
-    text += f". It is {level(aet, ippo, 'IPPO')} ({ippo.r_se}, without ids)"
-    if above(aet, ippo):
-        text += (f" by {fmt(aet.ret - ippo.ret)} ({errors_apart(aet, ippo)} standard errors) at "
-                 f"{aet.pct} of its decisions")
+        text += f"; with ids its lead is {lead_change(aet, et, aet_ids, et_ids)}"
+    text += f". It is {against_ippo(aet, points['ippo'][0])}"
     deaf = aet.heard_none
     if deaf is not None:
         text += (f". With no one hearing anyone the same AET-IPPO policies return {fmt(deaf[0])} +- "
