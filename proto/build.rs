@@ -9,6 +9,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         out.join("etmapg_descriptor.bin"),
         prost::Message::encode_to_vec(&descriptors),
     )?;
-    tonic_prost_build::configure().compile_fds(descriptors)?;
+    // A learner keeps an ended experiment's counters in its record (`experiment.json`), so that
+    // a restart shows them as they were.
+    tonic_prost_build::configure()
+        .message_attribute(
+            ".etmapg.v1.Accounting",
+            "#[derive(serde::Serialize, serde::Deserialize)] #[serde(default)]",
+        )
+        .compile_fds(descriptors)?;
     Ok(())
 }

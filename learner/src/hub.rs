@@ -64,12 +64,14 @@ pub enum Outcome {
 }
 
 /// The live counters of one run in progress.
-#[derive(Debug, Clone, Default, PartialEq)]
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Progress {
     pub env_steps: u64,
     pub updates: u64,
     pub policy_version: u64,
+    #[serde(deserialize_with = "crate::run::null_as_nan")]
     pub latest_return: f64,
+    #[serde(deserialize_with = "crate::run::null_as_nan")]
     pub latest_trigger_rate: f64,
     pub accounting: proto::Accounting,
 }
@@ -501,8 +503,12 @@ impl Hub {
         id: &str,
         state: State,
     ) -> proto::Experiment {
+        let entry = &inner.experiments[id];
+        let run = entry.record.run();
+        let shown = entry.progress_live(run, inner.runs_of(id).find(|a| a.run == run));
         let entry = inner.experiments.get_mut(id).expect("known experiment");
         entry.record.state = state;
+        entry.record.ended_progress = Some(shown);
         store.persist_or_log(&entry.record);
         Self::send_state(inner, id)
     }
@@ -630,9 +636,13 @@ impl Entry {
         })
     }
 
-    /// Runs that were in progress show their checkpoints' counters until their drivers report:
-    /// a restarted learner never shows a resumed run as starting from zero.
+    /// Runs that were in progress show their checkpoints' counters until their drivers report,
+    /// and an ended experiment what it showed when it ended: a restarted learner never shows a
+    /// resumed run as starting from zero, nor an ended one as never started.
     fn restore_progress(&mut self) {
+        if let Some(shown) = &self.record.ended_progress {
+            self.progress.insert(self.record.run(), shown.clone());
+        }
         if self.record.state != State::Running {
             return;
         }
@@ -656,19 +666,26 @@ impl Entry {
         }
     }
 
-    /// Run `run` as the API shows it, with the live counters of `open` (the run, if open).
-    fn run_to_wire(&self, run: u32, open: Option<&ActiveRun>) -> proto::RunProgress {
-        let p = self.progress_of(run);
-        // Refusals count the moment they happen, not at the next update's report.
-        let mut accounting = p.accounting;
+    /// The counters of run `run` with the live ones of `open` (the run, if open): refusals count
+    /// the moment they happen, not at the next update's report.
+    fn progress_live(&self, run: u32, open: Option<&ActiveRun>) -> Progress {
+        let mut p = self.progress_of(run);
         if let Some(open) = open {
             let live = open.counters_lock();
+            let accounting = &mut p.accounting;
             accounting.rollouts_stale = live.rollouts_stale;
             accounting.rollouts_rejected = live.rollouts_rejected;
             accounting.uploads_incomplete = live.uploads_incomplete;
             accounting.decisions_served = live.decisions_served;
             accounting.sessions_expired = live.sessions_expired;
         }
+        p
+    }
+
+    /// Run `run` as the API shows it, with the live counters of `open` (the run, if open).
+    fn run_to_wire(&self, run: u32, open: Option<&ActiveRun>) -> proto::RunProgress {
+        let p = self.progress_live(run, open);
+        let accounting = p.accounting;
         proto::RunProgress {
             run,
             env_steps: p.env_steps,

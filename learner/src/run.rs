@@ -66,7 +66,9 @@ pub struct Summary {
 
 /// JSON has no NaN: serde_json writes it as `null` (an inter-event statistic of a run without a
 /// gap, a return that diverged), and this reads it back.
-fn null_as_nan<'de, D: serde::Deserializer<'de>>(deserializer: D) -> Result<f64, D::Error> {
+pub(crate) fn null_as_nan<'de, D: serde::Deserializer<'de>>(
+    deserializer: D,
+) -> Result<f64, D::Error> {
     Ok(Option::<f64>::deserialize(deserializer)?.unwrap_or(f64::NAN))
 }
 

@@ -10,6 +10,7 @@
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 
+use crate::hub::Progress;
 use anyhow::Context;
 use etmapg_proto as proto;
 use serde::{Deserialize, Serialize};
@@ -62,6 +63,10 @@ pub struct ExperimentRecord {
     /// The summary of each run in seed order, as JSON text; empty until that run finishes.
     #[serde(default)]
     pub summaries: Vec<String>,
+    /// The counters the API showed when the experiment ended (of its run shown then, see
+    /// [`ExperimentRecord::run`]), so that a restarted learner shows them too; `None` before.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ended_progress: Option<Progress>,
     /// Records written before runs could go side by side kept one count, of the run in progress
     /// (the first not finished); read into `sessions` by [`ExperimentRecord::upgrade`].
     #[serde(default, rename = "sessions_opened", skip_serializing)]
@@ -81,6 +86,7 @@ impl ExperimentRecord {
             error: String::new(),
             sessions: vec![0; n],
             summaries: vec![String::new(); n],
+            ended_progress: None,
             legacy_sessions_opened: 0,
         }
     }
@@ -273,6 +279,51 @@ mod tests {
         let text = serde_json::to_value(record).expect("json");
         assert!(text.get("sessions_opened").is_none(), "{text}");
         assert_eq!(text["sessions"], serde_json::json!([0, 4, 0]));
+    }
+
+    #[test]
+    fn an_ended_experiments_counters_are_stored_and_read_back() {
+        // Cancelled before its first episode ended: no return yet (NaN, `null` in JSON).
+        let dir = tempfile::tempdir().expect("dir");
+        let (store, _, _) = Store::open(Some(dir.path())).expect("open");
+        let mut record = ExperimentRecord::new("exp-0001".into(), String::new(), vec![5], vec![]);
+        record.state = State::Cancelled;
+        record.ended_progress = Some(Progress {
+            env_steps: 512,
+            updates: 2,
+            policy_version: 2,
+            latest_return: f64::NAN,
+            latest_trigger_rate: 0.25,
+            accounting: proto::Accounting {
+                policy_calls: 300,
+                sessions_expired: 1,
+                ..Default::default()
+            },
+        });
+        store.persist(&record).expect("persist");
+        let text = std::fs::read_to_string(dir.path().join("experiments/exp-0001/experiment.json"))
+            .expect("read");
+        let json: serde_json::Value = serde_json::from_str(&text).expect("json");
+        assert_eq!(
+            json["ended_progress"]["latest_return"],
+            serde_json::Value::Null
+        );
+        assert_eq!(json["ended_progress"]["accounting"]["policy_calls"], 300);
+        let (_, records, _) = Store::open(Some(dir.path())).expect("reopen");
+        let read = records[0].ended_progress.as_ref().expect("kept");
+        assert!(read.latest_return.is_nan());
+        assert_eq!(read.latest_trigger_rate, 0.25);
+        assert_eq!(
+            (read.env_steps, read.updates, read.policy_version),
+            (512, 2, 2)
+        );
+        assert_eq!(read.accounting.policy_calls, 300);
+        assert_eq!(read.accounting.sessions_expired, 1);
+        // A record of an earlier learner has none.
+        let earlier = r#"{"id": "exp-0002", "state": "done", "config_toml": "", "seeds": [1],
+            "run_dirs": ["a"], "error": "", "sessions": [1], "summaries": ["{}"]}"#;
+        let record: ExperimentRecord = serde_json::from_str(earlier).expect("earlier record");
+        assert!(record.ended_progress.is_none());
     }
 
     #[test]

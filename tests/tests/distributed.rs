@@ -357,6 +357,19 @@ async fn a_restarted_learner_resumes_from_its_checkpoint_and_actors_reconnect() 
     assert!(e.updates == 16 && e.env_steps == 16 * 256);
     assert!(run_dir.join("summary.json").exists());
     learner.stop(Duration::from_secs(5)).await.expect("stop");
+
+    // Restarted once more, the learner shows the ended experiment as it was when it ended, its
+    // counters included (not a run that never started).
+    let learner = start(&data, &addr, Some(TOKEN)).await;
+    let shown = get(&url, &id).await;
+    assert!(
+        shown
+            .accounting
+            .as_ref()
+            .is_some_and(|a| a.policy_calls > 0)
+    );
+    assert_eq!(shown, e, "an ended experiment after a restart");
+    learner.stop(Duration::from_secs(5)).await.expect("stop");
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
