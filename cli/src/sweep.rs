@@ -3,7 +3,9 @@
 //! and the seeds; every (variant, point, seed) is one `etmapg train` run in its own process,
 //! `jobs` at a time. A run whose `summary.json` exists is not trained again, and an unfinished
 //! one continues from its last checkpoint (when it has one with the actor's state and its config
-//! is unchanged; else it starts again), so a stopped sweep resumes where it stopped. At the end (and with `--report-only`) the sweep writes `sweep.csv`
+//! is unchanged; else it starts again), so a stopped sweep resumes where it stopped. A finished
+//! run trained with another config than the file now gives it is refused, not reported. At the
+//! end (and with `--report-only`) the sweep writes `sweep.csv`
 //! (one row per run), `sweep.md` (one row per variant and point, mean +- standard error over
 //! seeds) and `pareto.svg` (return against trigger rate, the Pareto front marked).
 //!
@@ -422,6 +424,7 @@ impl Sweep {
     /// The finished runs' results.
     pub fn results(&self) -> anyhow::Result<Vec<RunResult>> {
         let mut out = Vec::new();
+        let mut changed = Vec::new();
         for run in &self.runs {
             // A record, when the sweep keeps them, else the run itself.
             let dir = match self.record_dir(run) {
@@ -430,6 +433,10 @@ impl Sweep {
             };
             let path = dir.join("summary.json");
             if !path.exists() {
+                continue;
+            }
+            if let Err(err) = same_config(run, &dir) {
+                changed.push(format!("{err:#}"));
                 continue;
             }
             let summary: Summary = serde_json::from_slice(
@@ -448,6 +455,12 @@ impl Sweep {
                 summary,
             });
         }
+        anyhow::ensure!(
+            changed.is_empty(),
+            "{} finished runs were trained with another config than the sweep gives them now:\n{}",
+            changed.len(),
+            changed.join("\n")
+        );
         Ok(out)
     }
 
@@ -608,6 +621,50 @@ fn n_agents(dir: &Path) -> anyhow::Result<usize> {
     Ok(config.env.build().spec().n_agents)
 }
 
+/// The config the sweep file gives `run` now, resolved.
+fn wanted_config(run: &Run) -> anyhow::Result<ExperimentConfig> {
+    let text = std::fs::read_to_string(&run.config)
+        .with_context(|| format!("reading {}", run.config.display()))?;
+    ExperimentConfig::load(&text, &run.overrides)
+        .map_err(|err| anyhow::anyhow!("{}: {err}", run.config.display()))
+}
+
+/// Refuses a finished run in `dir` (a record or the run itself) that was trained with another
+/// config than the one the sweep file gives it now (a changed config file, sweep file or
+/// default), naming the lines that differ: its results would be reported as something they are
+/// not. Both sides are read by this build, so a key added since the run, at its default, is not
+/// a difference, nor is a key the run's trigger mode never reads
+/// ([`ExperimentConfig::as_read`]).
+fn same_config(run: &Run, dir: &Path) -> anyhow::Result<()> {
+    let path = dir.join("config.toml");
+    let text =
+        std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+    let trained = ExperimentConfig::load(&text, &[])
+        .map_err(|err| anyhow::anyhow!("{}: {err}", path.display()))?
+        .as_read()
+        .to_toml();
+    let wanted = wanted_config(run)?.as_read().to_toml();
+    if trained == wanted {
+        return Ok(());
+    }
+    let lines = |t: &str| t.lines().map(str::to_string).collect::<Vec<_>>();
+    let (trained, wanted) = (lines(&trained), lines(&wanted));
+    let only = |a: &[String], b: &[String]| {
+        a.iter()
+            .filter(|l| !b.contains(l))
+            .cloned()
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    anyhow::bail!(
+        "{} was trained with [{}] where the sweep now gives [{}]: train it again, or pin those \
+         keys in its variant",
+        path.display(),
+        only(&trained, &wanted),
+        only(&wanted, &trained)
+    )
+}
+
 /// Whether the unfinished run in `run.dir` continues from its checkpoint with the same bits as
 /// a run never stopped: it has a checkpoint with the actor's state (`etmapg train` writes one
 /// every `train.checkpoint_every` updates and on Ctrl-C), and its config is the one the sweep
@@ -616,9 +673,7 @@ fn resumes(run: &Run) -> bool {
     let Ok(saved) = crate::train::resume_config(&run.dir) else {
         return false;
     };
-    let wanted = std::fs::read_to_string(&run.config)
-        .ok()
-        .and_then(|text| ExperimentConfig::load(&text, &run.overrides).ok());
+    let wanted = wanted_config(run).ok();
     wanted.is_some_and(|wanted| wanted.to_toml() == saved.to_toml())
         && crate::train::resumes_exactly(&run.dir).unwrap_or(false)
 }
@@ -1109,6 +1164,47 @@ mod tests {
         assert_eq!(tail[9], "2000,4000");
         // A short file is kept whole.
         assert_eq!(thin_metrics("a\n1\n2\n"), "a\n1\n2\n");
+    }
+
+    #[test]
+    fn a_record_trained_with_another_config_is_refused_naming_what_changed() {
+        let dir_tmp = tempdir();
+        let dir = dir_tmp.path().to_path_buf();
+        std::fs::write(dir.join("base.toml"), "[env]\nname = \"matrix_game\"\n").expect("write");
+        let file = sweep_file(
+            r#"
+            name = "t"
+            [[variant]]
+            name = "a"
+            config = "base.toml"
+            set = { "train.lr" = 0.002 }
+            "#,
+        );
+        let sweep = Sweep::new(file, &dir, Some(dir.join("out"))).expect("sweep");
+        let run = &sweep.runs[0];
+        let record = dir.join("record");
+        std::fs::create_dir_all(&record).expect("mkdir");
+        let write = |config: &ExperimentConfig| {
+            std::fs::write(record.join("config.toml"), config.to_toml()).expect("write")
+        };
+        let wanted = wanted_config(run).expect("config");
+        write(&wanted);
+        same_config(run, &record).expect("the config the sweep gives");
+        // A key the run's trigger mode does not read is no difference (matrix_game's default
+        // trigger is learned, so set it to always first).
+        let mut always = wanted.clone();
+        always.trigger.mode = etmapg_common::config::TriggerMode::Always;
+        let mut other = always.clone();
+        other.trigger.penalty = 0.5;
+        assert_eq!(always.as_read(), other.as_read());
+        let mut trained = wanted.clone();
+        trained.train.lr = 0.005;
+        write(&trained);
+        let err = format!("{:#}", same_config(run, &record).expect_err("refused"));
+        assert!(
+            err.contains("trained with [lr = 0.005] where the sweep now gives [lr = 0.002]"),
+            "{err}"
+        );
     }
 
     #[test]

@@ -856,6 +856,23 @@ impl ExperimentConfig {
         }
     }
 
+    /// The config with the keys its trigger mode never reads set to fixed values: the penalty,
+    /// its warm-up and the trigger head's initial rate without a learned trigger, the threshold
+    /// without the hand-made rule. Two configs that agree here train the same run.
+    pub fn as_read(&self) -> ExperimentConfig {
+        let mut config = self.clone();
+        let mode = config.trigger.mode;
+        if !mode.learns_trigger() {
+            config.trigger.penalty = 0.0;
+            config.trigger.penalty_warmup = 0.0;
+            config.model.trigger_init_rate = 0.5;
+        }
+        if mode != TriggerMode::Threshold {
+            config.trigger.threshold = 0.0;
+        }
+        config
+    }
+
     /// The config as TOML text (what a run writes as `config.toml`).
     pub fn to_toml(&self) -> String {
         toml::to_string(self).expect("every config field has a TOML representation")

@@ -608,30 +608,69 @@ fn a_crash_while_checkpointing_leaves_the_previous_checkpoint_whole() {
     );
 }
 
+/// The rows of a run's `metrics.csv` without its timing columns, which no two runs share.
+fn metrics_without_timing(dir: &std::path::Path) -> Vec<Vec<String>> {
+    let text = std::fs::read_to_string(dir.join("metrics.csv")).expect("metrics.csv");
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().expect("header").split(',').collect();
+    let timing: Vec<usize> = header
+        .iter()
+        .enumerate()
+        .filter(|(_, h)| **h == "env_steps_per_s" || **h == "wall_s")
+        .map(|(i, _)| i)
+        .collect();
+    lines
+        .map(|l| {
+            l.split(',')
+                .enumerate()
+                .filter(|(i, _)| !timing.contains(i))
+                .map(|(_, v)| v.to_string())
+                .collect()
+        })
+        .collect()
+}
+
+#[test]
+fn keys_a_trigger_mode_does_not_read_leave_its_run_unchanged() {
+    let base_tmp = tempfile::tempdir().expect("a temporary directory");
+    let base = base_tmp.path();
+    let run = |config: &ExperimentConfig, name: &str| {
+        let dir = base.join(name);
+        let summary = train(config, &dir, &mut Quiet).expect("train");
+        (metrics_without_timing(&dir), summary.eval_return_mean)
+    };
+    for mode in ["always", "threshold", "learned"] {
+        let mut a = config("simple_spread", mode, "ippo");
+        a.train.total_env_steps = 128 * 3;
+        a.trigger.penalty = 0.01;
+        a.trigger.penalty_warmup = 0.0;
+        a.model.trigger_init_rate = 0.9;
+        let mut b = a.clone();
+        b.trigger.penalty = 0.3;
+        b.trigger.penalty_warmup = 0.5;
+        b.model.trigger_init_rate = 0.2;
+        if mode == "always" {
+            b.trigger.threshold = a.trigger.threshold * 2.0 + 0.5;
+        }
+        let read_alike = a.as_read().to_toml() == b.as_read().to_toml();
+        let (ra, rb) = (run(&a, &format!("{mode}-a")), run(&b, &format!("{mode}-b")));
+        assert_eq!(ra.0.len(), 3, "one row per update");
+        // Without a learned trigger the two read alike and train alike; with one, the penalty
+        // and the head's initial rate are read, and change the run.
+        assert_eq!(read_alike, mode != "learned", "{mode}");
+        assert_eq!(
+            ra == rb,
+            read_alike,
+            "{mode}: the runs agree exactly when the reads do"
+        );
+    }
+}
+
 #[test]
 fn the_same_seed_gives_the_same_metrics() {
     let base_tmp = tempfile::tempdir().expect("a temporary directory");
     let base = base_tmp.path().to_path_buf();
-    let read = |dir: &std::path::Path| -> Vec<Vec<String>> {
-        let text = std::fs::read_to_string(dir.join("metrics.csv")).expect("metrics.csv");
-        let mut lines = text.lines();
-        let header: Vec<&str> = lines.next().expect("header").split(',').collect();
-        let timing: Vec<usize> = header
-            .iter()
-            .enumerate()
-            .filter(|(_, h)| **h == "env_steps_per_s" || **h == "wall_s")
-            .map(|(i, _)| i)
-            .collect();
-        lines
-            .map(|l| {
-                l.split(',')
-                    .enumerate()
-                    .filter(|(i, _)| !timing.contains(i))
-                    .map(|(_, v)| v.to_string())
-                    .collect()
-            })
-            .collect()
-    };
+    let read = metrics_without_timing;
     for (env, mode) in [("simple_spread", "attention"), ("matrix_game", "learned")] {
         let mut runs = Vec::new();
         for (i, seed) in [3, 3, 4].iter().enumerate() {
