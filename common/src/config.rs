@@ -170,7 +170,8 @@ pub struct TriggerConfig {
     /// Cap A of the age input `min(k - t_j, A) / A`.
     pub age_cap: u32,
     /// Fraction of `train.total_env_steps` over which the learner ramps the penalty linearly from
-    /// 0 to Psi (0: the full penalty from the start).
+    /// 0 to Psi (0: the full penalty from the start; default [`DEFAULT_PENALTY_WARMUP`] with a
+    /// learned trigger, 0 without, where there is no penalty).
     pub penalty_warmup: f64,
     /// Whose messages an agent's attention sees in AET (`crate::comm`): `full` (everyone's),
     /// `radius`, `nearest`, `chain` or `none`.
@@ -236,6 +237,12 @@ impl CommGraph {
 
 /// `trigger.comm_radius` when the config names none.
 pub const DEFAULT_COMM_RADIUS: f64 = 0.5;
+
+/// A learned trigger's default `trigger.penalty_warmup`: the penalty at its full value from the
+/// start makes the trigger drop most decisions in the first tenth of a run, before the action
+/// head can use them, and the run ends below its own objective; ramped up over the first 30%,
+/// the trigger keeps deciding while the action head learns (docs/ALGORITHM.md section 3).
+pub const DEFAULT_PENALTY_WARMUP: f64 = 0.3;
 /// `trigger.comm_k` when the config names none.
 pub const DEFAULT_COMM_K: usize = 2;
 
@@ -247,7 +254,7 @@ pub struct TriggerFile {
     pub penalty: Option<f64>,
     pub threshold: Option<f64>,
     pub age_cap: u32,
-    pub penalty_warmup: f64,
+    pub penalty_warmup: Option<f64>,
     pub comm_graph: CommGraph,
     pub comm_radius: Option<f64>,
     pub comm_k: Option<usize>,
@@ -262,7 +269,7 @@ impl Default for TriggerFile {
             penalty: None,
             threshold: None,
             age_cap: 10,
-            penalty_warmup: 0.0,
+            penalty_warmup: None,
             comm_graph: CommGraph::Full,
             comm_radius: None,
             comm_k: None,
@@ -510,7 +517,11 @@ impl ConfigFile {
                 penalty: penalty.unwrap_or(default_penalty),
                 threshold: threshold.unwrap_or(defaults.threshold),
                 age_cap,
-                penalty_warmup,
+                penalty_warmup: penalty_warmup.unwrap_or(if mode.learns_trigger() {
+                    DEFAULT_PENALTY_WARMUP
+                } else {
+                    0.0
+                }),
                 comm_graph,
                 // The graph's own parameter gets its default; a parameter of another graph stays
                 // as given, for validation to refuse.
@@ -1052,8 +1063,20 @@ mod tests {
     fn the_penalty_warms_up_linearly_then_holds() {
         let base = "[env]\nname = \"simple_spread\"\n[trigger]\npenalty = 0.04\n";
         let sets = ["train.total_env_steps=4000".into()];
-        let flat = ExperimentConfig::load(base, &sets).expect("valid");
+        let flat =
+            ExperimentConfig::load(&format!("{base}penalty_warmup = 0\n"), &sets).expect("valid");
         assert_eq!(flat.penalty_at(0), 0.04);
+        // A learned trigger's default: over 0.3 x 4000 = 1200 env steps; no trigger, no ramp.
+        let default = ExperimentConfig::load(base, &sets).expect("valid");
+        assert_eq!(default.trigger.penalty_warmup, DEFAULT_PENALTY_WARMUP);
+        assert!((default.penalty_at(600) - 0.02).abs() < 1e-15);
+        assert_eq!(default.penalty_at(1200), 0.04);
+        let always = ExperimentConfig::load(
+            &base.replace("penalty", "mode = \"always\"\npenalty"),
+            &sets,
+        )
+        .expect("valid");
+        assert_eq!(always.trigger.penalty_warmup, 0.0);
         // Warm-up over 0.125 x 4000 = 500 env steps: 0.04 x 100 / 500 at 100 steps, full from 500.
         let text = format!("{base}penalty_warmup = 0.125\n");
         let warm = ExperimentConfig::load(&text, &sets).expect("valid");
