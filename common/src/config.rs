@@ -198,6 +198,10 @@ pub struct TriggerConfig {
     pub fire_floor: f64,
 }
 
+fn is_true(value: &bool) -> bool {
+    *value
+}
+
 fn is_zero(value: &f64) -> bool {
     *value == 0.0
 }
@@ -297,6 +301,11 @@ pub struct ModelConfig {
     pub heads: usize,
     /// Append a one-hot agent id to the inputs (parameters are shared across agents).
     pub agent_id: bool,
+    /// AET: whether a message encodes its sender's id with its observation (with `agent_id`);
+    /// false leaves the id out of the message encoder's input, so that a message says what its
+    /// sender saw and not who sent it.
+    #[serde(skip_serializing_if = "is_true")]
+    pub message_id: bool,
     /// tanh | relu.
     pub activation: Activation,
     /// The learned trigger head's firing probability at initialisation, in (0, 1) (with
@@ -310,6 +319,7 @@ impl Default for ModelConfig {
             hidden: 64,
             heads: 4,
             agent_id: true,
+            message_id: true,
             activation: Activation::Tanh,
             trigger_init_rate: 0.9,
         }
@@ -707,6 +717,13 @@ impl ExperimentConfig {
                     "must be at least 1 and divide model.hidden ({}), got {}",
                     m.hidden, m.heads
                 ),
+            ));
+        }
+        if !m.message_id && !(m.agent_id && self.trigger.mode == TriggerMode::Attention) {
+            return Err(FieldError::new(
+                "model.message_id",
+                "only an AET message can leave out an id: needs trigger.mode = \"attention\" and \
+                 model.agent_id = true",
             ));
         }
         if !(m.trigger_init_rate > 0.0 && m.trigger_init_rate < 1.0) {
@@ -1192,6 +1209,17 @@ mod tests {
             (
                 format!("{base}[model]\nhidden = 64\nheads = 5\n"),
                 "model.heads",
+            ),
+            // Leaving the id out of a message needs messages, and an id.
+            (
+                format!("{base}[model]\nmessage_id = false\n"),
+                "model.message_id",
+            ),
+            (
+                format!(
+                    "{base}[model]\nmessage_id = false\nagent_id = false\n[trigger]\nmode = \"attention\"\n"
+                ),
+                "model.message_id",
             ),
             (
                 format!("{base}[train]\nminibatches = 3\n"),

@@ -98,7 +98,13 @@ const KEYS: &[(&str, &[&str])] = &[
     ),
     (
         "model",
-        &["hidden", "heads", "activation", "trigger_init_rate"],
+        &[
+            "hidden",
+            "heads",
+            "activation",
+            "trigger_init_rate",
+            "message_id",
+        ],
     ),
     (
         "train",

@@ -11,6 +11,8 @@ use crate::config::Activation;
 
 pub(crate) struct MessageAttention {
     message: Affine,
+    /// The leading columns of a board entry the message encoder reads.
+    message_in: usize,
     query: Affine,
     key: Affine,
     value: Affine,
@@ -23,7 +25,8 @@ impl MessageAttention {
     pub fn new(vb: &ModelVars, spec: &ModelSpec) -> Result<Self> {
         let h = spec.hidden;
         Ok(Self {
-            message: Affine::new(&vb.pp("message"), spec.actor_in(), h, SQRT_2, true)?,
+            message: Affine::new(&vb.pp("message"), spec.message_in(), h, SQRT_2, true)?,
+            message_in: spec.message_in(),
             query: Affine::new(&vb.pp("query"), h, h, 1.0, true)?,
             // A key bias adds the same q.b to every score of a query, which the softmax cancels:
             // it could never learn, so there is none.
@@ -36,9 +39,15 @@ impl MessageAttention {
     }
 
     /// Messages of a board. `board_in: (boards, n_agents, actor_in) -> (boards, n_agents,
-    /// hidden)`.
+    /// hidden)`, of its leading `message_in` columns.
     pub fn messages(&self, board_in: &Tensor) -> Result<Tensor> {
-        self.message.forward_then(board_in, Some(self.activation))
+        if board_in.dim(D::Minus1)? == self.message_in {
+            return self.message.forward_then(board_in, Some(self.activation));
+        }
+        let read = board_in
+            .narrow(D::Minus1, 0, self.message_in)?
+            .contiguous()?;
+        self.message.forward_then(&read, Some(self.activation))
     }
 
     /// The aggregates: in each group, every query attends over the entries of that group's

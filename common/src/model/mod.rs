@@ -67,6 +67,8 @@ pub struct ModelSpec {
     pub hidden: usize,
     pub heads: usize,
     pub agent_id: bool,
+    /// AET: the message encoder reads the sender's id too (`model.message_id`).
+    pub message_id: bool,
     pub activation: Activation,
     /// A of the age input.
     pub age_cap: u32,
@@ -98,6 +100,7 @@ impl ModelSpec {
             hidden: config.model.hidden,
             heads: config.model.heads,
             agent_id: config.model.agent_id,
+            message_id: config.model.message_id,
             activation: config.model.activation,
             age_cap: config.trigger.age_cap,
             critic_time: config.algo.time_limit == TimeLimit::Terminal,
@@ -121,6 +124,16 @@ impl ModelSpec {
     /// Width of the encoder's (and message encoder's) input: observation and id.
     pub fn actor_in(&self) -> usize {
         self.obs_dim + self.id_width()
+    }
+
+    /// Width of the message encoder's input: the leading part of the encoder's, the observation
+    /// and, with `message_id`, the id.
+    pub fn message_in(&self) -> usize {
+        if self.message_id {
+            self.actor_in()
+        } else {
+            self.obs_dim
+        }
     }
 
     /// Width of the trigger-only inputs: error, held action, age.
@@ -582,6 +595,75 @@ mod tests {
                 .iter()
                 .zip(&whole[1])
                 .any(|(a, b)| (a - b).abs() > 1e-3)
+        );
+    }
+
+    #[test]
+    fn a_message_without_the_id_is_the_encoding_of_the_observation_alone() {
+        let text = "[env]\nname = \"simple_spread\"\n[trigger]\nmode = \"attention\"\n";
+        let board_of = |model: &PolicyModel| {
+            // Two entries with one observation and the ids of agents 0 and 1.
+            let spec = model.spec();
+            let obs: Vec<f32> = (0..spec.obs_dim)
+                .map(|i| (i % 7) as f32 * 0.1 - 0.3)
+                .collect();
+            let mut entries = Vec::new();
+            spec.push_actor_input(&mut entries, &obs, 0);
+            spec.push_actor_input(&mut entries, &obs, 1);
+            let board = Tensor::from_vec(entries, (1, 2, spec.actor_in()), &Device::Cpu);
+            let messages = model.messages(&board.expect("board")).expect("messages");
+            (
+                obs,
+                messages
+                    .squeeze(0)
+                    .and_then(|m| m.to_vec2::<f32>())
+                    .expect("rows"),
+            )
+        };
+        let config = ExperimentConfig::load(text, &["model.message_id=false".into()])
+            .expect("a valid config");
+        let env = config.env.build();
+        let model = PolicyModel::new(ModelSpec::new(&config, env.spec()), 5).expect("model");
+        let (obs, rows) = board_of(&model);
+        assert_eq!(rows[0], rows[1], "who sent it no longer shows");
+        // By hand: tanh(W obs + b) with the encoder's own weights, (hidden, obs_dim).
+        let var = |name: &str| {
+            let (_, v) = model
+                .named_vars()
+                .into_iter()
+                .find(|(n, _)| n == name)
+                .expect(name);
+            v.as_tensor().clone()
+        };
+        let weight = var("attention.message.weight")
+            .to_vec2::<f32>()
+            .expect("weight");
+        let bias = var("attention.message.bias")
+            .to_vec1::<f32>()
+            .expect("bias");
+        assert_eq!(
+            weight[0].len(),
+            obs.len(),
+            "the encoder reads the observation only"
+        );
+        for (k, (w, b)) in weight.iter().zip(&bias).enumerate() {
+            let z: f32 = w.iter().zip(&obs).map(|(w, o)| w * o).sum::<f32>() + b;
+            assert!(
+                (rows[0][k] - z.tanh()).abs() < 1e-5,
+                "{k}: {} against {}",
+                rows[0][k],
+                z.tanh()
+            );
+        }
+        // With the id (the default), the two senders' messages differ.
+        let config = ExperimentConfig::load(text, &[]).expect("a valid config");
+        let model = PolicyModel::new(ModelSpec::new(&config, env.spec()), 5).expect("model");
+        let (_, rows) = board_of(&model);
+        assert!(
+            rows[0]
+                .iter()
+                .zip(&rows[1])
+                .any(|(a, b)| (a - b).abs() > 1e-4)
         );
     }
 }
