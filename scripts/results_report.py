@@ -668,12 +668,18 @@ def claims(all_groups):
             holds = et is not None and aet is not None and et > -5 and aet > -5 and aet >= et
             short = [who for who, x in by.items() if x <= -5]
             figures[name] = by
+            # A method with no point at rate <= RATE_CAP has no gap to list.
+            capless = [label(v) for v in trig if chosen(all_groups[name], v, RATE_CAP) is None]
+            figures[f"{name}_capless"] = capless
             verdict = ("holds" if holds else
                        f"does not hold for {' and '.join(short)} (more than 5% below IPPO)"
-                       + ("" if len(short) == len(by) else "; holds for the other")
-                       if short else "partly: both within 5% of IPPO, AET-IPPO not above ET-IPPO")
+                       + ("" if len(short) + len(capless) == len(trig) else "; holds for the other")
+                       if short else "partly: both within 5% of IPPO, AET-IPPO not above ET-IPPO"
+                       if not capless else "not measured")
+            verdict += "".join(f"; {who} has no point at rate <= {RATE_CAP}" for who in capless)
+            listed = gap_listing(g) + "".join(f"; {who}: no point at rate <= {RATE_CAP}" for who in capless)
             rows.append((f"`{name}`: ET-MAPG slightly below IPPO, AET-MAPG matches it and is the most "
-                         "resource-efficient", gap_listing(g), verdict))
+                         "resource-efficient", listed, verdict))
     saved = []
     for name, groups in all_groups.items():
         for variant in sorted({k[0] for k in groups}):
@@ -734,10 +740,11 @@ def level(a, b, name):
     return f"{'above' if a.ret > b.ret else 'below'} {name}"
 
 
-# Runs outside the sweeps' comparisons that the prose reads (their own sweep files: a penalty
-# warm-up, docs/ALGORITHM.md section 3; AET-IPPO at half its learning rate and with twice its
-# action-entropy bonus, each a single point against the every_step sweep's AET-IPPO runs).
-WARMUP = "penalty_warmup"
+# Runs outside the sweeps' comparisons that the prose reads (their own sweep files: the
+# simple_spread sweep's triggered points without the penalty warm-up, docs/ALGORITHM.md section
+# 3; AET-IPPO at half its learning rate and with twice its action-entropy bonus, each a single
+# point against the every_step sweep's AET-IPPO runs).
+WARMUP = "no_warmup"
 AET_LR = "aet_lr"
 AET_ENTROPY = "aet_entropy"
 
@@ -820,13 +827,18 @@ def spread_tried_text():
     text = "What was tried for the misses: the sweep's learning rates and penalties. "
     text += warmup_text()
     text += aet_lr_text()
+    scored = low.mean("eval_penalised_return_mean")
     text += (f"What the runs show: at penalty {penalty:g} the learned policy's penalised return "
-             f"({fmt(low.mean('eval_penalised_return_mean'))}) is "
-             f"{'below' if low.mean('eval_penalised_return_mean') < ippo_penalised else 'above'} the "
-             f"penalised return IPPO's always-deciding policy would have ({fmt(ippo_penalised)}), so the "
-             "trigger drops events early, while the action head is still poor, and does not win them "
-             "back. On this task every agent already observes the others' positions, so AET's message "
-             "adds little and its attention is one more thing to learn at the same budget")
+             f"({fmt(scored)}) is {'below' if scored < ippo_penalised else 'above'} the penalised "
+             f"return IPPO's always-deciding policy would have ({fmt(ippo_penalised)})"
+             + (": under its own penalty the trained trigger scores less than deciding at every step "
+                "would, so it holds where a decision would pay. " if scored < ippo_penalised else
+                ": under its own penalty the trained trigger's holds pay. "))
+    if not above(aet["0.08"], et["0.08"]):
+        text += ("On this task every agent already observes the others' positions, so AET's message "
+                 "adds little and its attention is one more thing to learn at the same budget")
+    else:
+        text += f"AET-IPPO at penalty 0.08 is above ET-IPPO here ({aet['0.08'].r} against {et['0.08'].r})"
     if aet["0.08"].se > et["0.08"].se:
         text += (f" (its seeds also vary more: a standard error of {fmt(aet['0.08'].se)} at penalty 0.08 "
                  f"against ET-IPPO's {fmt(et['0.08'].se)})")
@@ -855,81 +867,150 @@ def spread_tried_text():
     return text
 
 
-def spread_triggered():
-    """The simple_spread sweep's ET-IPPO and AET-IPPO at the learning rate 0.002, by penalty:
-    {variant: {penalty: Point}}."""
-    return {v: {q: Point(f"simple_spread/{v}/lr=0.002_penalty={q}") for q in ("0.04", "0.08")}
-            for v in ("et_ippo", "aet_ippo")}
-
-
 def warmup_pairs():
-    """The penalty_warmup sweep's points beside the simple_spread sweep's records of the same
-    method, penalty and seeds without the warm-up: [(variant, penalty, warm, without)]. Fails
-    unless each pair differs in the warm-up alone."""
-    found = group(load_runs(WARMUP)).keys()
+    """Each of the simple_spread sweep's triggered points (the penalty ramped up, a learned
+    trigger's default) beside its twin of the no_warmup sweep on the same seeds (the penalty at its
+    full value from the start): [(variant, point, warm, without)], in the simple_spread sweep's
+    order. Fails unless each pair differs in the warm-up alone."""
+    twins = group(load_runs(WARMUP)).keys()
     pairs = []
-    for variant, by_penalty in spread_triggered().items():
-        for q, base in by_penalty.items():
-            if (variant, f"penalty={q}") not in found:
-                continue
-            warm = Point(f"{WARMUP}/{variant}/penalty={q}")
-            same = Point(base.path, warm.seeds)
-            strip = lambda c: without_keys(c, "trigger", ("penalty_warmup",))
-            if same.seeds != warm.seeds or any(strip(w) != strip(s) for w, s in zip(warm.configs, same.configs)):
-                raise SystemExit(f"results_report: results/{warm.path} is not results/{same.path} "
-                                 "with a penalty warm-up")
-            pairs.append((variant, q, warm, same))
+    for variant, point in group(load_runs("simple_spread")).keys():
+        if (variant, point) not in twins:
+            continue
+        warm = Point(f"simple_spread/{variant}/{point}")
+        pairs.append((variant, point, warm, warm_twin(warm, f"{WARMUP}/{variant}/{point}")))
     ramps = {c["trigger"]["penalty_warmup"] for _, _, w, _ in pairs for c in w.configs}
     if len(ramps) > 1:
-        raise SystemExit(f"results_report: the {WARMUP} records differ in warm-up")
+        raise SystemExit("results_report: the simple_spread sweep's triggered records differ in warm-up")
     return pairs
 
 
+def warm_twin(warm, path):
+    """The records under results/<path> on `warm`'s seeds, which must be `warm`'s runs without the
+    penalty warm-up (everything else the same, seed for seed)."""
+    same = Point(path, warm.seeds)
+    strip = lambda c: without_keys(c, "trigger", ("penalty_warmup",))
+    if (same.seeds != warm.seeds
+            or any(strip(w) != strip(o) for w, o in zip(warm.configs, same.configs))
+            or any(o["trigger"].get("penalty_warmup", 0) != 0 for o in same.configs)
+            or any(w["trigger"]["penalty_warmup"] <= 0 for w in warm.configs)):
+        raise SystemExit(f"results_report: results/{same.path} is not results/{warm.path} "
+                         "without the penalty warm-up")
+    return same
+
+
+# The warm-up on the other tasks: the warmup_tasks sweep's variants are `<task>_<method>`, each
+# the method's default point of the task's own sweep (whose records pin the warm-up to 0).
+WARMUP_TASKS = "warmup_tasks"
+WARMUP_TASK_SWEEPS = {"game": "matrix_game", "integrator": "single_integrator"}
+
+
+def warmup_task_pairs():
+    """The warmup_tasks sweep's points beside their twins without the warm-up: [(sweep, method,
+    point, warm, without)] ([] without records)."""
+    pairs = []
+    for variant, point in group(load_runs(WARMUP_TASKS)).keys():
+        prefix, _, method = variant.partition("_")
+        sweep = WARMUP_TASK_SWEEPS[prefix]
+        warm = Point(f"{WARMUP_TASKS}/{variant}/{point}")
+        pairs.append((sweep, method, point, warm, warm_twin(warm, f"{sweep}/{method}/{point}")))
+    return pairs
+
+
+def warmup_section():
+    """Every run trained with the penalty warm-up beside its twin without it, in one table."""
+    rows = ([("simple_spread", v, q, w, o) for v, q, w, o in warmup_pairs()]
+            + warmup_task_pairs())
+    if not rows:
+        return
+    ramp = rows[0][3].configs[0]["trigger"]["penalty_warmup"]
+    print("## The penalty warm-up, a learned trigger's default")
+    print()
+    print(fill(f"""A learned trigger ramps its penalty up from 0 over the first {100 * ramp:g}% of the env
+steps unless its config says otherwise (`trigger.penalty_warmup`, docs/ALGORITHM.md section 3). At
+the full penalty from the first update the trigger drops most of its decisions in the first tenth
+of a run, before the action head can use them, and the run ends below its own objective (the
+section on hidden positions, below, measures it). Each row is a point trained with the default
+(the `simple_spread` sweep's, and for the other tasks the `{WARMUP_TASKS}` sweep's) beside its twin
+without the warm-up (sweep `{WARMUP}`, and the tasks' own sweeps, whose records pin it to 0), the
+same config and seeds otherwise. Levels as
+elsewhere here: a difference is measured when it exceeds two standard errors of the
+difference."""))
+    print()
+    print("| task | method | point | seeds | with the warm-up (rate) | without (rate) | difference |")
+    print("|---|---|---|---|---|---|---|")
+    verdicts = []
+    for sweep, method, point, warm, same in rows:
+        word = ("-" if len(warm.seeds) == 1 else "above" if above(warm, same)
+                else "below" if above(same, warm) else "level")
+        verdicts.append(word)
+        print(f"| `{sweep}` | {label(method)} | `{point}` | {len(warm.seeds)} | {warm.r_se} ({warm.rt}) | "
+              f"{same.r_se} ({same.rt}) | {signed(warm.ret - same.ret)} ({word}) |")
+    print()
+    counted = [v for v in verdicts if v != "-"]
+    print(fill(f"""Of the {len(counted)} rows with several seeds the warm-up is above its twin in
+{counted.count("above")}, level in {counted.count("level")} and below in {counted.count("below")}."""))
+    print()
+
+
+def seed_list(a):
+    """Point a's seeds in words: "seed 0", "seeds 0-4", "seeds 0, 2"."""
+    if len(a.seeds) == 1:
+        return f"seed {a.seeds[0]}"
+    if a.seeds == list(range(a.seeds[0], a.seeds[-1] + 1)):
+        return f"seeds {a.seeds[0]}-{a.seeds[-1]}"
+    return "seeds " + ", ".join(map(str, a.seeds))
+
+
 def warmup_text():
-    """The penalty warm-up on simple_spread (sweep `penalty_warmup`) against the runs without it,
-    a sentence ("" without records)."""
+    """The simple_spread sweep's triggered runs, which ramp the penalty up, against their twins
+    without the ramp (sweep `no_warmup`), a paragraph ("" without the twins)."""
     pairs = warmup_pairs()
     if not pairs:
         return ""
-    seeds = lambda a: (f"seed {a.seeds[0]}" if len(a.seeds) == 1
-                       else f"seeds {a.seeds[0]}-{a.seeds[-1]}" if a.seeds == list(range(a.seeds[0], a.seeds[-1] + 1))
-                       else "seeds " + ", ".join(map(str, a.seeds)))
     parts = []
-    for variant, q, warm, same in pairs:
+    for variant, point, warm, same in pairs:
         if len(warm.seeds) == 1:
-            parts.append(f"{label(variant)} at penalty {q} ({seeds(warm)}) {warm.r} at rate {warm.rt} "
+            parts.append(f"{label(variant)} at `{point}` ({seed_list(warm)}) {warm.r} at rate {warm.rt} "
                          f"against {same.r} at {same.rt}")
         else:
-            parts.append(f"{label(variant)} at penalty {q} ({seeds(warm)}) {warm.r_se} at rate {warm.rt} "
-                         f"against {same.r_se} at {same.rt}, {level(warm, same, 'the runs without')}")
-    several = [(v, q, w, s) for v, q, w, s in pairs if len(w.seeds) > 1]
-    lifted = [f"{label(v)} at {q}" for v, q, w, s in several if above(w, s)]
-    verdict = ("one seed each, too few to tell a gain" if not several
-               else f"it lifts {', '.join(lifted)}" if lifted
-               else "no measurable gain where several seeds were run")
+            parts.append(f"{label(variant)} at `{point}` ({seed_list(warm)}) {warm.r_se} at rate "
+                         f"{warm.rt} against {same.r_se} at {same.rt}, {level(warm, same, 'the runs without')}")
+    several = [(v, q, w, o) for v, q, w, o in pairs if len(w.seeds) > 1]
+    lifted = [f"{label(v)} at `{q}`" for v, q, w, o in several if above(w, o)]
+    cost = [f"{label(v)} at `{q}`" for v, q, w, o in several if above(o, w)]
+    verdict = ("one seed each, too few to tell" if not several
+               else "; ".join(filter(None, (
+                   f"the ramp lifts {', '.join(lifted)}" if lifted else "",
+                   f"it costs {', '.join(cost)}" if cost else "",
+                   "elsewhere the two are level" if len(lifted) + len(cost) < len(several) else "")))
+               if lifted or cost else "no measurable difference where several seeds were run")
     ramp = pairs[0][2].configs[0]["trigger"]["penalty_warmup"]
-    text = (f"A penalty warm-up (sweep `{WARMUP}`, the penalty rising from 0 over the first "
-            f"{100 * ramp:.0f}% of the env steps), against the simple_spread sweep's records "
-            f"of the same seeds without it: " + "; ".join(parts) + f": {verdict}. ")
-    both = {v: w for v, q, w, s in several if q == "0.08"}
-    if len(both) == 2:
-        aet, et = both["aet_ippo"], Point(both["et_ippo"].path, both["aet_ippo"].seeds)
-        text += (f"With the warm-up, on seeds {', '.join(map(str, aet.seeds))}, AET-IPPO is "
-                 f"{versus_et(aet, et)}. ")
-    return text
+    return (f"Every triggered run of this sweep ramps the penalty up from 0 over the first "
+            f"{100 * ramp:.0f}% of the env steps, a learned trigger's default (docs/ALGORITHM.md "
+            f"section 3). Their twins without the ramp, the penalty at its full value from the first "
+            f"update (sweep `{WARMUP}`, the same points and seeds): " + "; ".join(parts)
+            + f": {verdict}. ")
 
 
 def warmup_brief():
-    """The penalty warm-up's effect on simple_spread where several seeds were run, a sentence for
-    the README ("" without)."""
-    several = [(v, q, w, s) for v, q, w, s in warmup_pairs() if len(w.seeds) > 1]
+    """The simple_spread sweep's triggered points against their twins without the warm-up, where
+    several seeds were run, a sentence for the README ("" without)."""
+    several = [(v, q, w, o) for v, q, w, o in warmup_pairs() if len(w.seeds) > 1]
     if not several:
         return ""
     ramp = several[0][2].configs[0]["trigger"]["penalty_warmup"]
-    return (f" With the penalty ramped up over the first {100 * ramp:.0f}% of the env steps (sweep "
-            f"`{WARMUP}`): " + "; ".join(
-                f"{label(v)} at {q} {w.r_se} at rate {w.rt} ({len(w.seeds)} seeds; {s.r} without on "
-                f"the same seeds, {level(w, s, 'the runs without')})" for v, q, w, s in several) + ".")
+    lifted = [(v, q, w, o) for v, q, w, o in several if above(w, o)]
+    cost = [(v, q, w, o) for v, q, w, o in several if above(o, w)]
+    text = (f" The triggered runs ramp the penalty up over the first {100 * ramp:.0f}% of the env steps "
+            f"(a learned trigger's default). Against their twins without the ramp (sweep `{WARMUP}`, the "
+            f"same seeds) it is above at {len(lifted)} of {len(several)} points")
+    if lifted:
+        text += " (" + "; ".join(f"{label(v)} at `{q}` {w.r} against {o.r}" for v, q, w, o in lifted) + ")"
+    text += f", below at {len(cost)}"
+    if cost:
+        text += " (" + "; ".join(f"{label(v)} at `{q}` {w.r} against {o.r}" for v, q, w, o in cost) + ")"
+    return text + ", level at the others."
 
 
 def without_keys(config, section, keys):
@@ -999,7 +1080,8 @@ def holding_section():
     print(f"`scripts/results.sh {HOLDING}`, which trains what is missing and evaluates every ET-IPPO run")
     print("again with every agent deciding at every step (`etmapg eval RUN --every-step`: the same")
     print("checkpoint, seed and episodes, the trigger not consulted), into `every_step.json` beside the")
-    print("record.")
+    print("record. Its runs were trained before the penalty warm-up became a learned trigger's default")
+    print("and keep the penalty at its full value from the start.")
     print()
     print("| method | actions | env steps | seeds | decisions per agent | return as trained | trigger rate | return deciding every step |")
     print("|---|---|---|---|---|---|---|---|")
@@ -1234,8 +1316,8 @@ def setting_points(variant, key):
 # itself as `<method>_observed` (the same config, seeds and budget).
 HIDDEN_SETTINGS = {
     "total_env_steps": ("train", "env steps", {
-        "et_ippo": "simple_spread/et_ippo/lr=0.002_penalty=0.08",
-        "aet_ippo": "simple_spread/aet_ippo/lr=0.002_penalty=0.08"}),
+        "et_ippo": f"{WARMUP}/et_ippo/lr=0.002_penalty=0.08",
+        "aet_ippo": f"{WARMUP}/aet_ippo/lr=0.002_penalty=0.08"}),
     "trigger_ent_coef": ("algo", "trigger entropy bonus", {}),
     "penalty_warmup": ("trigger", "penalty warm-up", {}),
     "fire_floor": ("trigger", "firing floor", {}),
@@ -2183,6 +2265,65 @@ at 10M its `total_env_steps=10000000` points (the same configs and seeds with id
     if warm:
         print(textwrap.fill(warm, width=100, break_on_hyphens=False))
         print()
+    unsigned = message_id_text()
+    if unsigned:
+        print(textwrap.fill(unsigned, width=100, break_on_hyphens=False))
+        print()
+
+
+def message_id_points():
+    """The hidden_others sweep's AET-IPPO with the ids in its inputs but not in its messages
+    (`message_id=false_<key>=<value>` points), with its twins: the same point with the ids in the
+    messages too (hidden_others `<key>=<value>`) and without any ids (hidden_anonymous
+    `<key>=<value>`): [(point, with ids, without ids)]. Fails unless each twin differs in the
+    model's id keys alone, seed for seed."""
+    found = []
+    for d in sorted((RESULTS / HIDDEN / "aet_ippo").glob("message_id=false_*")):
+        if not has_records(f"{HIDDEN}/aet_ippo/{d.name}"):
+            continue
+        a = Point(f"{HIDDEN}/aet_ippo/{d.name}")
+        rest = d.name.removeprefix("message_id=false_")
+        ids, none = (Point(f"{sweep}/aet_ippo/{rest}", a.seeds) for sweep in (HIDDEN, ANONYMOUS))
+        model = lambda c: without(c, "model", lambda k, x: k in ("message_id", "agent_id"))
+        for twin in (ids, none):
+            if twin.seeds != a.seeds or any(model(c) != model(t) for c, t in zip(a.configs, twin.configs)):
+                raise SystemExit(f"results_report: results/{twin.path} is not results/{a.path} "
+                                 "with other ids")
+        if any(c["model"].get("message_id", True) or not c["model"].get("agent_id", True)
+               for c in a.configs):
+            raise SystemExit(f"results_report: results/{a.path} is not a run with ids but none in "
+                             "its messages")
+        found.append((a, ids, none))
+    return found
+
+
+def message_id_text():
+    """Whether AET-IPPO's gain from dropping the ids comes from the ids in its messages, a
+    paragraph ("" without the records)."""
+    parts = []
+    for a, ids, none in message_id_points():
+        warm = a.configs[0]["trigger"]["penalty_warmup"]
+        text = (f"Is it the id each message carries? With the ids in every input but left out of the "
+                f"messages (`model.message_id = false`, sweep `{HIDDEN}`, the positions hidden, the "
+                f"penalty ramped over the first {100 * warm:g}%, seeds {', '.join(map(str, a.seeds))}), "
+                f"AET-IPPO returns {a.r_se} at rate {a.rt}: {level(a, ids, 'its runs with ids in the messages')} "
+                f"({ids.r_se}) and {level(a, none, 'its runs without any ids')} ({none.r_se})")
+        if above(a, ids) and not above(none, a):
+            text += (": the id in the messages is what held AET-IPPO back, the attention keying on who "
+                     "sent a message rather than on what it says")
+        elif above(a, ids):
+            text += ": the id in the messages accounts for part of the gap, the ids elsewhere for the rest"
+        elif above(none, a):
+            text += (": not the id in the messages; what costs AET-IPPO is the id in its own inputs "
+                     "(its encoder's and its critic's)")
+        else:
+            text += ": too close to tell where the gap comes from"
+        deaf = a.heard_none
+        if deaf is not None:
+            text += (f". Without the messages the same policies return {fmt(deaf[0])} +- {fmt(deaf[1])}, "
+                     f"a {'loss' if a.ret > deaf[0] else 'gain'} of {fmt(abs(a.ret - deaf[0]))}")
+        parts.append(text + ".")
+    return " ".join(parts)
 
 
 def penalty_of(point):
@@ -2292,11 +2433,18 @@ def bullet(text):
     return fill(text, width=98, first="- ", rest="  ")
 
 
+def warmup_pinned():
+    """The sweeps whose files pin `trigger.penalty_warmup` to 0 for every run."""
+    return sorted(p.stem for p in SWEEPS.glob("*.toml")
+                  if tomllib.loads(p.read_text()).get("set", {}).get("trigger.penalty_warmup") == 0)
+
+
 def comparison_sweeps():
     """The sweeps whose points are alternatives of one method, with targets and claims."""
     return sorted(p.stem for p in SWEEPS.glob("*.toml")
                   if p.stem not in SCALING
-                  and p.stem not in (HOLDING, EVERY_STEP, WARMUP, AET_LR, AET_ENTROPY, HIDDEN, ANONYMOUS))
+                  and p.stem not in (HOLDING, EVERY_STEP, WARMUP, WARMUP_TASKS, AET_LR, AET_ENTROPY,
+                                     HIDDEN, ANONYMOUS))
 
 
 def readme_summary():
@@ -2332,7 +2480,9 @@ event-triggered run before)."""))
         # Each target as `targets` measured it (its point, on the seeds both points have).
         for variant, other, key, gap, ok in met[name]:
             if key is None:
-                text += f"; {label(variant)}: no point at rate <= {RATE_CAP}"
+                low = min((k for k in groups if k[0] == variant), key=lambda k: at(k).rate)
+                text += (f"; {label(variant)}: no point at rate <= {RATE_CAP} (its lowest, `{low[1]}`, "
+                         f"{at(low).r_se} at {at(low).pct})")
                 continue
             mine = at(key)
             goal = "within 5% of " if (variant, other, "within5") in TARGETS[name] else "at least "
@@ -2349,7 +2499,7 @@ event-triggered run before)."""))
     decisions = holding.mean("policy_calls") / holding.configs[0]["env"]["n_agents"]
     mappo, et_mappo = Point("simple_spread/mappo/default"), Point("simple_spread/et_mappo/default")
     out.append(mpe("simple_spread", f""" What the gap is made of (sweep `holding`, {len(holding.seeds)} seeds,
-`etmapg eval --every-step`): at 10M env steps ET-IPPO's own action policy deciding at every step
+without the warm-up, `etmapg eval --every-step`): at 10M env steps ET-IPPO's own action policy deciding at every step
 returns {fmt(holding.every)} against {holding.r} as trained, so the holds cost
 {fmt(holding.every - holding.ret)}, {100 * (holding.every - holding.ret) / (ippo_same.ret - holding.ret):.0f}% of the
 gap to IPPO; the rest is learning: the action head learns only from the events, and ET-IPPO at 10M
@@ -2360,14 +2510,15 @@ ET-MAPPO {et_mappo.r_se} at {et_mappo.pct}, {below(et_mappo.ret, mappo.ret)}% be
 
     if figures.get("integrator_cut") is not None and figures.get("saved"):
         low, high = figures["saved"]
-        verdict = lambda by: ("both within 5% of IPPO" if all(x > -5 for x in by.values())
-                              else " and ".join(w for w, x in by.items() if x <= -5)
-                              + " more than 5% below IPPO")
+        verdict = lambda name: (
+            ("both within 5% of IPPO" if all(x > -5 for x in figures[name].values())
+             else " and ".join(w for w, x in figures[name].items() if x <= -5) + " more than 5% below IPPO")
+            + "".join(f", {who} with no point at rate <= {RATE_CAP}" for who in figures[f"{name}_capless"]))
         out.append(bullet(f"""docs/RESULTS.md also sets each of the paper's claims beside these records: on
 the integrator the triggered methods cut decisions by at least {figures["integrator_cut"]:.0f}% (the paper: at
 least 60%), every triggered method saves {low:.0f}-{high:.0f}% of the policy evaluations in training (the
-paper: up to 50%); on `simple_reference` {verdict(figures["simple_reference"])}, on `simple_spread`
-{verdict(figures["simple_spread"])}."""))
+paper: up to 50%); on `simple_reference` {verdict("simple_reference")}, on `simple_spread`
+{verdict("simple_spread")}."""))
 
     integ = lambda v: Point(f"single_integrator/{v}")
     game = lambda v: Point(f"matrix_game/{v}/default")
@@ -2488,6 +2639,12 @@ def main():
     print("(`scripts/check_records.py` checks a record's first update against a fresh training).")
     cache_sized_note()
     print()
+    pinned = warmup_pinned()
+    print(fill(f"""A learned trigger ramps its penalty up over the first part of a run by default (the
+section "The penalty warm-up, a learned trigger's default"). The sweeps trained before that default
+pin the warm-up to 0 in their sweep files, so their runs keep the penalty at its full value from
+the start (where a variant sets a warm-up, it says so): {", ".join(f"`{n}`" for n in pinned)}."""))
+    print()
     names = comparison_sweeps()
     all_groups = {}
     for name in names:
@@ -2496,6 +2653,7 @@ def main():
             targets(name, result[0], result[2])
             all_groups[name] = result[2]
     claims(all_groups)
+    warmup_section()
     holding_section()
     every_step_section()
     hidden_others_section()
