@@ -65,3 +65,34 @@ class Wording(unittest.TestCase):
 
 if __name__ == "__main__":
     unittest.main()
+
+
+class WarmTwins(unittest.TestCase):
+    def setUp(self):
+        self.saved = report.Point
+
+    def tearDown(self):
+        report.Point = self.saved
+
+    @staticmethod
+    def run_of(seeds, configs):
+        return SimpleNamespace(seeds=seeds, configs=configs, path="x")
+
+    def test_a_twin_differs_from_its_warm_run_in_the_warm_up_alone(self):
+        cfg = lambda warmup, lr=0.002: {"trigger": {"penalty": 0.08, "penalty_warmup": warmup},
+                                        "train": {"lr": lr}}
+        warm = self.run_of([0, 1], [cfg(0.3), cfg(0.3)])
+        for twin, ok in (([cfg(0.0), cfg(0.0)], True),        # the warm-up alone
+                         ([cfg(0.0), cfg(0.0, 0.005)], False),  # and a learning rate
+                         ([cfg(0.3), cfg(0.3)], False)):        # no twin without it
+            report.Point = lambda path, seeds, twin=twin: self.run_of(seeds, twin)
+            if ok:
+                self.assertEqual(report.warm_twin(warm, "y").configs, twin)
+            else:
+                with self.assertRaises(SystemExit):
+                    report.warm_twin(warm, "y")
+
+    def test_seed_lists_in_words(self):
+        self.assertEqual(report.seed_list(SimpleNamespace(seeds=[3])), "seed 3")
+        self.assertEqual(report.seed_list(SimpleNamespace(seeds=[0, 1, 2, 3, 4])), "seeds 0-4")
+        self.assertEqual(report.seed_list(SimpleNamespace(seeds=[0, 2])), "seeds 0, 2")
