@@ -2273,16 +2273,16 @@ at 10M its `total_env_steps=10000000` points (the same configs and seeds with id
 
 def message_id_points():
     """The hidden_others sweep's AET-IPPO with the ids in its inputs but not in its messages
-    (`message_id=false_<key>=<value>` points), with its twins: the same point with the ids in the
-    messages too (hidden_others `<key>=<value>`) and without any ids (hidden_anonymous
-    `<key>=<value>`): [(point, with ids, without ids)]. Fails unless each twin differs in the
-    model's id keys alone, seed for seed."""
+    (`message_id=false` and `message_id=false_<key>=<value>` points), with its twins: the same
+    point with the ids in the messages too (hidden_others `default` or `<key>=<value>`) and without
+    any ids (hidden_anonymous, the same): [(point, with ids, without ids)]. Fails unless each twin
+    differs in the model's id keys alone, seed for seed."""
     found = []
-    for d in sorted((RESULTS / HIDDEN / "aet_ippo").glob("message_id=false_*")):
+    for d in sorted((RESULTS / HIDDEN / "aet_ippo").glob("message_id=false*")):
         if not has_records(f"{HIDDEN}/aet_ippo/{d.name}"):
             continue
         a = Point(f"{HIDDEN}/aet_ippo/{d.name}")
-        rest = d.name.removeprefix("message_id=false_")
+        rest = d.name.removeprefix("message_id=false").removeprefix("_") or "default"
         ids, none = (Point(f"{sweep}/aet_ippo/{rest}", a.seeds) for sweep in (HIDDEN, ANONYMOUS))
         model = lambda c: without(c, "model", lambda k, x: k in ("message_id", "agent_id"))
         for twin in (ids, none):
@@ -2303,9 +2303,12 @@ def message_id_text():
     parts = []
     for a, ids, none in message_id_points():
         warm = a.configs[0]["trigger"]["penalty_warmup"]
-        text = (f"Is it the id each message carries? With the ids in every input but left out of the "
-                f"messages (`model.message_id = false`, sweep `{HIDDEN}`, the positions hidden, the "
-                f"penalty ramped over the first {100 * warm:g}%, seeds {', '.join(map(str, a.seeds))}), "
+        ramp = (f"the penalty ramped over the first {100 * warm:g}%" if warm
+                else "the penalty at its full value from the start")
+        opening = ("Is it the id each message carries? With the ids in every input but left out of the "
+                   "messages" if not parts else "With the ids left out of the messages")
+        text = (f"{opening} (`model.message_id = false`, sweep `{HIDDEN}`, the positions hidden, "
+                f"{ramp}, seeds {', '.join(map(str, a.seeds))}), "
                 f"AET-IPPO returns {a.r_se} at rate {a.rt}: {level(a, ids, 'its runs with ids in the messages')} "
                 f"({ids.r_se}) and {level(a, none, 'its runs without any ids')} ({none.r_se})")
         if above(a, ids) and not above(none, a):

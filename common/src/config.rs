@@ -719,7 +719,8 @@ impl ExperimentConfig {
                 ),
             ));
         }
-        if !m.message_id && !(m.agent_id && self.trigger.mode == TriggerMode::Attention) {
+        let has_an_id_to_leave_out = m.agent_id && self.trigger.mode == TriggerMode::Attention;
+        if !(m.message_id || has_an_id_to_leave_out) {
             return Err(FieldError::new(
                 "model.message_id",
                 "only an AET message can leave out an id: needs trigger.mode = \"attention\" and \
