@@ -453,10 +453,17 @@ impl Hub {
     pub(crate) fn end_run(&self, id: &str, run: u32, outcome: Outcome) {
         let mut inner = self.lock();
         inner.driving.remove(&(id.to_string(), run));
+        let shown =
+            inner.experiments[id].progress_live(run, inner.runs_of(id).find(|a| a.run == run));
         let entry = inner.experiments.get_mut(id).expect("known experiment");
         // A cancel (or another run's failure) during the run's last update already ended the
-        // experiment.
+        // experiment; that update's report came after, and what is kept to show is brought up to
+        // it.
         if entry.record.state.ended() {
+            if entry.record.run() == run {
+                entry.record.ended_progress = Some(shown);
+                self.store.persist_or_log(&entry.record);
+            }
             drop(inner);
             self.wake.notify_all();
             return;

@@ -107,6 +107,17 @@ async fn cancel_answers_the_cancelled_experiment_once_and_the_queue_goes_on() {
         "{} updates",
         rows.len()
     );
+    // It shows the update that was in progress at the cancel, and a restarted learner shows it
+    // as it was.
+    assert_eq!(cancelled.updates, rows.len() as u64);
+    let addr = learner.addr().to_string();
+    learner.stop(Duration::from_secs(5)).await.expect("stop");
+    let learner = start(&data, &addr, Some(TOKEN)).await;
+    assert_eq!(
+        get(&url, &long).await,
+        cancelled,
+        "a cancelled experiment after a restart"
+    );
     learner.stop(Duration::from_secs(5)).await.expect("stop");
 }
 
