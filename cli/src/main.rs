@@ -421,6 +421,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 sweep.out.display()
             );
             if !report_only {
+                // A finished run trained with another config would be neither trained again nor
+                // reported for what it is: refused before anything trains.
+                sweep.check_configs()?;
                 let bar = indicatif::ProgressBar::new(sweep.runs.len() as u64);
                 bar.set_style(
                     indicatif::ProgressStyle::with_template(

@@ -421,24 +421,47 @@ impl Sweep {
         Ok(self.runs.iter().filter(|r| !self.finished(r)).collect())
     }
 
+    /// Where a finished run's results are: its record, when the sweep keeps them, else the run
+    /// itself; `None` while it is not finished.
+    fn finished_dir(&self, run: &Run) -> Option<PathBuf> {
+        let dir = match self.record_dir(run) {
+            Some(dir) if dir.join("summary.json").exists() => dir,
+            _ => run.dir.clone(),
+        };
+        dir.join("summary.json").exists().then_some(dir)
+    }
+
+    /// Refuses the sweep when a finished run (or its record) was trained with another config
+    /// than the sweep file gives it now ([`same_config`]), naming every such run: it would be
+    /// neither trained again nor reported for what it is. Checked before training and before
+    /// reporting.
+    pub fn check_configs(&self) -> anyhow::Result<()> {
+        let changed: Vec<String> = self
+            .runs
+            .iter()
+            .filter_map(|run| {
+                let dir = self.finished_dir(run)?;
+                same_config(run, &dir).err().map(|err| format!("{err:#}"))
+            })
+            .collect();
+        anyhow::ensure!(
+            changed.is_empty(),
+            "{} finished runs were trained with another config than the sweep gives them now:\n{}",
+            changed.len(),
+            changed.join("\n")
+        );
+        Ok(())
+    }
+
     /// The finished runs' results.
     pub fn results(&self) -> anyhow::Result<Vec<RunResult>> {
+        self.check_configs()?;
         let mut out = Vec::new();
-        let mut changed = Vec::new();
         for run in &self.runs {
-            // A record, when the sweep keeps them, else the run itself.
-            let dir = match self.record_dir(run) {
-                Some(dir) if dir.join("summary.json").exists() => dir,
-                _ => run.dir.clone(),
+            let Some(dir) = self.finished_dir(run) else {
+                continue;
             };
             let path = dir.join("summary.json");
-            if !path.exists() {
-                continue;
-            }
-            if let Err(err) = same_config(run, &dir) {
-                changed.push(format!("{err:#}"));
-                continue;
-            }
             let summary: Summary = serde_json::from_slice(
                 &std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?,
             )
@@ -455,12 +478,6 @@ impl Sweep {
                 summary,
             });
         }
-        anyhow::ensure!(
-            changed.is_empty(),
-            "{} finished runs were trained with another config than the sweep gives them now:\n{}",
-            changed.len(),
-            changed.join("\n")
-        );
         Ok(out)
     }
 
@@ -647,7 +664,18 @@ fn same_config(run: &Run, dir: &Path) -> anyhow::Result<()> {
     if trained == wanted {
         return Ok(());
     }
-    let lines = |t: &str| t.lines().map(str::to_string).collect::<Vec<_>>();
+    // Each `key = value` line under its table's name, so that a changed line is named in full.
+    let lines = |t: &str| {
+        let mut table = String::new();
+        let mut out = Vec::new();
+        for line in t.lines().map(str::trim).filter(|l| !l.is_empty()) {
+            match line.strip_prefix('[').and_then(|l| l.strip_suffix(']')) {
+                Some(name) => table = format!("{name}."),
+                None => out.push(format!("{table}{line}")),
+            }
+        }
+        out
+    };
     let (trained, wanted) = (lines(&trained), lines(&wanted));
     let only = |a: &[String], b: &[String]| {
         a.iter()
@@ -1190,21 +1218,37 @@ mod tests {
         let wanted = wanted_config(run).expect("config");
         write(&wanted);
         same_config(run, &record).expect("the config the sweep gives");
-        // A key the run's trigger mode does not read is no difference (matrix_game's default
-        // trigger is learned, so set it to always first).
-        let mut always = wanted.clone();
-        always.trigger.mode = etmapg_common::config::TriggerMode::Always;
-        let mut other = always.clone();
-        other.trigger.penalty = 0.5;
-        assert_eq!(always.as_read(), other.as_read());
         let mut trained = wanted.clone();
         trained.train.lr = 0.005;
         write(&trained);
         let err = format!("{:#}", same_config(run, &record).expect_err("refused"));
         assert!(
-            err.contains("trained with [lr = 0.005] where the sweep now gives [lr = 0.002]"),
+            err.contains(
+                "trained with [train.lr = 0.005] where the sweep now gives [train.lr = 0.002]"
+            ),
             "{err}"
         );
+        // A key the run's trigger mode does not read is no difference: with the trigger always
+        // deciding, the penalty and its warm-up are not read.
+        let file = sweep_file(
+            r#"
+            name = "t"
+            [[variant]]
+            name = "a"
+            config = "base.toml"
+            set = { "trigger.mode" = "always" }
+            "#,
+        );
+        let sweep = Sweep::new(file, &dir, Some(dir.join("out"))).expect("sweep");
+        let run = &sweep.runs[0];
+        let mut trained = wanted_config(run).expect("config");
+        trained.trigger.penalty = 0.5;
+        trained.trigger.penalty_warmup = 0.25;
+        write(&trained);
+        same_config(run, &record).expect("keys the trigger never reads");
+        trained.train.lr = 0.005;
+        write(&trained);
+        same_config(run, &record).expect_err("a key it reads");
     }
 
     #[test]

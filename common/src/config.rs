@@ -242,10 +242,9 @@ impl CommGraph {
 /// `trigger.comm_radius` when the config names none.
 pub const DEFAULT_COMM_RADIUS: f64 = 0.5;
 
-/// A learned trigger's default `trigger.penalty_warmup`: the penalty at its full value from the
-/// start makes the trigger drop most decisions in the first tenth of a run, before the action
-/// head can use them, and the run ends below its own objective; ramped up over the first 30%,
-/// the trigger keeps deciding while the action head learns (docs/ALGORITHM.md section 3).
+/// A learned trigger's default `trigger.penalty_warmup`: the penalty ramped up over the first
+/// 30% of the run, so that the trigger keeps deciding while the action head learns
+/// (docs/ALGORITHM.md section 3 says why, docs/RESULTS.md what it was measured to change).
 pub const DEFAULT_PENALTY_WARMUP: f64 = 0.3;
 /// `trigger.comm_k` when the config names none.
 pub const DEFAULT_COMM_K: usize = 2;
@@ -886,8 +885,9 @@ impl ExperimentConfig {
     }
 
     /// The config with the keys its trigger mode never reads set to fixed values: the penalty,
-    /// its warm-up and the trigger head's initial rate without a learned trigger, the threshold
-    /// without the hand-made rule. Two configs that agree here train the same run.
+    /// its warm-up, the trigger head's initial rate and its entropy bonus without a learned
+    /// trigger, the threshold without the hand-made rule. Two configs that agree here train the
+    /// same run.
     pub fn as_read(&self) -> ExperimentConfig {
         let mut config = self.clone();
         let mode = config.trigger.mode;
@@ -895,6 +895,7 @@ impl ExperimentConfig {
             config.trigger.penalty = 0.0;
             config.trigger.penalty_warmup = 0.0;
             config.model.trigger_init_rate = 0.5;
+            config.algo.trigger_ent_coef = 0.0;
         }
         if mode != TriggerMode::Threshold {
             config.trigger.threshold = 0.0;

@@ -649,6 +649,7 @@ fn keys_a_trigger_mode_does_not_read_leave_its_run_unchanged() {
         b.trigger.penalty = 0.3;
         b.trigger.penalty_warmup = 0.5;
         b.model.trigger_init_rate = 0.2;
+        b.algo.trigger_ent_coef = a.algo.trigger_ent_coef + 0.05;
         if mode == "always" {
             b.trigger.threshold = a.trigger.threshold * 2.0 + 0.5;
         }
