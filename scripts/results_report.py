@@ -675,7 +675,7 @@ def claims(all_groups):
                        f"does not hold for {' and '.join(short)} (more than 5% below IPPO)"
                        + ("" if len(short) + len(capless) == len(trig) else "; holds for the other")
                        if short else "partly: both within 5% of IPPO, AET-IPPO not above ET-IPPO"
-                       if not capless else "not measured")
+                       if not capless else f"partly: {' and '.join(by)} within 5% of IPPO")
             verdict += "".join(f"; {who} has no point at rate <= {RATE_CAP}" for who in capless)
             listed = gap_listing(g) + "".join(f"; {who}: no point at rate <= {RATE_CAP}" for who in capless)
             rows.append((f"`{name}`: ET-MAPG slightly below IPPO, AET-MAPG matches it and is the most "
@@ -834,7 +834,8 @@ def spread_tried_text():
              + (": under its own penalty the trained trigger scores less than deciding at every step "
                 "would, so it holds where a decision would pay. " if scored < ippo_penalised else
                 ": under its own penalty the trained trigger's holds pay. "))
-    if not above(aet["0.08"], et["0.08"]):
+    aet_ahead = above(aet["0.08"], et["0.08"])
+    if not aet_ahead:
         text += ("On this task every agent already observes the others' positions, so AET's message "
                  "adds little and its attention is one more thing to learn at the same budget")
     else:
@@ -848,8 +849,8 @@ def spread_tried_text():
         if not above(h_aet, h_et):
             steps = h_aet.configs[0]["train"]["total_env_steps"]
             text += ("; but with those positions hidden, so that only the messages carry them (the "
-                     f"section on hidden positions, below), AET-IPPO is still not above ET-IPPO at "
-                     f"{steps / 1e6:g}M env steps")
+                     f"section on hidden positions, below), AET-IPPO is {'' if aet_ahead else 'still '}"
+                     f"not above ET-IPPO at {steps / 1e6:g}M env steps")
             long = hidden_settings(found[0]).get("total_env_steps", {})
             if "et_ippo" in long and "aet_ippo" in long:
                 l_et, l_aet = long["et_ippo"][0], long["aet_ippo"][0]
@@ -923,7 +924,10 @@ def warmup_section():
             + warmup_task_pairs())
     if not rows:
         return
-    ramp = rows[0][3].configs[0]["trigger"]["penalty_warmup"]
+    ramps = {c["trigger"]["penalty_warmup"] for *_, warm, _ in rows for c in warm.configs}
+    if len(ramps) != 1:
+        raise SystemExit(f"results_report: the warm-up runs differ in warm-up: {sorted(ramps)}")
+    ramp = ramps.pop()
     print("## The penalty warm-up, a learned trigger's default")
     print()
     print(fill(f"""A learned trigger ramps its penalty up from 0 over the first {100 * ramp:g}% of the env
@@ -2514,7 +2518,8 @@ ET-MAPPO {et_mappo.r_se} at {et_mappo.pct}, {below(et_mappo.ret, mappo.ret)}% be
     if figures.get("integrator_cut") is not None and figures.get("saved"):
         low, high = figures["saved"]
         verdict = lambda name: (
-            ("both within 5% of IPPO" if all(x > -5 for x in figures[name].values())
+            (("both" if len(figures[name]) == 2 else " and ".join(figures[name])) + " within 5% of IPPO"
+             if all(x > -5 for x in figures[name].values())
              else " and ".join(w for w, x in figures[name].items() if x <= -5) + " more than 5% below IPPO")
             + "".join(f", {who} with no point at rate <= {RATE_CAP}" for who in figures[f"{name}_capless"]))
         out.append(bullet(f"""docs/RESULTS.md also sets each of the paper's claims beside these records: on

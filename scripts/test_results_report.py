@@ -63,8 +63,6 @@ class Wording(unittest.TestCase):
             report.Point("nowhere/x")
 
 
-if __name__ == "__main__":
-    unittest.main()
 
 
 class WarmTwins(unittest.TestCase):
@@ -96,3 +94,7 @@ class WarmTwins(unittest.TestCase):
         self.assertEqual(report.seed_list(SimpleNamespace(seeds=[3])), "seed 3")
         self.assertEqual(report.seed_list(SimpleNamespace(seeds=[0, 1, 2, 3, 4])), "seeds 0-4")
         self.assertEqual(report.seed_list(SimpleNamespace(seeds=[0, 2])), "seeds 0, 2")
+
+
+if __name__ == "__main__":
+    unittest.main()

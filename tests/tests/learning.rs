@@ -49,8 +49,8 @@ fn event_triggered_ippo_reaches_the_safe_return_of_the_penalty_game() {
         summary.eval_return_mean
     );
     // The trigger starts firing at 90% of the steps (`model.trigger_init_rate`); here it learns
-    // to hold the safe action: this run decides at 5.5% of the steps, 12.2 steps apart on
-    // average.
+    // to hold the safe action: this run decides at 5.5% of the steps, 12.4 steps apart on
+    // average (with the default penalty warm-up).
     assert!(
         summary.eval_trigger_rate < 0.3,
         "trigger rate {}",
@@ -111,7 +111,7 @@ fn event_triggered_ippo_beats_the_random_policy_on_simple_spread() {
     // The random policy's per-agent return is -26.1 (measured with mpe2 1.1.1's own
     // simple_spread); a clear margin after 400k environment steps. The critic, with the time into
     // the episode and normalised targets, explains most of the return's variance well before
-    // (0.85 to 0.9 here; a critic that cannot follow its targets sits at 0).
+    // (0.90 to 0.93 over the last 10 updates here; a critic that cannot follow its targets sits at 0).
     let (summary, rows) = train_config_rows(
         "configs/simple_spread/et_ippo.toml",
         &["train.total_env_steps=400000", "train.eval_episodes=200"],
@@ -121,7 +121,7 @@ fn event_triggered_ippo_beats_the_random_policy_on_simple_spread() {
         "return {}",
         summary.eval_return_mean
     );
-    // From the 90% it starts at, the trigger learns to drop most events (0.18 in this run).
+    // From the 90% it starts at, the trigger learns to drop most events (0.156 in this run).
     assert!(
         summary.eval_trigger_rate < 0.5,
         "trigger rate {}",
@@ -137,7 +137,7 @@ fn event_triggered_ippo_with_continuous_velocities_stabilises_the_integrator_cha
     // agents must bring |x| below 0.5 within the episode; the initial policy, Gaussian around
     // a = 0, returns -0.82 per agent (the first update's episodes of this run). At the discrete
     // chain's penalty (0.005) the trigger keeps firing at about 92% of the steps with continuous
-    // velocities (docs/RESULTS.md, sweep `continuous`); at 0.05 it learns to hold (0.19 here).
+    // velocities (docs/RESULTS.md, sweep `continuous`); at 0.05 it learns to hold (0.22 here).
     let summary = train_config(
         "configs/single_integrator/et_ippo.toml",
         &["env.continuous_actions=true", "trigger.penalty=0.05"],

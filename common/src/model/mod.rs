@@ -121,7 +121,7 @@ impl ModelSpec {
         if self.agent_id { self.n_agents } else { 0 }
     }
 
-    /// Width of the encoder's (and message encoder's) input: observation and id.
+    /// Width of the encoder's input (and of a board entry): observation and id.
     pub fn actor_in(&self) -> usize {
         self.obs_dim + self.id_width()
     }
