@@ -931,10 +931,10 @@ def warmup_section():
     print("## The penalty warm-up, a learned trigger's default")
     print()
     print(fill(f"""A learned trigger ramps its penalty up from 0 over the first {100 * ramp:g}% of the env
-steps unless its config says otherwise (`trigger.penalty_warmup`, docs/ALGORITHM.md section 3). At
-the full penalty from the first update the trigger drops most of its decisions in the first tenth
-of a run, before the action head can use them, and the run ends below its own objective (the
-section on hidden positions, below, measures it). Each row is a point trained with the default
+steps unless its config says otherwise (`trigger.penalty_warmup`, docs/ALGORITHM.md section 3).
+With the others' positions hidden and the full penalty from the first update, the trigger drops
+most of its decisions in the first tenth of a run, before the action head can use them, and the run
+ends below its own objective (the section on hidden positions, below, measures it). Each row is a point trained with the default
 (the `simple_spread` sweep's, and for the other tasks the `{WARMUP_TASKS}` sweep's) beside its twin
 without the warm-up (sweep `{WARMUP}`, and the tasks' own sweeps, whose records pin it to 0), the
 same config and seeds otherwise. Levels as
