@@ -424,7 +424,7 @@ and {level(radius[10], ippo[10], "IPPO's")} {ippo[10].r}, {seeds_of(radius[10], 
 {ippo[20].r}, ET-IPPO {et[20].r}) deciding at {et[20].pct} of the agent-steps in the evaluation, against
 {fmt(ippo[10].ret - et[10].ret, 1)} behind at {et[10].pct} at N = 10 ({pair_seeds}), at the penalty tuned for N = 3 (the same 0.08
 per event); no other penalty was tried at N = 20. AET-IPPO at N = 20 returns {aet[20].r} deciding at {aet[20].pct}
-({side_of(aet[20], et[20])} ET-IPPO, {side_of(aet[20], ippo[20])} IPPO), with {aet[20].msgs} messages per agent-step
+({side_of(aet[20], Point(et[20].path, aet[20].seeds))} ET-IPPO, {side_of(aet[20], Point(ippo[20].path, aet[20].seeds))} IPPO on {seed_list(aet[20])}), with {aet[20].msgs} messages per agent-step
 on the complete graph. On the range-limited graph at N = 20 AET-IPPO returns {radius[20].r} deciding at
 {radius[20].pct} ({side_of(radius[20], aet[20])} the complete graph) with {radius[20].msgs} messages per
 agent-step, {fewer(20)} times fewer{saving}.
@@ -480,6 +480,12 @@ integrator behave as ET-IPPO does: at their default penalties their triggers fir
 {aet_ippo.r} at {aet_ippo.pct} against IPPO's {ippo.r} ({below(aet_ippo.ret, ippo.ret)}% below). IA2C learns
 less in this budget with continuous actions ({ia2c.r}), and ET-IA2C at 0.05 returns {et_ia2c.r} at
 {et_ia2c.pct}, {below(et_ia2c.ret, ia2c.ret)}% below it."""
+
+
+def seeds_each(a, b):
+    """How many seeds two points have, in words: "3 seeds each", or "3 and 1 seeds"."""
+    n, m = len(a.seeds), len(b.seeds)
+    return f"{n} seeds each" if n == m else f"{n} and {m} seeds"
 
 
 def side_of(a, b):
@@ -2559,8 +2565,9 @@ seeds, docs/RESULTS.md): with 6 agents on `simple_spread` IPPO {team("ippo", 6).
 agents IPPO {team("ippo", 10).r}, ET-IPPO {team("et_ippo", 10).r} at {team("et_ippo", 10).pct}, AET-IPPO
 {team("aet_ippo", 10).r} at {team("aet_ippo", 10).pct}, and on the radius-0.5 graph {team("aet_ippo_radius", 10).r}
 with {ratio(team("aet_ippo", 10), team("aet_ippo_radius", 10))} times fewer messages. With 20 agents IPPO
-{team("ippo", 20).r}, ET-IPPO {team("et_ippo", 20).r} at {team("et_ippo", 20).pct} (at the penalty tuned for 3),
-AET-IPPO {team("aet_ippo", 20).r}, on the radius-0.5 graph {team("aet_ippo_radius", 20).r} with
+{team("ippo", 20).r}, ET-IPPO {team("et_ippo", 20).r} at {team("et_ippo", 20).pct} (at the penalty tuned for 3;
+{seeds_each(team("ippo", 20), team("et_ippo", 20))}), AET-IPPO {team("aet_ippo", 20).r} ({seed_list(team("aet_ippo", 20))}, where
+ET-IPPO {Point(team("et_ippo", 20).path, team("aet_ippo", 20).seeds).r}), on the radius-0.5 graph {team("aet_ippo_radius", 20).r} with
 {ratio(team("aet_ippo", 20), team("aet_ippo_radius", 20))} times fewer messages. With 3 agents at this half
 budget IPPO {team("ippo", 3).r}, ET-IPPO {team("et_ippo", 3).r}, AET-IPPO {team("aet_ippo", 3).r}."""))
 
