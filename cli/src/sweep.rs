@@ -969,12 +969,23 @@ mod tests {
         toml::from_str(text).expect("sweep file")
     }
 
+    /// A sweep file of one variant, `a`, over `base.toml` with its `set` line.
+    fn one_variant(set: &str) -> String {
+        format!("name = \"t\"\n[[variant]]\nname = \"a\"\nconfig = \"base.toml\"\n{set}\n")
+    }
+
+    /// The sweep of `text` in `dir`, over a base config `base.toml` of the matrix game.
+    fn matrix_game_sweep(dir: &Path, text: &str) -> Sweep {
+        std::fs::write(dir.join("base.toml"), "[env]\nname = \"matrix_game\"\n").expect("write");
+        Sweep::new(sweep_file(text), dir, Some(dir.join("out"))).expect("sweep")
+    }
+
     #[test]
     fn a_grid_and_seeds_expand_into_labelled_runs_with_their_overrides() {
         let dir_tmp = tempdir();
         let dir = dir_tmp.path().to_path_buf();
-        std::fs::write(dir.join("base.toml"), "[env]\nname = \"matrix_game\"\n").expect("write");
-        let file = sweep_file(
+        let sweep = matrix_game_sweep(
+            &dir,
             r#"
             name = "t"
             seeds = [0, 3]
@@ -988,7 +999,6 @@ mod tests {
             "trigger.penalty" = [0.1]
             "#,
         );
-        let sweep = Sweep::new(file, &dir, Some(dir.join("out"))).expect("sweep");
         let labels: Vec<&str> = sweep.points[0].1.iter().map(|p| p.label.as_str()).collect();
         // Keys in name order (a BTreeMap): train.lr before trigger.penalty.
         assert_eq!(labels, ["lr=0.001_penalty=0.1", "lr=0.005_penalty=0.1"]);
@@ -1198,17 +1208,7 @@ mod tests {
     fn a_record_trained_with_another_config_is_refused_naming_what_changed() {
         let dir_tmp = tempdir();
         let dir = dir_tmp.path().to_path_buf();
-        std::fs::write(dir.join("base.toml"), "[env]\nname = \"matrix_game\"\n").expect("write");
-        let file = sweep_file(
-            r#"
-            name = "t"
-            [[variant]]
-            name = "a"
-            config = "base.toml"
-            set = { "train.lr" = 0.002 }
-            "#,
-        );
-        let sweep = Sweep::new(file, &dir, Some(dir.join("out"))).expect("sweep");
+        let sweep = matrix_game_sweep(&dir, &one_variant(r#"set = { "train.lr" = 0.002 }"#));
         let run = &sweep.runs[0];
         let record = dir.join("record");
         std::fs::create_dir_all(&record).expect("mkdir");
@@ -1230,16 +1230,7 @@ mod tests {
         );
         // A key the run's trigger mode does not read is no difference: with the trigger always
         // deciding, the penalty and its warm-up are not read.
-        let file = sweep_file(
-            r#"
-            name = "t"
-            [[variant]]
-            name = "a"
-            config = "base.toml"
-            set = { "trigger.mode" = "always" }
-            "#,
-        );
-        let sweep = Sweep::new(file, &dir, Some(dir.join("out"))).expect("sweep");
+        let sweep = matrix_game_sweep(&dir, &one_variant(r#"set = { "trigger.mode" = "always" }"#));
         let run = &sweep.runs[0];
         let mut trained = wanted_config(run).expect("config");
         trained.trigger.penalty = 0.5;
