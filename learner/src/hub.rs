@@ -103,6 +103,12 @@ impl Inner {
             .filter(move |run| run.experiment_id == id)
             .map(|run| &**run)
     }
+
+    /// Run `run` of experiment `id` as the API shows it now: its counters with the live ones of
+    /// the run if it is open.
+    fn shown_progress(&self, id: &str, run: u32) -> Progress {
+        self.experiments[id].progress_live(run, self.runs_of(id).find(|a| a.run == run))
+    }
 }
 
 /// The experiments of one learner.
@@ -453,14 +459,14 @@ impl Hub {
     pub(crate) fn end_run(&self, id: &str, run: u32, outcome: Outcome) {
         let mut inner = self.lock();
         inner.driving.remove(&(id.to_string(), run));
-        let shown =
-            inner.experiments[id].progress_live(run, inner.runs_of(id).find(|a| a.run == run));
-        let entry = inner.experiments.get_mut(id).expect("known experiment");
         // A cancel (or another run's failure) during the run's last update already ended the
         // experiment; that update's report came after, and what is kept to show is brought up to
         // it.
-        if entry.record.state.ended() {
-            if entry.record.run() == run {
+        let record = &inner.experiments[id].record;
+        if record.state.ended() {
+            if record.run() == run {
+                let shown = inner.shown_progress(id, run);
+                let entry = inner.experiments.get_mut(id).expect("known experiment");
                 entry.record.ended_progress = Some(shown);
                 self.store.persist_or_log(&entry.record);
             }
@@ -468,6 +474,7 @@ impl Hub {
             self.wake.notify_all();
             return;
         }
+        let entry = inner.experiments.get_mut(id).expect("known experiment");
         match outcome {
             Outcome::Finished(summary) => {
                 let record = &mut entry.record;
@@ -510,9 +517,7 @@ impl Hub {
         id: &str,
         state: State,
     ) -> proto::Experiment {
-        let entry = &inner.experiments[id];
-        let run = entry.record.run();
-        let shown = entry.progress_live(run, inner.runs_of(id).find(|a| a.run == run));
+        let shown = inner.shown_progress(id, inner.experiments[id].record.run());
         let entry = inner.experiments.get_mut(id).expect("known experiment");
         entry.record.state = state;
         entry.record.ended_progress = Some(shown);
