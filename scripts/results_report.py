@@ -940,19 +940,17 @@ def warmup_section():
 steps unless its config says otherwise (`trigger.penalty_warmup`, docs/ALGORITHM.md section 3).
 With the others' positions hidden and the full penalty from the first update, the trigger drops
 most of its decisions in the first tenth of a run, before the action head can use them, and the run
-ends below its own objective (the section on hidden positions, below, measures it). Each row is a point trained with the default
-(the `simple_spread` sweep's, and for the other tasks the `{WARMUP_TASKS}` sweep's) beside its twin
-without the warm-up (sweep `{WARMUP}`, and the tasks' own sweeps, whose records pin it to 0), the
-same config and seeds otherwise. Levels as
-elsewhere here: a difference is measured when it exceeds two standard errors of the
-difference."""))
+ends below its own objective (the section on hidden positions, below, measures it). Each row is a
+point trained with the default (the `simple_spread` sweep's, and for the other tasks the
+`{WARMUP_TASKS}` sweep's) beside its twin without the warm-up (sweep `{WARMUP}`, and the tasks' own
+sweeps, whose records pin it to 0), the same config and seeds otherwise. Levels as elsewhere here:
+a difference is measured when it exceeds two standard errors of the difference."""))
     print()
     print("| task | method | point | seeds | with the warm-up (rate) | without (rate) | difference |")
     print("|---|---|---|---|---|---|---|")
     verdicts = []
     for sweep, method, point, warm, same in rows:
-        word = ("-" if len(warm.seeds) == 1 else "above" if above(warm, same)
-                else "below" if above(same, warm) else "level")
+        word = warmup_change(warm, same)
         verdicts.append(word)
         print(f"| `{sweep}` | {label(method)} | `{point}` | {len(warm.seeds)} | {warm.r_se} ({warm.rt}) | "
               f"{same.r_se} ({same.rt}) | {signed(warm.ret - same.ret)} ({word}) |")
@@ -961,6 +959,14 @@ difference."""))
     print(fill(f"""Of the {len(counted)} rows with several seeds the warm-up is above its twin in
 {counted.count("above")}, level in {counted.count("level")} and below in {counted.count("below")}."""))
     print()
+
+
+def warmup_change(warm, same):
+    """A warm-up run against its twin without it: "above", "below" or "level", and "-" for a
+    single seed (too few to tell)."""
+    if len(warm.seeds) == 1:
+        return "-"
+    return "above" if above(warm, same) else "below" if above(same, warm) else "level"
 
 
 def seed_list(a):
@@ -987,8 +993,8 @@ def warmup_text():
             parts.append(f"{label(variant)} at `{point}` ({seed_list(warm)}) {warm.r_se} at rate "
                          f"{warm.rt} against {same.r_se} at {same.rt}, {level(warm, same, 'the runs without')}")
     several = [(v, q, w, o) for v, q, w, o in pairs if len(w.seeds) > 1]
-    lifted = [f"{label(v)} at `{q}`" for v, q, w, o in several if above(w, o)]
-    cost = [f"{label(v)} at `{q}`" for v, q, w, o in several if above(o, w)]
+    lifted = [f"{label(v)} at `{q}`" for v, q, w, o in several if warmup_change(w, o) == "above"]
+    cost = [f"{label(v)} at `{q}`" for v, q, w, o in several if warmup_change(w, o) == "below"]
     verdict = ("one seed each, too few to tell" if not several
                else "; ".join(filter(None, (
                    f"the ramp lifts {', '.join(lifted)}" if lifted else "",
@@ -1010,8 +1016,8 @@ def warmup_brief():
     if not several:
         return ""
     ramp = several[0][2].configs[0]["trigger"]["penalty_warmup"]
-    lifted = [(v, q, w, o) for v, q, w, o in several if above(w, o)]
-    cost = [(v, q, w, o) for v, q, w, o in several if above(o, w)]
+    lifted = [(v, q, w, o) for v, q, w, o in several if warmup_change(w, o) == "above"]
+    cost = [(v, q, w, o) for v, q, w, o in several if warmup_change(w, o) == "below"]
     text = (f" The triggered runs ramp the penalty up over the first {100 * ramp:.0f}% of the env steps "
             f"(a learned trigger's default). Against their twins without the ramp (sweep `{WARMUP}`, the "
             f"same seeds) it is above at {len(lifted)} of {len(several)} points")
