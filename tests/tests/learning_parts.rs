@@ -13,6 +13,7 @@ use etmapg_learner::optim::flat_gradients;
 use etmapg_learner::policy_server::{LocalPolicy, SessionState};
 use etmapg_learner::run::{Deciding, STILL_WITHIN, TRACED_EPISODES, final_evaluation};
 use etmapg_learner::{Learner, PolicyServer};
+use etmapg_tests::metrics_without_timing;
 
 fn config(env: &str, mode: &str, algo: &str) -> ExperimentConfig {
     let overrides = [
@@ -606,28 +607,6 @@ fn a_crash_while_checkpointing_leaves_the_previous_checkpoint_whole() {
             "state.json"
         ]
     );
-}
-
-/// The rows of a run's `metrics.csv` without its timing columns, which no two runs share.
-fn metrics_without_timing(dir: &std::path::Path) -> Vec<Vec<String>> {
-    let text = std::fs::read_to_string(dir.join("metrics.csv")).expect("metrics.csv");
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().expect("header").split(',').collect();
-    let timing: Vec<usize> = header
-        .iter()
-        .enumerate()
-        .filter(|(_, h)| **h == "env_steps_per_s" || **h == "wall_s")
-        .map(|(i, _)| i)
-        .collect();
-    lines
-        .map(|l| {
-            l.split(',')
-                .enumerate()
-                .filter(|(i, _)| !timing.contains(i))
-                .map(|(_, v)| v.to_string())
-                .collect()
-        })
-        .collect()
 }
 
 #[test]
