@@ -338,7 +338,7 @@ pub struct TrainConfig {
     pub epochs: usize,
     /// Minibatches per pass (default 4; IA2C 1).
     pub minibatches: usize,
-    /// Adam learning rate (default 2.5e-4; IA2C 5e-4).
+    /// Adam learning rate (default: per environment and algorithm, [`EnvDefaults`]).
     pub lr: f64,
     /// Seed of every random number generator of the run.
     pub seed: u64,
@@ -354,9 +354,10 @@ pub struct TrainConfig {
     pub max_policy_lag: u64,
     /// Threads that compute each PPO minibatch's gradient (IPPO, MAPPO; IA2C's one step uses one
     /// thread): from 2 on, the critic's part on one of them and the actor's on the others, each
-    /// of those on an equal share of the minibatch's environment steps, summed in a fixed order.
-    /// 1 and 2 give the same bits; from 3 on the result depends on this number (float summation
-    /// order), never on the machine.
+    /// of those on an equal share of the minibatch's environment steps, summed in a fixed order;
+    /// with a learned trigger the critic's thread also takes a share of the actor's steps. 1 and
+    /// 2 give the same bits where nothing is moved (deciding at every step); otherwise the result
+    /// depends on this number (float summation order), never on the machine.
     pub update_threads: usize,
 }
 

@@ -34,8 +34,8 @@ struct Args {
     #[arg(long)]
     open_health: bool,
     /// Connections open at once (one over is closed at once; keep it below the process's
-    /// descriptor limit, `ulimit -n`, with room for run files). A connection that sends nothing
-    /// for 10 s is closed.
+    /// descriptor limit, `ulimit -n`, with room for run files). A connection that has not sent
+    /// its first bytes within 10 s is closed.
     #[arg(long, default_value_t = 512)]
     max_connections: usize,
     /// Act requests waiting for the policy server at most (its thread answers every request
