@@ -10,7 +10,7 @@
 # sweep's tables and chart (sweep.md, sweep.csv, pareto.svg). A run whose record exists is not
 # trained again and an unfinished one continues from its checkpoint, so the script resumes where it
 # stopped. N runs go in parallel (default 2).
-# The holding sweep's runs with a learned trigger are also evaluated deciding at every step
+# The holding and long_budget sweeps' runs with a learned trigger are also evaluated deciding at every step
 # (`etmapg eval --every-step`), into every_step.json beside their records, and the AET runs of the
 # hidden_others and hidden_anonymous sweeps and the every_step sweep's AET runs without the share
 # with every agent hearing only itself (`etmapg eval --set trigger.comm_graph=none`: how much the
@@ -70,6 +70,7 @@ for name in "${sweeps[@]}"; do
   # The evaluations beside the records (header), with each run's own seed and episodes.
   case "$name" in
     holding) evaluate_records holding '*/*' every_step.json --every-step ;;
+    long_budget) evaluate_records long_budget '*/*' every_step.json --every-step ;;
     hidden_others | hidden_anonymous)
       evaluate_records "$name" 'aet_ippo*/*' no_messages.json --set trigger.comm_graph=none
       if [ "$name" = hidden_others ]; then

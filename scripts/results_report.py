@@ -865,7 +865,8 @@ def spread_tried_text():
                     text += f" (at {more / 1e6:g}M it is: {l_aet.r} against {l_et.r})"
                 else:
                     text += f", nor at {more / 1e6:g}M"
-    text += (f". The MAPPO ablation ({len(mappo.seeds)} seeds each, the same update): MAPPO "
+    text += ". " + observed_message_id_text()
+    text += (f"The MAPPO ablation ({len(mappo.seeds)} seeds each, the same update): MAPPO "
              f"{mappo.r_se}, {level(mappo, ippo, 'IPPO')}; ET-MAPPO {et_mappo.r_se} at rate "
              f"{et_mappo.rt}, {below(et_mappo.ret, mappo.ret)}% below MAPPO. A centralised critic on the "
              "global state does not close the gap. Where the gap comes from is measured in the holding "
@@ -909,7 +910,8 @@ def warm_twin(warm, path):
 # The warm-up on the other tasks: the warmup_tasks sweep's variants are `<task>_<method>`, each
 # the method's default point of the task's own sweep (whose records pin the warm-up to 0).
 WARMUP_TASKS = "warmup_tasks"
-WARMUP_TASK_SWEEPS = {"game": "matrix_game", "integrator": "single_integrator"}
+WARMUP_TASK_SWEEPS = {"game": "matrix_game", "integrator": "single_integrator",
+                      "reference": "simple_reference"}
 
 
 def warmup_task_pairs():
@@ -1166,6 +1168,80 @@ def holding_section():
     text += (". A learned trigger saves policy calls at a cost in env steps, not in what a decision "
              "is worth.")
     print(textwrap.fill(text, width=100, break_on_hyphens=False))
+    print()
+
+
+LONG = "long_budget"
+# The long_budget sweep's variants and their points of the simple_spread sweep at 10M env steps.
+LONG_TWINS = {"ippo": "simple_spread/ippo/lr=0.002", "et_ippo": "simple_spread/et_ippo/lr=0.002_penalty=0.08"}
+
+
+def long_budget_points():
+    """{variant: [(env steps, Point)]} from the simple_spread sweep's compared points and the
+    long_budget sweep's runs of the same configs at a larger budget, on the long runs' seeds; {}
+    without records. Fails unless each long run is its twin with another budget alone."""
+    found = {}
+    for variant, twin in LONG_TWINS.items():
+        if not has_records(f"{LONG}/{variant}/default"):
+            continue
+        long = Point(f"{LONG}/{variant}/default")
+        short = Point(twin, long.seeds)
+        budget = lambda c: without_keys(c, "train", ("total_env_steps",))
+        if short.seeds != long.seeds or any(budget(a) != budget(b)
+                                            for a, b in zip(short.configs, long.configs)):
+            raise SystemExit(f"results_report: results/{long.path} is not results/{twin} "
+                             "with another budget")
+        steps = lambda p: p.configs[0]["train"]["total_env_steps"]
+        found[variant] = sorted(((steps(p), p) for p in (short, long)), key=lambda sp: sp[0])
+    return found if len(found) == len(LONG_TWINS) else {}
+
+
+def long_budget_section():
+    """ET-IPPO's gap to IPPO on simple_spread at the paper-task budget and at a larger one."""
+    found = long_budget_points()
+    if not found:
+        return
+    ippo, et = dict(found["ippo"]), dict(found["et_ippo"])
+    budgets = sorted(ippo)
+    print(f"## Beyond the paper's budget: ET-IPPO against IPPO at "
+          f"{' and '.join(f'{b / 1e6:g}M' for b in budgets)} env steps (`simple_spread`)")
+    print()
+    print(fill(f"""Sweep file `configs/sweeps/{LONG}.toml`; records in `results/{LONG}/`. Rebuild with
+`scripts/results.sh {LONG}`, which also evaluates each ET-IPPO run deciding at every step
+(`every_step.json`, as in the holding section). IPPO and ET-IPPO at the configs of the
+`simple_spread` sweep's compared points (ET-IPPO with the penalty warm-up, a learned trigger's
+default), at a larger budget; the rows at {budgets[0] / 1e6:g}M env steps are the `simple_spread`
+sweep's runs on the same seeds. The learning rate anneals to 0 over each run's own budget."""))
+    print()
+    print("| env steps | seeds | IPPO | ET-IPPO | trigger rate | decisions per agent | gap | ET-IPPO deciding every step |")
+    print("|---|---|---|---|---|---|---|---|")
+    for steps in budgets:
+        a, b = ippo[steps], et[steps]
+        decisions = statistics.mean(s["policy_calls"] for s in b.summaries) / b.configs[0]["env"]["n_agents"]
+        every = b.evaluated("every_step.json", [], every_step=True)
+        every_text = fmt(statistics.mean(r["eval_return_mean"] for r in every)) if every else "not evaluated"
+        print(f"| {steps:,} | {len(b.seeds)} | {a.r_se} | {b.r_se} | {b.rt} | {decisions:,.0f} | "
+              f"{fmt(gap_pct(b.ret, a.ret), 1)}% | {every_text} |")
+    print()
+    print("Returns: the final evaluation's per-agent return, mean +- standard error over seeds; gap: ET-IPPO")
+    print("against IPPO at the same budget, in percent of IPPO's return.")
+    print()
+    short, long = budgets[0], budgets[-1]
+    gaps = [gap_pct(et[s].ret, ippo[s].ret) for s in (short, long)]
+    text = (f"At {short / 1e6:g}M env steps ET-IPPO ends {fmt(-gaps[0], 1)}% below IPPO, at "
+            f"{long / 1e6:g}M {fmt(-gaps[1], 1)}% ({'within' if gaps[1] >= -5 else 'outside'} the "
+            f"paper-task target's 5%). From {short / 1e6:g}M to {long / 1e6:g}M IPPO moves "
+            f"{signed(ippo[long].ret - ippo[short].ret)} and ET-IPPO {signed(et[long].ret - et[short].ret)}; "
+            f"ET-IPPO at {long / 1e6:g}M is {level(et[long], ippo[short], f'IPPO at {short / 1e6:g}M')} "
+            f"({et[long].r_se} against {ippo[short].r_se}).")
+    every = et[long].evaluated("every_step.json", [], every_step=True)
+    if every:
+        whole = statistics.mean(r["eval_return_mean"] for r in every)
+        text += (f" Deciding at every step, ET-IPPO's {long / 1e6:g}M action policy returns {fmt(whole)}: "
+                 f"its holds cost {fmt(whole - et[long].ret)} of the {fmt(ippo[long].ret - et[long].ret)} "
+                 "it is behind IPPO at that budget, and the action policy "
+                 f"{'itself is behind IPPO by the rest' if whole < ippo[long].ret else 'is at least as good as IPPO'}.")
+    print(fill(text))
     print()
 
 
@@ -2345,6 +2421,30 @@ def message_id_text():
     return " ".join(parts)
 
 
+NO_MSG_ID = "simple_spread/aet_ippo_no_msg_id"
+
+
+def observed_message_id_text():
+    """AET-IPPO on simple_spread (the positions observed) with the sender's id left out of its
+    messages, against its compared point with the id, seed for seed: a sentence ("" without the
+    records). Fails unless the two differ in `model.message_id` alone."""
+    if not has_records(f"{NO_MSG_ID}/lr=0.002_penalty=0.08"):
+        return ""
+    a = Point(f"{NO_MSG_ID}/lr=0.002_penalty=0.08")
+    ids = Point("simple_spread/aet_ippo/lr=0.002_penalty=0.08", a.seeds)
+    model = lambda c: without(c, "model", lambda k, x: k == "message_id")
+    if (ids.seeds != a.seeds or any(model(c) != model(t) for c, t in zip(a.configs, ids.configs))
+            or any(c["model"]["message_id"] for c in a.configs)
+            or not all(c["model"].get("message_id", True) for c in ids.configs)):
+        raise SystemExit(f"results_report: results/{a.path} is not results/{ids.path} without the "
+                         "id in its messages")
+    return (f"With the sender's id left out of its messages (`model.message_id = false`, variant "
+            f"`aet_ippo_no_msg_id`, {seed_list(a)}), which lifted AET-IPPO with the positions hidden "
+            f"(the section on hidden positions, below), AET-IPPO at penalty 0.08 returns {a.r_se} at rate "
+            f"{a.rt} with {a.msgs} messages per agent-step, {level(a, ids, 'its runs with the id')} "
+            f"({ids.r_se} at {ids.rt}). ")
+
+
 def penalty_of(point):
     penalties = {c["trigger"]["penalty"] for c in point.configs}
     if len(penalties) != 1:
@@ -2416,32 +2516,6 @@ def hidden_text(points, others):
     return text.rstrip()
 
 
-CACHE_SIZED = ROOT / "results" / "cache_sized.txt"
-
-
-def cache_sized_note():
-    """The records made with blocks sized from the cache (results/cache_sized.txt), by group."""
-    records = [line.strip() for line in CACHE_SIZED.read_text().splitlines()
-               if line.strip() and not line.startswith("#")] if CACHE_SIZED.exists() else []
-    if not records:
-        return
-    groups = {}
-    for record in records:
-        group = record.removeprefix("results/").rsplit("/seed", 1)[0]
-        groups.setdefault(group, []).append(record.rsplit("/seed", 1)[1])
-    listed = "; ".join(f"{group} (seed{'s' if len(seeds) > 1 else ''} {', '.join(seeds)})"
-                       for group, seeds in groups.items())
-    one = len(records) == 1
-    text = (f"{'An exception, until it is' if one else 'Exceptions, until they are'} trained again: "
-            f"{len(records)} record{'' if one else 's'} made on a processor "
-            "whose L1 cache gave a long product other blocks than the code now fixes "
-            f"(docs/ALGORITHM.md section 5, `results/cache_sized.txt`) reproduce{'s' if one else ''} "
-            f"only with {'its' if one else 'their'} commit's code on such a processor; "
-            f"{'it' if one else 'each'} is a valid training of its config, and the "
-            f"tables below include {'it' if one else 'them'}: {listed}.")
-    print(textwrap.fill(text, width=100, break_on_hyphens=False))
-
-
 README = ROOT / "README.md"
 README_BEGIN = ("<!-- From here to the end marker: written by `python3 scripts/results_report.py --readme`"
                 " from the records; do not edit by hand. -->")
@@ -2462,8 +2536,8 @@ def comparison_sweeps():
     """The sweeps whose points are alternatives of one method, with targets and claims."""
     return sorted(p.stem for p in SWEEPS.glob("*.toml")
                   if p.stem not in SCALING
-                  and p.stem not in (HOLDING, EVERY_STEP, WARMUP, WARMUP_TASKS, AET_LR, AET_ENTROPY,
-                                     HIDDEN, ANONYMOUS))
+                  and p.stem not in (HOLDING, LONG, EVERY_STEP, WARMUP, WARMUP_TASKS, AET_LR,
+                                     AET_ENTROPY, HIDDEN, ANONYMOUS))
 
 
 def readme_summary():
@@ -2658,7 +2732,6 @@ def main():
     print("env steps); the tables show every point tried, so that the chosen configs can be checked")
     print("against the rest. A record reproduces bit for bit with the code of the commit that added it")
     print("(`scripts/check_records.py` checks a record's first update against a fresh training).")
-    cache_sized_note()
     print()
     pinned = warmup_pinned()
     print(fill(f"""A learned trigger ramps its penalty up over the first part of a run by default (the
@@ -2676,6 +2749,7 @@ the start (where a variant sets a warm-up, it says so): {", ".join(f"`{n}`" for 
     claims(all_groups)
     warmup_section()
     holding_section()
+    long_budget_section()
     every_step_section()
     hidden_others_section()
     hidden_anonymous_section()

@@ -96,5 +96,39 @@ class WarmTwins(unittest.TestCase):
         self.assertEqual(report.seed_list(SimpleNamespace(seeds=[0, 2])), "seeds 0, 2")
 
 
+class LongBudget(unittest.TestCase):
+    def setUp(self):
+        self.saved = report.Point, report.has_records
+
+    def tearDown(self):
+        report.Point, report.has_records = self.saved
+
+    @staticmethod
+    def cfg(steps, lr=0.002):
+        return {"train": {"total_env_steps": steps, "lr": lr}, "trigger": {"mode": "learned"}}
+
+    def points(self, short_configs):
+        """long_budget_points() over made-up records: every long run at 20M on seeds 0 and 1, every
+        10M twin with `short_configs`."""
+        report.has_records = lambda path: True
+        def point(path, seeds=None):
+            short = not path.startswith(report.LONG)
+            configs = short_configs if short else [self.cfg(20_000_000)] * 2
+            return SimpleNamespace(path=path, seeds=[0, 1], configs=configs)
+        report.Point = point
+        return report.long_budget_points()
+
+    def test_each_method_has_its_budgets_in_order_when_only_the_budget_differs(self):
+        found = self.points([self.cfg(10_000_000)] * 2)
+        self.assertEqual(sorted(found), ["et_ippo", "ippo"])
+        for runs in found.values():
+            self.assertEqual([steps for steps, _ in runs], [10_000_000, 20_000_000])
+            self.assertTrue(runs[0][1].path.startswith("simple_spread/"))
+
+    def test_a_twin_that_differs_in_more_than_the_budget_is_refused(self):
+        with self.assertRaisesRegex(SystemExit, "with another budget"):
+            self.points([self.cfg(10_000_000), self.cfg(10_000_000, lr=0.005)])
+
+
 if __name__ == "__main__":
     unittest.main()
