@@ -2438,11 +2438,14 @@ def observed_message_id_text():
             or not all(c["model"].get("message_id", True) for c in ids.configs)):
         raise SystemExit(f"results_report: results/{a.path} is not results/{ids.path} without the "
                          "id in its messages")
+    lifted = [h for h, with_ids, _ in message_id_points() if above(h, with_ids)]
+    hidden = (f", which lifted AET-IPPO with the positions hidden and the penalty ramped over "
+              f"{100 * lifted[0].configs[0]['trigger']['penalty_warmup']:g}% of the run (the section "
+              "on hidden positions, below)" if lifted else "")
     return (f"With the sender's id left out of its messages (`model.message_id = false`, variant "
-            f"`aet_ippo_no_msg_id`, {seed_list(a)}), which lifted AET-IPPO with the positions hidden "
-            f"(the section on hidden positions, below), AET-IPPO at penalty 0.08 returns {a.r_se} at rate "
-            f"{a.rt} with {a.msgs} messages per agent-step, {level(a, ids, 'its runs with the id')} "
-            f"({ids.r_se} at {ids.rt}). ")
+            f"`aet_ippo_no_msg_id`, {seed_list(a)}){hidden}, AET-IPPO at penalty 0.08 returns "
+            f"{a.r_se} at rate {a.rt} with {a.msgs} messages per agent-step, "
+            f"{level(a, ids, 'its runs with the id')} ({ids.r_se} at {ids.rt}). ")
 
 
 def penalty_of(point):
