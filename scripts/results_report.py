@@ -26,6 +26,7 @@ import subprocess
 import textwrap
 import tomllib
 from pathlib import Path
+from types import SimpleNamespace
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "results"
@@ -1176,6 +1177,19 @@ LONG = "long_budget"
 LONG_TWINS = {"ippo": "simple_spread/ippo/lr=0.002", "et_ippo": "simple_spread/et_ippo/lr=0.002_penalty=0.08"}
 
 
+def budget_free(config):
+    """A config without its budget, and without the trigger's keys when it has no trigger to read
+    them (`mode = "always"`: the [trigger] table but its mode, the trigger head's keys elsewhere), so
+    that an always-deciding run compares equal to one trained when those defaults were others."""
+    config = without_keys(config, "train", ("total_env_steps",))
+    if config["trigger"]["mode"] != "always":
+        return config
+    config = {table: ({k: v for k, v in keys.items() if "trigger" not in k}
+                      if isinstance(keys, dict) else keys) for table, keys in config.items()}
+    config["trigger"] = {"mode": "always"}
+    return config
+
+
 def long_budget_points():
     """{variant: [(env steps, Point)]} from the simple_spread sweep's compared points and the
     long_budget sweep's runs of the same configs at a larger budget, on the long runs' seeds; {}
@@ -1186,14 +1200,48 @@ def long_budget_points():
             continue
         long = Point(f"{LONG}/{variant}/default")
         short = Point(twin, long.seeds)
-        budget = lambda c: without_keys(c, "train", ("total_env_steps",))
-        if short.seeds != long.seeds or any(budget(a) != budget(b)
+        if short.seeds != long.seeds or any(budget_free(a) != budget_free(b)
                                             for a, b in zip(short.configs, long.configs)):
             raise SystemExit(f"results_report: results/{long.path} is not results/{twin} "
                              "with another budget")
         steps = lambda p: p.configs[0]["train"]["total_env_steps"]
         found[variant] = sorted(((steps(p), p) for p in (short, long)), key=lambda sp: sp[0])
     return found if len(found) == len(LONG_TWINS) else {}
+
+
+def decisions_per_agent(point):
+    """The mean over seeds of the training's policy calls per agent."""
+    return statistics.mean(x["policy_calls"] for x in point.summaries) / point.configs[0]["env"]["n_agents"]
+
+
+def every_step_policy(point):
+    """The point's checkpoints deciding at every step (every_step.json) as a return with its
+    standard error over seeds, `ret` and `se` as a Point has them; None unless every seed has one."""
+    every = point.evaluated("every_step.json", [], every_step=True)
+    if every is None:
+        return None
+    ret, se = mean_se([r["eval_return_mean"] for r in every])
+    return SimpleNamespace(ret=ret, se=se)
+
+
+def long_budget_brief():
+    """ET-IPPO's gap to IPPO at the long_budget sweep's budget against the paper-task budget, a
+    sentence for the README ("" without the records)."""
+    found = long_budget_points()
+    if not found:
+        return ""
+    (short, ippo_s), (long, ippo_l) = found["ippo"]
+    (_, et_s), (_, et_l) = found["et_ippo"]
+    text = (f" At {long / 1e6:g}M env steps (sweep `{LONG}`, {len(et_l.seeds)} seeds) ET-IPPO returns "
+            f"{et_l.r_se} at {et_l.pct}, {below(et_l.ret, ippo_l.ret)}% below IPPO's {ippo_l.r_se}, "
+            f"against {below(et_s.ret, ippo_s.ret)}% at {short / 1e6:g}M on the same seeds")
+    policy = every_step_policy(et_l)
+    if policy:
+        text += (f"; its action policy deciding at every step returns {fmt(policy.ret)}, "
+                 f"{level(policy, ippo_s, f'IPPO at {short / 1e6:g}M')} ({ippo_s.r}) after "
+                 f"{decisions_per_agent(et_l) / 1e6:.1f}M decisions per agent against IPPO's "
+                 f"{decisions_per_agent(ippo_s) / 1e6:.1f}M")
+    return text + "."
 
 
 def long_budget_section():
@@ -1217,10 +1265,9 @@ sweep's runs on the same seeds. The learning rate anneals to 0 over each run's o
     print("|---|---|---|---|---|---|---|---|")
     for steps in budgets:
         a, b = ippo[steps], et[steps]
-        decisions = statistics.mean(s["policy_calls"] for s in b.summaries) / b.configs[0]["env"]["n_agents"]
-        every = b.evaluated("every_step.json", [], every_step=True)
-        every_text = fmt(statistics.mean(r["eval_return_mean"] for r in every)) if every else "not evaluated"
-        print(f"| {steps:,} | {len(b.seeds)} | {a.r_se} | {b.r_se} | {b.rt} | {decisions:,.0f} | "
+        policy = every_step_policy(b)
+        every_text = fmt(policy.ret) if policy else "not evaluated"
+        print(f"| {steps:,} | {len(b.seeds)} | {a.r_se} | {b.r_se} | {b.rt} | {decisions_per_agent(b):,.0f} | "
               f"{fmt(gap_pct(b.ret, a.ret), 1)}% | {every_text} |")
     print()
     print("Returns: the final evaluation's per-agent return, mean +- standard error over seeds; gap: ET-IPPO")
@@ -1234,13 +1281,18 @@ sweep's runs on the same seeds. The learning rate anneals to 0 over each run's o
             f"{signed(ippo[long].ret - ippo[short].ret)} and ET-IPPO {signed(et[long].ret - et[short].ret)}; "
             f"ET-IPPO at {long / 1e6:g}M is {level(et[long], ippo[short], f'IPPO at {short / 1e6:g}M')} "
             f"({et[long].r_se} against {ippo[short].r_se}).")
-    every = et[long].evaluated("every_step.json", [], every_step=True)
-    if every:
-        whole = statistics.mean(r["eval_return_mean"] for r in every)
+    policy = every_step_policy(et[long])
+    if policy:
+        whole = policy.ret
         text += (f" Deciding at every step, ET-IPPO's {long / 1e6:g}M action policy returns {fmt(whole)}: "
                  f"its holds cost {fmt(whole - et[long].ret)} of the {fmt(ippo[long].ret - et[long].ret)} "
                  "it is behind IPPO at that budget, and the action policy "
                  f"{'itself is behind IPPO by the rest' if whole < ippo[long].ret else 'is at least as good as IPPO'}.")
+        # The action policy against IPPO's after about as many decisions.
+        text += (f" That action policy made {decisions_per_agent(et[long]) / 1e6:.1f}M decisions per agent "
+                 f"in training, IPPO at {short / 1e6:g}M {decisions_per_agent(ippo[short]) / 1e6:.1f}M; deciding "
+                 f"at every step it is {level(policy, ippo[short], f'IPPO at {short / 1e6:g}M')} "
+                 f"({fmt(whole)} +- {fmt(policy.se)} against {ippo[short].r_se}).")
     print(fill(text))
     print()
 
@@ -2601,7 +2653,7 @@ returns {fmt(holding.every)} against {holding.r} as trained, so the holds cost
 gap to IPPO; the rest is learning: the action head learns only from the events, and ET-IPPO at 10M
 ({decisions / 1e6:.1f}M decisions per agent) returns {holding.r}, {level(holding, ippo_3m, "IPPO at 3M")}
 ({ippo_3m.r}). The MAPPO ablation ({len(mappo.seeds)} seeds each): MAPPO {mappo.r_se};
-ET-MAPPO {et_mappo.r_se} at {et_mappo.pct}, {below(et_mappo.ret, mappo.ret)}% below MAPPO.{warmup_brief()}"""))
+ET-MAPPO {et_mappo.r_se} at {et_mappo.pct}, {below(et_mappo.ret, mappo.ret)}% below MAPPO.{long_budget_brief()}{warmup_brief()}"""))
     out.append(mpe("simple_reference", ""))
 
     if figures.get("integrator_cut") is not None and figures.get("saved"):

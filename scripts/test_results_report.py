@@ -107,6 +107,17 @@ class LongBudget(unittest.TestCase):
     def cfg(steps, lr=0.002):
         return {"train": {"total_env_steps": steps, "lr": lr}, "trigger": {"mode": "learned"}}
 
+    def test_an_always_deciding_run_ignores_the_trigger_keys_it_never_reads(self):
+        always = lambda penalty, rate: {"train": {"total_env_steps": 10, "lr": 0.002},
+                                        "trigger": {"mode": "always", "penalty": penalty},
+                                        "model": {"trigger_init_rate": rate, "hidden": 64}}
+        self.assertEqual(report.budget_free(always(0.08, 0.9)), report.budget_free(always(0.1, 0.5)))
+        other = always(0.08, 0.9)
+        other["model"]["hidden"] = 128
+        self.assertNotEqual(report.budget_free(always(0.08, 0.9)), report.budget_free(other))
+        learned = lambda penalty: {"train": {"total_env_steps": 10}, "trigger": {"mode": "learned", "penalty": penalty}}
+        self.assertNotEqual(report.budget_free(learned(0.08)), report.budget_free(learned(0.1)))
+
     def points(self, short_configs):
         """long_budget_points() over made-up records: every long run at 20M on seeds 0 and 1, every
         10M twin with `short_configs`."""
