@@ -1289,10 +1289,14 @@ sweep's runs on the same seeds. The learning rate anneals to 0 over each run's o
                  "it is behind IPPO at that budget, and the action policy "
                  f"{'itself is behind IPPO by the rest' if whole < ippo[long].ret else 'is at least as good as IPPO'}.")
         # The action policy against IPPO's after about as many decisions.
-        text += (f" That action policy made {decisions_per_agent(et[long]) / 1e6:.1f}M decisions per agent "
-                 f"in training, IPPO at {short / 1e6:g}M {decisions_per_agent(ippo[short]) / 1e6:.1f}M; deciding "
-                 f"at every step it is {level(policy, ippo[short], f'IPPO at {short / 1e6:g}M')} "
-                 f"({fmt(whole)} +- {fmt(policy.se)} against {ippo[short].r_se}).")
+        mine, theirs = decisions_per_agent(et[long]), decisions_per_agent(ippo[short])
+        verdict = level(policy, ippo[short], f"IPPO at {short / 1e6:g}M")
+        text += (f" That action policy made {mine / 1e6:.1f}M decisions per agent in training "
+                 f"({100 * abs(1 - mine / theirs):.0f}% {'fewer' if mine < theirs else 'more'} than IPPO at "
+                 f"{short / 1e6:g}M); deciding at every step it is {verdict} ({fmt(whole)} +- "
+                 f"{fmt(policy.se)} against {ippo[short].r_se})")
+        text += ("; here, unlike the holding section's rows, the count of decisions alone does not "
+                 "explain what the action policy lacks." if verdict.startswith("below") else ".")
     print(fill(text))
     print()
 
