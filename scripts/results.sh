@@ -10,14 +10,15 @@
 # sweep's tables and chart (sweep.md, sweep.csv, pareto.svg). A run whose record exists is not
 # trained again and an unfinished one continues from its checkpoint, so the script resumes where it
 # stopped. N runs go in parallel (default 2).
-# The holding and long_budget sweeps' runs with a learned trigger are also evaluated deciding at every step
-# (`etmapg eval --every-step`), into every_step.json beside their records, and the AET runs of the
-# hidden_others and hidden_anonymous sweeps and the every_step sweep's AET runs without the share
-# with every agent hearing only itself (`etmapg eval --set trigger.comm_graph=none`: how much the
-# policy depends on the messages), into no_messages.json. The hidden_others sweep's ET-IPPO and
-# AET-IPPO at their configs' settings are also evaluated deciding at every step (every_step.json)
-# and with their trigger's firing probability never under 0.2 (`--set trigger.fire_floor=0.2`:
-# do their agents at rest stay there when asked again?), into fire_floor.json.
+# The holding and long_budget sweeps' runs with a learned trigger are also evaluated deciding at
+# every step (`etmapg eval --every-step`), into every_step.json beside their records, and the AET
+# runs of the hidden_others and hidden_anonymous sweeps and the every_step sweep's AET runs without
+# the share with every agent hearing only itself (`etmapg eval --set trigger.comm_graph=none`: how
+# much the policy depends on the messages), into no_messages.json. The hidden_others sweep's ET-IPPO
+# and AET-IPPO at their configs' settings are also evaluated deciding at every step
+# (every_step.json) and with their trigger's firing probability never under 0.2 (`--set
+# trigger.fire_floor=0.2`: do their agents at rest stay there when asked again?), into
+# fire_floor.json.
 # --report-only trains nothing: it rebuilds the sweep tables, docs/RESULTS.md and the README's
 # summary of the results from the records.
 set -euo pipefail
