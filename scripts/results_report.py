@@ -108,13 +108,28 @@ class Point:
     def rate(self):
         return self.mean("eval_trigger_rate")
 
+    def every_step(self):
+        """The same checkpoints deciding at every step (every_step.json) as a return with its
+        standard error over seeds, `ret` and `se` as a Point has them; None unless every seed has
+        one."""
+        reports = self.evaluated("every_step.json", [], every_step=True)
+        if reports is None:
+            return None
+        ret, se = mean_se([r["eval_return_mean"] for r in reports])
+        return SimpleNamespace(ret=ret, se=se)
+
     @property
     def every(self):
         """The mean return of the same checkpoints deciding at every step (every_step.json)."""
-        reports = self.evaluated("every_step.json", [], every_step=True)
-        if reports is None:
+        policy = self.every_step()
+        if policy is None:
             raise SystemExit(f"results_report: results/{self.path} lacks every_step.json")
-        return statistics.mean(r["eval_return_mean"] for r in reports)
+        return policy.ret
+
+    @property
+    def decisions(self):
+        """The training's policy calls per agent, mean over seeds."""
+        return self.mean("policy_calls") / self.configs[0]["env"]["n_agents"]
 
     @property
     def heard_none(self):
@@ -1209,21 +1224,6 @@ def long_budget_points():
     return found if len(found) == len(LONG_TWINS) else {}
 
 
-def decisions_per_agent(point):
-    """The mean over seeds of the training's policy calls per agent."""
-    return statistics.mean(x["policy_calls"] for x in point.summaries) / point.configs[0]["env"]["n_agents"]
-
-
-def every_step_policy(point):
-    """The point's checkpoints deciding at every step (every_step.json) as a return with its
-    standard error over seeds, `ret` and `se` as a Point has them; None unless every seed has one."""
-    every = point.evaluated("every_step.json", [], every_step=True)
-    if every is None:
-        return None
-    ret, se = mean_se([r["eval_return_mean"] for r in every])
-    return SimpleNamespace(ret=ret, se=se)
-
-
 def long_budget_brief():
     """ET-IPPO's gap to IPPO at the long_budget sweep's budget against the paper-task budget, a
     sentence for the README ("" without the records)."""
@@ -1235,12 +1235,12 @@ def long_budget_brief():
     text = (f" At {long / 1e6:g}M env steps (sweep `{LONG}`, {len(et_l.seeds)} seeds) ET-IPPO returns "
             f"{et_l.r_se} at {et_l.pct}, {below(et_l.ret, ippo_l.ret)}% below IPPO's {ippo_l.r_se}, "
             f"against {below(et_s.ret, ippo_s.ret)}% at {short / 1e6:g}M on the same seeds")
-    policy = every_step_policy(et_l)
+    policy = et_l.every_step()
     if policy:
         text += (f"; its action policy deciding at every step returns {fmt(policy.ret)}, "
                  f"{level(policy, ippo_s, f'IPPO at {short / 1e6:g}M')} ({ippo_s.r}) after "
-                 f"{decisions_per_agent(et_l) / 1e6:.1f}M decisions per agent against IPPO's "
-                 f"{decisions_per_agent(ippo_s) / 1e6:.1f}M")
+                 f"{et_l.decisions / 1e6:.1f}M decisions per agent against IPPO's "
+                 f"{ippo_s.decisions / 1e6:.1f}M")
     return text + "."
 
 
@@ -1265,9 +1265,9 @@ sweep's runs on the same seeds. The learning rate anneals to 0 over each run's o
     print("|---|---|---|---|---|---|---|---|")
     for steps in budgets:
         a, b = ippo[steps], et[steps]
-        policy = every_step_policy(b)
+        policy = b.every_step()
         every_text = fmt(policy.ret) if policy else "not evaluated"
-        print(f"| {steps:,} | {len(b.seeds)} | {a.r_se} | {b.r_se} | {b.rt} | {decisions_per_agent(b):,.0f} | "
+        print(f"| {steps:,} | {len(b.seeds)} | {a.r_se} | {b.r_se} | {b.rt} | {b.decisions:,.0f} | "
               f"{fmt(gap_pct(b.ret, a.ret), 1)}% | {every_text} |")
     print()
     print("Returns: the final evaluation's per-agent return, mean +- standard error over seeds; gap: ET-IPPO")
@@ -1281,7 +1281,7 @@ sweep's runs on the same seeds. The learning rate anneals to 0 over each run's o
             f"{signed(ippo[long].ret - ippo[short].ret)} and ET-IPPO {signed(et[long].ret - et[short].ret)}; "
             f"ET-IPPO at {long / 1e6:g}M is {level(et[long], ippo[short], f'IPPO at {short / 1e6:g}M')} "
             f"({et[long].r_se} against {ippo[short].r_se}).")
-    policy = every_step_policy(et[long])
+    policy = et[long].every_step()
     if policy:
         whole = policy.ret
         text += (f" Deciding at every step, ET-IPPO's {long / 1e6:g}M action policy returns {fmt(whole)}: "
@@ -1289,7 +1289,7 @@ sweep's runs on the same seeds. The learning rate anneals to 0 over each run's o
                  "it is behind IPPO at that budget, and the action policy "
                  f"{'itself is behind IPPO by the rest' if whole < ippo[long].ret else 'is at least as good as IPPO'}.")
         # The action policy against IPPO's after about as many decisions.
-        mine, theirs = decisions_per_agent(et[long]), decisions_per_agent(ippo[short])
+        mine, theirs = et[long].decisions, ippo[short].decisions
         verdict = level(policy, ippo[short], f"IPPO at {short / 1e6:g}M")
         text += (f" That action policy made {mine / 1e6:.1f}M decisions per agent in training "
                  f"({100 * abs(1 - mine / theirs):.0f}% {'fewer' if mine < theirs else 'more'} than IPPO at "
@@ -2648,7 +2648,7 @@ event-triggered run before)."""))
     holding = Point("holding/et_ippo/total_env_steps=10000000")
     ippo_same = Point("simple_spread/ippo/lr=0.002", holding.seeds)
     ippo_3m = Point("holding/ippo/total_env_steps=3000000")
-    decisions = holding.mean("policy_calls") / holding.configs[0]["env"]["n_agents"]
+    decisions = holding.decisions
     mappo, et_mappo = Point("simple_spread/mappo/default"), Point("simple_spread/et_mappo/default")
     out.append(mpe("simple_spread", f""" What the gap is made of (sweep `holding`, {len(holding.seeds)} seeds,
 without the warm-up, `etmapg eval --every-step`): at 10M env steps ET-IPPO's own action policy deciding at every step
