@@ -101,14 +101,36 @@ impl Mlp {
             activate_last,
         })
     }
+
+    /// Whether the activation follows layer `i`.
+    fn activated(&self, i: usize) -> bool {
+        self.activate_last || i + 1 < self.layers.len()
+    }
 }
 
 impl Module for Mlp {
+    /// With `tanh` (every layer here has a bias) the whole stack is one fused operation
+    /// (`ops::stack`); otherwise layer by layer.
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        if self.activation == Activation::Tanh {
+            let mut layers = Vec::with_capacity(self.layers.len());
+            for (i, layer) in self.layers.iter().enumerate() {
+                let bias = layer
+                    .bias
+                    .as_ref()
+                    .ok_or_else(|| candle::Error::Msg(format!("{} has no bias", layer.path)))?;
+                layers.push((&layer.weight, bias, self.activated(i)));
+            }
+            let mut dims = x.dims().to_vec();
+            let inputs = dims.pop().unwrap_or(1);
+            let rows = x.elem_count() / inputs.max(1);
+            let y = ops::stack(&x.reshape((rows, inputs))?, &layers)?;
+            dims.push(y.dim(1)?);
+            return y.reshape(dims);
+        }
         let mut x = x.clone();
         for (i, layer) in self.layers.iter().enumerate() {
-            let activated = self.activate_last || i + 1 < self.layers.len();
-            x = layer.forward_then(&x, activated.then_some(self.activation))?;
+            x = layer.forward_then(&x, self.activated(i).then_some(self.activation))?;
         }
         Ok(x)
     }

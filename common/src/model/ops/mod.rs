@@ -16,6 +16,10 @@
 //!   gradient. It computes what the four nodes computed, in the same order: its matrix products
 //!   run in candle's `gemm` kernel or, where the processor has AVX-512, in `kernel`, which
 //!   gives the same bits sixteen lanes wide.
+//! - `stack`: dense layers one after another as one node, so that candle keeps no gradient of
+//!   the hidden layers' outputs (each would be a zeroed buffer it adds into) and each layer's
+//!   backward pass hands its input gradient straight to the layer below. The same values as the
+//!   layers one by one.
 
 mod kernel;
 
@@ -278,12 +282,7 @@ impl CustomOp3 for Dense {
         }
         let x = f32_contiguous(x, x_layout)?;
         let weight = f32_contiguous(weight, weight_layout)?;
-        let (lhs, rhs, _) = LayerProduct::Forward.operands((rows, inputs, outputs), x, weight, &[]);
-        let mut values = product(lhs, rhs, false)?;
-        add_bias_in_place(&mut values, bias);
-        if self.activate {
-            tanh_in_place(&mut values);
-        }
+        let values = dense_forward(x, weight, bias, (rows, inputs, outputs), self.activate)?;
         Ok((CpuStorage::F32(values), Shape::from((rows, outputs))))
     }
 
@@ -291,27 +290,183 @@ impl CustomOp3 for Dense {
         &self,
         x: &Tensor,
         weight: &Tensor,
-        bias: &Tensor,
+        _bias: &Tensor,
         res: &Tensor,
         grad_res: &Tensor,
     ) -> candle::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
-        let grad_res = grad_res.contiguous()?;
-        let grad = if self.activate {
-            res.apply_op2_no_bwd(&grad_res, &TanhGrad)?
-        } else {
-            grad_res
-        };
         // Data (no variable behind it) needs no gradient.
-        let grad_x = if x.track_op() {
-            Some(grad.apply_op2_no_bwd(weight, &DenseGrad::Input)?)
-        } else {
-            None
-        };
-        let grad_weight = grad.apply_op2_no_bwd(x, &DenseGrad::Weight)?;
-        let grad_bias = grad.apply_op1_no_bwd(&SumRows {
-            width: bias.elem_count(),
-        })?;
-        Ok((grad_x, Some(grad_weight), Some(grad_bias)))
+        let [grad_x, grad_weight, grad_bias] =
+            dense_backward(x, weight, res, grad_res, self.activate, x.track_op())?;
+        Ok((grad_x, grad_weight, grad_bias))
+    }
+}
+
+/// A dense layer's forward pass on contiguous data: `x W^T + b` for `x: (rows, inputs)`,
+/// `W: (outputs, inputs)`, then `tanh` if `activate`.
+fn dense_forward(
+    x: &[f32],
+    weight: &[f32],
+    bias: &[f32],
+    shape: (usize, usize, usize),
+    activate: bool,
+) -> candle::Result<Vec<f32>> {
+    let (lhs, rhs, _) = LayerProduct::Forward.operands(shape, x, weight, &[]);
+    let mut values = product(lhs, rhs, false)?;
+    add_bias_in_place(&mut values, bias);
+    if activate {
+        tanh_in_place(&mut values);
+    }
+    Ok(values)
+}
+
+/// A dense layer's backward pass from its input `x`, its weight, its output `y` and the
+/// gradient of `y`: the gradients of the input (if `input_grad`), of the weight and of the bias.
+fn dense_backward(
+    x: &Tensor,
+    weight: &Tensor,
+    y: &Tensor,
+    grad_y: &Tensor,
+    activate: bool,
+    input_grad: bool,
+) -> candle::Result<[Option<Tensor>; 3]> {
+    let grad_y = grad_y.contiguous()?;
+    let grad = if activate {
+        y.apply_op2_no_bwd(&grad_y, &TanhGrad)?
+    } else {
+        grad_y
+    };
+    let grad_x = if input_grad {
+        Some(grad.apply_op2_no_bwd(weight, &DenseGrad::Input)?)
+    } else {
+        None
+    };
+    let grad_weight = grad.apply_op2_no_bwd(x, &DenseGrad::Weight)?;
+    let grad_bias = grad.apply_op1_no_bwd(&SumRows {
+        width: weight.dim(0)?,
+    })?;
+    Ok([grad_x, Some(grad_weight), Some(grad_bias)])
+}
+
+/// A stack of dense layers as one node of the graph, over its input and its parameters packed
+/// in one vector (each layer's weight, row-major, then its bias). Each layer computes what
+/// [`dense`] computes. Between separate nodes candle would add each layer's input gradient into
+/// a zeroed buffer of the same size before handing it on; here the backward pass hands it on
+/// directly, which gives the same values (`0 + g` is `g`, a zero's sign aside) without two passes
+/// over memory per layer.
+struct Stack {
+    /// Per layer: inputs, outputs, and whether a `tanh` follows.
+    layers: Vec<(usize, usize, bool)>,
+    /// The outputs of every layer but the last, kept by the forward pass for the backward pass.
+    kept: std::sync::Mutex<Vec<Tensor>>,
+}
+
+impl Stack {
+    /// Where each layer's weight and bias lie in the packed parameters.
+    fn offsets(&self) -> Vec<(usize, usize)> {
+        let mut at = 0;
+        self.layers
+            .iter()
+            .map(|&(inputs, outputs, _)| {
+                let weight = at;
+                at += outputs * inputs + outputs;
+                (weight, weight + outputs * inputs)
+            })
+            .collect()
+    }
+
+    fn params_len(&self) -> usize {
+        self.layers.iter().map(|&(i, o, _)| o * i + o).sum()
+    }
+}
+
+impl CustomOp2 for Stack {
+    fn name(&self) -> &'static str {
+        "etmapg-stack"
+    }
+
+    fn cpu_fwd(
+        &self,
+        x: &CpuStorage,
+        x_layout: &Layout,
+        params: &CpuStorage,
+        params_layout: &Layout,
+    ) -> candle::Result<(CpuStorage, Shape)> {
+        let (rows, inputs) = x_layout.shape().dims2()?;
+        let params = f32_contiguous(params, params_layout)?;
+        if inputs != self.layers[0].0 || params.len() != self.params_len() {
+            return Err(candle::Error::Msg(format!(
+                "a stack of layers of {} inputs and {} parameters cannot take {inputs} inputs and \
+                 {} parameters",
+                self.layers[0].0,
+                self.params_len(),
+                params.len()
+            )));
+        }
+        let x = f32_contiguous(x, x_layout)?;
+        let mut kept = Vec::with_capacity(self.layers.len() - 1);
+        let mut output = Vec::new();
+        for (l, (&(inputs, outputs, activate), (w, b))) in
+            self.layers.iter().zip(self.offsets()).enumerate()
+        {
+            let input = if l == 0 { x } else { &output[..] };
+            let next = dense_forward(
+                input,
+                &params[w..b],
+                &params[b..b + outputs],
+                (rows, inputs, outputs),
+                activate,
+            )?;
+            let previous = std::mem::replace(&mut output, next);
+            if l > 0 {
+                kept.push(Tensor::from_vec(
+                    previous,
+                    (rows, inputs),
+                    &candle::Device::Cpu,
+                )?);
+            }
+        }
+        *self.kept.lock().expect("never poisoned") = kept;
+        let outputs = self.layers[self.layers.len() - 1].1;
+        Ok((CpuStorage::F32(output), Shape::from((rows, outputs))))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        params: &Tensor,
+        res: &Tensor,
+        grad_res: &Tensor,
+    ) -> candle::Result<(Option<Tensor>, Option<Tensor>)> {
+        let kept = self.kept.lock().expect("never poisoned").clone();
+        let params = params.contiguous()?;
+        let x = x.contiguous()?;
+        let mut grad = grad_res.clone();
+        let mut grads = Vec::with_capacity(2 * self.layers.len());
+        let mut grad_x = None;
+        for (l, (&(inputs, outputs, activate), (w, _))) in
+            self.layers.iter().zip(self.offsets()).enumerate().rev()
+        {
+            let input = if l == 0 { &x } else { &kept[l - 1] };
+            let output = if l + 1 == self.layers.len() {
+                res
+            } else {
+                &kept[l]
+            };
+            let weight = params
+                .narrow(0, w, outputs * inputs)?
+                .reshape((outputs, inputs))?;
+            let input_grad = l > 0 || x.track_op();
+            let [g_x, g_w, g_b] =
+                dense_backward(input, &weight, output, &grad, activate, input_grad)?;
+            grads.push(g_b.expect("a bias gradient"));
+            grads.push(g_w.expect("a weight gradient").flatten_all()?);
+            match g_x {
+                Some(g) if l > 0 => grad = g,
+                g => grad_x = g,
+            }
+        }
+        grads.reverse();
+        Ok((grad_x, Some(Tensor::cat(&grads, 0)?)))
     }
 }
 
@@ -640,6 +795,29 @@ pub fn dense(x: &Tensor, weight: &Tensor, bias: &Tensor, activate: bool) -> cand
         &bias.contiguous()?,
         Dense { activate },
     )
+}
+
+/// Dense layers one after another, each `x W^T + b` then `tanh` if its flag says so, as one node
+/// of the graph; `layers` are `(weight, bias)` pairs, `x: (rows, inputs)`. Computes what
+/// [`dense`] layer by layer computes, with the same gradients.
+pub fn stack(x: &Tensor, layers: &[(&Tensor, &Tensor, bool)]) -> candle::Result<Tensor> {
+    if layers.is_empty() {
+        return Err(candle::Error::Msg("a stack of no layers".into()));
+    }
+    let mut packed = Vec::with_capacity(2 * layers.len());
+    let mut shapes = Vec::with_capacity(layers.len());
+    for &(weight, bias, activate) in layers {
+        let (outputs, inputs) = weight.dims2()?;
+        shapes.push((inputs, outputs, activate));
+        packed.push(weight.flatten_all()?);
+        packed.push(bias.clone());
+    }
+    let op = Stack {
+        layers: shapes,
+        kept: std::sync::Mutex::new(Vec::new()),
+    };
+    x.contiguous()?
+        .apply_op2_arc(&Tensor::cat(&packed, 0)?, std::sync::Arc::new(Box::new(op)))
 }
 
 /// Elementwise `tanh` of an f32 tensor, differentiable.
@@ -1017,6 +1195,122 @@ mod tests {
         assert_eq!(kernel::block_len(64, 64, 1536), Some(512));
         assert_eq!(kernel::block_len(65, 64, 513), Some(257));
         assert_eq!(kernel::block_len(1536, 64, 64), Some(64));
+    }
+
+    /// A stack of layers of `widths` on `rows` rows, as one [`stack`] or as [`dense`] layer by
+    /// layer: its output, and the gradients of its input (when it is a variable) and of every
+    /// weight and bias, of the sum of the output times fixed weights.
+    #[allow(clippy::type_complexity)]
+    fn stack_and_gradients(
+        rows: usize,
+        widths: &[usize],
+        activate_last: bool,
+        x_is_var: bool,
+        fused: bool,
+    ) -> (Vec<f32>, Option<Vec<f32>>, Vec<Vec<f32>>) {
+        let values = |n: usize, scale: f32, phase: f32| -> Vec<f32> {
+            (0..n)
+                .map(|i| ((i as f32 + phase) * 0.613).sin() * scale)
+                .collect()
+        };
+        let cpu = &Device::Cpu;
+        let var = |data: Vec<f32>, shape: &[usize]| {
+            Var::from_tensor(&Tensor::from_vec(data, shape, cpu).expect("tensor")).expect("var")
+        };
+        let x_var = var(values(rows * widths[0], 1.5, 0.3), &[rows, widths[0]]);
+        let x = if x_is_var {
+            x_var.as_tensor().clone()
+        } else {
+            x_var.as_tensor().detach()
+        };
+        let params: Vec<(Var, Var)> = widths
+            .windows(2)
+            .enumerate()
+            .map(|(l, w)| {
+                let phase = l as f32 * 1.7;
+                (
+                    var(values(w[1] * w[0], 0.4, 1.1 + phase), &[w[1], w[0]]),
+                    var(values(w[1], 0.5, 2.9 + phase), &[w[1]]),
+                )
+            })
+            .collect();
+        let layers: Vec<(&Tensor, &Tensor, bool)> = params
+            .iter()
+            .enumerate()
+            .map(|(l, (w, b))| {
+                (
+                    w.as_tensor(),
+                    b.as_tensor(),
+                    activate_last || l + 2 < widths.len(),
+                )
+            })
+            .collect();
+        let y = if fused {
+            stack(&x, &layers).expect("stack")
+        } else {
+            layers.iter().fold(x, |x, &(w, b, activate)| {
+                dense(&x, w, b, activate).expect("dense")
+            })
+        };
+        let out = widths[widths.len() - 1];
+        let weights =
+            Tensor::from_vec(values(rows * out, 1.0, 4.2), (rows, out), cpu).expect("weights");
+        let grads = (&y * &weights)
+            .expect("mul")
+            .sum_all()
+            .expect("sum")
+            .backward()
+            .expect("backward");
+        let flat = |t: &Tensor| {
+            t.flatten_all()
+                .expect("flat")
+                .to_vec1::<f32>()
+                .expect("values")
+        };
+        let param_grads = params
+            .iter()
+            .flat_map(|(w, b)| [w, b])
+            .map(|v| flat(grads.get(v.as_tensor()).expect("a parameter gradient")))
+            .collect();
+        (
+            flat(&y),
+            grads.get(x_var.as_tensor()).map(flat),
+            param_grads,
+        )
+    }
+
+    #[test]
+    fn the_stack_computes_what_its_layers_compute_one_by_one() {
+        // 300 rows and 64-wide layers take the sixteen-lane kernel where the processor has it;
+        // the narrow ones take `gemm`.
+        for (rows, widths) in [
+            (37, &[11, 6][..]),
+            (37, &[11, 16, 5, 3]),
+            (300, &[21, 64, 64, 1]),
+        ] {
+            for activate_last in [true, false] {
+                let reference = stack_and_gradients(rows, widths, activate_last, true, false);
+                let fused = stack_and_gradients(rows, widths, activate_last, true, true);
+                let case = format!("{widths:?}, activate_last {activate_last}");
+                assert_eq!(fused, reference, "{case}");
+                assert!(reference.1.is_some(), "{case}: the input is a variable");
+                // An input that is data gets no gradient; the rest is unchanged.
+                let data = stack_and_gradients(rows, widths, activate_last, false, true);
+                assert_eq!(data.1, None, "{case}");
+                assert_eq!((data.0, data.2), (reference.0, reference.2), "{case}");
+            }
+        }
+    }
+
+    #[test]
+    fn the_stack_refuses_inputs_of_another_width_and_no_layers() {
+        let cpu = &Device::Cpu;
+        let x = Tensor::zeros((4, 3), DType::F32, cpu).expect("x");
+        let w = Tensor::zeros((2, 5), DType::F32, cpu).expect("w");
+        let b = Tensor::zeros(2, DType::F32, cpu).expect("b");
+        let err = stack(&x, &[(&w, &b, true)]).expect_err("5 inputs expected, 3 given");
+        assert!(err.to_string().contains("cannot take 3 inputs"), "{err}");
+        assert!(stack(&x, &[]).is_err());
     }
 
     #[test]
