@@ -30,6 +30,11 @@ impl ActionHead {
         Ok(Self { layer, log_std })
     }
 
+    /// Its affine layer.
+    pub fn layer(&self) -> &Affine {
+        &self.layer
+    }
+
     /// The log standard deviations of a continuous action, `(action_dim)`.
     pub fn log_std(&self) -> Option<&Tensor> {
         self.log_std.as_ref()

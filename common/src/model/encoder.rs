@@ -3,7 +3,7 @@
 
 use candle::{Module, Result, Tensor};
 
-use super::layers::Mlp;
+use super::layers::{Affine, Mlp};
 use super::vars::ModelVars;
 use super::{ModelSpec, SQRT_2};
 
@@ -20,6 +20,13 @@ impl Encoder {
             spec.activation,
             true,
         )?))
+    }
+}
+
+impl Encoder {
+    /// The encoder and then `head` as one operation ([`Mlp::forward_with_head`]).
+    pub fn forward_with_head(&self, obs_in: &Tensor, head: &Affine) -> Result<Tensor> {
+        self.0.forward_with_head(obs_in, head)
     }
 }
 

@@ -106,32 +106,58 @@ impl Mlp {
     fn activated(&self, i: usize) -> bool {
         self.activate_last || i + 1 < self.layers.len()
     }
+
+    /// The stack's layers and then `head` (without an activation after it): with `tanh`, all of
+    /// them as one fused operation (`ops::stack`), so that no gradient of the stack's output is
+    /// kept between the two.
+    pub fn forward_with_head(&self, x: &Tensor, head: &Affine) -> Result<Tensor> {
+        let layers = self
+            .layers
+            .iter()
+            .enumerate()
+            .map(|(i, layer)| (layer, self.activated(i)));
+        run_layers(x, layers.chain([(head, false)]), self.activation)
+    }
+}
+
+/// `layers` one after another, each followed by `activation` where its flag says so: with
+/// `tanh` (and every layer with a bias) as one fused operation (`ops::stack`), otherwise layer by
+/// layer.
+fn run_layers<'a>(
+    x: &Tensor,
+    layers: impl Iterator<Item = (&'a Affine, bool)> + Clone,
+    activation: Activation,
+) -> Result<Tensor> {
+    if activation == Activation::Tanh && layers.clone().all(|(layer, _)| layer.bias.is_some()) {
+        let stack: Vec<_> = layers
+            .map(|(layer, activated)| {
+                let bias = layer.bias.as_ref().expect("checked above");
+                (&layer.weight, bias, activated)
+            })
+            .collect();
+        let mut dims = x.dims().to_vec();
+        let inputs = dims.pop().unwrap_or(1);
+        let rows = x.elem_count() / inputs.max(1);
+        let y = ops::stack(&x.reshape((rows, inputs))?, &stack)?;
+        dims.push(y.dim(1)?);
+        return y.reshape(dims);
+    }
+    let mut x = x.clone();
+    for (layer, activated) in layers {
+        x = layer.forward_then(&x, activated.then_some(activation))?;
+    }
+    Ok(x)
 }
 
 impl Module for Mlp {
     /// With `tanh` (every layer here has a bias) the whole stack is one fused operation
     /// (`ops::stack`); otherwise layer by layer.
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        if self.activation == Activation::Tanh {
-            let mut layers = Vec::with_capacity(self.layers.len());
-            for (i, layer) in self.layers.iter().enumerate() {
-                let bias = layer
-                    .bias
-                    .as_ref()
-                    .ok_or_else(|| candle::Error::Msg(format!("{} has no bias", layer.path)))?;
-                layers.push((&layer.weight, bias, self.activated(i)));
-            }
-            let mut dims = x.dims().to_vec();
-            let inputs = dims.pop().unwrap_or(1);
-            let rows = x.elem_count() / inputs.max(1);
-            let y = ops::stack(&x.reshape((rows, inputs))?, &layers)?;
-            dims.push(y.dim(1)?);
-            return y.reshape(dims);
-        }
-        let mut x = x.clone();
-        for (i, layer) in self.layers.iter().enumerate() {
-            x = layer.forward_then(&x, self.activated(i).then_some(self.activation))?;
-        }
-        Ok(x)
+        let layers = self
+            .layers
+            .iter()
+            .enumerate()
+            .map(|(i, layer)| (layer, self.activated(i)));
+        run_layers(x, layers, self.activation)
     }
 }

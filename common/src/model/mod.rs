@@ -428,6 +428,20 @@ impl PolicyModel {
         }
     }
 
+    /// The action head's output straight from the actor inputs, for the modes without an
+    /// aggregate: the encoder and the head as one operation, which spares the backward pass a
+    /// gradient of the features. `obs_in: (rows, actor_in) -> (rows, n_actions)`; the same values
+    /// as [`Self::encode`] then [`Self::action_logits`].
+    pub fn encoded_action_logits(&self, obs_in: &Tensor) -> candle::Result<Tensor> {
+        if self.attention.is_some() {
+            return Err(candle::Error::Msg(
+                "AET's action head takes an aggregate".into(),
+            ));
+        }
+        self.encoder
+            .forward_with_head(obs_in, self.action_head.layer())
+    }
+
     /// The continuous action Gaussian's log standard deviations, `(action_dim)`.
     pub fn action_log_std(&self) -> candle::Result<&Tensor> {
         self.action_head
@@ -501,6 +515,56 @@ impl PolicyModel {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_encoder_and_action_head_in_one_give_what_they_give_one_after_the_other() {
+        let config = ExperimentConfig::load("[env]\nname = \"simple_spread\"\n", &[])
+            .expect("a valid config");
+        let env = config.env.build();
+        let model = PolicyModel::new(ModelSpec::new(&config, env.spec()), 5).expect("model");
+        let width = model.spec().actor_in();
+        let inputs: Vec<f32> = (0..300 * width)
+            .map(|i| ((i * 37) % 23) as f32 * 0.1 - 1.1)
+            .collect();
+        let inputs = Tensor::from_vec(inputs, (300, width), &Device::Cpu).expect("inputs");
+        let weights: Vec<f32> = (0..300 * 5).map(|i| ((i * 13) % 7) as f32 - 3.0).collect();
+        let weights = Tensor::from_vec(weights, (300, 5), &Device::Cpu).expect("weights");
+        let run = |logits: Tensor| {
+            let grads = (&logits * &weights)
+                .and_then(|t| t.sum_all())
+                .and_then(|t| t.backward())
+                .expect("backward");
+            let grads: Vec<Vec<f32>> = model
+                .varmap
+                .all_vars()
+                .iter()
+                .filter_map(|v| grads.get(v.as_tensor()))
+                .map(|g| {
+                    g.flatten_all()
+                        .and_then(|g| g.to_vec1::<f32>())
+                        .expect("grad")
+                })
+                .collect();
+            (
+                logits
+                    .flatten_all()
+                    .and_then(|l| l.to_vec1::<f32>())
+                    .expect("logits"),
+                grads,
+            )
+        };
+        let apart = run(model
+            .encode(&inputs)
+            .and_then(|f| model.action_logits(&f, None))
+            .expect("apart"));
+        let together = run(model.encoded_action_logits(&inputs).expect("together"));
+        assert_eq!(
+            apart.1.len(),
+            6,
+            "the encoder's and the head's weights and biases"
+        );
+        assert_eq!(together, apart);
+    }
 
     #[test]
     fn rescaling_the_value_output_maps_every_value_affinely() {

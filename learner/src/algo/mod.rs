@@ -435,9 +435,14 @@ pub fn actor_terms(
         let values: Vec<f32> = rows.iter().map(|&r| mask[r as usize]).collect();
         Tensor::from_vec(values, rows.len(), device)
     };
-    let features = model.encode(&batch.actor_in.index_select(&row_index, 0)?)?;
-    let aggregate = match &batch.board_in {
-        Some(board_in) => {
+    let actor_in = batch.actor_in.index_select(&row_index, 0)?;
+    // Where nothing but the action head reads the encoder's features, the encoder and the head
+    // run as one operation and the features are never a tensor of their own.
+    let features = (batch.board_in.is_some() || batch.trigger_in.is_some())
+        .then(|| model.encode(&actor_in))
+        .transpose()?;
+    let aggregate = match (&batch.board_in, &features) {
+        (Some(board_in), Some(features)) => {
             let group_index = Tensor::from_slice(groups, groups.len(), device)?;
             let messages = model.messages(&board_in.index_select(&group_index, 0)?)?;
             let (m, n, h) = messages.dims3()?;
@@ -476,40 +481,53 @@ pub fn actor_terms(
                         let read =
                             |t: &Tensor| t.index_select(&index, 0)?.reshape((m * n, width, h));
                         let mask = Tensor::from_vec(gather.mask, (m * n, width), device)?;
-                        Some(model.attend_read(&features, &read(&keys)?, &read(&values)?, &mask)?)
+                        Some(model.attend_read(features, &read(&keys)?, &read(&values)?, &mask)?)
                     }
                 }
             }
         }
-        None => None,
+        _ => None,
     };
-    let head = model.action_logits(&features, aggregate.as_ref())?;
+    let head = match &features {
+        Some(features) => model.action_logits(features, aggregate.as_ref())?,
+        None => model.encoded_action_logits(&actor_in)?,
+    };
     let actions = batch.actions.index_select(&row_index, 0)?;
-    let (action_logp, action_entropy) = match model.spec().actions {
-        ActionSpace::Discrete { .. } => {
-            let log_probs = candle_nn::ops::log_softmax(&head, D::Minus1)?;
-            let action_logp = log_probs.gather(&actions.unsqueeze(1)?, 1)?.squeeze(1)?;
-            let entropy = (log_probs.exp()? * &log_probs)?.sum(1)?.neg()?;
-            (action_logp, entropy)
-        }
-        ActionSpace::Continuous { .. } => gaussian_terms(&head, model.action_log_std()?, &actions)?,
-    };
+    let (action_logp, action_entropy) = action_terms(model, &head, &actions)?;
     let mut logp = (action_logp * pick(&batch.masks.action)?)?;
-    let trigger_entropy = match &batch.trigger_in {
-        Some(trigger_in) => {
-            let z = model.trigger_logits(&features, &trigger_in.index_select(&row_index, 0)?)?;
+    let trigger_entropy = match (&batch.trigger_in, &features) {
+        (Some(trigger_in), Some(features)) => {
+            let z = model.trigger_logits(features, &trigger_in.index_select(&row_index, 0)?)?;
             let (log_fire, log_quiet) = trigger_log_probs(&z, model.spec().fire_floor)?;
             logp = ((logp + (&log_fire * pick(&batch.masks.trigger_event)?)?)?
                 + (&log_quiet * pick(&batch.masks.trigger_quiet)?)?)?;
             ((log_fire.exp()? * &log_fire)? + (log_quiet.exp()? * &log_quiet)?)?.neg()?
         }
-        None => Tensor::zeros(rows.len(), candle::DType::F32, device)?,
+        _ => Tensor::zeros(rows.len(), candle::DType::F32, device)?,
     };
     Ok(ActorTerms {
         logp,
         action_entropy,
         trigger_entropy,
     })
+}
+
+/// The log-probability of `actions` under the action head's output `head` and the
+/// distribution's entropy, per row.
+fn action_terms(
+    model: &PolicyModel,
+    head: &Tensor,
+    actions: &Tensor,
+) -> candle::Result<(Tensor, Tensor)> {
+    match model.spec().actions {
+        ActionSpace::Discrete { .. } => {
+            let log_probs = candle_nn::ops::log_softmax(head, D::Minus1)?;
+            let action_logp = log_probs.gather(&actions.unsqueeze(1)?, 1)?.squeeze(1)?;
+            let entropy = (log_probs.exp()? * &log_probs)?.sum(1)?.neg()?;
+            Ok((action_logp, entropy))
+        }
+        ActionSpace::Continuous { .. } => gaussian_terms(head, model.action_log_std()?, actions),
+    }
 }
 
 /// `sum(x * mask) / max(sum(mask), 1)` with the mask given on the CPU.
