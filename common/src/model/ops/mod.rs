@@ -942,6 +942,25 @@ mod tests {
 
     /// `(y, grad x, grad W, grad b)` of `sum(y * w)`, by the fused layer or by candle's own
     /// matrix product, transpose, `add_bias` and `tanh_tensor`.
+    /// The gradients of `sum(y * weights)`, `weights` shaped as `y`.
+    fn weighted_sum_backward(y: &Tensor, weights: Vec<f32>) -> candle::backprop::GradStore {
+        let weights = Tensor::from_vec(weights, y.shape(), &Device::Cpu).expect("weights");
+        (y * &weights)
+            .expect("mul")
+            .sum_all()
+            .expect("sum")
+            .backward()
+            .expect("backward")
+    }
+
+    /// A tensor's values, flattened.
+    fn flat(t: &Tensor) -> Vec<f32> {
+        t.flatten_all()
+            .expect("flat")
+            .to_vec1::<f32>()
+            .expect("values")
+    }
+
     fn layer_and_gradients(
         fused: bool,
         x_is_var: bool,
@@ -990,20 +1009,7 @@ mod tests {
                 y
             }
         };
-        let weights = Tensor::from_vec(values(rows * outputs, 1.0, 4.2), (rows, outputs), cpu)
-            .expect("weights");
-        let grads = (&y * &weights)
-            .expect("mul")
-            .sum_all()
-            .expect("sum")
-            .backward()
-            .expect("backward");
-        let flat = |t: &Tensor| {
-            t.flatten_all()
-                .expect("flat")
-                .to_vec1::<f32>()
-                .expect("values")
-        };
+        let grads = weighted_sum_backward(&y, values(rows * outputs, 1.0, 4.2));
         (
             flat(&y),
             grads.get(x_var.as_tensor()).map(flat),
@@ -1253,20 +1259,7 @@ mod tests {
             })
         };
         let out = widths[widths.len() - 1];
-        let weights =
-            Tensor::from_vec(values(rows * out, 1.0, 4.2), (rows, out), cpu).expect("weights");
-        let grads = (&y * &weights)
-            .expect("mul")
-            .sum_all()
-            .expect("sum")
-            .backward()
-            .expect("backward");
-        let flat = |t: &Tensor| {
-            t.flatten_all()
-                .expect("flat")
-                .to_vec1::<f32>()
-                .expect("values")
-        };
+        let grads = weighted_sum_backward(&y, values(rows * out, 1.0, 4.2));
         let param_grads = params
             .iter()
             .flat_map(|(w, b)| [w, b])
