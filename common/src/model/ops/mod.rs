@@ -374,6 +374,7 @@ impl Stack {
             .collect()
     }
 
+    /// The packed parameters' length.
     fn params_len(&self) -> usize {
         self.layers.iter().map(|&(i, o, _)| o * i + o).sum()
     }
@@ -808,6 +809,13 @@ pub fn stack(x: &Tensor, layers: &[(&Tensor, &Tensor, bool)]) -> candle::Result<
     let mut shapes = Vec::with_capacity(layers.len());
     for &(weight, bias, activate) in layers {
         let (outputs, inputs) = weight.dims2()?;
+        if let Some(&(_, previous, _)) = shapes.last()
+            && previous != inputs
+        {
+            return Err(candle::Error::Msg(format!(
+                "a layer of {inputs} inputs cannot follow one of {previous} outputs"
+            )));
+        }
         shapes.push((inputs, outputs, activate));
         packed.push(weight.flatten_all()?);
         packed.push(bias.clone());
@@ -1296,7 +1304,7 @@ mod tests {
     }
 
     #[test]
-    fn the_stack_refuses_inputs_of_another_width_and_no_layers() {
+    fn the_stack_refuses_inputs_of_another_width_layers_that_do_not_chain_and_none() {
         let cpu = &Device::Cpu;
         let x = Tensor::zeros((4, 3), DType::F32, cpu).expect("x");
         let w = Tensor::zeros((2, 5), DType::F32, cpu).expect("w");
@@ -1304,6 +1312,9 @@ mod tests {
         let err = stack(&x, &[(&w, &b, true)]).expect_err("5 inputs expected, 3 given");
         assert!(err.to_string().contains("cannot take 3 inputs"), "{err}");
         assert!(stack(&x, &[]).is_err());
+        let w3 = Tensor::zeros((2, 3), DType::F32, cpu).expect("w");
+        let err = stack(&x, &[(&w3, &b, true), (&w3, &b, true)]).expect_err("2 outputs, 3 inputs");
+        assert!(err.to_string().contains("cannot follow"), "{err}");
     }
 
     #[test]
