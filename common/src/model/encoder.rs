@@ -21,9 +21,7 @@ impl Encoder {
             true,
         )?))
     }
-}
 
-impl Encoder {
     /// The encoder and then `head` as one operation ([`Mlp::forward_with_head`]).
     pub fn forward_with_head(&self, obs_in: &Tensor, head: &Affine) -> Result<Tensor> {
         self.0.forward_with_head(obs_in, head)

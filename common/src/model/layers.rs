@@ -38,32 +38,39 @@ impl Affine {
     /// The layer and then `activation` if there is one. With a bias, a tanh or no activation is
     /// one fused operation (`ops::dense`).
     pub fn forward_then(&self, x: &Tensor, activation: Option<Activation>) -> Result<Tensor> {
-        let mut dims = x.dims().to_vec();
-        let inputs = dims.pop().ok_or_else(|| {
-            candle::Error::Msg("an affine layer needs an input with a width".into())
-        })?;
-        let rows = x.elem_count() / inputs.max(1);
-        let x = x.reshape((rows, inputs))?;
-        let y = match (&self.bias, activation) {
-            (Some(bias), None | Some(Activation::Tanh)) => {
-                ops::dense(&x, &self.weight, bias, activation == Some(Activation::Tanh))?
-            }
-            (bias, activation) => {
-                let y = x.matmul(&self.weight.t()?)?;
-                let y = match bias {
-                    Some(bias) => ops::add_bias(&y, bias)?,
-                    None => y,
-                };
-                match activation {
-                    Some(Activation::Tanh) => ops::tanh_tensor(&y)?,
-                    Some(Activation::Relu) => y.relu()?,
-                    None => y,
+        on_rows(x, |x| {
+            Ok(match (&self.bias, activation) {
+                (Some(bias), None | Some(Activation::Tanh)) => {
+                    ops::dense(&x, &self.weight, bias, activation == Some(Activation::Tanh))?
                 }
-            }
-        };
-        dims.push(self.weight.dim(0)?);
-        y.reshape(dims)
+                (bias, activation) => {
+                    let y = x.matmul(&self.weight.t()?)?;
+                    let y = match bias {
+                        Some(bias) => ops::add_bias(&y, bias)?,
+                        None => y,
+                    };
+                    match activation {
+                        Some(Activation::Tanh) => ops::tanh_tensor(&y)?,
+                        Some(Activation::Relu) => y.relu()?,
+                        None => y,
+                    }
+                }
+            })
+        })
     }
+}
+
+/// `f` of `x` with its leading dimensions flattened into rows, `(rows, inputs)`, and the same
+/// leading dimensions put back on its output `(rows, outputs)`.
+fn on_rows(x: &Tensor, f: impl FnOnce(Tensor) -> Result<Tensor>) -> Result<Tensor> {
+    let mut dims = x.dims().to_vec();
+    let inputs = dims
+        .pop()
+        .ok_or_else(|| candle::Error::Msg("a layer needs an input with a width".into()))?;
+    let rows = x.elem_count() / inputs.max(1);
+    let y = f(x.reshape((rows, inputs))?)?;
+    dims.push(y.dim(1)?);
+    y.reshape(dims)
 }
 
 impl Module for Affine {
@@ -128,19 +135,12 @@ fn run_layers<'a>(
     layers: impl Iterator<Item = (&'a Affine, bool)> + Clone,
     activation: Activation,
 ) -> Result<Tensor> {
-    if activation == Activation::Tanh && layers.clone().all(|(layer, _)| layer.bias.is_some()) {
-        let stack: Vec<_> = layers
-            .map(|(layer, activated)| {
-                let bias = layer.bias.as_ref().expect("checked above");
-                (&layer.weight, bias, activated)
-            })
-            .collect();
-        let mut dims = x.dims().to_vec();
-        let inputs = dims.pop().unwrap_or(1);
-        let rows = x.elem_count() / inputs.max(1);
-        let y = ops::stack(&x.reshape((rows, inputs))?, &stack)?;
-        dims.push(y.dim(1)?);
-        return y.reshape(dims);
+    let with_biases: Option<Vec<_>> = layers
+        .clone()
+        .map(|(layer, activated)| Some((&layer.weight, layer.bias.as_ref()?, activated)))
+        .collect();
+    if let (Activation::Tanh, Some(stack)) = (activation, with_biases) {
+        return on_rows(x, |x| ops::stack(&x, &stack));
     }
     let mut x = x.clone();
     for (layer, activated) in layers {

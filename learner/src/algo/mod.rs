@@ -493,7 +493,15 @@ pub fn actor_terms(
         None => model.encoded_action_logits(&actor_in)?,
     };
     let actions = batch.actions.index_select(&row_index, 0)?;
-    let (action_logp, action_entropy) = action_terms(model, &head, &actions)?;
+    let (action_logp, action_entropy) = match model.spec().actions {
+        ActionSpace::Discrete { .. } => {
+            let log_probs = candle_nn::ops::log_softmax(&head, D::Minus1)?;
+            let action_logp = log_probs.gather(&actions.unsqueeze(1)?, 1)?.squeeze(1)?;
+            let entropy = (log_probs.exp()? * &log_probs)?.sum(1)?.neg()?;
+            (action_logp, entropy)
+        }
+        ActionSpace::Continuous { .. } => gaussian_terms(&head, model.action_log_std()?, &actions)?,
+    };
     let mut logp = (action_logp * pick(&batch.masks.action)?)?;
     let trigger_entropy = match (&batch.trigger_in, &features) {
         (Some(trigger_in), Some(features)) => {
@@ -510,24 +518,6 @@ pub fn actor_terms(
         action_entropy,
         trigger_entropy,
     })
-}
-
-/// The log-probability of `actions` under the action head's output `head` and the
-/// distribution's entropy, per row.
-fn action_terms(
-    model: &PolicyModel,
-    head: &Tensor,
-    actions: &Tensor,
-) -> candle::Result<(Tensor, Tensor)> {
-    match model.spec().actions {
-        ActionSpace::Discrete { .. } => {
-            let log_probs = candle_nn::ops::log_softmax(head, D::Minus1)?;
-            let action_logp = log_probs.gather(&actions.unsqueeze(1)?, 1)?.squeeze(1)?;
-            let entropy = (log_probs.exp()? * &log_probs)?.sum(1)?.neg()?;
-            Ok((action_logp, entropy))
-        }
-        ActionSpace::Continuous { .. } => gaussian_terms(head, model.action_log_std()?, actions),
-    }
 }
 
 /// `sum(x * mask) / max(sum(mask), 1)` with the mask given on the CPU.

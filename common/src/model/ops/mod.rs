@@ -295,9 +295,9 @@ impl CustomOp3 for Dense {
         grad_res: &Tensor,
     ) -> candle::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         // Data (no variable behind it) needs no gradient.
-        let [grad_x, grad_weight, grad_bias] =
+        let (grad_x, grad_weight, grad_bias) =
             dense_backward(x, weight, res, grad_res, self.activate, x.track_op())?;
-        Ok((grad_x, grad_weight, grad_bias))
+        Ok((grad_x, Some(grad_weight), Some(grad_bias)))
     }
 }
 
@@ -328,7 +328,7 @@ fn dense_backward(
     grad_y: &Tensor,
     activate: bool,
     input_grad: bool,
-) -> candle::Result<[Option<Tensor>; 3]> {
+) -> candle::Result<(Option<Tensor>, Tensor, Tensor)> {
     let grad_y = grad_y.contiguous()?;
     let grad = if activate {
         y.apply_op2_no_bwd(&grad_y, &TanhGrad)?
@@ -344,7 +344,7 @@ fn dense_backward(
     let grad_bias = grad.apply_op1_no_bwd(&SumRows {
         width: weight.dim(0)?,
     })?;
-    Ok([grad_x, Some(grad_weight), Some(grad_bias)])
+    Ok((grad_x, grad_weight, grad_bias))
 }
 
 /// A stack of dense layers as one node of the graph, over its input and its parameters packed
@@ -438,7 +438,7 @@ impl CustomOp2 for Stack {
         res: &Tensor,
         grad_res: &Tensor,
     ) -> candle::Result<(Option<Tensor>, Option<Tensor>)> {
-        let kept = self.kept.lock().expect("never poisoned").clone();
+        let kept = self.kept.lock().expect("never poisoned");
         let params = params.contiguous()?;
         let x = x.contiguous()?;
         let mut grad = grad_res.clone();
@@ -457,10 +457,10 @@ impl CustomOp2 for Stack {
                 .narrow(0, w, outputs * inputs)?
                 .reshape((outputs, inputs))?;
             let input_grad = l > 0 || x.track_op();
-            let [g_x, g_w, g_b] =
+            let (g_x, g_w, g_b) =
                 dense_backward(input, &weight, output, &grad, activate, input_grad)?;
-            grads.push(g_b.expect("a bias gradient"));
-            grads.push(g_w.expect("a weight gradient").flatten_all()?);
+            grads.push(g_b);
+            grads.push(g_w.flatten_all()?);
             match g_x {
                 Some(g) if l > 0 => grad = g,
                 g => grad_x = g,
