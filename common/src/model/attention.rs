@@ -5,9 +5,16 @@
 use candle::{D, Module, Result, Tensor};
 
 use super::layers::Affine;
+use super::ops;
 use super::vars::ModelVars;
 use super::{ModelSpec, SQRT_2};
 use crate::config::Activation;
+
+thread_local! {
+    /// Candle's graph in place of `ops::attend` on this thread, where both could run: for the
+    /// tests that compare the two.
+    pub(crate) static GRAPH_ONLY: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
 
 pub(crate) struct MessageAttention {
     message: Affine,
@@ -53,7 +60,8 @@ impl MessageAttention {
     /// The aggregates: in each group, every query attends over the entries of that group's
     /// board its mask row leaves (all without a mask). `features: (groups, queries, hidden)`,
     /// `messages: (groups, n_agents, hidden)`, `mask: (groups, queries, n_agents)` added to the
-    /// scores of every head `-> (groups, queries, hidden)`.
+    /// scores of every head `-> (groups, queries, hidden)`. As one operation (`ops::attend`)
+    /// where it gives the graph's bits, else as candle's graph.
     pub fn attend(
         &self,
         features: &Tensor,
@@ -64,14 +72,22 @@ impl MessageAttention {
         let n = messages.dim(1)?;
         let heads = self.heads;
         let d = hidden / heads;
+        let (q, k, v) = (
+            self.query.forward(features)?,
+            self.key.forward(messages)?,
+            self.value.forward(messages)?,
+        );
+        if !GRAPH_ONLY.get() && ops::attend::fits(queries, n, d) {
+            return self
+                .output
+                .forward(&ops::attend::attend(&q, &k, &v, heads, mask)?);
+        }
         let split = |t: Tensor, len: usize| {
             t.reshape((groups, len, heads, d))?
                 .transpose(1, 2)?
                 .contiguous()
         };
-        let q = split(self.query.forward(features)?, queries)?;
-        let k = split(self.key.forward(messages)?, n)?;
-        let v = split(self.value.forward(messages)?, n)?;
+        let (q, k, v) = (split(q, queries)?, split(k, n)?, split(v, n)?);
         let mut scores = (q.matmul(&k.transpose(2, 3)?.contiguous()?)? / (d as f64).sqrt())?;
         if let Some(mask) = mask {
             scores = scores.broadcast_add(&mask.unsqueeze(1)?)?;

@@ -595,6 +595,96 @@ mod tests {
     }
 
     #[test]
+    fn the_fused_attention_gives_the_graphs_values_and_gradients_bit_for_bit() {
+        // Three agents (the eight-lane sums of the weights' and queries' gradients), five with a
+        // mask, and seventeen (the outputs of those two products pass 256 elements: one
+        // accumulator per element).
+        for (n, groups, masked) in [(3, 40, false), (5, 7, true), (17, 3, false)] {
+            let config = ExperimentConfig::load(
+                &format!(
+                    "[env]\nname = \"simple_spread\"\nn_agents = {n}\n[trigger]\nmode = \
+                     \"attention\"\n"
+                ),
+                &[],
+            )
+            .expect("a valid config");
+            let env = config.env.build();
+            let model = PolicyModel::new(ModelSpec::new(&config, env.spec()), 5).expect("model");
+            let h = model.spec().hidden;
+            assert_eq!(
+                ops::attend::fits(n, n, h / model.spec().heads),
+                std::arch::is_x86_feature_detected!("avx2")
+                    && std::arch::is_x86_feature_detected!("fma"),
+                "else this would compare the graph with itself"
+            );
+            let fill = |len: usize, k: usize| -> Vec<f32> {
+                (0..len)
+                    .map(|i| ((i * k + 5) % 29) as f32 * 0.13 - 1.8)
+                    .collect()
+            };
+            let var = |k: usize| {
+                Var::from_vec(fill(groups * n * h, k), (groups, n, h), &Device::Cpu).expect("var")
+            };
+            let (features, messages) = (var(7), var(11));
+            let mask = masked.then(|| {
+                let mask: Vec<f32> = (0..groups * n * n)
+                    .map(|i| {
+                        if (i * 7) % 5 == 1 {
+                            crate::comm::MASKED
+                        } else {
+                            0.0
+                        }
+                    })
+                    .collect();
+                Tensor::from_vec(mask, (groups, n, n), &Device::Cpu).expect("mask")
+            });
+            let weights = Tensor::from_vec(fill(groups * n * h, 3), (groups, n, h), &Device::Cpu)
+                .expect("weights");
+            let run = |graph_only: bool| -> Vec<Vec<u32>> {
+                attention::GRAPH_ONLY.set(graph_only);
+                let out = model
+                    .attend(features.as_tensor(), messages.as_tensor(), mask.as_ref())
+                    .expect("attend");
+                attention::GRAPH_ONLY.set(false);
+                let grads = (&out * &weights)
+                    .and_then(|t| t.sum_all())
+                    .and_then(|t| t.backward())
+                    .expect("backward");
+                let bits = |t: &Tensor| -> Vec<u32> {
+                    let values = t.flatten_all().and_then(|t| t.to_vec1::<f32>());
+                    values
+                        .expect("values")
+                        .iter()
+                        .map(|v| v.to_bits())
+                        .collect()
+                };
+                let mut all = vec![bits(&out)];
+                let mut tracked = vec![features.as_tensor().clone(), messages.as_tensor().clone()];
+                tracked.extend(
+                    model
+                        .varmap
+                        .all_vars()
+                        .iter()
+                        .map(|v| v.as_tensor().clone()),
+                );
+                for t in &tracked {
+                    all.push(grads.get(t).map(bits).unwrap_or_default());
+                }
+                all
+            };
+            let (graph, fused) = (run(true), run(false));
+            // The values, the features' and messages' gradients and the attention's weights'.
+            assert!(
+                graph.iter().filter(|g| !g.is_empty()).count() >= 10,
+                "n = {n}"
+            );
+            for (k, (a, b)) in graph.iter().zip(&fused).enumerate() {
+                assert!(a == b, "n = {n}: tensor {k} differs");
+            }
+        }
+    }
+
+    #[test]
     fn attending_over_gathered_entries_is_attending_over_the_board_with_the_rest_masked() {
         let config = ExperimentConfig::load(
             "[env]\nname = \"simple_spread\"\nn_agents = 12\n[trigger]\nmode = \"attention\"\n",

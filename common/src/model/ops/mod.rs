@@ -20,7 +20,11 @@
 //!   the hidden layers' outputs (each would be a zeroed buffer it adds into) and each layer's
 //!   backward pass hands its input gradient straight to the layer below. The same values as the
 //!   layers one by one.
+//! - `attend`: AET's multi-head attention over a board (scores, softmax, mix) as one node in
+//!   place of a dozen per head, its tiny products in plain loops instead of one `gemm` call per
+//!   group and head; the same bits as candle's graph of it where its module says so.
 
+pub mod attend;
 mod kernel;
 
 use candle::{CpuStorage, CustomOp1, CustomOp2, CustomOp3, Layout, Shape, Tensor};
