@@ -681,6 +681,35 @@ mod tests {
             for (k, (a, b)) in graph.iter().zip(&fused).enumerate() {
                 assert!(a == b, "n = {n}: tensor {k} differs");
             }
+            // One query per group, as the policy server asks: the forward values (its products
+            // are matrix-vector products), and no backward pass.
+            let one = features.as_tensor().narrow(1, 0, 1).expect("one query");
+            let mask = mask.map(|m| m.narrow(1, 0, 1).expect("its mask row"));
+            let values = |graph_only: bool| {
+                attention::GRAPH_ONLY.set(graph_only);
+                let out = model.attend(&one, messages.as_tensor(), mask.as_ref());
+                attention::GRAPH_ONLY.set(false);
+                out.expect("attend")
+            };
+            let bits = |t: &Tensor| -> Vec<u32> {
+                let values = t.flatten_all().and_then(|t| t.to_vec1::<f32>());
+                values
+                    .expect("values")
+                    .iter()
+                    .map(|v| v.to_bits())
+                    .collect()
+            };
+            let fused = values(false);
+            assert!(bits(&values(true)) == bits(&fused), "n = {n}: one query");
+            let message = fused
+                .sum_all()
+                .and_then(|t| t.backward())
+                .err()
+                .map(|e| e.to_string());
+            assert!(
+                message.is_some_and(|m| m.contains("no backward pass")),
+                "n = {n}"
+            );
         }
     }
 

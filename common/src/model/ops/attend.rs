@@ -17,20 +17,25 @@
 //!   ([`Path::General`]); on its path for outputs of at most 256 elements whose operands are
 //!   both contiguous along the shared dimension, eight lane accumulators that take every eighth
 //!   term, then summed as `((l0 + l4) + (l2 + l6)) + ((l1 + l5) + (l3 + l7))`
-//!   ([`Path::Lanes`]). Which product takes which path follows from the shapes and strides
-//!   candle passes (`gemm` turns a row-major destination into a column-major one by swapping
-//!   the operands): the gradients of the weights and of the queries take the lanes where they
-//!   are small enough, the others the general path.
+//!   ([`Path::Lanes`]); on its matrix-vector path the first term a product and the others added
+//!   by fused multiply-adds in order ([`Path::Vector`]). Which product takes which path follows
+//!   from the shapes and strides candle passes (`gemm` turns a row-major destination into a
+//!   column-major one by swapping the operands): with one query per group (the policy server)
+//!   both products of the forward pass are matrix-vector products; with more, the gradients of
+//!   the weights and of the queries take the lanes where they are small enough, the others the
+//!   general path.
 //! - The scale is candle's `affine`, `s * (1 / sqrt(d)) + 0`; the softmax is `candle_nn`'s
 //!   (`max`, `x - max`, `exp`, a sum from zero in order, `num / den`).
 //! - The backward pass is what candle's backward pass of those nodes computes: each gradient a
 //!   sum into a zero (`0 + g`), the quotient's `g / den` and `-(g num) / (den den)`, the
 //!   broadcasts' sums, the max's gradient to every entry equal to the max.
 //!
-//! [`fits`] says where that holds: with AVX2 and FMA, at least three queries and entries (two
-//! would send some products to `gemm`'s vector-product kernels), fewer than 32 entries (from 32
-//! candle sums in eight-lane blocks) and heads at most 512 wide (one block of the shared
-//! dimension). Elsewhere the model keeps the graph. The tests compare both bit for bit.
+//! [`fits`] says where that holds: with AVX2 and FMA, one query per group (the forward pass
+//! only: nothing differentiates the policy server's) or at least three, at least three entries
+//! (two would send some products to `gemm`'s kernel for a shared dimension of two), fewer than
+//! 32 entries (from 32 candle sums in eight-lane blocks) and heads at most 512 wide (one block of
+//! the shared dimension). Elsewhere the model keeps the graph. The tests compare both bit for
+//! bit.
 
 use candle::{CpuStorage, CustomOp3, Layout, Shape, Tensor};
 
@@ -39,7 +44,10 @@ use super::f32_contiguous;
 /// Whether [`attend`] computes what candle's graph computes for `queries` queries per group over
 /// `entries` entries, with heads `head_width` wide, on this processor.
 pub fn fits(queries: usize, entries: usize, head_width: usize) -> bool {
-    gemm_runs_fma() && queries >= 3 && (3..32).contains(&entries) && (3..=512).contains(&head_width)
+    gemm_runs_fma()
+        && (queries == 1 || queries >= 3)
+        && (3..32).contains(&entries)
+        && (3..=512).contains(&head_width)
 }
 
 /// Whether `gemm` runs its AVX2 and FMA kernels here. Checked once.
@@ -61,8 +69,8 @@ fn gemm_runs_fma() -> bool {
 /// The mix of the values `v` by the softmax of the scaled scores of the queries `q` against the
 /// keys `k` (plus `mask`, if any), head by head: `q: (groups, queries, heads x d)`, `k`, `v:
 /// (groups, entries, heads x d)`, `mask: (groups, queries, entries)` added to every head's
-/// scores `-> (groups, queries, heads x d)`. Differentiable in `q`, `k` and `v`. Only where
-/// [`fits`] says so.
+/// scores `-> (groups, queries, heads x d)`. Differentiable in `q`, `k` and `v` (with more than
+/// one query per group). Only where [`fits`] says so.
 pub fn attend(
     q: &Tensor,
     k: &Tensor,
@@ -75,14 +83,14 @@ pub fn attend(
     let mask = mask
         .map(|m| m.contiguous()?.flatten_all()?.to_vec1::<f32>())
         .transpose()?;
-    let shape = Shape5 {
+    let shape = Dims {
         groups,
         queries,
         entries,
         heads,
         d: hidden / heads.max(1),
     };
-    if hidden % heads.max(1) != 0 || k.dims3()? != (groups, entries, hidden) {
+    if heads == 0 || hidden % heads != 0 || k.dims3()? != (groups, entries, hidden) {
         return Err(candle::Error::Msg(format!(
             "attention of {heads} heads over queries {:?} and keys {:?}",
             q.dims(),
@@ -114,7 +122,7 @@ pub fn attend(
 
 /// The shapes of one attention.
 #[derive(Debug, Clone, Copy)]
-struct Shape5 {
+struct Dims {
     groups: usize,
     queries: usize,
     entries: usize,
@@ -123,14 +131,14 @@ struct Shape5 {
     d: usize,
 }
 
-impl Shape5 {
+impl Dims {
     fn hidden(&self) -> usize {
         self.heads * self.d
     }
 }
 
 struct Attend {
-    shape: Shape5,
+    shape: Dims,
     /// `(groups, queries, entries)`, added to every head's scores.
     mask: Option<Vec<f32>>,
 }
@@ -142,6 +150,8 @@ enum Path {
     General,
     /// Eight lanes, each taking every eighth term in order, summed pairwise.
     Lanes,
+    /// The first term a product, the others added in order.
+    Vector,
 }
 
 impl Path {
@@ -156,10 +166,57 @@ impl Path {
     }
 }
 
+impl Path {
+    /// The path of a forward product with `queries` queries per group: a matrix-vector product
+    /// for one.
+    fn forward(queries: usize) -> Self {
+        if queries == 1 {
+            Self::Vector
+        } else {
+            Self::General
+        }
+    }
+
+    /// `sum_t a[t] b[t]` as `gemm` sums it on this path.
+    #[inline(always)]
+    fn dot(self, a: &[f32], b: &[f32]) -> f32 {
+        match self {
+            Self::General => dot_in_order(a, b),
+            Self::Lanes => dot_in_lanes(a, b),
+            Self::Vector => dot_from_product(a, b),
+        }
+    }
+
+    /// `out[c] = sum_t w_t row_t[c]` for every column, each as `gemm` sums it on this path;
+    /// `lanes` a scratch of eight rows as wide as `out`.
+    #[inline(always)]
+    fn mix<'a>(
+        self,
+        terms: impl Iterator<Item = (f32, &'a [f32])>,
+        lanes: &mut [f32],
+        out: &mut [f32],
+    ) {
+        match self {
+            Self::General => mix_in_order(terms, out),
+            Self::Lanes => mix_in_lanes(terms, lanes, out),
+            Self::Vector => mix_from_product(terms, out),
+        }
+    }
+}
+
 /// `sum_t a[t] b[t]` on [`Path::General`].
 #[inline(always)]
 fn dot_in_order(a: &[f32], b: &[f32]) -> f32 {
     a.iter().zip(b).fold(0.0, |acc, (&a, &b)| a.mul_add(b, acc))
+}
+
+/// `sum_t a[t] b[t]` on [`Path::Vector`] (`a` not empty).
+#[inline(always)]
+fn dot_from_product(a: &[f32], b: &[f32]) -> f32 {
+    a[1..]
+        .iter()
+        .zip(&b[1..])
+        .fold(a[0] * b[0], |acc, (&a, &b)| a.mul_add(b, acc))
 }
 
 /// `sum_t a[t] b[t]` on [`Path::Lanes`].
@@ -185,6 +242,21 @@ fn sum_lanes(lane: impl Fn(usize) -> f32) -> f32 {
 #[inline(always)]
 fn mix_in_order<'a>(terms: impl Iterator<Item = (f32, &'a [f32])>, out: &mut [f32]) {
     out.fill(0.0);
+    for (w, row) in terms {
+        for (o, &x) in out.iter_mut().zip(row) {
+            *o = w.mul_add(x, *o);
+        }
+    }
+}
+
+/// [`mix_in_order`] on [`Path::Vector`] (at least one term).
+#[inline(always)]
+fn mix_from_product<'a>(mut terms: impl Iterator<Item = (f32, &'a [f32])>, out: &mut [f32]) {
+    if let Some((w, row)) = terms.next() {
+        for (o, &x) in out.iter_mut().zip(row) {
+            *o = w * x;
+        }
+    }
     for (w, row) in terms {
         for (o, &x) in out.iter_mut().zip(row) {
             *o = w.mul_add(x, *o);
@@ -242,7 +314,7 @@ struct Scratch {
 }
 
 impl Scratch {
-    fn new(shape: &Shape5) -> Self {
+    fn new(shape: &Dims) -> Self {
         let (nq, ne) = (shape.queries, shape.entries);
         Self {
             scores: vec![0.0; nq * ne],
@@ -280,7 +352,8 @@ impl Attend {
         for i in 0..nq {
             let query = self.head(q, nq, g, i, h);
             for j in 0..ne {
-                let mut score = dot_in_order(query, self.head(k, ne, g, j, h)) * scale + 0.0;
+                let dot = Path::forward(nq).dot(query, self.head(k, ne, g, j, h));
+                let mut score = dot * scale + 0.0;
                 if let Some(mask) = &self.mask {
                     score += mask[(g * nq + i) * ne + j];
                 }
@@ -323,8 +396,9 @@ impl Attend {
                 for i in 0..nq {
                     let start = self.at(nq, g, i, h);
                     let weights = &scratch.weights[i * ne..(i + 1) * ne];
-                    mix_in_order(
+                    Path::forward(nq).mix(
                         (0..ne).map(|j| (weights[j], self.head(v, ne, g, j, h))),
+                        &mut scratch.lanes,
                         &mut out[start..start + s.d],
                     );
                 }
@@ -373,11 +447,7 @@ impl Attend {
                         .enumerate()
                     {
                         let values = self.head(v, ne, g, j, h);
-                        let gw = 0.0
-                            + match weights_path {
-                                Path::General => dot_in_order(grad_out, values),
-                                Path::Lanes => dot_in_lanes(grad_out, values),
-                            };
+                        let gw = 0.0 + weights_path.dot(grad_out, values);
                         *gn = 0.0 + gw / den;
                         grad_den += 0.0 - (gw * n) / (den * den);
                     }
@@ -407,10 +477,7 @@ impl Attend {
                     let start = self.at(nq, g, i, h);
                     let terms = (0..ne).map(|j| (gs[i * ne + j], self.head(k, ne, g, j, h)));
                     let out = &mut grad_q[start..start + d];
-                    match queries_path {
-                        Path::General => mix_in_order(terms, out),
-                        Path::Lanes => mix_in_lanes(terms, &mut scratch.lanes, out),
-                    }
+                    queries_path.mix(terms, &mut scratch.lanes, out);
                     into_zero(out);
                 }
                 for j in 0..ne {
@@ -467,6 +534,13 @@ impl CustomOp3 for Attend {
         _res: &Tensor,
         grad_res: &Tensor,
     ) -> candle::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        if self.shape.queries == 1 {
+            return Err(candle::Error::Msg(
+                "the fused attention of one query per group has no backward pass (its products \
+                 would take gemm's other kernels)"
+                    .into(),
+            ));
+        }
         let data = |t: &Tensor| t.contiguous()?.flatten_all()?.to_vec1::<f32>();
         let (qd, kd, vd, grad) = (data(q)?, data(k)?, data(v)?, data(grad_res)?);
         // SAFETY: as in `cpu_fwd`.
@@ -477,5 +551,51 @@ impl CustomOp3 for Attend {
             Some(Tensor::from_vec(grad_k, k.shape(), device)?),
             Some(Tensor::from_vec(grad_v, v.shape(), device)?),
         ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use candle::Device;
+
+    use super::*;
+
+    fn zeros(dims: (usize, usize, usize)) -> Tensor {
+        Tensor::zeros(dims, candle::DType::F32, &Device::Cpu).expect("zeros")
+    }
+
+    #[test]
+    fn it_runs_only_where_it_gives_the_graphs_bits_and_refuses_shapes_that_do_not_match() {
+        let here = std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("fma");
+        assert_eq!(
+            (fits(3, 3, 16), fits(1, 3, 16), fits(30, 31, 512)),
+            (here, here, here)
+        );
+        // Two queries or two entries (a shared dimension of two), 32 entries, heads of two.
+        for (queries, entries, width) in
+            [(2, 3, 16), (3, 2, 16), (3, 32, 16), (3, 3, 2), (3, 3, 513)]
+        {
+            assert!(
+                !fits(queries, entries, width),
+                "{queries} {entries} {width}"
+            );
+        }
+        if !here {
+            return;
+        }
+        let (q, k) = (zeros((2, 3, 64)), zeros((2, 4, 64)));
+        let message =
+            |r: candle::Result<Tensor>| r.err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(message(attend(&q, &k, &k, 3, None)).contains("attention of 3 heads"));
+        assert!(message(attend(&q, &k, &k, 0, None)).contains("attention of 0 heads"));
+        assert!(message(attend(&q, &zeros((2, 4, 32)), &k, 4, None)).contains("keys [2, 4, 32]"));
+        assert!(message(attend(&q, &k, &zeros((2, 5, 64)), 4, None)).contains("values [2, 5, 64]"));
+        let mask = Tensor::zeros((2, 3, 3), candle::DType::F32, &Device::Cpu).expect("mask");
+        assert!(message(attend(&q, &k, &k, 4, Some(&mask))).contains("a mask of Some(18)"));
+        assert!(message(attend(&zeros((2, 2, 64)), &k, &k, 4, None)).contains("2 queries"));
+        // And the shapes that fit give an output of the queries' shape.
+        let out = attend(&q, &k, &k, 4, None).expect("attend");
+        assert_eq!(out.dims(), &[2, 3, 64]);
     }
 }
