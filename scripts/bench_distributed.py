@@ -3,7 +3,8 @@
 1. Act round trips on loopback gRPC with 1, 4 and 16 concurrent actors (`etmapg bench act`).
 2. The learner's trajectory ingest (`etmapg bench ingest`).
 3. The same simple_spread config trained embedded (`etmapg train`) and distributed (a `learner`
-   process and one `actor` process on loopback): env steps/s side by side.
+   process and one `actor` process on loopback): env steps/s side by side, synchronous and
+   collecting ahead (`train.collect_ahead = 1`).
 4. Distributed simple_spread, `always` against `learned`: policy-server calls and Act bytes per
    env step, from the learner's accounting.
 
@@ -97,18 +98,38 @@ def main():
     overrides = [f"train.total_env_steps={args.env_steps}", "train.eval_episodes=20"]
     with tempfile.TemporaryDirectory() as work:
         rows = []
+        ahead_rows = []
         for mode_config in ("configs/simple_spread/ippo.toml", "configs/simple_spread/et_ippo.toml"):
-            out = os.path.join(work, os.path.basename(mode_config) + "-embedded")
-            embedded = json.loads(run([f"{b}/etmapg", "train", mode_config, "--out", out,
-                                       *sum((["--set", o] for o in overrides), [])]))
-            status, summary = distributed(b, mode_config, overrides, work)
-            rows.append((mode_config, embedded, status, summary))
+            by_ahead = {}
+            for ahead in (0, 1):
+                sets = overrides + [f"train.collect_ahead={ahead}"]
+                out = os.path.join(work, f"{os.path.basename(mode_config)}-embedded-{ahead}")
+                embedded = json.loads(run([f"{b}/etmapg", "train", mode_config, "--out", out,
+                                           *sum((["--set", o] for o in sets), [])]))
+                status, summary = distributed(b, mode_config, sets, work)
+                by_ahead[ahead] = (embedded, summary)
+                if ahead == 0:
+                    rows.append((mode_config, embedded, status, summary))
+            ahead_rows.append((mode_config, by_ahead))
         print("| config | embedded env steps/s | distributed (1 actor) env steps/s | ratio |")
         print("|---|---|---|---|")
         for config, embedded, _, summary in rows:
             ratio = summary["env_steps_per_s"] / embedded["env_steps_per_s"]
             print(f"| `{config}` | {embedded['env_steps_per_s']:,.0f} | "
                   f"{summary['env_steps_per_s']:,.0f} | {ratio:.2f}x |")
+        print()
+        print("Collecting ahead (`train.collect_ahead = 1`: the actor steps its next rollout "
+              "while the update runs), against the synchronous default (0):")
+        print()
+        print("| config | collect_ahead | embedded env steps/s | distributed (1 actor) env steps/s | "
+              "distributed / embedded at 0 | eval return embedded | distributed |")
+        print("|---|---|---|---|---|---|---|")
+        for config, by_ahead in ahead_rows:
+            base = by_ahead[0][0]["env_steps_per_s"]
+            for ahead, (embedded, summary) in by_ahead.items():
+                print(f"| `{config}` | {ahead} | {embedded['env_steps_per_s']:,.0f} | "
+                      f"{summary['env_steps_per_s']:,.0f} | {summary['env_steps_per_s'] / base:.2f}x | "
+                      f"{embedded['eval_return_mean']:.3f} | {summary['eval_return_mean']:.3f} |")
         print()
         print("| config (distributed) | env steps | trigger rate | policy calls per env step | "
               "Act bytes up per env step | down per env step | eval return |")

@@ -4,6 +4,7 @@
 //! the learner goes away the actor backs off and registers again, as a new session (a rollout in
 //! progress is abandoned, never merged into the next session's).
 
+use std::collections::VecDeque;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
@@ -25,7 +26,7 @@ use tonic::transport::Channel;
 use crate::control::{ActorControl, unless_halted};
 use crate::error::ActorError;
 use crate::policy::{InProcessPolicy, LocalAct, RemotePolicy, SessionPolicy, open_act_stream};
-use crate::weights::{WeightsState, wait_for_version};
+use crate::weights::{KEPT_VERSIONS, WeightsState, wait_for_version};
 
 pub(crate) type Authed = InterceptedService<Channel, ClientAuth>;
 
@@ -278,10 +279,17 @@ impl Connected<'_> {
             .into_inner();
         let (weights_tx, mut weights_rx) = watch::channel(WeightsState::Waiting);
         let weights_task = runtime.spawn(async move {
+            let mut kept = VecDeque::with_capacity(KEPT_VERSIONS);
             loop {
                 let state = match stream.message().await {
                     Ok(Some(weights)) => match weights_from_wire(&weights) {
-                        Ok((version, weights)) => WeightsState::Ready(version, Arc::new(weights)),
+                        Ok((version, weights)) => {
+                            if kept.len() == KEPT_VERSIONS {
+                                kept.pop_front();
+                            }
+                            kept.push_back((version, Arc::new(weights)));
+                            WeightsState::Ready(kept.clone())
+                        }
                         Err(why) => WeightsState::Malformed(why.to_string()),
                     },
                     Ok(None) => WeightsState::Ended,
@@ -357,6 +365,7 @@ impl Connected<'_> {
         }
         let mut installed = None;
         let mut required = 0;
+        let ahead = config.train.collect_ahead;
         let rollout_len = assignment.rollout_len as usize;
         let spec = worker.env_spec().clone();
         let step_bytes = assignment.num_envs as usize * spec.n_agents * (3 * spec.obs_dim + 8) * 4;
@@ -366,7 +375,7 @@ impl Connected<'_> {
             if control.halted() {
                 return Ok(SessionEnd::Halted);
             }
-            let wait = wait_for_version(weights_rx, required, options.weights_timeout);
+            let wait = wait_for_version(weights_rx, required, ahead > 0, options.weights_timeout);
             let (version, weights) = match unless_halted(runtime, &control, wait).transpose()? {
                 None => return Ok(SessionEnd::Halted),
                 Some(Some(ready)) => ready,
@@ -424,7 +433,13 @@ impl Connected<'_> {
                     .act_requests
                     .fetch_add(act_requests, Ordering::Relaxed);
             }
+            // Collecting ahead, the next rollout starts from the version `ahead` before the one
+            // the ack names (the weights this rollout used, while the learner trains on it),
+            // unless no update is left to train it.
             required = ack.next_policy_version;
+            if required < config.num_updates() {
+                required = required.saturating_sub(ahead);
+            }
         }
         unreachable!("the loop returns")
     }

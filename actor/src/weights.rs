@@ -1,6 +1,7 @@
 //! The trigger-path weights an actor pulls: the latest version its weights stream delivered,
 //! and waiting for the version a rollout must start from.
 
+use std::collections::VecDeque;
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -9,10 +10,15 @@ use tokio::sync::watch;
 
 use crate::error::ActorError;
 
+/// How many of the latest versions an actor keeps, so that one collecting ahead
+/// (`train.collect_ahead`) can start from exactly the version it needs after newer ones came.
+pub(crate) const KEPT_VERSIONS: usize = 4;
+
 #[derive(Clone)]
 pub(crate) enum WeightsState {
     Waiting,
-    Ready(u64, Arc<Weights>),
+    /// The latest versions delivered, oldest first, at most [`KEPT_VERSIONS`].
+    Ready(VecDeque<(u64, Arc<Weights>)>),
     Ended,
     /// Weights this actor cannot install.
     Malformed(String),
@@ -20,17 +26,24 @@ pub(crate) enum WeightsState {
     Failed(String),
 }
 
-/// Waits until the pulled weights reach `version`; `None` when the run ended.
+/// Waits until the pulled weights reach `version`; `None` when the run ended. The latest
+/// version from `version` on, or with `exact` that version itself where it is still kept (else
+/// the latest).
 pub(crate) async fn wait_for_version(
     rx: &mut watch::Receiver<WeightsState>,
     version: u64,
+    exact: bool,
     timeout: Duration,
 ) -> Result<Option<(u64, Arc<Weights>)>, ActorError> {
     let lost = |why: String| ActorError::Lost(anyhow::anyhow!(why));
     let wait = async {
         loop {
             match &*rx.borrow_and_update() {
-                WeightsState::Ready(v, weights) if *v >= version => {
+                WeightsState::Ready(kept) if kept.back().is_some_and(|(v, _)| *v >= version) => {
+                    let wanted = exact
+                        .then(|| kept.iter().find(|(v, _)| *v == version))
+                        .flatten();
+                    let (v, weights) = wanted.or(kept.back()).expect("a kept version");
                     return Ok(Some((*v, weights.clone())));
                 }
                 WeightsState::Ended => return Ok(None),

@@ -352,6 +352,12 @@ pub struct TrainConfig {
     /// counted. Within it, PPO's ratio against the recorded behaviour log-probabilities
     /// corrects for the lag. A single synchronous actor always has lag 0.
     pub max_policy_lag: u64,
+    /// Policy versions an actor's next rollout may start behind the update its last rollout
+    /// completes (at most `max_policy_lag`). 0, synchronous: each rollout waits for that update,
+    /// so one actor alternates exactly like a single-process trainer. 1: the actor collects its
+    /// next rollout with the weights it has while the learner trains on the last, so collection
+    /// and update overlap, and with one actor every rollout after the first is one version old.
+    pub collect_ahead: u64,
     /// Threads that compute each PPO minibatch's gradient (IPPO, MAPPO; IA2C's one step uses one
     /// thread): from 2 on, the critic's part on one of them and the actor's on the others, each
     /// of those on an equal share of the minibatch's environment steps, summed in a fixed order;
@@ -375,6 +381,7 @@ pub struct TrainFile {
     pub eval_episodes: Option<usize>,
     pub checkpoint_every: usize,
     pub max_policy_lag: u64,
+    pub collect_ahead: u64,
     pub update_threads: usize,
 }
 
@@ -391,6 +398,7 @@ impl Default for TrainFile {
             eval_episodes: None,
             checkpoint_every: 50,
             max_policy_lag: 1,
+            collect_ahead: 0,
             update_threads: 1,
         }
     }
@@ -512,6 +520,7 @@ impl ConfigFile {
             eval_episodes,
             checkpoint_every,
             max_policy_lag,
+            collect_ahead,
             update_threads,
         } = self.train;
         let (ppo_passes, default_lr, default_penalty) = if ia2c {
@@ -553,6 +562,7 @@ impl ConfigFile {
                 eval_episodes: eval_episodes.unwrap_or(defaults.eval_episodes),
                 checkpoint_every,
                 max_policy_lag,
+                collect_ahead,
                 update_threads,
             },
         }
@@ -782,6 +792,16 @@ impl ExperimentConfig {
                     "must be 1 to 64 and at most one more than a minibatch's env steps \
                      ({minibatch_steps}), got {}",
                     r.update_threads
+                ),
+            ));
+        }
+        if r.collect_ahead > r.max_policy_lag {
+            return Err(FieldError::new(
+                "train.collect_ahead",
+                format!(
+                    "must be at most train.max_policy_lag ({}), got {}: a rollout collected \
+                     further ahead would be dropped as stale",
+                    r.max_policy_lag, r.collect_ahead
                 ),
             ));
         }
@@ -1235,6 +1255,15 @@ mod tests {
             (
                 format!("{base}[train]\nupdate_threads = 0\n"),
                 "train.update_threads",
+            ),
+            // Two versions ahead with rollouts of at most one version's lag.
+            (
+                format!("{base}[train]\ncollect_ahead = 2\n"),
+                "train.collect_ahead",
+            ),
+            (
+                format!("{base}[train]\nmax_policy_lag = 0\ncollect_ahead = 1\n"),
+                "train.collect_ahead",
             ),
             // A minibatch of 4 x 2 / 4 = 2 env steps cannot be split over 3 actor threads.
             (

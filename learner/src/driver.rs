@@ -118,7 +118,7 @@ fn drive_run(
         .lock()
         .unwrap_or_else(|p| p.into_inner()) = actor_state.clone();
     *active_slot = Some(active.clone());
-    publish(&learner, &active)?;
+    publish(&learner, &active, false)?;
 
     let mut totals = Counts::default();
     let mut last_return = (f64::NAN, f64::NAN, f64::NAN);
@@ -165,6 +165,12 @@ fn drive_run(
     let comm = etmapg_common::comm::Neighbours::of(&config);
     let mut last_update_end = Instant::now();
     let wall_before = out.rows().last().map_or(0.0, |r| r.wall_s);
+    // Collecting ahead (`train.collect_ahead`), a new version is published when the next batch
+    // has filled, just before the update that trains it, not when the update that made it ends:
+    // an actor's rollout collected meanwhile is then answered by the version it started from,
+    // from its first step to its last, so one actor gives the same bits run to run.
+    let publish_later = config.train.collect_ahead > 0;
+    let mut unpublished = false;
     while learner.updates() < num_updates {
         let Some(rollouts) = wait_for_batch(hub, &active) else {
             learner
@@ -177,15 +183,23 @@ fn drive_run(
             });
         };
         // Saved by the embedded actor after collecting the batch's one rollout and before
-        // uploading it, so nothing has changed it since.
+        // uploading it, so nothing has changed it since. An actor collecting ahead is already
+        // stepping the next rollout: a checkpoint keeps no actor state, and a resumed run's
+        // actor starts from fresh environments.
         let saved = active
             .actor_saved
             .lock()
             .unwrap_or_else(|p| p.into_inner())
             .take();
         actor_state = saved.filter(|saved| {
-            rollouts.len() == 1 && saved.policy_version == learner.policy_version()
+            config.train.collect_ahead == 0
+                && rollouts.len() == 1
+                && saved.policy_version == learner.policy_version()
         });
+        if unpublished {
+            publish(&learner, &active, true)?;
+            unpublished = false;
+        }
         let accepted = rollouts.len() as u64;
         // Counted per actor's rollout: each sent its own Act requests.
         let mut counts = Counts::default();
@@ -195,7 +209,11 @@ fn drive_run(
         let rollout = Rollout::concat_envs(rollouts);
         let stats = learner.update(&rollout)?;
         if learner.updates() < num_updates {
-            publish(&learner, &active)?;
+            if publish_later {
+                unpublished = true;
+            } else {
+                publish(&learner, &active, false)?;
+            }
         } else {
             // The last update: actors stop here, so nothing is sampled that no update will use.
             end(hub, &active);
@@ -343,13 +361,14 @@ fn wait_for_batch(hub: &Hub, active: &ActiveRun) -> Option<Vec<Rollout>> {
 /// to actors; the first waiting batch now trains this version. The batch learns the version
 /// first: a rollout whose last steps the new weights answered can then never reach the learner
 /// before it knows the version (an upload is refused if it claims a version the learner has not
-/// published).
-fn publish(learner: &Learner, active: &ActiveRun) -> anyhow::Result<()> {
+/// published). `updating`: whether the update of the next batch has already begun (a version
+/// published when that batch filled).
+fn publish(learner: &Learner, active: &ActiveRun, updating: bool) -> anyhow::Result<()> {
     let version = learner.policy_version();
     {
         let mut batch = active.batch_lock();
         batch.version = version;
-        batch.updating = false;
+        batch.updating = updating;
     }
     active
         .policy

@@ -116,6 +116,7 @@ const KEYS: &[(&str, &[&str])] = &[
             "minibatches",
             "lr",
             "update_threads",
+            "collect_ahead",
             "eval_episodes",
         ],
     ),

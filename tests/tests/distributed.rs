@@ -10,6 +10,7 @@ use std::time::Duration;
 
 use etmapg::train::{Quiet, train};
 use etmapg_common::config::ExperimentConfig;
+use etmapg_learner::metrics::{MetricsRow, read_metrics};
 use etmapg_proto as proto;
 use etmapg_proto::transport::{ClientAuth, connect};
 use etmapg_proto::wire::rollout_parts;
@@ -32,9 +33,24 @@ async fn one_actor_over_tcp_reproduces_the_embedded_run_with_continuous_actions(
     reproduces_the_embedded_run(&text).await;
 }
 
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn one_actor_collecting_ahead_reproduces_the_embedded_run_one_version_behind() {
+    // `train.collect_ahead = 1`: the actor steps its next rollout with the weights it has while
+    // the learner trains on the last, so every update after the first trains on a rollout of the
+    // version before it. Embedded and over TCP alike, and the same bits in both.
+    let text = config_text(6).replace("collect_ahead = 0", "collect_ahead = 1");
+    assert!(text.contains("collect_ahead = 1"), "{text}");
+    let lags: Vec<u64> = reproduces_the_embedded_run(&text)
+        .await
+        .iter()
+        .map(|row| row.policy_lag)
+        .collect();
+    assert_eq!(lags, [0, 1, 1, 1, 1, 1]);
+}
+
 /// `text` trained in the embedded mode and by one actor over TCP: the same metrics, summary and
-/// accounting.
-async fn reproduces_the_embedded_run(text: &str) {
+/// accounting. Returns the distributed run's metrics.
+async fn reproduces_the_embedded_run(text: &str) -> Vec<MetricsRow> {
     let scratch = temp_dir("embedded-equal");
     let data = scratch.path().to_path_buf();
     let text = text.to_string();
@@ -63,7 +79,7 @@ async fn reproduces_the_embedded_run(text: &str) {
     let accounting = e.accounting.expect("accounting");
     assert_eq!(
         accounting.decisions_served, accounting.policy_calls,
-        "one synchronous actor: every decision served was trained on"
+        "one actor: every decision served was trained on"
     );
     assert_eq!(
         accounting.policy_calls as f64,
@@ -79,6 +95,7 @@ async fn reproduces_the_embedded_run(text: &str) {
         assert_eq!(a[key], b[key], "summary.json {key}");
     }
     learner.stop(Duration::from_secs(5)).await.expect("stop");
+    read_metrics(&run_dir.join("metrics.csv")).expect("metrics")
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
