@@ -640,6 +640,14 @@ mod tests {
             });
             let weights = Tensor::from_vec(fill(groups * n * h, 3), (groups, n, h), &Device::Cpu)
                 .expect("weights");
+            let bits = |t: &Tensor| -> Vec<u32> {
+                let values = t.flatten_all().and_then(|t| t.to_vec1::<f32>());
+                values
+                    .expect("values")
+                    .iter()
+                    .map(|v| v.to_bits())
+                    .collect()
+            };
             let run = |graph_only: bool| -> Vec<Vec<u32>> {
                 attention::GRAPH_ONLY.set(graph_only);
                 let out = model
@@ -650,14 +658,6 @@ mod tests {
                     .and_then(|t| t.sum_all())
                     .and_then(|t| t.backward())
                     .expect("backward");
-                let bits = |t: &Tensor| -> Vec<u32> {
-                    let values = t.flatten_all().and_then(|t| t.to_vec1::<f32>());
-                    values
-                        .expect("values")
-                        .iter()
-                        .map(|v| v.to_bits())
-                        .collect()
-                };
                 let mut all = vec![bits(&out)];
                 let mut tracked = vec![features.as_tensor().clone(), messages.as_tensor().clone()];
                 tracked.extend(
@@ -690,14 +690,6 @@ mod tests {
                 let out = model.attend(&one, messages.as_tensor(), mask.as_ref());
                 attention::GRAPH_ONLY.set(false);
                 out.expect("attend")
-            };
-            let bits = |t: &Tensor| -> Vec<u32> {
-                let values = t.flatten_all().and_then(|t| t.to_vec1::<f32>());
-                values
-                    .expect("values")
-                    .iter()
-                    .map(|v| v.to_bits())
-                    .collect()
             };
             let fused = values(false);
             assert!(bits(&values(true)) == bits(&fused), "n = {n}: one query");
