@@ -118,12 +118,15 @@ impl Mlp {
     /// them as one fused operation (`ops::stack`), so that no gradient of the stack's output is
     /// kept between the two.
     pub fn forward_with_head(&self, x: &Tensor, head: &Affine) -> Result<Tensor> {
-        let layers = self
-            .layers
+        run_layers(x, self.with_flags().chain([(head, false)]), self.activation)
+    }
+
+    /// Each layer with whether the activation follows it.
+    fn with_flags(&self) -> impl Iterator<Item = (&Affine, bool)> + Clone {
+        self.layers
             .iter()
             .enumerate()
-            .map(|(i, layer)| (layer, self.activated(i)));
-        run_layers(x, layers.chain([(head, false)]), self.activation)
+            .map(|(i, layer)| (layer, self.activated(i)))
     }
 }
 
@@ -153,11 +156,6 @@ impl Module for Mlp {
     /// With `tanh` (every layer here has a bias) the whole stack is one fused operation
     /// (`ops::stack`); otherwise layer by layer.
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let layers = self
-            .layers
-            .iter()
-            .enumerate()
-            .map(|(i, layer)| (layer, self.activated(i)));
-        run_layers(x, layers, self.activation)
+        run_layers(x, self.with_flags(), self.activation)
     }
 }

@@ -164,9 +164,7 @@ impl Path {
             Self::General
         }
     }
-}
 
-impl Path {
     /// The path of a forward product with `queries` queries per group: a matrix-vector product
     /// for one.
     fn forward(queries: usize) -> Self {

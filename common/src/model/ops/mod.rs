@@ -952,8 +952,6 @@ mod tests {
         assert_eq!(gb, [3.0, -1.0, 3.5]);
     }
 
-    /// `(y, grad x, grad W, grad b)` of `sum(y * w)`, by the fused layer or by candle's own
-    /// matrix product, transpose, `add_bias` and `tanh_tensor`.
     /// The gradients of `sum(y * weights)`, `weights` shaped as `y`.
     fn weighted_sum_backward(y: &Tensor, weights: Vec<f32>) -> candle::backprop::GradStore {
         let weights = Tensor::from_vec(weights, y.shape(), &Device::Cpu).expect("weights");
@@ -973,6 +971,8 @@ mod tests {
             .expect("values")
     }
 
+    /// `(y, grad x, grad W, grad b)` of `sum(y * w)`, by the fused layer or by candle's own
+    /// matrix product, transpose, `add_bias` and `tanh_tensor`.
     fn layer_and_gradients(
         fused: bool,
         x_is_var: bool,
