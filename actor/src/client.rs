@@ -375,7 +375,10 @@ impl Connected<'_> {
             if control.halted() {
                 return Ok(SessionEnd::Halted);
             }
-            let wait = wait_for_version(weights_rx, required, ahead > 0, options.weights_timeout);
+            // Never back to a version older than the one installed (an actor whose rollout
+            // did not fill its batch is asked for one it may have moved past).
+            let wanted = installed.map_or(required, |v| required.max(v));
+            let wait = wait_for_version(weights_rx, wanted, ahead > 0, options.weights_timeout);
             let (version, weights) = match unless_halted(runtime, &control, wait).transpose()? {
                 None => return Ok(SessionEnd::Halted),
                 Some(Some(ready)) => ready,

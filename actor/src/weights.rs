@@ -70,3 +70,32 @@ pub(crate) async fn wait_for_version(
             )))
         })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn kept(versions: &[u64]) -> WeightsState {
+        WeightsState::Ready(
+            versions
+                .iter()
+                .map(|&v| (v, Arc::new(Weights::default())))
+                .collect(),
+        )
+    }
+
+    #[tokio::test]
+    async fn an_actor_takes_the_latest_version_or_exactly_the_one_it_needs() {
+        let (_tx, mut rx) = watch::channel(kept(&[3, 4, 5]));
+        let t = Duration::from_millis(50);
+        let got =
+            |r: Result<Option<(u64, Arc<Weights>)>, ActorError>| r.ok().flatten().map(|w| w.0);
+        assert_eq!(got(wait_for_version(&mut rx, 4, false, t).await), Some(5));
+        assert_eq!(got(wait_for_version(&mut rx, 4, true, t).await), Some(4));
+        // No longer kept: the latest.
+        assert_eq!(got(wait_for_version(&mut rx, 2, true, t).await), Some(5));
+        // Not delivered yet: the wait runs out.
+        let late = wait_for_version(&mut rx, 6, true, t).await;
+        assert!(matches!(late, Err(ActorError::Lost(_))));
+    }
+}
